@@ -1,0 +1,2 @@
+//! Benchmark `barrier_mpc` (being written).
+fn main() {}

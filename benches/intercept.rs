@@ -1,0 +1,2 @@
+//! Benchmark `intercept` (being written).
+fn main() {}

@@ -1,0 +1,2 @@
+//! Benchmark `observer` (being written).
+fn main() {}

@@ -1,0 +1,2 @@
+//! Benchmark `path_search` (being written).
+fn main() {}

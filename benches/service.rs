@@ -1,0 +1,2 @@
+//! Benchmark `service` (being written).
+fn main() {}

@@ -1,0 +1,189 @@
+//! Metrics computed from a returned trajectory, independently of the planner that made
+//! it: interception, final error, path length, clearance to the *true* (moving)
+//! obstacle boundaries, collisions, peak velocity, control effort, turning and comfort.
+//!
+//! Between trajectory points the pursuer moves along the exact unicycle arc of the held
+//! control (see [`crate::model::trajectory`]); clearance and capture are checked on
+//! sub-samples of each segment fine enough that neither the pursuer nor any obstacle
+//! moves more than [`SUBSAMPLE_STEP`] between checks.
+
+use crate::model::trajectory::sample;
+use crate::model::unicycle::exact_step;
+use crate::model::{wrap_angle, Obstacle, TargetMotion, TrajectoryPoint, Vec2};
+use crate::wire::Metrics;
+
+/// Largest relative motion (m) between two clearance / capture checks.
+pub const SUBSAMPLE_STEP: f64 = 0.005;
+
+/// What the pursuer is after: a moving target, a fixed goal, or nothing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Aim {
+    Target(TargetMotion),
+    Goal(Vec2),
+    None,
+}
+
+impl Aim {
+    /// The aim's position at time `t`, if any.
+    pub fn position(&self, t: f64) -> Option<Vec2> {
+        match self {
+            Aim::Target(m) => Some(m.position(t)),
+            Aim::Goal(g) => Some(*g),
+            Aim::None => None,
+        }
+    }
+}
+
+/// Computes the contract's metrics for `traj` (times relative to the scene's `t = 0`).
+/// `iterations` is left 0 for the caller to fill.
+pub fn evaluate(
+    traj: &[TrajectoryPoint],
+    aim: &Aim,
+    obstacles: &[Obstacle],
+    capture_radius: f64,
+) -> Metrics {
+    let mut m = Metrics::default();
+    let Some(first) = traj.first() else {
+        return m;
+    };
+    let last = traj.last().unwrap_or(first);
+    m.duration = last.t - first.t;
+    m.final_error = aim
+        .position(last.t)
+        .map(|p| (p - last.position()).norm())
+        .unwrap_or(0.0);
+
+    let mut min_clear = f64::INFINITY;
+    let mut inside = vec![false; obstacles.len()];
+    let obstacle_speed = obstacles
+        .iter()
+        .map(|o| o.velocity().norm())
+        .fold(0.0, f64::max);
+    let target_speed = match aim {
+        Aim::Target(tm) => tm.speed(),
+        _ => 0.0,
+    };
+    let mut check = |t: f64, p: Vec2, m: &mut Metrics| {
+        for (k, o) in obstacles.iter().enumerate() {
+            let d = o.boundary_distance(p, t);
+            min_clear = min_clear.min(d);
+            let now_inside = d < 0.0;
+            if now_inside && !inside[k] {
+                m.collisions += 1;
+            }
+            inside[k] = now_inside;
+        }
+        if m.t_intercept.is_none() {
+            if let Some(a) = aim.position(t) {
+                if (a - p).norm() <= capture_radius {
+                    m.t_intercept = Some(t);
+                }
+            }
+        }
+    };
+    check(first.t, first.position(), &mut m);
+
+    let mut effort = 0.0;
+    let mut omega_sq = 0.0;
+    let mut acc_sq = 0.0;
+    for w in traj.windows(2) {
+        let (a, b) = (&w[0], &w[1]);
+        let dt = (b.t - a.t).max(0.0);
+        m.path_length += (b.position() - a.position()).norm().max(a.v.abs() * dt);
+        m.peak_velocity = m.peak_velocity.max(a.v);
+        m.turning += wrap_angle(b.theta - a.theta).abs();
+        effort += (a.v * a.v + a.omega * a.omega) * dt;
+        omega_sq += a.omega * a.omega * dt;
+        if dt > 0.0 {
+            let acc = (b.v - a.v) / dt;
+            acc_sq += acc * acc * dt;
+        }
+        let rel = (a.v.abs() + obstacle_speed.max(target_speed)) * dt;
+        let n = ((rel / SUBSAMPLE_STEP).ceil() as usize).clamp(1, 10_000);
+        for j in 1..=n {
+            let tau = dt * j as f64 / n as f64;
+            let s = if j == n {
+                b.state()
+            } else {
+                exact_step(&a.state(), a.v, a.omega, tau)
+            };
+            check(a.t + tau, Vec2::new(s.x, s.y), &mut m);
+        }
+    }
+    m.peak_velocity = m.peak_velocity.max(last.v);
+    m.control_effort = effort;
+    if m.duration > 0.0 {
+        m.rms_angular_rate = (omega_sq / m.duration).sqrt();
+        m.rms_acceleration = (acc_sq / m.duration).sqrt();
+    }
+    m.min_clearance = if obstacles.is_empty() {
+        None
+    } else {
+        Some(min_clear)
+    };
+    m
+}
+
+/// Cuts `traj` right after the first point within `capture_radius` of the aim, with
+/// the final point placed at the capture instant on the held arc (so a plan that
+/// intercepts ends at the intercept). Returns the capture time if any.
+pub fn truncate_at_capture(
+    traj: &mut Vec<TrajectoryPoint>,
+    aim: &Aim,
+    capture_radius: f64,
+) -> Option<f64> {
+    let m = evaluate(traj, aim, &[], capture_radius);
+    let tc = m.t_intercept?;
+    let keep = traj.partition_point(|p| p.t < tc);
+    let s = sample(traj, tc)?;
+    traj.truncate(keep);
+    let mut p = TrajectoryPoint::from_state(tc, &s);
+    if let Some(prev) = traj.last() {
+        p.mode = prev.mode;
+        if (prev.t - tc).abs() < 1e-12 {
+            traj.pop();
+        }
+    }
+    traj.push(p);
+    Some(tc)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::trajectory::rollout;
+    use crate::model::State;
+
+    #[test]
+    fn straight_line_metrics() {
+        let s = State::at_rest(0.0, 0.0, 0.0);
+        let tr = rollout(&s, 0.0, &vec![(1.0, 0.0); 30], 0.1);
+        let obs = [Obstacle::circle(1.5, 0.5, 0.3)];
+        let m = evaluate(&tr, &Aim::Goal(Vec2::new(3.0, 0.0)), &obs, 0.05);
+        assert!((m.path_length - 3.0).abs() < 1e-9);
+        assert!((m.min_clearance.unwrap() - 0.2).abs() < 1e-6);
+        assert_eq!(m.collisions, 0);
+        assert!((m.t_intercept.unwrap() - 2.95).abs() < 0.01);
+        assert!((m.control_effort - 3.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn collision_with_moving_obstacle_counted_once() {
+        let s = State::at_rest(0.0, 0.0, 0.0);
+        let tr = rollout(&s, 0.0, &vec![(1.0, 0.0); 40], 0.1);
+        // Crosses the path at x = 2 at t = 2 s, moving in +y.
+        let obs = [Obstacle::circle(2.0, -2.0, 0.2).moving(0.0, 1.0)];
+        let m = evaluate(&tr, &Aim::None, &obs, 0.05);
+        assert_eq!(m.collisions, 1);
+        assert!(m.min_clearance.unwrap() < -0.15);
+    }
+
+    #[test]
+    fn truncation_ends_at_capture() {
+        let s = State::at_rest(0.0, 0.0, 0.0);
+        let mut tr = rollout(&s, 0.0, &vec![(1.0, 0.0); 40], 0.1);
+        let tc = truncate_at_capture(&mut tr, &Aim::Goal(Vec2::new(2.0, 0.0)), 0.05).unwrap();
+        let last = tr.last().unwrap();
+        assert!((last.t - tc).abs() < 1e-12 && (last.x - 1.95).abs() < 0.006);
+    }
+}

@@ -1,0 +1,176 @@
+//! The pursuer's state and its actuation limits.
+
+use super::Vec2;
+use crate::error::{finite, non_negative, positive, ValidationError};
+use serde::{Deserialize, Serialize};
+
+/// Unicycle state: position (m), heading θ (rad, CCW from +x), forward speed `v` (m/s)
+/// and turn rate `omega` (rad/s).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct State {
+    pub x: f64,
+    pub y: f64,
+    pub theta: f64,
+    #[serde(default)]
+    pub v: f64,
+    #[serde(default)]
+    pub omega: f64,
+}
+
+impl State {
+    /// A state at rest.
+    pub fn at_rest(x: f64, y: f64, theta: f64) -> Self {
+        Self {
+            x,
+            y,
+            theta,
+            v: 0.0,
+            omega: 0.0,
+        }
+    }
+
+    /// The position as a vector.
+    pub fn position(&self) -> Vec2 {
+        Vec2::new(self.x, self.y)
+    }
+
+    /// The velocity vector `v·(cosθ, sinθ)`.
+    pub fn velocity(&self) -> Vec2 {
+        Vec2::new(self.v * self.theta.cos(), self.v * self.theta.sin())
+    }
+
+    /// Checks every component is finite.
+    ///
+    /// # Errors
+    /// [`ValidationError`] naming the first non-finite component.
+    pub fn validate(&self) -> Result<(), ValidationError> {
+        finite("x", self.x)?;
+        finite("y", self.y)?;
+        finite("theta", self.theta)?;
+        finite("v", self.v)?;
+        finite("omega", self.omega)?;
+        Ok(())
+    }
+}
+
+/// Actuation limits: `0 ≤ v ≤ v_max` (m/s), `|ω| ≤ omega_max` (rad/s), optional
+/// `|v̇| ≤ a_max` (m/s²) and `|ω̇| ≤ alpha_max` (rad/s²).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Limits {
+    pub v_max: f64,
+    pub omega_max: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub a_max: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alpha_max: Option<f64>,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            v_max: 1.0,
+            omega_max: 2.0,
+            a_max: None,
+            alpha_max: None,
+        }
+    }
+}
+
+impl Limits {
+    /// Checks the limits are finite and positive.
+    ///
+    /// # Errors
+    /// [`ValidationError`] naming the offending limit.
+    pub fn validate(&self) -> Result<(), ValidationError> {
+        positive("v_max", self.v_max)?;
+        positive("omega_max", self.omega_max)?;
+        if let Some(a) = self.a_max {
+            positive("a_max", a)?;
+        }
+        if let Some(a) = self.alpha_max {
+            positive("alpha_max", a)?;
+        }
+        Ok(())
+    }
+
+    /// Clamps a control to `v ∈ [0, v_max]`, `ω ∈ [−ω_max, ω_max]`. NaN becomes 0.
+    pub fn clamp(&self, v: f64, omega: f64) -> (f64, f64) {
+        let v = if v.is_nan() {
+            0.0
+        } else {
+            v.clamp(0.0, self.v_max)
+        };
+        let w = if omega.is_nan() {
+            0.0
+        } else {
+            omega.clamp(-self.omega_max, self.omega_max)
+        };
+        (v, w)
+    }
+
+    /// Clamps a control and, when `a_max` / `alpha_max` are set, also limits its change
+    /// from `(v_prev, omega_prev)` over `dt` seconds.
+    pub fn clamp_with_rates(
+        &self,
+        v: f64,
+        omega: f64,
+        v_prev: f64,
+        omega_prev: f64,
+        dt: f64,
+    ) -> (f64, f64) {
+        let (mut v, mut w) = self.clamp(v, omega);
+        if let Some(a) = self.a_max {
+            v = v
+                .clamp(v_prev - a * dt, v_prev + a * dt)
+                .clamp(0.0, self.v_max);
+        }
+        if let Some(al) = self.alpha_max {
+            w = w
+                .clamp(omega_prev - al * dt, omega_prev + al * dt)
+                .clamp(-self.omega_max, self.omega_max);
+        }
+        (v, w)
+    }
+
+    /// Whether `(v, ω)` respects the magnitude limits within `tol`.
+    pub fn admits(&self, v: f64, omega: f64, tol: f64) -> bool {
+        v >= -tol && v <= self.v_max + tol && omega.abs() <= self.omega_max + tol
+    }
+}
+
+/// Checks a non-negative optional weight or parameter.
+///
+/// # Errors
+/// [`ValidationError`] when present and negative or non-finite.
+pub fn optional_non_negative(field: &str, v: Option<f64>) -> Result<(), ValidationError> {
+    if let Some(v) = v {
+        non_negative(field, v)?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn limits_reject_non_positive() {
+        let l = Limits {
+            v_max: -1.0,
+            ..Limits::default()
+        };
+        assert_eq!(l.validate().unwrap_err().field, "v_max");
+        let l = Limits {
+            omega_max: f64::NAN,
+            ..Limits::default()
+        };
+        assert_eq!(l.validate().unwrap_err().field, "omega_max");
+    }
+
+    #[test]
+    fn clamp_handles_nan() {
+        let l = Limits::default();
+        assert_eq!(l.clamp(f64::NAN, f64::NAN), (0.0, 0.0));
+        assert_eq!(l.clamp(5.0, -9.0), (1.0, -2.0));
+    }
+}

@@ -1,0 +1,144 @@
+//! Target motion: constant velocity, or constant speed with a constant turn rate.
+//!
+//! Both are integrated in closed form, so `position(t)` is exact for any `t`.
+
+use super::Vec2;
+use crate::error::{finite, ValidationError};
+use serde::{Deserialize, Serialize};
+
+/// The target's motion from `t = 0`: initial position `(x, y)` (m), initial velocity
+/// `(vx, vy)` (m/s), and `turn_rate` (rad/s, CCW positive) by which the velocity vector
+/// rotates (0 = straight line).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TargetMotion {
+    pub x: f64,
+    pub y: f64,
+    pub vx: f64,
+    pub vy: f64,
+    #[serde(default)]
+    pub turn_rate: f64,
+}
+
+const TURN_EPS: f64 = 1e-9;
+
+impl TargetMotion {
+    /// A stationary target at `(x, y)`.
+    pub fn stationary(x: f64, y: f64) -> Self {
+        Self {
+            x,
+            y,
+            vx: 0.0,
+            vy: 0.0,
+            turn_rate: 0.0,
+        }
+    }
+
+    /// A target moving in a straight line.
+    pub fn constant_velocity(x: f64, y: f64, vx: f64, vy: f64) -> Self {
+        Self {
+            x,
+            y,
+            vx,
+            vy,
+            turn_rate: 0.0,
+        }
+    }
+
+    /// Checks every component is finite.
+    ///
+    /// # Errors
+    /// [`ValidationError`] naming the first non-finite component.
+    pub fn validate(&self) -> Result<(), ValidationError> {
+        finite("x", self.x)?;
+        finite("y", self.y)?;
+        finite("vx", self.vx)?;
+        finite("vy", self.vy)?;
+        finite("turn_rate", self.turn_rate)?;
+        Ok(())
+    }
+
+    /// The speed (constant), m/s.
+    pub fn speed(&self) -> f64 {
+        self.vx.hypot(self.vy)
+    }
+
+    /// Position at time `t` (s).
+    pub fn position(&self, t: f64) -> Vec2 {
+        let w = self.turn_rate;
+        if w.abs() < TURN_EPS {
+            Vec2::new(self.x + self.vx * t, self.y + self.vy * t)
+        } else {
+            // ∫₀ᵗ R(ws) v0 ds = (1/w) [[sin wt, −(1−cos wt)], [1−cos wt, sin wt]] v0
+            let (s, c) = (w * t).sin_cos();
+            let a = s / w;
+            let b = (1.0 - c) / w;
+            Vec2::new(
+                self.x + a * self.vx - b * self.vy,
+                self.y + b * self.vx + a * self.vy,
+            )
+        }
+    }
+
+    /// Velocity at time `t` (s).
+    pub fn velocity(&self, t: f64) -> Vec2 {
+        let (s, c) = (self.turn_rate * t).sin_cos();
+        Vec2::new(c * self.vx - s * self.vy, s * self.vx + c * self.vy)
+    }
+
+    /// Acceleration at time `t` (s): `turn_rate × velocity`.
+    pub fn acceleration(&self, t: f64) -> Vec2 {
+        let v = self.velocity(t);
+        Vec2::new(-self.turn_rate * v.y, self.turn_rate * v.x)
+    }
+
+    /// The same motion re-based so that its `t = 0` is this motion's time `t0`.
+    pub fn shifted(&self, t0: f64) -> Self {
+        let p = self.position(t0);
+        let v = self.velocity(t0);
+        Self {
+            x: p.x,
+            y: p.y,
+            vx: v.x,
+            vy: v.y,
+            turn_rate: self.turn_rate,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn turning_target_matches_numeric_integration() {
+        let m = TargetMotion {
+            x: 1.0,
+            y: -2.0,
+            vx: 0.3,
+            vy: 0.4,
+            turn_rate: 0.7,
+        };
+        let n = 20_000;
+        let dt = 3.0 / n as f64;
+        let mut p = Vec2::new(m.x, m.y);
+        for i in 0..n {
+            let t = (i as f64 + 0.5) * dt;
+            p += m.velocity(t) * dt;
+        }
+        assert!((p - m.position(3.0)).norm() < 1e-6);
+        assert!((m.velocity(2.0).norm() - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn shifted_is_consistent() {
+        let m = TargetMotion {
+            x: 0.0,
+            y: 0.0,
+            vx: 1.0,
+            vy: 0.0,
+            turn_rate: -0.4,
+        };
+        let s = m.shifted(1.5);
+        assert!((s.position(2.0) - m.position(3.5)).norm() < 1e-12);
+    }
+}

@@ -1,0 +1,3 @@
+//! The planning service (being written).
+
+pub mod config;

@@ -1,0 +1,11 @@
+//! Study `tracking` (being written).
+
+use super::StudyOutput;
+
+/// Runs the study.
+///
+/// # Errors
+/// Not available yet.
+pub fn run() -> anyhow::Result<StudyOutput> {
+    anyhow::bail!("study `tracking` is not available in this build yet")
+}

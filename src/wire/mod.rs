@@ -1,0 +1,419 @@
+//! The JSON types of the wire contract (`../shared/CONTRACT.md`, `api/openapi.yaml`),
+//! shared by the CLI, the HTTP and the Zenoh transports.
+//!
+//! The model types ([`crate::model::State`], [`crate::model::Limits`],
+//! [`crate::model::TargetMotion`] as `Target`, [`crate::model::Obstacle`],
+//! [`crate::model::TrajectoryPoint`]) serialise directly in the contract's shape; this
+//! module adds the request/answer envelopes, observations and estimates, and the
+//! problem+json error body. Unknown fields are ignored (the contract is extended by
+//! adding optional fields). Everything is SI: metres, seconds, radians.
+
+use crate::model::{Limits, Obstacle, State, TargetMotion, TrajectoryPoint};
+use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
+
+/// The contract's `Target`.
+pub type Target = TargetMotion;
+
+/// A point in the plane (m).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Point {
+    pub x: f64,
+    pub y: f64,
+}
+
+/// Weights of the costs, all optional on the wire (defaults in
+/// [`crate::plan::Weights`]): `wt` time, `wd` tracking, `wv` control effort / speed
+/// barrier, `wb` obstacle / steering barrier.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct WeightsMsg {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wt: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wd: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wv: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wb: Option<f64>,
+}
+
+/// Body of `POST /v1/plan`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlanRequest {
+    pub pursuer: State,
+    pub limits: Limits,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target: Option<Target>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal: Option<Point>,
+    #[serde(default)]
+    pub obstacles: Vec<Obstacle>,
+    pub planner: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights: Option<WeightsMsg>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub options: Option<Map<String, Value>>,
+}
+
+/// Metrics of a plan, computed from the returned trajectory
+/// ([`crate::evaluate::evaluate`]); planners may add more under `extra`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct Metrics {
+    /// First time within the capture radius of the target (or goal), s; null if never.
+    pub t_intercept: Option<f64>,
+    /// Distance to the target (or goal) at the last point, m.
+    pub final_error: f64,
+    /// Arc length of the path, m.
+    pub path_length: f64,
+    /// Smallest signed distance to any true obstacle boundary, m; null without obstacles.
+    pub min_clearance: Option<f64>,
+    /// Largest speed, m/s.
+    pub peak_velocity: f64,
+    /// Number of distinct boundary penetrations (per obstacle, per episode).
+    pub collisions: usize,
+    /// `∫ (v² + ω²) dt`.
+    pub control_effort: f64,
+    /// Solver iterations (planner-specific meaning, see `solver`).
+    pub iterations: usize,
+    /// Total turning `Σ |Δθ|`, rad (oscillation measure).
+    pub turning: f64,
+    /// RMS of `v̇`, m/s².
+    pub rms_acceleration: f64,
+    /// RMS of `ω`, rad/s.
+    pub rms_angular_rate: f64,
+    /// Duration of the trajectory, s.
+    pub duration: f64,
+    /// Planner-specific extra metrics.
+    #[serde(flatten)]
+    pub extra: Map<String, Value>,
+}
+
+/// Answer of `POST /v1/plan`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlanResponse {
+    pub planner: String,
+    pub status: String,
+    pub trajectory: Vec<TrajectoryPoint>,
+    pub metrics: Metrics,
+    pub solver: Value,
+}
+
+/// Body of `POST /v1/intercept-time`; `horizon` given means fixed terminal time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InterceptRequest {
+    pub pursuer: State,
+    pub limits: Limits,
+    pub target: Target,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights: Option<WeightsMsg>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub horizon: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub options: Option<Map<String, Value>>,
+}
+
+/// The four parts of the intercept cost.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct Cost {
+    pub total: f64,
+    pub time: f64,
+    pub tracking: f64,
+    pub effort: f64,
+}
+
+/// Answer of `POST /v1/intercept-time`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InterceptResponse {
+    pub feasible: bool,
+    pub t_intercept: Option<f64>,
+    pub intercept_point: Option<Point>,
+    pub lower_bound: Option<f64>,
+    pub cost: Cost,
+    pub trajectory: Vec<TrajectoryPoint>,
+    pub solver: Value,
+    pub well_posed: Value,
+    /// Why the problem is infeasible or unbounded, when it is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+}
+
+/// Wheel angular speeds (rad/s).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Wheels {
+    pub left: f64,
+    pub right: f64,
+}
+
+/// Body-frame odometry (m/s, rad/s).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Odometry {
+    pub v: f64,
+    pub omega: f64,
+}
+
+/// IMU: body-frame accelerations (m/s², `ax` forward, `ay` left) and yaw rate (rad/s).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Imu {
+    pub ax: f64,
+    pub ay: f64,
+    pub wz: f64,
+}
+
+/// Camera pose fix; `t` is the capture time when it arrives late.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PoseFix {
+    pub x: f64,
+    pub y: f64,
+    pub theta: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub t: Option<f64>,
+}
+
+/// A vehicle's observation at time `t` (s, vehicle clock).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct Observation {
+    pub t: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wheels: Option<Wheels>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub odometry: Option<Odometry>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub imu: Option<Imu>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose: Option<PoseFix>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target: Option<Target>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obstacles: Option<Vec<Obstacle>>,
+}
+
+/// The observer's estimate. `covariance` is the row-major covariance of
+/// `[x, y, θ, v, ω, slip_ratio, slip_angle]` (7×7, 49 numbers).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Estimate {
+    pub t: f64,
+    pub x: f64,
+    pub y: f64,
+    pub theta: f64,
+    pub v: f64,
+    pub omega: f64,
+    pub slip_ratio: f64,
+    pub slip_angle: f64,
+    pub covariance: Vec<f64>,
+}
+
+/// A vehicle's current plan. `t0`, `valid_until` are on the vehicle's clock (the
+/// observation `t`); trajectory `t` is relative to `t0`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Plan {
+    pub vehicle: String,
+    pub seq: u64,
+    pub t0: f64,
+    pub valid_until: f64,
+    /// `tracking`, `avoiding`, `intercepted`, `stopped` or `infeasible`.
+    pub mode: String,
+    pub trajectory: Vec<TrajectoryPoint>,
+}
+
+/// RFC 9457 problem details, plus a stable `code` and the offending `field`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Problem {
+    #[serde(rename = "type")]
+    pub kind: String,
+    pub title: String,
+    pub status: u16,
+    pub detail: String,
+    pub code: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field: Option<String>,
+}
+
+impl Problem {
+    /// A problem with `type` = `https://pursuit.dev/problems/{code}`.
+    pub fn new(status: u16, code: &str, title: &str, detail: impl Into<String>) -> Self {
+        Self {
+            kind: format!("https://pursuit.dev/problems/{code}"),
+            title: title.to_string(),
+            status,
+            detail: detail.into(),
+            code: code.to_string(),
+            field: None,
+        }
+    }
+
+    /// The 422 problem for a validation error.
+    pub fn from_validation(e: &crate::error::ValidationError) -> Self {
+        let mut p = Self::new(422, "invalid-field", "Invalid field", e.to_string());
+        p.field = Some(e.field.clone());
+        p
+    }
+
+    /// The 400 problem for a body that is not the expected JSON.
+    pub fn malformed(detail: impl Into<String>) -> Self {
+        Self::new(400, "malformed-json", "Malformed JSON", detail)
+    }
+}
+
+/// Parses a JSON body into `T`, mapping serde's errors to a 400 problem (not JSON) or a
+/// 422 problem naming the field (wrong type, missing field, or a bare `NaN` /
+/// `Infinity` token, which JSON cannot carry but some clients emit).
+///
+/// # Errors
+/// The [`Problem`] to answer with.
+#[allow(clippy::result_large_err)]
+pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, Problem> {
+    let value: Value = match serde_json::from_slice(body) {
+        Ok(v) => v,
+        Err(e) => {
+            if let Some(field) = non_finite_field(body) {
+                let mut p = Problem::new(
+                    422,
+                    "invalid-field",
+                    "Invalid field",
+                    format!("{field}: must be a finite number"),
+                );
+                p.field = Some(field);
+                return Err(p);
+            }
+            return Err(Problem::malformed(e.to_string()));
+        }
+    };
+    serde_path_to_error::deserialize::<_, T>(value).map_err(|e| {
+        let path = e.path().to_string();
+        let msg = e.inner().to_string();
+        let mut field = if path == "." { String::new() } else { path };
+        if let Some(missing) = msg
+            .strip_prefix("missing field `")
+            .and_then(|r| r.split('`').next())
+        {
+            field = if field.is_empty() {
+                missing.to_string()
+            } else {
+                format!("{field}.{missing}")
+            };
+        }
+        let detail = if field.is_empty() {
+            msg
+        } else {
+            format!("{field}: {msg}")
+        };
+        let mut p = Problem::new(422, "invalid-field", "Invalid field", detail);
+        p.field = Some(if field.is_empty() {
+            "body".into()
+        } else {
+            field
+        });
+        p
+    })
+}
+
+const NON_FINITE_SENTINEL: &str = "__pursuit_non_finite__";
+
+/// When `body` is JSON except for bare `NaN`, `Infinity` or `-Infinity` number tokens,
+/// the dotted path of the first one.
+fn non_finite_field(body: &[u8]) -> Option<String> {
+    let text = std::str::from_utf8(body).ok()?;
+    let mut out = String::with_capacity(text.len() + 16);
+    let mut in_string = false;
+    let mut escaped = false;
+    let mut replaced = false;
+    let mut rest = text;
+    while let Some(c) = rest.chars().next() {
+        if in_string {
+            out.push(c);
+            if escaped {
+                escaped = false;
+            } else if c == '\\' {
+                escaped = true;
+            } else if c == '"' {
+                in_string = false;
+            }
+            rest = &rest[c.len_utf8()..];
+            continue;
+        }
+        if c == '"' {
+            in_string = true;
+            out.push(c);
+            rest = &rest[1..];
+            continue;
+        }
+        let token = ["-Infinity", "+Infinity", "Infinity", "-NaN", "NaN"]
+            .into_iter()
+            .find(|t| rest.starts_with(t));
+        if let Some(t) = token {
+            out.push('"');
+            out.push_str(NON_FINITE_SENTINEL);
+            out.push('"');
+            rest = &rest[t.len()..];
+            replaced = true;
+            continue;
+        }
+        out.push(c);
+        rest = &rest[c.len_utf8()..];
+    }
+    if !replaced {
+        return None;
+    }
+    let v: Value = serde_json::from_str(&out).ok()?;
+    find_sentinel(&v, String::new())
+}
+
+fn find_sentinel(v: &Value, path: String) -> Option<String> {
+    match v {
+        Value::String(s) if s == NON_FINITE_SENTINEL => Some(path),
+        Value::Array(a) => a
+            .iter()
+            .enumerate()
+            .find_map(|(i, x)| find_sentinel(x, format!("{path}[{i}]"))),
+        Value::Object(m) => m.iter().find_map(|(k, x)| {
+            let p = if path.is_empty() {
+                k.clone()
+            } else {
+                format!("{path}.{k}")
+            };
+            find_sentinel(x, p)
+        }),
+        _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plan_request_parses_contract_example() {
+        let j = br#"{"pursuer":{"x":0,"y":0,"theta":0},"limits":{"v_max":1,"omega_max":2},
+            "goal":{"x":3,"y":1},"obstacles":[{"shape":"circle","x":1,"y":0.5,"radius":0.2}],
+            "planner":"potential","options":{"method":"lm"}}"#;
+        let r: PlanRequest = parse_json(j).unwrap();
+        assert_eq!(r.planner, "potential");
+        assert_eq!(r.obstacles.len(), 1);
+        assert_eq!(r.pursuer.v, 0.0);
+    }
+
+    #[test]
+    fn malformed_and_missing() {
+        let e = parse_json::<PlanRequest>(b"{not json").unwrap_err();
+        assert_eq!(e.status, 400);
+        let e = parse_json::<PlanRequest>(br#"{"pursuer":{"x":0,"y":0,"theta":0},"planner":"lm"}"#)
+            .unwrap_err();
+        assert_eq!(e.status, 422);
+        assert_eq!(e.field.as_deref(), Some("limits"));
+        let e = parse_json::<PlanRequest>(
+            br#"{"pursuer":{"x":0,"y":NaN,"theta":0},"limits":{"v_max":1,"omega_max":1},"planner":"x"}"#,
+        )
+        .unwrap_err();
+        assert_eq!((e.status, e.field.as_deref()), (422, Some("pursuer.y")));
+        let e = parse_json::<PlanRequest>(
+            br#"{"pursuer":{"x":0,"y":0,"theta":"a"},"limits":{"v_max":1,"omega_max":1},"planner":"x"}"#,
+        )
+        .unwrap_err();
+        assert_eq!((e.status, e.field.as_deref()), (422, Some("pursuer.theta")));
+        let e = parse_json::<PlanRequest>(
+            br#"{"pursuer":{"x":0,"theta":0},"limits":{"v_max":1,"omega_max":1},"planner":"x"}"#,
+        )
+        .unwrap_err();
+        assert_eq!(e.field.as_deref(), Some("pursuer.y"));
+    }
+}
