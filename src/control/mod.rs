@@ -1,1 +1,9 @@
-//! `control` (being written).
+//! Closed-loop trajectory tracking (chapter 6): the feedback controller that stabilises
+//! an open-loop plan from the estimated state.
+//!
+//! - [`tracking`]: [`TrackingController`], robot-frame error, linearised error dynamics,
+//!   gains by pole placement of `A − BK` from one knob ([`TrackingGains`]).
+
+pub mod tracking;
+
+pub use tracking::{TrackingError, TrackingGains, TrackingController};

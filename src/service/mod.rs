@@ -1,3 +1,17 @@
-//! The planning service (being written).
+//! The planning service: one request-handling layer ([`handler`]) with per-vehicle
+//! actors ([`fleet`] over the pure state machine of [`vehicle_state`]), persistence of
+//! registrations and missions ([`store`], redb), metrics ([`telemetry`]), and thin
+//! transports over it: HTTP ([`http`], axum) and Zenoh ([`zenoh`]). [`config`] holds
+//! the `pursuit serve` flags and [`config::run`].
 
 pub mod config;
+pub mod fleet;
+pub mod handler;
+pub mod http;
+pub mod store;
+pub mod telemetry;
+pub mod vehicle_state;
+pub mod zenoh;
+
+pub use config::ServiceConfig;
+pub use handler::{Output, Service};

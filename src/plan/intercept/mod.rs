@@ -1,28 +1,818 @@
-//! Optimal intercept (being written).
+//! Optimal intercept of a moving target (chapter 3): free or fixed terminal time.
+//!
+//! The *intercept problem* is
+//! `min over v(·), ω(·), T  ∫₀ᵀ [wt + wd‖p − p_tgt(t)‖² + wv(v² + ω²)] dt`
+//! subject to the unicycle dynamics, `0 ≤ v ≤ v_max`, `|ω| ≤ ω_max`, the initial pose
+//! and `p(T) = p_tgt(T)`; with a `horizon` the terminal time is fixed, `T = horizon`.
+//! Units are SI (m, s, rad). Rate limits (`a_max`, `alpha_max`) are not part of the
+//! problem (the thesis' formulation); the tracking controller handles them.
+//!
+//! Method ([`solve`]):
+//! 1. [`bounds`]: the lower bound on `T` (a point at `v_max`), infeasibility
+//!    (no meeting time; a horizon shorter than the bound) and the unboundedness rule.
+//! 2. [`direct`]: multiple shooting on exact arcs with zero-order-hold controls, solved
+//!    by a trust-region Sℓ1QP SQP with clarabel, from several cold-start guesses ("turn
+//!    in place toward the meeting point, then run", the short and the long way, at the
+//!    earliest such time and at the time minimising the guess's own cost); the best
+//!    feasible result wins.
+//! 3. [`indirect`]: polish by shooting on the Pontryagin conditions, started from the
+//!    transcription's multipliers (`λ_k ≈ −y_{k−1}`); accepted only if it converges and
+//!    agrees with the direct solution (T within 5 %, cost not worse by more than 2 %),
+//!    otherwise the direct solution is returned and `solver.polish` says why.
+//! 4. The answer's trajectory is a zero-order-hold rollout (exact arcs, `output_dt`
+//!    steps) from `t = 0` to the intercept at `T`; its final error, the cost split and
+//!    every residual are recomputed from it.
+//!
+//! **Unboundedness rule** (free time, `wt = 0`): the infimum is not attained when the
+//! target does not run away. Reported as [`InterceptStatus::Unbounded`] without solving
+//! when (a) the target is stationary (any solution for `T` can be slowed down, and
+//! waiting at the target costs nothing, so the cost decreases strictly with `T`; for the
+//! straight approach `J(T) = wv·k·D²·coth(kT)`), or (b) the target turns and `wd = 0`
+//! (it revisits its circle, and the effort to reach a point of it in time `T` is
+//! `O(1/T)`); otherwise after solving, when the optimal `T` sits on its upper cap
+//! `t_max` (the cost still decreases there). With `wt > 0`, `T* ≤ J(feasible guess)/wt`
+//! bounds the search.
 
-use super::{PlanOutcome, Scene};
-use crate::error::ValidationError;
+pub mod bounds;
+pub mod direct;
+pub mod indirect;
+mod scaling;
 
-/// Plans `scene`.
-///
-/// # Errors
-/// Not available yet.
-pub fn plan(_scene: &Scene) -> Result<PlanOutcome, ValidationError> {
-    Err(ValidationError::new(
-        "planner",
-        "planner `intercept` is not available in this build yet",
-    ))
+pub use bounds::{lower_bound, meeting_window, well_posed, WellPosedInput};
+
+use super::{PlanOutcome, Scene, Weights};
+use crate::error::{finite, in_range, positive, ValidationError};
+use crate::evaluate::{truncate_at_capture, Aim};
+use crate::model::trajectory::rollout;
+use crate::model::unicycle::exact_step;
+use crate::model::{Limits, State, TargetMotion, TrajectoryPoint, Vec2};
+use crate::wire::{Cost, InterceptRequest, InterceptResponse, Point};
+use scaling::Scaled;
+use serde::Serialize;
+use serde_json::{json, Value};
+
+/// Solver settings, all bounded so that every solve terminates.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct InterceptSettings {
+    /// Transcription intervals, in `[8, 200]` (default 40).
+    pub nodes: usize,
+    /// Most SQP iterations per initial guess, in `[1, 1000]` (default 80).
+    pub max_iterations: usize,
+    /// Most Newton iterations of the indirect polish, in `[0, 500]` (default 40).
+    pub max_shooting_iterations: usize,
+    /// RK4 steps of the indirect integration, in `[100, 100000]` (default 1500).
+    pub shooting_steps: usize,
+    /// Tolerance on the transcription's constraint violation, scaled by the initial
+    /// range (default 1e-8).
+    pub tolerance: f64,
+    /// Largest terminal time considered (s), `(0, 1e5]` (default 600).
+    pub t_max: f64,
+    /// ZOH step of the returned trajectory (s), `[1e-3, 1]` (default 0.02).
+    pub output_dt: f64,
+    /// Capture radius (m) the returned trajectory must reach at `T` (default 0.05).
+    pub capture_radius: f64,
+    /// Whether to polish the direct solution by indirect shooting (default true).
+    pub polish: bool,
+    /// Most initial guesses tried, in `[1, 6]` (default 4).
+    pub starts: usize,
 }
 
-/// Answers an `/v1/intercept-time` request.
+impl Default for InterceptSettings {
+    fn default() -> Self {
+        Self {
+            nodes: 40,
+            max_iterations: 80,
+            max_shooting_iterations: 40,
+            shooting_steps: 1500,
+            tolerance: 1e-8,
+            t_max: 600.0,
+            output_dt: 0.02,
+            capture_radius: super::DEFAULT_CAPTURE_RADIUS,
+            polish: true,
+            starts: 4,
+        }
+    }
+}
+
+impl InterceptSettings {
+    /// Checks every setting is in range.
+    ///
+    /// # Errors
+    /// [`ValidationError`] naming `options.<setting>`.
+    pub fn validate(&self) -> Result<(), ValidationError> {
+        let whole = |name: &str, v: usize, lo: usize, hi: usize| {
+            if (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err(ValidationError::new(
+                    format!("options.{name}"),
+                    format!("must be a whole number in [{lo}, {hi}]"),
+                ))
+            }
+        };
+        whole("nodes", self.nodes, 8, 200)?;
+        whole("max_iterations", self.max_iterations, 1, 1000)?;
+        whole("max_shooting_iterations", self.max_shooting_iterations, 0, 500)?;
+        whole("shooting_steps", self.shooting_steps, 100, 100_000)?;
+        whole("starts", self.starts, 1, 6)?;
+        in_range("options.tolerance", self.tolerance, 1e-14, 1e-3)?;
+        in_range("options.t_max", self.t_max, 1e-6, 1e5)?;
+        in_range("options.output_dt", self.output_dt, 1e-3, 1.0)?;
+        in_range("options.capture_radius", self.capture_radius, 1e-6, 100.0)?;
+        Ok(())
+    }
+
+    /// Reads the settings from request options (defaults for absent ones).
+    ///
+    /// # Errors
+    /// [`ValidationError`] naming `options.<setting>`.
+    pub fn from_options(o: &super::Options) -> Result<Self, ValidationError> {
+        let d = Self::default();
+        let s = Self {
+            nodes: o.usize_in("nodes", d.nodes, 8, 200)?,
+            max_iterations: o.usize_in("max_iterations", d.max_iterations, 1, 1000)?,
+            max_shooting_iterations: o.usize_in(
+                "max_shooting_iterations",
+                d.max_shooting_iterations,
+                0,
+                500,
+            )?,
+            shooting_steps: o.usize_in("shooting_steps", d.shooting_steps, 100, 100_000)?,
+            tolerance: o.f64_in("tolerance", d.tolerance, 1e-14, 1e-3)?,
+            t_max: o.f64_in("t_max", d.t_max, 1e-6, 1e5)?,
+            output_dt: o.f64_in("output_dt", d.output_dt, 1e-3, 1.0)?,
+            capture_radius: o.f64_in("capture_radius", d.capture_radius, 1e-6, 100.0)?,
+            polish: o.bool_or("polish", d.polish)?,
+            starts: o.usize_in("starts", d.starts, 1, 6)?,
+        };
+        s.validate()?;
+        Ok(s)
+    }
+}
+
+/// A validated intercept problem.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InterceptProblem {
+    pub pursuer: State,
+    pub limits: Limits,
+    pub target: TargetMotion,
+    pub weights: Weights,
+    /// Fixed terminal time (s); `None` for free terminal time.
+    pub horizon: Option<f64>,
+    pub settings: InterceptSettings,
+}
+
+impl InterceptProblem {
+    /// A free-time problem with default settings.
+    pub fn new(pursuer: State, limits: Limits, target: TargetMotion, weights: Weights) -> Self {
+        Self {
+            pursuer,
+            limits,
+            target,
+            weights,
+            horizon: None,
+            settings: InterceptSettings::default(),
+        }
+    }
+
+    /// Checks the problem.
+    ///
+    /// # Errors
+    /// [`ValidationError`] naming the field (`pursuer.x`, `limits.v_max`, `target.vx`,
+    /// `weights.wd`, `horizon`, `options.nodes`, …).
+    pub fn validate(&self) -> Result<(), ValidationError> {
+        self.pursuer.validate().map_err(|e| e.within("pursuer"))?;
+        self.limits.validate().map_err(|e| e.within("limits"))?;
+        self.target.validate().map_err(|e| e.within("target"))?;
+        for (name, w) in [
+            ("wt", self.weights.wt),
+            ("wd", self.weights.wd),
+            ("wv", self.weights.wv),
+            ("wb", self.weights.wb),
+        ] {
+            crate::error::non_negative(&format!("weights.{name}"), w)?;
+        }
+        if let Some(h) = self.horizon {
+            positive("horizon", h)?;
+            if h > 1e5 {
+                return Err(ValidationError::new("horizon", "must be at most 1e5 s"));
+            }
+        }
+        self.settings.validate()
+    }
+}
+
+/// How a solve ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InterceptStatus {
+    /// Optimality conditions met within tolerance (direct converged; polished when
+    /// `solver.polish.accepted`).
+    Solved,
+    /// No admissible control meets the target (in the horizon).
+    Infeasible,
+    /// The infimum is only approached as `T → ∞` (see the module doc).
+    Unbounded,
+    /// Iteration limits reached; the best feasible iterate is returned.
+    MaxIterations,
+}
+
+impl InterceptStatus {
+    /// The wire word.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Self::Solved => "solved",
+            Self::Infeasible => "infeasible",
+            Self::Unbounded => "unbounded",
+            Self::MaxIterations => "max_iterations",
+        }
+    }
+}
+
+/// Residuals of the optimality conditions and of the returned trajectory, physical
+/// units (m, s, cost units).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
+pub struct Residuals {
+    /// `‖p(T) − p_tgt(T)‖` of the solution the trajectory comes from (m).
+    pub boundary: f64,
+    /// `|λθ(T)|` of the indirect solution (cost per rad).
+    pub lambda_theta_t: Option<f64>,
+    /// `|H(T) − λ_p(T)·ṗ_tgt(T)|` (free time; cost per second).
+    pub transversality: Option<f64>,
+    /// Largest `|H(t) − H(0) − ∫₀ᵗ ∂H/∂s ds|` along the indirect path (cost per second);
+    /// for a stationary target `H` itself is constant.
+    pub hamiltonian_variation: Option<f64>,
+    /// `|T_direct − T_indirect|` (s).
+    pub direct_indirect_t: Option<f64>,
+    /// `|J_direct − J_indirect| / J_indirect`.
+    pub direct_indirect_cost: Option<f64>,
+    /// Largest dynamics / terminal defect of the transcription (m or rad).
+    pub dynamics: f64,
+    /// Distance to the target at `T` of the returned ZOH trajectory (m).
+    pub trajectory_final_error: f64,
+}
+
+/// The result of [`solve`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct InterceptSolution {
+    pub status: InterceptStatus,
+    pub feasible: bool,
+    pub reason: Option<String>,
+    /// Optimal terminal time (s).
+    pub t_intercept: Option<f64>,
+    pub intercept_point: Option<Vec2>,
+    pub lower_bound: Option<f64>,
+    /// The cost split, recomputed from the returned trajectory.
+    pub cost: Cost,
+    /// ZOH trajectory from `t = 0` to the intercept at `T`.
+    pub trajectory: Vec<TrajectoryPoint>,
+    pub residuals: Residuals,
+    pub solver: Value,
+    pub well_posed: Value,
+}
+
+/// The cost split of a ZOH trajectory against `target` (exact arcs, Simpson's rule
+/// with the exact arc midpoint on each segment).
+pub fn trajectory_cost(traj: &[TrajectoryPoint], target: &TargetMotion, w: &Weights) -> Cost {
+    let mut c = Cost::default();
+    let (Some(first), Some(last)) = (traj.first(), traj.last()) else {
+        return c;
+    };
+    c.time = w.wt * (last.t - first.t);
+    let d2 = |p: Vec2, t: f64| (p - target.position(t)).norm_squared();
+    for s in traj.windows(2) {
+        let (a, b) = (&s[0], &s[1]);
+        let dt = b.t - a.t;
+        if dt <= 0.0 {
+            continue;
+        }
+        c.effort += w.wv * (a.v * a.v + a.omega * a.omega) * dt;
+        let m = exact_step(&a.state(), a.v, a.omega, 0.5 * dt);
+        c.tracking += w.wd
+            * dt
+            * (d2(a.position(), a.t) + 4.0 * d2(m.position(), a.t + 0.5 * dt) + d2(b.position(), b.t))
+            / 6.0;
+    }
+    c.total = c.time + c.tracking + c.effort;
+    c
+}
+
+fn infeasible(status: InterceptStatus, reason: String, lb: Option<f64>, start: &State, extra: Value) -> InterceptSolution {
+    InterceptSolution {
+        status,
+        feasible: false,
+        reason: Some(reason),
+        t_intercept: None,
+        intercept_point: None,
+        lower_bound: lb,
+        cost: Cost::default(),
+        trajectory: vec![TrajectoryPoint::from_state(0.0, start)],
+        residuals: Residuals::default(),
+        solver: extra,
+        well_posed: json!({"bound": "picard_green_contraction", "holds": false, "value": null, "note": "no solution to check"}),
+    }
+}
+
+/// Solves the intercept problem.
 ///
 /// # Errors
-/// Not available yet.
-pub fn intercept_time(
-    _req: &crate::wire::InterceptRequest,
-) -> Result<crate::wire::InterceptResponse, ValidationError> {
-    Err(ValidationError::new(
-        "planner",
-        "intercept solver not available in this build yet",
-    ))
+/// [`ValidationError`] for non-finite input or out-of-range settings; infeasible and
+/// unbounded problems are answers ([`InterceptStatus`]), not errors.
+pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, ValidationError> {
+    problem.validate()?;
+    let set = problem.settings;
+    let lim = problem.limits;
+    let tg = problem.target;
+    let start = State {
+        v: 0.0,
+        omega: 0.0,
+        ..problem.pursuer
+    };
+    let p0 = start.position();
+    let lb = lower_bound(p0, lim.v_max, &tg);
+    let mut w = problem.weights;
+    let dist0 = (tg.position(0.0) - p0).norm();
+    let base = json!({"method": "multiple-shooting SQP (clarabel) + indirect shooting"});
+
+    let Some(lbv) = lb else {
+        return Ok(infeasible(
+            InterceptStatus::Infeasible,
+            format!(
+                "the target (speed {:.3} m/s) is at least as fast as v_max = {:.3} m/s and moves away: no meeting time exists",
+                tg.speed(),
+                lim.v_max
+            ),
+            None,
+            &start,
+            base,
+        ));
+    };
+    let t_cap = problem.horizon.unwrap_or(set.t_max);
+    if lbv > t_cap * (1.0 + 1e-12) {
+        let why = match problem.horizon {
+            Some(h) => format!(
+                "horizon {h:.4} s is shorter than the lower bound {lbv:.4} s (earliest meeting at v_max)"
+            ),
+            None => format!(
+                "the earliest possible meeting ({lbv:.4} s) is later than t_max = {:.4} s",
+                set.t_max
+            ),
+        };
+        return Ok(infeasible(InterceptStatus::Infeasible, why, lb, &start, base));
+    }
+    let free = problem.horizon.is_none();
+    let all_zero = w.wt == 0.0 && w.wd == 0.0 && w.wv == 0.0;
+    if free && w.wt == 0.0 && !all_zero {
+        if tg.speed() == 0.0 && dist0 > 0.0 {
+            return Ok(infeasible(
+                InterceptStatus::Unbounded,
+                "wt = 0 with a stationary target: the cost decreases strictly as T grows (wait-and-creep), the infimum is only approached as T → ∞".into(),
+                lb,
+                &start,
+                json!({"method": "analytic rule", "rule": "wt = 0, stationary target"}),
+            ));
+        }
+        if tg.turn_rate.abs() >= 1e-9 && w.wd == 0.0 && dist0 > 0.0 {
+            return Ok(infeasible(
+                InterceptStatus::Unbounded,
+                "wt = 0 and wd = 0 with a turning target: the target revisits its circle and the effort to meet it there decays like 1/T, the infimum is only approached as T → ∞".into(),
+                lb,
+                &start,
+                json!({"method": "analytic rule", "rule": "wt = 0, wd = 0, turning target"}),
+            ));
+        }
+    }
+    let mut notes: Vec<String> = Vec::new();
+    if all_zero {
+        notes.push("all weights are zero: every intercept is optimal (cost 0); the minimum-time one is returned".into());
+        w.wt = 1.0;
+    }
+    if dist0 == 0.0 && free {
+        // Already on the target: T = 0 is optimal (all running costs are ≥ 0).
+        let traj = vec![TrajectoryPoint::from_state(0.0, &start)];
+        return Ok(InterceptSolution {
+            status: InterceptStatus::Solved,
+            feasible: true,
+            reason: None,
+            t_intercept: Some(0.0),
+            intercept_point: Some(p0),
+            lower_bound: lb,
+            cost: Cost::default(),
+            trajectory: traj,
+            residuals: Residuals::default(),
+            solver: json!({"method": "trivial", "note": "the pursuer starts on the target"}),
+            well_posed: json!({"bound": "picard_green_contraction", "holds": true, "value": 0.0, "horizon": 0.0}),
+        });
+    }
+
+    let l0 = dist0.max(lim.v_max * lbv).max(1e-6);
+    let sc = Scaled::new(p0, start.theta, lim.v_max, lim.omega_max, &tg, &w, l0);
+    let n = set.nodes;
+    let dset = direct::DirectSettings {
+        max_iterations: set.max_iterations,
+        tolerance: set.tolerance,
+    };
+    let to_s = |t: f64| t / sc.t0;
+    let lb_s = to_s(lbv);
+
+    // Time bounds and initial guesses.
+    let mut hi_s = to_s(set.t_max);
+    if tg.turn_rate.abs() < 1e-9 {
+        if let Some((_, t2)) = meeting_window(p0, lim.v_max, &tg) {
+            if t2.is_finite() {
+                hi_s = hi_s.min(to_s(t2));
+            }
+        }
+    }
+    let bearing = {
+        let d = tg.position(lbv) - p0;
+        crate::model::wrap_angle(d.y.atan2(d.x) - start.theta).abs()
+    };
+    let mut guesses: Vec<(f64, bool, &'static str)> = Vec::new();
+    let ways: &[bool] = if bearing > std::f64::consts::FRAC_PI_2 {
+        &[false, true]
+    } else {
+        &[false]
+    };
+    let t_search = set.t_max.min(problem.horizon.unwrap_or(f64::INFINITY));
+    match problem.horizon {
+        Some(h) => {
+            for &lw in ways {
+                guesses.push((to_s(h), lw, if lw { "fixed T, long turn" } else { "fixed T, short turn" }));
+            }
+        }
+        None => {
+            let mut best_guess_cost = f64::INFINITY;
+            for &lw in ways {
+                let tf = bounds::turn_then_run_time(p0, start.theta, lim.v_max, lim.omega_max, &tg, lw, t_search)
+                    .map(|t| to_s(t).max(lb_s));
+                let Some(tf) = tf else { continue };
+                let tf = tf.max(1e-6);
+                // Scan the guess family's own cost over T ≥ tf.
+                let mut best = (f64::INFINITY, tf);
+                let t_top = hi_s.min(tf * 20.0 + 2.0 * std::f64::consts::PI / sc.w_max);
+                for i in 0..30 {
+                    let t = tf * (t_top / tf).max(1.0).powf(i as f64 / 29.0);
+                    let g = direct::turn_then_run_guess(&sc, n, t, lw);
+                    let cst = direct::guess_cost(&sc, &g);
+                    if cst < best.0 {
+                        best = (cst, t);
+                    }
+                }
+                let g_at_tf = direct::turn_then_run_guess(&sc, n, tf, lw);
+                best_guess_cost = best_guess_cost.min(direct::guess_cost(&sc, &g_at_tf)).min(best.0);
+                guesses.push((best.1, lw, if lw { "long turn, guess-cost optimum" } else { "short turn, guess-cost optimum" }));
+                if (best.1 - tf).abs() > 0.1 * tf {
+                    guesses.push((tf * 1.02, lw, if lw { "long turn, earliest" } else { "short turn, earliest" }));
+                }
+            }
+            if guesses.is_empty() {
+                for &lw in ways {
+                    guesses.push(((lb_s * 1.5).min(hi_s), lw, "lower bound (turn-then-run never meets)"));
+                }
+            }
+            if sc.c_t > 0.0 && best_guess_cost.is_finite() {
+                // T* ≤ J(feasible guess)/wt, with a margin for the quadrature.
+                hi_s = hi_s.min(1.5 * best_guess_cost / sc.c_t + 1.0);
+            }
+        }
+    }
+    // Order: cheapest guess first, limited to `starts`.
+    guesses.truncate(set.starts);
+    let tb = direct::TimeBounds {
+        lo: lb_s * (1.0 - 1e-9),
+        hi: hi_s.max(lb_s * 1.01),
+        fixed: problem.horizon.map(to_s),
+    };
+    let mut runs: Vec<(direct::DirectResult, &'static str)> = Vec::new();
+    for &(t, lw, label) in &guesses {
+        let t = t.clamp(tb.lo, tb.hi);
+        let g = direct::turn_then_run_guess(&sc, n, t, lw);
+        runs.push((direct::solve(&sc, &g, tb, &dset), label));
+    }
+    let feas_tol = 1e-6_f64.max(set.tolerance * 10.0);
+    let starts_json: Vec<Value> = runs
+        .iter()
+        .map(|(r, label)| {
+            json!({"guess": label, "t": r.t * sc.t0, "cost": r.cost * sc.j0, "violation": r.violation * sc.l0,
+                   "iterations": r.iterations, "converged": r.converged, "qp_failures": r.qp_failures})
+        })
+        .collect();
+    let best = runs
+        .iter()
+        .filter(|(r, _)| r.violation <= feas_tol)
+        .min_by(|a, b| a.0.cost.total_cmp(&b.0.cost));
+    let Some((best, best_label)) = best.cloned() else {
+        let reason = match problem.horizon {
+            Some(h) => format!(
+                "no admissible control found that meets the target at T = {h:.4} s (lower bound {lbv:.4} s; turning to face the meeting point takes time the horizon does not leave)"
+            ),
+            None => "no admissible control found that meets the target (it passes by faster than the pursuer can turn and run)".to_string(),
+        };
+        return Ok(infeasible(
+            InterceptStatus::Infeasible,
+            reason,
+            lb,
+            &start,
+            json!({"method": "multiple-shooting SQP (clarabel) + indirect shooting", "starts": starts_json}),
+        ));
+    };
+    let iterations_direct: usize = runs.iter().map(|r| r.0.iterations).sum();
+    if free && w.wt == 0.0 && best.t_at_upper {
+        return Ok(infeasible(
+            InterceptStatus::Unbounded,
+            format!(
+                "wt = 0: the optimal T reached its cap t_max = {:.1} s with the cost still decreasing; the infimum is only approached as T → ∞",
+                set.t_max
+            ),
+            lb,
+            &start,
+            json!({"method": "multiple-shooting SQP (clarabel)", "starts": starts_json}),
+        ));
+    }
+
+    // Indirect polish.
+    let mut polish_json = json!({"attempted": false});
+    let mut polished: Option<indirect::ShootResult> = None;
+    if set.polish && w.wv > 0.0 && set.max_shooting_iterations > 0 {
+        let sset = indirect::ShootSettings {
+            steps: set.shooting_steps,
+            max_iterations: set.max_shooting_iterations,
+            tolerance: 1e-10,
+        };
+        let sr = indirect::solve(&sc, best.costates[0], best.t, !free, tb.lo, &sset);
+        let cost_ind = sc.c_t * sr.t + sr.shot.end[7] + sr.shot.end[8];
+        let dt_rel = (sr.t - best.t).abs() / best.t.max(1e-12);
+        let dc_rel = (cost_ind - best.cost) / cost_ind.abs().max(1e-12);
+        let agree = dt_rel <= 0.05 && dc_rel <= 0.02;
+        let in_bounds = sr.t >= tb.lo && (sr.t <= tb.hi || !free);
+        let accepted = sr.converged && agree && in_bounds;
+        let why = if !sr.converged {
+            "shooting did not converge"
+        } else if !agree {
+            "shooting converged to a different extremal (T or cost disagree with the direct solution)"
+        } else if !in_bounds {
+            "shooting left the admissible T range"
+        } else {
+            "accepted"
+        };
+        polish_json = json!({
+            "attempted": true, "accepted": accepted, "why": why, "iterations": sr.iterations,
+            "t": sr.t * sc.t0, "cost": cost_ind * sc.j0, "residual_scaled": sr.residual,
+            "jacobian_min_singular_value": sr.jacobian_min_singular, "jacobian_condition": sr.jacobian_condition,
+            "lambda0": [sr.lam0[0] * sc.j0 / sc.l0, sr.lam0[1] * sc.j0 / sc.l0, sr.lam0[2] * sc.j0],
+        });
+        if accepted {
+            polished = Some(sr);
+        }
+    } else if w.wv == 0.0 {
+        polish_json = json!({"attempted": false, "why": "wv = 0: bang-bang / singular controls, the direct solution is returned"});
+    }
+
+    // Trajectory.
+    let t_phys_direct = best.t * sc.t0;
+    let mut residuals = Residuals {
+        dynamics: best.violation * sc.l0,
+        ..Residuals::default()
+    };
+    let (traj, t_end, boundary) = match &polished {
+        Some(sr) => {
+            let t_end = sr.t * sc.t0;
+            let n_out = ((t_end / set.output_dt).ceil() as usize).clamp(1, 200_000);
+            let sub = 4usize.max(set.shooting_steps.div_ceil(n_out));
+            let shot = indirect::integrate(&sc, &sr.lam0, sr.t, n_out * sub, true);
+            let dt = t_end / n_out as f64;
+            let mut controls = Vec::with_capacity(n_out);
+            for i in 0..n_out {
+                let a = &shot.samples[i * sub].1;
+                let b = &shot.samples[(i + 1) * sub].1;
+                let mut path = 0.0;
+                for j in 0..sub {
+                    let za = &shot.samples[i * sub + j].1;
+                    let zb = &shot.samples[i * sub + j + 1].1;
+                    let (va, _) = indirect::controls(&sc, za);
+                    let (vb, _) = indirect::controls(&sc, zb);
+                    path += 0.5 * (va + vb) / sub as f64;
+                }
+                let v = (path * lim.v_max).clamp(0.0, lim.v_max);
+                let om = ((b[2] - a[2]) / dt).clamp(-lim.omega_max, lim.omega_max);
+                controls.push((v, om));
+            }
+            let traj = rollout(&start, 0.0, &controls, dt);
+            let pt = sc.tgt(sr.t);
+            let end = shot.end;
+            let boundary = ((end[0] - pt.x).hypot(end[1] - pt.y)) * sc.l0;
+            let vt = sc.tgt_vel(sr.t);
+            residuals.lambda_theta_t = Some(end[5].abs() * sc.j0);
+            if free {
+                residuals.transversality =
+                    Some((shot.h_end - (end[3] * vt.x + end[4] * vt.y)).abs() * sc.j0 / sc.t0);
+            }
+            residuals.hamiltonian_variation = Some(shot.h_variation * sc.j0 / sc.t0);
+            residuals.direct_indirect_t = Some((t_end - t_phys_direct).abs());
+            let cost_ind = sc.c_t * sr.t + shot.end[7] + shot.end[8];
+            residuals.direct_indirect_cost = Some((best.cost - cost_ind).abs() / cost_ind.abs().max(1e-12));
+            (traj, t_end, boundary)
+        }
+        None => {
+            let h = t_phys_direct / n as f64;
+            let m = ((h / set.output_dt).ceil() as usize).clamp(1, 10_000);
+            let mut controls = Vec::with_capacity(n * m);
+            for c in &best.controls {
+                let (v, om) = lim.clamp(c[0] * lim.v_max, c[1] / sc.t0);
+                for _ in 0..m {
+                    controls.push((v, om));
+                }
+            }
+            let traj = rollout(&start, 0.0, &controls, h / m as f64);
+            let pn = best.states[n];
+            let pt = sc.tgt(best.t);
+            let boundary = (pn[0] - pt.x).hypot(pn[1] - pt.y) * sc.l0;
+            (traj, t_phys_direct, boundary)
+        }
+    };
+    residuals.boundary = boundary;
+    let last = traj.last().map(|p| p.position()).unwrap_or(p0);
+    let final_error = (last - tg.position(t_end)).norm();
+    residuals.trajectory_final_error = final_error;
+    let mut cost = trajectory_cost(&traj, &tg, &w);
+    if all_zero {
+        cost = Cost::default();
+    }
+    let status = if best.converged {
+        InterceptStatus::Solved
+    } else if polished.is_some() {
+        InterceptStatus::Solved
+    } else {
+        InterceptStatus::MaxIterations
+    };
+    // Well-posedness on [0, T] with costate bounds from the solution.
+    let (lp, lt) = match &polished {
+        Some(sr) => sr.shot.samples.iter().fold((0.0_f64, 0.0_f64), |(a, b), (_, z)| {
+            (a.max(z[3].hypot(z[4])), b.max(z[5].abs()))
+        }),
+        None => best
+            .costates
+            .iter()
+            .fold((0.0_f64, 0.0_f64), |(a, b), z| (a.max(z[0].hypot(z[1])), b.max(z[2].abs()))),
+    };
+    let well = well_posed(&WellPosedInput {
+        wd: w.wd,
+        wv: w.wv,
+        v_max: lim.v_max,
+        omega_max: lim.omega_max,
+        horizon: t_end,
+        lambda_p: 1.25 * lp * sc.j0 / sc.l0,
+        lambda_theta: 1.25 * lt * sc.j0,
+    });
+    let mut well = well;
+    if let (Some(sr), Value::Object(m)) = (&polished, &mut well) {
+        m.insert(
+            "local_uniqueness".into(),
+            json!({
+                "criterion": "shooting Jacobian nonsingular at the solution (implicit function theorem: the extremal is isolated)",
+                "min_singular_value": sr.jacobian_min_singular,
+                "condition": sr.jacobian_condition,
+                "holds": sr.jacobian_min_singular > 1e-10 && sr.jacobian_condition < 1e12,
+            }),
+        );
+    }
+    if final_error > set.capture_radius {
+        notes.push(format!(
+            "the returned trajectory ends {final_error:.4} m from the target, outside the capture radius"
+        ));
+    }
+    let solver = json!({
+        "method": "multiple-shooting SQP (clarabel) + indirect shooting",
+        "nodes": n,
+        "scales": {"length": sc.l0, "time": sc.t0, "cost": sc.j0},
+        "direct": {
+            "best_start": best_label, "t": t_phys_direct, "cost": best.cost * sc.j0,
+            "violation": best.violation * sc.l0, "iterations": iterations_direct,
+            "converged": best.converged, "starts": starts_json,
+        },
+        "polish": polish_json,
+        "polished": polished.is_some(),
+        "residuals": residuals,
+        "status": status.as_str(),
+        "notes": notes,
+    });
+    let ip = tg.position(t_end);
+    Ok(InterceptSolution {
+        status,
+        feasible: true,
+        reason: None,
+        t_intercept: Some(t_end),
+        intercept_point: Some(ip),
+        lower_bound: lb,
+        cost,
+        trajectory: traj,
+        residuals,
+        solver,
+        well_posed: well,
+    })
+}
+
+/// Answers an `/v1/intercept-time` request (free time, or fixed with `horizon`).
+/// `options` may carry the [`InterceptSettings`] by name.
+///
+/// # Errors
+/// [`ValidationError`] naming the offending field.
+pub fn intercept_time(req: &InterceptRequest) -> Result<InterceptResponse, ValidationError> {
+    let weights = Weights::from_msg(req.weights.as_ref())?;
+    if let Some(h) = req.horizon {
+        finite("horizon", h)?;
+    }
+    let options = super::Options::new(req.options.clone().unwrap_or_default());
+    let settings = InterceptSettings::from_options(&options)?;
+    let problem = InterceptProblem {
+        pursuer: req.pursuer,
+        limits: req.limits,
+        target: req.target,
+        weights,
+        horizon: req.horizon,
+        settings,
+    };
+    let s = solve(&problem)?;
+    let mut solver = s.solver;
+    if let Value::Object(m) = &mut solver {
+        m.insert("status".into(), json!(s.status.as_str()));
+    }
+    Ok(InterceptResponse {
+        feasible: s.feasible,
+        t_intercept: s.t_intercept,
+        intercept_point: s.intercept_point.map(|p| Point { x: p.x, y: p.y }),
+        lower_bound: s.lower_bound,
+        cost: s.cost,
+        trajectory: s.trajectory,
+        solver,
+        well_posed: s.well_posed,
+        reason: s.reason,
+    })
+}
+
+/// Plans `scene` with the intercept planner (`"planner":"intercept"`): the optimal
+/// intercept of the scene's target (a goal is a stationary target), free time or
+/// `options.horizon` (s) fixed. Obstacles are not considered (use `decoupled` or
+/// `barrier`). The trajectory ends at the first capture (`capture_radius`).
+/// Status: `intercepted`, `infeasible`, `unbounded` or `max_iterations`.
+///
+/// # Errors
+/// [`ValidationError`] naming the offending field.
+pub fn plan(scene: &Scene) -> Result<PlanOutcome, ValidationError> {
+    let target = scene.require_target()?;
+    let mut settings = InterceptSettings::from_options(&scene.options)?;
+    settings.capture_radius = scene.capture_radius;
+    let horizon = scene.options.opt_f64_in("horizon", 1e-6, 1e5)?;
+    let problem = InterceptProblem {
+        pursuer: scene.pursuer,
+        limits: scene.limits,
+        target,
+        weights: scene.weights,
+        horizon,
+        settings,
+    };
+    let s = solve(&problem)?;
+    let mut traj = s.trajectory;
+    let aim = Aim::Target(target);
+    let captured = truncate_at_capture(&mut traj, &aim, scene.capture_radius);
+    let status = match s.status {
+        InterceptStatus::Solved | InterceptStatus::MaxIterations if s.feasible => {
+            if captured.is_some() {
+                "intercepted"
+            } else {
+                "not_intercepted"
+            }
+        }
+        other => other.as_str(),
+    };
+    let iterations = s.solver["direct"]["iterations"].as_u64().unwrap_or(0) as usize;
+    let mut solver = s.solver;
+    if let Value::Object(m) = &mut solver {
+        m.insert("t_optimal".into(), json!(s.t_intercept));
+        m.insert("lower_bound".into(), json!(s.lower_bound));
+        m.insert("cost".into(), serde_json::to_value(s.cost).unwrap_or(Value::Null));
+        m.insert("well_posed".into(), s.well_posed);
+        m.insert("feasible".into(), json!(s.feasible));
+        if let Some(r) = &s.reason {
+            m.insert("reason".into(), json!(r));
+        }
+        if !scene.obstacles.is_empty() {
+            m.insert(
+                "note".into(),
+                json!("the intercept planner ignores obstacles; use `decoupled` or `barrier`"),
+            );
+        }
+    }
+    let mut extra = serde_json::Map::new();
+    extra.insert("t_optimal".into(), json!(s.t_intercept));
+    extra.insert("lower_bound".into(), json!(s.lower_bound));
+    extra.insert("cost_total".into(), json!(s.cost.total));
+    Ok(PlanOutcome {
+        status: status.to_string(),
+        trajectory: traj,
+        iterations,
+        solver,
+        extra_metrics: extra,
+    })
 }

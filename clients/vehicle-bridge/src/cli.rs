@@ -1,0 +1,352 @@
+//! The command line of `vehicle-bridge`.
+//!
+//! ```text
+//! vehicle-bridge --id pursuer-1 --sim [--zenoh-connect tcp/router:7447 ...]
+//! vehicle-bridge --id pursuer-1 --robot-udp 192.168.4.1:9870 \
+//!     --camera-udp 0.0.0.0:9871 --camera-config camera.json
+//! vehicle-bridge fake-robot --listen 127.0.0.1:9870 [--camera-to 127.0.0.1:9871 --camera-config camera.json]
+//! ```
+
+use crate::fake_robot::{FakeRobot, FakeRobotConfig};
+use crate::udp_robot::{UdpRobot, UdpRobotConfig};
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand};
+use pursuit::control::TrackingGains;
+use pursuit::model::{Limits, State};
+use pursuit::service::zenoh::{json_encoding, Keys, ZenohArgs};
+use pursuit::sim::SimParams;
+use pursuit::vehicle::camera::CameraConfig;
+use pursuit::vehicle::{
+    link, Autopilot, AutopilotConfig, DeadReckoning, DeadReckoningConfig, LinkOptions, Pacing,
+    Robot, SimulatedRobot, Vehicle,
+};
+use std::net::SocketAddr;
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// `vehicle-bridge`: drives a real or simulated pursuit robot from plans received over
+/// Zenoh.
+#[derive(Debug, Parser)]
+#[command(name = "vehicle-bridge", version, args_conflicts_with_subcommands = true)]
+pub struct Cli {
+    /// A helper tool instead of the bridge.
+    #[command(subcommand)]
+    pub command: Option<Tool>,
+    /// The bridge's flags.
+    #[command(flatten)]
+    pub bridge: BridgeArgs,
+}
+
+/// Helper tools.
+#[derive(Debug, Subcommand)]
+pub enum Tool {
+    /// A fake microcontroller: the simulated robot behind the UDP protocol.
+    FakeRobot(FakeRobotArgs),
+}
+
+/// Flags of the bridge.
+#[derive(Debug, Clone, Args)]
+pub struct BridgeArgs {
+    /// Vehicle id (one Zenoh key chunk).
+    #[arg(long, env = "PURSUIT_VEHICLE_ID", default_value = "pursuer-1")]
+    pub id: String,
+    /// Drive the built-in simulated robot.
+    #[arg(long, env = "PURSUIT_SIM", conflicts_with = "robot_udp")]
+    pub sim: bool,
+    /// Drive the real robot: its microcontroller's UDP address.
+    #[arg(long, value_name = "ADDR", env = "PURSUIT_ROBOT_UDP")]
+    pub robot_udp: Option<SocketAddr>,
+    /// Local UDP address for the robot link.
+    #[arg(long, value_name = "ADDR", default_value = "0.0.0.0:0")]
+    pub bind: SocketAddr,
+    /// Listen for marker detections (JSON datagrams) on this UDP address.
+    #[arg(long, value_name = "ADDR", requires = "camera_config")]
+    pub camera_udp: Option<SocketAddr>,
+    /// Camera mount, intrinsics and registered markers (JSON).
+    #[arg(long, value_name = "FILE")]
+    pub camera_config: Option<PathBuf>,
+    /// Command timeout the robot applies, ms.
+    #[arg(long, default_value_t = 200)]
+    pub command_timeout_ms: u16,
+    /// Top speed, m/s (match the vehicle's registration in the service).
+    #[arg(long, default_value_t = 1.0)]
+    pub v_max: f64,
+    /// Top turn rate, rad/s.
+    #[arg(long, default_value_t = 2.0)]
+    pub omega_max: f64,
+    /// Natural frequency of the tracking controller, rad/s.
+    #[arg(long, default_value_t = 2.0)]
+    pub gain: f64,
+    /// Control rate, Hz.
+    #[arg(long, default_value_t = 50.0)]
+    pub control_rate: f64,
+    /// Simulation only: simulated seconds per wall-clock second.
+    #[arg(long, default_value_t = 1.0)]
+    pub time_scale: f64,
+    /// Simulation only: sensor noise seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Simulation only: initial pose `x,y,theta` (m, m, rad).
+    #[arg(long, value_name = "X,Y,THETA", default_value = "0,0,0")]
+    pub start: String,
+    /// Wheel radius, m (default: the simulator's).
+    #[arg(long)]
+    pub wheel_radius: Option<f64>,
+    /// Track width, m (default: the simulator's).
+    #[arg(long)]
+    pub track_width: Option<f64>,
+    /// Publish this mission (JSON, as `PUT /v1/vehicles/{id}/mission`) on the mission
+    /// key until the service answers with a plan.
+    #[arg(long, value_name = "FILE")]
+    pub mission: Option<PathBuf>,
+    /// Stop after this many seconds (default: run until Ctrl-C / SIGTERM).
+    #[arg(long, value_name = "SECONDS")]
+    pub duration: Option<f64>,
+    /// Zenoh flags.
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+/// Flags of `vehicle-bridge fake-robot`.
+#[derive(Debug, Clone, Args)]
+pub struct FakeRobotArgs {
+    /// UDP address to listen on for commands.
+    #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:9870")]
+    pub listen: SocketAddr,
+    /// Sensor noise seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Initial pose `x,y,theta`.
+    #[arg(long, value_name = "X,Y,THETA", default_value = "0,0,0")]
+    pub start: String,
+    /// Also play the overhead camera: send marker detections there.
+    #[arg(long, value_name = "ADDR", requires = "camera_config")]
+    pub camera_to: Option<SocketAddr>,
+    /// Camera and markers used to render the detections (JSON).
+    #[arg(long, value_name = "FILE")]
+    pub camera_config: Option<PathBuf>,
+}
+
+/// Parses `x,y,theta`.
+///
+/// # Errors
+/// When it is not three finite comma-separated numbers.
+pub fn parse_pose(s: &str) -> anyhow::Result<State> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("pose `{s}`: expected x,y,theta"))?;
+    match v.as_slice() {
+        [x, y, th] if v.iter().all(|c| c.is_finite()) => Ok(State::at_rest(*x, *y, *th)),
+        _ => anyhow::bail!("pose `{s}`: expected three finite numbers x,y,theta"),
+    }
+}
+
+fn read_camera_config(path: &Path) -> anyhow::Result<CameraConfig> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
+/// Runs the command line.
+///
+/// # Errors
+/// Bad flags, files that cannot be read, sockets or a Zenoh session that cannot open.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    match cli.command {
+        Some(Tool::FakeRobot(args)) => rt.block_on(fake_robot(args)),
+        None => rt.block_on(bridge(cli.bridge)),
+    }
+}
+
+async fn fake_robot(args: FakeRobotArgs) -> anyhow::Result<()> {
+    let mut config = FakeRobotConfig::new(args.listen);
+    config.seed = args.seed;
+    config.initial = parse_pose(&args.start)?;
+    if let (Some(to), Some(path)) = (args.camera_to, &args.camera_config) {
+        config.camera = Some((to, read_camera_config(path)?));
+    }
+    let mut robot = FakeRobot::spawn(config).await?;
+    tracing::info!(addr = %robot.addr(), "fake robot listening");
+    tokio::select! {
+        r = robot.join() => r,
+        () = pursuit::service::config::shutdown_signal() => Ok(()),
+    }
+}
+
+async fn bridge(args: BridgeArgs) -> anyhow::Result<()> {
+    if args.sim == args.robot_udp.is_some() {
+        anyhow::bail!("give exactly one of --sim or --robot-udp ADDR");
+    }
+    if !(args.control_rate.is_finite() && args.control_rate > 0.0) {
+        anyhow::bail!("--control-rate must be > 0");
+    }
+    let limits = Limits {
+        v_max: args.v_max,
+        omega_max: args.omega_max,
+        a_max: None,
+        alpha_max: None,
+    };
+    limits
+        .validate()
+        .map_err(|e| anyhow::anyhow!("--{}", e.to_string().replace('_', "-")))?;
+    let mut params = SimParams::default();
+    let mut geometry = params.geometry;
+    if let Some(r) = args.wheel_radius {
+        geometry.wheel_radius = r;
+    }
+    if let Some(b) = args.track_width {
+        geometry.track_width = b;
+    }
+    geometry
+        .validate()
+        .map_err(|e| anyhow::anyhow!("robot geometry: {e}"))?;
+    params.geometry = geometry;
+    let autopilot = Autopilot::new(AutopilotConfig {
+        limits,
+        gains: TrackingGains::with_natural_frequency(args.gain),
+        ..AutopilotConfig::default()
+    });
+    let estimator = Box::new(DeadReckoning::new(DeadReckoningConfig {
+        geometry,
+        ..DeadReckoningConfig::default()
+    }));
+    let settings = args.zenoh.to_settings();
+    let session = settings.open().await?;
+    tracing::info!(zid = %session.zid(), id = %args.id, "Zenoh session open");
+    let options = LinkOptions {
+        id: args.id.clone(),
+        prefix: settings.prefix.clone(),
+        control_period: 1.0 / args.control_rate,
+        t_start: 0.0,
+        pacing: Pacing::RealTime {
+            time_scale: if args.sim { args.time_scale } else { 1.0 },
+        },
+    };
+    let planning = Arc::new(AtomicBool::new(false));
+    if let Some(path) = &args.mission {
+        let body = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        serde_json::from_slice::<serde_json::Value>(&body)
+            .with_context(|| format!("{} is not JSON", path.display()))?;
+        let key = Keys::new(&settings.prefix).mission(&args.id);
+        let (session, planning) = (session.clone(), planning.clone());
+        tokio::spawn(async move {
+            while !planning.load(Ordering::Relaxed) {
+                if let Err(e) = session
+                    .put(&key, body.clone())
+                    .encoding(json_encoding())
+                    .await
+                {
+                    tracing::warn!("publishing the mission: {e}");
+                }
+                tokio::time::sleep(Duration::from_secs(2)).await;
+            }
+        });
+    }
+    let duration = args.duration;
+    let shutdown = async move {
+        match duration {
+            Some(d) if d.is_finite() && d >= 0.0 => {
+                tokio::select! {
+                    () = tokio::time::sleep(Duration::from_secs_f64(d)) => {},
+                    () = pursuit::service::config::shutdown_signal() => {},
+                }
+            }
+            _ => pursuit::service::config::shutdown_signal().await,
+        }
+    };
+    let result = if args.sim {
+        let initial = parse_pose(&args.start)?;
+        let robot = SimulatedRobot::new(params, initial, args.seed, 0.0);
+        let mut vehicle = Vehicle::new(robot, estimator, autopilot);
+        drive(&session, &options, &mut vehicle, shutdown, &planning).await
+    } else {
+        let camera = match (args.camera_udp, &args.camera_config) {
+            (Some(addr), Some(path)) => Some((addr, read_camera_config(path)?)),
+            _ => None,
+        };
+        let robot = UdpRobot::new(&UdpRobotConfig {
+            robot: args.robot_udp.context("--robot-udp")?,
+            bind: args.bind,
+            geometry,
+            timeout_ms: args.command_timeout_ms,
+            camera,
+        })?;
+        let mut vehicle = Vehicle::new(robot, estimator, autopilot);
+        let r = drive(&session, &options, &mut vehicle, shutdown, &planning).await;
+        vehicle.robot.stop();
+        tracing::info!(stats = ?vehicle.robot.stats(), "robot link");
+        r
+    };
+    if let Err(e) = session.close().await {
+        tracing::debug!("closing the Zenoh session: {e}");
+    }
+    result
+}
+
+async fn drive<R: Robot>(
+    session: &::zenoh::Session,
+    options: &LinkOptions,
+    vehicle: &mut Vehicle<R>,
+    shutdown: impl std::future::Future<Output = ()>,
+    planning: &AtomicBool,
+) -> anyhow::Result<()> {
+    let mut next_log = 0.0;
+    let stats = link::run(session, options, vehicle, shutdown, |tick| {
+        if let Some(p) = tick.plan {
+            planning.store(p.mode != "stopped", Ordering::Relaxed);
+        }
+        if tick.t >= next_log {
+            next_log = tick.t + 1.0;
+            let pose = tick.estimate.map(|e| (e.x, e.y, e.theta));
+            tracing::info!(
+                t = tick.t,
+                plan = ?tick.plan.map(|p| (p.seq, p.mode.as_str())),
+                brake = ?tick.command.brake.map(|b| b.as_str()),
+                v = tick.command.v,
+                omega = tick.command.omega,
+                estimate = ?pose,
+                "vehicle"
+            );
+        }
+        ControlFlow::Continue(())
+    })
+    .await?;
+    tracing::info!(?stats, "vehicle stopped");
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_poses_and_flags() {
+        assert_eq!(parse_pose("1, 2,0.5").unwrap(), State::at_rest(1.0, 2.0, 0.5));
+        assert!(parse_pose("1,2").is_err());
+        assert!(parse_pose("1,2,NaN").is_err());
+        let cli = Cli::parse_from([
+            "vehicle-bridge",
+            "--id",
+            "r7",
+            "--robot-udp",
+            "127.0.0.1:9870",
+            "--zenoh-connect",
+            "tcp/127.0.0.1:7447",
+            "--no-multicast-scouting",
+        ]);
+        assert!(cli.command.is_none());
+        assert_eq!(cli.bridge.id, "r7");
+        assert_eq!(cli.bridge.zenoh.zenoh_connect, vec!["tcp/127.0.0.1:7447"]);
+        assert!(Cli::try_parse_from(["vehicle-bridge", "--sim", "--robot-udp", "1.2.3.4:5"]).is_err());
+        let cli = Cli::parse_from(["vehicle-bridge", "fake-robot", "--listen", "127.0.0.1:0"]);
+        assert!(matches!(cli.command, Some(Tool::FakeRobot(_))));
+    }
+}

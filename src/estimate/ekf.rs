@@ -1,0 +1,365 @@
+//! The extended Kalman filter on the slip-augmented state.
+//!
+//! State `q = [x, y, θ, v, ω, s, β, a, b_g]`: pose (m, rad), wheel-referenced speed and
+//! turn rate (m/s, rad/s), slip ratio and slip angle, wheel acceleration `a = v̇` (m/s²)
+//! and the gyro bias `b_g` (rad/s). Process model (continuous time, see
+//! [`crate::estimate::slip`]):
+//!
+//! ```text
+//! ẋ = v(1−s)cos(θ+β)   ẏ = v(1−s)sin(θ+β)   θ̇ = ω(1−s)   v̇ = a   ω̇ = 0
+//! ṡ, β̇ from the slip propagation model      ȧ = 0   ḃ_g = 0
+//! ```
+//!
+//! plus white process noise on every component ([`ProcessNoise`], spectral densities).
+//! Without the slip model ([`SlipEstimation::RandomWalk`]) `s` and `β` are random walks;
+//! with [`SlipEstimation::Off`] they are pinned at zero (the plain unicycle EKF).
+//!
+//! The prediction integrates the model with RK4 (sub-steps of at most `max_substep`)
+//! and propagates the covariance with the Jacobian of that discrete map (central
+//! differences), `P ← Φ P Φᵀ + Q dt`. Updates use the Joseph form and a Mahalanobis
+//! gate (normalised innovation squared against a chi-square quantile).
+
+use super::observer::ProcessNoise;
+use super::slip::{body_acceleration, pose_rate, SlipModel};
+use super::RobotGeometry;
+use nalgebra::{SMatrix, SVector};
+use serde::{Deserialize, Serialize};
+
+/// Dimension of the filter state.
+pub const N: usize = 9;
+/// The filter state vector.
+pub type StateVec = SVector<f64, N>;
+/// Its covariance.
+pub type Cov = SMatrix<f64, N, N>;
+
+/// Indices into the filter state.
+pub mod idx {
+    pub const X: usize = 0;
+    pub const Y: usize = 1;
+    pub const THETA: usize = 2;
+    pub const V: usize = 3;
+    pub const OMEGA: usize = 4;
+    pub const SLIP_RATIO: usize = 5;
+    pub const SLIP_ANGLE: usize = 6;
+    pub const ACCEL: usize = 7;
+    pub const GYRO_BIAS: usize = 8;
+}
+use idx::*;
+
+/// How the filter treats the slip states.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SlipEstimation {
+    /// `s`, `β` follow the slip propagation model (the chapter-6 observer).
+    #[default]
+    Model,
+    /// `s`, `β` are estimated as random walks (no propagation model).
+    RandomWalk,
+    /// No slip states: the plain unicycle EKF.
+    Off,
+}
+
+/// The process model of the filter.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ProcessModel {
+    pub geometry: RobotGeometry,
+    pub slip: SlipModel,
+    pub mode: SlipEstimation,
+    pub noise: ProcessNoise,
+    /// Longest RK4 sub-step, s.
+    pub max_substep: f64,
+}
+
+impl ProcessModel {
+    /// `q̇` at `q`.
+    pub fn rhs(&self, q: &StateVec) -> StateVec {
+        let (th, v, w) = (q[THETA], q[V], q[OMEGA]);
+        let (s, b, a) = (q[SLIP_RATIO], q[SLIP_ANGLE], q[ACCEL]);
+        let pr = pose_rate(th, v, w, s, b);
+        let (ds, db) = match self.mode {
+            SlipEstimation::Model => self.slip.slip_rate(v, a, w, s, b),
+            _ => (0.0, 0.0),
+        };
+        StateVec::from([pr[0], pr[1], pr[2], a, 0.0, ds, db, 0.0, 0.0])
+    }
+
+    /// The state after `dt` seconds (RK4 sub-steps).
+    pub fn step(&self, q: &StateVec, dt: f64) -> StateVec {
+        if dt <= 0.0 {
+            return *q;
+        }
+        let n = (dt / self.max_substep).ceil().clamp(1.0, 1000.0) as usize;
+        let h = dt / n as f64;
+        let mut y = *q;
+        for _ in 0..n {
+            let k1 = self.rhs(&y);
+            let k2 = self.rhs(&(y + k1 * (0.5 * h)));
+            let k3 = self.rhs(&(y + k2 * (0.5 * h)));
+            let k4 = self.rhs(&(y + k3 * h));
+            y += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+        }
+        y
+    }
+
+    /// Jacobian `Φ = ∂ step(q, dt)/∂q` by central differences.
+    pub fn jacobian(&self, q: &StateVec, dt: f64) -> Cov {
+        let mut phi = Cov::zeros();
+        for j in 0..N {
+            let h = 1e-6 * q[j].abs().max(1.0);
+            let mut qp = *q;
+            let mut qm = *q;
+            qp[j] += h;
+            qm[j] -= h;
+            let d = (self.step(&qp, dt) - self.step(&qm, dt)) / (2.0 * h);
+            phi.set_column(j, &d);
+        }
+        phi
+    }
+
+    /// Discrete process noise for a step of `dt` seconds (`diag(q_c)·dt`).
+    pub fn process_cov(&self, dt: f64) -> Cov {
+        let n = &self.noise;
+        let slip = self.mode != SlipEstimation::Off;
+        let s = |v: f64| if slip { v } else { 0.0 };
+        Cov::from_diagonal(&StateVec::from([
+            n.position,
+            n.position,
+            n.heading,
+            n.speed,
+            n.turn_rate,
+            s(n.slip_ratio),
+            s(n.slip_angle),
+            n.accel,
+            n.gyro_bias,
+        ])) * dt
+    }
+
+    /// Predicted wheel angular speeds `(ω_L, ω_R)`.
+    pub fn h_wheels(&self, q: &StateVec) -> SVector<f64, 2> {
+        let (l, r) = self.geometry.wheels_from_body(q[V], q[OMEGA]);
+        SVector::<f64, 2>::new(l, r)
+    }
+
+    /// Predicted odometry `(v, ω)`.
+    pub fn h_odometry(&self, q: &StateVec) -> SVector<f64, 2> {
+        SVector::<f64, 2>::new(q[V], q[OMEGA])
+    }
+
+    /// Predicted IMU reading `(a_x, a_y, w_z)`.
+    pub fn h_imu(&self, q: &StateVec) -> SVector<f64, 3> {
+        let d = self.rhs(q);
+        let (v, w, s, b, a) = (q[V], q[OMEGA], q[SLIP_RATIO], q[SLIP_ANGLE], q[ACCEL]);
+        let (ax, ay) = body_acceleration(v, a, w, s, b, d[SLIP_RATIO], d[SLIP_ANGLE]);
+        SVector::<f64, 3>::new(ax, ay, w * (1.0 - s) + q[GYRO_BIAS])
+    }
+
+    /// Predicted camera fix `(x, y, θ)`.
+    pub fn h_pose(&self, q: &StateVec) -> SVector<f64, 3> {
+        SVector::<f64, 3>::new(q[X], q[Y], q[THETA])
+    }
+}
+
+/// The outcome of one measurement update.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UpdateOutcome {
+    /// Normalised innovation squared `νᵀ S⁻¹ ν`.
+    pub nis: f64,
+    /// Whether the update was applied (passed the gate, `S` positive definite).
+    pub accepted: bool,
+}
+
+/// Mean, covariance and time of the filter.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ekf {
+    pub x: StateVec,
+    pub p: Cov,
+    pub t: f64,
+}
+
+impl Ekf {
+    /// Propagates to `t` (no-op if `t` is not later).
+    pub fn predict_to(&mut self, model: &ProcessModel, t: f64) {
+        let dt = t - self.t;
+        if dt > 0.0 {
+            let phi = model.jacobian(&self.x, dt);
+            self.x = model.step(&self.x, dt);
+            self.p = phi * self.p * phi.transpose() + model.process_cov(dt);
+            self.p = (self.p + self.p.transpose()) * 0.5;
+            self.t = t;
+        }
+    }
+
+    /// Measurement update with `z ≈ h(q) + noise(R)`. Rows listed in `angle_rows`
+    /// have their innovation wrapped to (−π, π]. With `gate = Some(χ²)` the update is
+    /// skipped when the normalised innovation squared exceeds it.
+    pub fn update<const M: usize>(
+        &mut self,
+        z: &SVector<f64, M>,
+        h: impl Fn(&StateVec) -> SVector<f64, M>,
+        r: &SMatrix<f64, M, M>,
+        angle_rows: &[usize],
+        gate: Option<f64>,
+    ) -> UpdateOutcome {
+        let zhat = h(&self.x);
+        let mut hm = SMatrix::<f64, M, N>::zeros();
+        for j in 0..N {
+            let d = 1e-6 * self.x[j].abs().max(1.0);
+            let mut qp = self.x;
+            let mut qm = self.x;
+            qp[j] += d;
+            qm[j] -= d;
+            hm.set_column(j, &((h(&qp) - h(&qm)) / (2.0 * d)));
+        }
+        let mut nu = z - zhat;
+        for &i in angle_rows {
+            nu[i] = crate::model::wrap_angle(nu[i]);
+        }
+        let s = hm * self.p * hm.transpose() + r;
+        let Some(chol) = s.cholesky() else {
+            return UpdateOutcome {
+                nis: f64::INFINITY,
+                accepted: false,
+            };
+        };
+        let s_inv_nu = chol.solve(&nu);
+        let nis = nu.dot(&s_inv_nu);
+        if !nis.is_finite() || gate.is_some_and(|g| nis > g) {
+            return UpdateOutcome {
+                nis,
+                accepted: false,
+            };
+        }
+        // K = P Hᵀ S⁻¹
+        let pht = self.p * hm.transpose();
+        let k = chol.solve(&pht.transpose()).transpose();
+        self.x += k * nu;
+        let ikh = Cov::identity() - k * hm;
+        self.p = ikh * self.p * ikh.transpose() + k * r * k.transpose();
+        self.p = (self.p + self.p.transpose()) * 0.5;
+        UpdateOutcome {
+            nis,
+            accepted: true,
+        }
+    }
+}
+
+/// `erf(x)` (Numerical Recipes' Chebyshev fit of `erfc`, relative error < 1.2e-7).
+fn erf(x: f64) -> f64 {
+    let z = x.abs();
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let poly = -z * z - 1.265_512_23
+        + t * (1.000_023_68
+            + t * (0.374_091_96
+                + t * (0.096_784_18
+                    + t * (-0.186_288_06
+                        + t * (0.278_868_07
+                            + t * (-1.135_203_98
+                                + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+    let erfc = t * poly.exp();
+    if x >= 0.0 {
+        1.0 - erfc
+    } else {
+        erfc - 1.0
+    }
+}
+
+/// CDF of the chi-square distribution with `dof ∈ {1, 2, 3}` degrees of freedom.
+fn chi_square_cdf(x: f64, dof: usize) -> f64 {
+    if x <= 0.0 {
+        return 0.0;
+    }
+    match dof {
+        1 => erf((x / 2.0).sqrt()),
+        2 => 1.0 - (-x / 2.0).exp(),
+        _ => erf((x / 2.0).sqrt()) - (2.0 * x / std::f64::consts::PI).sqrt() * (-x / 2.0).exp(),
+    }
+}
+
+/// The `p`-quantile of the chi-square distribution with `dof ∈ {1, 2, 3}` (clamped into
+/// that range) degrees of freedom, by bisection; `p` is clamped to `[0.5, 1 − 1e-9]`.
+pub fn chi_square_quantile(p: f64, dof: usize) -> f64 {
+    let dof = dof.clamp(1, 3);
+    let p = if p.is_finite() {
+        p.clamp(0.5, 1.0 - 1e-9)
+    } else {
+        0.999
+    };
+    let (mut lo, mut hi) = (0.0, 200.0);
+    for _ in 0..100 {
+        let mid = 0.5 * (lo + hi);
+        if chi_square_cdf(mid, dof) < p {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn model(mode: SlipEstimation) -> ProcessModel {
+        ProcessModel {
+            geometry: RobotGeometry::default(),
+            slip: SlipModel::default(),
+            mode,
+            noise: ProcessNoise::default(),
+            max_substep: 0.01,
+        }
+    }
+
+    #[test]
+    fn chi_square_quantiles_match_tables() {
+        assert!((chi_square_quantile(0.95, 1) - 3.841).abs() < 2e-3);
+        assert!((chi_square_quantile(0.99, 2) - 9.210).abs() < 2e-3);
+        assert!((chi_square_quantile(0.999, 3) - 16.266).abs() < 5e-3);
+        assert!((chi_square_quantile(0.95, 3) - 7.815).abs() < 2e-3);
+    }
+
+    #[test]
+    fn straight_constant_speed_prediction_is_exact() {
+        let m = model(SlipEstimation::Off);
+        let mut q = StateVec::zeros();
+        q[V] = 0.5;
+        let q1 = m.step(&q, 2.0);
+        assert!((q1[X] - 1.0).abs() < 1e-12 && q1[Y].abs() < 1e-12);
+    }
+
+    #[test]
+    fn jacobian_matches_analytic_entries() {
+        let m = model(SlipEstimation::Model);
+        let mut q = StateVec::zeros();
+        q[THETA] = 0.4;
+        q[V] = 0.8;
+        let dt = 1e-3;
+        let phi = m.jacobian(&q, dt);
+        // ∂x/∂θ ≈ −v sinθ dt, ∂x/∂v ≈ cosθ dt, ∂θ/∂ω ≈ dt, ∂x/∂s ≈ −v cosθ dt
+        assert!((phi[(X, THETA)] + 0.8 * 0.4f64.sin() * dt).abs() < 1e-6);
+        assert!((phi[(X, V)] - 0.4f64.cos() * dt).abs() < 1e-6);
+        assert!((phi[(THETA, OMEGA)] - dt).abs() < 1e-6);
+        assert!((phi[(X, SLIP_RATIO)] + 0.8 * 0.4f64.cos() * dt).abs() < 1e-5);
+        assert!((phi[(SLIP_RATIO, SLIP_RATIO)] - (1.0 - dt / 0.25)).abs() < 1e-5);
+    }
+
+    #[test]
+    fn update_pulls_toward_measurement_and_gate_rejects() {
+        let m = model(SlipEstimation::Model);
+        let mut f = Ekf {
+            x: StateVec::zeros(),
+            p: Cov::identity(),
+            t: 0.0,
+        };
+        let r = SMatrix::<f64, 3, 3>::identity() * 1e-4;
+        let z = SVector::<f64, 3>::new(0.1, -0.1, 0.05);
+        let o = f.update(&z, |q| m.h_pose(q), &r, &[2], None);
+        assert!(o.accepted);
+        assert!((f.x[X] - 0.1).abs() < 1e-3 && (f.x[Y] + 0.1).abs() < 1e-3);
+        let far = SVector::<f64, 3>::new(10.0, 0.0, 0.0);
+        let before = f;
+        let o = f.update(&far, |q| m.h_pose(q), &r, &[2], Some(16.27));
+        assert!(!o.accepted && o.nis > 16.27);
+        assert_eq!(f, before);
+    }
+}

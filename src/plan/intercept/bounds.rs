@@ -1,0 +1,404 @@
+//! Bounds on the intercept time and the well-posedness check of the boundary value
+//! problem.
+//!
+//! - [`lower_bound`]: the earliest time a point moving at `v_max` from the pursuer's
+//!   position can meet the target (closed form for a constant-velocity target, safe
+//!   root finding for a turning one). No admissible unicycle trajectory meets the
+//!   target earlier, whatever the weights.
+//! - [`meeting_window`]: the whole interval of such times for a constant-velocity
+//!   target (a target faster than `v_max` escapes after its end).
+//! - [`turn_then_run_time`]: the earliest time at which "turn in place at `ω_max`, then
+//!   run straight at `v_max`" meets the target: an upper bound on the minimum time and a
+//!   feasible construction used for initial guesses.
+//! - [`well_posed`]: Lipschitz bounds of the state–costate right-hand side and the
+//!   contraction (Picard) condition of the two-point boundary value problem on `[0, T]`.
+
+use crate::model::{wrap_angle, TargetMotion, Vec2};
+use serde_json::{json, Value};
+
+/// Most sphere-tracing steps of the turning-target root search.
+const MAX_TRACE_STEPS: usize = 200_000;
+
+/// Earliest `t ≥ 0` with `‖p_tgt(t) − p0‖ ≤ v_max·t` (s), or `None` when there is none
+/// (a target at least as fast as `v_max` running away), or the input is not finite.
+///
+/// Constant velocity: the smaller non-negative root of
+/// `(‖v‖² − v_max²)t² + 2(r0·v)t + ‖r0‖² = 0`, `r0 = p_tgt(0) − p0`.
+/// Turning target: the target stays on a circle, so a meeting time always exists; the
+/// first root of `f(t) = ‖p_tgt(t) − p0‖ − v_max·t` is found by sphere tracing
+/// (`f` is Lipschitz with constant `s + v_max`, so a step of `f(t)/(s + v_max)` can never
+/// jump over a root), which returns the *earliest* root to within `1e-12` relative.
+pub fn lower_bound(pursuer_pos: Vec2, v_max: f64, target: &TargetMotion) -> Option<f64> {
+    if !(v_max > 0.0 && v_max.is_finite())
+        || !pursuer_pos.iter().all(|c| c.is_finite())
+        || target.validate().is_err()
+    {
+        return None;
+    }
+    if target.turn_rate.abs() < 1e-9 {
+        return meeting_window(pursuer_pos, v_max, target).map(|w| w.0);
+    }
+    let r0 = (target.position(0.0) - pursuer_pos).norm();
+    if r0 == 0.0 {
+        return Some(0.0);
+    }
+    let s = target.speed();
+    let lip = s + v_max;
+    let f = |t: f64| (target.position(t) - pursuer_pos).norm() - v_max * t;
+    let tol = 1e-12 * (1.0 + r0);
+    let mut t = 0.0;
+    let mut ft = r0;
+    for _ in 0..MAX_TRACE_STEPS {
+        if ft <= tol {
+            return Some(t);
+        }
+        t += ft / lip;
+        ft = f(t);
+    }
+    // Extremely tangential meeting: no root lies before `t`, so `t` is still a valid
+    // (slightly conservative) lower bound.
+    Some(t)
+}
+
+/// For a constant-velocity target: the interval `[t1, t2]` of times at which a point
+/// moving at `v_max` from `pursuer_pos` can be where the target is (`t2 = ∞` for a
+/// target slower than `v_max`); `None` if there is no such time. Ignores `turn_rate`.
+pub fn meeting_window(pursuer_pos: Vec2, v_max: f64, target: &TargetMotion) -> Option<(f64, f64)> {
+    let r0 = target.position(0.0) - pursuer_pos;
+    let v = Vec2::new(target.vx, target.vy);
+    let a = v.norm_squared() - v_max * v_max;
+    let b = 2.0 * r0.dot(&v);
+    let c = r0.norm_squared();
+    if c == 0.0 {
+        return Some((0.0, if a <= 0.0 { f64::INFINITY } else { 0.0 }));
+    }
+    let scale = v.norm_squared() + v_max * v_max;
+    if a.abs() <= 1e-12 * scale {
+        // Equal speeds: b t + c ≤ 0.
+        return (b < 0.0).then(|| (-c / b, f64::INFINITY));
+    }
+    let disc = b * b - 4.0 * a * c;
+    if disc < 0.0 {
+        return None; // only possible for a > 0: never close enough
+    }
+    let sq = disc.sqrt();
+    // Stable roots.
+    let q = -0.5 * (b + b.signum() * sq);
+    let (r1, r2) = if q == 0.0 {
+        (0.0, 0.0)
+    } else {
+        let (x, y) = (q / a, c / q);
+        (x.min(y), x.max(y))
+    };
+    if a < 0.0 {
+        // Slower target: g(t) = a t² + b t + c ≤ 0 for t ≥ r2 (r1 < 0 < r2).
+        Some((r2.max(0.0), f64::INFINITY))
+    } else if r2 < 0.0 || b >= 0.0 {
+        None
+    } else {
+        Some((r1.max(0.0), r2))
+    }
+}
+
+/// Heading change (rad, ≥ 0) needed to face `q` from `p` with heading `theta`, turning
+/// the shorter way (`long_way = false`) or the other way.
+pub fn turn_angle(p: Vec2, theta: f64, q: Vec2, long_way: bool) -> f64 {
+    let d = q - p;
+    if d.norm() < 1e-12 {
+        return 0.0;
+    }
+    let b = wrap_angle(d.y.atan2(d.x) - theta).abs();
+    if long_way {
+        std::f64::consts::TAU - b
+    } else {
+        b
+    }
+}
+
+/// Earliest `t ∈ (0, t_max]` at which turning in place at `omega_max` (the shorter or the
+/// longer way) and then running straight at `v_max` reaches `p_tgt(t)`, or `None`.
+/// Found by a grid scan and bisection on `t − turn/ω_max − dist/v_max`.
+pub fn turn_then_run_time(
+    p0: Vec2,
+    theta0: f64,
+    v_max: f64,
+    omega_max: f64,
+    target: &TargetMotion,
+    long_way: bool,
+    t_max: f64,
+) -> Option<f64> {
+    let g = |t: f64| {
+        let q = target.position(t);
+        t - turn_angle(p0, theta0, q, long_way) / omega_max - (q - p0).norm() / v_max
+    };
+    let n = 2000;
+    let mut prev_t = 0.0;
+    if g(0.0) >= 0.0 {
+        return Some(0.0);
+    }
+    for i in 1..=n {
+        let t = t_max * i as f64 / n as f64;
+        if g(t) >= 0.0 {
+            let (mut lo, mut hi) = (prev_t, t);
+            for _ in 0..60 {
+                let mid = 0.5 * (lo + hi);
+                if g(mid) >= 0.0 {
+                    hi = mid;
+                } else {
+                    lo = mid;
+                }
+            }
+            return Some(hi);
+        }
+        prev_t = t;
+    }
+    None
+}
+
+/// Inputs of the well-posedness check, in physical units.
+#[derive(Debug, Clone, Copy)]
+pub struct WellPosedInput {
+    pub wd: f64,
+    pub wv: f64,
+    pub v_max: f64,
+    pub omega_max: f64,
+    /// Horizon `[0, T]` (s).
+    pub horizon: f64,
+    /// Bound on `‖λ_p‖` over the region (from the solution, with a margin).
+    pub lambda_p: f64,
+    /// Bound on `|λθ|` over the region.
+    pub lambda_theta: f64,
+}
+
+/// The well-posedness (existence–uniqueness) check of the Pontryagin boundary value
+/// problem on `[0, T]` (thesis ch. 8).
+///
+/// The state–costate system `z' = F(t, z)`, `z = (x, y, θ, λx, λy, λθ)`, with the
+/// clamped control laws, has bounded partial derivatives on the region
+/// `‖λ_p‖ ≤ Λp, |λθ| ≤ Λθ` (any position and heading), hence is Lipschitz there
+/// (`lipschitz.K`, ∞-norm): the flow of every costate guess is unique. For the BVP
+/// itself we split `F = A z + b(t) + N(t, z)`, where `A z + b` is the linear problem of
+/// the unconstrained, free-heading pursuer (`ṗ = −λ_p/(2wv)`, `λ̇_p = −2wd(p − p_tgt)`,
+/// `θ̇ = −λθ/(2wv)`, `λ̇θ = 0`) with the same boundary conditions (`p(0)`, `θ(0)`,
+/// `p(T)`, `λθ(T)`), which is uniquely solvable for every `T` and has a Green's function
+/// `G(t, s)`. The BVP is then the fixed point `z = z_lin + ∫ G N(s, z) ds`, a contraction
+/// (Banach: exactly one solution in the region) when
+/// `q = K_N · sup_t ∫₀ᵀ ‖G(t, s)‖∞ ds < 1`, with `K_N` the Lipschitz constant of the
+/// nonlinear remainder `N`. That is the sufficient condition checked (`value` = `q`,
+/// `holds` = `q < 1`); failing it does not mean the problem is ill posed, only that this
+/// bound cannot certify it — long horizons fail it, as the thesis notes.
+///
+/// `wv = 0` makes the control law discontinuous (bang–bang): not Lipschitz, reported as
+/// such.
+pub fn well_posed(inp: &WellPosedInput) -> Value {
+    let WellPosedInput {
+        wd,
+        wv,
+        v_max,
+        omega_max,
+        horizon,
+        lambda_p,
+        lambda_theta,
+    } = *inp;
+    if wv <= 0.0 {
+        return json!({
+            "bound": "picard_green_contraction",
+            "holds": false,
+            "lipschitz": null,
+            "value": null,
+            "note": "wv = 0: the optimal control is bang-bang, the state-costate right-hand side is not Lipschitz",
+        });
+    }
+    let inv = 1.0 / (2.0 * wv);
+    // Partial-derivative bounds of F (rows: x, y, θ, λx, λy, λθ).
+    // ẋ = v cosθ, v = clamp(−λ·e/(2wv)): |∂/∂θ| ≤ v_max + Λp/(2wv), |∂/∂λx|+|∂/∂λy| ≤ √2/(2wv).
+    let row_p = v_max + lambda_p * inv + std::f64::consts::SQRT_2 * inv;
+    // θ̇ = clamp(−λθ/(2wv)).
+    let row_theta = inv;
+    // λ̇x = −2wd(x − xt).
+    let row_lp = 2.0 * wd;
+    // λ̇θ = v(λx sinθ − λy cosθ): ∂/∂θ ≤ Λp(v_max + Λp/(2wv)), ∂/∂λ ≤ √2(v_max + Λp/(2wv)).
+    let row_lt = (lambda_p + std::f64::consts::SQRT_2) * (v_max + lambda_p * inv);
+    let k = row_p.max(row_theta).max(row_lp).max(row_lt);
+
+    // Remainder N = F − A z − b: p rows v e + λ_p/(2wv); θ row ω* + λθ/(2wv); λθ row as F.
+    // ∂(v e + λ_p/(2wv))/∂λ_p = (I − e eᵀ)/(2wv) (unsaturated) or I/(2wv): row sum ≤ (1+√2)/2 /(2wv)·2.
+    let n_p = (v_max + lambda_p * inv) + 1.21 * inv;
+    let n_theta = inv; // zero where unsaturated, slope 1/(2wv) where saturated
+    let n_k = n_p.max(n_theta).max(row_lt);
+    let gamma = green_norm(wd, wv, horizon);
+    let q = n_k * gamma;
+    let holds = q < 1.0 && q.is_finite();
+    json!({
+        "bound": "picard_green_contraction",
+        "statement": "z = z_lin + ∫G(t,s)N(s,z)ds is a contraction on [0,T] if K_N·sup_t∫‖G(t,s)‖ds < 1 (unique solution)",
+        "horizon": horizon,
+        "lipschitz": {
+            "K": k,
+            "row_bounds": {"position": row_p, "heading": row_theta, "lambda_p": row_lp, "lambda_theta": row_lt},
+            "region": {"lambda_p_max": lambda_p, "lambda_theta_max": lambda_theta, "v_max": v_max, "omega_max": omega_max},
+            "ivp_sensitivity_growth": (k * horizon).min(700.0).exp(),
+        },
+        "remainder_lipschitz": n_k,
+        "green_norm": gamma,
+        "value": q,
+        "threshold": 1.0,
+        "holds": holds,
+    })
+}
+
+/// `sup_t ∫₀ᵀ ‖G(t, s)‖∞ ds` for the reference linear BVP (per axis
+/// `p' = −μ/(2wv)`, `μ' = −2wd p`, `p(0) = p(T) = 0`; heading `θ' = −λθ/(2wv)`,
+/// `λθ' = 0`, `θ(0) = λθ(T) = 0`), by quadrature of the closed-form Green's functions.
+fn green_norm(wd: f64, wv: f64, t_end: f64) -> f64 {
+    if !(t_end > 0.0) {
+        return 0.0;
+    }
+    let n = 200;
+    let c = 1.0 / (2.0 * wv);
+    // Heading block: z = (θ, λθ); λθ(t) = −∫ₜᵀ f2, θ(t) = ∫₀ᵗ (f1 − c λθ).
+    // G rows: θ: f1 weight 1 on s<t, f2 weight c·min(s,t)... ∫|G| ds ≤ t + c·t·(T) ; λθ row: T − t.
+    let heading = (1.0 + c * t_end) * t_end;
+    // Position block via the fundamental matrix of [[0, −c], [−2wd, 0]].
+    let k2 = 2.0 * wd * c; // = wd/wv
+    let k = k2.sqrt();
+    let phi = |t: f64| -> [[f64; 2]; 2] {
+        if k < 1e-12 {
+            [[1.0, -c * t], [0.0, 1.0]]
+        } else {
+            let (ch, sh) = ((k * t).cosh(), (k * t).sinh());
+            [[ch, -c * sh / k], [-2.0 * wd * sh / k, ch]]
+        }
+    };
+    let mul = |a: [[f64; 2]; 2], b: [[f64; 2]; 2]| -> [[f64; 2]; 2] {
+        let mut r = [[0.0; 2]; 2];
+        for i in 0..2 {
+            for j in 0..2 {
+                r[i][j] = a[i][0] * b[0][j] + a[i][1] * b[1][j];
+            }
+        }
+        r
+    };
+    let inv2 = |a: [[f64; 2]; 2]| -> Option<[[f64; 2]; 2]> {
+        let det = a[0][0] * a[1][1] - a[0][1] * a[1][0];
+        (det.abs() > 1e-300 && det.is_finite()).then(|| {
+            [
+                [a[1][1] / det, -a[0][1] / det],
+                [-a[1][0] / det, a[0][0] / det],
+            ]
+        })
+    };
+    // BCs: B0 = [[1,0],[0,0]], B1 = [[0,0],[1,0]] → Q = B0 + B1 Φ(T).
+    let pt = phi(t_end);
+    let q = [[1.0, 0.0], [pt[0][0], pt[0][1]]];
+    let Some(qi) = inv2(q) else {
+        return f64::INFINITY;
+    };
+    let b0 = [[1.0, 0.0], [0.0, 0.0]];
+    let b1 = [[0.0, 0.0], [1.0, 0.0]];
+    let mut worst: f64 = heading;
+    for i in 0..=n {
+        let t = t_end * i as f64 / n as f64;
+        let pht = phi(t);
+        let mut acc = [0.0_f64; 2];
+        for j in 0..n {
+            let s = t_end * (j as f64 + 0.5) / n as f64;
+            let Some(phs_inv) = inv2(phi(s)) else {
+                return f64::INFINITY;
+            };
+            let g = if s < t {
+                mul(mul(mul(pht, qi), b0), phs_inv)
+            } else {
+                let m = mul(mul(mul(pht, qi), b1), pt);
+                let m = mul(m, phs_inv);
+                [[-m[0][0], -m[0][1]], [-m[1][0], -m[1][1]]]
+            };
+            for r in 0..2 {
+                acc[r] += (g[r][0].abs() + g[r][1].abs()) * t_end / n as f64;
+            }
+        }
+        worst = worst.max(acc[0]).max(acc[1]);
+    }
+    worst
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn constant_velocity_lower_bound_matches_formula() {
+        // Target 3 m ahead moving away at 0.5, v_max 1: 3 + 0.5 t = t → t = 6.
+        let tg = TargetMotion::constant_velocity(3.0, 0.0, 0.5, 0.0);
+        let t = lower_bound(Vec2::zeros(), 1.0, &tg).unwrap();
+        assert!((t - 6.0).abs() < 1e-12);
+        // Crossing target: (3, 0) moving (0, 0.6), v_max 1: 9 + 0.36t² = t² → t = 3/0.8.
+        let tg = TargetMotion::constant_velocity(3.0, 0.0, 0.0, 0.6);
+        let t = lower_bound(Vec2::zeros(), 1.0, &tg).unwrap();
+        assert!((t - 3.75).abs() < 1e-12);
+        // Faster target running away: none.
+        let tg = TargetMotion::constant_velocity(3.0, 0.0, 2.0, 0.0);
+        assert!(lower_bound(Vec2::zeros(), 1.0, &tg).is_none());
+        // Faster target coming closer: window.
+        let tg = TargetMotion::constant_velocity(10.0, 1.0, -2.0, 0.0);
+        let (t1, t2) = meeting_window(Vec2::zeros(), 1.0, &tg).unwrap();
+        for t in [t1, t2] {
+            assert!(((tg.position(t)).norm() - t).abs() < 1e-9);
+        }
+        assert!(t1 < t2 && t2.is_finite());
+    }
+
+    #[test]
+    fn turning_lower_bound_is_the_first_root() {
+        let tg = TargetMotion {
+            x: 4.0,
+            y: 0.0,
+            vx: 0.0,
+            vy: 1.5,
+            turn_rate: 0.5,
+        };
+        let t = lower_bound(Vec2::zeros(), 1.0, &tg).unwrap();
+        assert!((tg.position(t).norm() - t).abs() < 1e-9);
+        // No earlier meeting on a fine grid.
+        for i in 0..10_000 {
+            let s = t * i as f64 / 10_000.0;
+            assert!(tg.position(s).norm() > s - 1e-9);
+        }
+        // Nearly straight turning agrees with the closed form.
+        let a = TargetMotion {
+            turn_rate: 1e-7,
+            ..TargetMotion::constant_velocity(3.0, 0.0, 0.0, 0.6)
+        };
+        let t = lower_bound(Vec2::zeros(), 1.0, &a).unwrap();
+        assert!((t - 3.75).abs() < 1e-5);
+    }
+
+    #[test]
+    fn turn_then_run_is_after_lower_bound() {
+        let tg = TargetMotion::constant_velocity(-3.0, 0.0, 0.0, 0.3);
+        let lb = lower_bound(Vec2::zeros(), 1.0, &tg).unwrap();
+        let t = turn_then_run_time(Vec2::zeros(), 0.0, 1.0, 1.0, &tg, false, 100.0).unwrap();
+        assert!(t >= lb);
+    }
+
+    #[test]
+    fn well_posed_short_horizon_holds_long_fails() {
+        let base = WellPosedInput {
+            wd: 1.0,
+            wv: 1.0,
+            v_max: 1.0,
+            omega_max: 1.0,
+            horizon: 0.05,
+            lambda_p: 1.0,
+            lambda_theta: 0.5,
+        };
+        let short = well_posed(&base);
+        assert_eq!(short["holds"], true);
+        let long = well_posed(&WellPosedInput {
+            horizon: 20.0,
+            ..base
+        });
+        assert_eq!(long["holds"], false);
+        assert!(long["value"].as_f64().unwrap() > short["value"].as_f64().unwrap());
+    }
+}

@@ -1,0 +1,891 @@
+//! Direct transcription of the intercept problem: multiple shooting on exact unicycle
+//! arcs with zero-order-hold controls, solved by an Sℓ1QP trust-region SQP with clarabel
+//! QP subproblems.
+//!
+//! Decision vector (scaled units, see [`super::scaling`]):
+//! `z = [x_0, u_0, x_1, u_1, …, x_{N−1}, u_{N−1}, x_N, T]`, `x_k = (x, y, θ)`,
+//! `u_k = (v, ω)` held over `[kh, (k+1)h)`, `h = T/N`. Constraints: `x_0` given,
+//! `x_{k+1} = F(x_k, u_k, h)` (the exact arc, so the transcription *is* a valid ZOH
+//! trajectory), `p_N = p_tgt(T)`, `0 ≤ v ≤ 1`, `|ω| ≤ ω_max`, `T ∈ [T_lo, T_hi]` (or
+//! `T` fixed). Cost: `c_t T + Σ h(c_v v_k² + c_w ω_k²) + c_d ∫‖p − p_tgt‖²` with
+//! Simpson's rule on each arc (its midpoint is the exact half-step).
+//!
+//! Each SQP iteration solves the elastic QP
+//! `min gᵀd + ½dᵀBd + μ‖c + Jd‖₁` inside a box trust region, `B` the Hessian of the
+//! Lagrangian assembled from per-interval blocks (central differences of analytic
+//! gradients), each block projected onto the PSD cone. Steps are accepted on the ratio
+//! of actual to predicted reduction of the ℓ1 merit `f + μ‖c‖₁`, with a second-order
+//! correction against the Maratos effect. Every loop is bounded by iteration counts.
+
+use super::scaling::Scaled;
+use crate::model::Vec2;
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT,
+    ZeroConeT,
+};
+use nalgebra::DMatrix;
+
+/// `sin a / a`, `(1 − cos a)/a` and their derivatives, with series near 0.
+fn sc_fns(a: f64) -> (f64, f64, f64, f64) {
+    if a.abs() < 0.05 {
+        let a2 = a * a;
+        let s = 1.0 - a2 / 6.0 + a2 * a2 / 120.0 - a2 * a2 * a2 / 5040.0;
+        let c = a * (0.5 - a2 / 24.0 + a2 * a2 / 720.0 - a2 * a2 * a2 / 40320.0);
+        let ds = a * (-1.0 / 3.0 + a2 / 30.0 - a2 * a2 / 840.0);
+        let dc = 0.5 - a2 / 8.0 + a2 * a2 / 144.0 - a2 * a2 * a2 / 5760.0;
+        (s, c, ds, dc)
+    } else {
+        let (sn, cs) = a.sin_cos();
+        let s = sn / a;
+        let c = (1.0 - cs) / a;
+        let ds = (a * cs - sn) / (a * a);
+        let dc = (a * sn - 1.0 + cs) / (a * a);
+        (s, c, ds, dc)
+    }
+}
+
+/// One exact arc from `x` under `(v, w)` for `dt`, with its Jacobians with respect to
+/// the state, the control and the step length.
+#[derive(Debug, Clone, Copy)]
+pub struct Arc {
+    pub next: [f64; 3],
+    pub jx: [[f64; 3]; 3],
+    pub ju: [[f64; 2]; 3],
+    pub jdt: [f64; 3],
+}
+
+/// Exact unicycle arc with derivatives.
+pub fn arc(x: &[f64; 3], v: f64, w: f64, dt: f64) -> Arc {
+    let a = w * dt;
+    let (s, c, ds, dc) = sc_fns(a);
+    let (sn, cs) = x[2].sin_cos();
+    let gx = cs * s - sn * c;
+    let gy = sn * s + cs * c;
+    let dgx = cs * ds - sn * dc;
+    let dgy = sn * ds + cs * dc;
+    let dx = v * dt * gx;
+    let dy = v * dt * gy;
+    Arc {
+        next: [x[0] + dx, x[1] + dy, x[2] + a],
+        jx: [[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]],
+        ju: [
+            [dt * gx, v * dt * dt * dgx],
+            [dt * gy, v * dt * dt * dgy],
+            [0.0, dt],
+        ],
+        jdt: [v * gx + v * dt * w * dgx, v * gy + v * dt * w * dgy, w],
+    }
+}
+
+/// Settings of the direct solver.
+#[derive(Debug, Clone, Copy)]
+pub struct DirectSettings {
+    pub max_iterations: usize,
+    /// Constraint tolerance (scaled units).
+    pub tolerance: f64,
+}
+
+/// Bounds on the terminal time (scaled).
+#[derive(Debug, Clone, Copy)]
+pub struct TimeBounds {
+    pub lo: f64,
+    pub hi: f64,
+    pub fixed: Option<f64>,
+}
+
+/// A starting point: `N + 1` states, `N` controls, `T`.
+#[derive(Debug, Clone)]
+pub struct Guess {
+    pub states: Vec<[f64; 3]>,
+    pub controls: Vec<[f64; 2]>,
+    pub t: f64,
+}
+
+/// The direct solution (scaled units).
+#[derive(Debug, Clone)]
+pub struct DirectResult {
+    pub states: Vec<[f64; 3]>,
+    pub controls: Vec<[f64; 2]>,
+    pub t: f64,
+    /// Transcribed cost.
+    pub cost: f64,
+    /// Largest constraint violation.
+    pub violation: f64,
+    pub iterations: usize,
+    pub converged: bool,
+    /// `T` ended on its upper bound.
+    pub t_at_upper: bool,
+    /// Costate estimates at the nodes, `λ_k ≈ −y_{k−1}` (`λ_0` from the initial rows).
+    pub costates: Vec<[f64; 3]>,
+    pub qp_failures: usize,
+    pub final_radius: f64,
+}
+
+/// Builds the "turn in place toward `p_tgt(t)`, then run straight" guess with `n`
+/// intervals over `t` (scaled), turning the short or the long way.
+pub fn turn_then_run_guess(sc: &Scaled, n: usize, t: f64, long_way: bool) -> Guess {
+    let q = sc.tgt(t);
+    let x0 = [0.0, 0.0, sc.theta0];
+    let ang = super::bounds::turn_angle(Vec2::zeros(), sc.theta0, q, false);
+    let signed = {
+        let d = q;
+        let b = crate::model::wrap_angle(d.y.atan2(d.x) - sc.theta0);
+        if long_way {
+            -(std::f64::consts::TAU - ang) * b.signum()
+        } else {
+            b
+        }
+    };
+    let t_turn = signed.abs() / sc.w_max;
+    let dist = q.norm();
+    let speed = if t > t_turn {
+        (dist / (t - t_turn)).min(1.0)
+    } else {
+        1.0
+    };
+    let h = t / n as f64;
+    let mut states = Vec::with_capacity(n + 1);
+    let mut controls = Vec::with_capacity(n);
+    let mut x = x0;
+    states.push(x);
+    for k in 0..n {
+        let start = k as f64 * h;
+        let turn_part = (t_turn - start).clamp(0.0, h);
+        let w = signed.signum() * sc.w_max * turn_part / h;
+        let v = speed * (1.0 - turn_part / h);
+        controls.push([v, w]);
+        x = arc(&x, v, w, h).next;
+        states.push(x);
+    }
+    Guess {
+        states,
+        controls,
+        t,
+    }
+}
+
+/// The transcribed cost of a guess (scaled), ignoring its constraint violation.
+pub fn guess_cost(sc: &Scaled, g: &Guess) -> f64 {
+    let n = g.controls.len();
+    let lay = Layout { n };
+    let prob = Problem {
+        sc,
+        lay,
+        lb: Vec::new(),
+        ub: Vec::new(),
+        fixed_t: None,
+    };
+    prob.cost(&pack(&lay, g))
+}
+
+fn pack(lay: &Layout, g: &Guess) -> Vec<f64> {
+    let mut z = vec![0.0; lay.len()];
+    for k in 0..=lay.n {
+        let i = lay.x(k);
+        z[i..i + 3].copy_from_slice(&g.states[k]);
+        if k < lay.n {
+            let u = lay.u(k);
+            z[u] = g.controls[k][0];
+            z[u + 1] = g.controls[k][1];
+        }
+    }
+    z[lay.t()] = g.t;
+    z
+}
+
+/// Index helpers for the decision vector.
+#[derive(Debug, Clone, Copy)]
+struct Layout {
+    n: usize,
+}
+
+impl Layout {
+    fn x(&self, k: usize) -> usize {
+        5 * k
+    }
+    fn u(&self, k: usize) -> usize {
+        5 * k + 3
+    }
+    fn t(&self) -> usize {
+        5 * self.n + 3
+    }
+    fn len(&self) -> usize {
+        5 * self.n + 4
+    }
+    /// Rows: 3 initial, 3N dynamics, 2 terminal.
+    fn rows(&self) -> usize {
+        3 + 3 * self.n + 2
+    }
+}
+
+struct Problem<'a> {
+    sc: &'a Scaled,
+    lay: Layout,
+    lb: Vec<f64>,
+    ub: Vec<f64>,
+    fixed_t: Option<f64>,
+}
+
+impl Problem<'_> {
+    fn h(&self, z: &[f64]) -> f64 {
+        z[self.lay.t()] / self.lay.n as f64
+    }
+
+    fn state(&self, z: &[f64], k: usize) -> [f64; 3] {
+        let i = self.lay.x(k);
+        [z[i], z[i + 1], z[i + 2]]
+    }
+
+    /// Interval block: variables (x_k, u_k, T); value = effort + midpoint tracking
+    /// − yᵀF (when `y` given); returns value and gradient.
+    fn interval_block(&self, k: usize, w: &[f64; 6], y: Option<&[f64; 3]>) -> (f64, [f64; 6]) {
+        let sc = self.sc;
+        let n = self.lay.n as f64;
+        let tt = w[5];
+        let h = tt / n;
+        let x = [w[0], w[1], w[2]];
+        let (v, om) = (w[3], w[4]);
+        let mut g = [0.0; 6];
+        // Effort.
+        let eff = sc.c_v * v * v + sc.c_w * om * om;
+        let mut val = h * eff;
+        g[3] += 2.0 * h * sc.c_v * v;
+        g[4] += 2.0 * h * sc.c_w * om;
+        g[5] += eff / n;
+        // Midpoint tracking: (4/6) c_d h |p_mid − p_t(τ_m)|².
+        if sc.c_d > 0.0 {
+            let half = arc(&x, v, om, 0.5 * h);
+            let tau_m = (k as f64 + 0.5) * h;
+            let pt = sc.tgt(tau_m);
+            let vt = sc.tgt_vel(tau_m);
+            let e = [half.next[0] - pt.x, half.next[1] - pt.y];
+            let e2 = e[0] * e[0] + e[1] * e[1];
+            let wgt = sc.c_d * 4.0 / 6.0;
+            val += wgt * h * e2;
+            for r in 0..2 {
+                let coef = wgt * h * 2.0 * e[r];
+                for j in 0..3 {
+                    g[j] += coef * half.jx[r][j];
+                }
+                g[3] += coef * half.ju[r][0];
+                g[4] += coef * half.ju[r][1];
+                let dp_dt = half.jdt[r] * 0.5 / n;
+                let dpt_dt = [vt.x, vt.y][r] * (k as f64 + 0.5) / n;
+                g[5] += coef * (dp_dt - dpt_dt);
+            }
+            g[5] += wgt * e2 / n;
+        }
+        if let Some(y) = y {
+            let a = arc(&x, v, om, h);
+            for r in 0..3 {
+                val -= y[r] * a.next[r];
+                for j in 0..3 {
+                    g[j] -= y[r] * a.jx[r][j];
+                }
+                g[3] -= y[r] * a.ju[r][0];
+                g[4] -= y[r] * a.ju[r][1];
+                g[5] -= y[r] * a.jdt[r] / n;
+            }
+        }
+        (val, g)
+    }
+
+    /// Node block: variables (x_j, y_j, T); value = c_d m_j h/6 |p_j − p_t(jh)|².
+    fn node_block(&self, j: usize, w: &[f64; 3]) -> (f64, [f64; 3]) {
+        let sc = self.sc;
+        let n = self.lay.n as f64;
+        let m = if j == 0 || j == self.lay.n { 1.0 } else { 2.0 };
+        let tt = w[2];
+        let tau = j as f64 * tt / n;
+        let pt = sc.tgt(tau);
+        let vt = sc.tgt_vel(tau);
+        let e = [w[0] - pt.x, w[1] - pt.y];
+        let e2 = e[0] * e[0] + e[1] * e[1];
+        let wgt = sc.c_d * m / (6.0 * n);
+        let val = wgt * tt * e2;
+        let g = [
+            2.0 * wgt * tt * e[0],
+            2.0 * wgt * tt * e[1],
+            wgt * e2 - 2.0 * wgt * tt * (e[0] * vt.x + e[1] * vt.y) * j as f64 / n,
+        ];
+        (val, g)
+    }
+
+    fn interval_vars(&self, z: &[f64], k: usize) -> [f64; 6] {
+        let (i, u) = (self.lay.x(k), self.lay.u(k));
+        [z[i], z[i + 1], z[i + 2], z[u], z[u + 1], z[self.lay.t()]]
+    }
+
+    fn interval_index(&self, k: usize) -> [usize; 6] {
+        let (i, u) = (self.lay.x(k), self.lay.u(k));
+        [i, i + 1, i + 2, u, u + 1, self.lay.t()]
+    }
+
+    fn cost(&self, z: &[f64]) -> f64 {
+        let mut f = self.sc.c_t * z[self.lay.t()];
+        for k in 0..self.lay.n {
+            f += self.interval_block(k, &self.interval_vars(z, k), None).0;
+        }
+        if self.sc.c_d > 0.0 {
+            for j in 0..=self.lay.n {
+                let i = self.lay.x(j);
+                f += self.node_block(j, &[z[i], z[i + 1], z[self.lay.t()]]).0;
+            }
+        }
+        f
+    }
+
+    fn gradient(&self, z: &[f64], g: &mut [f64]) {
+        g.iter_mut().for_each(|x| *x = 0.0);
+        let it = self.lay.t();
+        g[it] += self.sc.c_t;
+        for k in 0..self.lay.n {
+            let (_, gb) = self.interval_block(k, &self.interval_vars(z, k), None);
+            for (a, &ix) in self.interval_index(k).iter().enumerate() {
+                g[ix] += gb[a];
+            }
+        }
+        if self.sc.c_d > 0.0 {
+            for j in 0..=self.lay.n {
+                let i = self.lay.x(j);
+                let (_, gb) = self.node_block(j, &[z[i], z[i + 1], z[it]]);
+                g[i] += gb[0];
+                g[i + 1] += gb[1];
+                g[it] += gb[2];
+            }
+        }
+    }
+
+    /// Constraint values (init, dynamics, terminal).
+    fn constraints(&self, z: &[f64], c: &mut [f64]) {
+        let lay = self.lay;
+        let x0 = [0.0, 0.0, self.sc.theta0];
+        for r in 0..3 {
+            c[r] = z[lay.x(0) + r] - x0[r];
+        }
+        let h = self.h(z);
+        for k in 0..lay.n {
+            let xk = self.state(z, k);
+            let u = lay.u(k);
+            let a = arc(&xk, z[u], z[u + 1], h);
+            let nx = lay.x(k + 1);
+            for r in 0..3 {
+                c[3 + 3 * k + r] = z[nx + r] - a.next[r];
+            }
+        }
+        let pt = self.sc.tgt(z[lay.t()]);
+        let xn = lay.x(lay.n);
+        c[3 + 3 * lay.n] = z[xn] - pt.x;
+        c[3 + 3 * lay.n + 1] = z[xn + 1] - pt.y;
+    }
+
+    /// Constraint Jacobian as triplets (row, col, value).
+    fn jacobian(&self, z: &[f64], tr: &mut Vec<(usize, usize, f64)>) {
+        tr.clear();
+        let lay = self.lay;
+        let n = lay.n as f64;
+        for r in 0..3 {
+            tr.push((r, lay.x(0) + r, 1.0));
+        }
+        let h = self.h(z);
+        for k in 0..lay.n {
+            let xk = self.state(z, k);
+            let u = lay.u(k);
+            let a = arc(&xk, z[u], z[u + 1], h);
+            let row = 3 + 3 * k;
+            for r in 0..3 {
+                tr.push((row + r, lay.x(k + 1) + r, 1.0));
+                for j in 0..3 {
+                    let v = a.jx[r][j];
+                    if v != 0.0 {
+                        tr.push((row + r, lay.x(k) + j, -v));
+                    }
+                }
+                for j in 0..2 {
+                    let v = a.ju[r][j];
+                    if v != 0.0 {
+                        tr.push((row + r, u + j, -v));
+                    }
+                }
+                tr.push((row + r, lay.t(), -a.jdt[r] / n));
+            }
+        }
+        let row = 3 + 3 * lay.n;
+        let vt = self.sc.tgt_vel(z[lay.t()]);
+        tr.push((row, lay.x(lay.n), 1.0));
+        tr.push((row, lay.t(), -vt.x));
+        tr.push((row + 1, lay.x(lay.n) + 1, 1.0));
+        tr.push((row + 1, lay.t(), -vt.y));
+    }
+
+    /// Hessian of the Lagrangian (upper triangle triplets), blocks projected to PSD.
+    fn hessian(&self, z: &[f64], y: &[f64], tr: &mut Vec<(usize, usize, f64)>) {
+        tr.clear();
+        let lay = self.lay;
+        for k in 0..lay.n {
+            let w = self.interval_vars(z, k);
+            let yk = [y[3 + 3 * k], y[4 + 3 * k], y[5 + 3 * k]];
+            let mut hm = DMatrix::<f64>::zeros(6, 6);
+            for j in 0..6 {
+                let eps = 1e-5 * (1.0 + w[j].abs());
+                let mut wp = w;
+                let mut wm = w;
+                wp[j] += eps;
+                wm[j] -= eps;
+                let (_, gp) = self.interval_block(k, &wp, Some(&yk));
+                let (_, gm) = self.interval_block(k, &wm, Some(&yk));
+                for i in 0..6 {
+                    hm[(i, j)] = (gp[i] - gm[i]) / (2.0 * eps);
+                }
+            }
+            let hm = project_psd(0.5 * (&hm + hm.transpose()));
+            let idx = self.interval_index(k);
+            push_upper(tr, &idx, hm.as_slice(), 6);
+        }
+        let it = lay.t();
+        if self.sc.c_d > 0.0 {
+            for j in 0..=lay.n {
+                let i = lay.x(j);
+                let w = [z[i], z[i + 1], z[it]];
+                let mut hm = DMatrix::<f64>::zeros(3, 3);
+                for c in 0..3 {
+                    let eps = 1e-5 * (1.0 + w[c].abs());
+                    let mut wp = w;
+                    let mut wm = w;
+                    wp[c] += eps;
+                    wm[c] -= eps;
+                    let (_, gp) = self.node_block(j, &wp);
+                    let (_, gm) = self.node_block(j, &wm);
+                    for r in 0..3 {
+                        hm[(r, c)] = (gp[r] - gm[r]) / (2.0 * eps);
+                    }
+                }
+                let hm = project_psd(0.5 * (&hm + hm.transpose()));
+                push_upper(tr, &[i, i + 1, it], hm.as_slice(), 3);
+            }
+        }
+        // Terminal constraint term −νᵀ p_tgt(T): second derivative −ν·a_tgt(T).
+        let row = 3 + 3 * lay.n;
+        let at = self.sc.target.acceleration(z[it]);
+        let htt = -(y[row] * at.x + y[row + 1] * at.y);
+        if htt > 0.0 {
+            tr.push((it, it, htt));
+        }
+    }
+}
+
+fn push_upper(tr: &mut Vec<(usize, usize, f64)>, idx: &[usize], col_major: &[f64], n: usize) {
+    for c in 0..n {
+        for r in 0..n {
+            let v = col_major[c * n + r];
+            if v == 0.0 {
+                continue;
+            }
+            let (gi, gj) = (idx[r], idx[c]);
+            if gi < gj || r == c {
+                tr.push((gi, gj, v));
+            }
+        }
+    }
+}
+
+fn project_psd(m: DMatrix<f64>) -> DMatrix<f64> {
+    let d = m.nrows();
+    if !m.iter().all(|x| x.is_finite()) {
+        return DMatrix::zeros(d, d);
+    }
+    let eig = m.clone().symmetric_eigen();
+    if eig.eigenvalues.iter().all(|&v| v >= 0.0) {
+        return m;
+    }
+    let vals = eig.eigenvalues.map(|v| v.max(0.0));
+    let q = &eig.eigenvectors;
+    q * DMatrix::from_diagonal(&vals) * q.transpose()
+}
+
+fn csc(m: usize, n: usize, tr: &[(usize, usize, f64)]) -> CscMatrix<f64> {
+    let (mut i, mut j, mut v) = (
+        Vec::with_capacity(tr.len()),
+        Vec::with_capacity(tr.len()),
+        Vec::with_capacity(tr.len()),
+    );
+    for &(r, c, x) in tr {
+        i.push(r);
+        j.push(c);
+        v.push(x);
+    }
+    CscMatrix::new_from_triplets(m, n, i, j, v)
+}
+
+struct QpOut {
+    d: Vec<f64>,
+    /// Duals of all constraint rows (init + elastic).
+    y: Vec<f64>,
+    /// `‖c + J d‖₁` over the elastic rows.
+    lin_violation: f64,
+}
+
+/// Solves the elastic trust-region QP; `None` if clarabel fails.
+#[allow(clippy::too_many_arguments)]
+fn solve_qp(
+    nvar: usize,
+    rows: usize,
+    hess: &[(usize, usize, f64)],
+    grad: &[f64],
+    jac: &[(usize, usize, f64)],
+    c: &[f64],
+    dlo: &[f64],
+    dhi: &[f64],
+    mu: f64,
+    fixed_t: Option<(usize, f64)>,
+    elastic: bool,
+) -> Option<QpOut> {
+    let ne = if elastic { rows - 3 } else { 0 };
+    let nq = nvar + 2 * ne;
+    // P
+    let mut ptr: Vec<(usize, usize, f64)> = hess.to_vec();
+    for i in 0..nvar {
+        ptr.push((i, i, 1e-9));
+    }
+    let p = csc(nq, nq, &ptr);
+    let mut q = vec![0.0; nq];
+    q[..nvar].copy_from_slice(grad);
+    for qi in q.iter_mut().skip(nvar) {
+        *qi = mu;
+    }
+    // A, b
+    let mut a: Vec<(usize, usize, f64)> = Vec::with_capacity(jac.len() + 6 * nq);
+    let mut b: Vec<f64> = Vec::with_capacity(rows + 2 * nq + 1);
+    for &(r, col, v) in jac {
+        a.push((r, col, v));
+    }
+    for (r, &cr) in c.iter().enumerate().take(rows) {
+        b.push(-cr);
+        if elastic && r >= 3 {
+            let e = r - 3;
+            a.push((r, nvar + e, -1.0));
+            a.push((r, nvar + ne + e, 1.0));
+        }
+    }
+    let mut row = rows;
+    let mut nzero = rows;
+    if let Some((it, dt)) = fixed_t {
+        a.push((row, it, 1.0));
+        b.push(dt);
+        row += 1;
+        nzero += 1;
+    }
+    // Nonnegative rows: slacks ≥ 0, then bounds.
+    for e in 0..2 * ne {
+        a.push((row, nvar + e, -1.0));
+        b.push(0.0);
+        row += 1;
+    }
+    for i in 0..nvar {
+        if dhi[i].is_finite() {
+            a.push((row, i, 1.0));
+            b.push(dhi[i]);
+            row += 1;
+        }
+        if dlo[i].is_finite() {
+            a.push((row, i, -1.0));
+            b.push(-dlo[i]);
+            row += 1;
+        }
+    }
+    let am = csc(row, nq, &a);
+    let cones: Vec<SupportedConeT<f64>> =
+        vec![ZeroConeT(nzero), NonnegativeConeT(row - nzero)];
+    let settings = DefaultSettings::<f64> {
+        verbose: false,
+        max_iter: 200,
+        ..DefaultSettings::default()
+    };
+    let mut solver = DefaultSolver::new(&p, &q, &am, &b, &cones, settings).ok()?;
+    solver.solve();
+    match solver.solution.status {
+        SolverStatus::Solved | SolverStatus::AlmostSolved => {}
+        _ => return None,
+    }
+    let x = &solver.solution.x;
+    if !x.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let d = x[..nvar].to_vec();
+    let lin_violation = if elastic {
+        x[nvar..].iter().map(|s| s.max(0.0)).sum()
+    } else {
+        0.0
+    };
+    let y = solver.solution.z[..rows].to_vec();
+    Some(QpOut {
+        d,
+        y,
+        lin_violation,
+    })
+}
+
+/// Solves the transcription from `guess`.
+pub fn solve(sc: &Scaled, guess: &Guess, tb: TimeBounds, set: &DirectSettings) -> DirectResult {
+    let n = guess.controls.len();
+    let lay = Layout { n };
+    let nv = lay.len();
+    let rows = lay.rows();
+    let mut lb = vec![f64::NEG_INFINITY; nv];
+    let mut ub = vec![f64::INFINITY; nv];
+    for k in 0..n {
+        let u = lay.u(k);
+        lb[u] = 0.0;
+        ub[u] = 1.0;
+        lb[u + 1] = -sc.w_max;
+        ub[u + 1] = sc.w_max;
+    }
+    let it = lay.t();
+    match tb.fixed {
+        Some(t) => {
+            lb[it] = t;
+            ub[it] = t;
+        }
+        None => {
+            lb[it] = tb.lo;
+            ub[it] = tb.hi;
+        }
+    }
+    let prob = Problem {
+        sc,
+        lay,
+        lb,
+        ub,
+        fixed_t: tb.fixed,
+    };
+    // Initial point, clamped into the bounds.
+    let mut z = pack(&lay, guess);
+    z[it] = tb.fixed.unwrap_or(guess.t);
+    for i in 0..nv {
+        z[i] = z[i].clamp(prob.lb[i], prob.ub[i]);
+    }
+    let x0 = [0.0, 0.0, sc.theta0];
+    z[..3].copy_from_slice(&x0);
+
+    let mut c = vec![0.0; rows];
+    let mut g = vec![0.0; nv];
+    let mut jac = Vec::new();
+    let mut hess = Vec::new();
+    let mut y = vec![0.0; rows];
+    let mut mu: f64 = 10.0;
+    let mut radius: f64 = 0.5;
+    let mut iterations = 0;
+    let mut qp_failures = 0;
+    let mut converged = false;
+    let mut need_model = true;
+    let mut f = prob.cost(&z);
+    prob.constraints(&z, &mut c);
+    let l1 = |c: &[f64]| -> f64 { c[3..].iter().map(|x| x.abs()).sum() };
+    let linf = |c: &[f64]| -> f64 { c.iter().fold(0.0_f64, |m, x| m.max(x.abs())) };
+    let t_scale = |z: &[f64]| z[it].abs().max(0.5);
+    let mut c_trial = vec![0.0; rows];
+    let mut c_soc = vec![0.0; rows];
+
+    while iterations < set.max_iterations {
+        iterations += 1;
+        if need_model {
+            prob.gradient(&z, &mut g);
+            prob.jacobian(&z, &mut jac);
+            prob.hessian(&z, &y, &mut hess);
+            need_model = false;
+        }
+        // Trust-region box in step space, intersected with the variable bounds.
+        let ts = t_scale(&z);
+        let mut dlo = vec![0.0; nv];
+        let mut dhi = vec![0.0; nv];
+        for i in 0..nv {
+            let s = if i == it {
+                ts
+            } else if i < lay.x(n) + 3 && (i % 5 == 4) && i != it {
+                sc.w_max.max(1.0)
+            } else {
+                1.0
+            };
+            let r = radius * s;
+            dlo[i] = (prob.lb[i] - z[i]).max(-r);
+            dhi[i] = (prob.ub[i] - z[i]).min(r);
+            if dlo[i] > dhi[i] {
+                dlo[i] = dhi[i];
+            }
+        }
+        // Pinned by equality rows: no bound rows.
+        for r in 0..3 {
+            dlo[r] = f64::NEG_INFINITY;
+            dhi[r] = f64::INFINITY;
+        }
+        if prob.fixed_t.is_some() {
+            dlo[it] = f64::NEG_INFINITY;
+            dhi[it] = f64::INFINITY;
+        }
+        let fixed = prob.fixed_t.map(|_| (it, 0.0));
+        let Some(qp) = solve_qp(
+            nv, rows, &hess, &g, &jac, &c, &dlo, &dhi, mu, fixed, true,
+        ) else {
+            qp_failures += 1;
+            radius *= 0.25;
+            if radius < 1e-10 {
+                break;
+            }
+            continue;
+        };
+        let d = &qp.d;
+        // Predicted merit reduction.
+        let mut quad = 0.0;
+        for &(i, j, v) in &hess {
+            let t = v * d[i] * d[j];
+            quad += if i == j { 0.5 * t } else { t };
+        }
+        let lin: f64 = g.iter().zip(d).map(|(a, b)| a * b).sum();
+        let pred = -(lin + quad) + mu * (l1(&c) - qp.lin_violation);
+        let dnorm = d.iter().fold(0.0_f64, |m, x| m.max(x.abs()));
+        let viol = linf(&c);
+        if viol <= set.tolerance && (pred <= 1e-12 * (1.0 + f.abs()) || dnorm <= 1e-10) {
+            y = qp.y;
+            converged = true;
+            break;
+        }
+        let merit = f + mu * l1(&c);
+        let mut z_trial: Vec<f64> = z.iter().zip(d).map(|(a, b)| a + b).collect();
+        let mut f_trial = prob.cost(&z_trial);
+        prob.constraints(&z_trial, &mut c_trial);
+        let mut ared = merit - (f_trial + mu * l1(&c_trial));
+        let mut rho = if pred > 0.0 { ared / pred } else { -1.0 };
+        if rho < 0.1 && viol < 1e-2 {
+            // Second-order correction: least-norm step back onto the linearised
+            // constraints evaluated at the trial point.
+            let mut lo2 = vec![0.0; nv];
+            let mut hi2 = vec![0.0; nv];
+            for i in 0..nv {
+                lo2[i] = prob.lb[i] - z_trial[i];
+                hi2[i] = prob.ub[i] - z_trial[i];
+                if lo2[i] > hi2[i] {
+                    lo2[i] = hi2[i];
+                }
+            }
+            for r in 0..3 {
+                lo2[r] = f64::NEG_INFINITY;
+                hi2[r] = f64::INFINITY;
+            }
+            if prob.fixed_t.is_some() {
+                lo2[it] = f64::NEG_INFINITY;
+                hi2[it] = f64::INFINITY;
+            }
+            let ident: Vec<(usize, usize, f64)> = (0..nv).map(|i| (i, i, 1.0)).collect();
+            let zero = vec![0.0; nv];
+            if let Some(corr) = solve_qp(
+                nv, rows, &ident, &zero, &jac, &c_trial, &lo2, &hi2, mu, fixed, false,
+            ) {
+                let z_soc: Vec<f64> = z_trial.iter().zip(&corr.d).map(|(a, b)| a + b).collect();
+                let f_soc = prob.cost(&z_soc);
+                prob.constraints(&z_soc, &mut c_soc);
+                let ared_soc = merit - (f_soc + mu * l1(&c_soc));
+                let rho_soc = if pred > 0.0 { ared_soc / pred } else { -1.0 };
+                if rho_soc >= 0.1 {
+                    z_trial = z_soc;
+                    f_trial = f_soc;
+                    c_trial.copy_from_slice(&c_soc);
+                    ared = ared_soc;
+                    rho = rho_soc;
+                }
+            }
+        }
+        let _ = ared;
+        if rho >= 0.1 {
+            let at_boundary = dnorm >= 0.9 * radius;
+            z = z_trial;
+            for i in 0..nv {
+                z[i] = z[i].clamp(prob.lb[i], prob.ub[i]);
+            }
+            f = f_trial;
+            c.copy_from_slice(&c_trial);
+            y = qp.y;
+            need_model = true;
+            if rho > 0.75 && at_boundary {
+                radius = (radius * 2.0).min(8.0);
+            }
+        } else {
+            radius *= 0.3;
+        }
+        let ymax = y[3..].iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+        if ymax > 0.9 * mu {
+            mu = (mu * 4.0).min(1e9);
+        }
+        if radius < 1e-12 {
+            break;
+        }
+    }
+    prob.constraints(&z, &mut c);
+    let violation = linf(&c);
+    let mut costates = Vec::with_capacity(n + 1);
+    costates.push([-y[0], -y[1], -y[2]]);
+    for k in 0..n {
+        costates.push([-y[3 + 3 * k], -y[4 + 3 * k], -y[5 + 3 * k]]);
+    }
+    let t = z[it];
+    let t_at_upper = tb.fixed.is_none() && tb.hi.is_finite() && t >= tb.hi * (1.0 - 1e-6);
+    DirectResult {
+        states: (0..=n).map(|k| prob.state(&z, k)).collect(),
+        controls: (0..n)
+            .map(|k| [z[lay.u(k)], z[lay.u(k) + 1]])
+            .collect(),
+        t,
+        cost: prob.cost(&z),
+        violation,
+        iterations,
+        converged,
+        t_at_upper,
+        costates,
+        qp_failures,
+        final_radius: radius,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn arc_jacobians_match_finite_differences() {
+        for &(th, v, w, dt) in &[(0.3, 0.8, 1.1, 0.4), (-2.0, 0.5, 1e-4, 0.3), (1.0, 0.0, -0.7, 0.2)] {
+            let x = [0.1, -0.2, th];
+            let a = arc(&x, v, w, dt);
+            let eps = 1e-6;
+            for j in 0..3 {
+                let mut xp = x;
+                xp[j] += eps;
+                let mut xm = x;
+                xm[j] -= eps;
+                let (p, m) = (arc(&xp, v, w, dt).next, arc(&xm, v, w, dt).next);
+                for r in 0..3 {
+                    assert!(((p[r] - m[r]) / (2.0 * eps) - a.jx[r][j]).abs() < 1e-7);
+                }
+            }
+            let fd = |f: &dyn Fn(f64) -> [f64; 3], x: f64| {
+                let (p, m) = (f(x + eps), f(x - eps));
+                [0, 1, 2].map(|r| (p[r] - m[r]) / (2.0 * eps))
+            };
+            let dv = fd(&|s| arc(&x, s, w, dt).next, v);
+            let dw = fd(&|s| arc(&x, v, s, dt).next, w);
+            let dd = fd(&|s| arc(&x, v, w, s).next, dt);
+            for r in 0..3 {
+                assert!((dv[r] - a.ju[r][0]).abs() < 1e-7);
+                assert!((dw[r] - a.ju[r][1]).abs() < 1e-7);
+                assert!((dd[r] - a.jdt[r]).abs() < 1e-7);
+            }
+            // Matches the model's exact step.
+            let s = crate::model::unicycle::exact_step(
+                &crate::model::State::at_rest(x[0], x[1], x[2]),
+                v,
+                w,
+                dt,
+            );
+            assert!((s.x - a.next[0]).abs() < 1e-12 && (s.y - a.next[1]).abs() < 1e-12);
+        }
+    }
+}

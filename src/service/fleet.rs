@@ -1,0 +1,524 @@
+//! Per-vehicle actors: one tokio task per vehicle owning its [`VehicleState`], fed by a
+//! bounded command channel and a bounded, latest-wins observation queue, running its
+//! solves off the async reactor (through the shared [`SolvePool`]) and publishing plans
+//! and estimates on the service's output channel.
+//!
+//! Nothing queues without bound: commands are rare and awaited (bounded channel);
+//! observations go to a queue of [`OBSERVATION_QUEUE`] entries that drops its *oldest*
+//! entry when full (latest wins; the dropped observation's caller, if any, gets
+//! `503 overloaded`); at most one solve per vehicle is in flight, replans that come due
+//! meanwhile coalesce into one solve from the latest estimate; callers waiting for a
+//! plan are capped at [`MAX_PLAN_WAITERS`].
+
+use super::handler::{Output, SolvePool};
+use super::telemetry::Telemetry;
+use super::vehicle_state::{
+    Action, LinkLossCause, Mission, PlanJob, SolveFailure, VehicleConfig, VehicleState,
+};
+use crate::error::ValidationError;
+use crate::wire::{Estimate, Observation, Plan, Problem};
+use serde::Serialize;
+use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::sync::{Arc, Mutex};
+use tokio::sync::{broadcast, mpsc, oneshot, watch, Notify};
+use tokio::task::JoinHandle;
+use tracing::Instrument;
+
+/// Observations buffered per vehicle before the oldest is dropped.
+pub const OBSERVATION_QUEUE: usize = 32;
+/// Most callers waiting for one vehicle's next plan; more get the current plan at once.
+pub const MAX_PLAN_WAITERS: usize = 64;
+const COMMAND_QUEUE: usize = 16;
+
+/// The service's monotonic clock, in seconds since the service started.
+#[derive(Debug, Clone, Copy)]
+pub struct Clock {
+    start: tokio::time::Instant,
+}
+
+impl Default for Clock {
+    fn default() -> Self {
+        Self {
+            start: tokio::time::Instant::now(),
+        }
+    }
+}
+
+impl Clock {
+    /// Seconds since start.
+    pub fn now(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+
+    /// The instant `t` seconds after start.
+    pub fn instant(&self, t: f64) -> tokio::time::Instant {
+        let t = if t.is_finite() { t.clamp(0.0, 1e9) } else { 1e9 };
+        self.start + std::time::Duration::from_secs_f64(t)
+    }
+}
+
+/// What a vehicle looks like from outside (`GET /v1/vehicles/{id}`).
+#[derive(Debug, Clone, Serialize)]
+pub struct VehicleView {
+    pub id: String,
+    pub config: VehicleConfig,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mission: Option<Mission>,
+    /// The current plan's mode.
+    pub mode: String,
+    /// `unknown`, `up` or `lost`.
+    pub link: String,
+    /// Replan period in use (s).
+    pub update_period: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub estimate: Option<Estimate>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub plan: Option<Plan>,
+    /// Why the last replan failed, if it did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub last_failure: Option<String>,
+}
+
+fn view_of(s: &VehicleState) -> VehicleView {
+    VehicleView {
+        id: s.id().to_string(),
+        config: s.config().clone(),
+        mission: s.mission().cloned(),
+        mode: s.mode().to_string(),
+        link: s.link().as_str().to_string(),
+        update_period: s.update_period(),
+        estimate: s.estimate().cloned(),
+        plan: (s.plan().seq > 0).then(|| s.plan().clone()),
+        last_failure: s.last_failure().map(str::to_string),
+    }
+}
+
+/// The answer to one observation: the new estimate and the plan current after it.
+#[derive(Debug, Clone, Serialize)]
+pub struct ObserveReply {
+    pub estimate: Estimate,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub plan: Option<Plan>,
+}
+
+type ObserveResult = Result<ObserveReply, Problem>;
+
+struct PendingObservation {
+    obs: Observation,
+    reply: Option<oneshot::Sender<ObserveResult>>,
+    wait_for_plan: bool,
+}
+
+/// The bounded latest-wins observation queue of one vehicle.
+struct ObservationQueue {
+    queue: Mutex<VecDeque<PendingObservation>>,
+    notify: Notify,
+}
+
+impl ObservationQueue {
+    fn push(&self, p: PendingObservation, telemetry: &Telemetry) {
+        let dropped = {
+            let mut q = self.queue.lock().unwrap_or_else(|e| e.into_inner());
+            let dropped = if q.len() >= OBSERVATION_QUEUE {
+                q.pop_front()
+            } else {
+                None
+            };
+            q.push_back(p);
+            dropped
+        };
+        if let Some(d) = dropped {
+            telemetry.observation("dropped");
+            if let Some(r) = d.reply {
+                let _ = r.send(Err(overloaded_problem(
+                    "superseded by newer observations of this vehicle",
+                )));
+            }
+        }
+        self.notify.notify_one();
+    }
+
+    fn drain(&self) -> Vec<PendingObservation> {
+        let mut q = self.queue.lock().unwrap_or_else(|e| e.into_inner());
+        q.drain(..).collect()
+    }
+}
+
+fn overloaded_problem(detail: &str) -> Problem {
+    Problem::new(503, "overloaded", "Overloaded", detail)
+}
+
+fn unavailable() -> Problem {
+    Problem::new(
+        503,
+        "unavailable",
+        "Unavailable",
+        "the vehicle's actor has stopped (deleted or shutting down)",
+    )
+}
+
+enum Command {
+    SetConfig(VehicleConfig, oneshot::Sender<Result<(), ValidationError>>),
+    SetMission(Mission, oneshot::Sender<()>),
+    LinkUp,
+    LinkLost,
+    /// Stop the actor; with `farewell`, publish a `stopped` plan first.
+    Stop { farewell: bool },
+}
+
+/// Shared by every actor of one service.
+pub struct ActorContext {
+    pub outputs: broadcast::Sender<Output>,
+    pub telemetry: Arc<Telemetry>,
+    pub solver: SolvePool,
+    pub clock: Clock,
+}
+
+/// A handle on one vehicle's actor.
+#[derive(Clone)]
+pub struct VehicleHandle {
+    commands: mpsc::Sender<Command>,
+    observations: Arc<ObservationQueue>,
+    view: watch::Receiver<VehicleView>,
+    telemetry: Arc<Telemetry>,
+}
+
+impl VehicleHandle {
+    /// The vehicle as it is now.
+    pub fn view(&self) -> VehicleView {
+        self.view.borrow().clone()
+    }
+
+    /// Queues an observation and waits for its estimate (and, with `wait_for_plan`, the
+    /// plan it triggers, when it triggers one).
+    ///
+    /// # Errors
+    /// 422 for an invalid observation, 503 when superseded or the actor stopped.
+    pub async fn observe(&self, obs: Observation, wait_for_plan: bool) -> ObserveResult {
+        let (tx, rx) = oneshot::channel();
+        self.observations.push(
+            PendingObservation {
+                obs,
+                reply: Some(tx),
+                wait_for_plan,
+            },
+            &self.telemetry,
+        );
+        rx.await.unwrap_or_else(|_| Err(unavailable()))
+    }
+
+    /// Replaces the configuration.
+    ///
+    /// # Errors
+    /// 422 when the actor rejects it, 503 when the actor stopped.
+    pub async fn set_config(&self, config: VehicleConfig) -> Result<(), Problem> {
+        let (tx, rx) = oneshot::channel();
+        self.commands
+            .send(Command::SetConfig(config, tx))
+            .await
+            .map_err(|_| unavailable())?;
+        match rx.await {
+            Ok(Ok(())) => Ok(()),
+            Ok(Err(e)) => Err(Problem::from_validation(&e)),
+            Err(_) => Err(unavailable()),
+        }
+    }
+
+    /// Replaces the mission.
+    ///
+    /// # Errors
+    /// 503 when the actor stopped.
+    pub async fn set_mission(&self, mission: Mission) -> Result<(), Problem> {
+        let (tx, rx) = oneshot::channel();
+        self.commands
+            .send(Command::SetMission(mission, tx))
+            .await
+            .map_err(|_| unavailable())?;
+        rx.await.map_err(|_| unavailable())
+    }
+
+    /// The liveliness token appeared.
+    pub async fn link_up(&self) {
+        let _ = self.commands.send(Command::LinkUp).await;
+    }
+
+    /// The liveliness token disappeared.
+    pub async fn link_lost(&self) {
+        let _ = self.commands.send(Command::LinkLost).await;
+    }
+}
+
+/// Every vehicle's actor.
+pub struct Fleet {
+    ctx: Arc<ActorContext>,
+    vehicles: Mutex<HashMap<String, (VehicleHandle, JoinHandle<()>)>>,
+}
+
+impl Fleet {
+    /// An empty fleet.
+    pub fn new(ctx: ActorContext) -> Self {
+        Self {
+            ctx: Arc::new(ctx),
+            vehicles: Mutex::new(HashMap::new()),
+        }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, HashMap<String, (VehicleHandle, JoinHandle<()>)>> {
+        self.vehicles.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// The handle of vehicle `id`.
+    pub fn get(&self, id: &str) -> Option<VehicleHandle> {
+        self.lock().get(id).map(|(h, _)| h.clone())
+    }
+
+    /// Every vehicle's view, sorted by id.
+    pub fn views(&self) -> Vec<VehicleView> {
+        let mut v: Vec<VehicleView> = self.lock().values().map(|(h, _)| h.view()).collect();
+        v.sort_by(|a, b| a.id.cmp(&b.id));
+        v
+    }
+
+    /// Number of vehicles by plan mode.
+    pub fn modes(&self) -> BTreeMap<String, usize> {
+        let mut m = BTreeMap::new();
+        for (h, _) in self.lock().values() {
+            *m.entry(h.view.borrow().mode.clone()).or_insert(0) += 1;
+        }
+        m
+    }
+
+    /// Starts the actor of a new vehicle (replacing nothing: the caller checked).
+    pub fn spawn(&self, state: VehicleState) -> VehicleHandle {
+        let id = state.id().to_string();
+        let (cmd_tx, cmd_rx) = mpsc::channel(COMMAND_QUEUE);
+        let (view_tx, view_rx) = watch::channel(view_of(&state));
+        let observations = Arc::new(ObservationQueue {
+            queue: Mutex::new(VecDeque::with_capacity(OBSERVATION_QUEUE)),
+            notify: Notify::new(),
+        });
+        let handle = VehicleHandle {
+            commands: cmd_tx,
+            observations: observations.clone(),
+            view: view_rx,
+            telemetry: self.ctx.telemetry.clone(),
+        };
+        let span = tracing::info_span!("vehicle", id = %id);
+        let task = tokio::spawn(
+            Actor {
+                state,
+                ctx: self.ctx.clone(),
+                view: view_tx,
+                waiters: Vec::new(),
+            }
+            .run(cmd_rx, observations)
+            .instrument(span),
+        );
+        if let Some((old, old_task)) = self.lock().insert(id, (handle.clone(), task)) {
+            // Not expected (callers check), but never leak an actor.
+            let _ = old.commands.try_send(Command::Stop { farewell: false });
+            drop(old_task);
+        }
+        handle
+    }
+
+    /// Stops and removes vehicle `id` (publishing a `stopped` plan); its last view.
+    pub async fn remove(&self, id: &str) -> Option<VehicleView> {
+        let (h, task) = self.lock().remove(id)?;
+        let _ = h.commands.send(Command::Stop { farewell: true }).await;
+        let _ = task.await;
+        Some(h.view())
+    }
+
+    /// Stops every actor (no farewell plans) and waits for them.
+    pub async fn stop_all(&self) {
+        let all: Vec<_> = self.lock().drain().collect();
+        for (_, (h, _)) in &all {
+            let _ = h.commands.send(Command::Stop { farewell: false }).await;
+        }
+        for (_, (_, task)) in all {
+            let _ = task.await;
+        }
+    }
+}
+
+struct Waiter {
+    reply: oneshot::Sender<ObserveResult>,
+    estimate: Estimate,
+}
+
+struct Actor {
+    state: VehicleState,
+    ctx: Arc<ActorContext>,
+    view: watch::Sender<VehicleView>,
+    waiters: Vec<Waiter>,
+}
+
+impl Actor {
+    async fn run(mut self, mut commands: mpsc::Receiver<Command>, obs: Arc<ObservationQueue>) {
+        let (solved_tx, mut solved_rx) =
+            mpsc::channel::<(Box<PlanJob>, Result<crate::wire::PlanResponse, SolveFailure>)>(2);
+        loop {
+            let deadline = self.state.next_deadline().map(|t| self.ctx.clock.instant(t));
+            tokio::select! {
+                cmd = commands.recv() => match cmd {
+                    None => break,
+                    Some(Command::Stop { farewell }) => {
+                        if farewell {
+                            if let Some(p) = self.state.link_lost() {
+                                self.publish(p);
+                            }
+                        }
+                        break;
+                    }
+                    Some(c) => self.command(c),
+                },
+                () = obs.notify.notified() => {
+                    for p in obs.drain() {
+                        self.observation(p, &solved_tx);
+                    }
+                }
+                Some((job, result)) = solved_rx.recv() => {
+                    match self.state.solved(&job, result) {
+                        Some(plan) => self.publish(plan),
+                        None => self.answer_waiters(),
+                    }
+                    self.drive(&solved_tx);
+                }
+                () = sleep_until(deadline) => {
+                    if let Some(p) = self.state.tick(self.ctx.clock.now()) {
+                        self.ctx.telemetry.link_loss(LinkLossCause::Timeout.as_str());
+                        tracing::info!("link lost: no observation for the link timeout");
+                        self.publish(p);
+                    }
+                }
+            }
+            self.view.send_replace(view_of(&self.state));
+        }
+        self.answer_waiters();
+    }
+
+    fn command(&mut self, c: Command) {
+        match c {
+            Command::SetConfig(config, reply) => {
+                let _ = reply.send(self.state.set_config(config));
+            }
+            Command::SetMission(m, reply) => {
+                self.state.set_mission(m);
+                let _ = reply.send(());
+            }
+            Command::LinkUp => self.state.link_up(self.ctx.clock.now()),
+            Command::LinkLost => {
+                if let Some(p) = self.state.link_lost() {
+                    self.ctx
+                        .telemetry
+                        .link_loss(LinkLossCause::Liveliness.as_str());
+                    tracing::info!("link lost: liveliness token gone");
+                    self.publish(p);
+                }
+            }
+            Command::Stop { .. } => {}
+        }
+    }
+
+    fn observation(
+        &mut self,
+        p: PendingObservation,
+        solved_tx: &mpsc::Sender<(Box<PlanJob>, Result<crate::wire::PlanResponse, SolveFailure>)>,
+    ) {
+        match self.state.observe(&p.obs, self.ctx.clock.now()) {
+            Err(e) => {
+                self.ctx.telemetry.observation("rejected");
+                if let Some(r) = p.reply {
+                    let _ = r.send(Err(Problem::from_validation(&e)));
+                }
+            }
+            Ok(estimate) => {
+                self.ctx.telemetry.observation("accepted");
+                let _ = self.ctx.outputs.send(Output::Estimate {
+                    vehicle: self.state.id().to_string(),
+                    estimate: estimate.clone(),
+                });
+                let seq_before = self.state.plan().seq;
+                self.drive(solved_tx);
+                let Some(reply) = p.reply else { return };
+                let fresh = self.state.plan().seq != seq_before;
+                if p.wait_for_plan && !fresh && self.state.solving() && self.waiters.len() < MAX_PLAN_WAITERS
+                {
+                    self.waiters.push(Waiter { reply, estimate });
+                } else {
+                    let _ = reply.send(Ok(ObserveReply {
+                        estimate,
+                        plan: self.current_plan(),
+                    }));
+                }
+            }
+        }
+    }
+
+    fn current_plan(&self) -> Option<Plan> {
+        (self.state.plan().seq > 0).then(|| self.state.plan().clone())
+    }
+
+    /// Runs what the state machine asks for until it asks for nothing.
+    fn drive(
+        &mut self,
+        solved_tx: &mpsc::Sender<(Box<PlanJob>, Result<crate::wire::PlanResponse, SolveFailure>)>,
+    ) {
+        // Each poll either starts the (single) solve or publishes; bounded anyway.
+        for _ in 0..4 {
+            match self.state.poll() {
+                None => return,
+                Some(Action::Publish(plan)) => self.publish(plan),
+                Some(Action::Solve(job)) => {
+                    let pool = self.ctx.solver.clone();
+                    let tx = solved_tx.clone();
+                    let span = tracing::info_span!("replan",
+                        vehicle = %self.state.id(), planner = job.kind.as_str(),
+                        t0 = job.t0, cold = job.cold);
+                    tokio::spawn(
+                        async move {
+                            let kind = job.kind;
+                            let scene = job.scene.clone();
+                            let result = pool
+                                .solve(kind.as_str(), "replan", move || {
+                                    crate::plan::plan_scene(kind, &scene)
+                                })
+                                .await;
+                            if let Err(f) = &result {
+                                tracing::warn!(failure = ?f, "replan failed");
+                            }
+                            let _ = tx.send((job, result)).await;
+                        }
+                        .instrument(span),
+                    );
+                    return;
+                }
+            }
+        }
+    }
+
+    fn publish(&mut self, plan: Plan) {
+        self.ctx.telemetry.replan(&plan.mode);
+        tracing::debug!(seq = plan.seq, mode = %plan.mode, "plan");
+        let _ = self.ctx.outputs.send(Output::Plan(plan));
+        self.answer_waiters();
+    }
+
+    fn answer_waiters(&mut self) {
+        let plan = self.current_plan();
+        for w in self.waiters.drain(..) {
+            let _ = w.reply.send(Ok(ObserveReply {
+                estimate: w.estimate,
+                plan: plan.clone(),
+            }));
+        }
+    }
+}
+
+async fn sleep_until(deadline: Option<tokio::time::Instant>) {
+    match deadline {
+        Some(d) => tokio::time::sleep_until(d).await,
+        None => std::future::pending().await,
+    }
+}

@@ -1,0 +1,648 @@
+//! The one request-handling layer of the service. HTTP ([`super::http`]) and Zenoh
+//! ([`super::zenoh`]) are thin transports over [`Service`]: they pass raw JSON bodies
+//! in and get JSON values or [`Problem`]s out, so the same request gives the same answer
+//! on both.
+//!
+//! - One-shot solves (`plan`, `intercept_time`) are validated on the async side (so bad
+//!   input is answered even under load), then run on the blocking pool through the
+//!   [`SolvePool`]: at most `max_concurrent_solves` at once (more are shed with
+//!   `503 overloaded`), each bounded by the solve deadline (`504 deadline-exceeded`).
+//! - Vehicles, missions and observations go to the per-vehicle actors of
+//!   [`super::fleet`]; registrations and missions are written to the [`Store`] before
+//!   the call returns.
+//!
+//! Problem codes: `malformed-json` 400, `invalid-field` 422 (with `field`),
+//! `not-found` 404, `payload-too-large` 413, `unauthorized` 401, `overloaded` 503,
+//! `deadline-exceeded` 504, `unavailable` / `storage-unavailable` / `shutting-down` 503,
+//! `internal` 500 (a bug, never caused by input). Transports add their own
+//! (`method-not-allowed` 405, `unsupported-media-type` 415).
+
+use super::config::ServiceConfig;
+use super::fleet::{ActorContext, Clock, Fleet, VehicleHandle, VehicleView};
+use super::store::{Store, StoreError};
+use super::telemetry::Telemetry;
+use super::vehicle_state::{
+    validate_id, validate_obstacles, Mission, VehicleConfig, VehicleConfigMsg, VehicleState,
+};
+use crate::error::ValidationError;
+use crate::plan::{PlannerKind, Scene};
+use crate::wire::{self, InterceptRequest, Observation, PlanRequest, Problem};
+use serde_json::Value;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, RwLock};
+use std::time::{Duration, Instant};
+use tokio::sync::{broadcast, Semaphore};
+
+pub use super::vehicle_state::SolveFailure;
+
+/// Capacity of the output broadcast channel (slow subscribers lag and skip).
+pub const OUTPUT_CHANNEL: usize = 1024;
+
+/// Something the service publishes: a vehicle's new plan or estimate.
+#[derive(Debug, Clone)]
+pub enum Output {
+    /// A new plan (`pursuit/vehicles/{id}/plan`).
+    Plan(wire::Plan),
+    /// A new estimate (`pursuit/vehicles/{id}/estimate`).
+    Estimate {
+        vehicle: String,
+        estimate: wire::Estimate,
+    },
+}
+
+/// Runs CPU-bound solves on the blocking pool: bounded concurrency (load shedding) and
+/// a deadline per solve.
+#[derive(Clone)]
+pub struct SolvePool {
+    permits: Arc<Semaphore>,
+    deadline: Duration,
+    telemetry: Arc<Telemetry>,
+}
+
+impl SolvePool {
+    /// A pool of `max_concurrent` slots, each solve bounded by `deadline`.
+    pub fn new(max_concurrent: usize, deadline: Duration, telemetry: Arc<Telemetry>) -> Self {
+        Self {
+            permits: Arc::new(Semaphore::new(max_concurrent)),
+            deadline,
+            telemetry,
+        }
+    }
+
+    /// Runs `f` on the blocking pool. A solve that misses the deadline keeps its slot
+    /// until it really ends (so overload stays visible), but its caller is answered at
+    /// the deadline.
+    ///
+    /// # Errors
+    /// [`SolveFailure`]: no free slot, deadline missed, the planner's validation error,
+    /// or a planner panic.
+    pub async fn solve<T, F>(&self, planner: &str, source: &str, f: F) -> Result<T, SolveFailure>
+    where
+        F: FnOnce() -> Result<T, ValidationError> + Send + 'static,
+        T: Send + 'static,
+    {
+        let tel = &self.telemetry;
+        let Ok(permit) = self.permits.clone().try_acquire_owned() else {
+            tel.solve(planner, source, "overloaded", None);
+            return Err(SolveFailure::Overloaded);
+        };
+        let handle = tokio::task::spawn_blocking(move || {
+            let _permit = permit;
+            let start = Instant::now();
+            let r = f();
+            (r, start.elapsed())
+        });
+        match tokio::time::timeout(self.deadline, handle).await {
+            Err(_) => {
+                tel.solve(planner, source, "deadline-exceeded", None);
+                Err(SolveFailure::DeadlineExceeded)
+            }
+            Ok(Err(join)) => {
+                tel.solve(planner, source, "internal", None);
+                tracing::error!(planner, "solver task failed: {join}");
+                Err(SolveFailure::Internal(format!("solver failed: {join}")))
+            }
+            Ok(Ok((Err(e), elapsed))) => {
+                tel.solve(planner, source, "invalid", Some(elapsed));
+                Err(SolveFailure::Invalid(e))
+            }
+            Ok(Ok((Ok(v), elapsed))) => {
+                tel.solve(planner, source, "ok", Some(elapsed));
+                Ok(v)
+            }
+        }
+    }
+}
+
+/// The problem answering a failed solve.
+pub fn solve_problem(f: &SolveFailure, deadline: Duration) -> Problem {
+    match f {
+        SolveFailure::Invalid(e) => Problem::from_validation(e),
+        SolveFailure::Overloaded => Problem::new(
+            503,
+            "overloaded",
+            "Overloaded",
+            "every solver slot is busy; retry later",
+        ),
+        SolveFailure::DeadlineExceeded => Problem::new(
+            504,
+            "deadline-exceeded",
+            "Deadline exceeded",
+            format!("the solve did not finish within {:.3} s", deadline.as_secs_f64()),
+        ),
+        SolveFailure::Internal(m) => Problem::new(500, "internal", "Internal error", m.clone()),
+    }
+}
+
+fn not_found(id: &str) -> Problem {
+    Problem::new(
+        404,
+        "not-found",
+        "Not found",
+        format!("no vehicle `{id}` is registered"),
+    )
+}
+
+fn storage_problem(e: &StoreError) -> Problem {
+    tracing::error!("{e}");
+    Problem::new(
+        503,
+        "storage-unavailable",
+        "Storage unavailable",
+        "the database could not be written; nothing was changed",
+    )
+}
+
+fn shutting_down() -> Problem {
+    Problem::new(
+        503,
+        "shutting-down",
+        "Shutting down",
+        "the service is shutting down",
+    )
+}
+
+fn to_json<T: serde::Serialize>(v: &T) -> Result<Value, Problem> {
+    serde_json::to_value(v)
+        .map_err(|e| Problem::new(500, "internal", "Internal error", e.to_string()))
+}
+
+fn validation(e: ValidationError) -> Problem {
+    Problem::from_validation(&e)
+}
+
+struct Inner {
+    config: ServiceConfig,
+    store: RwLock<Option<Arc<Store>>>,
+    fleet: Fleet,
+    solver: SolvePool,
+    telemetry: Arc<Telemetry>,
+    outputs: broadcast::Sender<Output>,
+    registry: tokio::sync::Mutex<()>,
+    shutting_down: AtomicBool,
+    skipped_entries: usize,
+}
+
+/// The planning service: one-shot solves, vehicles, missions, observations.
+/// Cheap to clone (an `Arc`).
+#[derive(Clone)]
+pub struct Service {
+    inner: Arc<Inner>,
+}
+
+impl std::fmt::Debug for Service {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Service").finish_non_exhaustive()
+    }
+}
+
+impl Service {
+    /// Opens (or creates) the database (`config.db`; in memory when `None`) and
+    /// restores the vehicles and missions it holds (entries that cannot be restored are
+    /// skipped with a warning and left in the file). Must run inside a tokio runtime.
+    ///
+    /// # Errors
+    /// When the database cannot be opened or read.
+    pub async fn open(config: ServiceConfig) -> anyhow::Result<Service> {
+        let db = config.db.clone();
+        let limits = config.limits.clone();
+        let (store, restored) = tokio::task::spawn_blocking(move || {
+            let store = match &db {
+                Some(p) => Store::open(p)?,
+                None => Store::in_memory()?,
+            };
+            let restored = store.load(&limits)?;
+            Ok::<_, StoreError>((store, restored))
+        })
+        .await??;
+        let telemetry = Arc::new(Telemetry::new());
+        telemetry.store_skipped(restored.skipped.len());
+        let solver = SolvePool::new(
+            config.limits.max_concurrent_solves,
+            config.limits.solve_deadline,
+            telemetry.clone(),
+        );
+        let (outputs, _) = broadcast::channel(OUTPUT_CHANNEL);
+        let fleet = Fleet::new(ActorContext {
+            outputs: outputs.clone(),
+            telemetry: telemetry.clone(),
+            solver: solver.clone(),
+            clock: Clock::default(),
+        });
+        let mut restored_count = 0;
+        for (id, vc, mission) in restored.vehicles {
+            match VehicleState::new(&id, vc, mission, &config.vehicles, &config.limits) {
+                Ok(state) => {
+                    fleet.spawn(state);
+                    restored_count += 1;
+                }
+                Err(e) => tracing::warn!(id = %id, "vehicle not restored: {e}"),
+            }
+        }
+        tracing::info!(
+            vehicles = restored_count,
+            skipped = restored.skipped.len(),
+            db = ?config.db,
+            "service open"
+        );
+        Ok(Service {
+            inner: Arc::new(Inner {
+                store: RwLock::new(Some(Arc::new(store))),
+                fleet,
+                solver,
+                telemetry,
+                outputs,
+                registry: tokio::sync::Mutex::new(()),
+                shutting_down: AtomicBool::new(false),
+                skipped_entries: restored.skipped.len(),
+                config,
+            }),
+        })
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &ServiceConfig {
+        &self.inner.config
+    }
+
+    /// The metrics registry.
+    pub fn telemetry(&self) -> &Telemetry {
+        &self.inner.telemetry
+    }
+
+    /// Database entries skipped at start (left in the file).
+    pub fn skipped_entries(&self) -> usize {
+        self.inner.skipped_entries
+    }
+
+    /// Whether the service accepts work (database open, not shutting down).
+    pub fn ready(&self) -> bool {
+        !self.inner.shutting_down.load(Ordering::Relaxed)
+            && self
+                .inner
+                .store
+                .read()
+                .map(|s| s.is_some())
+                .unwrap_or(false)
+    }
+
+    /// Checks an `Authorization` header value against the configured tokens (always
+    /// passes when auth is off).
+    ///
+    /// # Errors
+    /// `401 unauthorized` when the header is missing, not `Bearer`, or the token is
+    /// unknown.
+    pub fn authorize(&self, authorization: Option<&str>) -> Result<(), Problem> {
+        let tokens = &self.inner.config.auth_tokens;
+        if tokens.is_empty() {
+            return Ok(());
+        }
+        let given = authorization.and_then(|h| {
+            let (scheme, token) = h.trim().split_once(' ')?;
+            scheme.eq_ignore_ascii_case("bearer").then(|| token.trim())
+        });
+        match given {
+            Some(t) if tokens.iter().any(|k| constant_time_eq(k.as_bytes(), t.as_bytes())) => {
+                Ok(())
+            }
+            Some(_) => Err(Problem::new(
+                401,
+                "unauthorized",
+                "Unauthorized",
+                "the bearer token is not valid",
+            )),
+            None => Err(Problem::new(
+                401,
+                "unauthorized",
+                "Unauthorized",
+                "an `Authorization: Bearer <token>` header is required",
+            )),
+        }
+    }
+
+    fn check_horizon(&self, field: &str, h: Option<f64>) -> Result<(), Problem> {
+        if let Some(h) = h {
+            crate::error::in_range(field, h, 0.0, self.inner.config.limits.max_horizon)
+                .map_err(validation)?;
+        }
+        Ok(())
+    }
+
+    fn options_horizon(options: Option<&serde_json::Map<String, Value>>) -> Option<f64> {
+        options
+            .and_then(|o| o.get("horizon"))
+            .and_then(Value::as_f64)
+    }
+
+    /// `POST /v1/plan` and the `pursuit/plan` queryable: validates the request (with
+    /// the service's obstacle and horizon limits), then solves it.
+    ///
+    /// # Errors
+    /// The problem to answer with (400, 422, 503, 504).
+    pub async fn plan(&self, body: &[u8]) -> Result<Value, Problem> {
+        let req: PlanRequest = wire::parse_json(body)?;
+        let limits = &self.inner.config.limits;
+        validate_obstacles(&req.obstacles, limits.max_obstacles, "obstacles")
+            .map_err(validation)?;
+        self.check_horizon("options.horizon", Self::options_horizon(req.options.as_ref()))?;
+        let kind: PlannerKind = req.planner.parse().map_err(validation)?;
+        let scene = Scene::from_request(&req).map_err(validation)?;
+        let answer = self
+            .inner
+            .solver
+            .solve(kind.as_str(), "request", move || {
+                crate::plan::plan_scene(kind, &scene)
+            })
+            .await
+            .map_err(|f| solve_problem(&f, limits.solve_deadline))?;
+        to_json(&answer)
+    }
+
+    /// `POST /v1/intercept-time` and the `pursuit/intercept-time` queryable.
+    ///
+    /// # Errors
+    /// The problem to answer with (400, 422, 503, 504).
+    pub async fn intercept_time(&self, body: &[u8]) -> Result<Value, Problem> {
+        let req: InterceptRequest = wire::parse_json(body)?;
+        let limits = &self.inner.config.limits;
+        self.check_horizon("horizon", req.horizon)?;
+        self.check_horizon("options.horizon", Self::options_horizon(req.options.as_ref()))?;
+        req.pursuer
+            .validate()
+            .map_err(|e| validation(e.within("pursuer")))?;
+        req.limits
+            .validate()
+            .map_err(|e| validation(e.within("limits")))?;
+        req.target
+            .validate()
+            .map_err(|e| validation(e.within("target")))?;
+        let answer = self
+            .inner
+            .solver
+            .solve("intercept-time", "request", move || {
+                crate::plan::intercept::intercept_time(&req)
+            })
+            .await
+            .map_err(|f| solve_problem(&f, limits.solve_deadline))?;
+        to_json(&answer)
+    }
+
+    async fn with_store<T: Send + 'static>(
+        &self,
+        f: impl FnOnce(&Store) -> Result<T, StoreError> + Send + 'static,
+    ) -> Result<T, Problem> {
+        if self.inner.shutting_down.load(Ordering::Relaxed) {
+            return Err(shutting_down());
+        }
+        let store = self
+            .inner
+            .store
+            .read()
+            .ok()
+            .and_then(|s| s.clone())
+            .ok_or_else(shutting_down)?;
+        match tokio::task::spawn_blocking(move || f(&store)).await {
+            Ok(Ok(v)) => Ok(v),
+            Ok(Err(e)) => Err(storage_problem(&e)),
+            Err(e) => Err(Problem::new(500, "internal", "Internal error", e.to_string())),
+        }
+    }
+
+    fn handle(&self, id: &str) -> Result<VehicleHandle, Problem> {
+        self.inner.fleet.get(id).ok_or_else(|| not_found(id))
+    }
+
+    /// `PUT /v1/vehicles/{id}`: registers (`true`: created) or replaces (`false`) a
+    /// vehicle; answers the vehicle. Written to the database first.
+    ///
+    /// # Errors
+    /// 400 / 422 (field named: `id`, `limits.v_max`, `planner`, …), 503.
+    pub async fn put_vehicle(&self, id: &str, body: &[u8]) -> Result<(bool, Value), Problem> {
+        validate_id(id).map_err(validation)?;
+        let msg: VehicleConfigMsg = wire::parse_json(body)?;
+        let config = msg
+            .resolve(&self.inner.config.vehicles, &self.inner.config.limits)
+            .map_err(validation)?;
+        let _guard = self.inner.registry.lock().await;
+        let (sid, sc) = (id.to_string(), config.clone());
+        self.with_store(move |s| s.put_vehicle(&sid, &sc)).await?;
+        let created = match self.inner.fleet.get(id) {
+            Some(h) => {
+                h.set_config(config).await?;
+                false
+            }
+            None => {
+                let state = VehicleState::new(
+                    id,
+                    config,
+                    None,
+                    &self.inner.config.vehicles,
+                    &self.inner.config.limits,
+                )
+                .map_err(validation)?;
+                self.inner.fleet.spawn(state);
+                true
+            }
+        };
+        let view = self.handle(id)?.view();
+        Ok((created, to_json(&view)?))
+    }
+
+    /// `GET /v1/vehicles`: every vehicle, sorted by id.
+    ///
+    /// # Errors
+    /// Not expected (serialisation).
+    pub fn list_vehicles(&self) -> Result<Value, Problem> {
+        to_json(&self.inner.fleet.views())
+    }
+
+    /// `GET /v1/vehicles/{id}`.
+    ///
+    /// # Errors
+    /// 404 for an unknown vehicle.
+    pub fn get_vehicle(&self, id: &str) -> Result<Value, Problem> {
+        to_json(&self.handle(id)?.view())
+    }
+
+    /// The vehicle's view (for in-process callers).
+    ///
+    /// # Errors
+    /// 404 for an unknown vehicle.
+    pub fn vehicle(&self, id: &str) -> Result<VehicleView, Problem> {
+        Ok(self.handle(id)?.view())
+    }
+
+    /// `DELETE /v1/vehicles/{id}`: removes the vehicle and its mission (database
+    /// first), publishes a final `stopped` plan, answers the vehicle as it was.
+    ///
+    /// # Errors
+    /// 404 for an unknown vehicle, 503.
+    pub async fn delete_vehicle(&self, id: &str) -> Result<Value, Problem> {
+        let _guard = self.inner.registry.lock().await;
+        self.handle(id)?;
+        let sid = id.to_string();
+        self.with_store(move |s| s.delete_vehicle(&sid)).await?;
+        let view = self.inner.fleet.remove(id).await.ok_or_else(|| not_found(id))?;
+        to_json(&view)
+    }
+
+    /// `PUT /v1/vehicles/{id}/mission` and `pursuit/vehicles/{id}/mission`: replaces
+    /// the mission (database first); the next plan is a cold start. Answers the mission.
+    ///
+    /// # Errors
+    /// 400 / 422 (`target`, `obstacles`, `obstacles[i].radius`, …), 404, 503.
+    pub async fn put_mission(&self, id: &str, body: &[u8]) -> Result<Value, Problem> {
+        let mission: Mission = wire::parse_json(body)?;
+        mission
+            .validate(&self.inner.config.limits)
+            .map_err(validation)?;
+        let _guard = self.inner.registry.lock().await;
+        let h = self.handle(id)?;
+        let (sid, sm) = (id.to_string(), mission.clone());
+        self.with_store(move |s| s.put_mission(&sid, &sm)).await?;
+        h.set_mission(mission.clone()).await?;
+        to_json(&mission)
+    }
+
+    /// `GET /v1/vehicles/{id}/mission`.
+    ///
+    /// # Errors
+    /// 404 for an unknown vehicle or one without a mission.
+    pub fn get_mission(&self, id: &str) -> Result<Value, Problem> {
+        match self.handle(id)?.view().mission {
+            Some(m) => to_json(&m),
+            None => Err(Problem::new(
+                404,
+                "not-found",
+                "Not found",
+                format!("vehicle `{id}` has no mission"),
+            )),
+        }
+    }
+
+    /// `GET /v1/vehicles/{id}/plan`: the current plan (a `stopped` plan with `seq` 0
+    /// before the first one).
+    ///
+    /// # Errors
+    /// 404 for an unknown vehicle.
+    pub fn get_plan(&self, id: &str) -> Result<Value, Problem> {
+        let v = self.handle(id)?.view();
+        match v.plan {
+            Some(p) => to_json(&p),
+            None => to_json(&wire::Plan {
+                vehicle: id.to_string(),
+                seq: 0,
+                t0: 0.0,
+                valid_until: 0.0,
+                mode: v.mode,
+                trajectory: Vec::new(),
+            }),
+        }
+    }
+
+    /// `POST /v1/vehicles/{id}/observations` (`register_unknown = false`: 404 for an
+    /// unknown vehicle; waits for the plan this observation triggers, if it triggers
+    /// one, bounded by the solve deadline) and `pursuit/vehicles/{id}/observations`
+    /// (`true`: an unknown vehicle is registered — and persisted — with the default
+    /// configuration; returns as soon as the estimate is updated, the plan follows on
+    /// [`Self::outputs`]). Answers `{"estimate", "plan"?}`.
+    ///
+    /// # Errors
+    /// 400 / 422 (`t`, `pose.x`, `obstacles[0].radius`, `id`, …), 404, 503.
+    pub async fn observe(
+        &self,
+        id: &str,
+        body: &[u8],
+        register_unknown: bool,
+    ) -> Result<Value, Problem> {
+        let obs: Observation = wire::parse_json(body)?;
+        let h = match self.inner.fleet.get(id) {
+            Some(h) => h,
+            None if register_unknown => self.register_default(id).await?,
+            None => return Err(not_found(id)),
+        };
+        let reply = h.observe(obs, !register_unknown).await?;
+        to_json(&reply)
+    }
+
+    async fn register_default(&self, id: &str) -> Result<VehicleHandle, Problem> {
+        validate_id(id).map_err(validation)?;
+        let _guard = self.inner.registry.lock().await;
+        if let Some(h) = self.inner.fleet.get(id) {
+            return Ok(h);
+        }
+        let config = VehicleConfig::default_for(&self.inner.config.vehicles);
+        let (sid, sc) = (id.to_string(), config.clone());
+        self.with_store(move |s| s.put_vehicle(&sid, &sc)).await?;
+        let state = VehicleState::new(
+            id,
+            config,
+            None,
+            &self.inner.config.vehicles,
+            &self.inner.config.limits,
+        )
+        .map_err(validation)?;
+        tracing::info!(id, "vehicle registered with the default configuration");
+        Ok(self.inner.fleet.spawn(state))
+    }
+
+    /// The vehicle's liveliness token appeared (unknown vehicles are ignored: they
+    /// register with their first observation).
+    pub async fn link_up(&self, id: &str) {
+        if let Some(h) = self.inner.fleet.get(id) {
+            h.link_up().await;
+        }
+    }
+
+    /// The vehicle's liveliness token disappeared: a `stopped` plan is published and
+    /// the next plan starts from a cold start.
+    pub async fn link_lost(&self, id: &str) {
+        if let Some(h) = self.inner.fleet.get(id) {
+            h.link_lost().await;
+        }
+    }
+
+    /// Plans and estimates to publish (a new receiver sees what is sent from now on).
+    pub fn outputs(&self) -> broadcast::Receiver<Output> {
+        self.inner.outputs.subscribe()
+    }
+
+    /// The Prometheus text exposition.
+    pub fn metrics_text(&self) -> String {
+        self.inner.telemetry.render(&self.inner.fleet.modes())
+    }
+
+    /// Stops the vehicle actors and closes the database (waiting up to 5 s for
+    /// in-flight writes). Afterwards every call that needs the database answers
+    /// `503 shutting-down`. Idempotent.
+    pub async fn shutdown(&self) {
+        if self.inner.shutting_down.swap(true, Ordering::SeqCst) {
+            return;
+        }
+        self.inner.fleet.stop_all().await;
+        let store = self.inner.store.write().ok().and_then(|mut s| s.take());
+        if let Some(mut store) = store {
+            for _ in 0..500 {
+                match Arc::try_unwrap(store) {
+                    Ok(s) => {
+                        drop(s);
+                        tracing::info!("database closed");
+                        return;
+                    }
+                    Err(s) => {
+                        store = s;
+                        tokio::time::sleep(Duration::from_millis(10)).await;
+                    }
+                }
+            }
+            tracing::warn!("database still in use at shutdown");
+        }
+    }
+}
+
+fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    if a.len() != b.len() {
+        return false;
+    }
+    a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}

@@ -1,0 +1,1145 @@
+//! The pure per-vehicle state machine behind each vehicle actor ([`super::fleet`]):
+//! configuration, mission, observer estimate, last plan (warm start), mode and link
+//! state, and every decision of the receding-horizon loop.
+//!
+//! No IO and no clock: the actor passes times in. Two clocks are involved:
+//! - the **vehicle clock** (`Observation.t`, s): plans' `t0` / `valid_until` and the
+//!   replan period are measured on it;
+//! - the **service clock** (`now`, s, monotonic, from the actor): the link timeout is
+//!   measured on it, because link loss is precisely the absence of vehicle times.
+//!
+//! The loop: every observation updates the estimate ([`VehicleState::observe`]); the
+//! actor then asks [`VehicleState::poll`] what to do — solve a [`PlanJob`] (at most one
+//! in flight per vehicle, once per update period from the current estimate, with the
+//! shrinking horizon and the previous plan as warm start) or publish a plan directly
+//! (`stopped` without a mission, `infeasible` for a scene the planner rejects). A
+//! finished solve comes back through [`VehicleState::solved`], which numbers the plan
+//! (`seq`), dates it (`t0`, `valid_until`) and classifies its `mode`. Link loss — the
+//! liveliness token gone ([`VehicleState::link_lost`]) or no observation for
+//! `link_timeout` ([`VehicleState::tick`]) — publishes a `stopped` (braking) plan,
+//! resets the observer and clears the warm start, so the next plan after the vehicle
+//! comes back starts from a cold start.
+
+use super::config::{RequestLimits, VehicleDefaults};
+use crate::error::{finite, in_range, ValidationError};
+use crate::estimate::{ObserverConfig, VehicleObserver};
+use crate::model::{Limits, Obstacle, SegmentMode, Shape, State, TrajectoryPoint};
+use crate::plan::{PlannerKind, Scene};
+use crate::wire::{Estimate, Observation, Plan, PlanRequest, PlanResponse, Point, Target, WeightsMsg};
+use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
+
+/// Step of braking trajectories (s).
+pub const BRAKING_DT: f64 = 0.05;
+/// Smoothing factor of the measured camera period (exponential moving average).
+const CAMERA_PERIOD_EMA: f64 = 0.2;
+/// A replan is due once this fraction of the update period has elapsed (absorbs
+/// jitter in the observation times).
+const PERIOD_TOLERANCE: f64 = 0.9;
+/// Longest id of a vehicle.
+pub const MAX_ID_LEN: usize = 64;
+
+/// Checks a vehicle id: 1–64 characters of `A–Z a–z 0–9 _ - .` (usable as a Zenoh key
+/// chunk and a URL path segment).
+///
+/// # Errors
+/// [`ValidationError`] on field `id`.
+pub fn validate_id(id: &str) -> Result<(), ValidationError> {
+    let ok = !id.is_empty()
+        && id.len() <= MAX_ID_LEN
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'));
+    if ok {
+        Ok(())
+    } else {
+        Err(ValidationError::new(
+            "id",
+            format!("must be 1–{MAX_ID_LEN} characters of A–Z, a–z, 0–9, `_`, `-`, `.`"),
+        ))
+    }
+}
+
+/// Body of `PUT /v1/vehicles/{id}`: everything but `limits` optional.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct VehicleConfigMsg {
+    pub limits: Limits,
+    #[serde(default)]
+    pub planner: Option<String>,
+    #[serde(default)]
+    pub weights: Option<WeightsMsg>,
+    #[serde(default)]
+    pub options: Option<Map<String, Value>>,
+    #[serde(default)]
+    pub observer: Option<ObserverConfig>,
+    #[serde(default)]
+    pub update_period: Option<f64>,
+    #[serde(default)]
+    pub link_timeout: Option<f64>,
+}
+
+/// A vehicle's resolved configuration (what is stored and shown as `config`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VehicleConfig {
+    /// Actuation limits.
+    pub limits: Limits,
+    /// Planner used for its receding-horizon plans.
+    pub planner: String,
+    /// Cost weights (planner defaults when absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights: Option<WeightsMsg>,
+    /// Planner options (as in `/v1/plan`).
+    #[serde(default)]
+    pub options: Map<String, Value>,
+    /// Observer configuration.
+    #[serde(default)]
+    pub observer: ObserverConfig,
+    /// Replan period (s); absent: the measured camera period.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub update_period: Option<f64>,
+    /// No observation for this long (s) means link loss.
+    pub link_timeout: f64,
+}
+
+impl VehicleConfigMsg {
+    /// Resolves the optional fields against the service's defaults and validates.
+    ///
+    /// # Errors
+    /// [`ValidationError`] naming the field.
+    pub fn resolve(
+        self,
+        defaults: &VehicleDefaults,
+        limits: &RequestLimits,
+    ) -> Result<VehicleConfig, ValidationError> {
+        let c = VehicleConfig {
+            limits: self.limits,
+            planner: self.planner.unwrap_or_else(|| defaults.planner.clone()),
+            weights: self.weights,
+            options: self.options.unwrap_or_default(),
+            observer: self.observer.unwrap_or_default(),
+            update_period: self.update_period.or(defaults.update_period),
+            link_timeout: self.link_timeout.unwrap_or(defaults.link_timeout),
+        };
+        c.validate(limits)?;
+        Ok(c)
+    }
+}
+
+impl VehicleConfig {
+    /// The configuration of a vehicle that registered itself (defaults only).
+    pub fn default_for(defaults: &VehicleDefaults) -> Self {
+        Self {
+            limits: defaults.limits,
+            planner: defaults.planner.clone(),
+            weights: None,
+            options: Map::new(),
+            observer: ObserverConfig::default(),
+            update_period: defaults.update_period,
+            link_timeout: defaults.link_timeout,
+        }
+    }
+
+    /// Checks every field.
+    ///
+    /// # Errors
+    /// [`ValidationError`] naming the field (`limits.v_max`, `planner`,
+    /// `weights.wd`, `options.capture_radius`, `options.horizon`, `observer…`,
+    /// `update_period`, `link_timeout`).
+    pub fn validate(&self, limits: &RequestLimits) -> Result<(), ValidationError> {
+        self.limits.validate().map_err(|e| e.within("limits"))?;
+        self.planner.parse::<PlannerKind>()?;
+        crate::plan::Weights::from_msg(self.weights.as_ref())?;
+        let options = crate::plan::Options::new(self.options.clone());
+        options.f64_in(
+            "capture_radius",
+            crate::plan::DEFAULT_CAPTURE_RADIUS,
+            1e-6,
+            100.0,
+        )?;
+        options.opt_f64_in("horizon", 1e-3, limits.max_horizon)?;
+        VehicleObserver::try_new(self.observer).map_err(|e| e.within("observer"))?;
+        if let Some(p) = self.update_period {
+            in_range("update_period", p, 1e-3, 60.0)?;
+        }
+        in_range("link_timeout", self.link_timeout, 1e-2, 3600.0)?;
+        Ok(())
+    }
+}
+
+/// A vehicle's mission: a target to intercept and track (or a fixed goal), and the
+/// known obstacles.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Mission {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target: Option<Target>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal: Option<Point>,
+    #[serde(default)]
+    pub obstacles: Vec<Obstacle>,
+    /// Vehicle-clock time (s) at which the target's and obstacles' positions hold;
+    /// absent: the time of the vehicle's latest observation when the mission arrives.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub t: Option<f64>,
+}
+
+impl Mission {
+    /// Checks the mission.
+    ///
+    /// # Errors
+    /// [`ValidationError`]: neither or both of `target` / `goal`, non-finite numbers,
+    /// bad obstacles (`obstacles[i]…`), more than `limits.max_obstacles` obstacles.
+    pub fn validate(&self, limits: &RequestLimits) -> Result<(), ValidationError> {
+        match (&self.target, &self.goal) {
+            (Some(_), Some(_)) => {
+                return Err(ValidationError::new(
+                    "goal",
+                    "give either `target` or `goal`, not both",
+                ))
+            }
+            (None, None) => {
+                return Err(ValidationError::new(
+                    "target",
+                    "a mission needs a `target` (or a `goal`)",
+                ))
+            }
+            (Some(t), None) => t.validate().map_err(|e| e.within("target"))?,
+            (None, Some(g)) => {
+                finite("goal.x", g.x)?;
+                finite("goal.y", g.y)?;
+            }
+        }
+        validate_obstacles(&self.obstacles, limits.max_obstacles, "obstacles")?;
+        if let Some(t) = self.t {
+            finite("t", t)?;
+        }
+        Ok(())
+    }
+}
+
+/// Checks an obstacle list: count and each obstacle.
+///
+/// # Errors
+/// [`ValidationError`] on `field` or `field[i]…`.
+pub fn validate_obstacles(
+    obstacles: &[Obstacle],
+    max: usize,
+    field: &str,
+) -> Result<(), ValidationError> {
+    if obstacles.len() > max {
+        return Err(ValidationError::new(
+            field,
+            format!("at most {max} obstacles, got {}", obstacles.len()),
+        ));
+    }
+    for (i, o) in obstacles.iter().enumerate() {
+        o.validate()
+            .map_err(|e| e.within(&format!("{field}[{i}]")))?;
+    }
+    Ok(())
+}
+
+/// The link to the vehicle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Link {
+    /// Nothing heard since registration (or since the service started).
+    Unknown,
+    /// Observations arriving (or the liveliness token present).
+    Up,
+    /// Liveliness token gone, or no observation for `link_timeout`.
+    Lost,
+}
+
+impl Link {
+    /// The wire name.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Link::Unknown => "unknown",
+            Link::Up => "up",
+            Link::Lost => "lost",
+        }
+    }
+}
+
+/// Why the link was lost.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkLossCause {
+    /// The vehicle's liveliness token disappeared.
+    Liveliness,
+    /// No observation for `link_timeout`.
+    Timeout,
+}
+
+impl LinkLossCause {
+    /// Metric label.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            LinkLossCause::Liveliness => "liveliness",
+            LinkLossCause::Timeout => "timeout",
+        }
+    }
+}
+
+/// A solve the actor must run (off the async reactor) and hand back to
+/// [`VehicleState::solved`].
+#[derive(Debug, Clone)]
+pub struct PlanJob {
+    /// Cold-start epoch the job belongs to; results of an older epoch are dropped.
+    pub epoch: u64,
+    /// Vehicle-clock time the plan starts at (the estimate's `t`).
+    pub t0: f64,
+    /// Planner.
+    pub kind: PlannerKind,
+    /// The validated scene, re-based to `t0`.
+    pub scene: Scene,
+    /// Whether this is a cold start (no warm start available).
+    pub cold: bool,
+}
+
+/// Why a solve produced no plan.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SolveFailure {
+    /// The planner rejected the scene.
+    Invalid(ValidationError),
+    /// The solve missed its deadline.
+    DeadlineExceeded,
+    /// No solver slot was free.
+    Overloaded,
+    /// The planner failed unexpectedly (a bug).
+    Internal(String),
+}
+
+/// What [`VehicleState::poll`] asks the actor to do.
+#[derive(Debug, Clone)]
+pub enum Action {
+    /// Run this solve and report with [`VehicleState::solved`].
+    Solve(Box<PlanJob>),
+    /// Publish this plan (already recorded as current).
+    Publish(Plan),
+}
+
+/// The previous plan, kept as warm start.
+#[derive(Debug, Clone, PartialEq)]
+struct Warm {
+    t0: f64,
+    trajectory: Vec<TrajectoryPoint>,
+    /// Vehicle-clock time of the predicted intercept, if the plan intercepts.
+    t_end: Option<f64>,
+}
+
+/// The per-vehicle state machine (see the module doc).
+#[derive(Debug, Clone)]
+pub struct VehicleState {
+    id: String,
+    config: VehicleConfig,
+    mission: Option<Mission>,
+    mission_t: Option<f64>,
+    observer: VehicleObserver,
+    estimate: Option<Estimate>,
+    sensed_target: Option<(Target, f64)>,
+    sensed_obstacles: Option<(Vec<Obstacle>, f64)>,
+    link: Link,
+    last_heard: Option<f64>,
+    plan: Plan,
+    warm: Option<Warm>,
+    last_replan_t: Option<f64>,
+    solving: bool,
+    epoch: u64,
+    last_pose_t: Option<f64>,
+    camera_period: Option<f64>,
+    fallback_period: f64,
+    max_horizon: f64,
+    max_obstacles: usize,
+    last_failure: Option<String>,
+}
+
+impl VehicleState {
+    /// A vehicle with `config` and an optional `mission`, link unknown, plan `stopped`
+    /// (seq 0, not published).
+    ///
+    /// # Errors
+    /// [`ValidationError`] when the observer configuration is rejected.
+    pub fn new(
+        id: &str,
+        config: VehicleConfig,
+        mission: Option<Mission>,
+        defaults: &VehicleDefaults,
+        limits: &RequestLimits,
+    ) -> Result<Self, ValidationError> {
+        let observer =
+            VehicleObserver::try_new(config.observer).map_err(|e| e.within("observer"))?;
+        let mission_t = mission.as_ref().and_then(|m| m.t);
+        Ok(Self {
+            id: id.to_string(),
+            config,
+            mission,
+            mission_t,
+            observer,
+            estimate: None,
+            sensed_target: None,
+            sensed_obstacles: None,
+            link: Link::Unknown,
+            last_heard: None,
+            plan: Plan {
+                vehicle: id.to_string(),
+                seq: 0,
+                t0: 0.0,
+                valid_until: 0.0,
+                mode: "stopped".into(),
+                trajectory: Vec::new(),
+            },
+            warm: None,
+            last_replan_t: None,
+            solving: false,
+            epoch: 0,
+            last_pose_t: None,
+            camera_period: None,
+            fallback_period: defaults.fallback_update_period,
+            max_horizon: limits.max_horizon,
+            max_obstacles: limits.max_obstacles,
+            last_failure: None,
+        })
+    }
+
+    /// The vehicle id.
+    pub fn id(&self) -> &str {
+        &self.id
+    }
+    /// The configuration.
+    pub fn config(&self) -> &VehicleConfig {
+        &self.config
+    }
+    /// The mission, if any.
+    pub fn mission(&self) -> Option<&Mission> {
+        self.mission.as_ref()
+    }
+    /// The link state.
+    pub fn link(&self) -> Link {
+        self.link
+    }
+    /// The latest estimate.
+    pub fn estimate(&self) -> Option<&Estimate> {
+        self.estimate.as_ref()
+    }
+    /// The current plan (seq 0 = nothing published yet).
+    pub fn plan(&self) -> &Plan {
+        &self.plan
+    }
+    /// The current plan's mode.
+    pub fn mode(&self) -> &str {
+        &self.plan.mode
+    }
+    /// Whether a solve is in flight.
+    pub fn solving(&self) -> bool {
+        self.solving
+    }
+    /// Why the last replan failed (deadline, overload, rejected scene), if it did.
+    pub fn last_failure(&self) -> Option<&str> {
+        self.last_failure.as_deref()
+    }
+    /// The measured camera period (s), once two pose fixes have been seen.
+    pub fn camera_period(&self) -> Option<f64> {
+        self.camera_period
+    }
+
+    /// The replan period (s): configured, else the measured camera period, else the
+    /// fallback.
+    pub fn update_period(&self) -> f64 {
+        self.config
+            .update_period
+            .or(self.camera_period)
+            .unwrap_or(self.fallback_period)
+    }
+
+    /// Drops the warm start and any in-flight result: the next plan is a cold start.
+    fn cold_start(&mut self) {
+        self.warm = None;
+        self.last_replan_t = None;
+        self.epoch += 1;
+    }
+
+    /// Replaces the configuration; a new observer when its configuration changed; the
+    /// next plan is a cold start.
+    ///
+    /// # Errors
+    /// [`ValidationError`] when the observer configuration is rejected (state unchanged).
+    pub fn set_config(&mut self, config: VehicleConfig) -> Result<(), ValidationError> {
+        if config.observer != self.config.observer {
+            self.observer =
+                VehicleObserver::try_new(config.observer).map_err(|e| e.within("observer"))?;
+            self.estimate = None;
+        }
+        self.config = config;
+        self.cold_start();
+        Ok(())
+    }
+
+    /// Replaces the mission; the next plan is a cold start, due at once.
+    pub fn set_mission(&mut self, mission: Mission) {
+        self.mission_t = mission.t.or(self.estimate.as_ref().map(|e| e.t));
+        self.mission = Some(mission);
+        // A mission changes what the sensed target means only when it carries its own.
+        self.sensed_target = None;
+        self.cold_start();
+    }
+
+    /// Feeds one observation (received at service time `now`). The link comes up.
+    ///
+    /// # Errors
+    /// [`ValidationError`] for an invalid observation; the state is then unchanged.
+    pub fn observe(&mut self, obs: &Observation, now: f64) -> Result<Estimate, ValidationError> {
+        if let Some(t) = &obs.target {
+            t.validate().map_err(|e| e.within("target"))?;
+        }
+        if let Some(o) = &obs.obstacles {
+            validate_obstacles(o, self.max_obstacles, "obstacles")?;
+        }
+        let estimate = self.observer.update(obs)?;
+        if let Some(pose) = &obs.pose {
+            let tp = pose.t.unwrap_or(obs.t);
+            if let Some(prev) = self.last_pose_t {
+                let dt = tp - prev;
+                if dt > 1e-4 && dt <= 10.0 {
+                    self.camera_period = Some(match self.camera_period {
+                        Some(p) => p + CAMERA_PERIOD_EMA * (dt - p),
+                        None => dt,
+                    });
+                }
+            }
+            self.last_pose_t = Some(tp);
+        }
+        if let Some(t) = obs.target {
+            self.sensed_target = Some((t, obs.t));
+        }
+        if let Some(o) = &obs.obstacles {
+            self.sensed_obstacles = Some((o.clone(), obs.t));
+        }
+        if self.mission.is_some() && self.mission_t.is_none() {
+            self.mission_t = Some(obs.t);
+        }
+        self.link = Link::Up;
+        self.last_heard = Some(now);
+        self.estimate = Some(estimate.clone());
+        Ok(estimate)
+    }
+
+    /// The liveliness token appeared: the link is up, and the link timeout runs from
+    /// `now`.
+    pub fn link_up(&mut self, now: f64) {
+        if self.link != Link::Up {
+            self.link = Link::Up;
+        }
+        self.last_heard = Some(now);
+    }
+
+    /// The link is lost: when it was not already, a `stopped` (braking) plan is made
+    /// current and returned for publishing; the observer is reset and the warm start
+    /// dropped.
+    pub fn link_lost(&mut self) -> Option<Plan> {
+        if self.link == Link::Lost {
+            return None;
+        }
+        let was_up = self.link == Link::Up;
+        self.link = Link::Lost;
+        self.cold_start();
+        let plan = was_up.then(|| self.stopped_plan("stopped"));
+        self.observer.reset();
+        self.estimate = None;
+        self.last_pose_t = None;
+        self.sensed_target = None;
+        self.sensed_obstacles = None;
+        plan
+    }
+
+    /// Service time at which [`Self::tick`] must run next (the link timeout), if any.
+    pub fn next_deadline(&self) -> Option<f64> {
+        match (self.link, self.last_heard) {
+            (Link::Up, Some(t)) => Some(t + self.config.link_timeout),
+            _ => None,
+        }
+    }
+
+    /// Checks the link timeout at service time `now`; a `stopped` plan to publish when
+    /// it just expired.
+    pub fn tick(&mut self, now: f64) -> Option<Plan> {
+        match self.next_deadline() {
+            Some(d) if now >= d => self.link_lost(),
+            _ => None,
+        }
+    }
+
+    fn replan_due(&self, t: f64) -> bool {
+        match self.last_replan_t {
+            None => true,
+            Some(last) => t < last || t - last >= PERIOD_TOLERANCE * self.update_period(),
+        }
+    }
+
+    /// What to do now: a solve to run, a plan to publish, or nothing (not due, a solve
+    /// already in flight, no estimate, or the link not up).
+    pub fn poll(&mut self) -> Option<Action> {
+        if self.link != Link::Up || self.solving || !self.observer.is_localised() {
+            return None;
+        }
+        let t = self.estimate.as_ref()?.t;
+        if !self.replan_due(t) {
+            return None;
+        }
+        self.last_replan_t = Some(t);
+        if self.mission.is_none() {
+            if self.plan.seq > 0 && self.plan.mode == "stopped" {
+                return None;
+            }
+            let plan = self.stopped_plan("stopped");
+            return Some(Action::Publish(plan));
+        }
+        match self.job(t) {
+            Ok(job) => {
+                self.solving = true;
+                Some(Action::Solve(Box::new(job)))
+            }
+            Err(e) => {
+                self.last_failure = Some(e.to_string());
+                let plan = self.stopped_plan("infeasible");
+                Some(Action::Publish(plan))
+            }
+        }
+    }
+
+    /// Builds the plan request of a replan at vehicle time `t0` from the current
+    /// estimate, the mission re-based to `t0`, the shrinking horizon and the warm start.
+    fn job(&self, t0: f64) -> Result<PlanJob, ValidationError> {
+        let est = self.estimate.as_ref().expect("job needs an estimate");
+        let mission = self.mission.as_ref().expect("job needs a mission");
+        let limits = self.config.limits;
+        let pursuer = State {
+            x: est.x,
+            y: est.y,
+            theta: est.theta,
+            v: est.v.clamp(0.0, limits.v_max),
+            omega: est.omega.clamp(-limits.omega_max, limits.omega_max),
+        };
+        let mission_t = self.mission_t.unwrap_or(t0);
+        let (target, goal) = match (self.sensed_target, mission.target, mission.goal) {
+            (Some((tg, ts)), Some(_), _) => (Some(tg.shifted(t0 - ts)), None),
+            (_, Some(tg), _) => (Some(tg.shifted(t0 - mission_t)), None),
+            (_, None, Some(g)) => (None, Some(g)),
+            (_, None, None) => (None, None),
+        };
+        let obstacles = match &self.sensed_obstacles {
+            Some((o, ts)) => shift_obstacles(o, t0 - ts),
+            None => shift_obstacles(&mission.obstacles, t0 - mission_t),
+        };
+        let mut options = self.config.options.clone();
+        let period = self.update_period();
+        if let Some(w) = &self.warm {
+            if !options.contains_key("horizon") {
+                if let Some(end) = w.t_end {
+                    let remaining = end - t0;
+                    if remaining > 2.0 * period {
+                        options.insert(
+                            "horizon".into(),
+                            Value::from(remaining.min(self.max_horizon)),
+                        );
+                    }
+                }
+            }
+            if !options.contains_key("warm_start") {
+                let shifted = shift_trajectory(&w.trajectory, t0 - w.t0);
+                if shifted.len() >= 2 {
+                    if let Ok(v) = serde_json::to_value(shifted) {
+                        options.insert("warm_start".into(), v);
+                    }
+                }
+            }
+        }
+        let req = PlanRequest {
+            pursuer,
+            limits,
+            target,
+            goal,
+            obstacles,
+            planner: self.config.planner.clone(),
+            weights: self.config.weights,
+            options: Some(options),
+        };
+        let kind: PlannerKind = req.planner.parse()?;
+        let scene = Scene::from_request(&req)?;
+        Ok(PlanJob {
+            epoch: self.epoch,
+            t0,
+            kind,
+            scene,
+            cold: self.warm.is_none(),
+        })
+    }
+
+    /// A finished solve. Returns the new plan to publish, or `None` when the job is
+    /// stale (a cold start happened meanwhile) or failed without a plan (deadline,
+    /// overload: the current plan stays; the next observation retries).
+    pub fn solved(
+        &mut self,
+        job: &PlanJob,
+        result: Result<PlanResponse, SolveFailure>,
+    ) -> Option<Plan> {
+        self.solving = false;
+        if job.epoch != self.epoch || self.link != Link::Up {
+            return None;
+        }
+        match result {
+            Ok(resp) => {
+                self.last_failure = None;
+                let mode = classify(&resp, &job.scene, self.update_period());
+                if mode == "infeasible" {
+                    self.warm = None;
+                    self.last_failure = Some(format!("planner status `{}`", resp.status));
+                    return Some(self.stopped_plan("infeasible"));
+                }
+                let duration = resp.trajectory.last().map_or(0.0, |p| p.t);
+                let validity = self.config.link_timeout + self.update_period();
+                self.warm = Some(Warm {
+                    t0: job.t0,
+                    trajectory: resp.trajectory.clone(),
+                    t_end: resp.metrics.t_intercept.map(|ti| job.t0 + ti),
+                });
+                Some(self.make_plan(
+                    mode,
+                    job.t0,
+                    job.t0 + duration.min(validity),
+                    resp.trajectory,
+                ))
+            }
+            Err(SolveFailure::Invalid(e)) => {
+                self.warm = None;
+                self.last_failure = Some(e.to_string());
+                Some(self.stopped_plan("infeasible"))
+            }
+            Err(f) => {
+                // Let the next observation retry.
+                self.last_replan_t = None;
+                self.last_failure = Some(match f {
+                    SolveFailure::DeadlineExceeded => "deadline exceeded".into(),
+                    SolveFailure::Overloaded => "no solver slot free".into(),
+                    SolveFailure::Internal(m) => m,
+                    SolveFailure::Invalid(_) => unreachable!(),
+                });
+                None
+            }
+        }
+    }
+
+    fn make_plan(
+        &mut self,
+        mode: &str,
+        t0: f64,
+        valid_until: f64,
+        trajectory: Vec<TrajectoryPoint>,
+    ) -> Plan {
+        self.plan = Plan {
+            vehicle: self.id.clone(),
+            seq: self.plan.seq + 1,
+            t0,
+            valid_until,
+            mode: mode.to_string(),
+            trajectory,
+        };
+        self.plan.clone()
+    }
+
+    /// Makes a braking plan from the latest estimate current, in `mode`.
+    fn stopped_plan(&mut self, mode: &str) -> Plan {
+        let (t0, trajectory) = match &self.estimate {
+            Some(e) => (
+                e.t,
+                braking_trajectory(
+                    &State {
+                        x: e.x,
+                        y: e.y,
+                        theta: e.theta,
+                        v: e.v,
+                        omega: e.omega,
+                    },
+                    &self.config.limits,
+                ),
+            ),
+            None => (self.plan.t0, Vec::new()),
+        };
+        let end = trajectory.last().map_or(t0, |p| t0 + p.t);
+        self.make_plan(mode, t0, end, trajectory)
+    }
+}
+
+/// A braking trajectory from `s`: the turn rate drops to zero and the speed to zero at
+/// `a_max` (at once without `a_max`), then the vehicle stands still. Times from 0.
+pub fn braking_trajectory(s: &State, limits: &Limits) -> Vec<TrajectoryPoint> {
+    let mut state = *s;
+    state.v = if state.v.is_finite() {
+        state.v.clamp(0.0, limits.v_max)
+    } else {
+        0.0
+    };
+    state.omega = 0.0;
+    let mut out = Vec::new();
+    let mut t = 0.0;
+    if let Some(a) = limits.a_max.filter(|a| *a > 0.0) {
+        let max_steps = 10_000;
+        while state.v > 0.0 && out.len() < max_steps {
+            let v = (state.v - a * BRAKING_DT).max(0.0);
+            state.v = v;
+            out.push(TrajectoryPoint::from_state(t, &state));
+            state = crate::model::unicycle::exact_step(&state, v, 0.0, BRAKING_DT);
+            t += BRAKING_DT;
+        }
+    }
+    state.v = 0.0;
+    state.omega = 0.0;
+    out.push(TrajectoryPoint::from_state(t, &state));
+    out
+}
+
+/// Obstacles re-based by `dt` seconds (moving ones advance along their velocity).
+pub fn shift_obstacles(obstacles: &[Obstacle], dt: f64) -> Vec<Obstacle> {
+    obstacles
+        .iter()
+        .map(|o| {
+            let (dx, dy) = (o.vx * dt, o.vy * dt);
+            if dx == 0.0 && dy == 0.0 {
+                return o.clone();
+            }
+            let mut o = o.clone();
+            o.shape = match o.shape {
+                Shape::Circle { x, y, radius } => Shape::Circle {
+                    x: x + dx,
+                    y: y + dy,
+                    radius,
+                },
+                Shape::Polygon { vertices } => Shape::Polygon {
+                    vertices: vertices.iter().map(|v| [v[0] + dx, v[1] + dy]).collect(),
+                },
+            };
+            o
+        })
+        .collect()
+}
+
+/// The part of `traj` from `dt` on, with times re-based to start at 0.
+fn shift_trajectory(traj: &[TrajectoryPoint], dt: f64) -> Vec<TrajectoryPoint> {
+    let i = traj.partition_point(|p| p.t < dt);
+    traj[i..]
+        .iter()
+        .map(|p| TrajectoryPoint { t: p.t - dt, ..*p })
+        .collect()
+}
+
+/// The plan mode of a planner answer: `infeasible` (empty trajectory or an
+/// `infeasible` / `unbounded` status), `intercepted` (already within the capture
+/// radius), `avoiding` (a segment within the next update period is marked avoiding or
+/// blending), else `tracking`.
+pub fn classify(resp: &PlanResponse, scene: &Scene, period: f64) -> &'static str {
+    let status = resp.status.to_ascii_lowercase();
+    if resp.trajectory.is_empty() || status.contains("infeasible") || status.contains("unbounded")
+    {
+        return "infeasible";
+    }
+    if let Some(aim) = scene.aim.position(0.0) {
+        if (scene.pursuer.position() - aim).norm() <= scene.capture_radius {
+            return "intercepted";
+        }
+    }
+    let near = resp
+        .trajectory
+        .iter()
+        .take_while(|p| p.t <= period.max(1e-9))
+        .any(|p| matches!(p.mode, Some(SegmentMode::Avoiding | SegmentMode::Blending)));
+    if near {
+        "avoiding"
+    } else {
+        "tracking"
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::wire::{Metrics, Odometry, PoseFix};
+
+    fn defaults() -> VehicleDefaults {
+        VehicleDefaults::default()
+    }
+
+    fn config(update_period: Option<f64>) -> VehicleConfig {
+        VehicleConfig {
+            update_period,
+            ..VehicleConfig::default_for(&defaults())
+        }
+    }
+
+    fn mission() -> Mission {
+        Mission {
+            target: Some(Target::constant_velocity(5.0, 0.0, 0.0, 0.2)),
+            goal: None,
+            obstacles: vec![Obstacle::circle(2.0, 2.0, 0.3).moving(0.1, 0.0)],
+            t: Some(0.0),
+        }
+    }
+
+    fn obs(t: f64, x: f64) -> Observation {
+        Observation {
+            t,
+            odometry: Some(Odometry { v: 0.0, omega: 0.0 }),
+            pose: Some(PoseFix {
+                x,
+                y: 0.0,
+                theta: 0.0,
+                t: None,
+            }),
+            ..Observation::default()
+        }
+    }
+
+    fn answer(traj: Vec<TrajectoryPoint>, status: &str, t_intercept: Option<f64>) -> PlanResponse {
+        PlanResponse {
+            planner: "decoupled".into(),
+            status: status.into(),
+            trajectory: traj,
+            metrics: Metrics {
+                t_intercept,
+                ..Metrics::default()
+            },
+            solver: Value::Null,
+        }
+    }
+
+    fn straight(n: usize) -> Vec<TrajectoryPoint> {
+        crate::model::trajectory::rollout(&State::at_rest(0.0, 0.0, 0.0), 0.0, &vec![(0.5, 0.0); n], 0.1)
+    }
+
+    fn vehicle(update_period: Option<f64>, with_mission: bool) -> VehicleState {
+        VehicleState::new(
+            "r1",
+            config(update_period),
+            with_mission.then(mission),
+            &defaults(),
+            &RequestLimits::default(),
+        )
+        .unwrap()
+    }
+
+    fn expect_job(v: &mut VehicleState) -> Box<PlanJob> {
+        match v.poll() {
+            Some(Action::Solve(j)) => j,
+            other => panic!("expected a solve, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn replans_once_per_update_period_with_increasing_seq() {
+        let mut v = vehicle(Some(0.2), true);
+        assert!(v.poll().is_none(), "no estimate yet");
+        v.observe(&obs(0.0, 0.0), 100.0).unwrap();
+        let job = expect_job(&mut v);
+        assert!(job.cold);
+        assert_eq!(job.t0, 0.0);
+        // Another observation while solving: no second job.
+        v.observe(&obs(0.05, 0.0), 100.05).unwrap();
+        assert!(v.poll().is_none());
+        let p1 = v.solved(&job, Ok(answer(straight(40), "converged", Some(3.0)))).unwrap();
+        assert_eq!((p1.seq, p1.mode.as_str()), (1, "tracking"));
+        assert_eq!(p1.t0, 0.0);
+        // valid until min(duration 4 s, link_timeout 0.5 + period 0.2).
+        assert!((p1.valid_until - 0.7).abs() < 1e-12);
+        // Not due before the period has elapsed.
+        v.observe(&obs(0.1, 0.05), 100.1).unwrap();
+        assert!(v.poll().is_none());
+        v.observe(&obs(0.2, 0.1), 100.2).unwrap();
+        let job2 = expect_job(&mut v);
+        assert!(!job2.cold);
+        assert_eq!(job2.t0, 0.2);
+        // Shrinking horizon: intercept predicted at 3.0 → 2.8 s left; warm start passed.
+        let h = job2.scene.options.0["horizon"].as_f64().unwrap();
+        assert!((h - 2.8).abs() < 1e-9);
+        assert!(job2.scene.options.0["warm_start"].as_array().unwrap().len() > 2);
+        // The mission's moving obstacle is re-based to t0 (0.2 s at 0.1 m/s).
+        match &job2.scene.obstacles[0].shape {
+            Shape::Circle { x, .. } => assert!((x - 2.02).abs() < 1e-12),
+            s => panic!("{s:?}"),
+        }
+        let p2 = v.solved(&job2, Ok(answer(straight(20), "converged", Some(2.8)))).unwrap();
+        assert_eq!(p2.seq, 2);
+        assert_eq!(v.plan().seq, 2);
+    }
+
+    #[test]
+    fn camera_period_sets_the_update_horizon() {
+        let mut v = vehicle(None, true);
+        assert_eq!(v.update_period(), defaults().fallback_update_period);
+        for k in 0..5 {
+            v.observe(&obs(k as f64 * 0.25, 0.0), k as f64 * 0.25).unwrap();
+        }
+        assert!((v.camera_period().unwrap() - 0.25).abs() < 1e-9);
+        assert!((v.update_period() - 0.25).abs() < 1e-9);
+    }
+
+    #[test]
+    fn link_timeout_publishes_stopped_then_cold_start() {
+        let mut v = vehicle(Some(0.1), true);
+        let t_start = 10.0;
+        v.observe(&obs(0.0, 0.0), t_start).unwrap();
+        let job = expect_job(&mut v);
+        v.solved(&job, Ok(answer(straight(30), "converged", Some(2.0))))
+            .unwrap();
+        assert_eq!(v.next_deadline(), Some(t_start + 0.5));
+        assert!(v.tick(t_start + 0.49).is_none());
+        let stop = v.tick(t_start + 0.5).expect("stopped plan");
+        assert_eq!(stop.mode, "stopped");
+        assert_eq!(stop.seq, 2);
+        assert!(stop.trajectory.iter().all(|p| p.v == 0.0 && p.omega == 0.0));
+        assert_eq!(v.link(), Link::Lost);
+        assert!(v.tick(t_start + 5.0).is_none(), "published once");
+        assert!(v.poll().is_none());
+        // Comes back: cold start.
+        v.observe(&obs(3.0, 1.0), t_start + 3.0).unwrap();
+        assert_eq!(v.link(), Link::Up);
+        let job = expect_job(&mut v);
+        assert!(job.cold);
+        assert!(!job.scene.options.0.contains_key("warm_start"));
+        let p = v.solved(&job, Ok(answer(straight(10), "converged", None))).unwrap();
+        assert_eq!((p.seq, p.mode.as_str()), (3, "tracking"));
+    }
+
+    #[test]
+    fn liveliness_loss_drops_in_flight_result() {
+        let mut v = vehicle(Some(0.1), true);
+        v.observe(&obs(0.0, 0.0), 0.0).unwrap();
+        let job = expect_job(&mut v);
+        let stop = v.link_lost().unwrap();
+        assert_eq!((stop.seq, stop.mode.as_str()), (1, "stopped"));
+        assert!(v.estimate().is_none());
+        // The stale result is dropped.
+        assert!(v
+            .solved(&job, Ok(answer(straight(10), "converged", None)))
+            .is_none());
+        assert_eq!(v.plan().mode, "stopped");
+        assert!(v.link_lost().is_none());
+        v.link_up(1.0);
+        assert_eq!(v.next_deadline(), Some(1.5));
+    }
+
+    #[test]
+    fn braking_with_a_max_decelerates_consistently() {
+        let limits = Limits {
+            a_max: Some(2.0),
+            ..Limits::default()
+        };
+        let s = State {
+            x: 0.0,
+            y: 0.0,
+            theta: 0.3,
+            v: 0.9,
+            omega: 0.5,
+        };
+        let tr = braking_trajectory(&s, &limits);
+        assert!(tr.len() > 2);
+        assert_eq!(tr.last().unwrap().v, 0.0);
+        let (err, ok) = crate::model::trajectory::check_consistency(&tr, &limits, 1e-9);
+        assert!(err < 1e-9 && ok);
+        for w in tr.windows(2) {
+            assert!(w[0].v - w[1].v <= 2.0 * BRAKING_DT + 1e-12);
+        }
+        assert_eq!(braking_trajectory(&s, &Limits::default()).len(), 1);
+    }
+
+    #[test]
+    fn no_mission_means_stopped_once() {
+        let mut v = vehicle(Some(0.1), false);
+        v.observe(&obs(0.0, 0.0), 0.0).unwrap();
+        match v.poll() {
+            Some(Action::Publish(p)) => assert_eq!((p.seq, p.mode.as_str()), (1, "stopped")),
+            other => panic!("{other:?}"),
+        }
+        v.observe(&obs(0.2, 0.0), 0.2).unwrap();
+        assert!(v.poll().is_none());
+        v.set_mission(mission());
+        assert!(matches!(v.poll(), Some(Action::Solve(_))));
+    }
+
+    #[test]
+    fn failures_and_modes() {
+        let mut v = vehicle(Some(0.1), true);
+        v.observe(&obs(0.0, 0.0), 0.0).unwrap();
+        let job = expect_job(&mut v);
+        assert!(v.solved(&job, Err(SolveFailure::DeadlineExceeded)).is_none());
+        assert_eq!(v.last_failure(), Some("deadline exceeded"));
+        // Retried at once on the next observation.
+        v.observe(&obs(0.01, 0.0), 0.01).unwrap();
+        let job = expect_job(&mut v);
+        let p = v
+            .solved(&job, Ok(answer(Vec::new(), "infeasible", None)))
+            .unwrap();
+        assert_eq!(p.mode, "infeasible");
+        v.observe(&obs(0.2, 0.0), 0.2).unwrap();
+        let job = expect_job(&mut v);
+        let mut tr = straight(5);
+        tr[0].mode = Some(SegmentMode::Avoiding);
+        let p = v.solved(&job, Ok(answer(tr, "converged", None))).unwrap();
+        assert_eq!(p.mode, "avoiding");
+        // Already within the capture radius of the goal.
+        v.set_mission(Mission {
+            target: None,
+            goal: Some(Point { x: 0.01, y: 0.0 }),
+            obstacles: Vec::new(),
+            t: None,
+        });
+        v.observe(&obs(0.3, 0.0), 0.3).unwrap();
+        let job = expect_job(&mut v);
+        let p = v
+            .solved(&job, Ok(answer(straight(2), "intercepted", Some(0.0))))
+            .unwrap();
+        assert_eq!(p.mode, "intercepted");
+    }
+
+    #[test]
+    fn invalid_observation_leaves_state_unchanged() {
+        let mut v = vehicle(Some(0.1), true);
+        v.observe(&obs(0.0, 0.0), 0.0).unwrap();
+        let before = v.estimate().cloned();
+        let mut bad = obs(0.1, 0.0);
+        bad.obstacles = Some(vec![Obstacle::circle(0.0, 0.0, -1.0)]);
+        let e = v.observe(&bad, 0.1).unwrap_err();
+        assert_eq!(e.field, "obstacles[0].radius");
+        assert_eq!(v.estimate().cloned(), before);
+    }
+
+    #[test]
+    fn config_and_mission_validation() {
+        let l = RequestLimits::default();
+        let msg: VehicleConfigMsg = serde_json::from_str(
+            r#"{"limits":{"v_max":1,"omega_max":2},"planner":"pure-pursuit","link_timeout":0.3}"#,
+        )
+        .unwrap();
+        let c = msg.resolve(&defaults(), &l).unwrap();
+        assert_eq!(c.planner, "pure-pursuit");
+        assert_eq!(c.link_timeout, 0.3);
+        let bad: VehicleConfigMsg =
+            serde_json::from_str(r#"{"limits":{"v_max":-1,"omega_max":2}}"#).unwrap();
+        assert_eq!(bad.resolve(&defaults(), &l).unwrap_err().field, "limits.v_max");
+        let bad: VehicleConfigMsg =
+            serde_json::from_str(r#"{"limits":{"v_max":1,"omega_max":2},"planner":"x"}"#)
+                .unwrap();
+        assert_eq!(bad.resolve(&defaults(), &l).unwrap_err().field, "planner");
+        let m = Mission {
+            target: None,
+            goal: None,
+            obstacles: Vec::new(),
+            t: None,
+        };
+        assert_eq!(m.validate(&l).unwrap_err().field, "target");
+        let m = Mission {
+            obstacles: vec![Obstacle::circle(0.0, 0.0, 1.0); l.max_obstacles + 1],
+            ..mission()
+        };
+        assert_eq!(m.validate(&l).unwrap_err().field, "obstacles");
+        assert!(validate_id("robot-1.a_b").is_ok());
+        assert!(validate_id("a/b").is_err() && validate_id("").is_err());
+    }
+}

@@ -1,0 +1,788 @@
+//! The Zenoh transport of the service: a thin layer over [`Service`].
+//!
+//! **Entry points for `pursuit serve`** (`super::config`):
+//! - flatten [`ZenohArgs`] into `ServeArgs` (`#[command(flatten)] zenoh: ZenohArgs`);
+//!   it carries `--zenoh-mode`, `--zenoh-listen`, `--zenoh-connect` (both repeatable),
+//!   `--zenoh-config FILE`, `--no-multicast-scouting`, `--zenoh-prefix`, `--no-zenoh`,
+//!   each also read from a `PURSUIT_ZENOH_*` environment variable;
+//! - keep a [`ZenohSettings`] in the service's config file (serde, all fields
+//!   optional) and let the flags override it with [`ZenohArgs::apply`];
+//! - run it next to HTTP with [`run`]`(&settings, service.clone(), shutdown_future)`,
+//!   which opens the session, serves until `shutdown_future` completes, then closes
+//!   the session. (When `settings.enabled` is false, [`run`] just waits for shutdown.)
+//!   [`serve`] does the same on a session the caller opened (tests, the demo).
+//!
+//! What [`serve`] does on prefix `P` (default `pursuit`, see `api/zenoh.md`):
+//! - `P/vehicles/*/observations` → [`Service::observe`]`(id, payload, true)`, in order
+//!   per vehicle (one bounded queue per vehicle; when a vehicle floods faster than the
+//!   service keeps up, the excess is dropped and counted, never queued without bound);
+//! - `P/vehicles/*/mission` → [`Service::put_mission`];
+//! - liveliness tokens `P/vehicles/*/alive` (subscriber with history, so tokens that
+//!   existed before the service started count) → [`Service::link_up`] /
+//!   [`Service::link_lost`];
+//! - [`Service::outputs`] → `P/vehicles/{id}/plan` and `P/vehicles/{id}/estimate`;
+//! - queryables `P/plan` and `P/intercept-time`: request payload = HTTP body, reply =
+//!   the HTTP answer JSON, or an error reply carrying the problem JSON;
+//! - a problem caused by something a vehicle or fleet manager *put* (bad observation,
+//!   bad mission) is published on `P/vehicles/{id}/problem` (there is no reply channel
+//!   for a put).
+
+use super::handler::{Output, Service};
+use crate::wire::Problem;
+use ::zenoh::bytes::Encoding;
+use ::zenoh::qos::{CongestionControl, Priority};
+use ::zenoh::sample::SampleKind;
+use ::zenoh::Session;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::future::Future;
+use std::path::PathBuf;
+use tokio::sync::mpsc;
+
+/// Default key prefix.
+pub const DEFAULT_PREFIX: &str = "pursuit";
+
+/// Observations queued per vehicle before the excess is dropped.
+const OBSERVATION_QUEUE: usize = 256;
+
+/// The Zenoh node's role.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum ZenohMode {
+    /// Peer-to-peer: no router needed (the default).
+    #[default]
+    Peer,
+    /// Connects to one router (`--zenoh-connect`).
+    Client,
+    /// A router itself (meshes sites, serves clients).
+    Router,
+}
+
+impl ZenohMode {
+    /// The name Zenoh's configuration uses.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            ZenohMode::Peer => "peer",
+            ZenohMode::Client => "client",
+            ZenohMode::Router => "router",
+        }
+    }
+}
+
+fn default_true() -> bool {
+    true
+}
+
+fn default_prefix() -> String {
+    DEFAULT_PREFIX.to_string()
+}
+
+/// How to open the service's (or a vehicle's) Zenoh session.
+///
+/// Order of precedence when building the [`::zenoh::Config`]: the Zenoh JSON5
+/// `config_file` (routers, TLS, user/password auth, anything Zenoh supports) is the
+/// base; `mode`, `listen`, `connect` and `multicast_scouting` override it when set.
+/// Without a file the base is Zenoh's default (peer, multicast scouting on).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ZenohSettings {
+    /// Whether the service runs a Zenoh transport at all.
+    #[serde(default = "default_true")]
+    pub enabled: bool,
+    /// `peer` (default), `client` or `router`; `None` keeps the config file's.
+    pub mode: Option<ZenohMode>,
+    /// Endpoints to listen on, e.g. `tcp/0.0.0.0:7447`.
+    pub listen: Vec<String>,
+    /// Endpoints to connect to (routers or peers), e.g. `tcp/10.0.0.2:7447`.
+    pub connect: Vec<String>,
+    /// A Zenoh JSON5 configuration file.
+    pub config_file: Option<PathBuf>,
+    /// UDP multicast scouting; `None` keeps the file's (or Zenoh's default, on).
+    pub multicast_scouting: Option<bool>,
+    /// Key prefix (no wildcards), default `pursuit`.
+    #[serde(default = "default_prefix")]
+    pub prefix: String,
+}
+
+impl Default for ZenohSettings {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            mode: None,
+            listen: Vec::new(),
+            connect: Vec::new(),
+            config_file: None,
+            multicast_scouting: None,
+            prefix: default_prefix(),
+        }
+    }
+}
+
+impl ZenohSettings {
+    /// A peer with multicast scouting off that only listens on `tcp/127.0.0.1:{port}`
+    /// (tests, the demo).
+    pub fn loopback_listener(port: u16) -> Self {
+        Self {
+            mode: Some(ZenohMode::Peer),
+            listen: vec![format!("tcp/127.0.0.1:{port}")],
+            multicast_scouting: Some(false),
+            ..Self::default()
+        }
+    }
+
+    /// A peer with multicast scouting off that connects to `tcp/127.0.0.1:{port}` and
+    /// listens nowhere (tests, the demo).
+    pub fn loopback_connector(port: u16) -> Self {
+        Self {
+            mode: Some(ZenohMode::Peer),
+            connect: vec![format!("tcp/127.0.0.1:{port}")],
+            multicast_scouting: Some(false),
+            ..Self::default()
+        }
+    }
+
+    /// Checks the prefix is a usable key expression without wildcards.
+    ///
+    /// # Errors
+    /// When it is empty, has wildcards or is not a valid key expression.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        validate_prefix(&self.prefix)
+    }
+
+    /// Builds the Zenoh configuration.
+    ///
+    /// # Errors
+    /// When the config file cannot be read or parsed, or a value is rejected by Zenoh
+    /// (bad endpoint syntax).
+    pub fn to_config(&self) -> anyhow::Result<::zenoh::Config> {
+        self.validate()?;
+        let mut config = match &self.config_file {
+            Some(path) => ::zenoh::Config::from_file(path).map_err(|e| {
+                anyhow::anyhow!("reading Zenoh config file {}: {e}", path.display())
+            })?,
+            None => ::zenoh::Config::default(),
+        };
+        let mut set = |key: &str, value: String| -> anyhow::Result<()> {
+            config
+                .insert_json5(key, &value)
+                .map_err(|e| anyhow::anyhow!("Zenoh config `{key}` = {value}: {e}"))
+        };
+        if let Some(mode) = self.mode {
+            set("mode", json_string(mode.as_str()))?;
+        }
+        if !self.listen.is_empty() {
+            set("listen/endpoints", json_list(&self.listen))?;
+        }
+        if !self.connect.is_empty() {
+            set("connect/endpoints", json_list(&self.connect))?;
+        }
+        if let Some(on) = self.multicast_scouting {
+            set("scouting/multicast/enabled", on.to_string())?;
+        }
+        Ok(config)
+    }
+
+    /// Opens a session with [`Self::to_config`].
+    ///
+    /// # Errors
+    /// When the configuration is invalid or Zenoh cannot start (e.g. the listen port
+    /// is taken, or a client finds no router).
+    pub async fn open(&self) -> anyhow::Result<Session> {
+        let config = self.to_config()?;
+        ::zenoh::open(config)
+            .await
+            .map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))
+    }
+}
+
+fn json_string(s: &str) -> String {
+    serde_json::Value::String(s.to_string()).to_string()
+}
+
+fn json_list(items: &[String]) -> String {
+    serde_json::Value::from(items.to_vec()).to_string()
+}
+
+fn validate_prefix(prefix: &str) -> anyhow::Result<()> {
+    if prefix.is_empty() {
+        anyhow::bail!("Zenoh key prefix must not be empty");
+    }
+    if prefix.contains(['*', '$', '?', '#']) {
+        anyhow::bail!("Zenoh key prefix `{prefix}` must not contain wildcards or `?#$`");
+    }
+    ::zenoh::key_expr::KeyExpr::try_from(prefix.to_string())
+        .map_err(|e| anyhow::anyhow!("Zenoh key prefix `{prefix}`: {e}"))?;
+    Ok(())
+}
+
+/// The Zenoh flags of `pursuit serve` (and of `vehicle-bridge`): flatten into a clap
+/// command and [`apply`](Self::apply) them over the config file's [`ZenohSettings`].
+#[derive(Debug, Clone, Default, PartialEq, clap::Args)]
+pub struct ZenohArgs {
+    /// Zenoh mode: peer (default, no router needed), client or router.
+    #[arg(long = "zenoh-mode", env = "PURSUIT_ZENOH_MODE", value_enum)]
+    pub zenoh_mode: Option<ZenohMode>,
+    /// Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).
+    #[arg(
+        long = "zenoh-listen",
+        env = "PURSUIT_ZENOH_LISTEN",
+        value_name = "ENDPOINT",
+        value_delimiter = ','
+    )]
+    pub zenoh_listen: Vec<String>,
+    /// Zenoh endpoint (router or peer) to connect to, e.g. tcp/10.0.0.2:7447
+    /// (repeatable).
+    #[arg(
+        long = "zenoh-connect",
+        env = "PURSUIT_ZENOH_CONNECT",
+        value_name = "ENDPOINT",
+        value_delimiter = ','
+    )]
+    pub zenoh_connect: Vec<String>,
+    /// Zenoh JSON5 configuration file (routers, TLS, user/password auth); the flags
+    /// above override it.
+    #[arg(long = "zenoh-config", env = "PURSUIT_ZENOH_CONFIG", value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Turn UDP multicast scouting off (then peers only meet through explicit
+    /// endpoints).
+    #[arg(long = "no-multicast-scouting", env = "PURSUIT_NO_MULTICAST_SCOUTING")]
+    pub no_multicast_scouting: bool,
+    /// Key prefix of every Zenoh key (default `pursuit`).
+    #[arg(long = "zenoh-prefix", env = "PURSUIT_ZENOH_PREFIX", value_name = "PREFIX")]
+    pub zenoh_prefix: Option<String>,
+    /// Do not start the Zenoh transport (HTTP only).
+    #[arg(long = "no-zenoh", env = "PURSUIT_NO_ZENOH")]
+    pub no_zenoh: bool,
+}
+
+impl ZenohArgs {
+    /// Overrides `settings` with every flag that was given (repeatable flags replace
+    /// the file's list when given at least once).
+    pub fn apply(&self, settings: &mut ZenohSettings) {
+        if let Some(m) = self.zenoh_mode {
+            settings.mode = Some(m);
+        }
+        if !self.zenoh_listen.is_empty() {
+            settings.listen = self.zenoh_listen.clone();
+        }
+        if !self.zenoh_connect.is_empty() {
+            settings.connect = self.zenoh_connect.clone();
+        }
+        if let Some(f) = &self.zenoh_config {
+            settings.config_file = Some(f.clone());
+        }
+        if self.no_multicast_scouting {
+            settings.multicast_scouting = Some(false);
+        }
+        if let Some(p) = &self.zenoh_prefix {
+            settings.prefix = p.clone();
+        }
+        if self.no_zenoh {
+            settings.enabled = false;
+        }
+    }
+
+    /// [`ZenohSettings::default`] with these flags applied.
+    pub fn to_settings(&self) -> ZenohSettings {
+        let mut s = ZenohSettings::default();
+        self.apply(&mut s);
+        s
+    }
+}
+
+/// The key expressions of the contract under one prefix.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Keys {
+    prefix: String,
+}
+
+impl Keys {
+    /// Keys under `prefix` (e.g. `pursuit`).
+    pub fn new(prefix: &str) -> Self {
+        Self {
+            prefix: prefix.trim_end_matches('/').to_string(),
+        }
+    }
+
+    /// The prefix.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// `P/vehicles/{id}/{leaf}`.
+    pub fn vehicle(&self, id: &str, leaf: &str) -> String {
+        format!("{}/vehicles/{id}/{leaf}", self.prefix)
+    }
+
+    /// `P/vehicles/*/{leaf}`: one leaf of every vehicle.
+    pub fn all_vehicles(&self, leaf: &str) -> String {
+        format!("{}/vehicles/*/{leaf}", self.prefix)
+    }
+
+    /// `P/vehicles/{id}/observations`.
+    pub fn observations(&self, id: &str) -> String {
+        self.vehicle(id, "observations")
+    }
+
+    /// `P/vehicles/{id}/plan`.
+    pub fn plan(&self, id: &str) -> String {
+        self.vehicle(id, "plan")
+    }
+
+    /// `P/vehicles/{id}/estimate`.
+    pub fn estimate(&self, id: &str) -> String {
+        self.vehicle(id, "estimate")
+    }
+
+    /// `P/vehicles/{id}/alive` (liveliness token).
+    pub fn alive(&self, id: &str) -> String {
+        self.vehicle(id, "alive")
+    }
+
+    /// `P/vehicles/{id}/mission`.
+    pub fn mission(&self, id: &str) -> String {
+        self.vehicle(id, "mission")
+    }
+
+    /// `P/vehicles/{id}/problem`.
+    pub fn problem(&self, id: &str) -> String {
+        self.vehicle(id, "problem")
+    }
+
+    /// Queryable `P/plan`.
+    pub fn plan_query(&self) -> String {
+        format!("{}/plan", self.prefix)
+    }
+
+    /// Queryable `P/intercept-time`.
+    pub fn intercept_query(&self) -> String {
+        format!("{}/intercept-time", self.prefix)
+    }
+
+    /// The vehicle id in `P/vehicles/{id}/...`, if `key` has that shape.
+    pub fn vehicle_id<'k>(&self, key: &'k str) -> Option<&'k str> {
+        let rest = key.strip_prefix(self.prefix.as_str())?;
+        let rest = rest.strip_prefix("/vehicles/")?;
+        let id = rest.split('/').next()?;
+        (!id.is_empty()).then_some(id)
+    }
+}
+
+/// The JSON media type of every payload.
+pub fn json_encoding() -> Encoding {
+    Encoding::APPLICATION_JSON
+}
+
+/// The media type of error replies.
+pub fn problem_encoding() -> Encoding {
+    Encoding::from("application/problem+json")
+}
+
+/// Opens a session from `settings` and [`serve`]s `service` on it until `shutdown`
+/// completes; then closes the session. With `settings.enabled == false` it only waits
+/// for `shutdown`.
+///
+/// # Errors
+/// When the session cannot be opened or the declarations fail.
+pub async fn run<F>(settings: &ZenohSettings, service: Service, shutdown: F) -> anyhow::Result<()>
+where
+    F: Future<Output = ()> + Send,
+{
+    if !settings.enabled {
+        shutdown.await;
+        return Ok(());
+    }
+    let session = settings.open().await?;
+    tracing::info!(zid = %session.zid(), prefix = %settings.prefix, "Zenoh session open");
+    let result = serve(&session, &settings.prefix, service, shutdown).await;
+    if let Err(e) = session.close().await {
+        tracing::warn!("closing the Zenoh session: {e}");
+    }
+    result
+}
+
+/// Serves `service` on an open `session` under `prefix` until `shutdown` completes
+/// (see the module doc for the keys). The session stays open.
+///
+/// # Errors
+/// When the prefix is invalid or a declaration fails.
+pub async fn serve<F>(
+    session: &Session,
+    prefix: &str,
+    service: Service,
+    shutdown: F,
+) -> anyhow::Result<()>
+where
+    F: Future<Output = ()> + Send,
+{
+    validate_prefix(prefix)?;
+    let keys = Keys::new(prefix);
+    let zerr = |what: &str, e: ::zenoh::Error| anyhow::anyhow!("declaring {what}: {e}");
+
+    let observations = session
+        .declare_subscriber(keys.all_vehicles("observations"))
+        .await
+        .map_err(|e| zerr("the observation subscriber", e))?;
+    let missions = session
+        .declare_subscriber(keys.all_vehicles("mission"))
+        .await
+        .map_err(|e| zerr("the mission subscriber", e))?;
+    let alive = session
+        .liveliness()
+        .declare_subscriber(keys.all_vehicles("alive"))
+        .history(true)
+        .await
+        .map_err(|e| zerr("the liveliness subscriber", e))?;
+    let plan_q = session
+        .declare_queryable(keys.plan_query())
+        .await
+        .map_err(|e| zerr("the plan queryable", e))?;
+    let intercept_q = session
+        .declare_queryable(keys.intercept_query())
+        .await
+        .map_err(|e| zerr("the intercept-time queryable", e))?;
+    let mut outputs = service.outputs();
+
+    let mut workers: HashMap<String, mpsc::Sender<Vec<u8>>> = HashMap::new();
+    let mut dropped: u64 = 0;
+    let mut shutdown = std::pin::pin!(shutdown);
+    loop {
+        tokio::select! {
+            biased;
+            () = &mut shutdown => break,
+            s = alive.recv_async() => {
+                let Ok(sample) = s else { break };
+                let key = sample.key_expr().as_str();
+                let Some(id) = keys.vehicle_id(key) else { continue };
+                match sample.kind() {
+                    SampleKind::Put => {
+                        tracing::info!(vehicle = id, "liveliness token up");
+                        service.link_up(id).await;
+                    }
+                    SampleKind::Delete => {
+                        tracing::warn!(vehicle = id, "liveliness token lost");
+                        service.link_lost(id).await;
+                    }
+                }
+            }
+            out = outputs.recv() => match out {
+                Ok(o) => publish_output(session, &keys, o).await,
+                Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
+                    tracing::warn!(skipped = n, "Zenoh publisher lagged behind the service outputs");
+                }
+                Err(tokio::sync::broadcast::error::RecvError::Closed) => break,
+            },
+            s = observations.recv_async() => {
+                let Ok(sample) = s else { break };
+                let Some(id) = keys.vehicle_id(sample.key_expr().as_str()) else { continue };
+                let body = sample.payload().to_bytes().into_owned();
+                let tx = workers.entry(id.to_string()).or_insert_with(|| {
+                    spawn_observation_worker(session.clone(), keys.clone(), service.clone(), id.to_string())
+                });
+                if tx.try_send(body).is_err() {
+                    dropped += 1;
+                    if dropped.is_power_of_two() {
+                        tracing::warn!(vehicle = id, dropped, "observation queue full, dropping");
+                    }
+                }
+            }
+            s = missions.recv_async() => {
+                let Ok(sample) = s else { break };
+                let Some(id) = keys.vehicle_id(sample.key_expr().as_str()) else { continue };
+                let id = id.to_string();
+                let body = sample.payload().to_bytes().into_owned();
+                let (service, session, keys) = (service.clone(), session.clone(), keys.clone());
+                tokio::spawn(async move {
+                    if let Err(p) = service.put_mission(&id, &body).await {
+                        tracing::warn!(vehicle = %id, code = %p.code, "rejected mission: {}", p.detail);
+                        publish_problem(&session, &keys, &id, &p).await;
+                    }
+                });
+            }
+            q = plan_q.recv_async() => {
+                let Ok(query) = q else { break };
+                let service = service.clone();
+                tokio::spawn(async move {
+                    let body = query_body(&query);
+                    let answer = service.plan(&body).await;
+                    reply(&query, answer).await;
+                });
+            }
+            q = intercept_q.recv_async() => {
+                let Ok(query) = q else { break };
+                let service = service.clone();
+                tokio::spawn(async move {
+                    let body = query_body(&query);
+                    let answer = service.intercept_time(&body).await;
+                    reply(&query, answer).await;
+                });
+            }
+        }
+    }
+    drop(workers);
+    let undeclare = |what: &str, r: ::zenoh::Result<()>| {
+        if let Err(e) = r {
+            tracing::debug!("undeclaring {what}: {e}");
+        }
+    };
+    undeclare("observations", observations.undeclare().await);
+    undeclare("missions", missions.undeclare().await);
+    undeclare("liveliness", alive.undeclare().await);
+    undeclare("plan queryable", plan_q.undeclare().await);
+    undeclare("intercept queryable", intercept_q.undeclare().await);
+    Ok(())
+}
+
+fn spawn_observation_worker(
+    session: Session,
+    keys: Keys,
+    service: Service,
+    id: String,
+) -> mpsc::Sender<Vec<u8>> {
+    let (tx, mut rx) = mpsc::channel::<Vec<u8>>(OBSERVATION_QUEUE);
+    tokio::spawn(async move {
+        while let Some(body) = rx.recv().await {
+            if let Err(p) = service.observe(&id, &body, true).await {
+                tracing::debug!(vehicle = %id, code = %p.code, "rejected observation: {}", p.detail);
+                publish_problem(&session, &keys, &id, &p).await;
+            }
+        }
+    });
+    tx
+}
+
+fn query_body(query: &::zenoh::query::Query) -> Vec<u8> {
+    query
+        .payload()
+        .map(|p| p.to_bytes().into_owned())
+        .unwrap_or_default()
+}
+
+async fn reply(query: &::zenoh::query::Query, answer: Result<serde_json::Value, Problem>) {
+    let result = match answer {
+        Ok(v) => {
+            let body = serde_json::to_vec(&v).unwrap_or_default();
+            query
+                .reply(query.key_expr().clone(), body)
+                .encoding(json_encoding())
+                .await
+        }
+        Err(p) => {
+            let body = serde_json::to_vec(&p).unwrap_or_default();
+            query.reply_err(body).encoding(problem_encoding()).await
+        }
+    };
+    if let Err(e) = result {
+        tracing::warn!(key = %query.key_expr(), "replying to a query: {e}");
+    }
+}
+
+async fn publish_problem(session: &Session, keys: &Keys, id: &str, p: &Problem) {
+    let body = serde_json::to_vec(p).unwrap_or_default();
+    if let Err(e) = session
+        .put(keys.problem(id), body)
+        .encoding(problem_encoding())
+        .await
+    {
+        tracing::debug!(vehicle = id, "publishing a problem: {e}");
+    }
+}
+
+async fn publish_output(session: &Session, keys: &Keys, output: Output) {
+    let (key, body, critical) = match &output {
+        Output::Plan(plan) => (
+            keys.plan(&plan.vehicle),
+            serde_json::to_vec(plan),
+            true,
+        ),
+        Output::Estimate { vehicle, estimate } => {
+            (keys.estimate(vehicle), serde_json::to_vec(estimate), false)
+        }
+    };
+    let Ok(body) = body else { return };
+    // Plans (and "stopped" plans above all) must arrive: block on congestion, highest
+    // data priority, no batching. Estimates are informative: dropped on congestion.
+    let put = session.put(&key, body).encoding(json_encoding());
+    let put = if critical {
+        put.congestion_control(CongestionControl::Block)
+            .priority(Priority::InteractiveHigh)
+            .express(true)
+    } else {
+        put.congestion_control(CongestionControl::Drop)
+            .priority(Priority::Data)
+    };
+    if let Err(e) = put.await {
+        tracing::warn!(key = %key, "publishing: {e}");
+    }
+}
+
+/// A free TCP port on 127.0.0.1 (bind to port 0, read it, release it), for loopback
+/// endpoints in tests and the demo.
+///
+/// # Errors
+/// When no socket can be bound.
+pub fn free_loopback_port() -> std::io::Result<u16> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0")?;
+    Ok(l.local_addr()?.port())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        z: ZenohArgs,
+    }
+
+    #[test]
+    fn keys_round_trip_ids() {
+        let k = Keys::new("site/a");
+        assert_eq!(k.observations("r1"), "site/a/vehicles/r1/observations");
+        assert_eq!(k.vehicle_id("site/a/vehicles/r1/observations"), Some("r1"));
+        assert_eq!(k.vehicle_id("site/a/vehicles//plan"), None);
+        assert_eq!(k.vehicle_id("other/vehicles/r1/plan"), None);
+        assert_eq!(k.plan_query(), "site/a/plan");
+    }
+
+    #[test]
+    fn config_from_settings() {
+        let s = ZenohSettings {
+            mode: Some(ZenohMode::Client),
+            listen: vec!["tcp/127.0.0.1:7999".into()],
+            connect: vec!["tcp/127.0.0.1:7447".into(), "tcp/10.0.0.1:7447".into()],
+            multicast_scouting: Some(false),
+            ..ZenohSettings::default()
+        };
+        let c = s.to_config().unwrap();
+        assert_eq!(c.get_json("mode").unwrap(), "\"client\"");
+        let connect = c.get_json("connect/endpoints").unwrap();
+        assert!(connect.contains("tcp/10.0.0.1:7447"), "{connect}");
+        assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
+    }
+
+    #[test]
+    fn bad_values_are_errors() {
+        let s = ZenohSettings {
+            connect: vec!["nonsense".into()],
+            ..ZenohSettings::default()
+        };
+        assert!(s.to_config().is_err());
+        let s = ZenohSettings {
+            prefix: "a/*".into(),
+            ..ZenohSettings::default()
+        };
+        assert!(s.to_config().is_err());
+        let s = ZenohSettings {
+            config_file: Some("/nonexistent/zenoh.json5".into()),
+            ..ZenohSettings::default()
+        };
+        assert!(s.to_config().is_err());
+    }
+
+    #[test]
+    fn config_file_is_the_base_and_flags_override() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("z.json5");
+        std::fs::write(
+            &path,
+            r#"{ mode: "client", connect: { endpoints: ["tcp/192.168.1.1:7447"] },
+                 transport: { auth: { usrpwd: { user: "pursuit", password: "secret" } } } }"#,
+        )
+        .unwrap();
+        let cli = Cli::parse_from([
+            "x",
+            "--zenoh-config",
+            path.to_str().unwrap(),
+            "--zenoh-mode",
+            "peer",
+            "--no-multicast-scouting",
+        ]);
+        let s = cli.z.to_settings();
+        let c = s.to_config().unwrap();
+        assert_eq!(c.get_json("mode").unwrap(), "\"peer\"");
+        assert!(c
+            .get_json("connect/endpoints")
+            .unwrap()
+            .contains("192.168.1.1"));
+        assert!(c
+            .get_json("transport/auth/usrpwd/user")
+            .unwrap()
+            .contains("pursuit"));
+        assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
+    }
+
+    #[test]
+    fn repeatable_flags() {
+        let cli = Cli::parse_from([
+            "x",
+            "--zenoh-connect",
+            "tcp/a:1",
+            "--zenoh-connect",
+            "tcp/b:2",
+            "--zenoh-listen",
+            "tcp/0.0.0.0:7447",
+        ]);
+        let s = cli.z.to_settings();
+        assert_eq!(s.connect, vec!["tcp/a:1", "tcp/b:2"]);
+        assert_eq!(s.listen, vec!["tcp/0.0.0.0:7447"]);
+        assert!(s.enabled);
+        assert_eq!(s.prefix, "pursuit");
+    }
+
+    #[test]
+    fn settings_deserialize_with_defaults() {
+        let s: ZenohSettings =
+            serde_json::from_str(r#"{"mode":"router","connect":["tcp/x:1"]}"#).unwrap();
+        assert_eq!(s.mode, Some(ZenohMode::Router));
+        assert!(s.enabled);
+        assert_eq!(s.prefix, "pursuit");
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn two_loopback_sessions_talk() {
+        let port = free_loopback_port().unwrap();
+        let a = ZenohSettings::loopback_listener(port).open().await.unwrap();
+        let b = ZenohSettings::loopback_connector(port).open().await.unwrap();
+        let sub = a.declare_subscriber("t/x").await.unwrap();
+        let live = a
+            .liveliness()
+            .declare_subscriber("t/alive/*")
+            .history(true)
+            .await
+            .unwrap();
+        let token = b.liveliness().declare_token("t/alive/b").await.unwrap();
+        let t = std::time::Duration::from_secs(10);
+        let s = tokio::time::timeout(t, live.recv_async())
+            .await
+            .unwrap()
+            .unwrap();
+        assert_eq!(s.kind(), SampleKind::Put);
+        // Publications may be declared before the subscriber's interest propagated:
+        // repeat until one arrives.
+        let got = tokio::time::timeout(t, async {
+            loop {
+                b.put("t/x", "hello").await.unwrap();
+                if let Ok(Ok(s)) =
+                    tokio::time::timeout(std::time::Duration::from_millis(200), sub.recv_async())
+                        .await
+                {
+                    break s.payload().try_to_string().unwrap().into_owned();
+                }
+            }
+        })
+        .await
+        .unwrap();
+        assert_eq!(got, "hello");
+        drop(token);
+        b.close().await.unwrap();
+        let s = tokio::time::timeout(t, live.recv_async())
+            .await
+            .unwrap()
+            .unwrap();
+        assert_eq!(s.kind(), SampleKind::Delete);
+        a.close().await.unwrap();
+    }
+}

@@ -1,0 +1,586 @@
+//! The HTTP service on a real server (127.0.0.1, ephemeral port) with reqwest: every
+//! endpoint, the OpenAPI document against the routes, bad input of each kind, auth on
+//! and off, restart persistence, observations → estimate + plan, link loss → `stopped`.
+
+use pursuit::service::config::{RequestLimits, ServiceConfig, VehicleDefaults};
+use pursuit::service::http::{router, OPENAPI_YAML, ROUTES};
+use pursuit::service::{Output, Service};
+use reqwest::{Method, StatusCode};
+use serde_json::{json, Value};
+use std::collections::BTreeSet;
+use std::time::Duration;
+use tokio::sync::broadcast;
+use tokio::sync::oneshot;
+
+/// Generous bound on awaiting one event (only hit when something is broken).
+const EVENT_TIMEOUT: Duration = Duration::from_secs(30);
+
+struct Server {
+    base: String,
+    service: Service,
+    client: reqwest::Client,
+    stop: Option<oneshot::Sender<()>>,
+    task: Option<tokio::task::JoinHandle<()>>,
+}
+
+impl Server {
+    async fn start(config: ServiceConfig) -> Self {
+        let service = Service::open(config).await.expect("service opens");
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let (tx, rx) = oneshot::channel::<()>();
+        let app = router(service.clone());
+        let task = tokio::spawn(async move {
+            axum::serve(listener, app)
+                .with_graceful_shutdown(async {
+                    let _ = rx.await;
+                })
+                .await
+                .unwrap();
+        });
+        Self {
+            base: format!("http://{addr}"),
+            service,
+            client: reqwest::Client::new(),
+            stop: Some(tx),
+            task: Some(task),
+        }
+    }
+
+    async fn stop(mut self) {
+        if let Some(s) = self.stop.take() {
+            let _ = s.send(());
+        }
+        if let Some(t) = self.task.take() {
+            t.await.unwrap();
+        }
+        self.service.shutdown().await;
+    }
+
+    fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    async fn call(&self, method: Method, path: &str, body: Option<&Value>) -> (StatusCode, Value) {
+        let mut req = self.client.request(method, self.url(path));
+        if let Some(b) = body {
+            req = req.json(b);
+        }
+        let resp = req.send().await.unwrap();
+        let status = resp.status();
+        let text = resp.text().await.unwrap();
+        let v = serde_json::from_str(&text).unwrap_or(Value::String(text));
+        (status, v)
+    }
+
+    async fn raw(&self, method: Method, path: &str, body: &str, ct: &str) -> reqwest::Response {
+        self.client
+            .request(method, self.url(path))
+            .header("content-type", ct)
+            .body(body.to_string())
+            .send()
+            .await
+            .unwrap()
+    }
+}
+
+fn config() -> ServiceConfig {
+    ServiceConfig::default()
+}
+
+fn vehicle_body() -> Value {
+    json!({"limits": {"v_max": 1.0, "omega_max": 2.0, "a_max": 2.0},
+           "planner": "pure-pursuit", "update_period": 0.1})
+}
+
+fn mission_body() -> Value {
+    json!({"target": {"x": 3.0, "y": 1.0, "vx": 0.0, "vy": 0.1},
+           "obstacles": [{"shape": "circle", "x": 1.5, "y": -1.0, "radius": 0.2}], "t": 0.0})
+}
+
+fn observation(t: f64, x: f64) -> Value {
+    json!({"t": t, "odometry": {"v": 0.0, "omega": 0.0}, "pose": {"x": x, "y": 0.0, "theta": 0.0}})
+}
+
+fn plan_request() -> Value {
+    json!({"pursuer": {"x": 0, "y": 0, "theta": 0}, "limits": {"v_max": 1, "omega_max": 2},
+           "target": {"x": 3, "y": 1, "vx": 0, "vy": 0.2}, "planner": "pure-pursuit"})
+}
+
+fn intercept_request() -> Value {
+    json!({"pursuer": {"x": 0, "y": 0, "theta": 0}, "limits": {"v_max": 1, "omega_max": 2},
+           "target": {"x": 3, "y": 1, "vx": 0, "vy": 0.2}})
+}
+
+fn assert_problem(status: StatusCode, body: &Value, want: u16, code: &str) {
+    assert_eq!(status.as_u16(), want, "{body}");
+    assert_eq!(body["code"], code, "{body}");
+    assert_eq!(body["status"], want, "{body}");
+    assert!(body["type"].as_str().unwrap().ends_with(code));
+    assert!(body["title"].is_string() && body["detail"].is_string());
+}
+
+async fn next_plan(rx: &mut broadcast::Receiver<Output>, pred: impl Fn(&pursuit::wire::Plan) -> bool) -> pursuit::wire::Plan {
+    tokio::time::timeout(EVENT_TIMEOUT, async {
+        loop {
+            match rx.recv().await {
+                Ok(Output::Plan(p)) if pred(&p) => return p,
+                Ok(_) => {}
+                Err(broadcast::error::RecvError::Lagged(_)) => {}
+                Err(e) => panic!("outputs closed: {e}"),
+            }
+        }
+    })
+    .await
+    .expect("plan within the event timeout")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn openapi_documents_exactly_the_routes_and_each_answers() {
+    let spec: Value = serde_yaml::from_str(OPENAPI_YAML).expect("openapi.yaml parses");
+    assert_eq!(spec["openapi"], "3.1.0");
+    let mut documented = BTreeSet::new();
+    for (path, item) in spec["paths"].as_object().unwrap() {
+        for m in ["get", "put", "post", "delete", "patch", "head", "options"] {
+            if item.get(m).is_some() {
+                documented.insert((m.to_uppercase(), path.clone()));
+            }
+        }
+    }
+    let routed: BTreeSet<(String, String)> = ROUTES
+        .iter()
+        .map(|(m, p)| (m.to_string(), p.to_string()))
+        .collect();
+    assert_eq!(documented, routed, "api/openapi.yaml paths vs http::ROUTES");
+
+    let s = Server::start(config()).await;
+    let (st, _) = s.call(Method::PUT, "/v1/vehicles/r1", Some(&vehicle_body())).await;
+    assert_eq!(st, StatusCode::CREATED);
+    let (st, _) = s.call(Method::PUT, "/v1/vehicles/r1/mission", Some(&mission_body())).await;
+    assert_eq!(st, StatusCode::OK);
+    let mut routes: Vec<_> = ROUTES.to_vec();
+    routes.sort_by_key(|(m, _)| *m == "DELETE"); // delete last
+    for (m, p) in routes {
+        let path = p.replace("{id}", "r1");
+        let body = match (m, p) {
+            ("POST", "/v1/plan") => Some(plan_request()),
+            ("POST", "/v1/intercept-time") => Some(intercept_request()),
+            ("PUT", "/v1/vehicles/{id}") => Some(vehicle_body()),
+            ("PUT", "/v1/vehicles/{id}/mission") => Some(mission_body()),
+            ("POST", _) => Some(observation(0.0, 0.0)),
+            _ => None,
+        };
+        let (st, v) = s.call(Method::from_bytes(m.as_bytes()).unwrap(), &path, body.as_ref()).await;
+        assert!(
+            st != StatusCode::NOT_FOUND && st != StatusCode::METHOD_NOT_ALLOWED && !st.is_server_error(),
+            "{m} {path} answered {st}: {v}"
+        );
+    }
+    // The served document is the YAML, as JSON.
+    let (st, served) = s.call(Method::GET, "/openapi.json", None).await;
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!(served, spec);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_shot_endpoints_answer() {
+    let s = Server::start(config()).await;
+    let (st, v) = s.call(Method::POST, "/v1/plan", Some(&plan_request())).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(v["planner"], "pure-pursuit");
+    assert!(v["trajectory"].as_array().unwrap().len() >= 2);
+    assert!(v["metrics"]["path_length"].is_number());
+    let (st, v) = s.call(Method::POST, "/v1/intercept-time", Some(&intercept_request())).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert!(v["feasible"].is_boolean());
+    assert!(v["cost"]["total"].is_number());
+    // Same answer in process (what the Zenoh queryable calls).
+    let direct = s
+        .service
+        .plan(serde_json::to_vec(&plan_request()).unwrap().as_slice())
+        .await
+        .unwrap();
+    let (_, again) = s.call(Method::POST, "/v1/plan", Some(&plan_request())).await;
+    assert_eq!(direct, again);
+
+    let (st, v) = s.call(Method::GET, "/livez", None).await;
+    assert_eq!((st, v["status"].as_str()), (StatusCode::OK, Some("alive")));
+    let (st, v) = s.call(Method::GET, "/readyz", None).await;
+    assert_eq!((st, v["status"].as_str()), (StatusCode::OK, Some("ready")));
+    let resp = s.client.get(s.url("/metrics")).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    assert!(resp.headers()["content-type"].to_str().unwrap().starts_with("text/plain"));
+    let text = resp.text().await.unwrap();
+    for needle in [
+        "pursuit_http_requests_total{",
+        "route=\"/v1/plan\"",
+        "pursuit_http_request_duration_seconds_bucket",
+        "pursuit_solve_duration_seconds_bucket",
+        "planner=\"pure-pursuit\"",
+        "pursuit_vehicles{mode=\"tracking\"}",
+        "pursuit_link_losses_total",
+        "pursuit_deadline_misses_total",
+    ] {
+        assert!(text.contains(needle), "metrics lack {needle}:\n{text}");
+    }
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_input_gets_its_status_and_code() {
+    let s = Server::start(ServiceConfig {
+        limits: RequestLimits {
+            max_body_bytes: 64 * 1024,
+            ..RequestLimits::default()
+        },
+        ..config()
+    })
+    .await;
+    // Malformed JSON.
+    let r = s.raw(Method::POST, "/v1/plan", "{not json", "application/json").await;
+    assert_eq!(r.headers()["content-type"], "application/problem+json");
+    let st = r.status();
+    assert_problem(st, &r.json().await.unwrap(), 400, "malformed-json");
+    // NaN.
+    let nan = r#"{"pursuer":{"x":NaN,"y":0,"theta":0},"limits":{"v_max":1,"omega_max":2},"target":{"x":1,"y":1,"vx":0,"vy":0},"planner":"pure-pursuit"}"#;
+    let r = s.raw(Method::POST, "/v1/plan", nan, "application/json").await;
+    let (st, v) = (r.status(), r.json::<Value>().await.unwrap());
+    assert_problem(st, &v, 422, "invalid-field");
+    assert_eq!(v["field"], "pursuer.x");
+    let r = s.raw(Method::POST, "/v1/intercept-time", &nan.replace(",\"planner\":\"pure-pursuit\"", ""), "application/json").await;
+    let (st, v) = (r.status(), r.json::<Value>().await.unwrap());
+    assert_problem(st, &v, 422, "invalid-field");
+    assert_eq!(v["field"], "pursuer.x");
+    // Negative limits.
+    let mut req = plan_request();
+    req["limits"]["v_max"] = json!(-1.0);
+    let (st, v) = s.call(Method::POST, "/v1/plan", Some(&req)).await;
+    assert_problem(st, &v, 422, "invalid-field");
+    assert_eq!(v["field"], "limits.v_max");
+    let mut req = intercept_request();
+    req["limits"]["omega_max"] = json!(-2.0);
+    let (st, v) = s.call(Method::POST, "/v1/intercept-time", Some(&req)).await;
+    assert_problem(st, &v, 422, "invalid-field");
+    assert_eq!(v["field"], "limits.omega_max");
+    // Too many obstacles.
+    let mut req = plan_request();
+    req["obstacles"] = json!(vec![json!({"shape":"circle","x":10,"y":10,"radius":0.1}); 257]);
+    let (st, v) = s.call(Method::POST, "/v1/plan", Some(&req)).await;
+    assert_problem(st, &v, 422, "invalid-field");
+    assert_eq!(v["field"], "obstacles");
+    // A bad obstacle, a bad planner, a horizon beyond the limit, a missing field.
+    let mut req = plan_request();
+    req["obstacles"] = json!([{"shape":"circle","x":1,"y":1,"radius":-0.5}]);
+    let (st, v) = s.call(Method::POST, "/v1/plan", Some(&req)).await;
+    assert_problem(st, &v, 422, "invalid-field");
+    assert_eq!(v["field"], "obstacles[0].radius");
+    let mut req = plan_request();
+    req["planner"] = json!("teleport");
+    let (st, v) = s.call(Method::POST, "/v1/plan", Some(&req)).await;
+    assert_problem(st, &v, 422, "invalid-field");
+    assert_eq!(v["field"], "planner");
+    let mut req = intercept_request();
+    req["horizon"] = json!(1e9);
+    let (st, v) = s.call(Method::POST, "/v1/intercept-time", Some(&req)).await;
+    assert_problem(st, &v, 422, "invalid-field");
+    assert_eq!(v["field"], "horizon");
+    let (st, v) = s.call(Method::POST, "/v1/intercept-time", Some(&json!({"pursuer": {"x":0,"y":0,"theta":0}}))).await;
+    assert_problem(st, &v, 422, "invalid-field");
+    assert_eq!(v["field"], "limits");
+    // Unknown vehicle.
+    for (m, p, b) in [
+        (Method::GET, "/v1/vehicles/ghost", None),
+        (Method::DELETE, "/v1/vehicles/ghost", None),
+        (Method::GET, "/v1/vehicles/ghost/plan", None),
+        (Method::GET, "/v1/vehicles/ghost/mission", None),
+        (Method::PUT, "/v1/vehicles/ghost/mission", Some(mission_body())),
+        (Method::POST, "/v1/vehicles/ghost/observations", Some(observation(0.0, 0.0))),
+    ] {
+        let (st, v) = s.call(m, p, b.as_ref()).await;
+        assert_problem(st, &v, 404, "not-found");
+    }
+    // Bad vehicle id and config.
+    let (st, v) = s.call(Method::PUT, "/v1/vehicles/bad$id", Some(&vehicle_body())).await;
+    assert_problem(st, &v, 422, "invalid-field");
+    assert_eq!(v["field"], "id");
+    let (st, v) = s.call(Method::PUT, "/v1/vehicles/r1", Some(&json!({"limits":{"v_max":0,"omega_max":1}}))).await;
+    assert_problem(st, &v, 422, "invalid-field");
+    assert_eq!(v["field"], "limits.v_max");
+    // Oversized body.
+    let big = format!("{{\"pad\":\"{}\"}}", "x".repeat(100 * 1024));
+    let r = s.raw(Method::POST, "/v1/plan", &big, "application/json").await;
+    let st = r.status();
+    assert_problem(st, &r.json().await.unwrap(), 413, "payload-too-large");
+    // Wrong media type, unknown path, wrong method.
+    let r = s.raw(Method::POST, "/v1/plan", "x=1", "application/x-www-form-urlencoded").await;
+    let st = r.status();
+    assert_problem(st, &r.json().await.unwrap(), 415, "unsupported-media-type");
+    let (st, v) = s.call(Method::GET, "/v2/nothing", None).await;
+    assert_problem(st, &v, 404, "not-found");
+    let (st, v) = s.call(Method::GET, "/v1/plan", None).await;
+    assert_problem(st, &v, 405, "method-not-allowed");
+    // Mission and observation validation.
+    let (st, _) = s.call(Method::PUT, "/v1/vehicles/r1", Some(&vehicle_body())).await;
+    assert_eq!(st, StatusCode::CREATED);
+    let (st, v) = s.call(Method::PUT, "/v1/vehicles/r1/mission", Some(&json!({"obstacles": []}))).await;
+    assert_problem(st, &v, 422, "invalid-field");
+    assert_eq!(v["field"], "target");
+    let r = s.raw(Method::POST, "/v1/vehicles/r1/observations", r#"{"t":0,"pose":{"x":Infinity,"y":0,"theta":0}}"#, "application/json").await;
+    let (st, v) = (r.status(), r.json::<Value>().await.unwrap());
+    assert_problem(st, &v, 422, "invalid-field");
+    assert_eq!(v["field"], "pose.x");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn auth_on_guards_v1_and_leaves_probes_open() {
+    let s = Server::start(ServiceConfig {
+        auth_tokens: vec!["s3cret".into(), "other".into()],
+        ..config()
+    })
+    .await;
+    let resp = s.client.get(s.url("/v1/vehicles")).send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::UNAUTHORIZED);
+    assert!(resp.headers().contains_key("www-authenticate"));
+    let st = resp.status();
+    assert_problem(st, &resp.json().await.unwrap(), 401, "unauthorized");
+    for auth in ["Bearer nope", "Basic czNjcmV0", "s3cret"] {
+        let resp = s
+            .client
+            .post(s.url("/v1/plan"))
+            .header("authorization", auth)
+            .json(&plan_request())
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(resp.status(), StatusCode::UNAUTHORIZED, "{auth}");
+    }
+    let resp = s
+        .client
+        .put(s.url("/v1/vehicles/r1"))
+        .bearer_auth("other")
+        .json(&vehicle_body())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(resp.status(), StatusCode::CREATED);
+    let resp = s.client.get(s.url("/v1/vehicles")).bearer_auth("s3cret").send().await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    for open in ["/livez", "/readyz", "/metrics", "/openapi.json"] {
+        let resp = s.client.get(s.url(open)).send().await.unwrap();
+        assert_eq!(resp.status(), StatusCode::OK, "{open}");
+    }
+    s.stop().await;
+
+    // Auth off: no header needed.
+    let s = Server::start(config()).await;
+    let (st, v) = s.call(Method::GET, "/v1/vehicles", None).await;
+    assert_eq!((st, v), (StatusCode::OK, json!([])));
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn vehicles_crud_and_restart_keeps_vehicles_and_missions() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("pursuit.redb");
+    let s = Server::start(ServiceConfig::with_db(&db)).await;
+    let (st, v) = s.call(Method::PUT, "/v1/vehicles/r1", Some(&vehicle_body())).await;
+    assert_eq!(st, StatusCode::CREATED, "{v}");
+    assert_eq!(v["id"], "r1");
+    assert_eq!(v["config"]["planner"], "pure-pursuit");
+    assert_eq!(v["config"]["link_timeout"], 0.5);
+    assert_eq!(v["link"], "unknown");
+    assert_eq!(v["mode"], "stopped");
+    let (st, _) = s.call(Method::PUT, "/v1/vehicles/r1", Some(&vehicle_body())).await;
+    assert_eq!(st, StatusCode::OK, "replaced");
+    let (st, _) = s.call(Method::PUT, "/v1/vehicles/r2", Some(&json!({"limits":{"v_max":0.5,"omega_max":1}}))).await;
+    assert_eq!(st, StatusCode::CREATED);
+    let (st, _) = s.call(Method::PUT, "/v1/vehicles/gone", Some(&vehicle_body())).await;
+    assert_eq!(st, StatusCode::CREATED);
+    let (st, m) = s.call(Method::PUT, "/v1/vehicles/r1/mission", Some(&mission_body())).await;
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!(m, mission_body());
+    let (st, v) = s.call(Method::DELETE, "/v1/vehicles/gone", None).await;
+    assert_eq!((st, v["id"].as_str()), (StatusCode::OK, Some("gone")));
+    let (st, _) = s.call(Method::GET, "/v1/vehicles/gone", None).await;
+    assert_eq!(st, StatusCode::NOT_FOUND);
+    // A vehicle registering itself (as over Zenoh) is persisted too.
+    s.service
+        .observe("self-reg", serde_json::to_vec(&observation(0.0, 0.0)).unwrap().as_slice(), true)
+        .await
+        .unwrap();
+    let (st, list) = s.call(Method::GET, "/v1/vehicles", None).await;
+    assert_eq!(st, StatusCode::OK);
+    let ids: Vec<&str> = list.as_array().unwrap().iter().map(|v| v["id"].as_str().unwrap()).collect();
+    assert_eq!(ids, ["r1", "r2", "self-reg"]);
+    let (_, plan) = s.call(Method::GET, "/v1/vehicles/r2/plan", None).await;
+    assert_eq!((plan["seq"].as_u64(), plan["mode"].as_str()), (Some(0), Some("stopped")));
+    s.stop().await;
+
+    // Same file, new service.
+    let s = Server::start(ServiceConfig::with_db(&db)).await;
+    let (_, list) = s.call(Method::GET, "/v1/vehicles", None).await;
+    let ids: Vec<&str> = list.as_array().unwrap().iter().map(|v| v["id"].as_str().unwrap()).collect();
+    assert_eq!(ids, ["r1", "r2", "self-reg"]);
+    let (st, v) = s.call(Method::GET, "/v1/vehicles/r1", None).await;
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!(v["config"]["planner"], "pure-pursuit");
+    assert_eq!(v["config"]["update_period"], 0.1);
+    assert_eq!(v["mission"], mission_body());
+    assert!(v.get("estimate").is_none() && v.get("plan").is_none(), "rebuilt from observations");
+    let (_, m) = s.call(Method::GET, "/v1/vehicles/r1/mission", None).await;
+    assert_eq!(m, mission_body());
+    let (_, r2) = s.call(Method::GET, "/v1/vehicles/r2", None).await;
+    assert_eq!(r2["config"]["limits"]["v_max"], 0.5);
+    assert!(r2.get("mission").is_none());
+    assert_eq!(s.service.skipped_entries(), 0);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn observations_give_estimates_and_receding_horizon_plans() {
+    let s = Server::start(config()).await;
+    let mut rx = s.service.outputs();
+    s.call(Method::PUT, "/v1/vehicles/r1", Some(&vehicle_body())).await;
+    s.call(Method::PUT, "/v1/vehicles/r1/mission", Some(&mission_body())).await;
+    let (st, v) = s.call(Method::POST, "/v1/vehicles/r1/observations", Some(&observation(0.0, 0.0))).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert!(v["estimate"]["x"].is_number());
+    assert_eq!(v["estimate"]["covariance"].as_array().unwrap().len(), 49);
+    let p1 = &v["plan"];
+    assert_eq!(p1["seq"], 1, "{v}");
+    assert_eq!(p1["vehicle"], "r1");
+    assert_eq!(p1["t0"], 0.0);
+    assert_eq!(p1["mode"], "tracking", "{v}");
+    assert!(p1["valid_until"].as_f64().unwrap() > 0.0);
+    assert!(p1["trajectory"].as_array().unwrap().len() >= 2);
+    // Published too, with the estimate.
+    let published = next_plan(&mut rx, |p| p.seq == 1).await;
+    assert_eq!(published.mode, "tracking");
+    // Within the update period: no replan, the current plan comes back.
+    let (_, v) = s.call(Method::POST, "/v1/vehicles/r1/observations", Some(&observation(0.05, 0.02))).await;
+    assert_eq!(v["plan"]["seq"], 1);
+    // One period later: a new plan from the new estimate.
+    let (_, v) = s.call(Method::POST, "/v1/vehicles/r1/observations", Some(&observation(0.1, 0.05))).await;
+    assert_eq!(v["plan"]["seq"], 2);
+    assert_eq!(v["plan"]["t0"], 0.1);
+    let (_, plan) = s.call(Method::GET, "/v1/vehicles/r1/plan", None).await;
+    assert_eq!(plan["seq"], 2);
+    let (_, veh) = s.call(Method::GET, "/v1/vehicles/r1", None).await;
+    assert_eq!((veh["link"].as_str(), veh["mode"].as_str()), (Some("up"), Some("tracking")));
+    assert!(veh["estimate"]["t"].as_f64().unwrap() >= 0.1);
+    // A vehicle without a mission is stopped.
+    s.call(Method::PUT, "/v1/vehicles/idle", Some(&vehicle_body())).await;
+    let (_, v) = s.call(Method::POST, "/v1/vehicles/idle/observations", Some(&observation(0.0, 0.0))).await;
+    assert_eq!(v["plan"]["mode"], "stopped");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn link_loss_stops_and_reconnect_replans_from_cold_start() {
+    let s = Server::start(ServiceConfig {
+        vehicles: VehicleDefaults {
+            link_timeout: 0.3,
+            ..VehicleDefaults::default()
+        },
+        ..config()
+    })
+    .await;
+    let mut rx = s.service.outputs();
+    let mut body = vehicle_body();
+    body.as_object_mut().unwrap().remove("update_period");
+    s.call(Method::PUT, "/v1/vehicles/r1", Some(&body)).await;
+    s.call(Method::PUT, "/v1/vehicles/r1/mission", Some(&mission_body())).await;
+    let (_, v) = s.call(Method::POST, "/v1/vehicles/r1/observations", Some(&observation(0.0, 0.0))).await;
+    let seq = v["plan"]["seq"].as_u64().unwrap();
+    // No more observations: the link times out → a stopped plan.
+    let stopped = next_plan(&mut rx, |p| p.mode == "stopped").await;
+    assert_eq!(stopped.seq, seq + 1);
+    assert!(stopped.trajectory.iter().all(|p| p.omega == 0.0));
+    assert_eq!(stopped.trajectory.last().map(|p| p.v), Some(0.0));
+    let (_, veh) = s.call(Method::GET, "/v1/vehicles/r1", None).await;
+    assert_eq!((veh["link"].as_str(), veh["mode"].as_str()), (Some("lost"), Some("stopped")));
+    // Back: a fresh plan at once.
+    let (_, v) = s.call(Method::POST, "/v1/vehicles/r1/observations", Some(&observation(5.0, 1.0))).await;
+    assert_eq!(v["plan"]["seq"].as_u64(), Some(seq + 2));
+    assert_eq!(v["plan"]["t0"], 5.0);
+    assert_ne!(v["plan"]["mode"], "stopped");
+    // Liveliness loss (Zenoh) does the same.
+    s.service.link_lost("r1").await;
+    let stopped = next_plan(&mut rx, |p| p.mode == "stopped").await;
+    assert_eq!(stopped.seq, seq + 3);
+    let text = s.service.metrics_text();
+    assert!(text.contains("pursuit_link_losses_total{cause=\"timeout\"} 1"), "{text}");
+    assert!(text.contains("pursuit_link_losses_total{cause=\"liveliness\"} 1"), "{text}");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn load_shedding_and_deadline() {
+    // No solver slot at all: every solve is shed, with Retry-After.
+    let s = Server::start(ServiceConfig {
+        limits: RequestLimits {
+            max_concurrent_solves: 0,
+            retry_after: 3,
+            ..RequestLimits::default()
+        },
+        ..config()
+    })
+    .await;
+    let resp = s.client.post(s.url("/v1/plan")).json(&plan_request()).send().await.unwrap();
+    assert_eq!(resp.headers()["retry-after"], "3");
+    let st = resp.status();
+    assert_problem(st, &resp.json().await.unwrap(), 503, "overloaded");
+    // Validation still answers under load.
+    let (st, v) = s.call(Method::POST, "/v1/plan", Some(&json!({}))).await;
+    assert_problem(st, &v, 422, "invalid-field");
+    let (st, _) = s.call(Method::GET, "/livez", None).await;
+    assert_eq!(st, StatusCode::OK);
+    s.stop().await;
+
+    // A deadline no solve can meet.
+    let s = Server::start(ServiceConfig {
+        limits: RequestLimits {
+            solve_deadline: Duration::from_nanos(1),
+            ..RequestLimits::default()
+        },
+        ..config()
+    })
+    .await;
+    let mut req = plan_request();
+    req["obstacles"] = json!((0..200).map(|i| json!({"shape":"circle","x": 20.0 + i as f64,"y":-20,"radius":0.3})).collect::<Vec<_>>());
+    let (st, v) = s.call(Method::POST, "/v1/plan", Some(&req)).await;
+    assert_problem(st, &v, 504, "deadline-exceeded");
+    let (st, v) = s.call(Method::POST, "/v1/intercept-time", Some(&intercept_request())).await;
+    assert_problem(st, &v, 504, "deadline-exceeded");
+    let text = s.service.metrics_text();
+    assert!(text.contains("pursuit_deadline_misses_total{source=\"request\"} 2"), "{text}");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn livez_answers_while_solvers_are_busy() {
+    let s = Server::start(ServiceConfig {
+        limits: RequestLimits {
+            max_concurrent_solves: 2,
+            ..RequestLimits::default()
+        },
+        ..config()
+    })
+    .await;
+    let mut req = plan_request();
+    req["obstacles"] = json!((0..256).map(|i| json!({"shape":"circle","x": 20.0 + i as f64,"y":-20,"radius":0.3})).collect::<Vec<_>>());
+    let mut solves = Vec::new();
+    for _ in 0..4 {
+        let (c, u, b) = (s.client.clone(), s.url("/v1/plan"), req.clone());
+        solves.push(tokio::spawn(async move { c.post(u).json(&b).send().await.unwrap().status() }));
+    }
+    let (st, _) = s.call(Method::GET, "/livez", None).await;
+    assert_eq!(st, StatusCode::OK);
+    for h in solves {
+        let st = h.await.unwrap();
+        assert!(st == StatusCode::OK || st == StatusCode::SERVICE_UNAVAILABLE, "{st}");
+    }
+    s.stop().await;
+}
