@@ -94,8 +94,10 @@ fn vehicle_body() -> Value {
 }
 
 fn mission_body() -> Value {
-    json!({"target": {"x": 3.0, "y": 1.0, "vx": 0.0, "vy": 0.1},
-           "obstacles": [{"shape": "circle", "x": 1.5, "y": -1.0, "radius": 0.2}], "t": 0.0})
+    // Written with every default spelled out, so it reads back identical.
+    json!({"target": {"x": 3.0, "y": 1.0, "vx": 0.0, "vy": 0.1, "turn_rate": 0.0},
+           "obstacles": [{"shape": "circle", "x": 1.5, "y": -1.0, "radius": 0.2, "vx": 0.0, "vy": 0.0}],
+           "t": 0.0})
 }
 
 fn observation(t: f64, x: f64) -> Value {

@@ -33,3 +33,23 @@ fn explore() {
             s.residuals.trajectory_final_error, s.residuals.direct_indirect_t, s.residuals.hamiltonian_variation, s.residuals.transversality, el, s.reason);
     }
 }
+
+#[test]
+fn explore_one() {
+    let which = std::env::var("CASE").unwrap_or_default();
+    let (st, l, tg, w, h) = match which.as_str() {
+        "turning" => (State::at_rest(0.0, 0.0, 0.5), lim(1.0, 1.0), TargetMotion { x: 3.0, y: 2.0, vx: 0.5, vy: 0.0, turn_rate: 0.4 }, Weights::default(), None),
+        "far" => (State::at_rest(0.0, 0.0, 0.0), lim(1.0, 1.0), TargetMotion::constant_velocity(30.0, 20.0, -0.3, 0.1), Weights::default(), None),
+        "fixed8" => (State::at_rest(0.0, 0.0, 0.0), lim(1.0, 1.0), TargetMotion::constant_velocity(4.0, -3.0, 0.0, 0.7), Weights::default(), Some(8.0)),
+        _ => return,
+    };
+    let mut p = InterceptProblem::new(st, l, tg, w);
+    p.horizon = h;
+    p.settings.polish = false;
+    let s = solve(&p).unwrap();
+    let tr = &s.trajectory;
+    let step = (tr.len() / 40).max(1);
+    for q in tr.iter().step_by(step) {
+        println!("t={:.3} x={:.3} y={:.3} th={:.3} v={:.4} w={:.4}", q.t, q.x, q.y, q.theta, q.v, q.omega);
+    }
+}

@@ -10,6 +10,9 @@
 //! meanwhile coalesce into one solve from the latest estimate; callers waiting for a
 //! plan are capped at [`MAX_PLAN_WAITERS`].
 
+// Problems are returned by value across the transports (the contract type).
+#![allow(clippy::result_large_err)]
+
 use super::handler::{Output, SolvePool};
 use super::telemetry::Telemetry;
 use super::vehicle_state::{
@@ -158,7 +161,7 @@ fn unavailable() -> Problem {
 }
 
 enum Command {
-    SetConfig(VehicleConfig, oneshot::Sender<Result<(), ValidationError>>),
+    SetConfig(Box<VehicleConfig>, oneshot::Sender<Result<(), ValidationError>>),
     SetMission(Mission, oneshot::Sender<()>),
     LinkUp,
     LinkLost,
@@ -214,7 +217,7 @@ impl VehicleHandle {
     pub async fn set_config(&self, config: VehicleConfig) -> Result<(), Problem> {
         let (tx, rx) = oneshot::channel();
         self.commands
-            .send(Command::SetConfig(config, tx))
+            .send(Command::SetConfig(Box::new(config), tx))
             .await
             .map_err(|_| unavailable())?;
         match rx.await {
@@ -401,7 +404,7 @@ impl Actor {
     fn command(&mut self, c: Command) {
         match c {
             Command::SetConfig(config, reply) => {
-                let _ = reply.send(self.state.set_config(config));
+                let _ = reply.send(self.state.set_config(*config));
             }
             Command::SetMission(m, reply) => {
                 self.state.set_mission(m);

@@ -17,6 +17,9 @@
 //! `internal` 500 (a bug, never caused by input). Transports add their own
 //! (`method-not-allowed` 405, `unsupported-media-type` 415).
 
+// Problems are returned by value across the transports (the contract type).
+#![allow(clippy::result_large_err)]
+
 use super::config::ServiceConfig;
 use super::fleet::{ActorContext, Clock, Fleet, VehicleHandle, VehicleView};
 use super::store::{Store, StoreError};

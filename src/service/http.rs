@@ -13,6 +13,9 @@
 //! Layers: a tracing span per request (tower-http `TraceLayer`), request counts and
 //! latencies per route into the service's metrics, the body limit.
 
+// Problems are returned by value across the transports (the contract type).
+#![allow(clippy::result_large_err)]
+
 use super::handler::Service;
 use crate::wire::Problem;
 use axum::body::Bytes;

@@ -160,16 +160,25 @@ pub struct ShootResult {
     pub jacobian_condition: f64,
 }
 
-fn residual(sc: &Scaled, s: &[f64], fixed_t: Option<f64>, steps: usize) -> (Vec<f64>, Shot) {
-    let lam = [s[0], s[1], s[2]];
+/// Unknown scales: costates are solved for in control units (`−λ_p/(2c_v)` is a speed,
+/// `−λθ/(2c_w)` a turn rate), and `λθ(T)` is measured as the turn rate it commands.
+fn scales(sc: &Scaled) -> ([f64; 4], f64) {
+    let sv = if sc.c_v > 0.0 { 2.0 * sc.c_v } else { 1.0 };
+    let sw = if sc.c_w > 0.0 { 2.0 * sc.c_w } else { 1.0 };
+    ([sv, sv, sw, 1.0], sw)
+}
+
+fn residual(sc: &Scaled, q: &[f64], fixed_t: Option<f64>, steps: usize) -> (Vec<f64>, Shot) {
+    let (u, rw) = scales(sc);
+    let lam = [q[0] * u[0], q[1] * u[1], q[2] * u[2]];
     let t = match fixed_t {
         Some(t) => t,
-        None => s[3],
+        None => q[3],
     };
     let shot = integrate(sc, &lam, t, steps, false);
     let z = shot.end;
     let pt = sc.tgt(t);
-    let mut r = vec![z[0] - pt.x, z[1] - pt.y, z[5]];
+    let mut r = vec![z[0] - pt.x, z[1] - pt.y, z[5] / rw];
     if fixed_t.is_none() {
         let vt = sc.tgt_vel(t);
         r.push(shot.h_end - (z[3] * vt.x + z[4] * vt.y));
@@ -195,7 +204,8 @@ pub fn solve(
 ) -> ShootResult {
     let nu = if fixed { 3 } else { 4 };
     let fixed_t = fixed.then_some(t);
-    let mut s = vec![lam0[0], lam0[1], lam0[2], t];
+    let (u, _) = scales(sc);
+    let mut s = vec![lam0[0] / u[0], lam0[1] / u[1], lam0[2] / u[2], t];
     s.truncate(nu);
     let (mut r, mut shot) = residual(sc, &s, fixed_t, set.steps);
     let mut rn = norm(&r);
@@ -218,6 +228,9 @@ pub fn solve(
         }
     };
     while iterations < set.max_iterations && rn > set.tolerance {
+        if std::env::var("SHOOT_DEBUG").is_ok() {
+            eprintln!("it {iterations} rn {rn:.3e} s {s:?} lm {lm:.1e} r {r:?}");
+        }
         iterations += 1;
         compute_jac(&s, &mut jac);
         let jt = jac.transpose();
@@ -229,7 +242,7 @@ pub fn solve(
             let mut a = jtj.clone();
             let scale = (0..nu).map(|i| jtj[(i, i)]).fold(0.0_f64, f64::max).max(1e-12);
             for i in 0..nu {
-                a[(i, i)] += lm * scale;
+                a[(i, i)] += lm * (jtj[(i, i)] + 1e-6 * scale);
             }
             let Some(step) = a.lu().solve(&(-&jtr)) else {
                 lm = (lm * 10.0).max(1e-6);
@@ -265,10 +278,11 @@ pub fn solve(
         None => s[3],
     };
     let _ = shot;
-    let shot = integrate(sc, &[s[0], s[1], s[2]], t_end, set.steps, true);
+    let lam0 = [s[0] * u[0], s[1] * u[1], s[2] * u[2]];
+    let shot = integrate(sc, &lam0, t_end, set.steps, true);
     ShootResult {
         converged: rn <= set.tolerance,
-        lam0: [s[0], s[1], s[2]],
+        lam0,
         t: t_end,
         iterations,
         residual: r,

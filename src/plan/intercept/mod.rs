@@ -297,6 +297,10 @@ pub fn trajectory_cost(traj: &[TrajectoryPoint], target: &TargetMotion, w: &Weig
     c
 }
 
+fn norm_r(r: &[f64]) -> f64 {
+    r.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
 fn infeasible(status: InterceptStatus, reason: String, lb: Option<f64>, start: &State, extra: Value) -> InterceptSolution {
     InterceptSolution {
         status,
@@ -540,7 +544,28 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
             max_iterations: set.max_shooting_iterations,
             tolerance: 1e-10,
         };
-        let sr = indirect::solve(&sc, best.costates[0], best.t, !free, tb.lo, &sset);
+        // Initial costates: the transcription's multipliers, and a variant whose λθ(0)
+        // comes from the initial turn rate (λθ = −2c_w ω when unsaturated), which is
+        // far more accurate when turning is cheap relative to tracking.
+        let mut inits = vec![best.costates[0]];
+        if best.controls.len() >= 2 && sc.c_w > 0.0 {
+            let w0 = 1.5 * best.controls[0][1] - 0.5 * best.controls[1][1];
+            if w0.abs() < 0.98 * sc.w_max {
+                let mut l = best.costates[0];
+                l[2] = -2.0 * sc.c_w * w0;
+                inits.push(l);
+            }
+        }
+        let mut sr = indirect::solve(&sc, inits[0], best.t, !free, tb.lo, &sset);
+        for l in inits.iter().skip(1) {
+            if sr.converged {
+                break;
+            }
+            let alt = indirect::solve(&sc, *l, best.t, !free, tb.lo, &sset);
+            if alt.converged || norm_r(&alt.residual) < norm_r(&sr.residual) {
+                sr = alt;
+            }
+        }
         let cost_ind = sc.c_t * sr.t + sr.shot.end[7] + sr.shot.end[8];
         let dt_rel = (sr.t - best.t).abs() / best.t.max(1e-12);
         let dc_rel = (cost_ind - best.cost) / cost_ind.abs().max(1e-12);

@@ -213,8 +213,8 @@ pub struct SearchResult {
     /// Newton steps taken while the Hessian was indefinite (direction still descending).
     pub indefinite_steps: usize,
     pub mu: Option<MuSummary>,
-    /// Nature of the last iterate when the search stopped at a critical point or on an
-    /// indefinite Hessian.
+    /// Nature of the last iterate when the search stopped at a critical point
+    /// ([`Outcome::LocalMinimum`]).
     pub critical_point: Option<CriticalPoint>,
     /// A sentence on why the search stopped.
     pub detail: String,
@@ -422,9 +422,6 @@ pub fn search(
             Step::Stop(o, why) => {
                 res.outcome = o;
                 res.detail = why;
-                if o == Outcome::IndefiniteHessian {
-                    res.critical_point = Some(CriticalPoint::of(&e.hessian));
-                }
                 break;
             }
         }
@@ -650,13 +647,13 @@ mod tests {
 
     #[test]
     fn newton_reports_a_non_descent_direction() {
-        // Just beside an obstacle, tangential curvature dominates: with the goal along
-        // the tangent the Newton direction climbs.
+        // Beside an obstacle with the goal along the tangent: the tangential curvature
+        // k_a + φ'/r is negative there and the Newton direction climbs.
         let f = PotentialField::new(
-            Vec2::new(0.0, 5.0),
+            Vec2::new(0.8, 5.0),
             vec![Repeller {
-                center: Vec2::new(0.3, 0.0),
-                radius: 0.2,
+                center: Vec2::new(0.0, 0.0),
+                radius: 0.5,
             }],
             FieldParams::default(),
         );
@@ -664,10 +661,12 @@ mod tests {
             method: Method::Newton,
             ..Default::default()
         };
-        let r = search(&f, Vec2::new(0.0, 0.0), 0.05, &p);
-        assert!(matches!(
-            r.outcome,
-            Outcome::IndefiniteHessian | Outcome::Converged
-        ));
+        let r = search(&f, Vec2::new(0.8, 0.0), 0.05, &p);
+        assert_eq!(r.outcome, Outcome::IndefiniteHessian);
+        assert!(r.detail.contains("not a descent direction"));
+        assert_eq!(r.iterations, 1);
+        let lm = search(&f, Vec2::new(0.8, 0.0), 0.05, &SearchParams::default());
+        assert_eq!(lm.outcome, Outcome::Converged);
+        assert!(lm.mu.unwrap().pd_shifts > 0);
     }
 }
