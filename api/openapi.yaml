@@ -45,9 +45,12 @@ info:
     configuration, mission, observer estimate, last plan (warm start), mode and link
     state. Every observation updates the estimate; the vehicle is replanned once per
     update period (`update_period`, default the measured period of its camera fixes,
-    0.1 s until measured) from the current estimate, with the previous plan passed as
-    `options.warm_start` and the shrinking horizon (time left to the previously
-    predicted intercept) as `options.horizon`, unless the vehicle's options set them.
+    0.1 s until measured) from the current estimate, with the shrinking horizon: the
+    time left to the intercept the previous plan predicted is passed as
+    `options.horizon` (the intercept planner's fixed terminal time) unless the
+    vehicle's options set one; when that horizon has become infeasible the vehicle is
+    re-planned at once with a free horizon. Target and obstacles (from the mission, or
+    the latest observation carrying them) are re-based to the plan's `t0`.
     Observations arriving faster than replanning coalesce: at most one solve per vehicle
     is in flight and the next starts from the latest estimate. Link loss (the Zenoh
     liveliness token gone, or no observation for `link_timeout`, default 0.5 s)

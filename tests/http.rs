@@ -122,7 +122,10 @@ fn assert_problem(status: StatusCode, body: &Value, want: u16, code: &str) {
     assert!(body["title"].is_string() && body["detail"].is_string());
 }
 
-async fn next_plan(rx: &mut broadcast::Receiver<Output>, pred: impl Fn(&pursuit::wire::Plan) -> bool) -> pursuit::wire::Plan {
+async fn next_plan(
+    rx: &mut broadcast::Receiver<Output>,
+    pred: impl Fn(&pursuit::wire::Plan) -> bool,
+) -> pursuit::wire::Plan {
     tokio::time::timeout(EVENT_TIMEOUT, async {
         loop {
             match rx.recv().await {
@@ -156,9 +159,17 @@ async fn openapi_documents_exactly_the_routes_and_each_answers() {
     assert_eq!(documented, routed, "api/openapi.yaml paths vs http::ROUTES");
 
     let s = Server::start(config()).await;
-    let (st, _) = s.call(Method::PUT, "/v1/vehicles/r1", Some(&vehicle_body())).await;
+    let (st, _) = s
+        .call(Method::PUT, "/v1/vehicles/r1", Some(&vehicle_body()))
+        .await;
     assert_eq!(st, StatusCode::CREATED);
-    let (st, _) = s.call(Method::PUT, "/v1/vehicles/r1/mission", Some(&mission_body())).await;
+    let (st, _) = s
+        .call(
+            Method::PUT,
+            "/v1/vehicles/r1/mission",
+            Some(&mission_body()),
+        )
+        .await;
     assert_eq!(st, StatusCode::OK);
     let mut routes: Vec<_> = ROUTES.to_vec();
     routes.sort_by_key(|(m, _)| *m == "DELETE"); // delete last
@@ -172,9 +183,17 @@ async fn openapi_documents_exactly_the_routes_and_each_answers() {
             ("POST", _) => Some(observation(0.0, 0.0)),
             _ => None,
         };
-        let (st, v) = s.call(Method::from_bytes(m.as_bytes()).unwrap(), &path, body.as_ref()).await;
+        let (st, v) = s
+            .call(
+                Method::from_bytes(m.as_bytes()).unwrap(),
+                &path,
+                body.as_ref(),
+            )
+            .await;
         assert!(
-            st != StatusCode::NOT_FOUND && st != StatusCode::METHOD_NOT_ALLOWED && !st.is_server_error(),
+            st != StatusCode::NOT_FOUND
+                && st != StatusCode::METHOD_NOT_ALLOWED
+                && !st.is_server_error(),
             "{m} {path} answered {st}: {v}"
         );
     }
@@ -188,12 +207,20 @@ async fn openapi_documents_exactly_the_routes_and_each_answers() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn one_shot_endpoints_answer() {
     let s = Server::start(config()).await;
-    let (st, v) = s.call(Method::POST, "/v1/plan", Some(&plan_request())).await;
+    let (st, v) = s
+        .call(Method::POST, "/v1/plan", Some(&plan_request()))
+        .await;
     assert_eq!(st, StatusCode::OK, "{v}");
     assert_eq!(v["planner"], "pure-pursuit");
     assert!(v["trajectory"].as_array().unwrap().len() >= 2);
     assert!(v["metrics"]["path_length"].is_number());
-    let (st, v) = s.call(Method::POST, "/v1/intercept-time", Some(&intercept_request())).await;
+    let (st, v) = s
+        .call(
+            Method::POST,
+            "/v1/intercept-time",
+            Some(&intercept_request()),
+        )
+        .await;
     assert_eq!(st, StatusCode::OK, "{v}");
     assert!(v["feasible"].is_boolean());
     assert!(v["cost"]["total"].is_number());
@@ -203,7 +230,9 @@ async fn one_shot_endpoints_answer() {
         .plan(serde_json::to_vec(&plan_request()).unwrap().as_slice())
         .await
         .unwrap();
-    let (_, again) = s.call(Method::POST, "/v1/plan", Some(&plan_request())).await;
+    let (_, again) = s
+        .call(Method::POST, "/v1/plan", Some(&plan_request()))
+        .await;
     assert_eq!(direct, again);
 
     let (st, v) = s.call(Method::GET, "/livez", None).await;
@@ -212,7 +241,10 @@ async fn one_shot_endpoints_answer() {
     assert_eq!((st, v["status"].as_str()), (StatusCode::OK, Some("ready")));
     let resp = s.client.get(s.url("/metrics")).send().await.unwrap();
     assert_eq!(resp.status(), StatusCode::OK);
-    assert!(resp.headers()["content-type"].to_str().unwrap().starts_with("text/plain"));
+    assert!(resp.headers()["content-type"]
+        .to_str()
+        .unwrap()
+        .starts_with("text/plain"));
     let text = resp.text().await.unwrap();
     for needle in [
         "pursuit_http_requests_total{",
@@ -240,17 +272,28 @@ async fn bad_input_gets_its_status_and_code() {
     })
     .await;
     // Malformed JSON.
-    let r = s.raw(Method::POST, "/v1/plan", "{not json", "application/json").await;
+    let r = s
+        .raw(Method::POST, "/v1/plan", "{not json", "application/json")
+        .await;
     assert_eq!(r.headers()["content-type"], "application/problem+json");
     let st = r.status();
     assert_problem(st, &r.json().await.unwrap(), 400, "malformed-json");
     // NaN.
     let nan = r#"{"pursuer":{"x":NaN,"y":0,"theta":0},"limits":{"v_max":1,"omega_max":2},"target":{"x":1,"y":1,"vx":0,"vy":0},"planner":"pure-pursuit"}"#;
-    let r = s.raw(Method::POST, "/v1/plan", nan, "application/json").await;
+    let r = s
+        .raw(Method::POST, "/v1/plan", nan, "application/json")
+        .await;
     let (st, v) = (r.status(), r.json::<Value>().await.unwrap());
     assert_problem(st, &v, 422, "invalid-field");
     assert_eq!(v["field"], "pursuer.x");
-    let r = s.raw(Method::POST, "/v1/intercept-time", &nan.replace(",\"planner\":\"pure-pursuit\"", ""), "application/json").await;
+    let r = s
+        .raw(
+            Method::POST,
+            "/v1/intercept-time",
+            &nan.replace(",\"planner\":\"pure-pursuit\"", ""),
+            "application/json",
+        )
+        .await;
     let (st, v) = (r.status(), r.json::<Value>().await.unwrap());
     assert_problem(st, &v, 422, "invalid-field");
     assert_eq!(v["field"], "pursuer.x");
@@ -267,7 +310,10 @@ async fn bad_input_gets_its_status_and_code() {
     assert_eq!(v["field"], "limits.omega_max");
     // Too many obstacles.
     let mut req = plan_request();
-    req["obstacles"] = json!(vec![json!({"shape":"circle","x":10,"y":10,"radius":0.1}); 257]);
+    req["obstacles"] = json!(vec![
+        json!({"shape":"circle","x":10,"y":10,"radius":0.1});
+        257
+    ]);
     let (st, v) = s.call(Method::POST, "/v1/plan", Some(&req)).await;
     assert_problem(st, &v, 422, "invalid-field");
     assert_eq!(v["field"], "obstacles");
@@ -287,7 +333,13 @@ async fn bad_input_gets_its_status_and_code() {
     let (st, v) = s.call(Method::POST, "/v1/intercept-time", Some(&req)).await;
     assert_problem(st, &v, 422, "invalid-field");
     assert_eq!(v["field"], "horizon");
-    let (st, v) = s.call(Method::POST, "/v1/intercept-time", Some(&json!({"pursuer": {"x":0,"y":0,"theta":0}}))).await;
+    let (st, v) = s
+        .call(
+            Method::POST,
+            "/v1/intercept-time",
+            Some(&json!({"pursuer": {"x":0,"y":0,"theta":0}})),
+        )
+        .await;
     assert_problem(st, &v, 422, "invalid-field");
     assert_eq!(v["field"], "limits");
     // Unknown vehicle.
@@ -296,26 +348,51 @@ async fn bad_input_gets_its_status_and_code() {
         (Method::DELETE, "/v1/vehicles/ghost", None),
         (Method::GET, "/v1/vehicles/ghost/plan", None),
         (Method::GET, "/v1/vehicles/ghost/mission", None),
-        (Method::PUT, "/v1/vehicles/ghost/mission", Some(mission_body())),
-        (Method::POST, "/v1/vehicles/ghost/observations", Some(observation(0.0, 0.0))),
+        (
+            Method::PUT,
+            "/v1/vehicles/ghost/mission",
+            Some(mission_body()),
+        ),
+        (
+            Method::POST,
+            "/v1/vehicles/ghost/observations",
+            Some(observation(0.0, 0.0)),
+        ),
     ] {
         let (st, v) = s.call(m, p, b.as_ref()).await;
         assert_problem(st, &v, 404, "not-found");
     }
     // Bad vehicle id and config.
-    let (st, v) = s.call(Method::PUT, "/v1/vehicles/bad$id", Some(&vehicle_body())).await;
+    let (st, v) = s
+        .call(Method::PUT, "/v1/vehicles/bad$id", Some(&vehicle_body()))
+        .await;
     assert_problem(st, &v, 422, "invalid-field");
     assert_eq!(v["field"], "id");
-    let (st, v) = s.call(Method::PUT, "/v1/vehicles/r1", Some(&json!({"limits":{"v_max":0,"omega_max":1}}))).await;
+    let (st, v) = s
+        .call(
+            Method::PUT,
+            "/v1/vehicles/r1",
+            Some(&json!({"limits":{"v_max":0,"omega_max":1}})),
+        )
+        .await;
     assert_problem(st, &v, 422, "invalid-field");
     assert_eq!(v["field"], "limits.v_max");
     // Oversized body.
     let big = format!("{{\"pad\":\"{}\"}}", "x".repeat(100 * 1024));
-    let r = s.raw(Method::POST, "/v1/plan", &big, "application/json").await;
+    let r = s
+        .raw(Method::POST, "/v1/plan", &big, "application/json")
+        .await;
     let st = r.status();
     assert_problem(st, &r.json().await.unwrap(), 413, "payload-too-large");
     // Wrong media type, unknown path, wrong method.
-    let r = s.raw(Method::POST, "/v1/plan", "x=1", "application/x-www-form-urlencoded").await;
+    let r = s
+        .raw(
+            Method::POST,
+            "/v1/plan",
+            "x=1",
+            "application/x-www-form-urlencoded",
+        )
+        .await;
     let st = r.status();
     assert_problem(st, &r.json().await.unwrap(), 415, "unsupported-media-type");
     let (st, v) = s.call(Method::GET, "/v2/nothing", None).await;
@@ -323,12 +400,27 @@ async fn bad_input_gets_its_status_and_code() {
     let (st, v) = s.call(Method::GET, "/v1/plan", None).await;
     assert_problem(st, &v, 405, "method-not-allowed");
     // Mission and observation validation.
-    let (st, _) = s.call(Method::PUT, "/v1/vehicles/r1", Some(&vehicle_body())).await;
+    let (st, _) = s
+        .call(Method::PUT, "/v1/vehicles/r1", Some(&vehicle_body()))
+        .await;
     assert_eq!(st, StatusCode::CREATED);
-    let (st, v) = s.call(Method::PUT, "/v1/vehicles/r1/mission", Some(&json!({"obstacles": []}))).await;
+    let (st, v) = s
+        .call(
+            Method::PUT,
+            "/v1/vehicles/r1/mission",
+            Some(&json!({"obstacles": []})),
+        )
+        .await;
     assert_problem(st, &v, 422, "invalid-field");
     assert_eq!(v["field"], "target");
-    let r = s.raw(Method::POST, "/v1/vehicles/r1/observations", r#"{"t":0,"pose":{"x":Infinity,"y":0,"theta":0}}"#, "application/json").await;
+    let r = s
+        .raw(
+            Method::POST,
+            "/v1/vehicles/r1/observations",
+            r#"{"t":0,"pose":{"x":Infinity,"y":0,"theta":0}}"#,
+            "application/json",
+        )
+        .await;
     let (st, v) = (r.status(), r.json::<Value>().await.unwrap());
     assert_problem(st, &v, 422, "invalid-field");
     assert_eq!(v["field"], "pose.x");
@@ -367,7 +459,13 @@ async fn auth_on_guards_v1_and_leaves_probes_open() {
         .await
         .unwrap();
     assert_eq!(resp.status(), StatusCode::CREATED);
-    let resp = s.client.get(s.url("/v1/vehicles")).bearer_auth("s3cret").send().await.unwrap();
+    let resp = s
+        .client
+        .get(s.url("/v1/vehicles"))
+        .bearer_auth("s3cret")
+        .send()
+        .await
+        .unwrap();
     assert_eq!(resp.status(), StatusCode::OK);
     for open in ["/livez", "/readyz", "/metrics", "/openapi.json"] {
         let resp = s.client.get(s.url(open)).send().await.unwrap();
@@ -387,20 +485,38 @@ async fn vehicles_crud_and_restart_keeps_vehicles_and_missions() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("pursuit.redb");
     let s = Server::start(ServiceConfig::with_db(&db)).await;
-    let (st, v) = s.call(Method::PUT, "/v1/vehicles/r1", Some(&vehicle_body())).await;
+    let (st, v) = s
+        .call(Method::PUT, "/v1/vehicles/r1", Some(&vehicle_body()))
+        .await;
     assert_eq!(st, StatusCode::CREATED, "{v}");
     assert_eq!(v["id"], "r1");
     assert_eq!(v["config"]["planner"], "pure-pursuit");
     assert_eq!(v["config"]["link_timeout"], 0.5);
     assert_eq!(v["link"], "unknown");
     assert_eq!(v["mode"], "stopped");
-    let (st, _) = s.call(Method::PUT, "/v1/vehicles/r1", Some(&vehicle_body())).await;
+    let (st, _) = s
+        .call(Method::PUT, "/v1/vehicles/r1", Some(&vehicle_body()))
+        .await;
     assert_eq!(st, StatusCode::OK, "replaced");
-    let (st, _) = s.call(Method::PUT, "/v1/vehicles/r2", Some(&json!({"limits":{"v_max":0.5,"omega_max":1}}))).await;
+    let (st, _) = s
+        .call(
+            Method::PUT,
+            "/v1/vehicles/r2",
+            Some(&json!({"limits":{"v_max":0.5,"omega_max":1}})),
+        )
+        .await;
     assert_eq!(st, StatusCode::CREATED);
-    let (st, _) = s.call(Method::PUT, "/v1/vehicles/gone", Some(&vehicle_body())).await;
+    let (st, _) = s
+        .call(Method::PUT, "/v1/vehicles/gone", Some(&vehicle_body()))
+        .await;
     assert_eq!(st, StatusCode::CREATED);
-    let (st, m) = s.call(Method::PUT, "/v1/vehicles/r1/mission", Some(&mission_body())).await;
+    let (st, m) = s
+        .call(
+            Method::PUT,
+            "/v1/vehicles/r1/mission",
+            Some(&mission_body()),
+        )
+        .await;
     assert_eq!(st, StatusCode::OK);
     assert_eq!(m, mission_body());
     let (st, v) = s.call(Method::DELETE, "/v1/vehicles/gone", None).await;
@@ -409,28 +525,50 @@ async fn vehicles_crud_and_restart_keeps_vehicles_and_missions() {
     assert_eq!(st, StatusCode::NOT_FOUND);
     // A vehicle registering itself (as over Zenoh) is persisted too.
     s.service
-        .observe("self-reg", serde_json::to_vec(&observation(0.0, 0.0)).unwrap().as_slice(), true)
+        .observe(
+            "self-reg",
+            serde_json::to_vec(&observation(0.0, 0.0))
+                .unwrap()
+                .as_slice(),
+            true,
+        )
         .await
         .unwrap();
     let (st, list) = s.call(Method::GET, "/v1/vehicles", None).await;
     assert_eq!(st, StatusCode::OK);
-    let ids: Vec<&str> = list.as_array().unwrap().iter().map(|v| v["id"].as_str().unwrap()).collect();
+    let ids: Vec<&str> = list
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v["id"].as_str().unwrap())
+        .collect();
     assert_eq!(ids, ["r1", "r2", "self-reg"]);
     let (_, plan) = s.call(Method::GET, "/v1/vehicles/r2/plan", None).await;
-    assert_eq!((plan["seq"].as_u64(), plan["mode"].as_str()), (Some(0), Some("stopped")));
+    assert_eq!(
+        (plan["seq"].as_u64(), plan["mode"].as_str()),
+        (Some(0), Some("stopped"))
+    );
     s.stop().await;
 
     // Same file, new service.
     let s = Server::start(ServiceConfig::with_db(&db)).await;
     let (_, list) = s.call(Method::GET, "/v1/vehicles", None).await;
-    let ids: Vec<&str> = list.as_array().unwrap().iter().map(|v| v["id"].as_str().unwrap()).collect();
+    let ids: Vec<&str> = list
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v["id"].as_str().unwrap())
+        .collect();
     assert_eq!(ids, ["r1", "r2", "self-reg"]);
     let (st, v) = s.call(Method::GET, "/v1/vehicles/r1", None).await;
     assert_eq!(st, StatusCode::OK);
     assert_eq!(v["config"]["planner"], "pure-pursuit");
     assert_eq!(v["config"]["update_period"], 0.1);
     assert_eq!(v["mission"], mission_body());
-    assert!(v.get("estimate").is_none() && v.get("plan").is_none(), "rebuilt from observations");
+    assert!(
+        v.get("estimate").is_none() && v.get("plan").is_none(),
+        "rebuilt from observations"
+    );
     let (_, m) = s.call(Method::GET, "/v1/vehicles/r1/mission", None).await;
     assert_eq!(m, mission_body());
     let (_, r2) = s.call(Method::GET, "/v1/vehicles/r2", None).await;
@@ -444,9 +582,21 @@ async fn vehicles_crud_and_restart_keeps_vehicles_and_missions() {
 async fn observations_give_estimates_and_receding_horizon_plans() {
     let s = Server::start(config()).await;
     let mut rx = s.service.outputs();
-    s.call(Method::PUT, "/v1/vehicles/r1", Some(&vehicle_body())).await;
-    s.call(Method::PUT, "/v1/vehicles/r1/mission", Some(&mission_body())).await;
-    let (st, v) = s.call(Method::POST, "/v1/vehicles/r1/observations", Some(&observation(0.0, 0.0))).await;
+    s.call(Method::PUT, "/v1/vehicles/r1", Some(&vehicle_body()))
+        .await;
+    s.call(
+        Method::PUT,
+        "/v1/vehicles/r1/mission",
+        Some(&mission_body()),
+    )
+    .await;
+    let (st, v) = s
+        .call(
+            Method::POST,
+            "/v1/vehicles/r1/observations",
+            Some(&observation(0.0, 0.0)),
+        )
+        .await;
     assert_eq!(st, StatusCode::OK, "{v}");
     assert!(v["estimate"]["x"].is_number());
     assert_eq!(v["estimate"]["covariance"].as_array().unwrap().len(), 49);
@@ -461,20 +611,42 @@ async fn observations_give_estimates_and_receding_horizon_plans() {
     let published = next_plan(&mut rx, |p| p.seq == 1).await;
     assert_eq!(published.mode, "tracking");
     // Within the update period: no replan, the current plan comes back.
-    let (_, v) = s.call(Method::POST, "/v1/vehicles/r1/observations", Some(&observation(0.05, 0.02))).await;
+    let (_, v) = s
+        .call(
+            Method::POST,
+            "/v1/vehicles/r1/observations",
+            Some(&observation(0.05, 0.02)),
+        )
+        .await;
     assert_eq!(v["plan"]["seq"], 1);
     // One period later: a new plan from the new estimate.
-    let (_, v) = s.call(Method::POST, "/v1/vehicles/r1/observations", Some(&observation(0.1, 0.05))).await;
+    let (_, v) = s
+        .call(
+            Method::POST,
+            "/v1/vehicles/r1/observations",
+            Some(&observation(0.1, 0.05)),
+        )
+        .await;
     assert_eq!(v["plan"]["seq"], 2);
     assert_eq!(v["plan"]["t0"], 0.1);
     let (_, plan) = s.call(Method::GET, "/v1/vehicles/r1/plan", None).await;
     assert_eq!(plan["seq"], 2);
     let (_, veh) = s.call(Method::GET, "/v1/vehicles/r1", None).await;
-    assert_eq!((veh["link"].as_str(), veh["mode"].as_str()), (Some("up"), Some("tracking")));
+    assert_eq!(
+        (veh["link"].as_str(), veh["mode"].as_str()),
+        (Some("up"), Some("tracking"))
+    );
     assert!(veh["estimate"]["t"].as_f64().unwrap() >= 0.1);
     // A vehicle without a mission is stopped.
-    s.call(Method::PUT, "/v1/vehicles/idle", Some(&vehicle_body())).await;
-    let (_, v) = s.call(Method::POST, "/v1/vehicles/idle/observations", Some(&observation(0.0, 0.0))).await;
+    s.call(Method::PUT, "/v1/vehicles/idle", Some(&vehicle_body()))
+        .await;
+    let (_, v) = s
+        .call(
+            Method::POST,
+            "/v1/vehicles/idle/observations",
+            Some(&observation(0.0, 0.0)),
+        )
+        .await;
     assert_eq!(v["plan"]["mode"], "stopped");
     s.stop().await;
 }
@@ -493,8 +665,19 @@ async fn link_loss_stops_and_reconnect_replans_from_cold_start() {
     let mut body = vehicle_body();
     body.as_object_mut().unwrap().remove("update_period");
     s.call(Method::PUT, "/v1/vehicles/r1", Some(&body)).await;
-    s.call(Method::PUT, "/v1/vehicles/r1/mission", Some(&mission_body())).await;
-    let (_, v) = s.call(Method::POST, "/v1/vehicles/r1/observations", Some(&observation(0.0, 0.0))).await;
+    s.call(
+        Method::PUT,
+        "/v1/vehicles/r1/mission",
+        Some(&mission_body()),
+    )
+    .await;
+    let (_, v) = s
+        .call(
+            Method::POST,
+            "/v1/vehicles/r1/observations",
+            Some(&observation(0.0, 0.0)),
+        )
+        .await;
     let seq = v["plan"]["seq"].as_u64().unwrap();
     // No more observations: the link times out → a stopped plan.
     let stopped = next_plan(&mut rx, |p| p.mode == "stopped").await;
@@ -502,9 +685,18 @@ async fn link_loss_stops_and_reconnect_replans_from_cold_start() {
     assert!(stopped.trajectory.iter().all(|p| p.omega == 0.0));
     assert_eq!(stopped.trajectory.last().map(|p| p.v), Some(0.0));
     let (_, veh) = s.call(Method::GET, "/v1/vehicles/r1", None).await;
-    assert_eq!((veh["link"].as_str(), veh["mode"].as_str()), (Some("lost"), Some("stopped")));
+    assert_eq!(
+        (veh["link"].as_str(), veh["mode"].as_str()),
+        (Some("lost"), Some("stopped"))
+    );
     // Back: a fresh plan at once.
-    let (_, v) = s.call(Method::POST, "/v1/vehicles/r1/observations", Some(&observation(5.0, 1.0))).await;
+    let (_, v) = s
+        .call(
+            Method::POST,
+            "/v1/vehicles/r1/observations",
+            Some(&observation(5.0, 1.0)),
+        )
+        .await;
     assert_eq!(v["plan"]["seq"].as_u64(), Some(seq + 2));
     assert_eq!(v["plan"]["t0"], 5.0);
     assert_ne!(v["plan"]["mode"], "stopped");
@@ -513,8 +705,14 @@ async fn link_loss_stops_and_reconnect_replans_from_cold_start() {
     let stopped = next_plan(&mut rx, |p| p.mode == "stopped").await;
     assert_eq!(stopped.seq, seq + 3);
     let text = s.service.metrics_text();
-    assert!(text.contains("pursuit_link_losses_total{cause=\"timeout\"} 1"), "{text}");
-    assert!(text.contains("pursuit_link_losses_total{cause=\"liveliness\"} 1"), "{text}");
+    assert!(
+        text.contains("pursuit_link_losses_total{cause=\"timeout\"} 1"),
+        "{text}"
+    );
+    assert!(
+        text.contains("pursuit_link_losses_total{cause=\"liveliness\"} 1"),
+        "{text}"
+    );
     s.stop().await;
 }
 
@@ -530,7 +728,13 @@ async fn load_shedding_and_deadline() {
         ..config()
     })
     .await;
-    let resp = s.client.post(s.url("/v1/plan")).json(&plan_request()).send().await.unwrap();
+    let resp = s
+        .client
+        .post(s.url("/v1/plan"))
+        .json(&plan_request())
+        .send()
+        .await
+        .unwrap();
     assert_eq!(resp.headers()["retry-after"], "3");
     let st = resp.status();
     assert_problem(st, &resp.json().await.unwrap(), 503, "overloaded");
@@ -551,13 +755,24 @@ async fn load_shedding_and_deadline() {
     })
     .await;
     let mut req = plan_request();
-    req["obstacles"] = json!((0..200).map(|i| json!({"shape":"circle","x": 20.0 + i as f64,"y":-20,"radius":0.3})).collect::<Vec<_>>());
+    req["obstacles"] = json!((0..200)
+        .map(|i| json!({"shape":"circle","x": 20.0 + i as f64,"y":-20,"radius":0.3}))
+        .collect::<Vec<_>>());
     let (st, v) = s.call(Method::POST, "/v1/plan", Some(&req)).await;
     assert_problem(st, &v, 504, "deadline-exceeded");
-    let (st, v) = s.call(Method::POST, "/v1/intercept-time", Some(&intercept_request())).await;
+    let (st, v) = s
+        .call(
+            Method::POST,
+            "/v1/intercept-time",
+            Some(&intercept_request()),
+        )
+        .await;
     assert_problem(st, &v, 504, "deadline-exceeded");
     let text = s.service.metrics_text();
-    assert!(text.contains("pursuit_deadline_misses_total{source=\"request\"} 2"), "{text}");
+    assert!(
+        text.contains("pursuit_deadline_misses_total{source=\"request\"} 2"),
+        "{text}"
+    );
     s.stop().await;
 }
 
@@ -572,17 +787,24 @@ async fn livez_answers_while_solvers_are_busy() {
     })
     .await;
     let mut req = plan_request();
-    req["obstacles"] = json!((0..256).map(|i| json!({"shape":"circle","x": 20.0 + i as f64,"y":-20,"radius":0.3})).collect::<Vec<_>>());
+    req["obstacles"] = json!((0..256)
+        .map(|i| json!({"shape":"circle","x": 20.0 + i as f64,"y":-20,"radius":0.3}))
+        .collect::<Vec<_>>());
     let mut solves = Vec::new();
     for _ in 0..4 {
         let (c, u, b) = (s.client.clone(), s.url("/v1/plan"), req.clone());
-        solves.push(tokio::spawn(async move { c.post(u).json(&b).send().await.unwrap().status() }));
+        solves.push(tokio::spawn(async move {
+            c.post(u).json(&b).send().await.unwrap().status()
+        }));
     }
     let (st, _) = s.call(Method::GET, "/livez", None).await;
     assert_eq!(st, StatusCode::OK);
     for h in solves {
         let st = h.await.unwrap();
-        assert!(st == StatusCode::OK || st == StatusCode::SERVICE_UNAVAILABLE, "{st}");
+        assert!(
+            st == StatusCode::OK || st == StatusCode::SERVICE_UNAVAILABLE,
+            "{st}"
+        );
     }
     s.stop().await;
 }

@@ -54,8 +54,13 @@ pub struct ServeArgs {
     pub zenoh: ZenohArgs,
     /// Bearer token accepted on `/v1` (repeatable; comma-separated in the environment).
     /// Without any token, auth is off.
-    #[arg(long, value_name = "TOKEN", env = "PURSUIT_AUTH_TOKEN", value_delimiter = ',',
-          hide_env_values = true)]
+    #[arg(
+        long,
+        value_name = "TOKEN",
+        env = "PURSUIT_AUTH_TOKEN",
+        value_delimiter = ',',
+        hide_env_values = true
+    )]
     pub auth_token: Vec<String>,
     /// Largest request body, bytes [default: 1048576].
     #[arg(long, value_name = "BYTES", env = "PURSUIT_MAX_BODY_BYTES")]
@@ -445,8 +450,7 @@ pub async fn serve(
 ) -> anyhow::Result<()> {
     if let Some(db) = &settings.service.db {
         if let Some(dir) = db.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir)
-                .with_context(|| format!("creating {}", dir.display()))?;
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
     }
     let service = super::Service::open(settings.service.clone()).await?;

@@ -55,7 +55,11 @@ impl Clock {
 
     /// The instant `t` seconds after start.
     pub fn instant(&self, t: f64) -> tokio::time::Instant {
-        let t = if t.is_finite() { t.clamp(0.0, 1e9) } else { 1e9 };
+        let t = if t.is_finite() {
+            t.clamp(0.0, 1e9)
+        } else {
+            1e9
+        };
         self.start + std::time::Duration::from_secs_f64(t)
     }
 }
@@ -161,12 +165,17 @@ fn unavailable() -> Problem {
 }
 
 enum Command {
-    SetConfig(Box<VehicleConfig>, oneshot::Sender<Result<(), ValidationError>>),
+    SetConfig(
+        Box<VehicleConfig>,
+        oneshot::Sender<Result<(), ValidationError>>,
+    ),
     SetMission(Mission, oneshot::Sender<()>),
     LinkUp,
     LinkLost,
     /// Stop the actor; with `farewell`, publish a `stopped` plan first.
-    Stop { farewell: bool },
+    Stop {
+        farewell: bool,
+    },
 }
 
 /// Shared by every actor of one service.
@@ -359,10 +368,15 @@ struct Actor {
 
 impl Actor {
     async fn run(mut self, mut commands: mpsc::Receiver<Command>, obs: Arc<ObservationQueue>) {
-        let (solved_tx, mut solved_rx) =
-            mpsc::channel::<(Box<PlanJob>, Result<crate::wire::PlanResponse, SolveFailure>)>(2);
+        let (solved_tx, mut solved_rx) = mpsc::channel::<(
+            Box<PlanJob>,
+            Result<crate::wire::PlanResponse, SolveFailure>,
+        )>(2);
         loop {
-            let deadline = self.state.next_deadline().map(|t| self.ctx.clock.instant(t));
+            let deadline = self
+                .state
+                .next_deadline()
+                .map(|t| self.ctx.clock.instant(t));
             tokio::select! {
                 cmd = commands.recv() => match cmd {
                     None => break,
@@ -382,11 +396,15 @@ impl Actor {
                     }
                 }
                 Some((job, result)) = solved_rx.recv() => {
-                    match self.state.solved(&job, result) {
-                        Some(plan) => self.publish(plan),
-                        None => self.answer_waiters(),
+                    if let Some(plan) = self.state.solved(&job, result) {
+                        self.publish(plan);
                     }
                     self.drive(&solved_tx);
+                    if !self.state.solving() {
+                        // No plan came of it (deadline, overload, stale): answer with
+                        // the current one.
+                        self.answer_waiters();
+                    }
                 }
                 () = sleep_until(deadline) => {
                     if let Some(p) = self.state.tick(self.ctx.clock.now()) {
@@ -427,7 +445,10 @@ impl Actor {
     fn observation(
         &mut self,
         p: PendingObservation,
-        solved_tx: &mpsc::Sender<(Box<PlanJob>, Result<crate::wire::PlanResponse, SolveFailure>)>,
+        solved_tx: &mpsc::Sender<(
+            Box<PlanJob>,
+            Result<crate::wire::PlanResponse, SolveFailure>,
+        )>,
     ) {
         match self.state.observe(&p.obs, self.ctx.clock.now()) {
             Err(e) => {
@@ -446,7 +467,10 @@ impl Actor {
                 self.drive(solved_tx);
                 let Some(reply) = p.reply else { return };
                 let fresh = self.state.plan().seq != seq_before;
-                if p.wait_for_plan && !fresh && self.state.solving() && self.waiters.len() < MAX_PLAN_WAITERS
+                if p.wait_for_plan
+                    && !fresh
+                    && self.state.solving()
+                    && self.waiters.len() < MAX_PLAN_WAITERS
                 {
                     self.waiters.push(Waiter { reply, estimate });
                 } else {
@@ -466,7 +490,10 @@ impl Actor {
     /// Runs what the state machine asks for until it asks for nothing.
     fn drive(
         &mut self,
-        solved_tx: &mpsc::Sender<(Box<PlanJob>, Result<crate::wire::PlanResponse, SolveFailure>)>,
+        solved_tx: &mpsc::Sender<(
+            Box<PlanJob>,
+            Result<crate::wire::PlanResponse, SolveFailure>,
+        )>,
     ) {
         // Each poll either starts the (single) solve or publishes; bounded anyway.
         for _ in 0..4 {

@@ -131,7 +131,10 @@ pub fn solve_problem(f: &SolveFailure, deadline: Duration) -> Problem {
             504,
             "deadline-exceeded",
             "Deadline exceeded",
-            format!("the solve did not finish within {:.3} s", deadline.as_secs_f64()),
+            format!(
+                "the solve did not finish within {:.3} s",
+                deadline.as_secs_f64()
+            ),
         ),
         SolveFailure::Internal(m) => Problem::new(500, "internal", "Internal error", m.clone()),
     }
@@ -305,7 +308,11 @@ impl Service {
             scheme.eq_ignore_ascii_case("bearer").then(|| token.trim())
         });
         match given {
-            Some(t) if tokens.iter().any(|k| constant_time_eq(k.as_bytes(), t.as_bytes())) => {
+            Some(t)
+                if tokens
+                    .iter()
+                    .any(|k| constant_time_eq(k.as_bytes(), t.as_bytes())) =>
+            {
                 Ok(())
             }
             Some(_) => Err(Problem::new(
@@ -347,7 +354,10 @@ impl Service {
         let limits = &self.inner.config.limits;
         validate_obstacles(&req.obstacles, limits.max_obstacles, "obstacles")
             .map_err(validation)?;
-        self.check_horizon("options.horizon", Self::options_horizon(req.options.as_ref()))?;
+        self.check_horizon(
+            "options.horizon",
+            Self::options_horizon(req.options.as_ref()),
+        )?;
         let kind: PlannerKind = req.planner.parse().map_err(validation)?;
         let scene = Scene::from_request(&req).map_err(validation)?;
         let answer = self
@@ -369,7 +379,10 @@ impl Service {
         let req: InterceptRequest = wire::parse_json(body)?;
         let limits = &self.inner.config.limits;
         self.check_horizon("horizon", req.horizon)?;
-        self.check_horizon("options.horizon", Self::options_horizon(req.options.as_ref()))?;
+        self.check_horizon(
+            "options.horizon",
+            Self::options_horizon(req.options.as_ref()),
+        )?;
         req.pursuer
             .validate()
             .map_err(|e| validation(e.within("pursuer")))?;
@@ -407,7 +420,12 @@ impl Service {
         match tokio::task::spawn_blocking(move || f(&store)).await {
             Ok(Ok(v)) => Ok(v),
             Ok(Err(e)) => Err(storage_problem(&e)),
-            Err(e) => Err(Problem::new(500, "internal", "Internal error", e.to_string())),
+            Err(e) => Err(Problem::new(
+                500,
+                "internal",
+                "Internal error",
+                e.to_string(),
+            )),
         }
     }
 
@@ -485,7 +503,12 @@ impl Service {
         self.handle(id)?;
         let sid = id.to_string();
         self.with_store(move |s| s.delete_vehicle(&sid)).await?;
-        let view = self.inner.fleet.remove(id).await.ok_or_else(|| not_found(id))?;
+        let view = self
+            .inner
+            .fleet
+            .remove(id)
+            .await
+            .ok_or_else(|| not_found(id))?;
         to_json(&view)
     }
 

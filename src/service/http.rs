@@ -109,7 +109,10 @@ impl IntoResponse for Answer {
 }
 
 fn ok(s: &Service, r: Result<Value, Problem>) -> Answer {
-    Answer(r.map(|v| (StatusCode::OK, v)), s.config().limits.retry_after)
+    Answer(
+        r.map(|v| (StatusCode::OK, v)),
+        s.config().limits.retry_after,
+    )
 }
 
 /// The body of a JSON request: rejects non-JSON content types (415) and oversized or
@@ -265,7 +268,12 @@ async fn readyz(State(s): State<Service>) -> Response {
         json_response(StatusCode::OK, &serde_json::json!({"status": "ready"}))
     } else {
         problem_response(
-            &Problem::new(503, "not-ready", "Not ready", "the service is shutting down"),
+            &Problem::new(
+                503,
+                "not-ready",
+                "Not ready",
+                "the service is shutting down",
+            ),
             s.config().limits.retry_after,
         )
     }
@@ -342,7 +350,10 @@ pub fn router(service: Service) -> Router {
             "/v1/vehicles/{id}",
             put(put_vehicle).get(get_vehicle).delete(delete_vehicle),
         )
-        .route("/v1/vehicles/{id}/mission", put(put_mission).get(get_mission))
+        .route(
+            "/v1/vehicles/{id}/mission",
+            put(put_mission).get(get_mission),
+        )
         .route("/v1/vehicles/{id}/observations", post(observe))
         .route("/v1/vehicles/{id}/plan", get(get_plan))
         .route_layer(middleware::from_fn_with_state(service.clone(), auth));

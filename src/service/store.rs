@@ -108,7 +108,12 @@ impl Store {
         Ok(Self { db })
     }
 
-    fn put(&self, table: TableDefinition<&str, &[u8]>, id: &str, value: &[u8]) -> Result<(), StoreError> {
+    fn put(
+        &self,
+        table: TableDefinition<&str, &[u8]>,
+        id: &str,
+        value: &[u8],
+    ) -> Result<(), StoreError> {
         let tx = self.db.begin_write().map_err(err)?;
         {
             let mut t = tx.open_table(table).map_err(err)?;
@@ -218,7 +223,11 @@ impl Store {
 
     #[cfg(test)]
     fn put_raw(&self, table: &str, id: &str, bytes: &[u8]) {
-        let t = if table == "vehicles" { VEHICLES } else { MISSIONS };
+        let t = if table == "vehicles" {
+            VEHICLES
+        } else {
+            MISSIONS
+        };
         self.put(t, id, bytes).unwrap();
     }
 }

@@ -27,7 +27,13 @@ const DURATION_BUCKETS: [f64; 14] = [
 ];
 
 /// The modes a vehicle gauge is reported for (always all of them, zeros included).
-pub const MODES: [&str; 5] = ["tracking", "avoiding", "intercepted", "stopped", "infeasible"];
+pub const MODES: [&str; 5] = [
+    "tracking",
+    "avoiding",
+    "intercepted",
+    "stopped",
+    "infeasible",
+];
 
 /// The service's metrics registry.
 pub struct Telemetry {
@@ -128,9 +134,7 @@ impl Telemetry {
     /// A vehicle lost its link (`liveliness` or `timeout`).
     pub fn link_loss(&self, cause: &str) {
         let cause = cause.to_string();
-        self.with(|| {
-            metrics::counter!("pursuit_link_losses_total", "cause" => cause).increment(1)
-        });
+        self.with(|| metrics::counter!("pursuit_link_losses_total", "cause" => cause).increment(1));
     }
 
     /// An observation was `accepted`, `rejected` (invalid) or `dropped` (overload).

@@ -25,7 +25,9 @@ use crate::error::{finite, in_range, ValidationError};
 use crate::estimate::{ObserverConfig, VehicleObserver};
 use crate::model::{Limits, Obstacle, SegmentMode, Shape, State, TrajectoryPoint};
 use crate::plan::{PlannerKind, Scene};
-use crate::wire::{Estimate, Observation, Plan, PlanRequest, PlanResponse, Point, Target, WeightsMsg};
+use crate::wire::{
+    Estimate, Observation, Plan, PlanRequest, PlanResponse, Point, Target, WeightsMsg,
+};
 use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
@@ -292,8 +294,10 @@ pub struct PlanJob {
     pub kind: PlannerKind,
     /// The validated scene, re-based to `t0`.
     pub scene: Scene,
-    /// Whether this is a cold start (no warm start available).
+    /// Whether this is a cold start (no previous plan to continue).
     pub cold: bool,
+    /// Whether the service set `options.horizon` (the shrinking horizon).
+    pub imposed_horizon: bool,
 }
 
 /// Why a solve produced no plan.
@@ -318,12 +322,11 @@ pub enum Action {
     Publish(Plan),
 }
 
-/// The previous plan, kept as warm start.
+/// What the previous plan (the warm start) carries into the next replan.
 #[derive(Debug, Clone, PartialEq)]
 struct Warm {
-    t0: f64,
-    trajectory: Vec<TrajectoryPoint>,
-    /// Vehicle-clock time of the predicted intercept, if the plan intercepts.
+    /// Vehicle-clock time of the predicted intercept, if the plan intercepts: the end
+    /// of the shrinking horizon.
     t_end: Option<f64>,
 }
 
@@ -632,25 +635,15 @@ impl VehicleState {
         };
         let mut options = self.config.options.clone();
         let period = self.update_period();
-        if let Some(w) = &self.warm {
-            if !options.contains_key("horizon") {
-                if let Some(end) = w.t_end {
-                    let remaining = end - t0;
-                    if remaining > 2.0 * period {
-                        options.insert(
-                            "horizon".into(),
-                            Value::from(remaining.min(self.max_horizon)),
-                        );
-                    }
-                }
-            }
-            if !options.contains_key("warm_start") {
-                let shifted = shift_trajectory(&w.trajectory, t0 - w.t0);
-                if shifted.len() >= 2 {
-                    if let Ok(v) = serde_json::to_value(shifted) {
-                        options.insert("warm_start".into(), v);
-                    }
-                }
+        let mut imposed_horizon = false;
+        if let Some(end) = self.warm.as_ref().and_then(|w| w.t_end) {
+            let remaining = end - t0;
+            if !options.contains_key("horizon") && remaining > 2.0 * period {
+                options.insert(
+                    "horizon".into(),
+                    Value::from(remaining.min(self.max_horizon)),
+                );
+                imposed_horizon = true;
             }
         }
         let req = PlanRequest {
@@ -671,6 +664,7 @@ impl VehicleState {
             kind,
             scene,
             cold: self.warm.is_none(),
+            imposed_horizon,
         })
     }
 
@@ -690,6 +684,14 @@ impl VehicleState {
             Ok(resp) => {
                 self.last_failure = None;
                 let mode = classify(&resp, &job.scene, self.update_period());
+                if mode == "infeasible" && job.imposed_horizon {
+                    // The shrinking horizon has become infeasible (the target moved
+                    // away from the predicted intercept): re-plan at once with a free
+                    // horizon instead of stopping.
+                    self.warm = None;
+                    self.last_replan_t = None;
+                    return None;
+                }
                 if mode == "infeasible" {
                     self.warm = None;
                     self.last_failure = Some(format!("planner status `{}`", resp.status));
@@ -698,8 +700,6 @@ impl VehicleState {
                 let duration = resp.trajectory.last().map_or(0.0, |p| p.t);
                 let validity = self.config.link_timeout + self.update_period();
                 self.warm = Some(Warm {
-                    t0: job.t0,
-                    trajectory: resp.trajectory.clone(),
                     t_end: resp.metrics.t_intercept.map(|ti| job.t0 + ti),
                 });
                 Some(self.make_plan(
@@ -822,23 +822,13 @@ pub fn shift_obstacles(obstacles: &[Obstacle], dt: f64) -> Vec<Obstacle> {
         .collect()
 }
 
-/// The part of `traj` from `dt` on, with times re-based to start at 0.
-fn shift_trajectory(traj: &[TrajectoryPoint], dt: f64) -> Vec<TrajectoryPoint> {
-    let i = traj.partition_point(|p| p.t < dt);
-    traj[i..]
-        .iter()
-        .map(|p| TrajectoryPoint { t: p.t - dt, ..*p })
-        .collect()
-}
-
 /// The plan mode of a planner answer: `infeasible` (empty trajectory or an
 /// `infeasible` / `unbounded` status), `intercepted` (already within the capture
 /// radius), `avoiding` (a segment within the next update period is marked avoiding or
 /// blending), else `tracking`.
 pub fn classify(resp: &PlanResponse, scene: &Scene, period: f64) -> &'static str {
     let status = resp.status.to_ascii_lowercase();
-    if resp.trajectory.is_empty() || status.contains("infeasible") || status.contains("unbounded")
-    {
+    if resp.trajectory.is_empty() || status.contains("infeasible") || status.contains("unbounded") {
         return "infeasible";
     }
     if let Some(aim) = scene.aim.position(0.0) {
@@ -911,7 +901,12 @@ mod tests {
     }
 
     fn straight(n: usize) -> Vec<TrajectoryPoint> {
-        crate::model::trajectory::rollout(&State::at_rest(0.0, 0.0, 0.0), 0.0, &vec![(0.5, 0.0); n], 0.1)
+        crate::model::trajectory::rollout(
+            &State::at_rest(0.0, 0.0, 0.0),
+            0.0,
+            &vec![(0.5, 0.0); n],
+            0.1,
+        )
     }
 
     fn vehicle(update_period: Option<f64>, with_mission: bool) -> VehicleState {
@@ -943,7 +938,9 @@ mod tests {
         // Another observation while solving: no second job.
         v.observe(&obs(0.05, 0.0), 100.05).unwrap();
         assert!(v.poll().is_none());
-        let p1 = v.solved(&job, Ok(answer(straight(40), "converged", Some(3.0)))).unwrap();
+        let p1 = v
+            .solved(&job, Ok(answer(straight(40), "converged", Some(3.0))))
+            .unwrap();
         assert_eq!((p1.seq, p1.mode.as_str()), (1, "tracking"));
         assert_eq!(p1.t0, 0.0);
         // valid until min(duration 4 s, link_timeout 0.5 + period 0.2).
@@ -955,16 +952,18 @@ mod tests {
         let job2 = expect_job(&mut v);
         assert!(!job2.cold);
         assert_eq!(job2.t0, 0.2);
-        // Shrinking horizon: intercept predicted at 3.0 → 2.8 s left; warm start passed.
+        // Shrinking horizon: intercept predicted at 3.0 → 2.8 s left.
         let h = job2.scene.options.0["horizon"].as_f64().unwrap();
         assert!((h - 2.8).abs() < 1e-9);
-        assert!(job2.scene.options.0["warm_start"].as_array().unwrap().len() > 2);
+        assert!(job2.imposed_horizon);
         // The mission's moving obstacle is re-based to t0 (0.2 s at 0.1 m/s).
         match &job2.scene.obstacles[0].shape {
             Shape::Circle { x, .. } => assert!((x - 2.02).abs() < 1e-12),
             s => panic!("{s:?}"),
         }
-        let p2 = v.solved(&job2, Ok(answer(straight(20), "converged", Some(2.8)))).unwrap();
+        let p2 = v
+            .solved(&job2, Ok(answer(straight(20), "converged", Some(2.8))))
+            .unwrap();
         assert_eq!(p2.seq, 2);
         assert_eq!(v.plan().seq, 2);
     }
@@ -974,7 +973,8 @@ mod tests {
         let mut v = vehicle(None, true);
         assert_eq!(v.update_period(), defaults().fallback_update_period);
         for k in 0..5 {
-            v.observe(&obs(k as f64 * 0.25, 0.0), k as f64 * 0.25).unwrap();
+            v.observe(&obs(k as f64 * 0.25, 0.0), k as f64 * 0.25)
+                .unwrap();
         }
         assert!((v.camera_period().unwrap() - 0.25).abs() < 1e-9);
         assert!((v.update_period() - 0.25).abs() < 1e-9);
@@ -1002,8 +1002,10 @@ mod tests {
         assert_eq!(v.link(), Link::Up);
         let job = expect_job(&mut v);
         assert!(job.cold);
-        assert!(!job.scene.options.0.contains_key("warm_start"));
-        let p = v.solved(&job, Ok(answer(straight(10), "converged", None))).unwrap();
+        assert!(!job.scene.options.0.contains_key("horizon"));
+        let p = v
+            .solved(&job, Ok(answer(straight(10), "converged", None)))
+            .unwrap();
         assert_eq!((p.seq, p.mode.as_str()), (3, "tracking"));
     }
 
@@ -1068,7 +1070,9 @@ mod tests {
         let mut v = vehicle(Some(0.1), true);
         v.observe(&obs(0.0, 0.0), 0.0).unwrap();
         let job = expect_job(&mut v);
-        assert!(v.solved(&job, Err(SolveFailure::DeadlineExceeded)).is_none());
+        assert!(v
+            .solved(&job, Err(SolveFailure::DeadlineExceeded))
+            .is_none());
         assert_eq!(v.last_failure(), Some("deadline exceeded"));
         // Retried at once on the next observation.
         v.observe(&obs(0.01, 0.0), 0.01).unwrap();
@@ -1122,10 +1126,12 @@ mod tests {
         assert_eq!(c.link_timeout, 0.3);
         let bad: VehicleConfigMsg =
             serde_json::from_str(r#"{"limits":{"v_max":-1,"omega_max":2}}"#).unwrap();
-        assert_eq!(bad.resolve(&defaults(), &l).unwrap_err().field, "limits.v_max");
+        assert_eq!(
+            bad.resolve(&defaults(), &l).unwrap_err().field,
+            "limits.v_max"
+        );
         let bad: VehicleConfigMsg =
-            serde_json::from_str(r#"{"limits":{"v_max":1,"omega_max":2},"planner":"x"}"#)
-                .unwrap();
+            serde_json::from_str(r#"{"limits":{"v_max":1,"omega_max":2},"planner":"x"}"#).unwrap();
         assert_eq!(bad.resolve(&defaults(), &l).unwrap_err().field, "planner");
         let m = Mission {
             target: None,

@@ -19,7 +19,8 @@
 //! - `P/vehicles/*/mission` → [`Service::put_mission`];
 //! - liveliness tokens `P/vehicles/*/alive` (subscriber with history, so tokens that
 //!   existed before the service started count) → [`Service::link_up`] /
-//!   [`Service::link_lost`];
+//!   [`Service::link_lost`], through the same per-vehicle queue as the observations so
+//!   a loss is handled after the observations that preceded it;
 //! - [`Service::outputs`] → `P/vehicles/{id}/plan` and `P/vehicles/{id}/estimate`;
 //! - queryables `P/plan` and `P/intercept-time`: request payload = HTTP body, reply =
 //!   the HTTP answer JSON, or an error reply carrying the problem JSON;
@@ -443,8 +444,16 @@ where
         .map_err(|e| zerr("the intercept-time queryable", e))?;
     let mut outputs = service.outputs();
 
-    let mut workers: HashMap<String, mpsc::Sender<Vec<u8>>> = HashMap::new();
+    let mut workers: HashMap<String, mpsc::Sender<VehicleEvent>> = HashMap::new();
     let mut dropped: u64 = 0;
+    let worker = |workers: &mut HashMap<String, mpsc::Sender<VehicleEvent>>, id: &str| {
+        workers
+            .entry(id.to_string())
+            .or_insert_with(|| {
+                spawn_vehicle_worker(session.clone(), keys.clone(), service.clone(), id.to_string())
+            })
+            .clone()
+    };
     let mut shutdown = std::pin::pin!(shutdown);
     loop {
         tokio::select! {
@@ -452,17 +461,22 @@ where
             () = &mut shutdown => break,
             s = alive.recv_async() => {
                 let Ok(sample) = s else { break };
-                let key = sample.key_expr().as_str();
-                let Some(id) = keys.vehicle_id(key) else { continue };
-                match sample.kind() {
+                let Some(id) = keys.vehicle_id(sample.key_expr().as_str()) else { continue };
+                let event = match sample.kind() {
                     SampleKind::Put => {
                         tracing::info!(vehicle = id, "liveliness token up");
-                        service.link_up(id).await;
+                        VehicleEvent::LinkUp
                     }
                     SampleKind::Delete => {
                         tracing::warn!(vehicle = id, "liveliness token lost");
-                        service.link_lost(id).await;
+                        VehicleEvent::LinkLost
                     }
+                };
+                // Through the vehicle's queue, so it is handled after the observations
+                // that arrived before it. Link events are never dropped.
+                let tx = worker(&mut workers, id);
+                if tx.send(event).await.is_err() {
+                    workers.remove(id);
                 }
             }
             out = outputs.recv() => match out {
@@ -476,10 +490,7 @@ where
                 let Ok(sample) = s else { break };
                 let Some(id) = keys.vehicle_id(sample.key_expr().as_str()) else { continue };
                 let body = sample.payload().to_bytes().into_owned();
-                let tx = workers.entry(id.to_string()).or_insert_with(|| {
-                    spawn_observation_worker(session.clone(), keys.clone(), service.clone(), id.to_string())
-                });
-                if tx.try_send(body).is_err() {
+                if worker(&mut workers, id).try_send(VehicleEvent::Observation(body)).is_err() {
                     dropped += 1;
                     if dropped.is_power_of_two() {
                         tracing::warn!(vehicle = id, dropped, "observation queue full, dropping");
@@ -533,18 +544,31 @@ where
     Ok(())
 }
 
-fn spawn_observation_worker(
+/// What a vehicle's worker handles, in arrival order.
+enum VehicleEvent {
+    Observation(Vec<u8>),
+    LinkUp,
+    LinkLost,
+}
+
+fn spawn_vehicle_worker(
     session: Session,
     keys: Keys,
     service: Service,
     id: String,
-) -> mpsc::Sender<Vec<u8>> {
-    let (tx, mut rx) = mpsc::channel::<Vec<u8>>(OBSERVATION_QUEUE);
+) -> mpsc::Sender<VehicleEvent> {
+    let (tx, mut rx) = mpsc::channel::<VehicleEvent>(OBSERVATION_QUEUE);
     tokio::spawn(async move {
-        while let Some(body) = rx.recv().await {
-            if let Err(p) = service.observe(&id, &body, true).await {
-                tracing::debug!(vehicle = %id, code = %p.code, "rejected observation: {}", p.detail);
-                publish_problem(&session, &keys, &id, &p).await;
+        while let Some(event) = rx.recv().await {
+            match event {
+                VehicleEvent::Observation(body) => {
+                    if let Err(p) = service.observe(&id, &body, true).await {
+                        tracing::debug!(vehicle = %id, code = %p.code, "rejected observation: {}", p.detail);
+                        publish_problem(&session, &keys, &id, &p).await;
+                    }
+                }
+                VehicleEvent::LinkUp => service.link_up(&id).await,
+                VehicleEvent::LinkLost => service.link_lost(&id).await,
             }
         }
     });

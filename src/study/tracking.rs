@@ -1,11 +1,238 @@
-//! Study `tracking` (being written).
+//! Study `tracking`: the closed-loop tracking controller's one knob (the natural
+//! frequency `a` of the placed poles of `A − BK`) against convergence time and peak
+//! control, on a plan of straight segments and arcs started 0.5 m and 0.3 rad off.
+//!
+//! Two feedback settings per gain:
+//! - `truth`: the true state of a slip-free robot with ideal sensors — the controller
+//!   alone;
+//! - `ekf`: the EKF estimate ([`crate::estimate::VehicleObserver`], slip model) on the
+//!   slippery floor with noisy sensors and late camera fixes — the whole chapter-6 loop.
+//!
+//! Rows: `gain, feedback, settle_s, peak_v, peak_omega, rmse_tracking, final_error`.
+//! `settle_s`: first time after which the true position error to the reference stays
+//! below [`SETTLE_M`]; `rmse_tracking`: RMS of that error over the run.
 
-use super::StudyOutput;
+use super::observer::SIM_DT;
+use super::plot::{xy_plot, Figure, Series};
+use super::{StudyOutput, Table};
+use crate::control::{TrackingController, TrackingGains};
+use crate::estimate::{observer::estimate_state, ObserverConfig, SlipModel, VehicleObserver};
+use crate::model::trajectory::rollout;
+use crate::model::{Limits, State, TrajectoryPoint};
+use crate::sim::{SensorParams, SimParams, SimRobot};
+use serde_json::json;
+
+/// Position error below which the robot counts as settled on the plan, m.
+pub const SETTLE_M: f64 = 0.03;
+/// The gains swept (natural frequency, rad/s).
+pub const GAINS: [f64; 5] = [0.5, 1.0, 2.0, 4.0, 8.0];
+
+/// How the controller sees the robot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Feedback {
+    /// True state, slip-free robot, ideal sensors.
+    Truth,
+    /// EKF estimate, slippery floor, noisy sensors.
+    Ekf,
+}
+
+impl Feedback {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Truth => "truth",
+            Self::Ekf => "ekf",
+        }
+    }
+}
+
+/// The result of one closed-loop run.
+#[derive(Debug, Clone, Default)]
+pub struct TrackingRun {
+    /// `(t, true x, true y, reference x, reference y, error, v, ω)` per step.
+    pub samples: Vec<[f64; 8]>,
+    pub settle_s: Option<f64>,
+    pub peak_v: f64,
+    pub peak_omega: f64,
+    pub rmse_tracking: f64,
+    pub final_error: f64,
+}
+
+/// The reference plan: 0.5 m/s, straight 3 s, left arc 4 s, straight 3 s, right arc 3 s.
+pub fn reference_plan() -> Vec<TrajectoryPoint> {
+    let dt = 0.1;
+    let mut controls = Vec::new();
+    for (secs, w) in [(3.0, 0.0), (4.0, 0.6), (3.0, 0.0), (3.0, -0.6)] {
+        let n = (secs / dt) as usize;
+        controls.extend(std::iter::repeat_n((0.5, w), n));
+    }
+    rollout(&State::at_rest(0.0, 0.0, 0.0), 0.0, &controls, dt)
+}
+
+/// The offset start: 0.5 m from the plan's first point, heading 0.3 rad off.
+pub fn offset_start() -> State {
+    State::at_rest(-0.3, 0.4, -0.3)
+}
+
+/// The limits of the study.
+pub fn limits() -> Limits {
+    Limits {
+        v_max: 1.0,
+        omega_max: 3.0,
+        a_max: None,
+        alpha_max: None,
+    }
+}
+
+/// Runs the closed loop with natural frequency `gain` and the given feedback.
+pub fn simulate(gain: f64, feedback: Feedback, seed: u64) -> TrackingRun {
+    let plan = reference_plan();
+    let duration = plan.last().map_or(0.0, |p| p.t);
+    let start = offset_start();
+    let params = match feedback {
+        Feedback::Truth => SimParams {
+            slip: SlipModel {
+                ratio_per_accel: 0.0,
+                ratio_per_speed: 0.0,
+                angle_per_lateral_accel: 0.0,
+                ..SlipModel::default()
+            },
+            sensors: SensorParams::ideal(),
+            ..SimParams::default()
+        },
+        Feedback::Ekf => SimParams {
+            slip: SlipModel::slippery(),
+            ..SimParams::default()
+        },
+    };
+    let mut robot = SimRobot::new(params, start, seed);
+    let mut observer = VehicleObserver::with_initial(
+        ObserverConfig {
+            slip: params.slip,
+            ..ObserverConfig::default()
+        },
+        &start,
+        0.0,
+    );
+    let mut ctrl = TrackingController::new(TrackingGains::with_natural_frequency(gain), limits());
+    let steps = (duration / SIM_DT).round() as usize;
+    let mut run = TrackingRun::default();
+    let mut sum_sq = 0.0;
+    for _ in 0..steps {
+        let t = robot.time();
+        let seen = match feedback {
+            Feedback::Truth => robot.truth().state(),
+            Feedback::Ekf => observer
+                .estimate()
+                .map(|e| estimate_state(&e))
+                .unwrap_or(start),
+        };
+        let (v, w) = ctrl.command(t, &seen, &plan);
+        let frame = robot.step(v, w, SIM_DT);
+        // a rejected observation would only leave the estimate as it was
+        let _ = observer.update(&frame.to_observation());
+        let truth = robot.truth();
+        let r = TrackingController::reference(&plan, truth.t).unwrap_or_default();
+        let err = (truth.x - r.x).hypot(truth.y - r.y);
+        sum_sq += err * err;
+        run.peak_v = run.peak_v.max(v.abs());
+        run.peak_omega = run.peak_omega.max(w.abs());
+        if err < SETTLE_M {
+            run.settle_s.get_or_insert(truth.t);
+        } else {
+            run.settle_s = None;
+        }
+        run.final_error = err;
+        run.samples
+            .push([truth.t, truth.x, truth.y, r.x, r.y, err, v, w]);
+    }
+    run.rmse_tracking = (sum_sq / steps.max(1) as f64).sqrt();
+    run
+}
 
 /// Runs the study.
 ///
 /// # Errors
-/// Not available yet.
+/// None in practice (the signature matches the other studies).
 pub fn run() -> anyhow::Result<StudyOutput> {
-    anyhow::bail!("study `tracking` is not available in this build yet")
+    let mut table = Table::new(
+        "Chapter 6: tracking-controller gain (natural frequency a of the poles of A − BK) vs convergence and peak control",
+        &[
+            "gain",
+            "feedback",
+            "settle_s",
+            "peak_v",
+            "peak_omega",
+            "rmse_tracking",
+            "final_error",
+        ],
+    );
+    let mut plots = Vec::new();
+    for feedback in [Feedback::Truth, Feedback::Ekf] {
+        let mut paths = Vec::new();
+        let mut errors = Vec::new();
+        let mut omegas = Vec::new();
+        let mut reference_drawn = false;
+        for (i, &gain) in GAINS.iter().enumerate() {
+            let r = simulate(gain, feedback, 11);
+            table.push(json!({
+                "gain": gain,
+                "feedback": feedback.name(),
+                "settle_s": r.settle_s,
+                "peak_v": r.peak_v,
+                "peak_omega": r.peak_omega,
+                "rmse_tracking": r.rmse_tracking,
+                "final_error": r.final_error,
+            }));
+            if !reference_drawn {
+                paths.push(Series::line(
+                    "reference",
+                    r.samples.iter().map(|s| (s[3], s[4])).collect(),
+                    0,
+                ));
+                reference_drawn = true;
+            }
+            let name = format!("a = {gain}");
+            paths.push(Series::line(
+                name.clone(),
+                r.samples.iter().map(|s| (s[1], s[2])).collect(),
+                i + 1,
+            ));
+            errors.push(Series::line(
+                name.clone(),
+                r.samples.iter().map(|s| (s[0], s[5])).collect(),
+                i + 1,
+            ));
+            omegas.push(Series::line(
+                name,
+                r.samples.iter().map(|s| (s[0], s[7])).collect(),
+                i + 1,
+            ));
+        }
+        let fb = feedback.name();
+        let title = format!("tracking ({fb} feedback): paths per gain");
+        plots.push((
+            format!("tracking-{fb}-paths.svg"),
+            xy_plot(&Figure::map(&title), &paths, &[]),
+        ));
+        let title = format!("tracking ({fb} feedback): position error");
+        plots.push((
+            format!("tracking-{fb}-error.svg"),
+            xy_plot(&Figure::new(&title, "t (s)", "error (m)"), &errors, &[]),
+        ));
+        let title = format!("tracking ({fb} feedback): turn-rate command");
+        plots.push((
+            format!("tracking-{fb}-omega.svg"),
+            xy_plot(&Figure::new(&title, "t (s)", "ω (rad/s)"), &omegas, &[]),
+        ));
+    }
+    table.notes = vec![
+        format!("Plan: 0.5 m/s, straight / left arc / straight / right arc (13 s); start 0.5 m and 0.3 rad off; limits v ≤ 1 m/s, |ω| ≤ 3 rad/s; control at 100 Hz."),
+        "Poles of A − BK at −2ζa and −ζa ± i a√(1−ζ²), ζ = 0.7: higher a settles sooner but commands more (peaks saturate at the limits).".into(),
+        format!("settle_s: first time after which the true position error stays below {SETTLE_M} m (— never)."),
+        "truth: slip-free robot, ideal sensors, true state fed back; ekf: slippery floor, noisy sensors, EKF estimate fed back.".into(),
+    ];
+    Ok(StudyOutput {
+        tables: vec![table],
+        plots,
+    })
 }

@@ -92,6 +92,10 @@ pub struct LinkOptions {
     pub t_start: f64,
     /// Pacing.
     pub pacing: Pacing,
+    /// Before the first tick, wait up to this long until the service's observation
+    /// subscriber is reachable (Zenoh matching status), so the first observations are
+    /// not published into the void. `None`: start at once.
+    pub wait_for_service: Option<Duration>,
 }
 
 impl LinkOptions {
@@ -103,6 +107,7 @@ impl LinkOptions {
             control_period: 0.02,
             t_start: 0.0,
             pacing: Pacing::RealTime { time_scale: 1.0 },
+            wait_for_service: None,
         }
     }
 }
@@ -191,8 +196,41 @@ where
         .declare_token(keys.alive(&options.id))
         .await
         .map_err(|e| zerr("the liveliness token", e))?;
-    let obs_key = keys.observations(&options.id);
     let lockstep = matches!(options.pacing, Pacing::Lockstep { .. });
+    let publisher = session
+        .declare_publisher(keys.observations(&options.id))
+        .encoding(json_encoding())
+        .priority(Priority::DataHigh)
+        .congestion_control(if lockstep {
+            CongestionControl::Block
+        } else {
+            CongestionControl::Drop
+        })
+        .await
+        .map_err(|e| zerr("the observation publisher", e))?;
+    if let Some(wait) = options.wait_for_service {
+        if !matching(&publisher).await {
+            let listener = publisher
+                .matching_listener()
+                .await
+                .map_err(|e| zerr("a matching listener", e))?;
+            // Re-check after declaring the listener (no lost wake-up).
+            if !matching(&publisher).await {
+                let found = tokio::time::timeout(wait, async {
+                    while let Ok(status) = listener.recv_async().await {
+                        if status.matching() {
+                            return true;
+                        }
+                    }
+                    false
+                })
+                .await;
+                if !matches!(found, Ok(true)) {
+                    tracing::warn!(id = %options.id, "no service subscribed to observations yet");
+                }
+            }
+        }
+    }
 
     let mut stats = LinkStats::default();
     let mut shutdown = std::pin::pin!(shutdown);
@@ -231,16 +269,7 @@ where
         let obs = vehicle.sense(t);
         if has_sensor_data(&obs) {
             let body = serde_json::to_vec(&obs).unwrap_or_default();
-            let put = session
-                .put(&obs_key, body)
-                .encoding(json_encoding())
-                .priority(Priority::DataHigh);
-            let put = if lockstep {
-                put.congestion_control(CongestionControl::Block)
-            } else {
-                put.congestion_control(CongestionControl::Drop)
-            };
-            if let Err(e) = put.await {
+            if let Err(e) = publisher.put(body).await {
                 tracing::warn!("publishing an observation: {e}");
             } else {
                 stats.observations += 1;
@@ -319,7 +348,18 @@ where
     if let Err(e) = plans.undeclare().await {
         tracing::debug!("undeclaring the plan subscriber: {e}");
     }
+    if let Err(e) = publisher.undeclare().await {
+        tracing::debug!("undeclaring the observation publisher: {e}");
+    }
     result.map(|()| stats)
+}
+
+/// Whether the publisher has a matching subscriber now.
+async fn matching(p: &::zenoh::pubsub::Publisher<'_>) -> bool {
+    p.matching_status()
+        .await
+        .map(|m| m.matching())
+        .unwrap_or(false)
 }
 
 /// Offers a received sample as a plan: `Some(true)` when it replaced the held plan,

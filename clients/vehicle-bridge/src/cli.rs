@@ -229,6 +229,7 @@ async fn bridge(args: BridgeArgs) -> anyhow::Result<()> {
         pacing: Pacing::RealTime {
             time_scale: if args.sim { args.time_scale } else { 1.0 },
         },
+        wait_for_service: None,
     };
     let planning = Arc::new(AtomicBool::new(false));
     if let Some(path) = &args.mission {

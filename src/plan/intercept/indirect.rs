@@ -4,10 +4,15 @@
 //! With `H = c_t + c_d‖p − p_tgt‖² + c_v v² + c_w ω² + λx v cosθ + λy v sinθ + λθ ω`:
 //! `v* = clamp(−(λx cosθ + λy sinθ)/(2c_v), 0, 1)`, `ω* = clamp(−λθ/(2c_w), ±ω_max)`,
 //! `λ̇x = −2c_d(x − x_t)`, `λ̇y = −2c_d(y − y_t)`, `λ̇θ = v(λx sinθ − λy cosθ)`.
-//! Unknowns `s = (λx(0), λy(0), λθ(0), T)` (free time) or the first three (fixed time);
-//! residuals `p(T) − p_tgt(T)`, `λθ(T)`, and for free time the transversality
-//! `H(T) − λ_p(T)·ṗ_tgt(T)`. Solved by a Levenberg–Marquardt-damped Newton method with
-//! a central-difference Jacobian and classical RK4 integration on a fine grid.
+//! Multiple shooting on `M` equal segments of `[0, T]`: unknowns `λ(0)`, the full
+//! state–costate `z_j` at the start of segments `1..M`, and `T` (free time); residuals
+//! the continuity defects `z_{j+1} − Φ_j(z_j)`, `p(T) − p_tgt(T)`, `λθ(T)` and for free
+//! time the transversality `H(T) − λ_p(T)·ṗ_tgt(T)`. `M = 1` is single shooting; more
+//! segments tame the strong amplification of costate errors when turning is cheap
+//! relative to tracking (`ω* = −λθ/(2c_w)` with a small `c_w`). Solved by a
+//! Levenberg–Marquardt-damped Newton method with a block central-difference Jacobian
+//! and classical RK4 on a fine grid. Costates are solved for in control units
+//! (`−λ_p/(2c_v)` a speed, `−λθ/(2c_w)` a turn rate).
 //!
 //! Along the solution `dH/dτ = ∂H/∂τ = −2c_d(p − p_tgt)·ṗ_tgt`, integrated alongside so
 //! that the Hamiltonian's consistency can be reported (for a stationary target `H` is
@@ -74,74 +79,46 @@ pub fn hamiltonian(sc: &Scaled, tau: f64, z: &[f64]) -> f64 {
         + z[5] * w
 }
 
-/// One integration of the state–costate system.
-#[derive(Debug, Clone)]
-pub struct Shot {
-    pub end: Aug,
-    /// Largest `|H(τ) − H(0) − ∫₀^τ ∂H/∂s ds|` over the grid.
-    pub h_variation: f64,
-    pub h0: f64,
-    pub h_end: f64,
-    /// `(τ, z)` at each grid point when recorded.
-    pub samples: Vec<(f64, Aug)>,
-}
-
-/// Integrates from `lam0` over `[0, t]` with `steps` RK4 steps.
-pub fn integrate(sc: &Scaled, lam0: &[f64; 3], t: f64, steps: usize, record: bool) -> Shot {
-    let mut z: Aug = [
-        0.0,
-        0.0,
-        sc.theta0,
-        lam0[0],
-        lam0[1],
-        lam0[2],
-        0.0,
-        0.0,
-        0.0,
-    ];
+/// Integrates one segment from `z` (state–costate) over `[ta, tb]` with `steps` RK4
+/// steps, accumulators starting at `acc` (∫∂H/∂τ, tracking, effort); records the grid
+/// points into `rec` when given.
+pub fn integrate_segment(
+    sc: &Scaled,
+    z: &[f64; 6],
+    acc: [f64; 3],
+    ta: f64,
+    tb: f64,
+    steps: usize,
+    mut rec: Option<&mut Vec<(f64, Aug)>>,
+) -> Aug {
+    let mut y: Aug = [z[0], z[1], z[2], z[3], z[4], z[5], acc[0], acc[1], acc[2]];
     let steps = steps.max(1);
-    let dt = t / steps as f64;
-    let h0 = hamiltonian(sc, 0.0, &z);
-    let mut hv: f64 = 0.0;
-    let mut samples = Vec::new();
-    if record {
-        samples.reserve(steps + 1);
-        samples.push((0.0, z));
+    let dt = (tb - ta) / steps as f64;
+    if let Some(r) = rec.as_deref_mut() {
+        r.push((ta, y));
     }
     for k in 0..steps {
-        let tau = k as f64 * dt;
-        z = rk4_step(|s, y| rhs(sc, s, y), tau, &z, dt);
-        if !z.iter().all(|x| x.is_finite()) {
-            return Shot {
-                end: [f64::NAN; 9],
-                h_variation: f64::INFINITY,
-                h0,
-                h_end: f64::NAN,
-                samples,
-            };
+        let tau = ta + k as f64 * dt;
+        y = rk4_step(|s, v| rhs(sc, s, v), tau, &y, dt);
+        if !y.iter().all(|x| x.is_finite()) {
+            return [f64::NAN; 9];
         }
-        let tn = (k + 1) as f64 * dt;
-        let h = hamiltonian(sc, tn, &z);
-        hv = hv.max((h - h0 - z[6]).abs());
-        if record {
-            samples.push((tn, z));
+        if let Some(r) = rec.as_deref_mut() {
+            r.push((ta + (k + 1) as f64 * dt, y));
         }
     }
-    let h_end = hamiltonian(sc, t, &z);
-    Shot {
-        end: z,
-        h_variation: hv,
-        h0,
-        h_end,
-        samples,
-    }
+    y
 }
 
 /// Settings of the shooting solver.
 #[derive(Debug, Clone, Copy)]
 pub struct ShootSettings {
+    /// RK4 steps over the whole horizon.
     pub steps: usize,
+    /// Shooting segments `M ≥ 1`.
+    pub segments: usize,
     pub max_iterations: usize,
+    /// Tolerance on the scaled residual norm.
     pub tolerance: f64,
 }
 
@@ -149,117 +126,251 @@ pub struct ShootSettings {
 #[derive(Debug, Clone)]
 pub struct ShootResult {
     pub converged: bool,
-    pub lam0: [f64; 3],
     pub t: f64,
     pub iterations: usize,
-    /// Residual components at the end.
-    pub residual: Vec<f64>,
-    pub shot: Shot,
-    /// Smallest singular value of the shooting Jacobian at the end (local uniqueness).
+    /// Scaled residual norm at the end.
+    pub residual_norm: f64,
+    /// Unscaled terminal residuals: `‖p(T) − p_tgt(T)‖`, `|λθ(T)|`, transversality.
+    pub boundary: f64,
+    pub lambda_theta_t: f64,
+    pub transversality: f64,
+    /// Largest continuity defect between segments (state part).
+    pub continuity: f64,
+    /// Segment start points.
+    pub nodes: Vec<[f64; 6]>,
+    /// The concatenated path on a fine uniform grid (accumulators chained).
+    pub samples: Vec<(f64, Aug)>,
+    /// Largest `|H(τ) − H(0) − ∫₀^τ ∂H/∂s ds|` along the samples.
+    pub h_variation: f64,
+    /// `c_t T` + tracking + effort (scaled).
+    pub cost: f64,
+    /// Smallest singular value and condition number of the shooting Jacobian.
     pub jacobian_min_singular: f64,
     pub jacobian_condition: f64,
 }
 
-/// Unknown scales: costates are solved for in control units (`−λ_p/(2c_v)` is a speed,
-/// `−λθ/(2c_w)` a turn rate), and `λθ(T)` is measured as the turn rate it commands.
-fn scales(sc: &Scaled) -> ([f64; 4], f64) {
+/// Unknown / residual scales for the state–costate components.
+fn comp_scales(sc: &Scaled) -> [f64; 6] {
     let sv = if sc.c_v > 0.0 { 2.0 * sc.c_v } else { 1.0 };
     let sw = if sc.c_w > 0.0 { 2.0 * sc.c_w } else { 1.0 };
-    ([sv, sv, sw, 1.0], sw)
+    [1.0, 1.0, 1.0, sv, sv, sw]
 }
 
-fn residual(sc: &Scaled, q: &[f64], fixed_t: Option<f64>, steps: usize) -> (Vec<f64>, Shot) {
-    let (u, rw) = scales(sc);
-    let lam = [q[0] * u[0], q[1] * u[1], q[2] * u[2]];
-    let t = match fixed_t {
-        Some(t) => t,
-        None => q[3],
-    };
-    let shot = integrate(sc, &lam, t, steps, false);
-    let z = shot.end;
-    let pt = sc.tgt(t);
-    let mut r = vec![z[0] - pt.x, z[1] - pt.y, z[5] / rw];
-    if fixed_t.is_none() {
-        let vt = sc.tgt_vel(t);
-        r.push(shot.h_end - (z[3] * vt.x + z[4] * vt.y));
+struct Ms<'a> {
+    sc: &'a Scaled,
+    m: usize,
+    sps: usize,
+    fixed_t: Option<f64>,
+    cs: [f64; 6],
+}
+
+impl Ms<'_> {
+    fn nu(&self) -> usize {
+        3 + 6 * (self.m - 1) + usize::from(self.fixed_t.is_none())
     }
-    if !r.iter().all(|x| x.is_finite()) {
-        r.iter_mut().for_each(|x| *x = 1e6);
+
+    fn t_of(&self, q: &[f64]) -> f64 {
+        match self.fixed_t {
+            Some(t) => t,
+            None => q[q.len() - 1],
+        }
     }
-    (r, shot)
+
+    /// Segment start `j` (unscaled) from the unknowns.
+    fn node(&self, q: &[f64], j: usize) -> [f64; 6] {
+        if j == 0 {
+            [
+                0.0,
+                0.0,
+                self.sc.theta0,
+                q[0] * self.cs[3],
+                q[1] * self.cs[4],
+                q[2] * self.cs[5],
+            ]
+        } else {
+            let b = 3 + 6 * (j - 1);
+            let mut z = [0.0; 6];
+            for i in 0..6 {
+                z[i] = q[b + i] * self.cs[i];
+            }
+            z
+        }
+    }
+
+    fn seg_end(&self, z: &[f64; 6], j: usize, t: f64) -> Aug {
+        let h = t / self.m as f64;
+        integrate_segment(self.sc, z, [0.0; 3], j as f64 * h, (j + 1) as f64 * h, self.sps, None)
+    }
+
+    /// Residual rows of segment `j` given its end point.
+    fn seg_rows(&self, q: &[f64], j: usize, end: &Aug, t: f64, out: &mut [f64]) {
+        if j + 1 < self.m {
+            let next = self.node(q, j + 1);
+            for i in 0..6 {
+                out[i] = (next[i] - end[i]) / self.cs[i];
+            }
+        } else {
+            let pt = self.sc.tgt(t);
+            out[0] = end[0] - pt.x;
+            out[1] = end[1] - pt.y;
+            out[2] = end[5] / self.cs[5];
+            if self.fixed_t.is_none() {
+                let vt = self.sc.tgt_vel(t);
+                out[3] = hamiltonian(self.sc, t, end) - (end[3] * vt.x + end[4] * vt.y);
+            }
+        }
+    }
+
+    fn rows_of(&self, j: usize) -> std::ops::Range<usize> {
+        if j + 1 < self.m {
+            6 * j..6 * j + 6
+        } else {
+            6 * j..self.nu()
+        }
+    }
+
+    fn residual(&self, q: &[f64]) -> Vec<f64> {
+        let t = self.t_of(q);
+        let mut r = vec![0.0; self.nu()];
+        for j in 0..self.m {
+            let z = self.node(q, j);
+            let end = self.seg_end(&z, j, t);
+            let rows = self.rows_of(j);
+            self.seg_rows(q, j, &end, t, &mut r[rows]);
+        }
+        if !r.iter().all(|x| x.is_finite()) {
+            r.iter_mut().for_each(|x| *x = 1e6);
+        }
+        r
+    }
+
+    /// Columns of the unknowns of node `j` (its free components).
+    fn cols_of(&self, j: usize) -> std::ops::Range<usize> {
+        if j == 0 {
+            0..3
+        } else {
+            3 + 6 * (j - 1)..3 + 6 * j
+        }
+    }
+
+    fn jacobian(&self, q: &[f64], jac: &mut nalgebra::DMatrix<f64>) {
+        jac.fill(0.0);
+        let nu = self.nu();
+        let free_t = self.fixed_t.is_none();
+        for j in 0..self.m {
+            let rows = self.rows_of(j);
+            let nr = rows.len();
+            let mut rp = vec![0.0; nr];
+            let mut rm = vec![0.0; nr];
+            let mut perturb = |col: usize, jac: &mut nalgebra::DMatrix<f64>| {
+                let eps = 1e-6 * (1.0 + q[col].abs());
+                let mut qp = q.to_vec();
+                let mut qm = q.to_vec();
+                qp[col] += eps;
+                qm[col] -= eps;
+                let (tp, tm) = (self.t_of(&qp), self.t_of(&qm));
+                let ep = self.seg_end(&self.node(&qp, j), j, tp);
+                let em = self.seg_end(&self.node(&qm, j), j, tm);
+                self.seg_rows(&qp, j, &ep, tp, &mut rp);
+                self.seg_rows(&qm, j, &em, tm, &mut rm);
+                for (a, r) in rows.clone().enumerate() {
+                    let v = (rp[a] - rm[a]) / (2.0 * eps);
+                    jac[(r, col)] = if v.is_finite() { v } else { 0.0 };
+                }
+            };
+            for col in self.cols_of(j) {
+                perturb(col, jac);
+            }
+            if free_t {
+                perturb(nu - 1, jac);
+            }
+            // The next node enters its continuity rows linearly: ∂/∂q_{j+1} = I.
+            if j + 1 < self.m {
+                for (a, col) in self.cols_of(j + 1).enumerate() {
+                    jac[(rows.start + a, col)] = 1.0;
+                }
+            }
+        }
+    }
 }
 
 fn norm(r: &[f64]) -> f64 {
     r.iter().map(|x| x * x).sum::<f64>().sqrt()
 }
 
-/// Solves the shooting problem from `(lam0, t)`; `fixed` keeps `t` fixed.
+/// Solves the multiple-shooting problem from `init` (the state–costate at the start of
+/// each of `set.segments` equal segments of `[0, t]`; the first one's state part is
+/// replaced by the initial pose). `fixed` keeps `t` fixed; `t_lo` floors it.
 pub fn solve(
     sc: &Scaled,
-    lam0: [f64; 3],
+    init: &[[f64; 6]],
     t: f64,
     fixed: bool,
     t_lo: f64,
     set: &ShootSettings,
 ) -> ShootResult {
-    let nu = if fixed { 3 } else { 4 };
-    let fixed_t = fixed.then_some(t);
-    let (u, _) = scales(sc);
-    let mut s = vec![lam0[0] / u[0], lam0[1] / u[1], lam0[2] / u[2], t];
-    s.truncate(nu);
-    let (mut r, mut shot) = residual(sc, &s, fixed_t, set.steps);
-    let mut rn = norm(&r);
-    let mut lm = 1e-8;
-    let mut iterations = 0;
-    let mut jac = nalgebra::DMatrix::<f64>::zeros(nu, nu);
-    let t_floor = t_lo.max(1e-9);
-    let compute_jac = |s: &[f64], jac: &mut nalgebra::DMatrix<f64>| {
-        for j in 0..nu {
-            let eps = 1e-6 * (1.0 + s[j].abs());
-            let mut sp = s.to_vec();
-            let mut sm = s.to_vec();
-            sp[j] += eps;
-            sm[j] -= eps;
-            let (rp, _) = residual(sc, &sp, fixed_t, set.steps);
-            let (rm, _) = residual(sc, &sm, fixed_t, set.steps);
-            for i in 0..nu {
-                jac[(i, j)] = (rp[i] - rm[i]) / (2.0 * eps);
+    let m = set.segments.clamp(1, init.len().max(1));
+    let cs = comp_scales(sc);
+    let ms = Ms {
+        sc,
+        m,
+        sps: set.steps.div_ceil(m).max(4),
+        fixed_t: fixed.then_some(t),
+        cs,
+    };
+    let nu = ms.nu();
+    let mut q = vec![0.0; nu];
+    for j in 0..m {
+        let z = init.get(j).copied().unwrap_or([0.0; 6]);
+        if j == 0 {
+            for i in 0..3 {
+                q[i] = z[3 + i] / cs[3 + i];
+            }
+        } else {
+            let b = 3 + 6 * (j - 1);
+            for i in 0..6 {
+                q[b + i] = z[i] / cs[i];
             }
         }
-    };
+    }
+    if !fixed {
+        q[nu - 1] = t;
+    }
+    let t_floor = t_lo.max(1e-9);
+    let mut r = ms.residual(&q);
+    let mut rn = norm(&r);
+    let mut lm = 1e-6;
+    let mut iterations = 0;
+    let mut jac = nalgebra::DMatrix::<f64>::zeros(nu, nu);
     while iterations < set.max_iterations && rn > set.tolerance {
-        if std::env::var("SHOOT_DEBUG").is_ok() {
-            eprintln!("it {iterations} rn {rn:.3e} s {s:?} lm {lm:.1e} r {r:?}");
-        }
         iterations += 1;
-        compute_jac(&s, &mut jac);
+        ms.jacobian(&q, &mut jac);
         let jt = jac.transpose();
         let jtj = &jt * &jac;
         let rv = nalgebra::DVector::from_column_slice(&r);
         let jtr = &jt * &rv;
+        let scale = (0..nu).map(|i| jtj[(i, i)]).fold(0.0_f64, f64::max).max(1e-12);
         let mut accepted = false;
-        for _ in 0..12 {
+        for _ in 0..14 {
             let mut a = jtj.clone();
-            let scale = (0..nu).map(|i| jtj[(i, i)]).fold(0.0_f64, f64::max).max(1e-12);
             for i in 0..nu {
                 a[(i, i)] += lm * (jtj[(i, i)] + 1e-6 * scale);
             }
-            let Some(step) = a.lu().solve(&(-&jtr)) else {
+            let Some(step) = a.cholesky().map(|c| c.solve(&(-&jtr))) else {
                 lm = (lm * 10.0).max(1e-6);
                 continue;
             };
-            let mut sn: Vec<f64> = s.iter().zip(step.iter()).map(|(a, b)| a + b).collect();
-            if !fixed && sn[3] < t_floor {
-                sn[3] = 0.5 * (s[3] + t_floor);
+            let mut qn: Vec<f64> = q.iter().zip(step.iter()).map(|(a, b)| a + b).collect();
+            if !fixed && qn[nu - 1] < t_floor {
+                qn[nu - 1] = 0.5 * (q[nu - 1] + t_floor);
             }
-            let (rnew, shnew) = residual(sc, &sn, fixed_t, set.steps);
+            let rnew = ms.residual(&qn);
             let nn = norm(&rnew);
             if nn < rn {
-                s = sn;
+                q = qn;
                 r = rnew;
-                shot = shnew;
                 rn = nn;
-                lm = (lm * 0.1).max(1e-12);
+                lm = (lm * 0.2).max(1e-12);
                 accepted = true;
                 break;
             }
@@ -269,24 +380,52 @@ pub fn solve(
             break;
         }
     }
-    compute_jac(&s, &mut jac);
+    ms.jacobian(&q, &mut jac);
     let sv = jac.clone().singular_values();
     let smin = sv.iter().cloned().fold(f64::INFINITY, f64::min);
     let smax = sv.iter().cloned().fold(0.0_f64, f64::max);
-    let t_end = match fixed_t {
-        Some(t) => t,
-        None => s[3],
+    let t_end = ms.t_of(&q);
+    let nodes: Vec<[f64; 6]> = (0..m).map(|j| ms.node(&q, j)).collect();
+    // Fine concatenated path with chained accumulators.
+    let h = t_end / m as f64;
+    let mut samples = Vec::with_capacity(m * ms.sps + 1);
+    let mut acc = [0.0; 3];
+    let mut continuity: f64 = 0.0;
+    let mut last = [0.0; 9];
+    for (j, z) in nodes.iter().enumerate() {
+        if j > 0 {
+            continuity = continuity.max((z[0] - last[0]).hypot(z[1] - last[1])).max((z[2] - last[2]).abs());
+            samples.pop();
+        }
+        last = integrate_segment(sc, z, acc, j as f64 * h, (j + 1) as f64 * h, ms.sps, Some(&mut samples));
+        acc = [last[6], last[7], last[8]];
+    }
+    let h0 = samples.first().map(|(t, z)| hamiltonian(sc, *t, z)).unwrap_or(0.0);
+    let h_variation = samples
+        .iter()
+        .map(|(t, z)| (hamiltonian(sc, *t, z) - h0 - z[6]).abs())
+        .fold(0.0_f64, f64::max);
+    let pt = sc.tgt(t_end);
+    let vt = sc.tgt_vel(t_end);
+    let boundary = (last[0] - pt.x).hypot(last[1] - pt.y);
+    let transversality = if fixed {
+        0.0
+    } else {
+        (hamiltonian(sc, t_end, &last) - (last[3] * vt.x + last[4] * vt.y)).abs()
     };
-    let _ = shot;
-    let lam0 = [s[0] * u[0], s[1] * u[1], s[2] * u[2]];
-    let shot = integrate(sc, &lam0, t_end, set.steps, true);
     ShootResult {
-        converged: rn <= set.tolerance,
-        lam0,
+        converged: rn <= set.tolerance && last.iter().all(|x| x.is_finite()),
         t: t_end,
         iterations,
-        residual: r,
-        shot,
+        residual_norm: rn,
+        boundary,
+        lambda_theta_t: last[5].abs(),
+        transversality,
+        continuity,
+        nodes,
+        samples,
+        h_variation,
+        cost: sc.c_t * t_end + last[7] + last[8],
         jacobian_min_singular: smin,
         jacobian_condition: if smin > 0.0 { smax / smin } else { f64::INFINITY },
     }

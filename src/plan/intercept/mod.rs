@@ -297,8 +297,55 @@ pub fn trajectory_cost(traj: &[TrajectoryPoint], target: &TargetMotion, w: &Weig
     c
 }
 
-fn norm_r(r: &[f64]) -> f64 {
-    r.iter().map(|x| x * x).sum::<f64>().sqrt()
+/// Shooting segments for `n` transcription intervals: segment starts on direct nodes.
+fn shooting_segments(n: usize) -> usize {
+    let target = (n / 2).clamp(1, 20);
+    (1..=target).rev().find(|m| n % m == 0).unwrap_or(1)
+}
+
+/// Zero-order-hold controls (physical units) for `n_out` equal intervals from a fine
+/// uniform sampling of the continuous optimum: the heading change and the arc length
+/// over each interval are matched (θ and path length interpolated linearly on the fine
+/// grid), so neither heading nor along-track position drifts.
+fn zoh_from_samples(
+    sc: &Scaled,
+    samples: &[(f64, indirect::Aug)],
+    n_out: usize,
+    lim: &Limits,
+) -> Vec<(f64, f64)> {
+    let k = samples.len();
+    if k < 2 {
+        return vec![(0.0, 0.0); n_out];
+    }
+    let mut path = Vec::with_capacity(k);
+    path.push(0.0);
+    for i in 1..k {
+        let (ta, za) = &samples[i - 1];
+        let (tb, zb) = &samples[i];
+        let (va, _) = indirect::controls(sc, za);
+        let (vb, _) = indirect::controls(sc, zb);
+        path.push(path[i - 1] + 0.5 * (va + vb) * (tb - ta));
+    }
+    let t_end = samples[k - 1].0;
+    let at = |t: f64| -> (f64, f64) {
+        let f = (t / t_end * (k - 1) as f64).clamp(0.0, (k - 1) as f64);
+        let i = (f.floor() as usize).min(k - 2);
+        let a = f - i as f64;
+        let th = samples[i].1[2] * (1.0 - a) + samples[i + 1].1[2] * a;
+        let s = path[i] * (1.0 - a) + path[i + 1] * a;
+        (th, s)
+    };
+    let dt = t_end / n_out as f64;
+    (0..n_out)
+        .map(|i| {
+            let (th0, s0) = at(i as f64 * dt);
+            let (th1, s1) = at((i + 1) as f64 * dt);
+            // scaled: v in v_max units per scaled time; ω per scaled time.
+            let v = (s1 - s0) / dt * lim.v_max;
+            let w = (th1 - th0) / (dt * sc.t0);
+            lim.clamp(v, w)
+        })
+        .collect()
 }
 
 fn infeasible(status: InterceptStatus, reason: String, lb: Option<f64>, start: &State, extra: Value) -> InterceptSolution {
@@ -539,36 +586,53 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
     let mut polish_json = json!({"attempted": false});
     let mut polished: Option<indirect::ShootResult> = None;
     if set.polish && w.wv > 0.0 && set.max_shooting_iterations > 0 {
+        let segments = shooting_segments(n);
         let sset = indirect::ShootSettings {
             steps: set.shooting_steps,
+            segments,
             max_iterations: set.max_shooting_iterations,
-            tolerance: 1e-10,
+            tolerance: 1e-9,
         };
-        // Initial costates: the transcription's multipliers, and a variant whose λθ(0)
-        // comes from the initial turn rate (λθ = −2c_w ω when unsaturated), which is
+        let stride = n / segments;
+        // Node guesses: the transcription's states and multipliers (λ_k ≈ −y_{k−1}); a
+        // second variant takes λθ from the turn rate (λθ = −2c_w ω where unsaturated),
         // far more accurate when turning is cheap relative to tracking.
-        let mut inits = vec![best.costates[0]];
-        if best.controls.len() >= 2 && sc.c_w > 0.0 {
-            let w0 = 1.5 * best.controls[0][1] - 0.5 * best.controls[1][1];
-            if w0.abs() < 0.98 * sc.w_max {
-                let mut l = best.costates[0];
-                l[2] = -2.0 * sc.c_w * w0;
-                inits.push(l);
-            }
-        }
-        let mut sr = indirect::solve(&sc, inits[0], best.t, !free, tb.lo, &sset);
-        for l in inits.iter().skip(1) {
-            if sr.converged {
-                break;
-            }
-            let alt = indirect::solve(&sc, *l, best.t, !free, tb.lo, &sset);
-            if alt.converged || norm_r(&alt.residual) < norm_r(&sr.residual) {
+        let node_guess = |from_controls: bool| -> Vec<[f64; 6]> {
+            (0..segments)
+                .map(|j| {
+                    let k = j * stride;
+                    let x = best.states[k];
+                    let l = best.costates[k];
+                    let mut lt = l[2];
+                    if from_controls && sc.c_w > 0.0 {
+                        let w_here = if k == 0 {
+                            if n >= 2 {
+                                1.5 * best.controls[0][1] - 0.5 * best.controls[1][1]
+                            } else {
+                                best.controls[0][1]
+                            }
+                        } else {
+                            0.5 * (best.controls[k - 1][1] + best.controls[k.min(n - 1)][1])
+                        };
+                        if w_here.abs() < 0.98 * sc.w_max {
+                            lt = -2.0 * sc.c_w * w_here;
+                        }
+                    }
+                    [x[0], x[1], x[2], l[0], l[1], lt]
+                })
+                .collect()
+        };
+        let mut sr = indirect::solve(&sc, &node_guess(false), best.t, !free, tb.lo, &sset);
+        let mut variant = "multipliers";
+        if !sr.converged && sc.c_w > 0.0 {
+            let alt = indirect::solve(&sc, &node_guess(true), best.t, !free, tb.lo, &sset);
+            if alt.converged || alt.residual_norm < sr.residual_norm {
                 sr = alt;
+                variant = "turn-rate costates";
             }
         }
-        let cost_ind = sc.c_t * sr.t + sr.shot.end[7] + sr.shot.end[8];
         let dt_rel = (sr.t - best.t).abs() / best.t.max(1e-12);
-        let dc_rel = (cost_ind - best.cost) / cost_ind.abs().max(1e-12);
+        let dc_rel = (sr.cost - best.cost) / sr.cost.abs().max(1e-12);
         let agree = dt_rel <= 0.05 && dc_rel <= 0.02;
         let in_bounds = sr.t >= tb.lo && (sr.t <= tb.hi || !free);
         let accepted = sr.converged && agree && in_bounds;
@@ -581,11 +645,14 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
         } else {
             "accepted"
         };
+        let l0 = sr.nodes[0];
         polish_json = json!({
             "attempted": true, "accepted": accepted, "why": why, "iterations": sr.iterations,
-            "t": sr.t * sc.t0, "cost": cost_ind * sc.j0, "residual_scaled": sr.residual,
+            "segments": segments, "initial_costates": variant,
+            "t": sr.t * sc.t0, "cost": sr.cost * sc.j0, "residual_norm_scaled": sr.residual_norm,
+            "continuity": sr.continuity * sc.l0,
             "jacobian_min_singular_value": sr.jacobian_min_singular, "jacobian_condition": sr.jacobian_condition,
-            "lambda0": [sr.lam0[0] * sc.j0 / sc.l0, sr.lam0[1] * sc.j0 / sc.l0, sr.lam0[2] * sc.j0],
+            "lambda0": [l0[3] * sc.j0 / sc.l0, l0[4] * sc.j0 / sc.l0, l0[5] * sc.j0],
         });
         if accepted {
             polished = Some(sr);
@@ -604,40 +671,17 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
         Some(sr) => {
             let t_end = sr.t * sc.t0;
             let n_out = ((t_end / set.output_dt).ceil() as usize).clamp(1, 200_000);
-            let sub = 4usize.max(set.shooting_steps.div_ceil(n_out));
-            let shot = indirect::integrate(&sc, &sr.lam0, sr.t, n_out * sub, true);
-            let dt = t_end / n_out as f64;
-            let mut controls = Vec::with_capacity(n_out);
-            for i in 0..n_out {
-                let a = &shot.samples[i * sub].1;
-                let b = &shot.samples[(i + 1) * sub].1;
-                let mut path = 0.0;
-                for j in 0..sub {
-                    let za = &shot.samples[i * sub + j].1;
-                    let zb = &shot.samples[i * sub + j + 1].1;
-                    let (va, _) = indirect::controls(&sc, za);
-                    let (vb, _) = indirect::controls(&sc, zb);
-                    path += 0.5 * (va + vb) / sub as f64;
-                }
-                let v = (path * lim.v_max).clamp(0.0, lim.v_max);
-                let om = ((b[2] - a[2]) / dt).clamp(-lim.omega_max, lim.omega_max);
-                controls.push((v, om));
-            }
-            let traj = rollout(&start, 0.0, &controls, dt);
-            let pt = sc.tgt(sr.t);
-            let end = shot.end;
-            let boundary = ((end[0] - pt.x).hypot(end[1] - pt.y)) * sc.l0;
-            let vt = sc.tgt_vel(sr.t);
-            residuals.lambda_theta_t = Some(end[5].abs() * sc.j0);
+            let controls = zoh_from_samples(&sc, &sr.samples, n_out, &lim);
+            let traj = rollout(&start, 0.0, &controls, t_end / n_out as f64);
+            residuals.lambda_theta_t = Some(sr.lambda_theta_t * sc.j0);
             if free {
-                residuals.transversality =
-                    Some((shot.h_end - (end[3] * vt.x + end[4] * vt.y)).abs() * sc.j0 / sc.t0);
+                residuals.transversality = Some(sr.transversality * sc.j0 / sc.t0);
             }
-            residuals.hamiltonian_variation = Some(shot.h_variation * sc.j0 / sc.t0);
+            residuals.hamiltonian_variation = Some(sr.h_variation * sc.j0 / sc.t0);
             residuals.direct_indirect_t = Some((t_end - t_phys_direct).abs());
-            let cost_ind = sc.c_t * sr.t + shot.end[7] + shot.end[8];
-            residuals.direct_indirect_cost = Some((best.cost - cost_ind).abs() / cost_ind.abs().max(1e-12));
-            (traj, t_end, boundary)
+            residuals.direct_indirect_cost =
+                Some((best.cost - sr.cost).abs() / sr.cost.abs().max(1e-12));
+            (traj, t_end, sr.boundary * sc.l0)
         }
         None => {
             let h = t_phys_direct / n as f64;
@@ -673,7 +717,7 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
     };
     // Well-posedness on [0, T] with costate bounds from the solution.
     let (lp, lt) = match &polished {
-        Some(sr) => sr.shot.samples.iter().fold((0.0_f64, 0.0_f64), |(a, b), (_, z)| {
+        Some(sr) => sr.samples.iter().fold((0.0_f64, 0.0_f64), |(a, b), (_, z)| {
             (a.max(z[3].hypot(z[4])), b.max(z[5].abs()))
         }),
         None => best

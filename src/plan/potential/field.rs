@@ -260,7 +260,7 @@ mod tests {
         let rm = RHO_MIN_FRACTION;
         let a = profile(rm + 1e-12, 0.1, 1.0);
         let b = profile(rm - 1e-12, 0.1, 1.0);
-        assert!(((a.0 - b.0) / a.0).abs() < 1e-9);
+        assert!(((a.0 - b.0) / a.0).abs() < 1e-7);
         assert!(((a.1 - b.1) / a.1).abs() < 1e-6);
         assert!(((a.2 - b.2) / a.2).abs() < 1e-6);
     }

@@ -1,0 +1,744 @@
+//! Decoupled controllers (chapter 4), `"planner":"decoupled"`: a tracking mode that
+//! follows the optimal intercept solution and an anti-collision mode that steers around
+//! the representative obstacle, switched at computed instants with a smoothing filter.
+//!
+//! The run is a closed-loop simulation on the exact unicycle (ZOH steps of
+//! `options.step`, default 0.02 s):
+//!
+//! 1. **Tracking.** The intercept problem ([`crate::plan::intercept::solve`]) is solved
+//!    from the current state; the pursuer applies its controls. It is re-solved when
+//!    resuming tracking, when the solution runs out without capture, and when the state
+//!    drifts from it (slew-rate clamping). If no solution is available the pursuer
+//!    follows a collision course to the earliest meeting point at `v_max` (reported as
+//!    `tracking_fallbacks`).
+//! 2. **Detection.** Each new tracking path is checked, finely sub-sampled, against
+//!    every representative circle (buffer included; moving obstacles at their velocity).
+//! 3. **First switch `t3`, side and duration `Δ`** are chosen by [`avoid::plan_avoidance`]
+//!    before `t3`, by simulating both modes (see there).
+//! 4. **Second switch.** At `t3 + Δ` the intercept problem is re-solved from the current
+//!    state; if its path would still enter the avoided buffer the switch is postponed in
+//!    0.1 s steps (at most to the largest `Δ` examined), so tracking resumes from a state
+//!    whose optimal path is clear.
+//! 5. **Smoothing filter** ([`smooth`]) at each switch over `[t_s − τ, t_s]`, `τ` from the
+//!    control jump and the slew limits. The run is replayed with the same switching
+//!    instants and hard switches; the deviation between the two paths and the peak slew
+//!    rates of both are reported.
+//! 6. Repeats for further obstacles (bounded by `options.max_switches`); the result ends
+//!    at the intercept or at `options.time_limit` (60 s).
+//!
+//! Status: `intercepted` (captured, no boundary crossed), `timeout`, `collided`
+//! (a true boundary was crossed although every avoidance was predicted admissible), or
+//! `collision-unavoidable` (crossed, and some avoidance had no admissible candidate).
+//!
+//! Options: `step` (s, 0.02), `time_limit` (s, 60), `orbit_margin` (m, 0.05),
+//! `heading_gain` (1/s, default `ω_max / 0.35`), `smoothing` (true), `max_switches`
+//! (default `4·obstacles + 4`), `capture_radius`.
+
+pub mod avoid;
+pub mod smooth;
+
+pub use avoid::{plan_avoidance, AvoidPlan, Avoider, PlanInput};
+
+use super::barrier::{earliest_meeting, p50_max};
+use super::intercept::{self, InterceptProblem};
+use super::{PlanOutcome, Scene};
+use crate::error::ValidationError;
+use crate::evaluate::{evaluate, truncate_at_capture, Aim, SUBSAMPLE_STEP};
+use crate::model::unicycle::exact_step;
+use crate::model::{
+    wrap_angle, Limits, Obstacle, SegmentMode, State, TargetMotion, TrajectoryPoint, Vec2,
+};
+use serde_json::{json, Map, Value};
+use std::time::Instant;
+
+/// Most simulation steps of one run.
+pub const MAX_STEPS: usize = 100_000;
+/// Most intercept solves of one run.
+pub const MAX_SOLVES: usize = 400;
+
+/// Validated settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DecoupledSettings {
+    /// Simulation / ZOH step (s).
+    pub dt: f64,
+    /// Run length limit (s).
+    pub time_limit: f64,
+    /// Orbit margin beyond the representative radius (m).
+    pub orbit_margin: f64,
+    /// Heading-loop gain of the avoidance controller (1/s).
+    pub heading_gain: f64,
+    /// Whether the smoothing filter is applied.
+    pub smoothing: bool,
+    /// Most avoidance episodes.
+    pub max_switches: usize,
+}
+
+impl DecoupledSettings {
+    /// Reads the options of `scene`.
+    ///
+    /// # Errors
+    /// [`ValidationError`] naming `options.<name>`.
+    pub fn from_scene(scene: &Scene) -> Result<Self, ValidationError> {
+        let o = &scene.options;
+        let dt = o.f64_in("step", 0.02, 1e-3, 0.5)?;
+        let time_limit = o.f64_in("time_limit", 60.0, 0.01, 3600.0)?;
+        if time_limit / dt > MAX_STEPS as f64 {
+            return Err(ValidationError::new(
+                "options.time_limit",
+                format!("time_limit / step must not exceed {MAX_STEPS} steps"),
+            ));
+        }
+        let n = scene.obstacles.len();
+        Ok(Self {
+            dt,
+            time_limit,
+            orbit_margin: o.f64_in("orbit_margin", 0.05, 0.0, 10.0)?,
+            heading_gain: o.f64_in(
+                "heading_gain",
+                scene.limits.omega_max / 0.35,
+                1e-3,
+                1e4,
+            )?,
+            smoothing: o.bool_or("smoothing", true)?,
+            max_switches: o.usize_in("max_switches", 4 * n + 4, 0, 1000)?,
+        })
+    }
+}
+
+/// One avoidance episode.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SwitchEvent {
+    pub obstacle: usize,
+    pub plan: AvoidPlan,
+    /// When the hazard was detected (s).
+    pub t_detect: f64,
+    /// Actual first switching instant (s).
+    pub t3: f64,
+    /// Smoothing window before `t3` (s).
+    pub tau_in: f64,
+    /// Actual second switching instant (s), if tracking resumed.
+    pub t_back: Option<f64>,
+    /// Smoothing window before the second switch (s).
+    pub tau_out: f64,
+    /// 0.1 s postponements of the second switch.
+    pub postponements: usize,
+}
+
+#[derive(Debug, Clone)]
+enum Tracker {
+    /// Intercept solution, absolute times.
+    Solution(Vec<TrajectoryPoint>),
+    /// Collision course to the earliest meeting point.
+    Course,
+}
+
+struct Ctx<'a> {
+    scene: &'a Scene,
+    target: TargetMotion,
+    set: DecoupledSettings,
+    solves: usize,
+    fallbacks: usize,
+    solve_ms: Vec<f64>,
+    plan_ms: Vec<f64>,
+}
+
+impl Ctx<'_> {
+    fn limits(&self) -> &Limits {
+        &self.scene.limits
+    }
+
+    fn solve_tracker(&mut self, s: &State, t: f64) -> Tracker {
+        if self.solves >= MAX_SOLVES {
+            self.fallbacks += 1;
+            return Tracker::Course;
+        }
+        self.solves += 1;
+        let mut prob = InterceptProblem::new(
+            *s,
+            self.scene.limits,
+            self.target.shifted(t),
+            self.scene.weights,
+        );
+        prob.settings.output_dt = self.set.dt;
+        prob.settings.capture_radius = self.scene.capture_radius;
+        let clock = Instant::now();
+        let sol = intercept::solve(&prob);
+        self.solve_ms.push(clock.elapsed().as_secs_f64() * 1e3);
+        match sol {
+            Ok(sol) if sol.feasible && sol.trajectory.len() >= 2 => {
+                let mut traj = sol.trajectory;
+                for p in traj.iter_mut() {
+                    p.t += t;
+                }
+                Tracker::Solution(traj)
+            }
+            _ => {
+                self.fallbacks += 1;
+                Tracker::Course
+            }
+        }
+    }
+
+    fn course_control(&self, s: &State, t: f64) -> (f64, f64) {
+        let l = self.limits();
+        let aim = match earliest_meeting(s.position(), l.v_max, &self.target, t, 1e4) {
+            Some(tm) => self.target.position(t + tm),
+            None => self.target.position(t),
+        };
+        let d = aim - s.position();
+        let err = wrap_angle(d.y.atan2(d.x) - s.theta);
+        l.clamp(
+            l.v_max * err.cos().max(0.2),
+            self.set.heading_gain * err,
+        )
+    }
+
+    /// Tracking control at `t`, or `None` when the solution has run out.
+    fn track_control(&self, tr: &Tracker, s: &State, t: f64) -> Option<(f64, f64)> {
+        match tr {
+            Tracker::Solution(traj) => {
+                let last = traj.last()?;
+                if t >= last.t - 1e-9 {
+                    return None;
+                }
+                let i = traj.partition_point(|p| p.t <= t + 1e-9).saturating_sub(1);
+                Some(self.limits().clamp(traj[i].v, traj[i].omega))
+            }
+            Tracker::Course => Some(self.course_control(s, t)),
+        }
+    }
+
+    /// The tracking path predicted from `s` at `t` (ZOH points).
+    fn predict(&self, tr: &Tracker, s: &State, t: f64) -> Vec<TrajectoryPoint> {
+        match tr {
+            Tracker::Solution(traj) => {
+                let i = traj.partition_point(|p| p.t <= t + 1e-9).saturating_sub(1);
+                traj[i..].to_vec()
+            }
+            Tracker::Course => {
+                let dt = self.set.dt;
+                let mut out = vec![TrajectoryPoint::from_state(t, s)];
+                let mut st = *s;
+                let mut tt = t;
+                let cr = self.scene.capture_radius;
+                let n = (((self.set.time_limit - t) / dt).ceil().max(0.0) as usize).min(20_000);
+                for _ in 0..n {
+                    if (self.target.position(tt) - st.position()).norm() <= cr {
+                        break;
+                    }
+                    let (v, w) = self.course_control(&st, tt);
+                    if let Some(l) = out.last_mut() {
+                        l.v = v;
+                        l.omega = w;
+                    }
+                    st = exact_step(&st, v, w, dt);
+                    tt += dt;
+                    out.push(TrajectoryPoint::from_state(tt, &st));
+                }
+                out
+            }
+        }
+    }
+}
+
+/// First entry of `path` into any representative circle: `(index at or before, t_hit,
+/// obstacle)`.
+pub fn first_buffer_entry(
+    path: &[TrajectoryPoint],
+    obstacles: &[Obstacle],
+) -> Option<(usize, f64, usize)> {
+    let inside = |p: Vec2, t: f64| {
+        obstacles
+            .iter()
+            .position(|o| o.representative_distance(p, t) < 0.0)
+    };
+    let first = path.first()?;
+    if let Some(j) = inside(first.position(), first.t) {
+        return Some((0, first.t, j));
+    }
+    let speed = obstacles
+        .iter()
+        .map(|o| o.velocity().norm())
+        .fold(0.0, f64::max);
+    for (i, w) in path.windows(2).enumerate() {
+        let (a, b) = (&w[0], &w[1]);
+        let h = b.t - a.t;
+        let n = (((a.v.abs() + speed) * h / SUBSAMPLE_STEP).ceil() as usize).clamp(1, 1000);
+        for k in 1..=n {
+            let tau = h * k as f64 / n as f64;
+            let p = exact_step(&a.state(), a.v, a.omega, tau).position();
+            if let Some(j) = inside(p, a.t + tau) {
+                return Some((i, a.t + tau, j));
+            }
+        }
+    }
+    None
+}
+
+enum Phase {
+    Tracking {
+        pending: Option<(AvoidPlan, f64, f64)>, // plan, tau_in, blend start
+    },
+    Avoiding {
+        event: usize,
+        resume: Option<(Tracker, f64, f64)>, // candidate, blend start, switch time
+        due: f64,
+        tau_estimate: f64,
+    },
+}
+
+/// A schedule to replay without decisions: `(t3, t_back, avoider)` per event.
+type Schedule = [(f64, Option<f64>, Avoider)];
+
+struct RunResult {
+    trajectory: Vec<TrajectoryPoint>,
+    events: Vec<SwitchEvent>,
+}
+
+fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
+    let scene = ctx.scene;
+    let limits = scene.limits;
+    let dt = ctx.set.dt;
+    let cr = scene.capture_radius;
+    let smoothing = ctx.set.smoothing && replay.is_none();
+    let obstacles = &scene.obstacles;
+    let target = ctx.target;
+    let mut s = scene.pursuer;
+    let (v0, w0) = limits.clamp(s.v, s.omega);
+    s.v = v0;
+    s.omega = w0;
+    let mut u_prev = (v0, w0);
+    let mut traj = vec![TrajectoryPoint::from_state(0.0, &s)];
+    traj[0].mode = Some(SegmentMode::Tracking);
+    let mut events: Vec<SwitchEvent> = Vec::new();
+    let mut tracker = ctx.solve_tracker(&s, 0.0);
+    let mut tracker_t0 = 0.0;
+    let mut need_check = true;
+    let mut phase = Phase::Tracking { pending: None };
+    let mut next_replay = 0usize;
+    let n_steps = ((ctx.set.time_limit / dt) - 1e-9).ceil().max(1.0) as usize;
+    let mut captured = (target.position(0.0) - s.position()).norm() <= cr;
+    let drift_tol = cr.max(0.02);
+    for i in 0..n_steps {
+        if captured {
+            break;
+        }
+        let t = i as f64 * dt;
+        let mut label = SegmentMode::Tracking;
+        let u: (f64, f64);
+        let mut next_phase: Option<Phase> = None;
+        match &mut phase {
+            Phase::Tracking { pending } => {
+                // keep the tracker valid
+                let mut tc = ctx.track_control(&tracker, &s, t);
+                let drifted = match &tracker {
+                    Tracker::Solution(tr) => crate::model::trajectory::sample(tr, t)
+                        .map(|p| (p.position() - s.position()).norm() > drift_tol)
+                        .unwrap_or(false),
+                    Tracker::Course => false,
+                };
+                if tc.is_none() || (drifted && t - tracker_t0 >= 0.5) {
+                    tracker = ctx.solve_tracker(&s, t);
+                    tracker_t0 = t;
+                    need_check = replay.is_none();
+                    tc = ctx.track_control(&tracker, &s, t);
+                }
+                let tc = tc.unwrap_or_else(|| ctx.course_control(&s, t));
+                if let Some(sched) = replay {
+                    if pending.is_none() {
+                        if let Some(&(t3, _, av)) = sched.get(next_replay) {
+                            let plan = AvoidPlan {
+                                avoider: av,
+                                t_hit: t3,
+                                t3,
+                                lead: 0.0,
+                                t3_index: 0,
+                                delta: 0.0,
+                                delta_max: f64::INFINITY,
+                                cost: 0.0,
+                                feasible: true,
+                                min_clearance: 0.0,
+                                resume_state: s,
+                                evaluations: 0,
+                            };
+                            *pending = Some((plan, 0.0, t3));
+                        }
+                    }
+                } else if pending.is_none() && need_check {
+                    need_check = false;
+                    if events.len() < ctx.set.max_switches && !obstacles.is_empty() {
+                        let path = ctx.predict(&tracker, &s, t);
+                        if let Some((hit_idx, t_hit, j)) = first_buffer_entry(&path, obstacles) {
+                            let clock = Instant::now();
+                            let inp = PlanInput {
+                                obstacles,
+                                limits: &limits,
+                                target: &target,
+                                weights: scene.weights,
+                                dt,
+                                orbit_margin: ctx.set.orbit_margin,
+                                heading_gain: ctx.set.heading_gain,
+                                t_limit: ctx.set.time_limit,
+                            };
+                            let plan = plan_avoidance(&inp, &path, hit_idx, t_hit, j);
+                            ctx.plan_ms.push(clock.elapsed().as_secs_f64() * 1e3);
+                            let p3 = &path[plan.t3_index.min(path.len() - 1)];
+                            let tau_in = if smoothing {
+                                let ua = plan.avoider.control(
+                                    &p3.state(),
+                                    p3.t,
+                                    &obstacles[j],
+                                    &limits,
+                                );
+                                smooth::window(ua.0 - p3.v, ua.1 - p3.omega, &limits, 2.0 * dt)
+                            } else {
+                                0.0
+                            };
+                            let start = (plan.t3 - tau_in).max(t);
+                            events.push(SwitchEvent {
+                                obstacle: j,
+                                plan,
+                                t_detect: t,
+                                t3: plan.t3,
+                                tau_in: plan.t3 - start,
+                                t_back: None,
+                                tau_out: 0.0,
+                                postponements: 0,
+                            });
+                            *pending = Some((plan, tau_in, start));
+                        }
+                    }
+                }
+                u = match pending {
+                    Some((plan, _, start)) if t >= plan.t3 - 1e-9 => {
+                        // first switch
+                        let av = plan.avoider;
+                        let ev = if replay.is_some() {
+                            events.push(SwitchEvent {
+                                obstacle: av.obstacle,
+                                plan: *plan,
+                                t_detect: t,
+                                t3: t,
+                                tau_in: 0.0,
+                                t_back: None,
+                                tau_out: 0.0,
+                                postponements: 0,
+                            });
+                            next_replay += 1;
+                            events.len() - 1
+                        } else {
+                            let e = events.len() - 1;
+                            events[e].t3 = t;
+                            events[e].tau_in = t - *start;
+                            e
+                        };
+                        label = SegmentMode::Avoiding;
+                        let ua = av.control(&s, t, &obstacles[av.obstacle], &limits);
+                        let due = plan.t3 + plan.delta;
+                        let tau_estimate = if smoothing {
+                            let rs = plan.resume_state;
+                            let ur = ctx.course_control(&rs, due);
+                            let ua = av.control(&rs, due, &obstacles[av.obstacle], &limits);
+                            smooth::window(ur.0 - ua.0, ur.1 - ua.1, &limits, 2.0 * dt)
+                        } else {
+                            0.0
+                        };
+                        next_phase = Some(Phase::Avoiding {
+                            event: ev,
+                            resume: None,
+                            due,
+                            tau_estimate,
+                        });
+                        ua
+                    }
+                    Some((plan, _, start)) if smoothing && t >= *start => {
+                        label = SegmentMode::Blending;
+                        let av = plan.avoider;
+                        let ua = av.control(&s, t, &obstacles[av.obstacle], &limits);
+                        let span = (plan.t3 - *start).max(1e-9);
+                        smooth::blend(tc, ua, smooth::mixing((t - *start) / span))
+                    }
+                    _ => tc,
+                };
+            }
+            Phase::Avoiding {
+                event,
+                resume,
+                due,
+                tau_estimate,
+            } => {
+                let ev = *event;
+                let av = events[ev].plan.avoider;
+                let ob = &obstacles[av.obstacle];
+                let ua = av.control(&s, t, ob, &limits);
+                let mut out = ua;
+                label = SegmentMode::Avoiding;
+                if let Some(sched) = replay {
+                    let t_back = sched.get(ev).and_then(|e| e.1);
+                    if t_back.is_some_and(|tb| t >= tb - 1e-9) {
+                        tracker = ctx.solve_tracker(&s, t);
+                        tracker_t0 = t;
+                        events[ev].t_back = Some(t);
+                        out = ctx
+                            .track_control(&tracker, &s, t)
+                            .unwrap_or_else(|| ctx.course_control(&s, t));
+                        label = SegmentMode::Tracking;
+                        next_phase = Some(Phase::Tracking { pending: None });
+                    }
+                } else {
+                    if resume.is_none() && t >= *due - *tau_estimate - 1e-9 {
+                        let cand = ctx.solve_tracker(&s, t);
+                        let path = ctx.predict(&cand, &s, t);
+                        let blocked = first_buffer_entry(&path, std::slice::from_ref(ob)).is_some();
+                        let plan = events[ev].plan;
+                        if blocked && *due + 0.1 <= plan.t3 + plan.delta_max {
+                            *due += 0.1;
+                            events[ev].postponements += 1;
+                        } else {
+                            let uc = ctx
+                                .track_control(&cand, &s, t)
+                                .unwrap_or_else(|| ctx.course_control(&s, t));
+                            let tau = if smoothing {
+                                smooth::window(uc.0 - ua.0, uc.1 - ua.1, &limits, 2.0 * dt)
+                            } else {
+                                0.0
+                            };
+                            events[ev].tau_out = tau;
+                            *resume = Some((cand, t, t + tau));
+                        }
+                    }
+                    if let Some((cand, start, t_switch)) = resume {
+                        if t >= *t_switch - 1e-9 {
+                            // second switch: re-solve from the current state
+                            tracker = if *t_switch > *start + 1e-9 {
+                                ctx.solve_tracker(&s, t)
+                            } else {
+                                cand.clone()
+                            };
+                            tracker_t0 = t;
+                            events[ev].t_back = Some(t);
+                            need_check = true;
+                            out = ctx
+                                .track_control(&tracker, &s, t)
+                                .unwrap_or_else(|| ctx.course_control(&s, t));
+                            label = SegmentMode::Tracking;
+                            next_phase = Some(Phase::Tracking { pending: None });
+                        } else {
+                            let uc = ctx
+                                .track_control(cand, &s, t)
+                                .unwrap_or_else(|| ctx.course_control(&s, t));
+                            let span = (*t_switch - *start).max(1e-9);
+                            out = smooth::blend(ua, uc, smooth::mixing((t - *start) / span));
+                            label = SegmentMode::Blending;
+                        }
+                    }
+                }
+                u = out;
+            }
+        }
+        if let Some(np) = next_phase {
+            phase = np;
+        }
+        let (v, w) = limits.clamp_with_rates(u.0, u.1, u_prev.0, u_prev.1, dt);
+        if let Some(last) = traj.last_mut() {
+            last.v = v;
+            last.omega = w;
+            last.mode = Some(label);
+        }
+        s.v = v;
+        s.omega = w;
+        let next = exact_step(&s, v, w, dt);
+        let rel = (v + target.speed()) * dt;
+        let nsub = ((rel / SUBSAMPLE_STEP).ceil() as usize).clamp(1, 10_000);
+        for k in 1..=nsub {
+            let tau = dt * k as f64 / nsub as f64;
+            let p = exact_step(&s, v, w, tau).position();
+            if (target.position(t + tau) - p).norm() <= cr {
+                captured = true;
+                break;
+            }
+        }
+        let mut p = TrajectoryPoint::from_state(t + dt, &next);
+        p.mode = Some(label);
+        traj.push(p);
+        s = next;
+        u_prev = (v, w);
+    }
+    truncate_at_capture(&mut traj, &Aim::Target(target), cr);
+    RunResult {
+        trajectory: traj,
+        events,
+    }
+}
+
+/// Peak slew rates `(max |Δv|/dt, max |Δω|/dt)` of a ZOH trajectory.
+pub fn peak_slew(traj: &[TrajectoryPoint]) -> (f64, f64) {
+    let mut pv: f64 = 0.0;
+    let mut pw: f64 = 0.0;
+    for w in traj.windows(2) {
+        let h = w[1].t - w[0].t;
+        if h > 1e-9 && w.len() == 2 {
+            pv = pv.max((w[1].v - w[0].v).abs() / h);
+            pw = pw.max((w[1].omega - w[0].omega).abs() / h);
+        }
+    }
+    // the last point repeats the held control; ignore it
+    (pv, pw)
+}
+
+/// Max and RMS position deviation between two trajectories at the first one's times
+/// over their common time span (m).
+pub fn path_deviation(a: &[TrajectoryPoint], b: &[TrajectoryPoint]) -> (f64, f64) {
+    let end = match (a.last(), b.last()) {
+        (Some(x), Some(y)) => x.t.min(y.t),
+        _ => return (0.0, 0.0),
+    };
+    let mut max: f64 = 0.0;
+    let mut sq = 0.0;
+    let mut n = 0usize;
+    for p in a.iter().filter(|p| p.t <= end + 1e-12) {
+        if let Some(q) = crate::model::trajectory::sample(b, p.t) {
+            let d = (p.position() - q.position()).norm();
+            max = max.max(d);
+            sq += d * d;
+            n += 1;
+        }
+    }
+    (max, if n > 0 { (sq / n as f64).sqrt() } else { 0.0 })
+}
+
+/// Plans `scene` with the decoupled controllers.
+///
+/// # Errors
+/// [`ValidationError`] when the scene has neither target nor goal, or for options out
+/// of range (named `options.<name>`).
+pub fn plan(scene: &Scene) -> Result<PlanOutcome, ValidationError> {
+    let target = scene.require_target()?;
+    let set = DecoupledSettings::from_scene(scene)?;
+    let mut ctx = Ctx {
+        scene,
+        target,
+        set,
+        solves: 0,
+        fallbacks: 0,
+        solve_ms: Vec::new(),
+        plan_ms: Vec::new(),
+    };
+    let main = run(&mut ctx, None);
+    let schedule: Vec<(f64, Option<f64>, Avoider)> = main
+        .events
+        .iter()
+        .map(|e| (e.t3, e.t_back, e.plan.avoider))
+        .collect();
+    let hard = if set.smoothing && !schedule.is_empty() {
+        Some(run(&mut ctx, Some(&schedule)))
+    } else {
+        None
+    };
+    let m = evaluate(
+        &main.trajectory,
+        &scene.aim,
+        &scene.obstacles,
+        scene.capture_radius,
+    );
+    let any_unavoidable = main.events.iter().any(|e| !e.plan.feasible);
+    let status = if m.collisions > 0 {
+        if any_unavoidable {
+            "collision-unavoidable"
+        } else {
+            "collided"
+        }
+    } else if m.t_intercept.is_some() {
+        "intercepted"
+    } else {
+        "timeout"
+    };
+    let (slew_v, slew_w) = peak_slew(&main.trajectory);
+    let (dev_max, dev_rms, hard_slew) = match &hard {
+        Some(h) => {
+            let (a, b) = path_deviation(&main.trajectory, &h.trajectory);
+            (a, b, Some(peak_slew(&h.trajectory)))
+        }
+        None => (0.0, 0.0, None),
+    };
+    let path_len = m.path_length.max(1e-9);
+    let events: Vec<Value> = main
+        .events
+        .iter()
+        .map(|e| {
+            json!({
+                "obstacle": scene.obstacles[e.obstacle].label(e.obstacle),
+                "side": e.plan.avoider.side_name(),
+                "t_detect": e.t_detect,
+                "t_hit": e.plan.t_hit,
+                "lead": e.plan.lead,
+                "t3": e.t3,
+                "tau_in": e.tau_in,
+                "delta": e.plan.delta,
+                "delta_max": e.plan.delta_max,
+                "t_switch_back_planned": e.plan.t3 + e.plan.delta,
+                "t_switch_back": e.t_back,
+                "delta_actual": e.t_back.map(|tb| tb - e.t3),
+                "tau_out": e.tau_out,
+                "postponements": e.postponements,
+                "predicted_cost": if e.plan.cost.is_finite() { Value::from(e.plan.cost) } else { Value::Null },
+                "predicted_min_buffer_clearance": if e.plan.min_clearance.is_finite() { Value::from(e.plan.min_clearance) } else { Value::Null },
+                "feasible": e.plan.feasible,
+                "candidates": e.plan.evaluations,
+                "orbit_radius": e.plan.avoider.orbit_radius,
+            })
+        })
+        .collect();
+    let mut all_ms = ctx.solve_ms.clone();
+    all_ms.extend_from_slice(&ctx.plan_ms);
+    let (p50, max) = p50_max(&all_ms);
+    let (a_lim, al_lim) = smooth::slew_limits(&scene.limits);
+    let first = main.events.first();
+    let solver = json!({
+        "method": "decoupled tracking / anti-collision modes with computed switching and a quintic smoothing filter",
+        "step": set.dt,
+        "switches": main.events.len(),
+        "events": events,
+        "t3": first.map(|e| e.t3),
+        "delta": first.map(|e| e.plan.delta),
+        "t_switch_back": first.and_then(|e| e.t_back),
+        "side": first.map(|e| e.plan.avoider.side_name()),
+        "intercept_solves": ctx.solves,
+        "tracking_fallbacks": ctx.fallbacks,
+        "smoothing": {
+            "enabled": set.smoothing,
+            "mixing": "quintic smoothstep 10s^3 - 15s^4 + 6s^5 over [t_s - tau, t_s]",
+            "tau_rule": "tau = (15/8) * max(|dv|/a, |domega|/alpha)",
+            "slew_limits": {"a": a_lim, "alpha": al_lim,
+                "a_default": scene.limits.a_max.is_none(), "alpha_default": scene.limits.alpha_max.is_none()},
+            "max_deviation": dev_max,
+            "rms_deviation": dev_rms,
+            "max_deviation_percent_of_path": 100.0 * dev_max / path_len,
+            "peak_slew_v": slew_v,
+            "peak_slew_omega": slew_w,
+            "unsmoothed_peak_slew_v": hard_slew.map(|h| h.0),
+            "unsmoothed_peak_slew_omega": hard_slew.map(|h| h.1),
+        },
+        "solve_ms_p50": p50,
+        "solve_ms_max": max,
+        "intercept_solve_ms": ctx.solve_ms,
+        "switch_plan_ms": ctx.plan_ms,
+    });
+    let mut extra = Map::new();
+    extra.insert("switches".into(), json!(main.events.len()));
+    extra.insert("t3".into(), json!(first.map(|e| e.t3)));
+    extra.insert("delta".into(), json!(first.map(|e| e.plan.delta)));
+    extra.insert("smoothing_max_deviation".into(), json!(dev_max));
+    extra.insert("smoothing_rms_deviation".into(), json!(dev_rms));
+    extra.insert("peak_slew_v".into(), json!(slew_v));
+    extra.insert("peak_slew_omega".into(), json!(slew_w));
+    extra.insert("solve_ms_p50".into(), json!(p50));
+    extra.insert("solve_ms_max".into(), json!(max));
+    Ok(PlanOutcome {
+        status: status.into(),
+        trajectory: main.trajectory,
+        iterations: ctx.solves,
+        solver,
+        extra_metrics: extra,
+    })
+}

@@ -1,0 +1,387 @@
+//! Observers (chapter 6): EKF on the slip-augmented state, Luenberger observer, the
+//! observer-update API (validation, late fixes, gate, observability).
+
+use pursuit::estimate::{
+    LuenbergerConfig, LuenbergerObserver, NoiseConfig, ObserverConfig, SlipEstimation,
+    SlipModel, VehicleObserver,
+};
+use pursuit::model::{wrap_angle, State};
+use pursuit::sim::{SensorParams, SimParams, SimRobot, TruthState};
+use pursuit::study::observer::error_stats;
+use pursuit::wire::{Estimate, Imu, Observation, PoseFix, Wheels};
+
+const DT: f64 = 0.01;
+
+fn manoeuvre(t: f64) -> (f64, f64) {
+    let v = if t < 0.5 {
+        0.0
+    } else {
+        (0.3 + 0.15 * t).min(0.9) - 0.3 * ((t - 6.0).max(0.0) / 2.0).min(1.0)
+    };
+    (v, 1.2 * (std::f64::consts::TAU * t / 5.0).sin())
+}
+
+fn offset(s: &State) -> State {
+    State {
+        x: s.x + 0.2,
+        y: s.y - 0.15,
+        theta: s.theta + 0.15,
+        ..*s
+    }
+}
+
+/// Runs the robot with `command`, feeding every observer; returns truth and estimates.
+fn run(
+    robot: &mut SimRobot,
+    secs: f64,
+    command: impl Fn(f64) -> (f64, f64),
+    ekfs: &mut [VehicleObserver],
+) -> (Vec<TruthState>, Vec<Vec<Estimate>>) {
+    let mut truth = Vec::new();
+    let mut est = vec![Vec::new(); ekfs.len()];
+    for _ in 0..(secs / DT).round() as usize {
+        let (v, w) = command(robot.time());
+        let obs = robot.step(v, w, DT).to_observation();
+        for (o, e) in ekfs.iter_mut().zip(est.iter_mut()) {
+            e.push(o.update(&obs).expect("simulated observations are valid"));
+        }
+        truth.push(robot.truth());
+    }
+    (truth, est)
+}
+
+#[test]
+fn ekf_on_noise_free_data_recovers_the_truth() {
+    let surface = SlipModel::slippery();
+    let params = SimParams {
+        slip: surface,
+        sensors: SensorParams::ideal(),
+        ..SimParams::default()
+    };
+    let mut robot = SimRobot::new(params, State::default(), 1);
+    let config = ObserverConfig {
+        slip: surface,
+        noise: NoiseConfig::default().scaled(0.05),
+        ..ObserverConfig::default()
+    };
+    let mut ekf = [VehicleObserver::with_initial(config, &offset(&State::default()), 0.0)];
+    let (truth, est) = run(&mut robot, 12.0, manoeuvre, &mut ekf);
+    let tail = truth.len() - 200;
+    for (t, e) in truth[tail..].iter().zip(&est[0][tail..]) {
+        assert!((t.x - e.x).hypot(t.y - e.y) < 5e-3, "position at {}: {t:?} {e:?}", t.t);
+        assert!(wrap_angle(t.theta - e.theta).abs() < 5e-3, "heading at {}", t.t);
+        assert!((t.v - e.v).abs() < 0.01 && (t.omega - e.omega).abs() < 0.02);
+        assert!((t.slip_ratio - e.slip_ratio).abs() < 0.01, "slip ratio at {}: {} vs {}", t.t, t.slip_ratio, e.slip_ratio);
+        assert!((t.slip_angle - e.slip_angle).abs() < 0.01, "slip angle at {}: {} vs {}", t.t, t.slip_angle, e.slip_angle);
+    }
+}
+
+#[test]
+fn slip_model_lowers_the_rmse_on_a_slipping_run() {
+    let surface = SlipModel::slippery();
+    let params = SimParams {
+        slip: surface,
+        ..SimParams::default()
+    };
+    let mut robot = SimRobot::new(params, State::default(), 2);
+    let cfg = |mode| ObserverConfig {
+        slip: surface,
+        slip_estimation: mode,
+        ..ObserverConfig::default()
+    };
+    let start = offset(&State::default());
+    let mut ekfs = [
+        VehicleObserver::with_initial(cfg(SlipEstimation::Model), &start, 0.0),
+        VehicleObserver::with_initial(cfg(SlipEstimation::Off), &start, 0.0),
+    ];
+    let (truth, est) = run(&mut robot, 10.0, manoeuvre, &mut ekfs);
+    let with = error_stats(&truth, &est[0]);
+    let without = error_stats(&truth, &est[1]);
+    assert!(
+        with.rmse_position < without.rmse_position,
+        "{with:?} vs {without:?}"
+    );
+    assert!(with.rmse_slip_ratio < without.rmse_slip_ratio);
+    assert!(with.rmse_slip_angle < without.rmse_slip_angle);
+    assert!(with.converged_s.is_some());
+}
+
+#[test]
+fn luenberger_error_decays_at_the_placed_rate() {
+    let params = SimParams {
+        slip: SlipModel::slippery(),
+        sensors: SensorParams::ideal(),
+        ..SimParams::default()
+    };
+    let start = State {
+        v: 0.5,
+        ..State::default()
+    };
+    let mut robot = SimRobot::new(params, start, 3);
+    let config = LuenbergerConfig {
+        slip: params.slip,
+        ..LuenbergerConfig::default()
+    };
+    let mut obs = LuenbergerObserver::new(config, &offset(&start), 0.0);
+    let z = obs.discrete_poles();
+    let zmax = z.iter().copied().fold(0.0, f64::max);
+    let mut norms = Vec::new();
+    for _ in 0..300 {
+        let frame = robot.step(0.5, 0.0, DT);
+        let e = obs.update(&frame.to_observation()).unwrap();
+        if frame.pose.is_some() {
+            let t = robot.truth();
+            let err = [
+                t.x - e.x,
+                t.y - e.y,
+                wrap_angle(t.theta - e.theta),
+                t.slip_ratio - e.slip_ratio,
+                t.slip_angle - e.slip_angle,
+            ];
+            norms.push(err.iter().map(|v| v * v).sum::<f64>().sqrt());
+        }
+    }
+    // per-fix contraction over fixes 4..12 (after the fast modes, before round-off)
+    let rate = (norms[12] / norms[4]).powf(1.0 / 8.0);
+    assert!(
+        (rate - zmax).abs() < 0.15 * zmax,
+        "measured {rate}, placed {zmax}; norms {norms:?}"
+    );
+    assert!(norms[20] < 1e-3 * norms[0]);
+}
+
+fn moving_observer() -> (VehicleObserver, f64) {
+    let mut robot = SimRobot::new(SimParams::default(), State::default(), 4);
+    let mut o = VehicleObserver::new(ObserverConfig::default());
+    for _ in 0..200 {
+        let f = robot.step(0.5, 0.3, DT);
+        o.update(&f.to_observation()).unwrap();
+    }
+    (o, robot.time())
+}
+
+#[test]
+fn invalid_observations_are_rejected_with_the_field_named_and_change_nothing() {
+    let (mut o, t) = moving_observer();
+    assert!(o.is_localised());
+    let before = (o.estimate(), o.diagnostics());
+    let base = Observation {
+        t: t + 0.01,
+        ..Observation::default()
+    };
+    let cases: Vec<(Observation, &str)> = vec![
+        (
+            Observation {
+                wheels: Some(Wheels {
+                    left: f64::NAN,
+                    right: 0.0,
+                }),
+                ..base.clone()
+            },
+            "wheels.left",
+        ),
+        (
+            Observation {
+                imu: Some(Imu {
+                    ax: 0.0,
+                    ay: 0.0,
+                    wz: f64::INFINITY,
+                }),
+                ..base.clone()
+            },
+            "imu.wz",
+        ),
+        (
+            Observation {
+                imu: Some(Imu {
+                    ax: 1e6,
+                    ay: 0.0,
+                    wz: 0.0,
+                }),
+                ..base.clone()
+            },
+            "imu.ax",
+        ),
+        (
+            Observation {
+                pose: Some(PoseFix {
+                    x: 1e12,
+                    y: 0.0,
+                    theta: 0.0,
+                    t: None,
+                }),
+                ..base.clone()
+            },
+            "pose.x",
+        ),
+        (
+            Observation {
+                pose: Some(PoseFix {
+                    x: 0.0,
+                    y: 0.0,
+                    theta: 0.0,
+                    t: Some(t + 1.0),
+                }),
+                ..base.clone()
+            },
+            "pose.t",
+        ),
+        (
+            Observation {
+                t: f64::NAN,
+                ..base.clone()
+            },
+            "t",
+        ),
+        (
+            Observation {
+                t: t - 0.5,
+                wheels: Some(Wheels {
+                    left: 1.0,
+                    right: 1.0,
+                }),
+                ..base.clone()
+            },
+            "t",
+        ),
+    ];
+    for (obs, field) in cases {
+        let e = o.update(&obs).unwrap_err();
+        assert_eq!(e.field, field, "{e}");
+        assert_eq!((o.estimate(), o.diagnostics()), before, "changed by {field}");
+    }
+    // the Luenberger observer validates the same way
+    let mut lin = LuenbergerObserver::new(LuenbergerConfig::default(), &State::default(), 0.0);
+    let bad = Observation {
+        t: 0.1,
+        wheels: Some(Wheels {
+            left: 0.0,
+            right: f64::NAN,
+        }),
+        ..Observation::default()
+    };
+    let before = lin.estimate();
+    assert_eq!(lin.update(&bad).unwrap_err().field, "wheels.right");
+    assert_eq!(lin.estimate(), before);
+}
+
+#[test]
+fn without_camera_fixes_the_position_covariance_grows() {
+    let mut robot = SimRobot::new(SimParams::default(), State::default(), 5);
+    let mut o = VehicleObserver::with_initial(ObserverConfig::default(), &State::default(), 0.0);
+    for _ in 0..200 {
+        o.update(&robot.step(0.5, 0.4, DT).to_observation()).unwrap();
+    }
+    let mut stds = vec![o.diagnostics().position_std];
+    for k in 0..500 {
+        let mut obs = robot.step(0.5, 0.4, DT).to_observation();
+        obs.pose = None;
+        let e = o.update(&obs).unwrap();
+        if k % 100 == 99 {
+            assert_eq!(e.covariance.len(), 49);
+            stds.push((e.covariance[0] + e.covariance[8]).sqrt());
+        }
+    }
+    for w in stds.windows(2) {
+        assert!(w[1] > w[0], "position std must grow without fixes: {stds:?}");
+    }
+    assert!(stds[5] > 2.0 * stds[0], "{stds:?}");
+    let d = o.diagnostics();
+    assert!(d.since_last_fix_s.unwrap() > 4.9);
+}
+
+#[test]
+fn late_fix_equals_in_order_fix() {
+    // the same measurements, the fix once delivered at capture time, once 60 ms late
+    let mut robot = SimRobot::new(SimParams::default(), State::default(), 6);
+    let mut frames = Vec::new();
+    for _ in 0..300 {
+        let mut f = robot.step(0.6, 0.5, DT).to_observation();
+        f.t += 0.005; // motion data half a step after the capture grid
+        if let Some(p) = f.pose.as_mut() {
+            p.t = p.t.map(|t| t - 0.05 + 0.0); // keep capture times on the grid
+        }
+        frames.push(f);
+    }
+    let mut in_order = VehicleObserver::with_initial(ObserverConfig::default(), &State::default(), 0.0);
+    let mut late = in_order.clone();
+    // in order: a fix goes in right at its capture time
+    let mut pending: Vec<Observation> = Vec::new();
+    for f in &frames {
+        let mut motion = f.clone();
+        motion.pose = None;
+        if let Some(p) = f.pose {
+            let tc = p.t.unwrap();
+            in_order
+                .update(&Observation {
+                    t: tc,
+                    pose: Some(p),
+                    ..Observation::default()
+                })
+                .unwrap();
+            pending.push(Observation {
+                t: tc + 0.06,
+                pose: Some(p),
+                ..Observation::default()
+            });
+        }
+        in_order.update(&motion).unwrap();
+        late.update(&motion).unwrap();
+        pending.retain(|p| {
+            if p.t <= motion.t {
+                late.update(p).unwrap();
+                false
+            } else {
+                true
+            }
+        });
+    }
+    let (a, b) = (in_order.estimate().unwrap(), late.estimate().unwrap());
+    assert!(late.diagnostics().fixes_late > 10);
+    assert!((a.x - b.x).abs() < 1e-6 && (a.y - b.y).abs() < 1e-6, "{a:?} vs {b:?}");
+    assert!((a.theta - b.theta).abs() < 1e-6);
+    assert!((a.slip_ratio - b.slip_ratio).abs() < 1e-6);
+}
+
+#[test]
+fn outlier_fix_is_gated() {
+    let (mut o, t) = moving_observer();
+    let before = o.estimate().unwrap();
+    let accepted = o.diagnostics().fixes_accepted;
+    let e = o
+        .update(&Observation {
+            t,
+            pose: Some(PoseFix {
+                x: before.x + 1.0,
+                y: before.y,
+                theta: before.theta,
+                t: None,
+            }),
+            ..Observation::default()
+        })
+        .unwrap();
+    assert!((e.x - before.x).abs() < 0.05, "{e:?}");
+    let d = o.diagnostics();
+    assert_eq!(d.fixes_accepted, accepted);
+    assert!(d.fixes_gated >= 1 && d.last_pose_nis.unwrap() > 16.0);
+}
+
+#[test]
+fn estimate_carries_the_contract_fields() {
+    let (o, _) = moving_observer();
+    let e = o.estimate().unwrap();
+    assert_eq!(e.covariance.len(), 49);
+    for i in 0..7 {
+        assert!(e.covariance[i * 7 + i] >= 0.0);
+        for j in 0..7 {
+            assert!((e.covariance[i * 7 + j] - e.covariance[j * 7 + i]).abs() < 1e-12);
+        }
+    }
+    let j = serde_json::to_value(&e).unwrap();
+    for k in ["t", "x", "y", "theta", "v", "omega", "slip_ratio", "slip_angle", "covariance"] {
+        assert!(j.get(k).is_some(), "{k}");
+    }
+    let p = o.predict(e.t + 0.5).unwrap();
+    assert!(p.t > e.t && p.covariance[0] > e.covariance[0]);
+    assert_eq!(o.estimate().unwrap(), e, "predict does not mutate");
+}

@@ -1,0 +1,338 @@
+//! The Zenoh transport with real sessions on loopback (multicast scouting off, explicit
+//! `tcp/127.0.0.1:{free port}` endpoints): queryables answer what the handler answers,
+//! a simulated vehicle publishes observations and receives plans, losing its session
+//! produces a `stopped` plan and coming back a fresh one, and a closed-loop run over
+//! Zenoh reaches the intercept. Every wait is on an event (a sample) with a timeout.
+
+use pursuit::model::{Obstacle, State, TargetMotion};
+use pursuit::service::zenoh::{free_loopback_port, serve, Keys, ZenohSettings};
+use pursuit::service::{Service, ServiceConfig};
+use pursuit::sim::{SensorParams, SimParams};
+use pursuit::vehicle::{
+    link, Autopilot, AutopilotConfig, DeadReckoning, DeadReckoningConfig, LinkOptions,
+    SimulatedRobot, Vehicle,
+};
+use pursuit::wire::Plan;
+use serde_json::{json, Value};
+use std::ops::ControlFlow;
+use std::time::Duration;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::Subscriber;
+use zenoh::sample::Sample;
+use zenoh::Session;
+
+const WAIT: Duration = Duration::from_secs(30);
+
+struct Harness {
+    service: Service,
+    port: u16,
+    service_session: Session,
+    stop: tokio::sync::watch::Sender<bool>,
+    task: tokio::task::JoinHandle<anyhow::Result<()>>,
+}
+
+impl Harness {
+    async fn start() -> Self {
+        let service = Service::open(ServiceConfig::default()).await.unwrap();
+        let port = free_loopback_port().unwrap();
+        let service_session = ZenohSettings::loopback_listener(port).open().await.unwrap();
+        let (stop, mut rx) = tokio::sync::watch::channel(false);
+        let task = {
+            let (s, svc) = (service_session.clone(), service.clone());
+            tokio::spawn(async move {
+                serve(&s, "pursuit", svc, async move {
+                    let _ = rx.wait_for(|v| *v).await;
+                })
+                .await
+            })
+        };
+        Self {
+            service,
+            port,
+            service_session,
+            stop,
+            task,
+        }
+    }
+
+    async fn peer(&self) -> Session {
+        ZenohSettings::loopback_connector(self.port).open().await.unwrap()
+    }
+
+    async fn stop(self) {
+        let _ = self.stop.send(true);
+        self.task.await.unwrap().unwrap();
+        self.service_session.close().await.unwrap();
+        self.service.shutdown().await;
+    }
+}
+
+/// The next plan on `sub` that satisfies `pred`.
+async fn plan_where(
+    sub: &Subscriber<FifoChannelHandler<Sample>>,
+    what: &str,
+    pred: impl Fn(&Plan) -> bool,
+) -> Plan {
+    tokio::time::timeout(WAIT, async {
+        loop {
+            let s = sub.recv_async().await.expect("plan subscriber closed");
+            let p: Plan = serde_json::from_slice(&s.payload().to_bytes()).expect("a plan");
+            if pred(&p) {
+                return p;
+            }
+        }
+    })
+    .await
+    .unwrap_or_else(|_| panic!("timed out waiting for {what}"))
+}
+
+/// Removes wall-clock measurements (solve times) that differ between two solves.
+fn without_timings(mut v: Value) -> Value {
+    fn strip(v: &mut Value) {
+        match v {
+            Value::Object(m) => {
+                m.retain(|k, _| {
+                    !(k.contains("time_ms")
+                        || k.ends_with("_ms")
+                        || k.contains("elapsed")
+                        || k.contains("wall")
+                        || k == "solve_time"
+                        || k == "duration_s")
+                });
+                m.values_mut().for_each(strip);
+            }
+            Value::Array(a) => a.iter_mut().for_each(strip),
+            _ => {}
+        }
+    }
+    strip(&mut v);
+    v
+}
+
+async fn query(session: &Session, key: &str, body: &[u8]) -> Result<Value, Value> {
+    let replies = session
+        .get(key)
+        .payload(body.to_vec())
+        .timeout(WAIT)
+        .await
+        .unwrap();
+    let reply = tokio::time::timeout(WAIT, replies.recv_async())
+        .await
+        .expect("query timed out")
+        .expect("no reply");
+    match reply.result() {
+        Ok(sample) => Ok(serde_json::from_slice(&sample.payload().to_bytes()).unwrap()),
+        Err(err) => Err(serde_json::from_slice(&err.payload().to_bytes()).unwrap()),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn queryables_answer_the_same_json_as_the_handler() {
+    let h = Harness::start().await;
+    let client = h.peer().await;
+    let keys = Keys::new("pursuit");
+
+    let plan_body = json!({
+        "pursuer": {"x": 0, "y": 0, "theta": 0},
+        "limits": {"v_max": 1, "omega_max": 2},
+        "target": {"x": 3, "y": 1, "vx": 0, "vy": 0.2},
+        "obstacles": [],
+        "planner": "pure-pursuit"
+    })
+    .to_string();
+    let direct = h.service.plan(plan_body.as_bytes()).await.unwrap();
+    let over_zenoh = query(&client, &keys.plan_query(), plan_body.as_bytes())
+        .await
+        .expect("a plan");
+    assert_eq!(without_timings(over_zenoh), without_timings(direct));
+
+    let intercept_body = json!({
+        "pursuer": {"x": 0, "y": 0, "theta": 0},
+        "limits": {"v_max": 1, "omega_max": 2},
+        "target": {"x": 2, "y": 0, "vx": 0, "vy": 0}
+    })
+    .to_string();
+    let direct = h
+        .service
+        .intercept_time(intercept_body.as_bytes())
+        .await
+        .unwrap();
+    let over_zenoh = query(&client, &keys.intercept_query(), intercept_body.as_bytes())
+        .await
+        .expect("an intercept answer");
+    assert_eq!(without_timings(over_zenoh), without_timings(direct));
+
+    // Errors: an error reply carrying the same problem JSON.
+    for (key, body, status, field) in [
+        (keys.plan_query(), "{not json".to_string(), 400, None),
+        (
+            keys.plan_query(),
+            plan_body.replace("\"v_max\":1", "\"v_max\":-1"),
+            422,
+            Some("limits.v_max"),
+        ),
+        (
+            keys.intercept_query(),
+            intercept_body.replace("\"x\":2", "\"x\":NaN"),
+            422,
+            Some("target.x"),
+        ),
+        (keys.plan_query(), String::new(), 400, None),
+    ] {
+        let direct = match key.ends_with("plan") {
+            true => h.service.plan(body.as_bytes()).await,
+            false => h.service.intercept_time(body.as_bytes()).await,
+        }
+        .unwrap_err();
+        let problem = query(&client, &key, body.as_bytes())
+            .await
+            .expect_err("an error reply");
+        assert_eq!(problem, serde_json::to_value(&direct).unwrap(), "{body}");
+        assert_eq!(problem["status"], status);
+        if let Some(f) = field {
+            assert_eq!(problem["field"], f);
+        }
+    }
+    client.close().await.unwrap();
+    h.stop().await;
+}
+
+fn sim_vehicle(start: State, seed: u64) -> Vehicle<SimulatedRobot> {
+    let params = SimParams {
+        sensors: SensorParams::ideal(),
+        ..SimParams::default()
+    };
+    Vehicle::new(
+        SimulatedRobot::new(params, start, seed, 0.0),
+        Box::new(DeadReckoning::new(DeadReckoningConfig {
+            geometry: params.geometry,
+            ..DeadReckoningConfig::default()
+        })),
+        Autopilot::new(AutopilotConfig::default()),
+    )
+}
+
+/// Spawns a real-time simulated vehicle on its own session; returns the session and
+/// the task (stop it by closing the session and aborting the task).
+async fn spawn_vehicle(
+    h: &Harness,
+    id: &str,
+    start: State,
+) -> (Session, tokio::task::JoinHandle<anyhow::Result<link::LinkStats>>) {
+    let session = h.peer().await;
+    let s = session.clone();
+    let options = LinkOptions::new(id);
+    let task = tokio::spawn(async move {
+        let mut v = sim_vehicle(start, 3);
+        link::run(&s, &options, &mut v, std::future::pending::<()>(), |_| {
+            ControlFlow::Continue(())
+        })
+        .await
+    });
+    (session, task)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn vehicle_gets_plans_link_loss_stops_it_and_reconnect_replans() {
+    let h = Harness::start().await;
+    let keys = Keys::new("pursuit");
+    let fleet = h.peer().await;
+    let plans = fleet.declare_subscriber(keys.plan("r1")).await.unwrap();
+    let problems = fleet.declare_subscriber(keys.problem("r1")).await.unwrap();
+
+    // An unknown vehicle registers itself with its first observations; without a
+    // mission its plan is `stopped`.
+    let (vs, vt) = spawn_vehicle(&h, "r1", State::at_rest(0.0, 0.0, 0.0)).await;
+    let first = plan_where(&plans, "a first (stopped) plan", |_| true).await;
+    assert_eq!(first.mode, "stopped");
+    assert!(h.service.get_vehicle("r1").is_ok());
+
+    // The fleet manager configures it (HTTP-equivalent call) and puts a mission over
+    // Zenoh; an invalid mission is answered on the problem key.
+    h.service
+        .put_vehicle(
+            "r1",
+            json!({"limits": {"v_max": 1, "omega_max": 2}, "planner": "pure-pursuit"})
+                .to_string()
+                .as_bytes(),
+        )
+        .await
+        .unwrap();
+    fleet
+        .put(keys.mission("r1"), r#"{"target":{"x":5,"y":0,"vx":0,"vy":NaN}}"#)
+        .await
+        .unwrap();
+    let p = tokio::time::timeout(WAIT, problems.recv_async())
+        .await
+        .expect("a problem for the bad mission")
+        .unwrap();
+    let p: Value = serde_json::from_slice(&p.payload().to_bytes()).unwrap();
+    assert_eq!(p["status"], 422);
+    let mission = json!({"target": {"x": 6, "y": 1, "vx": 0, "vy": 0}, "obstacles": []});
+    fleet
+        .put(keys.mission("r1"), mission.to_string())
+        .await
+        .unwrap();
+    let tracking = plan_where(&plans, "a tracking plan", |p| {
+        p.mode == "tracking" || p.mode == "avoiding"
+    })
+    .await;
+    assert!(tracking.seq > first.seq);
+    assert!(tracking.trajectory.len() > 1);
+    assert!(tracking.valid_until > tracking.t0);
+    // A few more replans follow (receding horizon).
+    let later = plan_where(&plans, "a replan", |p| p.seq > tracking.seq + 2).await;
+    assert!(later.t0 > tracking.t0);
+
+    // The vehicle's session goes away: its liveliness token disappears and the
+    // service terminates the plan.
+    vt.abort();
+    let _ = vt.await;
+    vs.close().await.unwrap();
+    let stopped = plan_where(&plans, "the stopped plan after link loss", |p| {
+        p.mode == "stopped" && p.seq > later.seq
+    })
+    .await;
+    let view = h.service.get_vehicle("r1").unwrap();
+    assert_eq!(view["link"], "lost");
+
+    // It comes back (a new session, a new token): a fresh plan from a cold start.
+    let (vs2, vt2) = spawn_vehicle(&h, "r1", State::at_rest(0.5, 0.0, 0.0)).await;
+    let fresh = plan_where(&plans, "a fresh plan after reconnecting", |p| {
+        p.seq > stopped.seq && p.mode != "stopped"
+    })
+    .await;
+    assert!(fresh.trajectory.len() > 1);
+    assert_eq!(h.service.get_vehicle("r1").unwrap()["link"], "up");
+    vt2.abort();
+    let _ = vt2.await;
+    vs2.close().await.unwrap();
+    fleet.close().await.unwrap();
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn closed_loop_over_zenoh_reaches_the_intercept() {
+    let scenario = pursuit::demo::Scenario {
+        description: "test: a crossing target and one disc".into(),
+        target: TargetMotion::constant_velocity(3.0, 1.5, 0.0, -0.2),
+        obstacles: vec![Obstacle::circle(1.5, 0.6, 0.25)],
+        time_limit: 20.0,
+        ..pursuit::demo::Scenario::default()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let out = pursuit::demo::run_scenario(&scenario, 11, dir.path())
+        .await
+        .unwrap();
+    assert!(
+        out.intercepted,
+        "no intercept: final distance {} after {} s",
+        out.final_distance, out.sim_time
+    );
+    assert!(out.plans > 3, "{} plans", out.plans);
+    assert_eq!(out.collisions, 0, "min clearance {:?}", out.min_clearance);
+    assert!(out.observations > 50);
+    // The service's estimate follows the truth.
+    assert!(out.estimates > 10);
+    assert!(out.estimate_rms.unwrap() < 0.1, "{:?}", out.estimate_rms);
+}
