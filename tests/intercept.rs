@@ -45,7 +45,7 @@ fn explore_one() {
     };
     let mut p = InterceptProblem::new(st, l, tg, w);
     p.horizon = h;
-    p.settings.polish = false;
+    p.settings.polish = std::env::var("POLISH").is_ok();
     let s = solve(&p).unwrap();
     let tr = &s.trajectory;
     let step = (tr.len() / 40).max(1);

@@ -4,8 +4,8 @@
 use pursuit::model::trajectory::check_consistency;
 use pursuit::model::{Limits, Obstacle, State, Vec2};
 use pursuit::plan::potential::{
-    self, search, CriticalPoint, FieldParams, Method, Outcome, PotentialController,
-    PotentialField, Run, SearchParams, SearchResult,
+    self, search, CriticalPoint, FieldParams, Method, Outcome, PotentialController, PotentialField,
+    Run, SearchParams, SearchResult,
 };
 use pursuit::plan::{plan, PlannerKind, Scene};
 use pursuit::wire::{parse_json, PlanRequest};
@@ -48,7 +48,10 @@ fn no_obstacles_every_method_goes_straight() {
         assert_eq!(s.outcome, Outcome::Converged, "{m}");
         for w in s.path.windows(2) {
             let d = w[1] - w[0];
-            assert!((d.y.atan2(d.x) - heading).abs() < 1e-9, "{m}: heading changes");
+            assert!(
+                (d.y.atan2(d.x) - heading).abs() < 1e-9,
+                "{m}: heading changes"
+            );
         }
         let dist = (gx * gx + gy * gy).sqrt();
         let left = (s.path.last().unwrap() - Vec2::new(gx, gy)).norm();
@@ -102,9 +105,11 @@ fn gradient_and_hessian_match_finite_differences() {
         let p = Vec2::new(rng.random_range(0.0..7.0), rng.random_range(-2.0..4.0));
         let rho = f.representative_clearance(p);
         // Skip the kink at ρ₀ and the tiny handover region: the field is C¹ there.
-        if rho < 0.02 || f.repellers().iter().any(|r| {
-            ((p - r.center).norm() - r.radius - params.influence_distance).abs() < 1e-3
-        }) {
+        if rho < 0.02
+            || f.repellers().iter().any(|r| {
+                ((p - r.center).norm() - r.radius - params.influence_distance).abs() < 1e-3
+            })
+        {
             continue;
         }
         if rho < params.influence_distance {
@@ -130,7 +135,10 @@ fn gradient_and_hessian_match_finite_differences() {
         }
         assert!((e.hessian[(0, 1)] - e.hessian[(1, 0)]).abs() < 1e-9);
     }
-    assert!(inside_zones > 50, "only {inside_zones} samples in influence zones");
+    assert!(
+        inside_zones > 50,
+        "only {inside_zones} samples in influence zones"
+    );
 }
 
 #[test]
@@ -139,7 +147,11 @@ fn every_method_converges_on_a_convex_field() {
     // is convex along the whole path.
     let obstacles = [Obstacle::circle(0.0, 6.0, 0.5)];
     for m in Method::ALL {
-        for start in [Vec2::new(-3.0, -2.0), Vec2::new(4.0, 1.0), Vec2::new(0.3, -4.0)] {
+        for start in [
+            Vec2::new(-3.0, -2.0),
+            Vec2::new(4.0, 1.0),
+            Vec2::new(0.3, -4.0),
+        ] {
             let f = PotentialField::from_obstacles(
                 Vec2::new(1.0, 0.5),
                 &obstacles,
@@ -237,7 +249,10 @@ fn a_trap_is_reported_not_looped_on() {
     }));
     for m in Method::NAMES {
         let mut r = req.clone();
-        r.options.as_mut().unwrap().insert("method".into(), json!(m));
+        r.options
+            .as_mut()
+            .unwrap()
+            .insert("method".into(), json!(m));
         let resp = plan(&r).unwrap();
         assert_ne!(resp.status, "converged", "{m}");
         assert!(resp.metrics.iterations <= 500);
@@ -266,7 +281,8 @@ fn planned_trajectories_obey_the_convention_and_limits() {
             for w in resp.trajectory.windows(2) {
                 let dt = w[1].t - w[0].t;
                 assert!(dt > 0.0);
-                if let (Some(a), true) = (limits.a_max, w[1].t < resp.trajectory.last().unwrap().t) {
+                if let (Some(a), true) = (limits.a_max, w[1].t < resp.trajectory.last().unwrap().t)
+                {
                     assert!((w[1].v - w[0].v).abs() <= a * dt + 1e-9);
                 }
             }
@@ -319,7 +335,11 @@ fn controller_commands_stay_within_limits() {
         v: 0.5,
         omega: 0.0,
     };
-    for (t, target) in [(0.0, Vec2::new(5.0, 0.0)), (0.05, Vec2::new(5.01, 0.0)), (0.1, Vec2::new(f64::NAN, 0.0))] {
+    for (t, target) in [
+        (0.0, Vec2::new(5.0, 0.0)),
+        (0.05, Vec2::new(5.01, 0.0)),
+        (0.1, Vec2::new(f64::NAN, 0.0)),
+    ] {
         let (v, w) = c.command(t, &s, target, &obstacles);
         assert!(limits.admits(v, w, 1e-12) && (v - s.v).abs() <= 0.05 + 1e-12);
     }
@@ -335,19 +355,48 @@ fn invalid_input_is_rejected_with_the_field_named() {
         "planner": "potential"
     });
     let cases: Vec<(Box<dyn Fn(&mut Value)>, &str)> = vec![
-        (Box::new(|v| v["obstacles"][0]["radius"] = json!(-0.3)), "obstacles[0].radius"),
-        (Box::new(|v| v["options"] = json!({"method": "bfgs"})), "options.method"),
-        (Box::new(|v| v["options"] = json!({"max_step": -1.0})), "options.max_step"),
-        (Box::new(|v| v["options"] = json!({"repulsive_gain": "lots"})), "options.repulsive_gain"),
-        (Box::new(|v| v["options"] = json!({"max_iterations": 0})), "options.max_iterations"),
-        (Box::new(|v| v["options"] = json!({"influence_distance": 0.0})), "options.influence_distance"),
-        (Box::new(|v| v["limits"]["v_max"] = json!(0.0)), "limits.v_max"),
-        (Box::new(|v| { v.as_object_mut().unwrap().remove("goal"); }), "goal"),
-        (Box::new(|v| {
-            v["target"] = json!({"x": 1.0, "y": 1.0, "vx": 0.0, "vy": 0.0});
-            v.as_object_mut().unwrap().remove("goal");
-            v["options"] = json!({"mode": "search"});
-        }), "options.mode"),
+        (
+            Box::new(|v| v["obstacles"][0]["radius"] = json!(-0.3)),
+            "obstacles[0].radius",
+        ),
+        (
+            Box::new(|v| v["options"] = json!({"method": "bfgs"})),
+            "options.method",
+        ),
+        (
+            Box::new(|v| v["options"] = json!({"max_step": -1.0})),
+            "options.max_step",
+        ),
+        (
+            Box::new(|v| v["options"] = json!({"repulsive_gain": "lots"})),
+            "options.repulsive_gain",
+        ),
+        (
+            Box::new(|v| v["options"] = json!({"max_iterations": 0})),
+            "options.max_iterations",
+        ),
+        (
+            Box::new(|v| v["options"] = json!({"influence_distance": 0.0})),
+            "options.influence_distance",
+        ),
+        (
+            Box::new(|v| v["limits"]["v_max"] = json!(0.0)),
+            "limits.v_max",
+        ),
+        (
+            Box::new(|v| {
+                v.as_object_mut().unwrap().remove("goal");
+            }),
+            "goal",
+        ),
+        (
+            Box::new(|v| {
+                v["target"] = json!({"x": 1.0, "y": 1.0, "vx": 0.0, "vy": 0.0});
+                v.as_object_mut().unwrap().remove("goal");
+                v["options"] = json!({"mode": "search"});
+            }),
+            "options.mode",
+        ),
         (Box::new(|v| v["planner"] = json!("potentials")), "planner"),
     ];
     for (edit, field) in cases {

@@ -95,8 +95,10 @@ pub fn run() -> anyhow::Result<StudyOutput> {
             scene0.get_or_insert(scene);
         }
         if let (Some(f), Some(sc)) = (field, scene0) {
-            out.plots
-                .push((format!("path-search-{env}.svg"), plot_environment(env, &f, &sc, &paths)));
+            out.plots.push((
+                format!("path-search-{env}.svg"),
+                plot_environment(env, &f, &sc, &paths),
+            ));
         }
     }
     table.notes = notes(&turning);
@@ -177,10 +179,15 @@ fn plot_environment(
             0.5 * k * r * r
         })
         .collect();
-    let mut series: Vec<Series> = contours(|x, y| field.value(Vec2::new(x, y)), (x0, x1, y0, y1), (180, 150), &levels)
-        .into_iter()
-        .map(Series::faint)
-        .collect();
+    let mut series: Vec<Series> = contours(
+        |x, y| field.value(Vec2::new(x, y)),
+        (x0, x1, y0, y1),
+        (180, 150),
+        &levels,
+    )
+    .into_iter()
+    .map(Series::faint)
+    .collect();
     for (i, (method, p)) in paths.iter().enumerate() {
         series.push(Series::line(
             method.as_str(),
@@ -237,8 +244,12 @@ pub fn contours(
 ) -> Vec<Vec<(f64, f64)>> {
     let (x0, x1, y0, y1) = bounds;
     let (nx, ny) = (grid.0.max(2), grid.1.max(2));
-    let xs: Vec<f64> = (0..nx).map(|i| x0 + (x1 - x0) * i as f64 / (nx - 1) as f64).collect();
-    let ys: Vec<f64> = (0..ny).map(|j| y0 + (y1 - y0) * j as f64 / (ny - 1) as f64).collect();
+    let xs: Vec<f64> = (0..nx)
+        .map(|i| x0 + (x1 - x0) * i as f64 / (nx - 1) as f64)
+        .collect();
+    let ys: Vec<f64> = (0..ny)
+        .map(|j| y0 + (y1 - y0) * j as f64 / (ny - 1) as f64)
+        .collect();
     let cap = |v: f64| if v.is_finite() { v.min(1e12) } else { 1e12 };
     let vals: Vec<f64> = (0..ny)
         .flat_map(|j| (0..nx).map(move |i| (i, j)))
@@ -278,7 +289,8 @@ pub fn contours(
                     2 => segs.push((crossing[0], crossing[1])),
                     4 => {
                         let centre = 0.25 * (a + b + c + d) > level;
-                        let [bottom, right, top, left] = [edges[0].0, edges[1].0, edges[2].0, edges[3].0];
+                        let [bottom, right, top, left] =
+                            [edges[0].0, edges[1].0, edges[2].0, edges[3].0];
                         if centre == above[0] {
                             segs.push((bottom, right));
                             segs.push((top, left));
@@ -306,13 +318,21 @@ pub fn contours(
                 std::collections::VecDeque::from([segs[s0].0, segs[s0].1]);
             for forward in [true, false] {
                 loop {
-                    let end = if forward { chain[chain.len() - 1] } else { chain[0] };
+                    let end = if forward {
+                        chain[chain.len() - 1]
+                    } else {
+                        chain[0]
+                    };
                     let next = by_key
                         .get(&end)
                         .and_then(|v| v.iter().copied().find(|&s| !used[s]));
                     let Some(s) = next else { break };
                     used[s] = true;
-                    let other = if segs[s].0 == end { segs[s].1 } else { segs[s].0 };
+                    let other = if segs[s].0 == end {
+                        segs[s].1
+                    } else {
+                        segs[s].0
+                    };
                     if forward {
                         chain.push_back(other);
                     } else {
@@ -344,6 +364,9 @@ mod tests {
             assert!(((x * x + y * y).sqrt() - 1.0).abs() < 0.01);
         }
         let (a, b) = (c[0][0], c[0][c[0].len() - 1]);
-        assert!((a.0 - b.0).abs() < 1e-12 && (a.1 - b.1).abs() < 1e-12, "closed ring");
+        assert!(
+            (a.0 - b.0).abs() < 1e-12 && (a.1 - b.1).abs() < 1e-12,
+            "closed ring"
+        );
     }
 }

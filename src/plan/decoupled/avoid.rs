@@ -121,6 +121,8 @@ pub struct AvoidPlan {
     pub resume_state: State,
     /// Candidates scored.
     pub evaluations: usize,
+    /// Smoothing window before `t3` (s; 0 without smoothing).
+    pub tau_in: f64,
 }
 
 /// Inputs of the switching plan.
@@ -138,6 +140,9 @@ pub struct PlanInput<'a> {
     pub heading_gain: f64,
     /// End of the run (s).
     pub t_limit: f64,
+    /// With the smoothing filter: the current time, before which no smoothing window
+    /// may start (candidates whose window would not fit are used only if none fits).
+    pub window_from: Option<f64>,
 }
 
 /// Smallest distance from `p` to any representative circle at time `t` (m).
@@ -214,6 +219,7 @@ pub fn plan_avoidance(
     let lead_stride = ((LEAD_STEP / dt).round() as usize).max(1);
     let delta_stride = lead_stride;
     let mut best: Option<AvoidPlan> = None;
+    let mut best_unfit: Option<AvoidPlan> = None;
     let mut fallback: Option<(f64, AvoidPlan)> = None;
     let mut evaluations = 0;
     for side in [1.0, -1.0] {
@@ -230,6 +236,14 @@ pub fn plan_avoidance(
             let p3 = &path[i3];
             let t3 = p3.t;
             let mut s = p3.state();
+            let tau_in = match inp.window_from {
+                Some(_) => {
+                    let ua = av.control(&s, t3, o, inp.limits);
+                    super::smooth::window(ua.0 - p3.v, ua.1 - p3.omega, inp.limits, 2.0 * dt)
+                }
+                None => 0.0,
+            };
+            let fits = inp.window_from.is_none_or(|t0| t3 - tau_in >= t0 - 1e-9);
             let d3 = (s.position() - o.center(t3)).norm();
             let closing = (inp.limits.v_max - o.velocity().norm()).max(0.25 * inp.limits.v_max);
             let delta_max = ((std::f64::consts::TAU * orbit + 2.0 * d3) / closing + 1.0)
@@ -245,6 +259,7 @@ pub fn plan_avoidance(
                             running: f64,
                             min_clear: f64,
                             best: &mut Option<AvoidPlan>,
+                            best_unfit: &mut Option<AvoidPlan>,
                             fallback: &mut Option<(f64, AvoidPlan)>,
                             evaluations: &mut usize| {
                 *evaluations += 1;
@@ -262,10 +277,12 @@ pub fn plan_avoidance(
                     min_clearance: min_clear,
                     resume_state: *s,
                     evaluations: 0,
+                    tau_in,
                 };
                 if plan.feasible {
-                    if best.is_none_or(|b| plan.cost < b.cost) {
-                        *best = Some(plan);
+                    let slot = if fits { best } else { best_unfit };
+                    if slot.is_none_or(|b| plan.cost < b.cost) {
+                        *slot = Some(plan);
                     }
                 } else {
                     let key = if clear { min_clear } else { min_clear.min(0.0) - 1.0 };
@@ -291,6 +308,7 @@ pub fn plan_avoidance(
                         running,
                         min_clear,
                         &mut best,
+                        &mut best_unfit,
                         &mut fallback,
                         &mut evaluations,
                     );
@@ -301,7 +319,7 @@ pub fn plan_avoidance(
             }
         }
     }
-    let mut plan = best.or(fallback.map(|f| f.1)).unwrap_or(AvoidPlan {
+    let mut plan = best.or(best_unfit).or(fallback.map(|f| f.1)).unwrap_or(AvoidPlan {
         avoider: Avoider {
             obstacle,
             side: 1.0,
@@ -319,6 +337,7 @@ pub fn plan_avoidance(
         min_clearance: f64::NEG_INFINITY,
         resume_state: path.first().map(|p| p.state()).unwrap_or_default(),
         evaluations: 0,
+        tau_in: 0.0,
     });
     plan.evaluations = evaluations;
     plan
@@ -367,6 +386,7 @@ mod tests {
             orbit_margin: 0.05,
             heading_gain: 6.0,
             t_limit: 30.0,
+            window_from: Some(0.0),
         };
         // straight tracking path up the y axis
         let s = State::at_rest(0.0, 0.0, std::f64::consts::FRAC_PI_2);

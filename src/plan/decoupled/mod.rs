@@ -31,7 +31,7 @@
 //! `collision-unavoidable` (crossed, and some avoidance had no admissible candidate).
 //!
 //! Options: `step` (s, 0.02), `time_limit` (s, 60), `orbit_margin` (m, 0.05),
-//! `heading_gain` (1/s, default `ω_max / 0.35`), `smoothing` (true), `max_switches`
+//! `heading_gain` (1/s, default `ω_max / 0.5 rad`), `smoothing` (true), `max_switches`
 //! (default `4·obstacles + 4`), `capture_radius`.
 
 pub mod avoid;
@@ -95,7 +95,7 @@ impl DecoupledSettings {
             orbit_margin: o.f64_in("orbit_margin", 0.05, 0.0, 10.0)?,
             heading_gain: o.f64_in(
                 "heading_gain",
-                scene.limits.omega_max / 0.35,
+                scene.limits.omega_max / 0.5,
                 1e-3,
                 1e4,
             )?,
@@ -360,6 +360,7 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                                 min_clearance: 0.0,
                                 resume_state: s,
                                 evaluations: 0,
+                                tau_in: 0.0,
                             };
                             *pending = Some((plan, 0.0, t3));
                         }
@@ -379,21 +380,11 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                                 orbit_margin: ctx.set.orbit_margin,
                                 heading_gain: ctx.set.heading_gain,
                                 t_limit: ctx.set.time_limit,
+                                window_from: smoothing.then_some(t),
                             };
                             let plan = plan_avoidance(&inp, &path, hit_idx, t_hit, j);
                             ctx.plan_ms.push(clock.elapsed().as_secs_f64() * 1e3);
-                            let p3 = &path[plan.t3_index.min(path.len() - 1)];
-                            let tau_in = if smoothing {
-                                let ua = plan.avoider.control(
-                                    &p3.state(),
-                                    p3.t,
-                                    &obstacles[j],
-                                    &limits,
-                                );
-                                smooth::window(ua.0 - p3.v, ua.1 - p3.omega, &limits, 2.0 * dt)
-                            } else {
-                                0.0
-                            };
+                            let tau_in = plan.tau_in;
                             let start = (plan.t3 - tau_in).max(t);
                             events.push(SwitchEvent {
                                 obstacle: j,
@@ -504,7 +495,7 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                                 0.0
                             };
                             events[ev].tau_out = tau;
-                            *resume = Some((cand, t, t + tau));
+                            *resume = Some((cand, t, (t + tau).max(*due)));
                         }
                     }
                     if let Some((cand, start, t_switch)) = resume {

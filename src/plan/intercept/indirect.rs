@@ -343,6 +343,9 @@ pub fn solve(
     let mut iterations = 0;
     let mut jac = nalgebra::DMatrix::<f64>::zeros(nu, nu);
     while iterations < set.max_iterations && rn > set.tolerance {
+        if std::env::var("SHOOT_DEBUG").is_ok() {
+            eprintln!("it {iterations} rn {rn:.3e} lm {lm:.1e} T {:.5}", ms.t_of(&q));
+        }
         iterations += 1;
         ms.jacobian(&q, &mut jac);
         let jt = jac.transpose();

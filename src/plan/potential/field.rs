@@ -276,7 +276,10 @@ mod tests {
                 let mut dp = Vec2::zeros();
                 dp[i] = h;
                 let fd = (f.value(p + dp) - f.value(p - dp)) / (2.0 * h);
-                assert!((fd - e.gradient[i]).abs() < 1e-5 * (1.0 + fd.abs()), "{p:?}");
+                assert!(
+                    (fd - e.gradient[i]).abs() < 1e-5 * (1.0 + fd.abs()),
+                    "{p:?}"
+                );
                 let gd = (f.gradient(p + dp) - f.gradient(p - dp)) / (2.0 * h);
                 for j in 0..2 {
                     assert!(

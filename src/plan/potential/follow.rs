@@ -215,7 +215,11 @@ mod tests {
 
     #[test]
     fn follows_an_l_shaped_path_within_limits() {
-        let path = [Vec2::new(0.0, 0.0), Vec2::new(2.0, 0.0), Vec2::new(2.0, 2.0)];
+        let path = [
+            Vec2::new(0.0, 0.0),
+            Vec2::new(2.0, 0.0),
+            Vec2::new(2.0, 2.0),
+        ];
         let limits = Limits::default();
         let r = follow_path(
             &path,

@@ -63,8 +63,8 @@ pub use controller::{simulate, ControllerGains, PotentialController, ReactiveRes
 pub use field::{FieldEval, FieldParams, Mat2, PotentialField, Repeller};
 pub use follow::{follow_path, FollowParams, FollowResult};
 pub use search::{
-    polyline_clearance, polyline_length, polyline_turning, search, CriticalPoint, Method,
-    Outcome, SearchParams, SearchResult,
+    polyline_clearance, polyline_length, polyline_turning, search, CriticalPoint, Method, Outcome,
+    SearchParams, SearchResult,
 };
 
 use super::{PlanOutcome, Scene};
@@ -119,7 +119,12 @@ impl Params {
             ));
         }
         let field = FieldParams {
-            attractive_gain: o.f64_in("attractive_gain", field::DEFAULT_ATTRACTIVE_GAIN, 1e-9, 1e6)?,
+            attractive_gain: o.f64_in(
+                "attractive_gain",
+                field::DEFAULT_ATTRACTIVE_GAIN,
+                1e-9,
+                1e6,
+            )?,
             repulsive_gain: o.f64_in("repulsive_gain", field::DEFAULT_REPULSIVE_GAIN, 0.0, 1e6)?,
             influence_distance: o.f64_in(
                 "influence_distance",
@@ -131,7 +136,12 @@ impl Params {
         let search = SearchParams {
             method,
             max_step: o.f64_in("max_step", search::DEFAULT_MAX_STEP, 1e-4, 100.0)?,
-            max_iterations: o.usize_in("max_iterations", search::DEFAULT_MAX_ITERATIONS, 1, 20_000)?,
+            max_iterations: o.usize_in(
+                "max_iterations",
+                search::DEFAULT_MAX_ITERATIONS,
+                1,
+                20_000,
+            )?,
             grad_tol: o.f64_in("grad_tol", search::DEFAULT_GRAD_TOL, 1e-12, 1.0)?,
             mu0: o.f64_in("mu0", search::DEFAULT_MU0, 1e-12, 1e6)?,
             stall_window: o.usize_in("stall_window", search::DEFAULT_STALL_WINDOW, 2, 10_000)?,
@@ -194,7 +204,12 @@ pub struct Solution {
 /// [`ValidationError`] naming `goal` when the scene has no fixed goal.
 pub fn goal_field(scene: &Scene, params: &FieldParams) -> Result<PotentialField, ValidationError> {
     match scene.aim {
-        Aim::Goal(g) => Ok(PotentialField::from_obstacles(g, &scene.obstacles, 0.0, *params)),
+        Aim::Goal(g) => Ok(PotentialField::from_obstacles(
+            g,
+            &scene.obstacles,
+            0.0,
+            *params,
+        )),
         _ => Err(ValidationError::new(
             "goal",
             "the path search needs a fixed `goal`",

@@ -560,10 +560,7 @@ fn damped_step(
     }
     let a = h + Mat2::from_diagonal(&dvec) * dmp.mu;
     let Some(full) = solve_neg(&a, &e.gradient) else {
-        return Step::Stop(
-            Outcome::Stalled,
-            "damped system H + μD is singular".into(),
-        );
+        return Step::Stop(Outcome::Stalled, "damped system H + μD is singular".into());
     };
     let scale = (params.max_step / full.norm()).min(1.0);
     let step = full * scale;
@@ -640,7 +637,9 @@ mod tests {
             };
             let r = search(&f, Vec2::zeros(), 0.05, &p);
             assert_eq!(r.outcome, Outcome::Converged, "{m:?}");
-            assert!((r.path_length() - (5.0 - (r.path.last().unwrap() - f.goal()).norm())).abs() < 1e-9);
+            assert!(
+                (r.path_length() - (5.0 - (r.path.last().unwrap() - f.goal()).norm())).abs() < 1e-9
+            );
             assert!(r.turning() < 1e-9, "{m:?}");
         }
     }
