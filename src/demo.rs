@@ -176,7 +176,8 @@ impl Scenario {
         self.limits.validate().map_err(|e| e.within("limits"))?;
         self.target.validate().map_err(|e| e.within("target"))?;
         for (i, o) in self.obstacles.iter().enumerate() {
-            o.validate().map_err(|e| e.within(&format!("obstacles[{i}]")))?;
+            o.validate()
+                .map_err(|e| e.within(&format!("obstacles[{i}]")))?;
         }
         positive("capture_radius", self.capture_radius)?;
         in_range("time_limit", self.time_limit, 0.1, 600.0)?;
@@ -195,8 +196,7 @@ impl Scenario {
     /// When the file cannot be read, is not a scenario, or is invalid (the field is
     /// named).
     pub fn from_file(path: &Path) -> anyhow::Result<Self> {
-        let text =
-            std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        let text = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
         let s: Scenario = crate::wire::parse_json(&text)
             .map_err(|p| anyhow::anyhow!("{}: {}", path.display(), p.detail))?;
         s.validate()
@@ -274,13 +274,21 @@ pub struct DemoOutcome {
 impl DemoOutcome {
     /// The summary as a text table.
     pub fn table(&self, scenario: &Scenario) -> Table {
-        let mut t = Table::new("pursuit demo (closed loop over Zenoh)", &["quantity", "value", "unit"]);
-        let mut row = |q: &str, v: Value, u: &str| t.push(json!({"quantity": q, "value": v, "unit": u}));
+        let mut t = Table::new(
+            "pursuit demo (closed loop over Zenoh)",
+            &["quantity", "value", "unit"],
+        );
+        let mut row =
+            |q: &str, v: Value, u: &str| t.push(json!({"quantity": q, "value": v, "unit": u}));
         row("planner", json!(scenario.planner), "");
         row("intercepted", json!(self.intercepted), "");
         row("time to intercept", json!(self.t_intercept), "s");
         row("final distance to target", json!(self.final_distance), "m");
-        row("min clearance (true boundary)", json!(self.min_clearance), "m");
+        row(
+            "min clearance (true boundary)",
+            json!(self.min_clearance),
+            "m",
+        );
         row("collisions", json!(self.collisions), "");
         row("replans (plans received)", json!(self.plans), "");
         for (mode, n) in &self.plans_by_mode {
@@ -288,12 +296,24 @@ impl DemoOutcome {
         }
         row("service estimate RMS error", json!(self.estimate_rms), "m");
         row("service estimate max error", json!(self.estimate_max), "m");
-        row("service heading RMS error", json!(self.estimate_heading_rms), "rad");
-        row("vehicle local estimate RMS error", json!(self.local_estimate_rms), "m");
+        row(
+            "service heading RMS error",
+            json!(self.estimate_heading_rms),
+            "rad",
+        );
+        row(
+            "vehicle local estimate RMS error",
+            json!(self.local_estimate_rms),
+            "m",
+        );
         row("path length", json!(self.path_length), "m");
         row("watchdog braking ticks", json!(self.braking_ticks), "");
         row("observations published", json!(self.observations), "");
-        row("replan waits timed out", json!(self.plan_waits_timed_out), "");
+        row(
+            "replan waits timed out",
+            json!(self.plan_waits_timed_out),
+            "",
+        );
         row("simulated time", json!(self.sim_time), "s");
         row("wall-clock time", json!(self.wall_time), "s");
         t.notes.push(format!(
@@ -306,13 +326,23 @@ impl DemoOutcome {
 
     /// SVG plots: the map of the run and the distance to the target over time.
     pub fn plots(&self, scenario: &Scenario) -> Vec<(String, String)> {
-        let path: Vec<(f64, f64)> = self.trace.iter().map(|p| (p.pursuer.x, p.pursuer.y)).collect();
-        let target: Vec<(f64, f64)> = self.trace.iter().map(|p| (p.target[0], p.target[1])).collect();
+        let path: Vec<(f64, f64)> = self
+            .trace
+            .iter()
+            .map(|p| (p.pursuer.x, p.pursuer.y))
+            .collect();
+        let target: Vec<(f64, f64)> = self
+            .trace
+            .iter()
+            .map(|p| (p.target[0], p.target[1]))
+            .collect();
         let mut series = Vec::new();
         let stride = (self.plan_log.len() / 12).max(1);
         for p in self.plan_log.iter().step_by(stride) {
             if p.mode != "stopped" && p.trajectory.len() > 1 {
-                series.push(Series::faint(p.trajectory.iter().map(|q| (q.x, q.y)).collect()));
+                series.push(Series::faint(
+                    p.trajectory.iter().map(|q| (q.x, q.y)).collect(),
+                ));
             }
         }
         series.push(Series::line("pursuer (true)", path, 0));
@@ -353,11 +383,20 @@ impl DemoOutcome {
                 });
             }
         }
-        let map = xy_plot(&Figure::map("pursuit demo: closed loop over Zenoh"), &series, &discs);
+        let map = xy_plot(
+            &Figure::map("pursuit demo: closed loop over Zenoh"),
+            &series,
+            &discs,
+        );
         let dist: Vec<(f64, f64)> = self
             .trace
             .iter()
-            .map(|p| (p.t, (p.pursuer.x - p.target[0]).hypot(p.pursuer.y - p.target[1])))
+            .map(|p| {
+                (
+                    p.t,
+                    (p.pursuer.x - p.target[0]).hypot(p.pursuer.y - p.target[1]),
+                )
+            })
             .collect();
         let speed: Vec<(f64, f64)> = self.trace.iter().map(|p| (p.t, p.v)).collect();
         let profile = xy_plot(
@@ -368,7 +407,10 @@ impl DemoOutcome {
             ],
             &[],
         );
-        vec![("demo_map.svg".into(), map), ("demo_profile.svg".into(), profile)]
+        vec![
+            ("demo_map.svg".into(), map),
+            ("demo_profile.svg".into(), profile),
+        ]
     }
 }
 
@@ -387,9 +429,8 @@ pub async fn run_scenario(
         .map_err(|e| anyhow::anyhow!("scenario: {e}"))?;
     let wall = std::time::Instant::now();
     let service = Service::open(ServiceConfig::with_db(db_dir.join("pursuit-demo.redb"))).await?;
-    let problem = |what: &str, p: crate::wire::Problem| {
-        anyhow::anyhow!("{what}: {} ({})", p.detail, p.code)
-    };
+    let problem =
+        |what: &str, p: crate::wire::Problem| anyhow::anyhow!("{what}: {} ({})", p.detail, p.code);
     // Register the vehicle and its mission (what a fleet manager does over HTTP).
     let mut options = scenario.options.clone().unwrap_or_default();
     options
@@ -427,7 +468,13 @@ pub async fn run_scenario(
             let stop = async move {
                 let _ = stop_rx.wait_for(|s| *s).await;
             };
-            serve(&session, crate::service::zenoh::DEFAULT_PREFIX, service, stop).await
+            serve(
+                &session,
+                crate::service::zenoh::DEFAULT_PREFIX,
+                service,
+                stop,
+            )
+            .await
         })
     };
     let vehicle_session = ZenohSettings::loopback_connector(port).open().await?;
@@ -451,9 +498,10 @@ pub async fn run_scenario(
         geometry: params.geometry,
         ..DeadReckoningConfig::default()
     });
-    let gains = scenario
-        .tracking_gain
-        .map_or_else(TrackingGains::default, TrackingGains::with_natural_frequency);
+    let gains = scenario.tracking_gain.map_or_else(
+        TrackingGains::default,
+        TrackingGains::with_natural_frequency,
+    );
     let autopilot = Autopilot::new(AutopilotConfig {
         limits: scenario.limits,
         gains,
@@ -508,7 +556,8 @@ pub async fn run_scenario(
                 if let Ok(e) = serde_json::from_slice::<Estimate>(&s.payload().to_bytes()) {
                     let k = (e.t / dt).round();
                     if k >= 0.0 {
-                        if let Some(tp) = trace.get(k as usize).filter(|p| (p.t - e.t).abs() < 1e-6) {
+                        if let Some(tp) = trace.get(k as usize).filter(|p| (p.t - e.t).abs() < 1e-6)
+                        {
                             let d = (e.x - tp.pursuer.x).hypot(e.y - tp.pursuer.y);
                             let dth = crate::model::wrap_angle(e.theta - tp.pursuer.theta);
                             est_errors.push((d, dth));
@@ -567,7 +616,10 @@ pub async fn run_scenario(
     };
     let local: Vec<f64> = trace
         .iter()
-        .filter_map(|p| p.local_estimate.map(|e| (e[0] - p.pursuer.x).hypot(e[1] - p.pursuer.y)))
+        .filter_map(|p| {
+            p.local_estimate
+                .map(|e| (e[0] - p.pursuer.x).hypot(e[1] - p.pursuer.y))
+        })
         .collect();
     let mut plans_by_mode = BTreeMap::new();
     for p in &plan_log {

@@ -53,3 +53,17 @@ fn explore_one() {
         println!("t={:.3} x={:.3} y={:.3} th={:.3} v={:.4} w={:.4}", q.t, q.x, q.y, q.theta, q.v, q.omega);
     }
 }
+
+#[test]
+fn explore_json() {
+    let which = std::env::var("CASE").unwrap_or_default();
+    let (st, l, tg, w, h) = match which.as_str() {
+        "far" => (State::at_rest(0.0, 0.0, 0.0), lim(1.0, 1.0), TargetMotion::constant_velocity(30.0, 20.0, -0.3, 0.1), Weights::default(), None),
+        _ => return,
+    };
+    let mut p = InterceptProblem::new(st, l, tg, w);
+    p.horizon = h;
+    let t0 = std::time::Instant::now();
+    let s = solve(&p).unwrap();
+    println!("{:.2}s {}", t0.elapsed().as_secs_f64(), serde_json::to_string_pretty(&s.solver).unwrap());
+}

@@ -292,38 +292,28 @@ fn without_camera_fixes_the_position_covariance_grows() {
 
 #[test]
 fn late_fix_equals_in_order_fix() {
-    // the same measurements, the fix once delivered at capture time, once 60 ms late
-    let mut robot = SimRobot::new(SimParams::default(), State::default(), 6);
-    let mut frames = Vec::new();
-    for _ in 0..300 {
-        let mut f = robot.step(0.6, 0.5, DT).to_observation();
-        f.t += 0.005; // motion data half a step after the capture grid
-        if let Some(p) = f.pose.as_mut() {
-            p.t = p.t.map(|t| t - 0.05 + 0.0); // keep capture times on the grid
-        }
-        frames.push(f);
-    }
-    let mut in_order = VehicleObserver::with_initial(ObserverConfig::default(), &State::default(), 0.0);
+    // the same measurements; the camera fix once delivered at its capture time, once
+    // 60 ms late (after six later motion readings): re-filtering gives the same answer
+    let mut params = SimParams::default();
+    params.sensors.camera.latency_s = 0.0;
+    let mut robot = SimRobot::new(params, State::default(), 6);
+    let mut in_order =
+        VehicleObserver::with_initial(ObserverConfig::default(), &State::default(), 0.0);
     let mut late = in_order.clone();
-    // in order: a fix goes in right at its capture time
     let mut pending: Vec<Observation> = Vec::new();
-    for f in &frames {
-        let mut motion = f.clone();
+    for _ in 0..300 {
+        let frame = robot.step(0.6, 0.5, DT).to_observation();
+        let mut motion = frame.clone();
         motion.pose = None;
-        if let Some(p) = f.pose {
-            let tc = p.t.unwrap();
-            in_order
-                .update(&Observation {
-                    t: tc,
-                    pose: Some(p),
-                    ..Observation::default()
-                })
-                .unwrap();
-            pending.push(Observation {
-                t: tc + 0.06,
+        motion.t += 0.005; // motion data between capture instants: a strict time order
+        if let Some(p) = frame.pose {
+            let fix = |t| Observation {
+                t,
                 pose: Some(p),
                 ..Observation::default()
-            });
+            };
+            in_order.update(&fix(frame.t)).unwrap();
+            pending.push(fix(frame.t + 0.06));
         }
         in_order.update(&motion).unwrap();
         late.update(&motion).unwrap();
@@ -338,9 +328,44 @@ fn late_fix_equals_in_order_fix() {
     }
     let (a, b) = (in_order.estimate().unwrap(), late.estimate().unwrap());
     assert!(late.diagnostics().fixes_late > 10);
-    assert!((a.x - b.x).abs() < 1e-6 && (a.y - b.y).abs() < 1e-6, "{a:?} vs {b:?}");
-    assert!((a.theta - b.theta).abs() < 1e-6);
-    assert!((a.slip_ratio - b.slip_ratio).abs() < 1e-6);
+    assert_eq!(in_order.diagnostics().fixes_late, 0);
+    assert!((a.x - b.x).abs() < 1e-9 && (a.y - b.y).abs() < 1e-9, "{a:?} vs {b:?}");
+    assert!((a.theta - b.theta).abs() < 1e-9);
+    assert!((a.slip_ratio - b.slip_ratio).abs() < 1e-9);
+    for (ca, cb) in a.covariance.iter().zip(&b.covariance) {
+        assert!((ca - cb).abs() < 1e-9);
+    }
+}
+
+#[test]
+fn turning_slip_angle_changes_sign_and_the_ekf_follows() {
+    let surface = SlipModel::slippery();
+    let params = SimParams {
+        slip: surface,
+        ..SimParams::default()
+    };
+    let mut robot = SimRobot::new(params, State::default(), 7);
+    let cfg = ObserverConfig {
+        slip: surface,
+        ..ObserverConfig::default()
+    };
+    let mut ekf = [VehicleObserver::with_initial(cfg, &State::default(), 0.0)];
+    // constant radius 0.6 m, speed ramped 0.2 → 1.0 m/s: lateral acceleration crosses a_os
+    let (truth, est) = run(
+        &mut robot,
+        8.0,
+        |t| {
+            let v = (0.2 + 0.1 * t).min(1.0);
+            (v, v / 0.6)
+        },
+        &mut ekf,
+    );
+    let early = truth.iter().zip(&est[0]).find(|(t, _)| t.t > 2.5).unwrap();
+    let late = truth.last().unwrap();
+    let late_est = est[0].last().unwrap();
+    assert!(early.0.slip_angle > 0.01 && early.1.slip_angle > 0.005, "{:?}", early.0);
+    assert!(late.slip_angle < -0.03 && late_est.slip_angle < -0.02, "{late:?} {late_est:?}");
+    assert!((late.slip_angle - late_est.slip_angle).abs() < 0.02);
 }
 
 #[test]

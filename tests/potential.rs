@@ -36,7 +36,7 @@ fn search_of(req: &PlanRequest) -> SearchResult {
 #[test]
 fn no_obstacles_every_method_goes_straight() {
     let (gx, gy) = (6.0, -3.0);
-    let heading = (gy as f64).atan2(gx);
+    let heading = f64::atan2(gy, gx);
     for m in Method::NAMES {
         let req = request(json!({
             "pursuer": {"x": 0.0, "y": 0.0, "theta": heading},
@@ -316,6 +316,16 @@ fn moving_target_is_chased_reactively() {
     let (err, ok) = check_consistency(&resp.trajectory, &req.limits, 1e-9);
     assert!(err < 1e-9 && ok);
     assert_eq!(resp.metrics.collisions, 0);
+    // A goal can be approached reactively too.
+    let goal = request(json!({
+        "pursuer": {"x": 0.0, "y": 0.0, "theta": 2.0},
+        "limits": {"v_max": 1.0, "omega_max": 2.0},
+        "goal": {"x": 3.0, "y": -1.0}, "obstacles": [],
+        "planner": "potential", "options": {"mode": "reactive", "time_limit": 20.0}
+    }));
+    let resp = plan(&goal).unwrap();
+    assert_eq!(resp.status, "converged");
+    assert!(resp.metrics.final_error <= 0.05 + 1e-9);
 }
 
 #[test]
@@ -354,7 +364,8 @@ fn invalid_input_is_rejected_with_the_field_named() {
         "obstacles": [{"shape": "circle", "x": 1.5, "y": 0.5, "radius": 0.3}],
         "planner": "potential"
     });
-    let cases: Vec<(Box<dyn Fn(&mut Value)>, &str)> = vec![
+    type Edit = Box<dyn Fn(&mut Value)>;
+    let cases: Vec<(Edit, &str)> = vec![
         (
             Box::new(|v| v["obstacles"][0]["radius"] = json!(-0.3)),
             "obstacles[0].radius",

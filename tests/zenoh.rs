@@ -56,7 +56,10 @@ impl Harness {
     }
 
     async fn peer(&self) -> Session {
-        ZenohSettings::loopback_connector(self.port).open().await.unwrap()
+        ZenohSettings::loopback_connector(self.port)
+            .open()
+            .await
+            .unwrap()
     }
 
     async fn stop(self) {
@@ -218,7 +221,10 @@ async fn spawn_vehicle(
     h: &Harness,
     id: &str,
     start: State,
-) -> (Session, tokio::task::JoinHandle<anyhow::Result<link::LinkStats>>) {
+) -> (
+    Session,
+    tokio::task::JoinHandle<anyhow::Result<link::LinkStats>>,
+) {
     let session = h.peer().await;
     let s = session.clone();
     let options = LinkOptions::new(id);
@@ -259,7 +265,10 @@ async fn vehicle_gets_plans_link_loss_stops_it_and_reconnect_replans() {
         .await
         .unwrap();
     fleet
-        .put(keys.mission("r1"), r#"{"target":{"x":5,"y":0,"vx":0,"vy":NaN}}"#)
+        .put(
+            keys.mission("r1"),
+            r#"{"target":{"x":5,"y":0,"vx":0,"vy":NaN}}"#,
+        )
         .await
         .unwrap();
     let p = tokio::time::timeout(WAIT, problems.recv_async())

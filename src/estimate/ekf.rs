@@ -17,7 +17,8 @@
 //! The prediction integrates the model with RK4 (sub-steps of at most `max_substep`)
 //! and propagates the covariance with the Jacobian of that discrete map (central
 //! differences), `P ← Φ P Φᵀ + Q dt`. Updates use the Joseph form and a Mahalanobis
-//! gate (normalised innovation squared against a chi-square quantile).
+//! gate (normalised innovation squared against a chi-square quantile). A step that
+//! would produce a non-finite mean or covariance is not applied.
 
 use super::observer::ProcessNoise;
 use super::slip::{body_acceleration, pose_rate, SlipModel};
@@ -182,9 +183,15 @@ impl Ekf {
         let dt = t - self.t;
         if dt > 0.0 {
             let phi = model.jacobian(&self.x, dt);
-            self.x = model.step(&self.x, dt);
-            self.p = phi * self.p * phi.transpose() + model.process_cov(dt);
-            self.p = (self.p + self.p.transpose()) * 0.5;
+            let x = model.step(&self.x, dt);
+            let p = phi * self.p * phi.transpose() + model.process_cov(dt);
+            if x.iter().chain(p.iter()).all(|v| v.is_finite()) {
+                self.x = x;
+                self.p = (p + p.transpose()) * 0.5;
+            } else {
+                // numerically lost: hold the mean, grow the uncertainty
+                self.p += model.process_cov(dt);
+            }
             self.t = t;
         }
     }
@@ -232,10 +239,17 @@ impl Ekf {
         // K = P Hᵀ S⁻¹
         let pht = self.p * hm.transpose();
         let k = chol.solve(&pht.transpose()).transpose();
-        self.x += k * nu;
+        let x = self.x + k * nu;
         let ikh = Cov::identity() - k * hm;
-        self.p = ikh * self.p * ikh.transpose() + k * r * k.transpose();
-        self.p = (self.p + self.p.transpose()) * 0.5;
+        let p = ikh * self.p * ikh.transpose() + k * r * k.transpose();
+        if !x.iter().chain(p.iter()).all(|v| v.is_finite()) {
+            return UpdateOutcome {
+                nis,
+                accepted: false,
+            };
+        }
+        self.x = x;
+        self.p = (p + p.transpose()) * 0.5;
         UpdateOutcome {
             nis,
             accepted: true,

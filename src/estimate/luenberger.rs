@@ -23,7 +23,8 @@
 //!
 //! **Camera latency.** The innovation is formed against the estimate stored at the
 //! fix's capture time and the correction is applied to the current estimate (the
-//! transition over the latency is taken as identity). No IMU is used.
+//! transition over the latency is taken as identity). No IMU is used. A gap of more
+//! than 2 s without observations keeps the pose and resets the slip.
 //!
 //! **Placement ([`place_observer_poles`]).** For real, distinct `z_i` not eigenvalues of
 //! `A`: pick `g_i ∈ ℝᵐ`, set `w_i = (Aᵀ − z_i I)⁻¹ Cᵀ g_i`; then `K = G W⁻¹` gives
@@ -245,6 +246,8 @@ type Q = SVector<f64, NQ>;
 const MIN_SLIP_SPEED: f64 = 0.05;
 /// History kept for camera latency, s.
 const HISTORY_S: f64 = 1.0;
+/// Longest gap the model is propagated over, s.
+const MAX_GAP_S: f64 = 2.0;
 
 /// The Luenberger observer (see the module docs). Feed it the same observations as the
 /// EKF; its estimates carry no covariance (an empty `covariance`).
@@ -393,7 +396,16 @@ impl LuenbergerObserver {
     pub fn update(&mut self, obs: &Observation) -> Result<Estimate, ValidationError> {
         validate_observation(obs, &self.config.limits, Some(self.t))?;
         if obs.t > self.t {
-            self.q = self.propagate(&self.q, obs.t - self.t);
+            let dt = obs.t - self.t;
+            let q = if dt <= MAX_GAP_S {
+                self.propagate(&self.q, dt)
+            } else {
+                // too long without data to dead-reckon: keep the pose, forget the slip
+                Q::from([self.q[0], self.q[1], self.q[2], 0.0, 0.0])
+            };
+            if q.iter().all(|v| v.is_finite()) {
+                self.q = q;
+            }
             self.t = obs.t;
         }
         let speeds = obs
@@ -434,8 +446,12 @@ impl LuenbergerObserver {
                     wrap_angle(p.theta - at_capture[2]),
                 ]);
                 let dq = &l * r;
-                for i in 0..dim {
-                    self.q[i] += dq[i];
+                if dq.iter().all(|v| v.is_finite()) {
+                    for i in 0..dim {
+                        self.q[i] += dq[i];
+                    }
+                    self.q[3] = self.q[3].clamp(-0.95, 0.95);
+                    self.q[4] = self.q[4].clamp(-1.5, 1.5);
                 }
                 self.last_gain = Some(l);
             }

@@ -246,7 +246,8 @@ pub struct ObserverConfig {
     pub gate_reset_after: u32,
     /// Length of the history kept for delayed fixes, s (default 0.5).
     pub history_s: f64,
-    /// Longest gap between observations before the track is considered lost, s.
+    /// Longest gap between observations before the track is considered lost, s
+    /// (default 2, at most 60).
     pub max_gap_s: f64,
     /// Longest RK4 sub-step of the prediction, s (default 0.02).
     pub max_substep: f64,
@@ -298,7 +299,7 @@ impl ObserverConfig {
         }
         in_range("gate_probability", self.gate_probability, 0.5, 1.0 - 1e-9)?;
         in_range("history_s", self.history_s, 0.0, 10.0)?;
-        positive("max_gap_s", self.max_gap_s)?;
+        in_range("max_gap_s", self.max_gap_s, 1e-3, 60.0)?;
         in_range("max_substep", self.max_substep, 1e-4, 0.5)?;
         let l = &self.limits;
         for (f, v) in [
@@ -393,7 +394,14 @@ pub struct VehicleObserver {
     history: VecDeque<Entry>,
     diag: ObserverDiagnostics,
     consecutive_gated: u32,
+    /// Re-applying stored measurements after a late fix (counters are not touched).
+    replaying: bool,
 }
+
+/// Physical range kept for the slip ratio.
+const SLIP_RATIO_RANGE: f64 = 0.95;
+/// Physical range kept for the slip angle, rad.
+const SLIP_ANGLE_RANGE: f64 = 1.5;
 
 impl VehicleObserver {
     /// An unlocalised observer (see the module docs). An invalid `config` is replaced by
@@ -413,6 +421,7 @@ impl VehicleObserver {
             history: VecDeque::with_capacity(256),
             diag: ObserverDiagnostics::default(),
             consecutive_gated: 0,
+            replaying: false,
         }
     }
 
@@ -666,6 +675,9 @@ impl VehicleObserver {
                     n.pose_heading * n.pose_heading,
                 ));
                 let o = f.update(&z, |q| model.h_pose(q), &rm, &[2], Some(self.gate));
+                if self.replaying {
+                    return;
+                }
                 self.diag.last_pose_nis = Some(o.nis);
                 if o.accepted {
                     self.consecutive_gated = 0;
@@ -720,6 +732,7 @@ impl VehicleObserver {
         for m in meas.iter().flatten() {
             self.apply(&mut f, m);
         }
+        clamp_slip(&mut f);
         self.ekf = Some(f);
         if self.history.len() >= MAX_HISTORY {
             self.history.pop_front();
@@ -752,6 +765,7 @@ impl VehicleObserver {
         for m in meas.iter().flatten() {
             self.apply(&mut g, m);
         }
+        clamp_slip(&mut g);
         self.history.insert(
             i + 1,
             Entry {
@@ -760,14 +774,17 @@ impl VehicleObserver {
                 post: g,
             },
         );
+        self.replaying = true;
         for j in i + 2..self.history.len() {
             let e = self.history[j];
             self.advance(&mut g, e.t);
             for m in e.meas.iter().flatten() {
                 self.apply(&mut g, m);
             }
+            clamp_slip(&mut g);
             self.history[j].post = g;
         }
+        self.replaying = false;
         self.ekf = Some(g);
     }
 
@@ -849,6 +866,12 @@ pub fn validate_observation(
         }
     }
     Ok(())
+}
+
+/// Keeps the slip states in their physical ranges.
+fn clamp_slip(f: &mut Ekf) {
+    f.x[idx::SLIP_RATIO] = f.x[idx::SLIP_RATIO].clamp(-SLIP_RATIO_RANGE, SLIP_RATIO_RANGE);
+    f.x[idx::SLIP_ANGLE] = f.x[idx::SLIP_ANGLE].clamp(-SLIP_ANGLE_RANGE, SLIP_ANGLE_RANGE);
 }
 
 /// The contract's estimate of a filter state.

@@ -567,6 +567,27 @@ mod tests {
     }
 
     #[test]
+    fn flags_are_well_formed_and_read_the_environment() {
+        use clap::CommandFactory;
+        Cli::command().debug_assert();
+        let help = Cli::command().render_long_help().to_string();
+        for flag in [
+            "--http",
+            "--db",
+            "--zenoh-mode",
+            "--zenoh-listen",
+            "--zenoh-connect",
+            "--zenoh-config",
+            "--no-multicast-scouting",
+            "--auth-token",
+            "PURSUIT_AUTH_TOKEN",
+            "PURSUIT_HTTP",
+        ] {
+            assert!(help.contains(flag), "{flag} missing from\n{help}");
+        }
+    }
+
+    #[test]
     fn defaults_and_bad_values() {
         let s = ServeArgs::default().merge(FileConfig::default()).unwrap();
         assert_eq!(s.http.to_string(), DEFAULT_HTTP);

@@ -346,6 +346,9 @@ pub struct VehicleState {
     plan: Plan,
     warm: Option<Warm>,
     last_replan_t: Option<f64>,
+    /// Vehicle time of a replan that failed without a plan (deadline, overload): the
+    /// next one is due with the next newer estimate.
+    retry_after: Option<f64>,
     solving: bool,
     epoch: u64,
     last_pose_t: Option<f64>,
@@ -393,6 +396,7 @@ impl VehicleState {
             },
             warm: None,
             last_replan_t: None,
+            retry_after: None,
             solving: false,
             epoch: 0,
             last_pose_t: None,
@@ -458,6 +462,7 @@ impl VehicleState {
     fn cold_start(&mut self) {
         self.warm = None;
         self.last_replan_t = None;
+        self.retry_after = None;
         self.epoch += 1;
     }
 
@@ -572,6 +577,9 @@ impl VehicleState {
     }
 
     fn replan_due(&self, t: f64) -> bool {
+        if let Some(failed) = self.retry_after {
+            return t > failed;
+        }
         match self.last_replan_t {
             None => true,
             Some(last) => t < last || t - last >= PERIOD_TOLERANCE * self.update_period(),
@@ -589,6 +597,7 @@ impl VehicleState {
             return None;
         }
         self.last_replan_t = Some(t);
+        self.retry_after = None;
         if self.mission.is_none() {
             if self.plan.seq > 0 && self.plan.mode == "stopped" {
                 return None;
@@ -697,17 +706,32 @@ impl VehicleState {
                     self.last_failure = Some(format!("planner status `{}`", resp.status));
                     return Some(self.stopped_plan("infeasible"));
                 }
-                let duration = resp.trajectory.last().map_or(0.0, |p| p.t);
                 let validity = self.config.link_timeout + self.update_period();
                 self.warm = Some(Warm {
                     t_end: resp.metrics.t_intercept.map(|ti| job.t0 + ti),
                 });
-                Some(self.make_plan(
-                    mode,
-                    job.t0,
-                    job.t0 + duration.min(validity),
-                    resp.trajectory,
-                ))
+                let mut trajectory = resp.trajectory;
+                let mut duration = trajectory.last().map_or(0.0, |p| p.t);
+                // A plan that intercepts ends at the intercept; keep tracking the
+                // target after it until the next replan instead of stopping there.
+                let ends_at_capture = resp
+                    .metrics
+                    .t_intercept
+                    .is_some_and(|ti| ti >= duration - 1e-6);
+                if let (true, crate::evaluate::Aim::Target(target)) =
+                    (mode == "intercepted" || ends_at_capture, &job.scene.aim)
+                {
+                    if duration < validity {
+                        extend_tracking(
+                            &mut trajectory,
+                            target,
+                            &self.config.limits,
+                            validity - duration,
+                        );
+                        duration = trajectory.last().map_or(0.0, |p| p.t);
+                    }
+                }
+                Some(self.make_plan(mode, job.t0, job.t0 + duration.min(validity), trajectory))
             }
             Err(SolveFailure::Invalid(e)) => {
                 self.warm = None;
@@ -715,8 +739,8 @@ impl VehicleState {
                 Some(self.stopped_plan("infeasible"))
             }
             Err(f) => {
-                // Let the next observation retry.
-                self.last_replan_t = None;
+                // Retry with the next (newer) estimate, not in a loop on this one.
+                self.retry_after = Some(job.t0);
                 self.last_failure = Some(match f {
                     SolveFailure::DeadlineExceeded => "deadline exceeded".into(),
                     SolveFailure::Overloaded => "no solver slot free".into(),
@@ -769,32 +793,79 @@ impl VehicleState {
     }
 }
 
-/// A braking trajectory from `s`: the turn rate drops to zero and the speed to zero at
-/// `a_max` (at once without `a_max`), then the vehicle stands still. Times from 0.
+/// A braking trajectory from `s`: speed and turn rate go to zero as fast as `a_max` /
+/// `alpha_max` allow (at once without them), then the vehicle stands still. Times from
+/// 0, step [`BRAKING_DT`].
 pub fn braking_trajectory(s: &State, limits: &Limits) -> Vec<TrajectoryPoint> {
     let mut state = *s;
-    state.v = if state.v.is_finite() {
-        state.v.clamp(0.0, limits.v_max)
+    let (v0, w0) = limits.clamp(state.v, state.omega);
+    let (mut v_prev, mut w_prev) = if v0.is_finite() && w0.is_finite() {
+        (v0, w0)
     } else {
-        0.0
+        (0.0, 0.0)
     };
-    state.omega = 0.0;
     let mut out = Vec::new();
     let mut t = 0.0;
-    if let Some(a) = limits.a_max.filter(|a| *a > 0.0) {
-        let max_steps = 10_000;
-        while state.v > 0.0 && out.len() < max_steps {
-            let v = (state.v - a * BRAKING_DT).max(0.0);
-            state.v = v;
-            out.push(TrajectoryPoint::from_state(t, &state));
-            state = crate::model::unicycle::exact_step(&state, v, 0.0, BRAKING_DT);
-            t += BRAKING_DT;
+    // Bounded: each step removes at least a_max·dt / alpha_max·dt.
+    for _ in 0..100_000 {
+        let (v, w) = limits.clamp_with_rates(0.0, 0.0, v_prev, w_prev, BRAKING_DT);
+        if v_prev == 0.0 && w_prev == 0.0 {
+            break;
         }
+        state.v = v;
+        state.omega = w;
+        out.push(TrajectoryPoint::from_state(t, &state));
+        state = crate::model::unicycle::exact_step(&state, v, w, BRAKING_DT);
+        t += BRAKING_DT;
+        (v_prev, w_prev) = (v, w);
+        if v == 0.0 && w == 0.0 {
+            break;
+        }
+    }
+    if out.last().is_some_and(|p| p.v == 0.0 && p.omega == 0.0) {
+        return out;
     }
     state.v = 0.0;
     state.omega = 0.0;
     out.push(TrajectoryPoint::from_state(t, &state));
     out
+}
+
+/// Time constant of the tracking law appended after an intercept (s).
+const TRACKING_TIME_CONSTANT: f64 = 0.5;
+
+/// Extends `traj` (times from the plan start, the target's motion from the same
+/// origin) by `duration` seconds of closed-loop tracking of `target`: a
+/// line-of-sight law that steers onto the target (`ω = heading error / τ`) and
+/// matches its speed plus the gap over τ, within the limits and rate limits. Used
+/// after an intercept, so the vehicle keeps tracking until the next replan.
+pub fn extend_tracking(
+    traj: &mut Vec<TrajectoryPoint>,
+    target: &Target,
+    limits: &Limits,
+    duration: f64,
+) {
+    let Some(last) = traj.last() else { return };
+    let steps = (duration / BRAKING_DT - 1e-9).ceil().clamp(0.0, 10_000.0) as usize;
+    let (mut v_prev, mut w_prev) = (last.v, last.omega);
+    for _ in 0..steps {
+        let p = *traj.last().expect("non-empty");
+        let aim = target.position(p.t + BRAKING_DT);
+        let (dx, dy) = (aim.x - p.x, aim.y - p.y);
+        let gap = dx.hypot(dy);
+        let err = crate::model::wrap_angle(dy.atan2(dx) - p.theta);
+        let tv = target.velocity(p.t);
+        let along = tv.x * p.theta.cos() + tv.y * p.theta.sin();
+        let v_cmd = along + gap / TRACKING_TIME_CONSTANT * err.cos().max(0.0);
+        let w_cmd = if gap > 1e-6 {
+            err / TRACKING_TIME_CONSTANT
+        } else {
+            0.0
+        };
+        let (v, w) = limits.clamp_with_rates(v_cmd, w_cmd, v_prev, w_prev, BRAKING_DT);
+        crate::model::trajectory::extend(traj, v, w, BRAKING_DT);
+        (v_prev, w_prev) = (v, w);
+    }
 }
 
 /// Obstacles re-based by `dt` seconds (moving ones advance along their velocity).
@@ -981,6 +1052,20 @@ mod tests {
     }
 
     #[test]
+    fn a_plan_ending_at_capture_is_extended_by_tracking() {
+        let mut v = vehicle(Some(0.1), true);
+        v.observe(&obs(0.0, 0.0), 0.0).unwrap();
+        let job = expect_job(&mut v);
+        // Ends at capture after 0.2 s: extended to link_timeout + period = 0.6 s.
+        let p = v
+            .solved(&job, Ok(answer(straight(2), "intercepted", Some(0.2))))
+            .unwrap();
+        assert_eq!(p.mode, "tracking");
+        assert!((p.valid_until - 0.6).abs() < 1e-9);
+        assert!((p.trajectory.last().unwrap().t - 0.6).abs() < 1e-6);
+    }
+
+    #[test]
     fn link_timeout_publishes_stopped_then_cold_start() {
         let mut v = vehicle(Some(0.1), true);
         let t_start = 10.0;
@@ -1049,6 +1134,41 @@ mod tests {
             assert!(w[0].v - w[1].v <= 2.0 * BRAKING_DT + 1e-12);
         }
         assert_eq!(braking_trajectory(&s, &Limits::default()).len(), 1);
+        // With a turn-rate limit the turn rate decays too.
+        let limits = Limits {
+            a_max: Some(2.0),
+            alpha_max: Some(4.0),
+            ..Limits::default()
+        };
+        let tr = braking_trajectory(&s, &limits);
+        let (err, ok) = crate::model::trajectory::check_consistency(&tr, &limits, 1e-9);
+        assert!(err < 1e-9 && ok);
+        assert!(tr[0].omega > 0.0 && tr[0].omega <= 0.5);
+        for w in tr.windows(2) {
+            assert!((w[0].omega - w[1].omega).abs() <= 4.0 * BRAKING_DT + 1e-12);
+        }
+        let end = tr.last().unwrap();
+        assert_eq!((end.v, end.omega), (0.0, 0.0));
+    }
+
+    #[test]
+    fn tracking_after_intercept_follows_the_target() {
+        let target = Target::constant_velocity(0.0, 0.0, 0.3, 0.1);
+        let limits = Limits {
+            a_max: Some(2.0),
+            ..Limits::default()
+        };
+        let mut tr = vec![TrajectoryPoint::from_state(
+            0.0,
+            &State::at_rest(0.0, 0.0, 0.0),
+        )];
+        extend_tracking(&mut tr, &target, &limits, 3.0);
+        let (err, ok) = crate::model::trajectory::check_consistency(&tr, &limits, 1e-9);
+        assert!(err < 1e-9 && ok);
+        let end = tr.last().unwrap();
+        assert!((end.t - 3.0).abs() < 1e-9);
+        let gap = (end.position() - target.position(end.t)).norm();
+        assert!(gap < 0.1, "gap {gap}");
     }
 
     #[test]
@@ -1074,7 +1194,9 @@ mod tests {
             .solved(&job, Err(SolveFailure::DeadlineExceeded))
             .is_none());
         assert_eq!(v.last_failure(), Some("deadline exceeded"));
-        // Retried at once on the next observation.
+        // Not retried on the same estimate (no busy loop under overload) ...
+        assert!(v.poll().is_none());
+        // ... but at once on the next observation.
         v.observe(&obs(0.01, 0.0), 0.01).unwrap();
         let job = expect_job(&mut v);
         let p = v

@@ -242,14 +242,22 @@ pub struct ZenohArgs {
     pub zenoh_connect: Vec<String>,
     /// Zenoh JSON5 configuration file (routers, TLS, user/password auth); the flags
     /// above override it.
-    #[arg(long = "zenoh-config", env = "PURSUIT_ZENOH_CONFIG", value_name = "FILE")]
+    #[arg(
+        long = "zenoh-config",
+        env = "PURSUIT_ZENOH_CONFIG",
+        value_name = "FILE"
+    )]
     pub zenoh_config: Option<PathBuf>,
     /// Turn UDP multicast scouting off (then peers only meet through explicit
     /// endpoints).
     #[arg(long = "no-multicast-scouting", env = "PURSUIT_NO_MULTICAST_SCOUTING")]
     pub no_multicast_scouting: bool,
     /// Key prefix of every Zenoh key (default `pursuit`).
-    #[arg(long = "zenoh-prefix", env = "PURSUIT_ZENOH_PREFIX", value_name = "PREFIX")]
+    #[arg(
+        long = "zenoh-prefix",
+        env = "PURSUIT_ZENOH_PREFIX",
+        value_name = "PREFIX"
+    )]
     pub zenoh_prefix: Option<String>,
     /// Do not start the Zenoh transport (HTTP only).
     #[arg(long = "no-zenoh", env = "PURSUIT_NO_ZENOH")]
@@ -450,7 +458,12 @@ where
         workers
             .entry(id.to_string())
             .or_insert_with(|| {
-                spawn_vehicle_worker(session.clone(), keys.clone(), service.clone(), id.to_string())
+                spawn_vehicle_worker(
+                    session.clone(),
+                    keys.clone(),
+                    service.clone(),
+                    id.to_string(),
+                )
             })
             .clone()
     };
@@ -614,11 +627,7 @@ async fn publish_problem(session: &Session, keys: &Keys, id: &str, p: &Problem) 
 
 async fn publish_output(session: &Session, keys: &Keys, output: Output) {
     let (key, body, critical) = match &output {
-        Output::Plan(plan) => (
-            keys.plan(&plan.vehicle),
-            serde_json::to_vec(plan),
-            true,
-        ),
+        Output::Plan(plan) => (keys.plan(&plan.vehicle), serde_json::to_vec(plan), true),
         Output::Estimate { vehicle, estimate } => {
             (keys.estimate(vehicle), serde_json::to_vec(estimate), false)
         }
@@ -769,7 +778,10 @@ mod tests {
     async fn two_loopback_sessions_talk() {
         let port = free_loopback_port().unwrap();
         let a = ZenohSettings::loopback_listener(port).open().await.unwrap();
-        let b = ZenohSettings::loopback_connector(port).open().await.unwrap();
+        let b = ZenohSettings::loopback_connector(port)
+            .open()
+            .await
+            .unwrap();
         let sub = a.declare_subscriber("t/x").await.unwrap();
         let live = a
             .liveliness()

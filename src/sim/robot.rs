@@ -302,15 +302,15 @@ impl SimRobot {
             } else {
                 (self.q[PL], self.q[PR])
             };
-            if t > t0 + eps {
-                frame.wheels = Some(WheelReading {
-                    left: (pl - pl0) / (t - t0),
-                    right: (pr - pr0) / (t - t0),
-                });
-            } else if !sensors.encoder.quantised {
+            if !sensors.encoder.quantised {
                 frame.wheels = Some(WheelReading {
                     left: self.q[WL],
                     right: self.q[WR],
+                });
+            } else if t > t0 + eps {
+                frame.wheels = Some(WheelReading {
+                    left: (pl - pl0) / (t - t0),
+                    right: (pr - pr0) / (t - t0),
                 });
             }
             self.last_encoder = (t, pl, pr);

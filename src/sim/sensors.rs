@@ -2,7 +2,9 @@
 //!
 //! - **Encoders** (per wheel, quadrature): the wheel angle is counted in ticks of
 //!   `2π/ticks_per_rev`; every `1/rate_hz` seconds the wheel speed is reported as the
-//!   tick difference over the elapsed time (rad/s), so it is quantised.
+//!   tick difference over the elapsed time (rad/s), so it is quantised and averaged over
+//!   the sample period. Unquantised (ideal) encoders report the exact instantaneous
+//!   wheel speeds.
 //! - **IMU**: body-frame specific force `(a_x, a_y)` (m/s²) and yaw rate `w_z` (rad/s),
 //!   each with white noise plus a bias that starts random and drifts as a random walk.
 //! - **Camera** (overhead, marker): pose fixes `(x, y, θ)` with white noise, at a lower
@@ -23,7 +25,7 @@ pub struct EncoderParams {
     pub ticks_per_rev: u32,
     /// Sample rate, Hz (default 50).
     pub rate_hz: f64,
-    /// Quantise to ticks (false: exact wheel speeds, for noise-free runs).
+    /// Quantise to ticks (false: exact instantaneous wheel speeds, for noise-free runs).
     pub quantised: bool,
 }
 

@@ -18,7 +18,7 @@ use super::plot::{xy_plot, Figure, Series};
 use super::{StudyOutput, Table};
 use crate::estimate::{
     LuenbergerConfig, LuenbergerObserver, NoiseConfig, ObserverConfig, ObserverPoles,
-    SlipEstimation, SlipModel, VehicleObserver,
+    ProcessNoise, SlipEstimation, SlipModel, VehicleObserver,
 };
 use crate::model::{wrap_angle, State};
 use crate::sim::{SimParams, SimRobot, TruthState};
@@ -271,6 +271,17 @@ fn contenders_for(case: &Case, start: &State) -> Vec<Contender> {
             ),
             ekf("ekf-random-walk-slip", ekf_config(s, SlipEstimation::RandomWalk)),
             ekf("ekf-no-slip", ekf_config(s, SlipEstimation::Off)),
+            ekf(
+                "ekf-no-slip-inflated-q",
+                ObserverConfig {
+                    process: ProcessNoise {
+                        position: 1e-3,
+                        heading: 1e-3,
+                        ..ProcessNoise::default()
+                    },
+                    ..ekf_config(s, SlipEstimation::Off)
+                },
+            ),
             lin("luenberger-k3".into(), luenberger_config(s, 3.0)),
             lin(
                 "luenberger-no-slip".into(),
@@ -441,7 +452,7 @@ pub fn run() -> anyhow::Result<StudyOutput> {
     }
     table.notes = vec![
         format!("RMSE after t = {RMSE_SKIP_S} s; converged_s: first time after which the position error stays below {CONVERGED_M} m (— never). Every observer starts 0.25 m / 0.15 rad off."),
-        "ekf-slip-model: EKF on [x,y,θ,v,ω,s,β,a,b_g] with the slip propagation model; -dry-params: same filter with the dry-floor slip parameters (model mismatch); random-walk-slip: s, β without the propagation model; no-slip: plain unicycle EKF.".into(),
+        "ekf-slip-model: EKF on [x,y,θ,v,ω,s,β,a,b_g] with the slip propagation model; -dry-params: same filter with the dry-floor slip parameters (model mismatch); random-walk-slip: s, β without the propagation model; no-slip: plain unicycle EKF (its biased predictions get camera fixes gated, then re-localised); -inflated-q: no-slip with 100× position/heading process noise (the usual fix for model error).".into(),
         "luenberger-kK: observer poles s_i = −K·ω_c(1 + 0.3 i), ω_c = 2 rad/s (the controller's), z_i = e^{s_i T}, T = 0.1 s; encoders as inputs, camera as output, no IMU.".into(),
         "ekf-R×c: measurement noise levels scaled by c (smaller R = larger Kalman gain).".into(),
         sign_note,

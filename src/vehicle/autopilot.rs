@@ -124,9 +124,7 @@ impl Autopilot {
                             // Resume from rest: no rate limit memory of an old plan.
                             self.controller.reset();
                         }
-                        let (v, w) =
-                            self.controller
-                                .command(t - plan.t0, est, &plan.trajectory);
+                        let (v, w) = self.controller.command(t - plan.t0, est, &plan.trajectory);
                         if v.is_finite() && w.is_finite() {
                             cmd = Some((v, w));
                         } else {
@@ -184,7 +182,10 @@ mod tests {
         let mut est = State::at_rest(0.0, 0.0, 0.0);
         // No plan: zero command.
         let c = ap.tick(0.0, Some(&est));
-        assert_eq!((c.v, c.omega, c.brake), (0.0, 0.0, Some(BrakeReason::NoPlan)));
+        assert_eq!(
+            (c.v, c.omega, c.brake),
+            (0.0, 0.0, Some(BrakeReason::NoPlan))
+        );
         ap.on_plan(straight_plan(1, 0.0));
         let dt = 0.02;
         let mut t = 0.0;

@@ -239,7 +239,10 @@ impl MarkerMap {
                 MarkerRole::Target => targets += 1,
                 MarkerRole::Obstacle => {
                     let r = m.radius.ok_or_else(|| {
-                        f(ValidationError::new("radius", "an obstacle marker needs a radius"))
+                        f(ValidationError::new(
+                            "radius",
+                            "an obstacle marker needs a radius",
+                        ))
                     })?;
                     positive("radius", r).map_err(f)?;
                     if let Some(b) = m.buffer {
@@ -320,7 +323,14 @@ impl MarkerMap {
     /// The image corners (and centre) where a marker carried at `(x, y, θ)` with side
     /// `side` (m) appears: the inverse of [`Self::locate`], used by simulated cameras
     /// and tests. `None` when the marker is unregistered or not in front of the camera.
-    pub fn render(&self, id: u32, x: f64, y: f64, theta: f64, side: f64) -> Option<MarkerDetection> {
+    pub fn render(
+        &self,
+        id: u32,
+        x: f64,
+        y: f64,
+        theta: f64,
+        side: f64,
+    ) -> Option<MarkerDetection> {
         let m = self.marker(id)?;
         let up = theta - m.yaw_offset;
         let (s, c) = up.sin_cos();
@@ -536,7 +546,12 @@ mod tests {
     #[test]
     fn world_image_world_round_trip() {
         for &(tilt, pan) in &[(0.9, 0.3), (std::f64::consts::FRAC_PI_2, -2.0), (0.4, 3.0)] {
-            let cam = Camera::new(CameraMount { tilt, pan, ..mount() }).unwrap();
+            let cam = Camera::new(CameraMount {
+                tilt,
+                pan,
+                ..mount()
+            })
+            .unwrap();
             let (s, c) = pan.sin_cos();
             for i in 0..7 {
                 for j in -3..=3 {
@@ -637,7 +652,8 @@ mod tests {
             let map = fe.map().clone();
             let dets = vec![
                 map.render(1, 1.0, 1.0, 0.5, 0.1).unwrap(),
-                map.render(2, 2.0 + 0.3 * t, 1.0 - 0.1 * t, 0.0, 0.1).unwrap(),
+                map.render(2, 2.0 + 0.3 * t, 1.0 - 0.1 * t, 0.0, 0.1)
+                    .unwrap(),
                 map.render(9, 1.5, 0.3, 0.0, 0.2).unwrap(),
                 MarkerDetection {
                     id: 77,
@@ -657,7 +673,10 @@ mod tests {
         let pose = obs.pose.unwrap();
         assert!((pose.x - 1.0).abs() < 1e-9 && (pose.theta - 0.5).abs() < 1e-9);
         let tgt = obs.target.unwrap();
-        assert!((tgt.vx - 0.3).abs() < 0.02 && (tgt.vy + 0.1).abs() < 0.02, "{tgt:?}");
+        assert!(
+            (tgt.vx - 0.3).abs() < 0.02 && (tgt.vy + 0.1).abs() < 0.02,
+            "{tgt:?}"
+        );
         let o = &obs.obstacles.unwrap()[0];
         assert_eq!(o.id.as_deref(), Some("crate"));
         assert!((o.center(0.0).x - 1.5).abs() < 1e-9);

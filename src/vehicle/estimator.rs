@@ -191,7 +191,11 @@ impl LocalEstimator for DeadReckoning {
 
     fn estimate(&self, t: f64) -> Option<State> {
         let s = self.state?;
-        let dt = if t.is_finite() { (t - self.t).max(0.0) } else { 0.0 };
+        let dt = if t.is_finite() {
+            (t - self.t).max(0.0)
+        } else {
+            0.0
+        };
         let mut out = exact_step(&s, s.v, s.omega, dt);
         out.theta = wrap_angle(out.theta);
         Some(out)

@@ -108,9 +108,7 @@ pub fn plan_is_valid(plan: &Plan) -> bool {
             && p.v.is_finite()
             && p.omega.is_finite()
     });
-    finite
-        && plan.trajectory[0].t >= -1e-9
-        && plan.trajectory.windows(2).all(|w| w[1].t > w[0].t)
+    finite && plan.trajectory[0].t >= -1e-9 && plan.trajectory.windows(2).all(|w| w[1].t > w[0].t)
 }
 
 impl Watchdog {
@@ -239,7 +237,10 @@ impl Brake {
                 x - d * x.signum()
             }
         };
-        (toward_zero(v, self.decel), toward_zero(omega, self.yaw_decel))
+        (
+            toward_zero(v, self.decel),
+            toward_zero(omega, self.yaw_decel),
+        )
     }
 }
 

@@ -30,7 +30,11 @@ use std::time::Duration;
 /// `vehicle-bridge`: drives a real or simulated pursuit robot from plans received over
 /// Zenoh.
 #[derive(Debug, Parser)]
-#[command(name = "vehicle-bridge", version, args_conflicts_with_subcommands = true)]
+#[command(
+    name = "vehicle-bridge",
+    version,
+    args_conflicts_with_subcommands = true
+)]
 pub struct Cli {
     /// A helper tool instead of the bridge.
     #[command(subcommand)]
@@ -330,7 +334,10 @@ mod tests {
 
     #[test]
     fn parses_poses_and_flags() {
-        assert_eq!(parse_pose("1, 2,0.5").unwrap(), State::at_rest(1.0, 2.0, 0.5));
+        assert_eq!(
+            parse_pose("1, 2,0.5").unwrap(),
+            State::at_rest(1.0, 2.0, 0.5)
+        );
         assert!(parse_pose("1,2").is_err());
         assert!(parse_pose("1,2,NaN").is_err());
         let cli = Cli::parse_from([
@@ -346,7 +353,9 @@ mod tests {
         assert!(cli.command.is_none());
         assert_eq!(cli.bridge.id, "r7");
         assert_eq!(cli.bridge.zenoh.zenoh_connect, vec!["tcp/127.0.0.1:7447"]);
-        assert!(Cli::try_parse_from(["vehicle-bridge", "--sim", "--robot-udp", "1.2.3.4:5"]).is_err());
+        assert!(
+            Cli::try_parse_from(["vehicle-bridge", "--sim", "--robot-udp", "1.2.3.4:5"]).is_err()
+        );
         let cli = Cli::parse_from(["vehicle-bridge", "fake-robot", "--listen", "127.0.0.1:0"]);
         assert!(matches!(cli.command, Some(Tool::FakeRobot(_))));
     }

@@ -73,7 +73,9 @@ impl FakeRobot {
         let sock = UdpSocket::bind(config.bind).await?;
         let addr = sock.local_addr()?;
         let map = match &config.camera {
-            Some((_, c)) => Some(MarkerMap::new(c).map_err(|e| anyhow::anyhow!("camera config: {e}"))?),
+            Some((_, c)) => {
+                Some(MarkerMap::new(c).map_err(|e| anyhow::anyhow!("camera config: {e}"))?)
+            }
             None => None,
         };
         let camera_sock = match &config.camera {

@@ -327,15 +327,11 @@ mod tests {
             left: f32::NAN,
             ..c
         };
-        assert_eq!(CommandMsg::decode(&nan.encode()), Err(DecodeError::NonFinite));
         assert_eq!(
-            CommandMsg {
-                timeout_ms: 0,
-                ..c
-            }
-            .timeout(),
-            0.2
+            CommandMsg::decode(&nan.encode()),
+            Err(DecodeError::NonFinite)
         );
+        assert_eq!(CommandMsg { timeout_ms: 0, ..c }.timeout(), 0.2);
     }
 
     #[test]

@@ -5,7 +5,9 @@
 //! Sockets are non-blocking `std::net::UdpSocket`s drained at every `read`, so the
 //! control loop never waits on the network.
 
-use crate::protocol::{CommandMsg, SeqTracker, TelemetryMsg, WheelOdometry, CMD_STOP, TEL_IMU_VALID};
+use crate::protocol::{
+    CommandMsg, SeqTracker, TelemetryMsg, WheelOdometry, CMD_STOP, TEL_IMU_VALID,
+};
 use pursuit::estimate::RobotGeometry;
 use pursuit::vehicle::camera::{CameraConfig, CameraFrontEnd, MarkerDetection, MarkerMap};
 use pursuit::vehicle::Robot;

@@ -101,7 +101,10 @@ async fn wheels_encoders_imu_and_camera_over_loopback() {
     // The local estimate (encoders + camera through the ground-plane transform)
     // agrees with the truth.
     let e = est.estimate(start.elapsed().as_secs_f64()).unwrap();
-    assert!((e.x - truth.x).hypot(e.y - truth.y) < 0.05, "{e:?} vs {truth:?}");
+    assert!(
+        (e.x - truth.x).hypot(e.y - truth.y) < 0.05,
+        "{e:?} vs {truth:?}"
+    );
     assert!((e.v - 0.3).abs() < 0.03);
 
     // Stop commanding: the robot's own timeout (150 ms) stops the wheels.

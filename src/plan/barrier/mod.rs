@@ -74,7 +74,7 @@ impl BarrierSettings {
         let mpc = MpcConfig {
             horizon_steps: o.usize_in("horizon_steps", 24, 4, 120)?,
             update_period,
-            min_stage: (0.2 * update_period).min(0.05),
+            min_stage: 0.01 * update_period,
             influence_distance: o.f64_in("influence_distance", d_inf_default, 1e-3, 100.0)?,
             terminal_weight: o.f64_in("terminal_weight", 10.0, 0.0, 1e6)?,
             sqp_iterations: o.usize_in("sqp_iterations", 4, 1, 50)?,

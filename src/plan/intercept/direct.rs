@@ -165,6 +165,31 @@ pub fn turn_then_run_guess(sc: &Scaled, n: usize, t: f64, long_way: bool) -> Gue
     }
 }
 
+/// The same trajectory as `res` on a mesh `factor` times finer (each interval split
+/// into `factor` equal ones holding its control): a feasible warm start for a more
+/// accurate transcription.
+pub fn refine_guess(res: &DirectResult, factor: usize) -> Guess {
+    let factor = factor.max(1);
+    let n = res.controls.len();
+    let h = res.t / (n * factor) as f64;
+    let mut states = Vec::with_capacity(n * factor + 1);
+    let mut controls = Vec::with_capacity(n * factor);
+    states.push(res.states[0]);
+    for (k, c) in res.controls.iter().enumerate() {
+        let mut x = res.states[k];
+        for _ in 0..factor {
+            controls.push(*c);
+            x = arc(&x, c[0], c[1], h).next;
+            states.push(x);
+        }
+    }
+    Guess {
+        states,
+        controls,
+        t: res.t,
+    }
+}
+
 /// The transcribed cost of a guess (scaled), ignoring its constraint violation.
 pub fn guess_cost(sc: &Scaled, g: &Guess) -> f64 {
     let n = g.controls.len();

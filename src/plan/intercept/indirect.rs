@@ -342,7 +342,13 @@ pub fn solve(
     let mut lm = 1e-6;
     let mut iterations = 0;
     let mut jac = nalgebra::DMatrix::<f64>::zeros(nu, nu);
+    // Stagnation guard: give up when 6 iterations gain less than a factor 2.
+    let mut history: Vec<f64> = Vec::new();
     while iterations < set.max_iterations && rn > set.tolerance {
+        history.push(rn);
+        if history.len() > 6 && rn > 0.5 * history[history.len() - 7] {
+            break;
+        }
         if std::env::var("SHOOT_DEBUG").is_ok() {
             eprintln!("it {iterations} rn {rn:.3e} lm {lm:.1e} T {:.5}", ms.t_of(&q));
         }
@@ -354,7 +360,7 @@ pub fn solve(
         let jtr = &jt * &rv;
         let scale = (0..nu).map(|i| jtj[(i, i)]).fold(0.0_f64, f64::max).max(1e-12);
         let mut accepted = false;
-        for _ in 0..14 {
+        for _ in 0..8 {
             let mut a = jtj.clone();
             for i in 0..nu {
                 a[(i, i)] += lm * (jtj[(i, i)] + 1e-6 * scale);

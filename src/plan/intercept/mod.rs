@@ -75,6 +75,10 @@ pub struct InterceptSettings {
     pub polish: bool,
     /// Most initial guesses tried, in `[1, 6]` (default 4).
     pub starts: usize,
+    /// Mesh refinement factor applied to the direct solution when the indirect polish
+    /// is not accepted (re-solved on `refine × nodes` intervals, at most 200), in
+    /// `[1, 4]`; 1 disables it (default 3).
+    pub refine: usize,
 }
 
 impl Default for InterceptSettings {
@@ -90,6 +94,7 @@ impl Default for InterceptSettings {
             capture_radius: super::DEFAULT_CAPTURE_RADIUS,
             polish: true,
             starts: 4,
+            refine: 3,
         }
     }
 }
@@ -115,6 +120,7 @@ impl InterceptSettings {
         whole("max_shooting_iterations", self.max_shooting_iterations, 0, 500)?;
         whole("shooting_steps", self.shooting_steps, 100, 100_000)?;
         whole("starts", self.starts, 1, 6)?;
+        whole("refine", self.refine, 1, 4)?;
         in_range("options.tolerance", self.tolerance, 1e-14, 1e-3)?;
         in_range("options.t_max", self.t_max, 1e-6, 1e5)?;
         in_range("options.output_dt", self.output_dt, 1e-3, 1.0)?;
@@ -144,6 +150,7 @@ impl InterceptSettings {
             capture_radius: o.f64_in("capture_radius", d.capture_radius, 1e-6, 100.0)?,
             polish: o.bool_or("polish", d.polish)?,
             starts: o.usize_in("starts", d.starts, 1, 6)?,
+            refine: o.usize_in("refine", d.refine, 1, 4)?,
         };
         s.validate()?;
         Ok(s)
@@ -297,9 +304,15 @@ pub fn trajectory_cost(traj: &[TrajectoryPoint], target: &TargetMotion, w: &Weig
     c
 }
 
-/// Shooting segments for `n` transcription intervals: segment starts on direct nodes.
-fn shooting_segments(n: usize) -> usize {
-    let target = (n / 2).clamp(1, 20);
+/// Shooting segments for `n` transcription intervals (segment starts on direct nodes):
+/// about `n/2`, up to `n` when the heading dynamics are stiff (`kappa_t` = κT).
+fn shooting_segments(n: usize, kappa_t: f64) -> usize {
+    let want = if kappa_t.is_finite() {
+        ((kappa_t / 8.0).ceil() as usize).max(n / 2)
+    } else {
+        n / 2
+    };
+    let target = want.clamp(1, n.max(1));
     (1..=target).rev().find(|m| n % m == 0).unwrap_or(1)
 }
 
@@ -553,7 +566,7 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
         .iter()
         .filter(|(r, _)| r.violation <= feas_tol)
         .min_by(|a, b| a.0.cost.total_cmp(&b.0.cost));
-    let Some((best, best_label)) = best.cloned() else {
+    let Some((mut best, best_label)) = best.cloned() else {
         let reason = match problem.horizon {
             Some(h) => format!(
                 "no admissible control found that meets the target at T = {h:.4} s (lower bound {lbv:.4} s; turning to face the meeting point takes time the horizon does not leave)"
@@ -585,8 +598,24 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
     // Indirect polish.
     let mut polish_json = json!({"attempted": false});
     let mut polished: Option<indirect::ShootResult> = None;
-    if set.polish && w.wv > 0.0 && set.max_shooting_iterations > 0 {
-        let segments = shooting_segments(n);
+    // Stiffness of the heading subsystem: with a small turn-effort weight c_w the
+    // linearised λθ–θ dynamics grow like exp(κτ), κ = √(‖λ_p‖/(2c_w)); shooting is
+    // hopeless when the growth per segment exceeds ~e^25.
+    let lam_p_max = best
+        .costates
+        .iter()
+        .fold(0.0_f64, |m, z| m.max(z[0].hypot(z[1])));
+    let kappa_t = if sc.c_w > 0.0 {
+        (lam_p_max / (2.0 * sc.c_w)).sqrt() * best.t
+    } else {
+        f64::INFINITY
+    };
+    let segments = shooting_segments(n, kappa_t);
+    let stiff = kappa_t / segments as f64 > 25.0;
+    if stiff && w.wv > 0.0 && set.polish {
+        polish_json = json!({"attempted": false, "why": "ill-conditioned: turning is cheap relative to tracking (stiff singular arc), growth exp(κT/M) too large for shooting", "kappa_t": kappa_t, "segments": segments});
+    }
+    if set.polish && w.wv > 0.0 && set.max_shooting_iterations > 0 && !stiff {
         let sset = indirect::ShootSettings {
             steps: set.shooting_steps,
             segments,
@@ -648,7 +677,7 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
         let l0 = sr.nodes[0];
         polish_json = json!({
             "attempted": true, "accepted": accepted, "why": why, "iterations": sr.iterations,
-            "segments": segments, "initial_costates": variant,
+            "segments": segments, "initial_costates": variant, "kappa_t": kappa_t,
             "t": sr.t * sc.t0, "cost": sr.cost * sc.j0, "residual_norm_scaled": sr.residual_norm,
             "continuity": sr.continuity * sc.l0,
             "jacobian_min_singular_value": sr.jacobian_min_singular, "jacobian_condition": sr.jacobian_condition,
@@ -660,6 +689,25 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
     } else if w.wv == 0.0 {
         polish_json = json!({"attempted": false, "why": "wv = 0: bang-bang / singular controls, the direct solution is returned"});
     }
+
+    // Mesh refinement of the direct solution when it is the answer.
+    let mut refine_json = Value::Null;
+    if polished.is_none() && set.refine > 1 {
+        let factor = set.refine.min(200 / n).max(1);
+        if factor > 1 {
+            let g = direct::refine_guess(&best, factor);
+            let r = direct::solve(&sc, &g, tb, &dset);
+            let accepted = r.violation <= feas_tol && r.cost <= best.cost + 1e-9 * best.cost.abs();
+            refine_json = json!({
+                "nodes": n * factor, "iterations": r.iterations, "converged": r.converged,
+                "t": r.t * sc.t0, "cost": r.cost * sc.j0, "accepted": accepted,
+            });
+            if accepted {
+                best = r;
+            }
+        }
+    }
+    let n = best.controls.len();
 
     // Trajectory.
     let t_phys_direct = best.t * sc.t0;
@@ -762,6 +810,7 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
         },
         "polish": polish_json,
         "polished": polished.is_some(),
+        "refinement": refine_json,
         "residuals": residuals,
         "status": status.as_str(),
         "notes": notes,

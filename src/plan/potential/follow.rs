@@ -18,7 +18,6 @@
 //! trajectory is cut at that instant) or after `time_limit` seconds.
 
 use crate::evaluate::{truncate_at_capture, Aim};
-use crate::model::obstacle::point_segment_distance;
 use crate::model::trajectory::extend;
 use crate::model::unicycle::exact_step;
 use crate::model::{wrap_angle, Limits, State, TrajectoryPoint, Vec2};
@@ -165,29 +164,24 @@ pub fn follow_path(
 }
 
 /// Arc-length parameter of the point of the polyline closest to `p`, searched over
-/// `[from, to]`.
+/// `[from, to]` (only the segments overlapping that window are visited).
 fn project(pts: &[Vec2], cum: &[f64], p: Vec2, from: f64, to: f64) -> f64 {
     let mut best = (f64::INFINITY, from);
-    for i in 0..pts.len().saturating_sub(1) {
-        if cum[i + 1] < from || cum[i] > to {
-            continue;
+    let first = cum.partition_point(|&c| c < from).saturating_sub(1);
+    for i in first..pts.len().saturating_sub(1) {
+        if cum[i] > to {
+            break;
         }
         let (a, b) = (pts[i], pts[i + 1]);
         let ab = b - a;
         let len = ab.norm();
-        let lo = ((from - cum[i]) / len.max(1e-300)).clamp(0.0, 1.0);
-        let hi = ((to - cum[i]) / len.max(1e-300)).clamp(0.0, 1.0);
-        let u = if len > 0.0 {
-            ((p - a).dot(&ab) / (len * len)).clamp(lo, hi)
-        } else {
-            0.0
-        };
-        let q = a + ab * u;
-        let d = if len > 0.0 {
-            (p - q).norm()
-        } else {
-            point_segment_distance(p, a, b)
-        };
+        if len <= 0.0 {
+            continue;
+        }
+        let lo = ((from - cum[i]) / len).clamp(0.0, 1.0);
+        let hi = ((to - cum[i]) / len).clamp(0.0, 1.0);
+        let u = ((p - a).dot(&ab) / (len * len)).clamp(lo, hi);
+        let d = (p - (a + ab * u)).norm();
         if d < best.0 {
             best = (d, cum[i] + u * len);
         }

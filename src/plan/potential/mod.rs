@@ -185,7 +185,7 @@ pub struct SearchRun {
 /// What the planner ran.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Run {
-    Search(SearchRun),
+    Search(Box<SearchRun>),
     Reactive(ReactiveResult),
 }
 
@@ -341,12 +341,12 @@ fn solve_search(scene: &Scene, params: Params) -> Result<Solution, ValidationErr
     };
     Ok(Solution {
         params,
-        run: Run::Search(SearchRun {
+        run: Run::Search(Box::new(SearchRun {
             field,
             search: result,
             path,
             follow,
-        }),
+        })),
         outcome,
     })
 }

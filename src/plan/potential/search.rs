@@ -295,7 +295,7 @@ pub fn sym_eigen(h: &Mat2) -> (f64, f64) {
 fn solve_neg(a: &Mat2, g: &Vec2) -> Option<Vec2> {
     let det = a.determinant();
     let scale = a.norm_squared();
-    if !(det.abs() > 1e-14 * scale) || !det.is_finite() {
+    if !det.is_finite() || det.abs() <= 1e-14 * scale {
         return None;
     }
     let x = -(a[(1, 1)] * g.x - a[(0, 1)] * g.y) / det;
