@@ -64,7 +64,9 @@ fn bench(c: &mut Criterion) {
             BatchSize::SmallInput,
         )
     });
-    g.bench_function("predict 0.1 s", |b| b.iter(|| black_box(warm.predict(t + 0.1))));
+    g.bench_function("predict 0.1 s", |b| {
+        b.iter(|| black_box(warm.predict(t + 0.1)))
+    });
     g.finish();
 
     let mut lin = LuenbergerObserver::new(LuenbergerConfig::default(), &State::default(), 0.0);

@@ -133,7 +133,7 @@ impl Default for Scenario {
     fn default() -> Self {
         Self {
             description: "Built-in demo: a pursuer at the origin intercepts a target \
-                          crossing at 0.25 m/s while a disc and a square block the \
+                          crossing at 0.22 m/s while a disc and a square lie near the \
                           direct line."
                 .into(),
             vehicle: default_vehicle(),

@@ -2,8 +2,8 @@
 //! observer-update API (validation, late fixes, gate, observability).
 
 use pursuit::estimate::{
-    LuenbergerConfig, LuenbergerObserver, NoiseConfig, ObserverConfig, SlipEstimation,
-    SlipModel, VehicleObserver,
+    LuenbergerConfig, LuenbergerObserver, NoiseConfig, ObserverConfig, SlipEstimation, SlipModel,
+    VehicleObserver,
 };
 use pursuit::model::{wrap_angle, State};
 use pursuit::sim::{SensorParams, SimParams, SimRobot, TruthState};
@@ -64,15 +64,39 @@ fn ekf_on_noise_free_data_recovers_the_truth() {
         noise: NoiseConfig::default().scaled(0.05),
         ..ObserverConfig::default()
     };
-    let mut ekf = [VehicleObserver::with_initial(config, &offset(&State::default()), 0.0)];
+    let mut ekf = [VehicleObserver::with_initial(
+        config,
+        &offset(&State::default()),
+        0.0,
+    )];
     let (truth, est) = run(&mut robot, 12.0, manoeuvre, &mut ekf);
     let tail = truth.len() - 200;
     for (t, e) in truth[tail..].iter().zip(&est[0][tail..]) {
-        assert!((t.x - e.x).hypot(t.y - e.y) < 5e-3, "position at {}: {t:?} {e:?}", t.t);
-        assert!(wrap_angle(t.theta - e.theta).abs() < 5e-3, "heading at {}", t.t);
+        assert!(
+            (t.x - e.x).hypot(t.y - e.y) < 5e-3,
+            "position at {}: {t:?} {e:?}",
+            t.t
+        );
+        assert!(
+            wrap_angle(t.theta - e.theta).abs() < 5e-3,
+            "heading at {}",
+            t.t
+        );
         assert!((t.v - e.v).abs() < 0.01 && (t.omega - e.omega).abs() < 0.02);
-        assert!((t.slip_ratio - e.slip_ratio).abs() < 0.01, "slip ratio at {}: {} vs {}", t.t, t.slip_ratio, e.slip_ratio);
-        assert!((t.slip_angle - e.slip_angle).abs() < 0.01, "slip angle at {}: {} vs {}", t.t, t.slip_angle, e.slip_angle);
+        assert!(
+            (t.slip_ratio - e.slip_ratio).abs() < 0.01,
+            "slip ratio at {}: {} vs {}",
+            t.t,
+            t.slip_ratio,
+            e.slip_ratio
+        );
+        assert!(
+            (t.slip_angle - e.slip_angle).abs() < 0.01,
+            "slip angle at {}: {} vs {}",
+            t.t,
+            t.slip_angle,
+            e.slip_angle
+        );
     }
 }
 
@@ -248,7 +272,11 @@ fn invalid_observations_are_rejected_with_the_field_named_and_change_nothing() {
     for (obs, field) in cases {
         let e = o.update(&obs).unwrap_err();
         assert_eq!(e.field, field, "{e}");
-        assert_eq!((o.estimate(), o.diagnostics()), before, "changed by {field}");
+        assert_eq!(
+            (o.estimate(), o.diagnostics()),
+            before,
+            "changed by {field}"
+        );
     }
     // the Luenberger observer validates the same way
     let mut lin = LuenbergerObserver::new(LuenbergerConfig::default(), &State::default(), 0.0);
@@ -270,7 +298,8 @@ fn without_camera_fixes_the_position_covariance_grows() {
     let mut robot = SimRobot::new(SimParams::default(), State::default(), 5);
     let mut o = VehicleObserver::with_initial(ObserverConfig::default(), &State::default(), 0.0);
     for _ in 0..200 {
-        o.update(&robot.step(0.5, 0.4, DT).to_observation()).unwrap();
+        o.update(&robot.step(0.5, 0.4, DT).to_observation())
+            .unwrap();
     }
     let mut stds = vec![o.diagnostics().position_std];
     for k in 0..500 {
@@ -283,7 +312,10 @@ fn without_camera_fixes_the_position_covariance_grows() {
         }
     }
     for w in stds.windows(2) {
-        assert!(w[1] > w[0], "position std must grow without fixes: {stds:?}");
+        assert!(
+            w[1] > w[0],
+            "position std must grow without fixes: {stds:?}"
+        );
     }
     assert!(stds[5] > 2.0 * stds[0], "{stds:?}");
     let d = o.diagnostics();
@@ -326,10 +358,23 @@ fn late_fix_equals_in_order_fix() {
             }
         });
     }
+    let now = in_order.estimate().unwrap().t;
+    for p in &pending {
+        // still in flight: deliver now (a pose-only observation at a later `t` would
+        // also advance the estimate to that `t`)
+        late.update(&Observation {
+            t: now,
+            ..p.clone()
+        })
+        .unwrap();
+    }
     let (a, b) = (in_order.estimate().unwrap(), late.estimate().unwrap());
     assert!(late.diagnostics().fixes_late > 10);
     assert_eq!(in_order.diagnostics().fixes_late, 0);
-    assert!((a.x - b.x).abs() < 1e-9 && (a.y - b.y).abs() < 1e-9, "{a:?} vs {b:?}");
+    assert!(
+        (a.x - b.x).abs() < 1e-9 && (a.y - b.y).abs() < 1e-9,
+        "{a:?} vs {b:?}"
+    );
     assert!((a.theta - b.theta).abs() < 1e-9);
     assert!((a.slip_ratio - b.slip_ratio).abs() < 1e-9);
     for (ca, cb) in a.covariance.iter().zip(&b.covariance) {
@@ -363,8 +408,15 @@ fn turning_slip_angle_changes_sign_and_the_ekf_follows() {
     let early = truth.iter().zip(&est[0]).find(|(t, _)| t.t > 2.5).unwrap();
     let late = truth.last().unwrap();
     let late_est = est[0].last().unwrap();
-    assert!(early.0.slip_angle > 0.01 && early.1.slip_angle > 0.005, "{:?}", early.0);
-    assert!(late.slip_angle < -0.03 && late_est.slip_angle < -0.02, "{late:?} {late_est:?}");
+    assert!(
+        early.0.slip_angle > 0.01 && early.1.slip_angle > 0.005,
+        "{:?}",
+        early.0
+    );
+    assert!(
+        late.slip_angle < -0.03 && late_est.slip_angle < -0.02,
+        "{late:?} {late_est:?}"
+    );
     assert!((late.slip_angle - late_est.slip_angle).abs() < 0.02);
 }
 
@@ -403,7 +455,17 @@ fn estimate_carries_the_contract_fields() {
         }
     }
     let j = serde_json::to_value(&e).unwrap();
-    for k in ["t", "x", "y", "theta", "v", "omega", "slip_ratio", "slip_angle", "covariance"] {
+    for k in [
+        "t",
+        "x",
+        "y",
+        "theta",
+        "v",
+        "omega",
+        "slip_ratio",
+        "slip_angle",
+        "covariance",
+    ] {
         assert!(j.get(k).is_some(), "{k}");
     }
     let p = o.predict(e.t + 0.5).unwrap();

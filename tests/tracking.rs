@@ -29,7 +29,11 @@ fn converges_from_an_offset_start_within_the_limits() {
         errs.push((s.x - r.x).hypot(s.y - r.y));
     }
     assert!(errs[0] > 0.4);
-    assert!(errs[600..].iter().all(|e| *e < 0.01), "max late error {:?}", errs[600..].iter().cloned().fold(0.0, f64::max));
+    assert!(
+        errs[600..].iter().all(|e| *e < 0.01),
+        "max late error {:?}",
+        errs[600..].iter().cloned().fold(0.0, f64::max)
+    );
 }
 
 #[test]
@@ -45,7 +49,11 @@ fn higher_gain_converges_faster_with_larger_initial_control() {
 #[test]
 fn closed_loop_with_the_ekf_on_a_slippery_floor_converges() {
     let r = simulate(2.0, Feedback::Ekf, 3);
-    assert!(r.settle_s.is_some(), "never settled, final error {}", r.final_error);
+    assert!(
+        r.settle_s.is_some(),
+        "never settled, final error {}",
+        r.final_error
+    );
     assert!(r.final_error < 0.03);
 }
 
@@ -73,7 +81,10 @@ fn rate_limits_are_respected() {
 #[test]
 fn gains_validate() {
     assert_eq!(
-        TrackingGains::with_natural_frequency(-1.0).validate().unwrap_err().field,
+        TrackingGains::with_natural_frequency(-1.0)
+            .validate()
+            .unwrap_err()
+            .field,
         "natural_frequency"
     );
     assert_eq!(

@@ -6,4 +6,4 @@
 
 pub mod tracking;
 
-pub use tracking::{TrackingError, TrackingGains, TrackingController};
+pub use tracking::{TrackingController, TrackingError, TrackingGains};

@@ -236,7 +236,8 @@ impl TrackingController {
         };
         let (v, w) = match self.last {
             Some((t_prev, v_prev, w_prev)) if t > t_prev => {
-                self.limits.clamp_with_rates(v, w, v_prev, w_prev, t - t_prev)
+                self.limits
+                    .clamp_with_rates(v, w, v_prev, w_prev, t - t_prev)
             }
             _ => self.limits.clamp(v, w),
         };

@@ -107,14 +107,16 @@ pub fn place_observer_poles(
     candidates.push(DMatrix::from_fn(m, n, |r, col| (r == col % m) as u8 as f64));
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x5eed);
     for _ in 0..16 {
-        candidates.push(DMatrix::from_fn(m, n, |_, _| rng.random::<f64>() * 2.0 - 1.0));
+        candidates.push(DMatrix::from_fn(m, n, |_, _| {
+            rng.random::<f64>() * 2.0 - 1.0
+        }));
     }
     let mut best: Option<(f64, DMatrix<f64>)> = None;
     for g in candidates {
         let mut w = DMatrix::<f64>::zeros(n, n);
         let mut gs = g.clone();
-        for i in 0..n {
-            let wi = &resolvents[i] * g.column(i);
+        for (i, res) in resolvents.iter().enumerate() {
+            let wi = res * g.column(i);
             let norm = wi.norm();
             if !(norm.is_finite() && norm > 1e-300) {
                 continue;
@@ -124,7 +126,8 @@ pub fn place_observer_poles(
         }
         let sv = w.clone().svd(false, false).singular_values;
         let (max, min) = (sv.max(), sv.min());
-        if !(min > 1e-12 * max.max(1e-300)) {
+        let well_conditioned = min > 1e-12 * max.max(1e-300);
+        if !well_conditioned {
             continue;
         }
         let cond = max / min;
@@ -475,10 +478,13 @@ mod tests {
 
     fn eig_sorted(m: &DMatrix<f64>) -> Vec<f64> {
         let e = m.clone().complex_eigenvalues();
-        let mut v: Vec<f64> = e.iter().map(|c| {
-            assert!(c.im.abs() < 1e-8, "complex eigenvalue {c}");
-            c.re
-        }).collect();
+        let mut v: Vec<f64> = e
+            .iter()
+            .map(|c| {
+                assert!(c.im.abs() < 1e-8, "complex eigenvalue {c}");
+                c.re
+            })
+            .collect();
         v.sort_by(f64::total_cmp);
         v
     }
@@ -492,11 +498,31 @@ mod tests {
             5,
             5,
             &[
-                1.0, 0.0, 0.0, -v * t, 0.0, //
-                0.0, 1.0, v * t, 0.0, v * t, //
-                0.0, 0.0, 1.0, 0.0, 0.0, //
-                0.0, 0.0, 0.0, 0.7, 0.0, //
-                0.0, 0.0, 0.0, 0.0, 0.72,
+                1.0,
+                0.0,
+                0.0,
+                -v * t,
+                0.0, //
+                0.0,
+                1.0,
+                v * t,
+                0.0,
+                v * t, //
+                0.0,
+                0.0,
+                1.0,
+                0.0,
+                0.0, //
+                0.0,
+                0.0,
+                0.0,
+                0.7,
+                0.0, //
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.72,
             ],
         );
         let c = DMatrix::from_fn(3, 5, |i, j| (i == j) as u8 as f64);
@@ -518,7 +544,10 @@ mod tests {
         }
         let rate = (norms[39] / norms[29]).powf(0.1);
         let zmax = want.last().copied().unwrap();
-        assert!((rate - zmax).abs() < 1e-3 * zmax.max(1.0), "{rate} vs {zmax}");
+        assert!(
+            (rate - zmax).abs() < 1e-3 * zmax.max(1.0),
+            "{rate} vs {zmax}"
+        );
     }
 
     #[test]
@@ -527,7 +556,10 @@ mod tests {
         let a = DMatrix::<f64>::from_diagonal(&DVector::from_vec(vec![1.0, 1.0, 1.0, 0.7, 0.72]));
         let c = DMatrix::from_fn(3, 5, |i, j| (i == j) as u8 as f64);
         let p = ObserverPoles::default().discrete(5, 0.1);
-        assert_eq!(place_observer_poles(&a, &c, &p), Err(PlacementError::NotPlaceable));
+        assert_eq!(
+            place_observer_poles(&a, &c, &p),
+            Err(PlacementError::NotPlaceable)
+        );
         assert_eq!(
             place_observer_poles(&a, &c, &[0.5, 0.5, 0.4, 0.3, 0.2]),
             Err(PlacementError::Poles)

@@ -32,8 +32,8 @@
 //! dead-reckoned and their covariance grows; [`VehicleObserver::diagnostics`] reports
 //! the standard deviations, the time since the last accepted fix and the gate counts.
 
-use super::ekf::{self, chi_square_quantile, idx, Cov, Ekf, ProcessModel, StateVec};
 pub use super::ekf::SlipEstimation;
+use super::ekf::{self, chi_square_quantile, idx, Cov, Ekf, ProcessModel, StateVec};
 use super::slip::SlipModel;
 use super::RobotGeometry;
 use crate::error::{finite, in_range, positive, ValidationError};
@@ -737,7 +737,11 @@ impl VehicleObserver {
         if self.history.len() >= MAX_HISTORY {
             self.history.pop_front();
         }
-        self.history.push_back(Entry { t: f.t, meas, post: f });
+        self.history.push_back(Entry {
+            t: f.t,
+            meas,
+            post: f,
+        });
     }
 
     fn fuse_pose(&mut self, tc: f64, x: f64, y: f64, theta: f64) {
@@ -828,7 +832,12 @@ pub fn validate_observation(
     let t = in_range("t", obs.t, -l.max_time, l.max_time)?;
     if let Some(w) = &obs.wheels {
         in_range("wheels.left", w.left, -l.max_wheel_speed, l.max_wheel_speed)?;
-        in_range("wheels.right", w.right, -l.max_wheel_speed, l.max_wheel_speed)?;
+        in_range(
+            "wheels.right",
+            w.right,
+            -l.max_wheel_speed,
+            l.max_wheel_speed,
+        )?;
     }
     if let Some(o) = &obs.odometry {
         in_range("odometry.v", o.v, -l.max_speed, l.max_speed)?;
@@ -962,7 +971,8 @@ mod tests {
 
     #[test]
     fn invalid_fields_are_named_and_change_nothing() {
-        let mut o = VehicleObserver::with_initial(ObserverConfig::default(), &State::default(), 0.0);
+        let mut o =
+            VehicleObserver::with_initial(ObserverConfig::default(), &State::default(), 0.0);
         let before = o.estimate();
         let mut a = obs(0.1);
         a.imu = Some(Imu {
@@ -995,7 +1005,8 @@ mod tests {
                 .unwrap();
         assert_eq!(c.slip_estimation, SlipEstimation::Off);
         assert_eq!(c.geometry.track_width, 0.16);
-        let back: ObserverConfig = serde_json::from_value(serde_json::to_value(c).unwrap()).unwrap();
+        let back: ObserverConfig =
+            serde_json::from_value(serde_json::to_value(c).unwrap()).unwrap();
         assert_eq!(back, c);
     }
 }

@@ -182,7 +182,10 @@ mod tests {
         assert!((r[1] - 0.8 * 0.3f64.sin()).abs() < 1e-15);
         assert_eq!(r[2], 1.1);
         // straight, constant speed: no acceleration; turning: centripetal v·ω
-        assert_eq!(body_acceleration(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), (0.0, 0.0));
+        assert_eq!(
+            body_acceleration(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            (0.0, 0.0)
+        );
         let (ax, ay) = body_acceleration(0.5, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0);
         assert!(ax.abs() < 1e-15 && (ay - 1.0).abs() < 1e-15);
     }

@@ -16,7 +16,8 @@
 //! - `P/vehicles/*/observations` → [`Service::observe`]`(id, payload, true)`, in order
 //!   per vehicle (one bounded queue per vehicle; when a vehicle floods faster than the
 //!   service keeps up, the excess is dropped and counted, never queued without bound);
-//! - `P/vehicles/*/mission` → [`Service::put_mission`];
+//! - `P/vehicles/*/mission` → [`Service::put_mission`] (through the same queue, never
+//!   dropped);
 //! - liveliness tokens `P/vehicles/*/alive` (subscriber with history, so tokens that
 //!   existed before the service started count) → [`Service::link_up`] /
 //!   [`Service::link_lost`], through the same per-vehicle queue as the observations so
@@ -470,7 +471,6 @@ where
     let mut shutdown = std::pin::pin!(shutdown);
     loop {
         tokio::select! {
-            biased;
             () = &mut shutdown => break,
             s = alive.recv_async() => {
                 let Ok(sample) = s else { break };
@@ -513,15 +513,12 @@ where
             s = missions.recv_async() => {
                 let Ok(sample) = s else { break };
                 let Some(id) = keys.vehicle_id(sample.key_expr().as_str()) else { continue };
-                let id = id.to_string();
                 let body = sample.payload().to_bytes().into_owned();
-                let (service, session, keys) = (service.clone(), session.clone(), keys.clone());
-                tokio::spawn(async move {
-                    if let Err(p) = service.put_mission(&id, &body).await {
-                        tracing::warn!(vehicle = %id, code = %p.code, "rejected mission: {}", p.detail);
-                        publish_problem(&session, &keys, &id, &p).await;
-                    }
-                });
+                // In order with the vehicle's observations; never dropped.
+                let tx = worker(&mut workers, id);
+                if tx.send(VehicleEvent::Mission(body)).await.is_err() {
+                    workers.remove(id);
+                }
             }
             q = plan_q.recv_async() => {
                 let Ok(query) = q else { break };
@@ -560,6 +557,7 @@ where
 /// What a vehicle's worker handles, in arrival order.
 enum VehicleEvent {
     Observation(Vec<u8>),
+    Mission(Vec<u8>),
     LinkUp,
     LinkLost,
 }
@@ -577,6 +575,12 @@ fn spawn_vehicle_worker(
                 VehicleEvent::Observation(body) => {
                     if let Err(p) = service.observe(&id, &body, true).await {
                         tracing::debug!(vehicle = %id, code = %p.code, "rejected observation: {}", p.detail);
+                        publish_problem(&session, &keys, &id, &p).await;
+                    }
+                }
+                VehicleEvent::Mission(body) => {
+                    if let Err(p) = service.put_mission(&id, &body).await {
+                        tracing::warn!(vehicle = %id, code = %p.code, "rejected mission: {}", p.detail);
                         publish_problem(&session, &keys, &id, &p).await;
                     }
                 }

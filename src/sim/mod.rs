@@ -12,6 +12,6 @@ pub mod sensors;
 
 pub use robot::{SimParams, SimRobot, TruthState};
 pub use sensors::{
-    CameraParams, EncoderParams, ImuParams, ImuReading, PoseReading, SensorFrame,
-    SensorParams, WheelReading,
+    CameraParams, EncoderParams, ImuParams, ImuReading, PoseReading, SensorFrame, SensorParams,
+    WheelReading,
 };

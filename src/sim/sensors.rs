@@ -176,8 +176,18 @@ impl SensorParams {
         non_negative("camera.latency_s", c.latency_s)?;
         non_negative("camera.position_std", c.position_std)?;
         non_negative("camera.heading_std", c.heading_std)?;
-        in_range("camera.dropout_probability", c.dropout_probability, 0.0, 1.0)?;
-        in_range("camera.outlier_probability", c.outlier_probability, 0.0, 1.0)?;
+        in_range(
+            "camera.dropout_probability",
+            c.dropout_probability,
+            0.0,
+            1.0,
+        )?;
+        in_range(
+            "camera.outlier_probability",
+            c.outlier_probability,
+            0.0,
+            1.0,
+        )?;
         non_negative("camera.outlier_jump", c.outlier_jump)?;
         Ok(())
     }

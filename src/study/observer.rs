@@ -17,8 +17,8 @@
 use super::plot::{xy_plot, Figure, Series};
 use super::{StudyOutput, Table};
 use crate::estimate::{
-    LuenbergerConfig, LuenbergerObserver, NoiseConfig, ObserverConfig, ObserverPoles,
-    ProcessNoise, SlipEstimation, SlipModel, VehicleObserver,
+    LuenbergerConfig, LuenbergerObserver, NoiseConfig, ObserverConfig, ObserverPoles, ProcessNoise,
+    SlipEstimation, SlipModel, VehicleObserver,
 };
 use crate::model::{wrap_angle, State};
 use crate::sim::{SimParams, SimRobot, TruthState};
@@ -189,7 +189,18 @@ fn turning_cmd(t: f64) -> (f64, f64) {
 }
 
 fn s_curve_cmd(t: f64) -> (f64, f64) {
-    let v = knots(&[(0.5, 0.0), (2.0, 0.9), (8.0, 0.9), (9.0, 0.4), (12.0, 0.4), (13.0, 1.1), (16.0, 1.1)], t);
+    let v = knots(
+        &[
+            (0.5, 0.0),
+            (2.0, 0.9),
+            (8.0, 0.9),
+            (9.0, 0.4),
+            (12.0, 0.4),
+            (13.0, 1.1),
+            (16.0, 1.1),
+        ],
+        t,
+    );
     let w = 1.4 * (std::f64::consts::TAU * t / 6.0).sin();
     (v, w)
 }
@@ -269,7 +280,10 @@ fn contenders_for(case: &Case, start: &State) -> Vec<Contender> {
                 "ekf-slip-model-dry-params",
                 ekf_config(SlipModel::default(), SlipEstimation::Model),
             ),
-            ekf("ekf-random-walk-slip", ekf_config(s, SlipEstimation::RandomWalk)),
+            ekf(
+                "ekf-random-walk-slip",
+                ekf_config(s, SlipEstimation::RandomWalk),
+            ),
             ekf("ekf-no-slip", ekf_config(s, SlipEstimation::Off)),
             ekf(
                 "ekf-no-slip-inflated-q",
@@ -358,9 +372,21 @@ fn plots_for(case: &str, labels: &[String], run: &Run, out: &mut Vec<(String, St
     let mut err = Vec::new();
     for (i, (label, est)) in labels.iter().zip(&run.estimates).enumerate() {
         let c = i + 1;
-        path.push(Series::line(label.clone(), est.iter().map(|e| (e.x, e.y)).collect(), c));
-        ratio.push(Series::line(label.clone(), est.iter().map(|e| (e.t, e.slip_ratio)).collect(), c));
-        angle.push(Series::line(label.clone(), est.iter().map(|e| (e.t, e.slip_angle)).collect(), c));
+        path.push(Series::line(
+            label.clone(),
+            est.iter().map(|e| (e.x, e.y)).collect(),
+            c,
+        ));
+        ratio.push(Series::line(
+            label.clone(),
+            est.iter().map(|e| (e.t, e.slip_ratio)).collect(),
+            c,
+        ));
+        angle.push(Series::line(
+            label.clone(),
+            est.iter().map(|e| (e.t, e.slip_angle)).collect(),
+            c,
+        ));
         err.push(Series::line(
             label.clone(),
             tr.iter()
@@ -371,7 +397,10 @@ fn plots_for(case: &str, labels: &[String], run: &Run, out: &mut Vec<(String, St
         ));
     }
     let title = format!("observer {case}: true vs estimated path");
-    out.push((format!("observer-{case}-path.svg"), xy_plot(&Figure::map(&title), &path, &[])));
+    out.push((
+        format!("observer-{case}-path.svg"),
+        xy_plot(&Figure::map(&title), &path, &[]),
+    ));
     let title = format!("observer {case}: slip ratio");
     out.push((
         format!("observer-{case}-slip-ratio.svg"),
@@ -380,7 +409,11 @@ fn plots_for(case: &str, labels: &[String], run: &Run, out: &mut Vec<(String, St
     let title = format!("observer {case}: slip angle");
     out.push((
         format!("observer-{case}-slip-angle.svg"),
-        xy_plot(&Figure::new(&title, "t (s)", "slip angle β (rad)"), &angle, &[]),
+        xy_plot(
+            &Figure::new(&title, "t (s)", "slip angle β (rad)"),
+            &angle,
+            &[],
+        ),
     ));
     let title = format!("observer {case}: position error");
     out.push((
@@ -424,8 +457,16 @@ pub fn run() -> anyhow::Result<StudyOutput> {
             table.push(row(case.name, label, &error_stats(&run.truth, est)));
         }
         if case.name == "turning" {
-            let max = run.truth.iter().map(|s| s.slip_angle).fold(f64::MIN, f64::max);
-            let min = run.truth.iter().map(|s| s.slip_angle).fold(f64::MAX, f64::min);
+            let max = run
+                .truth
+                .iter()
+                .map(|s| s.slip_angle)
+                .fold(f64::MIN, f64::max);
+            let min = run
+                .truth
+                .iter()
+                .map(|s| s.slip_angle)
+                .fold(f64::MAX, f64::min);
             sign_note = format!(
                 "turning: true slip angle ranges over [{min:.3}, {max:.3}] rad — positive (understeer side) at low lateral acceleration, negative (oversteer) beyond a_os = {:.2} m/s²",
                 case.surface.oversteer_lateral_accel

@@ -13,7 +13,7 @@ use crate::wire::Plan;
 use serde::{Deserialize, Serialize};
 
 /// Settings of the control core.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default)]
 pub struct AutopilotConfig {
     /// The vehicle's actuation limits.
@@ -24,17 +24,6 @@ pub struct AutopilotConfig {
     pub watchdog: WatchdogConfig,
     /// Braking decelerations.
     pub brake: Brake,
-}
-
-impl Default for AutopilotConfig {
-    fn default() -> Self {
-        Self {
-            limits: Limits::default(),
-            gains: TrackingGains::default(),
-            watchdog: WatchdogConfig::default(),
-            brake: Brake::default(),
-        }
-    }
 }
 
 /// One tick's command.

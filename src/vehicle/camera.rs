@@ -109,7 +109,7 @@ impl Camera {
     /// behind (or level with) the camera.
     pub fn project(&self, x: f64, y: f64, z: f64) -> Option<(f64, f64)> {
         let pc = self.r_wc.transpose() * (Vector3::new(x, y, z) - self.centre);
-        if !(pc.z > 1e-9) {
+        if pc.z.is_nan() || pc.z <= 1e-9 {
             return None;
         }
         let m = &self.mount;
@@ -128,7 +128,8 @@ impl Camera {
         let dc = Vector3::new((u - m.cx) / m.fx, (v - m.cy) / m.fy, 1.0);
         let dw = self.r_wc * dc;
         let dz = plane_height - self.centre.z;
-        if !(dw.z < -1e-12) || !(dz < 0.0) {
+        // Inputs are finite here, so these comparisons see no NaN.
+        if dw.z >= -1e-12 || dz >= 0.0 {
             return None;
         }
         let s = dz / dw.z;

@@ -8,7 +8,10 @@
 //! hold, exact arcs, within the limits). [`plan`] returns the closed-loop trajectory of
 //! the whole run, which ends at the intercept (capture radius) or at the time limit.
 //!
-//! The horizon ends at the predicted intercept: the earliest meeting time at a cruise
+//! The horizon ends at the predicted intercept (the stages shrink down to 1 % of the update
+//! period so that the end does not recede as it nears), where a terminal penalty
+//! `terminal_weight · wd · ‖p − p_tgt‖²` stands for the intercept condition. The
+//! predicted intercept is the earliest meeting time at a cruise
 //! speed (`options.cruise_speed_fraction · v_max`, default 0.8 — the speed barrier
 //! makes `v_max` itself unreachable) plus the time to turn onto the line of sight at
 //! `ω_max`. The prediction only shrinks as time passes, except when the pursuer falls
@@ -20,7 +23,7 @@
 //!
 //! Options (all optional): `update_period` (s, 0.1), `horizon_steps` (24),
 //! `sqp_iterations` (4), `influence_distance` (m, default `2·v_max/ω_max` clamped to
-//! [0.3, 3]), `terminal_weight` (s, 10), `obstacle_slots` (4), `warm_start` (true),
+//! [0.3, 3]), `terminal_weight` (s, 200), `obstacle_slots` (4), `warm_start` (true),
 //! `cruise_speed_fraction` (0.8), `time_limit` (s, 60), `capture_radius`.
 
 pub mod mpc;
@@ -76,7 +79,7 @@ impl BarrierSettings {
             update_period,
             min_stage: 0.01 * update_period,
             influence_distance: o.f64_in("influence_distance", d_inf_default, 1e-3, 100.0)?,
-            terminal_weight: o.f64_in("terminal_weight", 10.0, 0.0, 1e6)?,
+            terminal_weight: o.f64_in("terminal_weight", 200.0, 0.0, 1e6)?,
             sqp_iterations: o.usize_in("sqp_iterations", 4, 1, 50)?,
             obstacle_slots: o.usize_in("obstacle_slots", 4, 0, 16)?,
             warm_start: o.bool_or("warm_start", true)?,

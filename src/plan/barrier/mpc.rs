@@ -85,9 +85,9 @@ impl Default for MpcConfig {
         Self {
             horizon_steps: 24,
             update_period: 0.1,
-            min_stage: 0.02,
+            min_stage: 0.001,
             influence_distance: 1.0,
-            terminal_weight: 10.0,
+            terminal_weight: 200.0,
             sqp_iterations: 4,
             obstacle_slots: 4,
             warm_start: true,
@@ -945,7 +945,7 @@ mod tests {
         assert!((mpc.h[0] - 0.1).abs() < 1e-12);
         assert!(mpc.h.windows(2).all(|w| w[1] >= w[0] - 1e-12));
         mpc.set_horizon(1.0, 1.05);
-        assert!((mpc.h[0] - 0.1).abs() < 1e-12 && mpc.h[1] >= 0.02 - 1e-12);
+        assert!((mpc.h[0] - 0.1).abs() < 1e-12 && mpc.h[1] >= 0.001 - 1e-12);
     }
 
     #[test]

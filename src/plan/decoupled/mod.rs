@@ -32,7 +32,8 @@
 //!
 //! Options: `step` (s, 0.02), `time_limit` (s, 60), `orbit_margin` (m, 0.05),
 //! `heading_gain` (1/s, default `ω_max / 0.5 rad`), `smoothing` (true), `max_switches`
-//! (default `4·obstacles + 4`), `capture_radius`.
+//! (default `4·obstacles + 4`), `capture_radius`, and the intercept planner's solver
+//! options (`nodes`, `starts`, `polish`, …) for the tracking solves.
 
 pub mod avoid;
 pub mod smooth;
@@ -40,7 +41,7 @@ pub mod smooth;
 pub use avoid::{plan_avoidance, AvoidPlan, Avoider, PlanInput};
 
 use super::barrier::{earliest_meeting, p50_max};
-use super::intercept::{self, InterceptProblem};
+use super::intercept::{self, InterceptProblem, InterceptSettings};
 use super::{PlanOutcome, Scene};
 use crate::error::ValidationError;
 use crate::evaluate::{evaluate, truncate_at_capture, Aim, SUBSAMPLE_STEP};
@@ -71,6 +72,9 @@ pub struct DecoupledSettings {
     pub smoothing: bool,
     /// Most avoidance episodes.
     pub max_switches: usize,
+    /// Settings of the intercept solves (the intercept planner's options: `nodes`,
+    /// `starts`, `polish`, …), with the output step and capture radius of this run.
+    pub intercept: InterceptSettings,
 }
 
 impl DecoupledSettings {
@@ -101,6 +105,11 @@ impl DecoupledSettings {
             )?,
             smoothing: o.bool_or("smoothing", true)?,
             max_switches: o.usize_in("max_switches", 4 * n + 4, 0, 1000)?,
+            intercept: InterceptSettings {
+                output_dt: dt,
+                capture_radius: scene.capture_radius,
+                ..InterceptSettings::from_options(o)?
+            },
         })
     }
 }
@@ -159,8 +168,7 @@ impl Ctx<'_> {
             self.target.shifted(t),
             self.scene.weights,
         );
-        prob.settings.output_dt = self.set.dt;
-        prob.settings.capture_radius = self.scene.capture_radius;
+        prob.settings = self.set.intercept;
         let clock = Instant::now();
         let sol = intercept::solve(&prob);
         self.solve_ms.push(clock.elapsed().as_secs_f64() * 1e3);

@@ -652,7 +652,16 @@ fn solve_qp(
 }
 
 /// Solves the transcription from `guess`.
-pub fn solve(sc: &Scaled, guess: &Guess, tb: TimeBounds, set: &DirectSettings) -> DirectResult {
+///
+/// `warm` optionally gives costates at the guess' nodes (`N + 1` of them, e.g. from a
+/// coarser solve interpolated onto this mesh) to start the multipliers from.
+pub fn solve(
+    sc: &Scaled,
+    guess: &Guess,
+    tb: TimeBounds,
+    set: &DirectSettings,
+    warm: Option<&[[f64; 3]]>,
+) -> DirectResult {
     let n = guess.controls.len();
     let lay = Layout { n };
     let nv = lay.len();
@@ -699,6 +708,20 @@ pub fn solve(sc: &Scaled, guess: &Guess, tb: TimeBounds, set: &DirectSettings) -
     let mut hess = Vec::new();
     let mut y = vec![0.0; rows];
     let mut mu: f64 = 10.0;
+    if let Some(lam) = warm.filter(|l| l.len() == n + 1) {
+        for r in 0..3 {
+            y[r] = -lam[0][r];
+        }
+        for k in 0..n {
+            for r in 0..3 {
+                y[3 + 3 * k + r] = -lam[k + 1][r];
+            }
+        }
+        y[3 + 3 * n] = lam[n][0];
+        y[4 + 3 * n] = lam[n][1];
+        let ymax = y.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+        mu = mu.max(2.0 * ymax);
+    }
     let mut radius: f64 = 0.5;
     let mut iterations = 0;
     let mut qp_failures = 0;

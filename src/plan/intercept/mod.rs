@@ -552,7 +552,7 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
     for &(t, lw, label) in &guesses {
         let t = t.clamp(tb.lo, tb.hi);
         let g = direct::turn_then_run_guess(&sc, n, t, lw);
-        runs.push((direct::solve(&sc, &g, tb, &dset), label));
+        runs.push((direct::solve(&sc, &g, tb, &dset, None), label));
     }
     let feas_tol = 1e-6_f64.max(set.tolerance * 10.0);
     let starts_json: Vec<Value> = runs
@@ -611,7 +611,7 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
         f64::INFINITY
     };
     let segments = shooting_segments(n, kappa_t);
-    let stiff = kappa_t / segments as f64 > 25.0;
+    let stiff = kappa_t / segments as f64 > 10.0;
     if stiff && w.wv > 0.0 && set.polish {
         polish_json = json!({"attempted": false, "why": "ill-conditioned: turning is cheap relative to tracking (stiff singular arc), growth exp(κT/M) too large for shooting", "kappa_t": kappa_t, "segments": segments});
     }
@@ -696,7 +696,16 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
         let factor = set.refine.min(200 / n).max(1);
         if factor > 1 {
             let g = direct::refine_guess(&best, factor);
-            let r = direct::solve(&sc, &g, tb, &dset);
+            // Costates on the fine mesh: linear interpolation of the coarse ones.
+            let warm: Vec<[f64; 3]> = (0..=n * factor)
+                .map(|j| {
+                    let (k, a) = (j / factor, (j % factor) as f64 / factor as f64);
+                    let c0 = best.costates[k.min(n)];
+                    let c1 = best.costates[(k + 1).min(n)];
+                    [0, 1, 2].map(|i| c0[i] * (1.0 - a) + c1[i] * a)
+                })
+                .collect();
+            let r = direct::solve(&sc, &g, tb, &dset, Some(&warm));
             let accepted = r.violation <= feas_tol && r.cost <= best.cost + 1e-9 * best.cost.abs();
             refine_json = json!({
                 "nodes": n * factor, "iterations": r.iterations, "converged": r.converged,
