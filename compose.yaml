@@ -57,6 +57,9 @@ services:
       service:
         condition: service_healthy
     entrypoint: ["/usr/bin/tini", "--", "vehicle-bridge"]
+    # The image's HTTP healthcheck is the service's; the bridge has no HTTP.
+    healthcheck:
+      disable: true
     command:
       - --id
       - pursuer-1

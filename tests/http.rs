@@ -115,9 +115,11 @@ fn intercept_request() -> Value {
 }
 
 fn assert_problem(status: StatusCode, body: &Value, want: u16, code: &str) {
-    assert_eq!(status.as_u16(), want, "{body}");
-    assert_eq!(body["code"], code, "{body}");
-    assert_eq!(body["status"], want, "{body}");
+    let text = body.to_string();
+    let body_short = &text[..text.len().min(400)];
+    assert_eq!(status.as_u16(), want, "{body_short}");
+    assert_eq!(body["code"], code, "{body_short}");
+    assert_eq!(body["status"], want, "{body_short}");
     assert!(body["type"].as_str().unwrap().ends_with(code));
     assert!(body["title"].is_string() && body["detail"].is_string());
 }

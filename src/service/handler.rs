@@ -89,13 +89,22 @@ impl SolvePool {
             tel.solve(planner, source, "overloaded", None);
             return Err(SolveFailure::Overloaded);
         };
+        let submitted = Instant::now();
         let handle = tokio::task::spawn_blocking(move || {
             let _permit = permit;
             let start = Instant::now();
             let r = f();
             (r, start.elapsed())
         });
-        match tokio::time::timeout(self.deadline, handle).await {
+        let outcome = tokio::time::timeout(self.deadline, handle).await;
+        // The timer has millisecond granularity: a solve that finished late but before
+        // the timer fired missed its deadline all the same.
+        let late = submitted.elapsed() > self.deadline;
+        match outcome {
+            Ok(Ok((Ok(_), _))) if late => {
+                tel.solve(planner, source, "deadline-exceeded", None);
+                Err(SolveFailure::DeadlineExceeded)
+            }
             Err(_) => {
                 tel.solve(planner, source, "deadline-exceeded", None);
                 Err(SolveFailure::DeadlineExceeded)

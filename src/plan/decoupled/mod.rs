@@ -286,13 +286,126 @@ pub fn first_buffer_entry(
 enum Phase {
     Tracking {
         pending: Option<(AvoidPlan, f64, f64)>, // plan, tau_in, blend start
+        /// Bumpless transfer after a re-solve: (control before, start, end).
+        ramp: Option<((f64, f64), f64, f64)>,
     },
     Avoiding {
         event: usize,
-        resume: Option<(Tracker, f64, f64)>, // candidate, blend start, switch time
+        resume: Option<(Next, f64, f64)>, // next controller, blend start, switch time
         due: f64,
         tau_estimate: f64,
     },
+}
+
+/// What follows an avoidance episode.
+enum Next {
+    Track(Tracker),
+    Avoid(AvoidPlan),
+}
+
+/// How far ahead (s) a buffer entry on a resumed path makes the planner hand over
+/// directly to avoiding it (the longest lead examined by [`plan_avoidance`]).
+const REACTION_WINDOW: f64 = avoid::LEAD_STEP * avoid::MAX_LEADS as f64;
+
+fn plan_input<'a>(
+    scene: &'a Scene,
+    limits: &'a Limits,
+    target: &'a TargetMotion,
+    set: &DecoupledSettings,
+    window_from: Option<f64>,
+) -> PlanInput<'a> {
+    PlanInput {
+        obstacles: &scene.obstacles,
+        limits,
+        target,
+        weights: scene.weights,
+        dt: set.dt,
+        orbit_margin: set.orbit_margin,
+        heading_gain: set.heading_gain,
+        t_limit: set.time_limit,
+        window_from,
+    }
+}
+
+/// A bumpless-transfer ramp from `from` to the new tracking control `to` starting at
+/// `t`, when the jump needs a smoothing window longer than two steps.
+fn new_ramp(
+    from: (f64, f64),
+    to: (f64, f64),
+    t: f64,
+    limits: &Limits,
+    dt: f64,
+) -> Option<((f64, f64), f64, f64)> {
+    let tau = smooth::window(to.0 - from.0, to.1 - from.1, limits, 0.0);
+    (tau > 2.0 * dt).then_some((from, t, t + tau))
+}
+
+/// Estimated smoothing window of the second switch of `plan`, due at `due`.
+fn resume_tau_estimate(ctx: &Ctx, plan: &AvoidPlan, due: f64, smoothing: bool) -> f64 {
+    if !smoothing {
+        return 0.0;
+    }
+    let limits = ctx.scene.limits;
+    let rs = plan.resume_state;
+    let av = plan.avoider;
+    let ur = ctx.course_control(&rs, due);
+    let ua = av.control(&rs, due, &ctx.scene.obstacles[av.obstacle], &limits);
+    smooth::window(ur.0 - ua.0, ur.1 - ua.1, &limits, 2.0 * ctx.set.dt)
+}
+
+/// Whether the avoider, continued from `s` at `t` for `horizon` s, stays out of every
+/// other obstacle's buffer.
+fn avoider_stays_clear(ctx: &Ctx, av: &Avoider, s: &State, t: f64, horizon: f64) -> bool {
+    let obstacles = &ctx.scene.obstacles;
+    let limits = ctx.scene.limits;
+    let dt = ctx.set.dt;
+    let mut st = *s;
+    let mut u_prev = (s.v, s.omega);
+    let n = ((horizon / dt).ceil() as usize).min(10_000);
+    for i in 0..n {
+        let tt = t + i as f64 * dt;
+        let (v, w) = av.control(&st, tt, &obstacles[av.obstacle], &limits);
+        let (v, w) = limits.clamp_with_rates(v, w, u_prev.0, u_prev.1, dt);
+        st = exact_step(&st, v, w, dt);
+        u_prev = (v, w);
+        let p = st.position();
+        if obstacles
+            .iter()
+            .enumerate()
+            .any(|(k, o)| k != av.obstacle && o.representative_distance(p, tt + dt) < 0.0)
+        {
+            return false;
+        }
+    }
+    true
+}
+
+/// A placeholder plan for replayed events.
+fn replay_event(av: Avoider, t3: f64, s: &State) -> SwitchEvent {
+    SwitchEvent {
+        obstacle: av.obstacle,
+        plan: AvoidPlan {
+            avoider: av,
+            t_hit: t3,
+            t3,
+            lead: 0.0,
+            t3_index: 0,
+            delta: 0.0,
+            delta_max: f64::INFINITY,
+            cost: 0.0,
+            feasible: true,
+            min_clearance: 0.0,
+            resume_state: *s,
+            evaluations: 0,
+            tau_in: 0.0,
+        },
+        t_detect: t3,
+        t3,
+        tau_in: 0.0,
+        t_back: None,
+        tau_out: 0.0,
+        postponements: 0,
+    }
 }
 
 /// A schedule to replay without decisions: `(t3, t_back, avoider)` per event.
@@ -322,7 +435,10 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
     let mut tracker = ctx.solve_tracker(&s, 0.0);
     let mut tracker_t0 = 0.0;
     let mut need_check = true;
-    let mut phase = Phase::Tracking { pending: None };
+    let mut phase = Phase::Tracking {
+        pending: None,
+        ramp: None,
+    };
     let mut next_replay = 0usize;
     let n_steps = ((ctx.set.time_limit / dt) - 1e-9).ceil().max(1.0) as usize;
     let mut captured = (target.position(0.0) - s.position()).norm() <= cr;
@@ -336,7 +452,7 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
         let u: (f64, f64);
         let mut next_phase: Option<Phase> = None;
         match &mut phase {
-            Phase::Tracking { pending } => {
+            Phase::Tracking { pending, ramp } => {
                 // keep the tracker valid
                 let mut tc = ctx.track_control(&tracker, &s, t);
                 let drifted = match &tracker {
@@ -345,13 +461,27 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                         .unwrap_or(false),
                     Tracker::Course => false,
                 };
-                if tc.is_none() || (drifted && t - tracker_t0 >= 0.5) {
+                let ramping = ramp.is_some_and(|r| t < r.2 - 1e-9);
+                if tc.is_none() || (drifted && !ramping && t - tracker_t0 >= 0.5) {
                     tracker = ctx.solve_tracker(&s, t);
                     tracker_t0 = t;
                     need_check = replay.is_none();
                     tc = ctx.track_control(&tracker, &s, t);
+                    if smoothing {
+                        let un = tc.unwrap_or_else(|| ctx.course_control(&s, t));
+                        *ramp = new_ramp(u_prev, un, t, &limits, dt);
+                    }
                 }
-                let tc = tc.unwrap_or_else(|| ctx.course_control(&s, t));
+                let mut tc = tc.unwrap_or_else(|| ctx.course_control(&s, t));
+                if let Some((from, start, end)) = *ramp {
+                    if t < end - 1e-9 {
+                        let span = (end - start).max(1e-9);
+                        tc = smooth::blend(from, tc, smooth::mixing((t - start) / span));
+                        label = SegmentMode::Blending;
+                    } else {
+                        *ramp = None;
+                    }
+                }
                 if let Some(sched) = replay {
                     if pending.is_none() {
                         if let Some(&(t3, _, av)) = sched.get(next_replay) {
@@ -379,17 +509,7 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                         let path = ctx.predict(&tracker, &s, t);
                         if let Some((hit_idx, t_hit, j)) = first_buffer_entry(&path, obstacles) {
                             let clock = Instant::now();
-                            let inp = PlanInput {
-                                obstacles,
-                                limits: &limits,
-                                target: &target,
-                                weights: scene.weights,
-                                dt,
-                                orbit_margin: ctx.set.orbit_margin,
-                                heading_gain: ctx.set.heading_gain,
-                                t_limit: ctx.set.time_limit,
-                                window_from: smoothing.then_some(t),
-                            };
+                            let inp = plan_input(scene, &limits, &target, &ctx.set, smoothing.then_some(t));
                             let plan = plan_avoidance(&inp, &path, hit_idx, t_hit, j);
                             ctx.plan_ms.push(clock.elapsed().as_secs_f64() * 1e3);
                             let tau_in = plan.tau_in;
@@ -434,14 +554,7 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                         label = SegmentMode::Avoiding;
                         let ua = av.control(&s, t, &obstacles[av.obstacle], &limits);
                         let due = plan.t3 + plan.delta;
-                        let tau_estimate = if smoothing {
-                            let rs = plan.resume_state;
-                            let ur = ctx.course_control(&rs, due);
-                            let ua = av.control(&rs, due, &obstacles[av.obstacle], &limits);
-                            smooth::window(ur.0 - ua.0, ur.1 - ua.1, &limits, 2.0 * dt)
-                        } else {
-                            0.0
-                        };
+                        let tau_estimate = resume_tau_estimate(ctx, plan, due, smoothing);
                         next_phase = Some(Phase::Avoiding {
                             event: ev,
                             resume: None,
@@ -475,59 +588,166 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                 if let Some(sched) = replay {
                     let t_back = sched.get(ev).and_then(|e| e.1);
                     if t_back.is_some_and(|tb| t >= tb - 1e-9) {
-                        tracker = ctx.solve_tracker(&s, t);
-                        tracker_t0 = t;
                         events[ev].t_back = Some(t);
-                        out = ctx
-                            .track_control(&tracker, &s, t)
-                            .unwrap_or_else(|| ctx.course_control(&s, t));
-                        label = SegmentMode::Tracking;
-                        next_phase = Some(Phase::Tracking { pending: None });
+                        match sched.get(ev + 1).filter(|e| e.0 <= t + 1e-9) {
+                            Some(&(_, _, avn)) => {
+                                events.push(replay_event(avn, t, &s));
+                                next_replay = ev + 2;
+                                out = avn.control(&s, t, &obstacles[avn.obstacle], &limits);
+                                next_phase = Some(Phase::Avoiding {
+                                    event: ev + 1,
+                                    resume: None,
+                                    due: f64::INFINITY,
+                                    tau_estimate: 0.0,
+                                });
+                            }
+                            None => {
+                                tracker = ctx.solve_tracker(&s, t);
+                                tracker_t0 = t;
+                                out = ctx
+                                    .track_control(&tracker, &s, t)
+                                    .unwrap_or_else(|| ctx.course_control(&s, t));
+                                label = SegmentMode::Tracking;
+                                next_phase = Some(Phase::Tracking {
+                                    pending: None,
+                                    ramp: None,
+                                });
+                            }
+                        }
                     }
                 } else {
                     if resume.is_none() && t >= *due - *tau_estimate - 1e-9 {
                         let cand = ctx.solve_tracker(&s, t);
                         let path = ctx.predict(&cand, &s, t);
-                        let blocked = first_buffer_entry(&path, std::slice::from_ref(ob)).is_some();
-                        let plan = events[ev].plan;
-                        if blocked && *due + 0.1 <= plan.t3 + plan.delta_max {
+                        let blocked =
+                            first_buffer_entry(&path, std::slice::from_ref(ob)).is_some();
+                        let plan_j = events[ev].plan;
+                        let can_wait = *due + 0.1 <= plan_j.t3 + plan_j.delta_max
+                            && avoider_stays_clear(ctx, &av, &s, t, REACTION_WINDOW / 3.0);
+                        if blocked && can_wait {
                             *due += 0.1;
                             events[ev].postponements += 1;
                         } else {
-                            let uc = ctx
-                                .track_control(&cand, &s, t)
-                                .unwrap_or_else(|| ctx.course_control(&s, t));
-                            let tau = if smoothing {
-                                smooth::window(uc.0 - ua.0, uc.1 - ua.1, &limits, 2.0 * dt)
-                            } else {
-                                0.0
-                            };
-                            events[ev].tau_out = tau;
-                            *resume = Some((cand, t, (t + tau).max(*due)));
+                            // another buffer close ahead on the resumed path: hand over
+                            // directly to avoiding it when its switch is due now
+                            let mut handover = None;
+                            if events.len() < ctx.set.max_switches {
+                                if let Some((hi, th, k)) = first_buffer_entry(&path, obstacles) {
+                                    if th - t <= REACTION_WINDOW {
+                                        let clock = Instant::now();
+                                        let inp = plan_input(
+                                            scene,
+                                            &limits,
+                                            &target,
+                                            &ctx.set,
+                                            smoothing.then_some(t),
+                                        );
+                                        let plan = plan_avoidance(&inp, &path, hi, th, k);
+                                        ctx.plan_ms.push(clock.elapsed().as_secs_f64() * 1e3);
+                                        if plan.t3 - plan.tau_in <= t + dt + 1e-9 {
+                                            handover = Some(plan);
+                                        }
+                                    }
+                                }
+                            }
+                            match handover {
+                                Some(plan) => {
+                                    let ub = plan.avoider.control(
+                                        &s,
+                                        t,
+                                        &obstacles[plan.avoider.obstacle],
+                                        &limits,
+                                    );
+                                    let tau = if smoothing {
+                                        smooth::window(ub.0 - ua.0, ub.1 - ua.1, &limits, 2.0 * dt)
+                                    } else {
+                                        0.0
+                                    };
+                                    events[ev].tau_out = tau;
+                                    *resume = Some((Next::Avoid(plan), t, t + tau));
+                                }
+                                None => {
+                                    let uc = ctx
+                                        .track_control(&cand, &s, t)
+                                        .unwrap_or_else(|| ctx.course_control(&s, t));
+                                    let tau = if smoothing {
+                                        smooth::window(uc.0 - ua.0, uc.1 - ua.1, &limits, 2.0 * dt)
+                                    } else {
+                                        0.0
+                                    };
+                                    events[ev].tau_out = tau;
+                                    *resume = Some((Next::Track(cand), t, (t + tau).max(*due)));
+                                }
+                            }
                         }
                     }
-                    if let Some((cand, start, t_switch)) = resume {
+                    if let Some((next, start, t_switch)) = resume {
+                        let u_next = match next {
+                            Next::Track(c) => ctx
+                                .track_control(c, &s, t)
+                                .unwrap_or_else(|| ctx.course_control(&s, t)),
+                            Next::Avoid(p) => p.avoider.control(
+                                &s,
+                                t,
+                                &obstacles[p.avoider.obstacle],
+                                &limits,
+                            ),
+                        };
                         if t >= *t_switch - 1e-9 {
-                            // second switch: re-solve from the current state
-                            tracker = if *t_switch > *start + 1e-9 {
-                                ctx.solve_tracker(&s, t)
-                            } else {
-                                cand.clone()
-                            };
-                            tracker_t0 = t;
                             events[ev].t_back = Some(t);
-                            need_check = true;
-                            out = ctx
-                                .track_control(&tracker, &s, t)
-                                .unwrap_or_else(|| ctx.course_control(&s, t));
-                            label = SegmentMode::Tracking;
-                            next_phase = Some(Phase::Tracking { pending: None });
+                            match next {
+                                Next::Track(cand) => {
+                                    // second switch: re-solve from the current state
+                                    tracker = if *t_switch > *start + 1e-9 {
+                                        ctx.solve_tracker(&s, t)
+                                    } else {
+                                        cand.clone()
+                                    };
+                                    tracker_t0 = t;
+                                    need_check = true;
+                                    let un = ctx
+                                        .track_control(&tracker, &s, t)
+                                        .unwrap_or_else(|| ctx.course_control(&s, t));
+                                    // bumpless transfer from the blended control
+                                    let ramp = new_ramp(u_next, un, t, &limits, dt);
+                                    if ramp.is_some() {
+                                        out = u_next;
+                                        label = SegmentMode::Blending;
+                                    } else {
+                                        out = un;
+                                        label = SegmentMode::Tracking;
+                                    }
+                                    next_phase = Some(Phase::Tracking {
+                                        pending: None,
+                                        ramp,
+                                    });
+                                }
+                                Next::Avoid(plan) => {
+                                    events.push(SwitchEvent {
+                                        obstacle: plan.avoider.obstacle,
+                                        plan: *plan,
+                                        t_detect: *start,
+                                        t3: t,
+                                        tau_in: t - *start,
+                                        t_back: None,
+                                        tau_out: 0.0,
+                                        postponements: 0,
+                                    });
+                                    out = u_next;
+                                    let due = t + plan.delta;
+                                    next_phase = Some(Phase::Avoiding {
+                                        event: events.len() - 1,
+                                        resume: None,
+                                        due,
+                                        tau_estimate: resume_tau_estimate(
+                                            ctx, plan, due, smoothing,
+                                        ),
+                                    });
+                                }
+                            }
                         } else {
-                            let uc = ctx
-                                .track_control(cand, &s, t)
-                                .unwrap_or_else(|| ctx.course_control(&s, t));
                             let span = (*t_switch - *start).max(1e-9);
-                            out = smooth::blend(ua, uc, smooth::mixing((t - *start) / span));
+                            out = smooth::blend(ua, u_next, smooth::mixing((t - *start) / span));
                             label = SegmentMode::Blending;
                         }
                     }

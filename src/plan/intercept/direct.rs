@@ -722,7 +722,17 @@ pub fn solve(
         let ymax = y.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
         mu = mu.max(2.0 * ymax);
     }
-    let mut radius: f64 = 0.5;
+    let mut radius: f64 = if warm.is_some() { 0.05 } else { 0.5 };
+    // Trust-region scale per variable (turn rates in units of ω_max, T relative).
+    let tr_scale: Vec<f64> = (0..nv)
+        .map(|i| {
+            if i != it && i < lay.x(n) && i % 5 == 4 {
+                sc.w_max.max(1.0)
+            } else {
+                1.0
+            }
+        })
+        .collect();
     let mut iterations = 0;
     let mut qp_failures = 0;
     let mut converged = false;
@@ -748,14 +758,7 @@ pub fn solve(
         let mut dlo = vec![0.0; nv];
         let mut dhi = vec![0.0; nv];
         for i in 0..nv {
-            let s = if i == it {
-                ts
-            } else if i < lay.x(n) + 3 && (i % 5 == 4) && i != it {
-                sc.w_max.max(1.0)
-            } else {
-                1.0
-            };
-            let r = radius * s;
+            let r = radius * tr_scale[i] * if i == it { ts } else { 1.0 };
             dlo[i] = (prob.lb[i] - z[i]).max(-r);
             dhi[i] = (prob.ub[i] - z[i]).min(r);
             if dlo[i] > dhi[i] {
@@ -791,12 +794,18 @@ pub fn solve(
         }
         let lin: f64 = g.iter().zip(d).map(|(a, b)| a * b).sum();
         let pred = -(lin + quad) + mu * (l1(&c) - qp.lin_violation);
-        let dnorm = d.iter().fold(0.0_f64, |m, x| m.max(x.abs()));
+        let ts_now = t_scale(&z);
+        let dnorm = d.iter().enumerate().fold(0.0_f64, |m, (i, x)| {
+            m.max(x.abs() / (tr_scale[i] * if i == it { ts_now } else { 1.0 }))
+        });
         let viol = linf(&c);
-        if viol <= set.tolerance && (pred <= 1e-12 * (1.0 + f.abs()) || dnorm <= 1e-10) {
+        if viol <= set.tolerance && (pred <= 1e-9 * (1.0 + f.abs()) || dnorm <= 1e-10) {
             y = qp.y;
             converged = true;
             break;
+        }
+        if std::env::var("SQP_DEBUG").is_ok() {
+            eprintln!("sqp it {iterations} f {f:.8e} viol {viol:.2e} pred {pred:.2e} dnorm {dnorm:.2e} radius {radius:.2e} mu {mu:.1e} T {:.6}", z[it]);
         }
         let merit = f + mu * l1(&c);
         let mut z_trial: Vec<f64> = z.iter().zip(d).map(|(a, b)| a + b).collect();
