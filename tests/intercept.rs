@@ -1,69 +1,400 @@
-use pursuit::model::{Limits, State, TargetMotion};
-use pursuit::plan::intercept::*;
+//! Optimal intercept (chapter 3): closed forms, Pontryagin residuals, direct/indirect
+//! agreement, weight effects, fixed vs free terminal time, lower bound, unbounded and
+//! infeasible cases, request validation and the planner / CLI entry points.
+
+use pursuit::model::trajectory::check_consistency;
+use pursuit::model::{Limits, State, TargetMotion, Vec2};
+use pursuit::plan::intercept::{
+    intercept_time, lower_bound, solve, InterceptProblem, InterceptSolution, InterceptStatus,
+};
 use pursuit::plan::Weights;
+use pursuit::wire::{parse_json, InterceptRequest, PlanRequest};
 
-fn lim(v: f64, w: f64) -> Limits { Limits { v_max: v, omega_max: w, a_max: None, alpha_max: None } }
-
-#[test]
-fn explore() {
-    let cases: Vec<(&str, State, Limits, TargetMotion, Weights, Option<f64>)> = vec![
-        ("closed", State::at_rest(0.0, 0.0, 0.0), lim(3.0, 2.0), TargetMotion::stationary(2.0, 0.0), Weights::default(), None),
-        ("behind", State::at_rest(0.0, 0.0, 0.0), lim(1.0, 1.0), TargetMotion::constant_velocity(-3.0, 0.5, 0.0, 0.3), Weights::default(), None),
-        ("behind-exact", State::at_rest(0.0, 0.0, 0.0), lim(1.0, 1.0), TargetMotion::constant_velocity(-3.0, 0.0, -0.2, 0.0), Weights::default(), None),
-        ("crossing", State::at_rest(0.0, 0.0, 0.0), lim(1.0, 1.0), TargetMotion::constant_velocity(4.0, -3.0, 0.0, 0.7), Weights::default(), None),
-        ("fast-y", State::at_rest(0.0, 0.0, 0.0), lim(1.0, 1.5), TargetMotion::constant_velocity(5.0, -2.0, -1.0, 1.2), Weights::default(), None),
-        ("turning", State::at_rest(0.0, 0.0, 0.5), lim(1.0, 1.0), TargetMotion { x: 3.0, y: 2.0, vx: 0.5, vy: 0.0, turn_rate: 0.4 }, Weights::default(), None),
-        ("far", State::at_rest(0.0, 0.0, 0.0), lim(1.0, 1.0), TargetMotion::constant_velocity(30.0, 20.0, -0.3, 0.1), Weights::default(), None),
-        ("wd10", State::at_rest(0.0, 0.0, 0.0), lim(1.0, 1.0), TargetMotion::constant_velocity(4.0, -3.0, 0.0, 0.7), Weights { wd: 10.0, ..Weights::default() }, None),
-        ("wv10", State::at_rest(0.0, 0.0, 0.0), lim(1.0, 1.0), TargetMotion::constant_velocity(4.0, -3.0, 0.0, 0.7), Weights { wv: 10.0, ..Weights::default() }, None),
-        ("wt0-moving", State::at_rest(0.0, 0.0, 0.0), lim(1.0, 1.0), TargetMotion::constant_velocity(3.0, 0.0, 0.3, 0.0), Weights { wt: 0.0, ..Weights::default() }, None),
-        ("fixed8", State::at_rest(0.0, 0.0, 0.0), lim(1.0, 1.0), TargetMotion::constant_velocity(4.0, -3.0, 0.0, 0.7), Weights::default(), Some(8.0)),
-        ("fixed-short", State::at_rest(0.0, 0.0, 0.0), lim(1.0, 1.0), TargetMotion::constant_velocity(4.0, -3.0, 0.0, 0.7), Weights::default(), Some(3.0)),
-        ("fixed-behind-tight", State::at_rest(0.0, 0.0, 0.0), lim(1.0, 1.0), TargetMotion::stationary(-2.0, 0.0), Weights::default(), Some(2.5)),
-    ];
-    for (name, st, l, tg, w, h) in cases {
-        let mut p = InterceptProblem::new(st, l, tg, w);
-        p.horizon = h;
-        let t0 = std::time::Instant::now();
-        let s = solve(&p).unwrap();
-        let el = t0.elapsed().as_secs_f64();
-        println!("{name:20} {:?} feas={} T={:?} lb={:?} J={:.5} pol={} why={} it={} starts={} err={:.2e} dI-T={:?} H={:?} tr={:?} {:.2}s reason={:?}",
-            s.status, s.feasible, s.t_intercept, s.lower_bound, s.cost.total, s.solver["polished"], s.solver["polish"]["why"], s.solver["direct"]["iterations"],
-            s.solver["direct"]["starts"].as_array().map(|a| a.iter().map(|x| format!("[{} T={:.3} J={:.4} c={} it={}]", x["guess"], x["t"].as_f64().unwrap_or(0.0), x["cost"].as_f64().unwrap_or(0.0), x["converged"], x["iterations"])).collect::<Vec<_>>().join(" ")).unwrap_or_default(),
-            s.residuals.trajectory_final_error, s.residuals.direct_indirect_t, s.residuals.hamiltonian_variation, s.residuals.transversality, el, s.reason);
+fn lim(v: f64, w: f64) -> Limits {
+    Limits {
+        v_max: v,
+        omega_max: w,
+        a_max: None,
+        alpha_max: None,
     }
 }
 
-#[test]
-fn explore_one() {
-    let which = std::env::var("CASE").unwrap_or_default();
-    let (st, l, tg, w, h) = match which.as_str() {
-        "turning" => (State::at_rest(0.0, 0.0, 0.5), lim(1.0, 1.0), TargetMotion { x: 3.0, y: 2.0, vx: 0.5, vy: 0.0, turn_rate: 0.4 }, Weights::default(), None),
-        "far" => (State::at_rest(0.0, 0.0, 0.0), lim(1.0, 1.0), TargetMotion::constant_velocity(30.0, 20.0, -0.3, 0.1), Weights::default(), None),
-        "fixed8" => (State::at_rest(0.0, 0.0, 0.0), lim(1.0, 1.0), TargetMotion::constant_velocity(4.0, -3.0, 0.0, 0.7), Weights::default(), Some(8.0)),
-        _ => return,
-    };
+/// A problem with modest settings so the suite stays fast in debug builds.
+fn problem(st: State, l: Limits, tg: TargetMotion, w: Weights) -> InterceptProblem {
     let mut p = InterceptProblem::new(st, l, tg, w);
-    p.horizon = h;
-    p.settings.polish = std::env::var("POLISH").is_ok();
-    let s = solve(&p).unwrap();
+    p.settings.nodes = 24;
+    p.settings.refine = 1;
+    p.settings.shooting_steps = 800;
+    p
+}
+
+fn crossing() -> InterceptProblem {
+    problem(
+        State::at_rest(0.0, 0.0, 0.0),
+        lim(2.0, 2.0),
+        TargetMotion::constant_velocity(3.0, 1.5, -0.2, 0.4),
+        Weights::default(),
+    )
+}
+
+/// Checks what every feasible answer must satisfy, recomputed from the trajectory.
+fn check_answer(p: &InterceptProblem, s: &InterceptSolution) {
+    assert!(s.feasible, "{:?}", s.reason);
+    let t = s.t_intercept.unwrap();
+    let lb = s.lower_bound.unwrap();
+    assert!(t >= lb - 1e-9, "T {t} < lower bound {lb}");
     let tr = &s.trajectory;
-    let step = (tr.len() / 40).max(1);
-    for q in tr.iter().step_by(step) {
-        println!("t={:.3} x={:.3} y={:.3} th={:.3} v={:.4} w={:.4}", q.t, q.x, q.y, q.theta, q.v, q.omega);
+    assert_eq!(tr[0].t, 0.0);
+    assert!((tr[0].x - p.pursuer.x).abs() < 1e-12 && (tr[0].y - p.pursuer.y).abs() < 1e-12);
+    assert!((tr.last().unwrap().t - t).abs() < 1e-9);
+    let (mismatch, within) = check_consistency(tr, &p.limits, 1e-9);
+    assert!(mismatch < 1e-9 && within, "ZOH mismatch {mismatch}, limits {within}");
+    let end = tr.last().unwrap().position();
+    let err = (end - p.target.position(t)).norm();
+    assert!(err < p.settings.capture_radius, "final error {err}");
+    let ip = s.intercept_point.unwrap();
+    assert!((ip - p.target.position(t)).norm() < 1e-12);
+    // The cost split is consistent and recomputable.
+    let c = pursuit::plan::intercept::trajectory_cost(tr, &p.target, &p.weights);
+    assert!((c.total - s.cost.total).abs() < 1e-9 * (1.0 + c.total));
+    assert!((s.cost.time + s.cost.tracking + s.cost.effort - s.cost.total).abs() < 1e-9);
+}
+
+#[test]
+fn stationary_target_dead_ahead_matches_closed_form() {
+    for (w, d, vmax) in [
+        (Weights::default(), 2.0, 3.0),
+        (
+            Weights {
+                wt: 1.0,
+                wd: 2.0,
+                wv: 0.5,
+                wb: 0.0,
+            },
+            1.5,
+            4.0,
+        ),
+    ] {
+        let p = problem(
+            State::at_rest(1.0, -1.0, 0.0),
+            lim(vmax, 2.0),
+            TargetMotion::stationary(1.0 + d, -1.0),
+            w,
+        );
+        let s = solve(&p).unwrap();
+        check_answer(&p, &s);
+        assert_eq!(s.status, InterceptStatus::Solved);
+        let k = (w.wd / w.wv).sqrt();
+        let t_star = (d * k * (w.wv / w.wt).sqrt()).asinh() / k;
+        let t = s.t_intercept.unwrap();
+        assert!((t - t_star).abs() < 1e-6, "T {t} vs closed form {t_star}");
+        // v stays below v_max (the closed form's premise) and the path is straight.
+        assert!(s.trajectory.iter().all(|q| q.v < vmax - 1e-6));
+        assert!(s.trajectory.iter().all(|q| (q.y + 1.0).abs() < 1e-9));
+        // Free time, autonomous, stationary target: H ≡ 0 along the path.
+        let r = s.residuals;
+        assert!(r.hamiltonian_variation.unwrap() < 1e-6, "{r:?}");
+        assert!(r.transversality.unwrap() < 1e-6, "{r:?}");
+        assert!(s.solver["polished"] == true);
     }
 }
 
 #[test]
-fn explore_json() {
-    let which = std::env::var("CASE").unwrap_or_default();
-    let (st, l, tg, w, h) = match which.as_str() {
-        "far" => (State::at_rest(0.0, 0.0, 0.0), lim(1.0, 1.0), TargetMotion::constant_velocity(30.0, 20.0, -0.3, 0.1), Weights::default(), None),
-        _ => return,
+fn crossing_and_behind_targets_converge_with_small_residuals() {
+    let cases = [
+        crossing(),
+        // Target behind the pursuer.
+        problem(
+            State::at_rest(0.0, 0.0, 0.0),
+            lim(1.0, 1.0),
+            TargetMotion::constant_velocity(-3.0, 0.5, 0.0, 0.3),
+            Weights::default(),
+        ),
+        // Target faster than the pursuer along one axis, coming closer.
+        problem(
+            State::at_rest(0.0, 0.0, 0.0),
+            lim(1.0, 1.5),
+            TargetMotion::constant_velocity(5.0, -2.0, -1.0, 1.2),
+            Weights::default(),
+        ),
+        // Manoeuvring target.
+        problem(
+            State::at_rest(0.0, 0.0, 0.5),
+            lim(1.0, 1.0),
+            TargetMotion {
+                x: 3.0,
+                y: 2.0,
+                vx: 0.5,
+                vy: 0.0,
+                turn_rate: 0.4,
+            },
+            Weights::default(),
+        ),
+    ];
+    for p in cases {
+        let s = solve(&p).unwrap();
+        check_answer(&p, &s);
+        assert_eq!(s.status, InterceptStatus::Solved);
+        assert!(s.solver["polished"] == true, "{}", s.solver["polish"]);
+        let r = s.residuals;
+        let t = s.t_intercept.unwrap();
+        assert!(r.boundary < 1e-6, "{r:?}");
+        assert!(r.lambda_theta_t.unwrap() < 1e-6, "{r:?}");
+        assert!(r.transversality.unwrap() < 1e-6, "{r:?}");
+        // Direct (ZOH, 24 nodes) and indirect (continuous) solutions agree.
+        assert!(r.direct_indirect_t.unwrap() < 0.01 * t, "{r:?}");
+        assert!(r.direct_indirect_cost.unwrap() < 5e-3, "{r:?}");
+        assert!(s.residuals.trajectory_final_error < 1e-3);
+    }
+}
+
+#[test]
+fn weights_effects_on_the_sweep() {
+    // Larger wv lengthens T and raises the total cost; larger wd speeds intercept up.
+    let mut prev: Option<(f64, f64)> = None;
+    for wv in [0.25, 1.0, 4.0] {
+        let mut p = crossing();
+        p.weights.wv = wv;
+        let s = solve(&p).unwrap();
+        check_answer(&p, &s);
+        let (t, c) = (s.t_intercept.unwrap(), s.cost.total);
+        if let Some((tp, cp)) = prev {
+            assert!(t > tp, "T not increasing in wv: {tp} -> {t}");
+            assert!(c > cp, "cost not increasing in wv: {cp} -> {c}");
+        }
+        prev = Some((t, c));
+    }
+    let mut prev_t: Option<f64> = None;
+    for wd in [0.25, 1.0, 4.0] {
+        let mut p = crossing();
+        p.weights.wd = wd;
+        let s = solve(&p).unwrap();
+        let t = s.t_intercept.unwrap();
+        if let Some(tp) = prev_t {
+            assert!(t < tp, "T not decreasing in wd: {tp} -> {t}");
+        }
+        prev_t = Some(t);
+    }
+}
+
+#[test]
+fn fixed_time_at_the_free_optimum_matches_it() {
+    let p = crossing();
+    let free = solve(&p).unwrap();
+    let t = free.t_intercept.unwrap();
+    let mut q = crossing();
+    q.horizon = Some(t);
+    let fixed = solve(&q).unwrap();
+    check_answer(&q, &fixed);
+    assert!((fixed.t_intercept.unwrap() - t).abs() < 1e-12);
+    assert!((fixed.cost.total - free.cost.total).abs() < 1e-5 * free.cost.total);
+    // Same path: compare positions at matching times.
+    for (a, b) in free.trajectory.iter().zip(&fixed.trajectory).step_by(10) {
+        assert!((a.position() - b.position()).norm() < 1e-4);
+    }
+    // A longer fixed horizon costs more than the free optimum (which is optimal over T).
+    q.horizon = Some(t + 1.5);
+    let longer = solve(&q).unwrap();
+    check_answer(&q, &longer);
+    assert!(longer.cost.total > free.cost.total);
+}
+
+#[test]
+fn lower_bound_formula_and_every_intercept_respects_it() {
+    // Closed form: head-on approach of a slower target, (3 + 0.5t = t → 6 s) and a
+    // crossing one (9 + 0.36 t² = t² → 3.75 s).
+    let lb = lower_bound(Vec2::zeros(), 1.0, &TargetMotion::constant_velocity(3.0, 0.0, 0.5, 0.0));
+    assert!((lb.unwrap() - 6.0).abs() < 1e-12);
+    let lb = lower_bound(Vec2::zeros(), 1.0, &TargetMotion::constant_velocity(3.0, 0.0, 0.0, 0.6));
+    assert!((lb.unwrap() - 3.75).abs() < 1e-12);
+    // Deterministic spread of geometries: T ≥ lower bound every time.
+    let mut seed: u64 = 7;
+    let mut rnd = || {
+        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (seed >> 11) as f64 / (1u64 << 53) as f64
     };
-    let mut p = InterceptProblem::new(st, l, tg, w);
-    p.horizon = h;
-    let t0 = std::time::Instant::now();
+    for _ in 0..4 {
+        let tg = TargetMotion {
+            x: 6.0 * rnd() - 3.0,
+            y: 6.0 * rnd() - 3.0,
+            vx: rnd() - 0.5,
+            vy: rnd() - 0.5,
+            turn_rate: if rnd() < 0.5 { 0.0 } else { rnd() - 0.5 },
+        };
+        let p = problem(
+            State::at_rest(0.0, 0.0, 6.0 * rnd()),
+            lim(1.0, 1.0 + rnd()),
+            tg,
+            Weights::default(),
+        );
+        let s = solve(&p).unwrap();
+        check_answer(&p, &s);
+    }
+}
+
+#[test]
+fn wt_zero_with_non_escaping_target_is_reported_unbounded() {
+    let p = problem(
+        State::at_rest(0.0, 0.0, 0.0),
+        lim(1.0, 1.0),
+        TargetMotion::stationary(3.0, 0.0),
+        Weights {
+            wt: 0.0,
+            ..Weights::default()
+        },
+    );
     let s = solve(&p).unwrap();
-    println!("{:.2}s {}", t0.elapsed().as_secs_f64(), serde_json::to_string_pretty(&s.solver).unwrap());
+    assert_eq!(s.status, InterceptStatus::Unbounded);
+    assert!(!s.feasible);
+    assert!(s.reason.as_deref().unwrap().contains("T → ∞"));
+    // A turning target with wd = 0 revisits its circle: also unbounded.
+    let p = problem(
+        State::at_rest(0.0, 0.0, 0.0),
+        lim(1.0, 1.0),
+        TargetMotion {
+            x: 2.0,
+            y: 0.0,
+            vx: 0.0,
+            vy: 0.5,
+            turn_rate: 0.5,
+        },
+        Weights {
+            wt: 0.0,
+            wd: 0.0,
+            ..Weights::default()
+        },
+    );
+    assert_eq!(solve(&p).unwrap().status, InterceptStatus::Unbounded);
+    // wt = 0 with a target moving away has a finite optimum.
+    let p = problem(
+        State::at_rest(0.0, 0.0, 0.0),
+        lim(1.0, 1.0),
+        TargetMotion::constant_velocity(3.0, 0.0, 0.3, 0.0),
+        Weights {
+            wt: 0.0,
+            ..Weights::default()
+        },
+    );
+    let s = solve(&p).unwrap();
+    check_answer(&p, &s);
+}
+
+#[test]
+fn infeasible_cases_are_answers_not_errors() {
+    // Faster target running away: no meeting time, no lower bound.
+    let p = problem(
+        State::at_rest(0.0, 0.0, 0.0),
+        lim(1.0, 1.0),
+        TargetMotion::constant_velocity(2.0, 0.0, 1.5, 0.0),
+        Weights::default(),
+    );
+    let s = solve(&p).unwrap();
+    assert!(!s.feasible && s.status == InterceptStatus::Infeasible);
+    assert!(s.lower_bound.is_none() && s.t_intercept.is_none());
+    assert!(s.reason.is_some());
+    // Horizon shorter than the lower bound.
+    let mut p = crossing();
+    p.horizon = Some(0.5);
+    let s = solve(&p).unwrap();
+    assert!(!s.feasible && s.status == InterceptStatus::Infeasible);
+    assert!(s.reason.unwrap().contains("lower bound"));
+    // Horizon above the lower bound but too short to turn around for a target behind.
+    let mut p = problem(
+        State::at_rest(0.0, 0.0, 0.0),
+        lim(1.0, 1.0),
+        TargetMotion::stationary(-2.0, 0.0),
+        Weights::default(),
+    );
+    p.settings.nodes = 16;
+    p.settings.starts = 1;
+    p.horizon = Some(2.2);
+    let s = solve(&p).unwrap();
+    assert!(!s.feasible && s.status == InterceptStatus::Infeasible);
+    assert!(s.lower_bound.unwrap() <= 2.2);
+}
+
+#[test]
+fn bad_input_names_the_field() {
+    let mut p = crossing();
+    p.pursuer.x = f64::NAN;
+    assert_eq!(solve(&p).unwrap_err().field, "pursuer.x");
+    let mut p = crossing();
+    p.weights.wd = -1.0;
+    assert_eq!(solve(&p).unwrap_err().field, "weights.wd");
+    let mut p = crossing();
+    p.horizon = Some(-1.0);
+    assert_eq!(solve(&p).unwrap_err().field, "horizon");
+    let mut p = crossing();
+    p.limits.omega_max = 0.0;
+    assert_eq!(solve(&p).unwrap_err().field, "limits.omega_max");
+    let req: InterceptRequest = parse_json(
+        br#"{"pursuer":{"x":0,"y":0,"theta":0},"limits":{"v_max":1,"omega_max":1},
+             "target":{"x":2,"y":0,"vx":0,"vy":0},"options":{"nodes":3}}"#,
+    )
+    .unwrap();
+    assert_eq!(intercept_time(&req).unwrap_err().field, "options.nodes");
+    let req: InterceptRequest = parse_json(
+        br#"{"pursuer":{"x":0,"y":0,"theta":0},"limits":{"v_max":1,"omega_max":1},
+             "target":{"x":2,"y":0,"vx":0,"vy":0},"weights":{"wv":-2}}"#,
+    )
+    .unwrap();
+    assert_eq!(intercept_time(&req).unwrap_err().field, "weights.wv");
+}
+
+#[test]
+fn scenario_requests_answer_through_the_contract() {
+    let with_fast = |body: &str| -> InterceptRequest {
+        let mut v: serde_json::Value = serde_json::from_str(body).unwrap();
+        v["options"] = serde_json::json!({"nodes": 20, "refine": 1, "shooting_steps": 600});
+        serde_json::from_value(v).unwrap()
+    };
+    let r = intercept_time(&with_fast(include_str!("../scenarios/intercept-behind.json"))).unwrap();
+    assert!(r.feasible && r.t_intercept.unwrap() >= r.lower_bound.unwrap());
+    assert!(r.solver["residuals"]["boundary"].as_f64().unwrap() < 1e-6);
+    assert!(r.well_posed["bound"].is_string() && r.well_posed["holds"].is_boolean());
+    assert!(r.well_posed["value"].is_number());
+    let r = intercept_time(&with_fast(include_str!("../scenarios/intercept-fixed-horizon.json"))).unwrap();
+    assert!(r.feasible && (r.t_intercept.unwrap() - 4.0).abs() < 1e-12);
+    let r = intercept_time(&with_fast(include_str!("../scenarios/intercept-unbounded.json"))).unwrap();
+    assert!(!r.feasible && r.reason.is_some());
+    assert_eq!(r.solver["status"], "unbounded");
+    let r = intercept_time(&with_fast(include_str!("../scenarios/intercept-escaping.json"))).unwrap();
+    assert!(!r.feasible && r.lower_bound.is_none());
+    // JSON shape of the contract.
+    let v = serde_json::to_value(&r).unwrap();
+    for k in ["feasible", "t_intercept", "intercept_point", "lower_bound", "cost", "trajectory", "solver", "well_posed"] {
+        assert!(v.get(k).is_some(), "missing {k}");
+    }
+}
+
+#[test]
+fn intercept_planner_ends_at_capture() {
+    let req: PlanRequest = parse_json(
+        br#"{"pursuer":{"x":0,"y":0,"theta":0},"limits":{"v_max":1,"omega_max":1.5},
+             "target":{"x":4,"y":-1,"vx":0,"vy":0.4},"planner":"intercept",
+             "options":{"nodes":20,"refine":1,"capture_radius":0.05}}"#,
+    )
+    .unwrap();
+    let resp = pursuit::plan::plan(&req).unwrap();
+    assert_eq!(resp.status, "intercepted");
+    let t = resp.metrics.t_intercept.unwrap();
+    assert!((resp.trajectory.last().unwrap().t - t).abs() < 1e-9);
+    assert!(resp.metrics.final_error <= 0.05 + 1e-9);
+    assert!(resp.solver["t_optimal"].as_f64().unwrap() >= t);
+    // A goal is a stationary target; options.horizon fixes T.
+    let req: PlanRequest = parse_json(
+        br#"{"pursuer":{"x":0,"y":0,"theta":0},"limits":{"v_max":1,"omega_max":1.5},
+             "goal":{"x":2,"y":1},"planner":"intercept","options":{"nodes":16,"refine":1,"horizon":5}}"#,
+    )
+    .unwrap();
+    let resp = pursuit::plan::plan(&req).unwrap();
+    assert_eq!(resp.status, "intercepted");
+    assert_eq!(resp.solver["t_optimal"].as_f64().unwrap(), 5.0);
+    let req: PlanRequest = parse_json(
+        br#"{"pursuer":{"x":0,"y":0,"theta":0},"limits":{"v_max":1,"omega_max":1.5},
+             "target":{"x":2,"y":0,"vx":3,"vy":0},"planner":"intercept"}"#,
+    )
+    .unwrap();
+    let resp = pursuit::plan::plan(&req).unwrap();
+    assert_eq!(resp.status, "infeasible");
 }

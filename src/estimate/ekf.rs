@@ -15,10 +15,12 @@
 //! with [`SlipEstimation::Off`] they are pinned at zero (the plain unicycle EKF).
 //!
 //! The prediction integrates the model with RK4 (sub-steps of at most `max_substep`)
-//! and propagates the covariance with the Jacobian of that discrete map (central
-//! differences), `P ← Φ P Φᵀ + Q dt`. Updates use the Joseph form and a Mahalanobis
-//! gate (normalised innovation squared against a chi-square quantile). A step that
-//! would produce a non-finite mean or covariance is not applied.
+//! and propagates the covariance with the transition matrix of the linearisation,
+//! `P ← Φ P Φᵀ + Q dt` (`Φ` from the model's Jacobian by central differences: per
+//! sub-step `e^{F h}` to fourth order, `F` at the sub-step's midpoint). Updates use the
+//! Joseph form and a Mahalanobis gate (normalised innovation squared against a
+//! chi-square quantile). A step that would produce a non-finite mean or covariance is
+//! not applied.
 
 use super::observer::ProcessNoise;
 use super::slip::{body_acceleration, pose_rate, SlipModel};
@@ -102,7 +104,48 @@ impl ProcessModel {
         y
     }
 
-    /// Jacobian `Φ = ∂ step(q, dt)/∂q` by central differences.
+    /// Jacobian `F = ∂q̇/∂q` of the continuous model, by central differences.
+    pub fn rhs_jacobian(&self, q: &StateVec) -> Cov {
+        let mut f = Cov::zeros();
+        for j in 0..N {
+            let h = 1e-6 * q[j].abs().max(1.0);
+            let mut qp = *q;
+            let mut qm = *q;
+            qp[j] += h;
+            qm[j] -= h;
+            f.set_column(j, &((self.rhs(&qp) - self.rhs(&qm)) / (2.0 * h)));
+        }
+        f
+    }
+
+    /// The state after `dt` seconds (RK4 sub-steps) and the transition matrix of the
+    /// linearisation along the way: per sub-step `h`, `Φ_h = e^{F h}` to fourth order
+    /// with `F` at the sub-step's midpoint (Euler half-step), `Φ = Π Φ_h`.
+    pub fn step_with_jacobian(&self, q: &StateVec, dt: f64) -> (StateVec, Cov) {
+        let mut phi = Cov::identity();
+        if dt <= 0.0 {
+            return (*q, phi);
+        }
+        let n = (dt / self.max_substep).ceil().clamp(1.0, 1000.0) as usize;
+        let h = dt / n as f64;
+        let eye = Cov::identity();
+        let mut y = *q;
+        for _ in 0..n {
+            let k1 = self.rhs(&y);
+            let mid = y + k1 * (0.5 * h);
+            let fh = self.rhs_jacobian(&mid) * h;
+            let phi_h = eye + fh * (eye + fh * (eye + fh * (eye + fh * 0.25) * (1.0 / 3.0)) * 0.5);
+            phi = phi_h * phi;
+            let k2 = self.rhs(&mid);
+            let k3 = self.rhs(&(y + k2 * (0.5 * h)));
+            let k4 = self.rhs(&(y + k3 * h));
+            y += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+        }
+        (y, phi)
+    }
+
+    /// Jacobian `Φ = ∂ step(q, dt)/∂q` of the discrete map by central differences
+    /// (reference for [`ProcessModel::step_with_jacobian`]).
     pub fn jacobian(&self, q: &StateVec, dt: f64) -> Cov {
         let mut phi = Cov::zeros();
         for j in 0..N {
@@ -182,8 +225,7 @@ impl Ekf {
     pub fn predict_to(&mut self, model: &ProcessModel, t: f64) {
         let dt = t - self.t;
         if dt > 0.0 {
-            let phi = model.jacobian(&self.x, dt);
-            let x = model.step(&self.x, dt);
+            let (x, phi) = model.step_with_jacobian(&self.x, dt);
             let p = phi * self.p * phi.transpose() + model.process_cov(dt);
             if x.iter().chain(p.iter()).all(|v| v.is_finite()) {
                 self.x = x;
@@ -355,6 +397,22 @@ mod tests {
         assert!((phi[(THETA, OMEGA)] - dt).abs() < 1e-6);
         assert!((phi[(X, SLIP_RATIO)] + 0.8 * 0.4f64.cos() * dt).abs() < 1e-5);
         assert!((phi[(SLIP_RATIO, SLIP_RATIO)] - (1.0 - dt / 0.25)).abs() < 1e-5);
+    }
+
+    #[test]
+    fn transition_matrix_matches_the_discrete_jacobian() {
+        let m = model(SlipEstimation::Model);
+        let q = StateVec::from([0.3, -0.2, 0.7, 0.8, 1.1, 0.05, -0.03, 0.4, 0.01]);
+        for dt in [0.01, 0.05] {
+            let (y, phi) = m.step_with_jacobian(&q, dt);
+            assert!((y - m.step(&q, dt)).norm() < 1e-14);
+            let num = m.jacobian(&q, dt);
+            assert!(
+                (phi - num).abs().max() < 1e-5,
+                "{}",
+                (phi - num).abs().max()
+            );
+        }
     }
 
     #[test]

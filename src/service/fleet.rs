@@ -407,7 +407,12 @@ impl Actor {
                     }
                 }
                 () = sleep_until(deadline) => {
-                    if let Some(p) = self.state.tick(self.ctx.clock.now()) {
+                    let now = self.ctx.clock.now();
+                    if !self.waiters.is_empty() {
+                        // The vehicle is waiting for our answer over HTTP: its link is
+                        // up, it is our solve that is slow.
+                        self.state.touch(now);
+                    } else if let Some(p) = self.state.tick(now) {
                         self.ctx.telemetry.link_loss(LinkLossCause::Timeout.as_str());
                         tracing::info!("link lost: no observation for the link timeout");
                         self.publish(p);
@@ -536,6 +541,10 @@ impl Actor {
     }
 
     fn answer_waiters(&mut self) {
+        if !self.waiters.is_empty() {
+            // The link timeout runs from the answer, not from the observation.
+            self.state.touch(self.ctx.clock.now());
+        }
         let plan = self.current_plan();
         for w in self.waiters.drain(..) {
             let _ = w.reply.send(Ok(ObserveReply {

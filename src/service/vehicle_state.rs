@@ -559,6 +559,14 @@ impl VehicleState {
         plan
     }
 
+    /// Evidence at service time `now` that the link is up without an observation (a
+    /// caller waiting on this vehicle's answer): the link timeout restarts from `now`.
+    pub fn touch(&mut self, now: f64) {
+        if self.link == Link::Up {
+            self.last_heard = Some(self.last_heard.map_or(now, |t| t.max(now)));
+        }
+    }
+
     /// Service time at which [`Self::tick`] must run next (the link timeout), if any.
     pub fn next_deadline(&self) -> Option<f64> {
         match (self.link, self.last_heard) {
@@ -1081,6 +1089,8 @@ mod tests {
         assert!(stop.trajectory.iter().all(|p| p.v == 0.0 && p.omega == 0.0));
         assert_eq!(v.link(), Link::Lost);
         assert!(v.tick(t_start + 5.0).is_none(), "published once");
+        v.touch(t_start + 6.0);
+        assert_eq!(v.next_deadline(), None, "touch does not revive a lost link");
         assert!(v.poll().is_none());
         // Comes back: cold start.
         v.observe(&obs(3.0, 1.0), t_start + 3.0).unwrap();

@@ -461,13 +461,14 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                         .unwrap_or(false),
                     Tracker::Course => false,
                 };
-                let ramping = ramp.is_some_and(|r| t < r.2 - 1e-9);
-                if tc.is_none() || (drifted && !ramping && t - tracker_t0 >= 0.5) {
+                let settle = ramp.map_or(tracker_t0, |r| r.2.max(tracker_t0));
+                if tc.is_none() || (drifted && t - settle >= 0.5) {
+                    let expired = tc.is_none();
                     tracker = ctx.solve_tracker(&s, t);
                     tracker_t0 = t;
                     need_check = replay.is_none();
                     tc = ctx.track_control(&tracker, &s, t);
-                    if smoothing {
+                    if smoothing && expired {
                         let un = tc.unwrap_or_else(|| ctx.course_control(&s, t));
                         *ramp = new_ramp(u_prev, un, t, &limits, dt);
                     }

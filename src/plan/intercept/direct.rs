@@ -804,9 +804,6 @@ pub fn solve(
             converged = true;
             break;
         }
-        if std::env::var("SQP_DEBUG").is_ok() {
-            eprintln!("sqp it {iterations} f {f:.8e} viol {viol:.2e} pred {pred:.2e} dnorm {dnorm:.2e} radius {radius:.2e} mu {mu:.1e} T {:.6}", z[it]);
-        }
         let merit = f + mu * l1(&c);
         let mut z_trial: Vec<f64> = z.iter().zip(d).map(|(a, b)| a + b).collect();
         let mut f_trial = prob.cost(&z_trial);

@@ -349,9 +349,6 @@ pub fn solve(
         if history.len() > 6 && rn > 0.5 * history[history.len() - 7] {
             break;
         }
-        if std::env::var("SHOOT_DEBUG").is_ok() {
-            eprintln!("it {iterations} rn {rn:.3e} lm {lm:.1e} T {:.5}", ms.t_of(&q));
-        }
         iterations += 1;
         ms.jacobian(&q, &mut jac);
         let jt = jac.transpose();
