@@ -11,7 +11,9 @@
 //! runs faster than real time, every message goes over the sessions, the vehicle waits
 //! for the service's replans). It stops at the intercept (the *true* pursuer within the
 //! capture radius of the *true* target) or at the time limit, prints a summary and
-//! exits 0 on intercept.
+//! exits 0 on intercept. The seed fixes the sensor noise; a replan is applied at the
+//! first control tick after it arrives, so runs agree to within a tick of message
+//! timing rather than bit for bit.
 //!
 //! A scenario file (`--scenario FILE`, JSON, see [`Scenario`]) replaces the built-in
 //! one; `--out DIR` writes an SVG map of the run and the distance to the target over

@@ -302,8 +302,17 @@ async fn vehicle_gets_plans_link_loss_stops_it_and_reconnect_replans() {
         p.mode == "stopped" && p.seq > later.seq
     })
     .await;
-    let view = h.service.get_vehicle("r1").unwrap();
-    assert_eq!(view["link"], "lost");
+    // The actor publishes the plan, then updates its view: no event to await for the
+    // view itself, so poll it briefly.
+    let mut link = Value::Null;
+    for _ in 0..200 {
+        link = h.service.get_vehicle("r1").unwrap()["link"].clone();
+        if link == "lost" {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    assert_eq!(link, "lost");
 
     // It comes back (a new session, a new token): a fresh plan from a cold start.
     let (vs2, vt2) = spawn_vehicle(&h, "r1", State::at_rest(0.5, 0.0, 0.0)).await;

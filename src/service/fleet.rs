@@ -419,7 +419,7 @@ impl Actor {
                     }
                 }
             }
-            self.view.send_replace(view_of(&self.state));
+            self.refresh_view();
         }
         self.answer_waiters();
     }
@@ -464,6 +464,7 @@ impl Actor {
             }
             Ok(estimate) => {
                 self.ctx.telemetry.observation("accepted");
+                self.refresh_view();
                 let _ = self.ctx.outputs.send(Output::Estimate {
                     vehicle: self.state.id().to_string(),
                     estimate: estimate.clone(),
@@ -536,8 +537,14 @@ impl Actor {
     fn publish(&mut self, plan: Plan) {
         self.ctx.telemetry.replan(&plan.mode);
         tracing::debug!(seq = plan.seq, mode = %plan.mode, "plan");
+        // Whoever sees the output sees the vehicle in the same state.
+        self.refresh_view();
         let _ = self.ctx.outputs.send(Output::Plan(plan));
         self.answer_waiters();
+    }
+
+    fn refresh_view(&self) {
+        self.view.send_replace(view_of(&self.state));
     }
 
     fn answer_waiters(&mut self) {

@@ -23,7 +23,7 @@
 //!
 //! Options (all optional): `update_period` (s, 0.1), `horizon_steps` (24),
 //! `sqp_iterations` (4), `influence_distance` (m, default `2·v_max/ω_max` clamped to
-//! [0.3, 3]), `terminal_weight` (s, 200), `obstacle_slots` (4), `warm_start` (true),
+//! [0.3, 3]), `terminal_weight` (20), `obstacle_slots` (4), `warm_start` (true),
 //! `cruise_speed_fraction` (0.8), `time_limit` (s, 60), `capture_radius`.
 
 pub mod mpc;
@@ -79,7 +79,8 @@ impl BarrierSettings {
             update_period,
             min_stage: 0.01 * update_period,
             influence_distance: o.f64_in("influence_distance", d_inf_default, 1e-3, 100.0)?,
-            terminal_weight: o.f64_in("terminal_weight", 200.0, 0.0, 1e6)?,
+            terminal_weight: o.f64_in("terminal_weight", 20.0, 0.0, 1e6)?,
+            terminal_width: scene.capture_radius,
             sqp_iterations: o.usize_in("sqp_iterations", 4, 1, 50)?,
             obstacle_slots: o.usize_in("obstacle_slots", 4, 0, 16)?,
             warm_start: o.bool_or("warm_start", true)?,

@@ -7,8 +7,14 @@
 //! J = Σ_k h_k [ wd‖p_{k+1} − p_tgt(t_{k+1})‖²
 //!             + wb ( −ln(1 − (ω_k/ω_max)²) + Σ_j φ(s_j,k+1) )
 //!             + wv ( −ln(1 − (v_k/v_max)²) ) ]
-//!     + w_T ‖p_N − p_tgt(t_N)‖²,            w_T = terminal_weight · wd
+//!     + w_T (√(‖p_N − p_tgt(t_N)‖² + δ²) − δ),   w_T = terminal_weight · wd
 //! ```
+//!
+//! The terminal term stands for the intercept condition `p(T) = p_tgt(T)` at the
+//! predicted intercept: a pseudo-Huber penalty of width `δ` (the capture radius), i.e.
+//! quadratic with curvature `w_T/δ` near the target (a firm pull into the capture
+//! radius, no creeping) and linear (slope `w_T`) far from it, so that while the target
+//! is far the terminal pull does not swamp the obstacle barrier.
 //!
 //! with the obstacle margin `s = (d − r_rep)/d_inf` (distance `d` to the moving
 //! representative centre predicted at its velocity, `r_rep` its radius with buffer,
@@ -68,8 +74,10 @@ pub struct MpcConfig {
     pub min_stage: f64,
     /// Influence distance `d_inf` of the obstacle barrier beyond the buffer (m).
     pub influence_distance: f64,
-    /// Terminal weight factor (s): `w_T = terminal_weight · wd`.
+    /// Terminal weight factor: `w_T = terminal_weight · wd` (1/m·… see module doc).
     pub terminal_weight: f64,
+    /// Width `δ` of the pseudo-Huber terminal penalty (m), the capture radius.
+    pub terminal_width: f64,
     /// Most SQP iterations per step.
     pub sqp_iterations: usize,
     /// Obstacle constraint slots per node (the K nearest obstacles).
@@ -87,7 +95,8 @@ impl Default for MpcConfig {
             update_period: 0.1,
             min_stage: 0.001,
             influence_distance: 1.0,
-            terminal_weight: 200.0,
+            terminal_weight: 20.0,
+            terminal_width: 0.05,
             sqp_iterations: 4,
             obstacle_slots: 4,
             warm_start: true,
@@ -492,6 +501,7 @@ impl BarrierMpc {
         let (vm, wm) = (self.limits.v_max, self.limits.omega_max);
         let d_inf = self.cfg.influence_distance;
         let w_term = self.cfg.terminal_weight * self.wd;
+        let delta = self.cfg.terminal_width.max(1e-6);
         let mut j = 0.0;
         for k in 0..n {
             let h = self.h[k];
@@ -502,7 +512,7 @@ impl BarrierMpc {
             let e2 = (p - self.tgt[k]).norm_squared();
             j += h * self.wd * e2;
             if k + 1 == n {
-                j += w_term * e2;
+                j += w_term * ((e2 + delta * delta).sqrt() - delta);
             }
             for o in 0..m {
                 let d = (p - self.centers[k * m + o]).norm();
@@ -743,6 +753,7 @@ impl BarrierMpc {
         let (vm, wm) = (self.limits.v_max, self.limits.omega_max);
         let d_inf = self.cfg.influence_distance;
         let w_term = self.cfg.terminal_weight * self.wd;
+        let delta = self.cfg.terminal_width.max(1e-6);
         let (vh, wh) = (self.v_hi(), self.w_hi());
         let tr = self.trust;
         let mu = 1e-6;
@@ -764,9 +775,19 @@ impl BarrierMpc {
             // tracking (Gauss–Newton, exact for a quadratic in p)
             let p = self.xs[k + 1].position();
             let e = p - self.tgt[k];
-            let wk = h * self.wd + if k + 1 == n { w_term } else { 0.0 };
+            let wk = h * self.wd;
             let (mut hxx, mut hxy, mut hyy) = (2.0 * wk, 0.0, 2.0 * wk);
             let mut g = 2.0 * wk * e;
+            if k + 1 == n {
+                // pseudo-Huber terminal penalty: exact (PSD) Hessian
+                let rho = (e.norm_squared() + delta * delta).sqrt();
+                g += w_term * e / rho;
+                let c = w_term / rho;
+                let c3 = w_term / (rho * rho * rho);
+                hxx += c - c3 * e.x * e.x;
+                hxy += -c3 * e.x * e.y;
+                hyy += c - c3 * e.y * e.y;
+            }
             near.clear();
             for o in 0..m {
                 let r = p - self.centers[k * m + o];

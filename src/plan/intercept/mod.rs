@@ -758,6 +758,8 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
         }
     };
     residuals.boundary = boundary;
+    // Fixed time: report the horizon exactly (the scaled round trip may differ by ulps).
+    let t_end = problem.horizon.unwrap_or(t_end);
     let last = traj.last().map(|p| p.position()).unwrap_or(p0);
     let final_error = (last - tg.position(t_end)).norm();
     residuals.trajectory_final_error = final_error;
