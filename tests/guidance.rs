@@ -18,8 +18,14 @@ fn lim() -> Limits {
 
 fn targets() -> [(&'static str, TargetMotion); 3] {
     [
-        ("straight", TargetMotion::constant_velocity(4.0, 2.0, 0.3, 0.0)),
-        ("crossing", TargetMotion::constant_velocity(5.0, -3.0, 0.0, 0.6)),
+        (
+            "straight",
+            TargetMotion::constant_velocity(4.0, 2.0, 0.3, 0.0),
+        ),
+        (
+            "crossing",
+            TargetMotion::constant_velocity(5.0, -3.0, 0.0, 0.6),
+        ),
         (
             "turning",
             TargetMotion {
@@ -36,15 +42,22 @@ fn targets() -> [(&'static str, TargetMotion); 3] {
 #[test]
 fn every_law_captures_every_target_within_limits() {
     for (name, tg) in targets() {
-        let lb = pursuit::plan::intercept::lower_bound(
-            pursuit::model::Vec2::zeros(),
-            1.0,
-            &tg,
-        )
-        .unwrap();
+        let lb =
+            pursuit::plan::intercept::lower_bound(pursuit::model::Vec2::zeros(), 1.0, &tg).unwrap();
         for law in [Law::PurePursuit, Law::Ppn, Law::Tpn] {
-            let run = simulate(law, 3.0, &State::at_rest(0.0, 0.0, 0.0), &lim(), &tg, 0.05, 0.01, 60.0);
-            let t = run.t_intercept.unwrap_or_else(|| panic!("{law:?} missed the {name} target"));
+            let run = simulate(
+                law,
+                3.0,
+                &State::at_rest(0.0, 0.0, 0.0),
+                &lim(),
+                &tg,
+                0.05,
+                0.01,
+                60.0,
+            );
+            let t = run
+                .t_intercept
+                .unwrap_or_else(|| panic!("{law:?} missed the {name} target"));
             // Capture within 0.05 m can happen at most 0.05 m (at v_max) before the bound.
             assert!(t >= lb - 0.05 - 1e-9, "{law:?} {name}: {t} < {lb}");
             assert!(run.final_error <= 0.05 + 1e-9);
@@ -59,13 +72,40 @@ fn every_law_captures_every_target_within_limits() {
 #[test]
 fn navigation_constant_changes_ppn() {
     let tg = targets()[1].1;
-    let a = simulate(Law::Ppn, 3.0, &State::at_rest(0.0, 0.0, 0.0), &lim(), &tg, 0.05, 0.01, 60.0);
-    let b = simulate(Law::Ppn, 5.0, &State::at_rest(0.0, 0.0, 0.0), &lim(), &tg, 0.05, 0.01, 60.0);
+    let a = simulate(
+        Law::Ppn,
+        3.0,
+        &State::at_rest(0.0, 0.0, 0.0),
+        &lim(),
+        &tg,
+        0.05,
+        0.01,
+        60.0,
+    );
+    let b = simulate(
+        Law::Ppn,
+        5.0,
+        &State::at_rest(0.0, 0.0, 0.0),
+        &lim(),
+        &tg,
+        0.05,
+        0.01,
+        60.0,
+    );
     assert!(a.t_intercept.is_some() && b.t_intercept.is_some());
     assert!(a.trajectory[50].theta != b.trajectory[50].theta);
     // N = 0: PPN never turns, the straight line misses a target off the bow.
     let off = targets()[0].1;
-    let z = simulate(Law::Ppn, 0.0, &State::at_rest(0.0, 0.0, 0.0), &lim(), &off, 0.05, 0.01, 20.0);
+    let z = simulate(
+        Law::Ppn,
+        0.0,
+        &State::at_rest(0.0, 0.0, 0.0),
+        &lim(),
+        &off,
+        0.05,
+        0.01,
+        20.0,
+    );
     assert!(z.t_intercept.is_none());
     assert!(z.trajectory.iter().all(|p| p.omega == 0.0));
 }
@@ -78,7 +118,16 @@ fn rate_limits_are_respected() {
         ..lim()
     };
     let tg = targets()[1].1;
-    let run = simulate(Law::Tpn, 3.0, &State::at_rest(0.0, 0.0, 0.0), &l, &tg, 0.05, 0.01, 60.0);
+    let run = simulate(
+        Law::Tpn,
+        3.0,
+        &State::at_rest(0.0, 0.0, 0.0),
+        &l,
+        &tg,
+        0.05,
+        0.01,
+        60.0,
+    );
     assert!(run.t_intercept.is_some());
     for w in run.trajectory.windows(2) {
         let dt = w[1].t - w[0].t;
@@ -91,7 +140,10 @@ fn rate_limits_are_respected() {
 #[test]
 fn planners_answer_through_the_contract() {
     for (planner, file) in [
-        ("pure-pursuit", include_str!("../scenarios/guidance-straight.json")),
+        (
+            "pure-pursuit",
+            include_str!("../scenarios/guidance-straight.json"),
+        ),
         ("ppn", include_str!("../scenarios/guidance-crossing.json")),
         ("tpn", include_str!("../scenarios/guidance-turning.json")),
     ] {
@@ -124,7 +176,10 @@ fn timeout_and_bad_options() {
              "target":{"x":2,"y":0,"vx":0,"vy":0},"planner":"tpn","options":{"nav_constant":-1}}"#,
     )
     .unwrap();
-    assert_eq!(pursuit::plan::plan(&req).unwrap_err().field, "options.nav_constant");
+    assert_eq!(
+        pursuit::plan::plan(&req).unwrap_err().field,
+        "options.nav_constant"
+    );
     let req: PlanRequest = parse_json(
         br#"{"pursuer":{"x":0,"y":0,"theta":0},"limits":{"v_max":1,"omega_max":1},
              "planner":"pure-pursuit"}"#,

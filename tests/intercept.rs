@@ -48,7 +48,10 @@ fn check_answer(p: &InterceptProblem, s: &InterceptSolution) {
     assert!((tr[0].x - p.pursuer.x).abs() < 1e-12 && (tr[0].y - p.pursuer.y).abs() < 1e-12);
     assert!((tr.last().unwrap().t - t).abs() < 1e-9);
     let (mismatch, within) = check_consistency(tr, &p.limits, 1e-9);
-    assert!(mismatch < 1e-9 && within, "ZOH mismatch {mismatch}, limits {within}");
+    assert!(
+        mismatch < 1e-9 && within,
+        "ZOH mismatch {mismatch}, limits {within}"
+    );
     let end = tr.last().unwrap().position();
     let err = (end - p.target.position(t)).norm();
     assert!(err < p.settings.capture_radius, "final error {err}");
@@ -203,14 +206,24 @@ fn fixed_time_at_the_free_optimum_matches_it() {
 fn lower_bound_formula_and_every_intercept_respects_it() {
     // Closed form: head-on approach of a slower target, (3 + 0.5t = t → 6 s) and a
     // crossing one (9 + 0.36 t² = t² → 3.75 s).
-    let lb = lower_bound(Vec2::zeros(), 1.0, &TargetMotion::constant_velocity(3.0, 0.0, 0.5, 0.0));
+    let lb = lower_bound(
+        Vec2::zeros(),
+        1.0,
+        &TargetMotion::constant_velocity(3.0, 0.0, 0.5, 0.0),
+    );
     assert!((lb.unwrap() - 6.0).abs() < 1e-12);
-    let lb = lower_bound(Vec2::zeros(), 1.0, &TargetMotion::constant_velocity(3.0, 0.0, 0.0, 0.6));
+    let lb = lower_bound(
+        Vec2::zeros(),
+        1.0,
+        &TargetMotion::constant_velocity(3.0, 0.0, 0.0, 0.6),
+    );
     assert!((lb.unwrap() - 3.75).abs() < 1e-12);
     // Deterministic spread of geometries: T ≥ lower bound every time.
     let mut seed: u64 = 7;
     let mut rnd = || {
-        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (seed >> 11) as f64 / (1u64 << 53) as f64
     };
     for _ in 0..4 {
@@ -348,21 +361,42 @@ fn scenario_requests_answer_through_the_contract() {
         v["options"] = serde_json::json!({"nodes": 20, "refine": 1, "shooting_steps": 600});
         serde_json::from_value(v).unwrap()
     };
-    let r = intercept_time(&with_fast(include_str!("../scenarios/intercept-behind.json"))).unwrap();
+    let r = intercept_time(&with_fast(include_str!(
+        "../scenarios/intercept-behind.json"
+    )))
+    .unwrap();
     assert!(r.feasible && r.t_intercept.unwrap() >= r.lower_bound.unwrap());
     assert!(r.solver["residuals"]["boundary"].as_f64().unwrap() < 1e-6);
     assert!(r.well_posed["bound"].is_string() && r.well_posed["holds"].is_boolean());
     assert!(r.well_posed["value"].is_number());
-    let r = intercept_time(&with_fast(include_str!("../scenarios/intercept-fixed-horizon.json"))).unwrap();
+    let r = intercept_time(&with_fast(include_str!(
+        "../scenarios/intercept-fixed-horizon.json"
+    )))
+    .unwrap();
     assert!(r.feasible && (r.t_intercept.unwrap() - 4.0).abs() < 1e-12);
-    let r = intercept_time(&with_fast(include_str!("../scenarios/intercept-unbounded.json"))).unwrap();
+    let r = intercept_time(&with_fast(include_str!(
+        "../scenarios/intercept-unbounded.json"
+    )))
+    .unwrap();
     assert!(!r.feasible && r.reason.is_some());
     assert_eq!(r.solver["status"], "unbounded");
-    let r = intercept_time(&with_fast(include_str!("../scenarios/intercept-escaping.json"))).unwrap();
+    let r = intercept_time(&with_fast(include_str!(
+        "../scenarios/intercept-escaping.json"
+    )))
+    .unwrap();
     assert!(!r.feasible && r.lower_bound.is_none());
     // JSON shape of the contract.
     let v = serde_json::to_value(&r).unwrap();
-    for k in ["feasible", "t_intercept", "intercept_point", "lower_bound", "cost", "trajectory", "solver", "well_posed"] {
+    for k in [
+        "feasible",
+        "t_intercept",
+        "intercept_point",
+        "lower_bound",
+        "cost",
+        "trajectory",
+        "solver",
+        "well_posed",
+    ] {
         assert!(v.get(k).is_some(), "missing {k}");
     }
 }

@@ -472,3 +472,69 @@ fn estimate_carries_the_contract_fields() {
     assert!(p.t > e.t && p.covariance[0] > e.covariance[0]);
     assert_eq!(o.estimate().unwrap(), e, "predict does not mutate");
 }
+
+mod fuzz {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn value() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            8 => -5.0..5.0f64,
+            1 => -1e4..1e4f64,
+            1 => Just(f64::NAN),
+            1 => Just(f64::INFINITY),
+        ]
+    }
+
+    fn observation() -> impl Strategy<
+        Value = (
+            f64,
+            Option<(f64, f64)>,
+            Option<(f64, f64, f64)>,
+            Option<(f64, f64, f64, Option<f64>)>,
+        ),
+    > {
+        (
+            prop_oneof![8 => 0.0..0.2f64, 1 => -0.5..0.0f64, 1 => 0.0..100.0f64],
+            proptest::option::of((value(), value())),
+            proptest::option::of((value(), value(), value())),
+            proptest::option::of((
+                value(),
+                value(),
+                value(),
+                proptest::option::of(-0.3..0.05f64),
+            )),
+        )
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+        #[test]
+        fn never_panics_and_estimates_stay_finite(seq in proptest::collection::vec(observation(), 1..40)) {
+            let mut ekf = VehicleObserver::new(ObserverConfig::default());
+            let mut lin = LuenbergerObserver::new(LuenbergerConfig::default(), &State::default(), 0.0);
+            let mut t = 0.0;
+            for (dt, wheels, imu, pose) in seq {
+                t += dt;
+                let obs = Observation {
+                    t,
+                    wheels: wheels.map(|(left, right)| Wheels { left, right }),
+                    imu: imu.map(|(ax, ay, wz)| Imu { ax, ay, wz }),
+                    pose: pose.map(|(x, y, theta, lag)| PoseFix { x, y, theta, t: lag.map(|l| t - l) }),
+                    ..Observation::default()
+                };
+                let before = ekf.estimate();
+                match ekf.update(&obs) {
+                    Ok(e) => {
+                        prop_assert!([e.t, e.x, e.y, e.theta, e.v, e.omega, e.slip_ratio, e.slip_angle].iter().all(|v| v.is_finite()));
+                        prop_assert!(e.covariance.iter().all(|v| v.is_finite()));
+                    }
+                    Err(_) => prop_assert_eq!(ekf.estimate(), before),
+                }
+                if let Ok(e) = lin.update(&obs) {
+                    prop_assert!([e.x, e.y, e.theta, e.slip_ratio, e.slip_angle].iter().all(|v| v.is_finite()));
+                }
+            }
+        }
+    }
+}

@@ -28,6 +28,9 @@
 //! [`VehicleObserver::with_initial`] starts localised. A gap longer than `max_gap_s`
 //! between observations un-localises the filter again.
 //!
+//! **Safety.** The slip states are kept within `|s| ≤ 0.95`, `|β| ≤ 1.5 rad`; an update
+//! or prediction that would make the mean or covariance non-finite is not applied.
+//!
 //! **Observability.** Without camera fixes the position and heading are only
 //! dead-reckoned and their covariance grows; [`VehicleObserver::diagnostics`] reports
 //! the standard deviations, the time since the last accepted fix and the gate counts.

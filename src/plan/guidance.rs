@@ -167,7 +167,11 @@ pub fn simulate(
         let subs = ((rel / (0.25 * capture_radius)).ceil() as usize).clamp(1, 1000);
         for j in 1..=subs {
             let tau = h * j as f64 / subs as f64;
-            let sp = if j == subs { next } else { exact_step(&s, v, w, tau) };
+            let sp = if j == subs {
+                next
+            } else {
+                exact_step(&s, v, w, tau)
+            };
             let d = (target.position(t + tau) - sp.position()).norm();
             min_d = min_d.min(d);
             if d <= capture_radius {
@@ -186,7 +190,10 @@ pub fn simulate(
     if captured {
         t_intercept = truncate_at_capture(&mut traj, &Aim::Target(*target), capture_radius);
     }
-    let end = traj.last().copied().unwrap_or_else(|| TrajectoryPoint::from_state(0.0, pursuer));
+    let end = traj
+        .last()
+        .copied()
+        .unwrap_or_else(|| TrajectoryPoint::from_state(0.0, pursuer));
     let final_error = (target.position(end.t) - end.position()).norm();
     GuidanceRun {
         trajectory: traj,
@@ -263,7 +270,16 @@ mod tests {
     #[test]
     fn pure_pursuit_goes_straight_at_a_target_ahead() {
         let tg = TargetMotion::stationary(3.0, 0.0);
-        let run = simulate(Law::PurePursuit, 3.0, &State::at_rest(0.0, 0.0, 0.0), &lim(), &tg, 0.05, 0.01, 10.0);
+        let run = simulate(
+            Law::PurePursuit,
+            3.0,
+            &State::at_rest(0.0, 0.0, 0.0),
+            &lim(),
+            &tg,
+            0.05,
+            0.01,
+            10.0,
+        );
         let t = run.t_intercept.unwrap();
         assert!((t - 2.95).abs() < 1e-6, "{t}");
         assert!(run.trajectory.iter().all(|p| p.y.abs() < 1e-12));
@@ -273,7 +289,16 @@ mod tests {
     fn laws_capture_a_crossing_target_and_obey_limits() {
         let tg = TargetMotion::constant_velocity(5.0, -2.0, 0.0, 0.4);
         for law in [Law::PurePursuit, Law::Ppn, Law::Tpn] {
-            let run = simulate(law, 3.0, &State::at_rest(0.0, 0.0, 0.0), &lim(), &tg, 0.05, 0.01, 60.0);
+            let run = simulate(
+                law,
+                3.0,
+                &State::at_rest(0.0, 0.0, 0.0),
+                &lim(),
+                &tg,
+                0.05,
+                0.01,
+                60.0,
+            );
             assert!(run.t_intercept.is_some(), "{law:?}");
             assert!(run.final_error <= 0.05 + 1e-9);
             let (err, ok) = check_consistency(&run.trajectory, &lim(), 1e-9);
@@ -284,7 +309,16 @@ mod tests {
     #[test]
     fn unreachable_target_times_out() {
         let tg = TargetMotion::constant_velocity(2.0, 0.0, 2.0, 0.0);
-        let run = simulate(Law::Ppn, 3.0, &State::at_rest(0.0, 0.0, 0.0), &lim(), &tg, 0.05, 0.02, 5.0);
+        let run = simulate(
+            Law::Ppn,
+            3.0,
+            &State::at_rest(0.0, 0.0, 0.0),
+            &lim(),
+            &tg,
+            0.05,
+            0.02,
+            5.0,
+        );
         assert!(run.t_intercept.is_none());
         assert_eq!(run.status(), "timeout");
         assert!((run.trajectory.last().unwrap().t - 5.0).abs() < 1e-9);

@@ -118,36 +118,77 @@ struct PendingObservation {
 
 /// The bounded latest-wins observation queue of one vehicle.
 struct ObservationQueue {
-    queue: Mutex<VecDeque<PendingObservation>>,
+    queue: Mutex<QueueState>,
     notify: Notify,
 }
 
+#[derive(Default)]
+struct QueueState {
+    items: VecDeque<PendingObservation>,
+    /// The actor has stopped: pushes are answered `unavailable` at once.
+    closed: bool,
+}
+
 impl ObservationQueue {
+    fn new() -> Self {
+        Self {
+            queue: Mutex::new(QueueState {
+                items: VecDeque::with_capacity(OBSERVATION_QUEUE),
+                closed: false,
+            }),
+            notify: Notify::new(),
+        }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, QueueState> {
+        self.queue.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
     fn push(&self, p: PendingObservation, telemetry: &Telemetry) {
         let dropped = {
-            let mut q = self.queue.lock().unwrap_or_else(|e| e.into_inner());
-            let dropped = if q.len() >= OBSERVATION_QUEUE {
-                q.pop_front()
+            let mut q = self.lock();
+            if q.closed {
+                Some((p, unavailable()))
             } else {
-                None
-            };
-            q.push_back(p);
-            dropped
+                let dropped = if q.items.len() >= OBSERVATION_QUEUE {
+                    q.items.pop_front().map(|d| {
+                        (
+                            d,
+                            overloaded_problem("superseded by newer observations of this vehicle"),
+                        )
+                    })
+                } else {
+                    None
+                };
+                q.items.push_back(p);
+                dropped
+            }
         };
-        if let Some(d) = dropped {
+        if let Some((d, problem)) = dropped {
             telemetry.observation("dropped");
             if let Some(r) = d.reply {
-                let _ = r.send(Err(overloaded_problem(
-                    "superseded by newer observations of this vehicle",
-                )));
+                let _ = r.send(Err(problem));
             }
         }
         self.notify.notify_one();
     }
 
     fn drain(&self) -> Vec<PendingObservation> {
-        let mut q = self.queue.lock().unwrap_or_else(|e| e.into_inner());
-        q.drain(..).collect()
+        self.lock().items.drain(..).collect()
+    }
+
+    /// Refuses further observations and answers the queued ones `unavailable`.
+    fn close(&self) {
+        let left: Vec<_> = {
+            let mut q = self.lock();
+            q.closed = true;
+            q.items.drain(..).collect()
+        };
+        for p in left {
+            if let Some(r) = p.reply {
+                let _ = r.send(Err(unavailable()));
+            }
+        }
     }
 }
 
@@ -305,10 +346,7 @@ impl Fleet {
         let id = state.id().to_string();
         let (cmd_tx, cmd_rx) = mpsc::channel(COMMAND_QUEUE);
         let (view_tx, view_rx) = watch::channel(view_of(&state));
-        let observations = Arc::new(ObservationQueue {
-            queue: Mutex::new(VecDeque::with_capacity(OBSERVATION_QUEUE)),
-            notify: Notify::new(),
-        });
+        let observations = Arc::new(ObservationQueue::new());
         let handle = VehicleHandle {
             commands: cmd_tx,
             observations: observations.clone(),
@@ -322,8 +360,9 @@ impl Fleet {
                 ctx: self.ctx.clone(),
                 view: view_tx,
                 waiters: Vec::new(),
+                observations: observations.clone(),
             }
-            .run(cmd_rx, observations)
+            .run(cmd_rx)
             .instrument(span),
         );
         if let Some((old, old_task)) = self.lock().insert(id, (handle.clone(), task)) {
@@ -364,10 +403,19 @@ struct Actor {
     ctx: Arc<ActorContext>,
     view: watch::Sender<VehicleView>,
     waiters: Vec<Waiter>,
+    observations: Arc<ObservationQueue>,
+}
+
+impl Drop for Actor {
+    /// However the actor ends (stopped, or a bug), nobody waits on it forever.
+    fn drop(&mut self) {
+        self.observations.close();
+    }
 }
 
 impl Actor {
-    async fn run(mut self, mut commands: mpsc::Receiver<Command>, obs: Arc<ObservationQueue>) {
+    async fn run(mut self, mut commands: mpsc::Receiver<Command>) {
+        let obs = self.observations.clone();
         let (solved_tx, mut solved_rx) = mpsc::channel::<(
             Box<PlanJob>,
             Result<crate::wire::PlanResponse, SolveFailure>,

@@ -225,8 +225,8 @@ pub fn run() -> anyhow::Result<StudyOutput> {
         let mut runs = Vec::new();
         for (method, kind) in METHODS {
             let clock = Instant::now();
-            let resp = plan_scene(kind, &scene)
-                .map_err(|e| anyhow::anyhow!("{name}/{method}: {e}"))?;
+            let resp =
+                plan_scene(kind, &scene).map_err(|e| anyhow::anyhow!("{name}/{method}: {e}"))?;
             let wall_ms = clock.elapsed().as_secs_f64() * 1e3;
             let m = &resp.metrics;
             let (p50, max) = solve_figures(&resp, wall_ms);
@@ -274,15 +274,27 @@ mod tests {
     fn scenarios_parse_and_match_their_descriptions() {
         for (name, json) in SCENARIOS {
             let v: Value = serde_json::from_str(json).unwrap();
-            assert!(v["description"].as_str().is_some_and(|d| !d.is_empty()), "{name}");
+            assert!(
+                v["description"].as_str().is_some_and(|d| !d.is_empty()),
+                "{name}"
+            );
             let scene = load_scene(name, json).unwrap();
-            assert!(matches!(scene.aim, crate::evaluate::Aim::Target(_)), "{name}");
+            assert!(
+                matches!(scene.aim, crate::evaluate::Aim::Target(_)),
+                "{name}"
+            );
             assert!(!scene.obstacles.is_empty(), "{name}");
         }
         let single = load_scene(SCENARIOS[0].0, SCENARIOS[0].1).unwrap();
-        assert_eq!(single.obstacles[0].center0(), crate::model::Vec2::new(-0.5, 2.0));
+        assert_eq!(
+            single.obstacles[0].center0(),
+            crate::model::Vec2::new(-0.5, 2.0)
+        );
         let populated = load_scene(SCENARIOS[3].0, SCENARIOS[3].1).unwrap();
         assert!(populated.obstacles.len() >= 10);
-        assert!(populated.obstacles.iter().any(|o| o.velocity().norm() > 0.0));
+        assert!(populated
+            .obstacles
+            .iter()
+            .any(|o| o.velocity().norm() > 0.0));
     }
 }

@@ -11,11 +11,14 @@
 //! The horizon ends at the predicted intercept (the stages shrink down to 1 % of the update
 //! period so that the end does not recede as it nears), where a terminal penalty
 //! `terminal_weight · wd · ‖p − p_tgt‖²` stands for the intercept condition. The
-//! predicted intercept is the earliest meeting time at a cruise
-//! speed (`options.cruise_speed_fraction · v_max`, default 0.8 — the speed barrier
-//! makes `v_max` itself unreachable) plus the time to turn onto the line of sight at
-//! `ω_max`. The prediction only shrinks as time passes, except when the pursuer falls
-//! behind it (a detour), in which case it is moved out.
+//! predicted intercept is initially the optimal intercept time of the obstacle-free
+//! intercept problem ([`crate::plan::intercept::solve`]; the cruise bound below when it
+//! has no solution), so that without obstacles the MPC reproduces the intercept
+//! solution. It only shrinks as time passes, except when even a point moving at `v_max`
+//! can no longer meet the target by then (a detour): it is then re-predicted as the
+//! earliest meeting time at a cruise speed (`options.cruise_speed_fraction · v_max`,
+//! default 0.8 — the speed barrier makes `v_max` itself unreachable) plus the time to
+//! turn onto the line of sight at `ω_max`.
 //!
 //! The status is computed from the returned trajectory against the true (moving)
 //! obstacle boundaries by [`crate::evaluate::evaluate`]: `collided` when any boundary is
@@ -33,6 +36,7 @@ mod qp;
 pub use mpc::{BarrierMpc, MpcConfig, StepReport};
 pub use predict::earliest_meeting;
 
+use super::intercept::{self, InterceptProblem, InterceptSettings};
 use super::{PlanOutcome, Scene};
 use crate::error::ValidationError;
 use crate::evaluate::{evaluate, truncate_at_capture, SUBSAMPLE_STEP};
@@ -69,9 +73,7 @@ impl BarrierSettings {
         if time_limit / update_period > MAX_STEPS as f64 {
             return Err(ValidationError::new(
                 "options.time_limit",
-                format!(
-                    "time_limit / update_period must not exceed {MAX_STEPS} closed-loop steps"
-                ),
+                format!("time_limit / update_period must not exceed {MAX_STEPS} closed-loop steps"),
             ));
         }
         let mpc = MpcConfig {
@@ -105,6 +107,23 @@ pub struct BarrierRun {
     pub steps: Vec<(f64, StepReport, f64)>,
     /// Clarabel workspaces built.
     pub workspace_builds: usize,
+    /// Initial predicted intercept time (s) and its source.
+    pub initial_prediction: (f64, &'static str),
+}
+
+/// The free-time optimal intercept time without obstacles (s), if the intercept
+/// problem is solved (its solver options are the request's, see
+/// [`crate::plan::intercept::InterceptSettings::from_options`]).
+fn intercept_time_prediction(scene: &Scene, target: &TargetMotion) -> Option<f64> {
+    let mut prob = InterceptProblem::new(scene.pursuer, scene.limits, *target, scene.weights);
+    prob.settings = InterceptSettings::from_options(&scene.options).ok()?;
+    prob.settings.capture_radius = scene.capture_radius;
+    let sol = intercept::solve(&prob).ok()?;
+    if sol.feasible {
+        sol.t_intercept.filter(|t| t.is_finite() && *t > 0.0)
+    } else {
+        None
+    }
 }
 
 /// Predicted intercept time (absolute, s) from `s` at time `t`.
@@ -141,7 +160,16 @@ pub fn simulate(scene: &Scene, settings: &BarrierSettings) -> Result<BarrierRun,
     let mut steps = Vec::new();
     let cr = scene.capture_radius;
     let captured_now = |p: crate::model::Vec2, t: f64| (target.position(t) - p).norm() <= cr;
-    let mut t_end = predict_intercept(&s, 0.0, cruise, limits.omega_max, &target);
+    // Initial prediction: the optimal intercept time without obstacles, when the
+    // intercept problem can be solved; else the cruise-speed bound.
+    let (mut t_end, source) = match intercept_time_prediction(scene, &target) {
+        Some(t) => (t, "intercept-solve"),
+        None => (
+            predict_intercept(&s, 0.0, cruise, limits.omega_max, &target),
+            "cruise-bound",
+        ),
+    };
+    let initial_prediction = (t_end, source);
     let n_steps = ((settings.time_limit / dt) - 1e-9).ceil().max(1.0) as usize;
     let mut captured = captured_now(s.position(), 0.0);
     for i in 0..n_steps {
@@ -149,9 +177,10 @@ pub fn simulate(scene: &Scene, settings: &BarrierSettings) -> Result<BarrierRun,
             break;
         }
         let t = i as f64 * dt;
-        let pred = predict_intercept(&s, t, cruise, limits.omega_max, &target);
-        if pred > t_end {
-            t_end = pred;
+        // The prediction only recedes when even a point at v_max can no longer meet
+        // the target by it (a detour); it is then re-predicted at the cruise speed.
+        if predict_intercept(&s, t, limits.v_max, limits.omega_max, &target) > t_end {
+            t_end = predict_intercept(&s, t, cruise, limits.omega_max, &target);
         }
         let clock = Instant::now();
         let rep = mpc.step(&s, t, u_prev, t_end);
@@ -187,6 +216,7 @@ pub fn simulate(scene: &Scene, settings: &BarrierSettings) -> Result<BarrierRun,
         t_intercept,
         steps,
         workspace_builds: mpc.workspace_builds(),
+        initial_prediction,
     })
 }
 
@@ -270,6 +300,7 @@ pub fn plan(scene: &Scene) -> Result<PlanOutcome, ValidationError> {
         "qp_status_counts": status_counts,
         "seed_counts": seed_counts,
         "workspace_builds": run.workspace_builds,
+        "initial_intercept_prediction": {"t": run.initial_prediction.0, "source": run.initial_prediction.1},
         "solve_ms_p50": p50,
         "solve_ms_max": max,
         "per_step": per_step,

@@ -190,6 +190,36 @@ enum Merit {
     Relaxed,
 }
 
+/// Result of one SQP run.
+#[derive(Debug, Clone, Copy)]
+struct SqpOutcome {
+    cost: f64,
+    merit: Merit,
+    iterations: usize,
+    qp_iterations: usize,
+    status: &'static str,
+}
+
+impl Default for SqpOutcome {
+    fn default() -> Self {
+        Self {
+            cost: f64::INFINITY,
+            merit: Merit::Relaxed,
+            iterations: 0,
+            qp_iterations: 0,
+            status: "not_run",
+        }
+    }
+}
+
+impl SqpOutcome {
+    fn add(&mut self, o: &SqpOutcome) {
+        self.iterations += o.iterations;
+        self.qp_iterations += o.qp_iterations;
+        self.status = o.status;
+    }
+}
+
 /// Entry ids of the QP pattern.
 struct Layout {
     n: usize,
@@ -224,7 +254,12 @@ fn col_x(n: usize, k: usize, i: usize) -> usize {
 }
 
 impl Layout {
-    fn build(n: usize, k_slots: usize, rate_v: bool, rate_w: bool) -> (Self, Pattern, Pattern, usize, usize) {
+    fn build(
+        n: usize,
+        k_slots: usize,
+        rate_v: bool,
+        rate_w: bool,
+    ) -> (Self, Pattern, Pattern, usize, usize) {
         let mut pp = Pattern::default();
         let mut ap = Pattern::default();
         let mut l = Layout {
@@ -365,10 +400,17 @@ impl BarrierMpc {
     ) -> Self {
         let n = cfg.horizon_steps.max(2);
         let k_slots = cfg.obstacle_slots.min(obstacles.len());
-        let (layout, pp, ap, m_eq, m_ineq) =
-            Layout::build(n, k_slots, limits.a_max.is_some(), limits.alpha_max.is_some());
+        let (layout, pp, ap, m_eq, m_ineq) = Layout::build(
+            n,
+            k_slots,
+            limits.a_max.is_some(),
+            limits.alpha_max.is_some(),
+        );
         let ws = QpWorkspace::new(5 * n, m_eq, m_ineq, &pp, &ap, cfg.reuse_workspace);
-        let radii = obstacles.iter().map(|o| o.representative_radius()).collect();
+        let radii = obstacles
+            .iter()
+            .map(|o| o.representative_radius())
+            .collect();
         let obstacle_speed = obstacles
             .iter()
             .map(|o| o.velocity().norm())
@@ -621,34 +663,101 @@ impl BarrierMpc {
             }
         }
         for &off in &[0.0, 0.5, -0.5, 1.0, -1.0] {
-            seeds.push((format!("guide{off:+.1}"), self.guidance_seed(off, aim, 0.8 * vm)));
+            seeds.push((
+                format!("guide{off:+.1}"),
+                self.guidance_seed(off, aim, 0.8 * vm),
+            ));
         }
         seeds.push(("stop".into(), vec![(0.0, 0.0); n]));
-        let mut best: Option<(f64, usize)> = None;
-        let mut merit = Merit::Strict;
-        for pass in [Merit::Strict, Merit::Relaxed] {
-            for (i, (_, u)) in seeds.iter_mut().enumerate() {
-                self.project(u);
-                Self::rollout(&self.x0, &self.h, u, &mut self.xs_try);
-                let c = self.cost(u, &self.xs_try, pass);
-                if c.is_finite() && best.is_none_or(|(b, _)| c < b) {
-                    best = Some((c, i));
+        let mut strict: Option<(f64, usize)> = None;
+        let mut relaxed: Option<(f64, usize)> = None;
+        for (i, (_, u)) in seeds.iter_mut().enumerate() {
+            self.project(u);
+            Self::rollout(&self.x0, &self.h, u, &mut self.xs_try);
+            let c = self.cost(u, &self.xs_try, Merit::Strict);
+            if c.is_finite() {
+                if strict.is_none_or(|(b, _)| c < b) {
+                    strict = Some((c, i));
+                }
+            } else {
+                let c = self.cost(u, &self.xs_try, Merit::Relaxed);
+                if c.is_finite() && relaxed.is_none_or(|(b, _)| c < b) {
+                    relaxed = Some((c, i));
                 }
             }
-            if best.is_some() {
-                merit = pass;
-                break;
+        }
+        let mut out = SqpOutcome::default();
+        let mut chosen: Option<usize> = None;
+        // A strictly infeasible seed that is cheaper on the relaxed barrier (typically
+        // the shifted previous solution grazing a buffer) is repaired first.
+        if let Some((rc, ri)) = relaxed {
+            if strict.is_none_or(|(sc, _)| rc < sc) {
+                self.u.copy_from_slice(&seeds[ri].1);
+                Self::rollout(&self.x0, &self.h, &self.u, &mut self.xs);
+                let r = self.sqp(Merit::Relaxed, rc, self.cfg.sqp_iterations);
+                out.add(&r);
+                let better = r.merit == Merit::Strict && strict.is_none_or(|(sc, _)| r.cost <= sc);
+                if better || strict.is_none() {
+                    out.cost = r.cost;
+                    out.merit = r.merit;
+                    chosen = Some(ri);
+                }
             }
         }
-        let (mut j, bi) = best.unwrap_or((f64::INFINITY, seeds.len() - 1));
-        let seed = seeds[bi].0.clone();
-        self.u.copy_from_slice(&seeds[bi].1);
-        Self::rollout(&self.x0, &self.h, &self.u, &mut self.xs);
+        if chosen.is_none() {
+            if let Some((sc, si)) = strict {
+                self.u.copy_from_slice(&seeds[si].1);
+                Self::rollout(&self.x0, &self.h, &self.u, &mut self.xs);
+                let r = self.sqp(Merit::Strict, sc, self.cfg.sqp_iterations);
+                out.add(&r);
+                out.cost = r.cost;
+                out.merit = r.merit;
+                chosen = Some(si);
+            }
+        }
+        let ci = chosen.unwrap_or(seeds.len() - 1);
+        if chosen.is_none() {
+            self.u.copy_from_slice(&seeds[ci].1);
+            Self::rollout(&self.x0, &self.h, &self.u, &mut self.xs);
+            out.cost = f64::INFINITY;
+            out.merit = Merit::Relaxed;
+        }
+        let seed = seeds[ci].0.clone();
+        let j = out.cost;
+        let merit = out.merit;
+        let iterations = out.iterations;
+        let qp_iterations = out.qp_iterations;
+        let last_status = out.status;
+        let feasible = merit == Merit::Strict && j.is_finite();
+        let mut starts = Vec::with_capacity(n);
+        let mut tk = t;
+        for k in 0..n {
+            starts.push(tk);
+            tk += self.h[k];
+        }
+        self.prev = Some((self.u.clone(), starts, self.h.clone()));
+        StepReport {
+            v: self.u[0].0,
+            omega: self.u[0].1,
+            iterations,
+            qp_iterations,
+            qp_status: last_status,
+            cost: j,
+            feasible,
+            seed,
+            horizon: self.h.iter().sum(),
+            predicted: self.xs.iter().map(|s| s.position()).collect(),
+        }
+    }
 
+    /// SQP from the current iterate `self.u` (cost `j0` under `merit`).
+    fn sqp(&mut self, mut merit: Merit, j0: f64, max_iter: usize) -> SqpOutcome {
+        let n = self.cfg.horizon_steps;
+        let mut j = j0;
         let mut iterations = 0;
         let mut qp_iterations = 0usize;
         let mut last_status = "not_run";
-        for _ in 0..self.cfg.sqp_iterations {
+        for _ in 0..max_iter {
             if !j.is_finite() {
                 break;
             }
@@ -709,25 +818,12 @@ impl BarrierMpc {
                 }
             }
         }
-        let feasible = merit == Merit::Strict && j.is_finite();
-        let mut starts = Vec::with_capacity(n);
-        let mut tk = t;
-        for k in 0..n {
-            starts.push(tk);
-            tk += self.h[k];
-        }
-        self.prev = Some((self.u.clone(), starts, self.h.clone()));
-        StepReport {
-            v: self.u[0].0,
-            omega: self.u[0].1,
+        SqpOutcome {
+            cost: j,
+            merit,
             iterations,
             qp_iterations,
-            qp_status: last_status,
-            cost: j,
-            feasible,
-            seed,
-            horizon: self.h.iter().sum(),
-            predicted: self.xs.iter().map(|s| s.position()).collect(),
+            status: last_status,
         }
     }
 
@@ -792,7 +888,11 @@ impl BarrierMpc {
             for o in 0..m {
                 let r = p - self.centers[k * m + o];
                 let d = r.norm();
-                let nrm = if d > 1e-12 { r / d } else { Vec2::new(1.0, 0.0) };
+                let nrm = if d > 1e-12 {
+                    r / d
+                } else {
+                    Vec2::new(1.0, 0.0)
+                };
                 let s = (d - self.radii[o]) / d_inf;
                 let (_, g1, h2) = match merit {
                     Merit::Strict => obstacle_barrier(s),
@@ -938,7 +1038,12 @@ mod tests {
 
     #[test]
     fn arc_terms_match_exact_step() {
-        for &(th, w, h) in &[(0.3, 1.2, 0.4), (-2.0, 1e-5, 0.3), (1.0, -2.0, 0.1), (0.0, 0.0, 0.5)] {
+        for &(th, w, h) in &[
+            (0.3, 1.2, 0.4),
+            (-2.0, 1e-5, 0.3),
+            (1.0, -2.0, 0.1),
+            (0.0, 0.0, 0.5),
+        ] {
             let s = State::at_rest(0.0, 0.0, th);
             let e = exact_step(&s, 1.0, w, h);
             let (gx, gy, dgx, dgy) = arc_terms(th, w, h);

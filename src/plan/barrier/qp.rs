@@ -8,8 +8,7 @@
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
-    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus,
-    SupportedConeT,
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
 
 /// A list of structural non-zeros `(row, col)`; each gets an *entry id*.
@@ -61,7 +60,10 @@ pub(crate) struct QpOutcome {
 impl QpOutcome {
     /// Whether the solution can be used as a step.
     pub(crate) fn usable(&self) -> bool {
-        matches!(self.status, SolverStatus::Solved | SolverStatus::AlmostSolved)
+        matches!(
+            self.status,
+            SolverStatus::Solved | SolverStatus::AlmostSolved
+        )
     }
 }
 
@@ -179,8 +181,7 @@ impl QpWorkspace {
             }
         }
         if !updated {
-            match DefaultSolver::new(&self.p, &self.q, &self.a, &self.b, &self.cones, settings())
-            {
+            match DefaultSolver::new(&self.p, &self.q, &self.a, &self.b, &self.cones, settings()) {
                 Ok(s) => {
                     self.solver = Some(s);
                     self.builds += 1;
@@ -204,7 +205,9 @@ impl QpWorkspace {
             status: s.solution.status,
             iterations: s.solution.iterations,
         };
-        if out.usable() && s.solution.x.len() == self.n && s.solution.x.iter().all(|v| v.is_finite())
+        if out.usable()
+            && s.solution.x.len() == self.n
+            && s.solution.x.iter().all(|v| v.is_finite())
         {
             self.x.copy_from_slice(&s.solution.x);
             out

@@ -166,7 +166,11 @@ pub fn resume_prediction(inp: &PlanInput, s: &State, t: f64, obstacle: usize) ->
     let m = inp.target.position(t + tm);
     let seg = m - p;
     let len = seg.norm();
-    let dir = if len > 1e-12 { seg / len } else { Vec2::zeros() };
+    let dir = if len > 1e-12 {
+        seg / len
+    } else {
+        Vec2::zeros()
+    };
     let turn = if len > 1e-12 {
         wrap_angle(seg.y.atan2(seg.x) - s.theta).abs() / inp.limits.omega_max
     } else {
@@ -285,7 +289,11 @@ pub fn plan_avoidance(
                         *slot = Some(plan);
                     }
                 } else {
-                    let key = if clear { min_clear } else { min_clear.min(0.0) - 1.0 };
+                    let key = if clear {
+                        min_clear
+                    } else {
+                        min_clear.min(0.0) - 1.0
+                    };
                     if fallback.as_ref().is_none_or(|f| key > f.0) {
                         *fallback = Some((key, plan));
                     }
@@ -319,26 +327,29 @@ pub fn plan_avoidance(
             }
         }
     }
-    let mut plan = best.or(best_unfit).or(fallback.map(|f| f.1)).unwrap_or(AvoidPlan {
-        avoider: Avoider {
-            obstacle,
-            side: 1.0,
-            orbit_radius: orbit,
-            heading_gain: inp.heading_gain,
-        },
-        t_hit,
-        t3: path.first().map(|p| p.t).unwrap_or(0.0),
-        lead: 0.0,
-        t3_index: 0,
-        delta: 0.0,
-        delta_max: 0.0,
-        cost: f64::INFINITY,
-        feasible: false,
-        min_clearance: f64::NEG_INFINITY,
-        resume_state: path.first().map(|p| p.state()).unwrap_or_default(),
-        evaluations: 0,
-        tau_in: 0.0,
-    });
+    let mut plan = best
+        .or(best_unfit)
+        .or(fallback.map(|f| f.1))
+        .unwrap_or(AvoidPlan {
+            avoider: Avoider {
+                obstacle,
+                side: 1.0,
+                orbit_radius: orbit,
+                heading_gain: inp.heading_gain,
+            },
+            t_hit,
+            t3: path.first().map(|p| p.t).unwrap_or(0.0),
+            lead: 0.0,
+            t3_index: 0,
+            delta: 0.0,
+            delta_max: 0.0,
+            cost: f64::INFINITY,
+            feasible: false,
+            min_clearance: f64::NEG_INFINITY,
+            resume_state: path.first().map(|p| p.state()).unwrap_or_default(),
+            evaluations: 0,
+            tau_in: 0.0,
+        });
     plan.evaluations = evaluations;
     plan
 }

@@ -97,12 +97,7 @@ impl DecoupledSettings {
             dt,
             time_limit,
             orbit_margin: o.f64_in("orbit_margin", 0.05, 0.0, 10.0)?,
-            heading_gain: o.f64_in(
-                "heading_gain",
-                scene.limits.omega_max / 0.5,
-                1e-3,
-                1e4,
-            )?,
+            heading_gain: o.f64_in("heading_gain", scene.limits.omega_max / 0.5, 1e-3, 1e4)?,
             smoothing: o.bool_or("smoothing", true)?,
             max_switches: o.usize_in("max_switches", 4 * n + 4, 0, 1000)?,
             intercept: InterceptSettings {
@@ -195,10 +190,7 @@ impl Ctx<'_> {
         };
         let d = aim - s.position();
         let err = wrap_angle(d.y.atan2(d.x) - s.theta);
-        l.clamp(
-            l.v_max * err.cos().max(0.2),
-            self.set.heading_gain * err,
-        )
+        l.clamp(l.v_max * err.cos().max(0.2), self.set.heading_gain * err)
     }
 
     /// Tracking control at `t`, or `None` when the solution has run out.
@@ -510,7 +502,13 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                         let path = ctx.predict(&tracker, &s, t);
                         if let Some((hit_idx, t_hit, j)) = first_buffer_entry(&path, obstacles) {
                             let clock = Instant::now();
-                            let inp = plan_input(scene, &limits, &target, &ctx.set, smoothing.then_some(t));
+                            let inp = plan_input(
+                                scene,
+                                &limits,
+                                &target,
+                                &ctx.set,
+                                smoothing.then_some(t),
+                            );
                             let plan = plan_avoidance(&inp, &path, hit_idx, t_hit, j);
                             ctx.plan_ms.push(clock.elapsed().as_secs_f64() * 1e3);
                             let tau_in = plan.tau_in;
@@ -620,8 +618,7 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                     if resume.is_none() && t >= *due - *tau_estimate - 1e-9 {
                         let cand = ctx.solve_tracker(&s, t);
                         let path = ctx.predict(&cand, &s, t);
-                        let blocked =
-                            first_buffer_entry(&path, std::slice::from_ref(ob)).is_some();
+                        let blocked = first_buffer_entry(&path, std::slice::from_ref(ob)).is_some();
                         let plan_j = events[ev].plan;
                         let can_wait = *due + 0.1 <= plan_j.t3 + plan_j.delta_max
                             && avoider_stays_clear(ctx, &av, &s, t, REACTION_WINDOW / 3.0);
@@ -676,8 +673,9 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                                     } else {
                                         0.0
                                     };
-                                    events[ev].tau_out = tau;
-                                    *resume = Some((Next::Track(cand), t, (t + tau).max(*due)));
+                                    let t_switch = (t + tau).max(*due);
+                                    events[ev].tau_out = t_switch - t;
+                                    *resume = Some((Next::Track(cand), t, t_switch));
                                 }
                             }
                         }
@@ -687,15 +685,14 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                             Next::Track(c) => ctx
                                 .track_control(c, &s, t)
                                 .unwrap_or_else(|| ctx.course_control(&s, t)),
-                            Next::Avoid(p) => p.avoider.control(
-                                &s,
-                                t,
-                                &obstacles[p.avoider.obstacle],
-                                &limits,
-                            ),
+                            Next::Avoid(p) => {
+                                p.avoider
+                                    .control(&s, t, &obstacles[p.avoider.obstacle], &limits)
+                            }
                         };
                         if t >= *t_switch - 1e-9 {
                             events[ev].t_back = Some(t);
+                            events[ev].tau_out = t - *start;
                             match next {
                                 Next::Track(cand) => {
                                     // second switch: re-solve from the current state

@@ -620,8 +620,7 @@ fn solve_qp(
         }
     }
     let am = csc(row, nq, &a);
-    let cones: Vec<SupportedConeT<f64>> =
-        vec![ZeroConeT(nzero), NonnegativeConeT(row - nzero)];
+    let cones: Vec<SupportedConeT<f64>> = vec![ZeroConeT(nzero), NonnegativeConeT(row - nzero)];
     let settings = DefaultSettings::<f64> {
         verbose: false,
         max_iter: 200,
@@ -775,9 +774,7 @@ pub fn solve(
             dhi[it] = f64::INFINITY;
         }
         let fixed = prob.fixed_t.map(|_| (it, 0.0));
-        let Some(qp) = solve_qp(
-            nv, rows, &hess, &g, &jac, &c, &dlo, &dhi, mu, fixed, true,
-        ) else {
+        let Some(qp) = solve_qp(nv, rows, &hess, &g, &jac, &c, &dlo, &dhi, mu, fixed, true) else {
             qp_failures += 1;
             radius *= 0.25;
             if radius < 1e-10 {
@@ -885,9 +882,7 @@ pub fn solve(
     let t_at_upper = tb.fixed.is_none() && tb.hi.is_finite() && t >= tb.hi * (1.0 - 1e-6);
     DirectResult {
         states: (0..=n).map(|k| prob.state(&z, k)).collect(),
-        controls: (0..n)
-            .map(|k| [z[lay.u(k)], z[lay.u(k) + 1]])
-            .collect(),
+        controls: (0..n).map(|k| [z[lay.u(k)], z[lay.u(k) + 1]]).collect(),
         t,
         cost: prob.cost(&z),
         violation,
@@ -906,7 +901,11 @@ mod tests {
 
     #[test]
     fn arc_jacobians_match_finite_differences() {
-        for &(th, v, w, dt) in &[(0.3, 0.8, 1.1, 0.4), (-2.0, 0.5, 1e-4, 0.3), (1.0, 0.0, -0.7, 0.2)] {
+        for &(th, v, w, dt) in &[
+            (0.3, 0.8, 1.1, 0.4),
+            (-2.0, 0.5, 1e-4, 0.3),
+            (1.0, 0.0, -0.7, 0.2),
+        ] {
             let x = [0.1, -0.2, th];
             let a = arc(&x, v, w, dt);
             let eps = 1e-6;

@@ -199,7 +199,15 @@ impl Ms<'_> {
 
     fn seg_end(&self, z: &[f64; 6], j: usize, t: f64) -> Aug {
         let h = t / self.m as f64;
-        integrate_segment(self.sc, z, [0.0; 3], j as f64 * h, (j + 1) as f64 * h, self.sps, None)
+        integrate_segment(
+            self.sc,
+            z,
+            [0.0; 3],
+            j as f64 * h,
+            (j + 1) as f64 * h,
+            self.sps,
+            None,
+        )
     }
 
     /// Residual rows of segment `j` given its end point.
@@ -355,7 +363,10 @@ pub fn solve(
         let jtj = &jt * &jac;
         let rv = nalgebra::DVector::from_column_slice(&r);
         let jtr = &jt * &rv;
-        let scale = (0..nu).map(|i| jtj[(i, i)]).fold(0.0_f64, f64::max).max(1e-12);
+        let scale = (0..nu)
+            .map(|i| jtj[(i, i)])
+            .fold(0.0_f64, f64::max)
+            .max(1e-12);
         let mut accepted = false;
         for _ in 0..8 {
             let mut a = jtj.clone();
@@ -400,13 +411,26 @@ pub fn solve(
     let mut last = [0.0; 9];
     for (j, z) in nodes.iter().enumerate() {
         if j > 0 {
-            continuity = continuity.max((z[0] - last[0]).hypot(z[1] - last[1])).max((z[2] - last[2]).abs());
+            continuity = continuity
+                .max((z[0] - last[0]).hypot(z[1] - last[1]))
+                .max((z[2] - last[2]).abs());
             samples.pop();
         }
-        last = integrate_segment(sc, z, acc, j as f64 * h, (j + 1) as f64 * h, ms.sps, Some(&mut samples));
+        last = integrate_segment(
+            sc,
+            z,
+            acc,
+            j as f64 * h,
+            (j + 1) as f64 * h,
+            ms.sps,
+            Some(&mut samples),
+        );
         acc = [last[6], last[7], last[8]];
     }
-    let h0 = samples.first().map(|(t, z)| hamiltonian(sc, *t, z)).unwrap_or(0.0);
+    let h0 = samples
+        .first()
+        .map(|(t, z)| hamiltonian(sc, *t, z))
+        .unwrap_or(0.0);
     let h_variation = samples
         .iter()
         .map(|(t, z)| (hamiltonian(sc, *t, z) - h0 - z[6]).abs())
@@ -433,6 +457,10 @@ pub fn solve(
         h_variation,
         cost: sc.c_t * t_end + last[7] + last[8],
         jacobian_min_singular: smin,
-        jacobian_condition: if smin > 0.0 { smax / smin } else { f64::INFINITY },
+        jacobian_condition: if smin > 0.0 {
+            smax / smin
+        } else {
+            f64::INFINITY
+        },
     }
 }

@@ -117,7 +117,12 @@ impl InterceptSettings {
         };
         whole("nodes", self.nodes, 8, 200)?;
         whole("max_iterations", self.max_iterations, 1, 1000)?;
-        whole("max_shooting_iterations", self.max_shooting_iterations, 0, 500)?;
+        whole(
+            "max_shooting_iterations",
+            self.max_shooting_iterations,
+            0,
+            500,
+        )?;
         whole("shooting_steps", self.shooting_steps, 100, 100_000)?;
         whole("starts", self.starts, 1, 6)?;
         whole("refine", self.refine, 1, 4)?;
@@ -297,7 +302,9 @@ pub fn trajectory_cost(traj: &[TrajectoryPoint], target: &TargetMotion, w: &Weig
         let m = exact_step(&a.state(), a.v, a.omega, 0.5 * dt);
         c.tracking += w.wd
             * dt
-            * (d2(a.position(), a.t) + 4.0 * d2(m.position(), a.t + 0.5 * dt) + d2(b.position(), b.t))
+            * (d2(a.position(), a.t)
+                + 4.0 * d2(m.position(), a.t + 0.5 * dt)
+                + d2(b.position(), b.t))
             / 6.0;
     }
     c.total = c.time + c.tracking + c.effort;
@@ -361,7 +368,13 @@ fn zoh_from_samples(
         .collect()
 }
 
-fn infeasible(status: InterceptStatus, reason: String, lb: Option<f64>, start: &State, extra: Value) -> InterceptSolution {
+fn infeasible(
+    status: InterceptStatus,
+    reason: String,
+    lb: Option<f64>,
+    start: &State,
+    extra: Value,
+) -> InterceptSolution {
     InterceptSolution {
         status,
         feasible: false,
@@ -422,7 +435,13 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
                 set.t_max
             ),
         };
-        return Ok(infeasible(InterceptStatus::Infeasible, why, lb, &start, base));
+        return Ok(infeasible(
+            InterceptStatus::Infeasible,
+            why,
+            lb,
+            &start,
+            base,
+        ));
     }
     let free = problem.horizon.is_none();
     let all_zero = w.wt == 0.0 && w.wd == 0.0 && w.wv == 0.0;
@@ -469,7 +488,10 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
         });
     }
 
-    let l0 = dist0.max(lim.v_max * lbv).max(1e-6);
+    let l0 = dist0
+        .max(lim.v_max * lbv)
+        .max(0.1 * lim.v_max * problem.horizon.unwrap_or(0.0))
+        .max(1e-3);
     let sc = Scaled::new(p0, start.theta, lim.v_max, lim.omega_max, &tg, &w, l0);
     let n = set.nodes;
     let dset = direct::DirectSettings {
@@ -502,14 +524,30 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
     match problem.horizon {
         Some(h) => {
             for &lw in ways {
-                guesses.push((to_s(h), lw, if lw { "fixed T, long turn" } else { "fixed T, short turn" }));
+                guesses.push((
+                    to_s(h),
+                    lw,
+                    if lw {
+                        "fixed T, long turn"
+                    } else {
+                        "fixed T, short turn"
+                    },
+                ));
             }
         }
         None => {
             let mut best_guess_cost = f64::INFINITY;
             for &lw in ways {
-                let tf = bounds::turn_then_run_time(p0, start.theta, lim.v_max, lim.omega_max, &tg, lw, t_search)
-                    .map(|t| to_s(t).max(lb_s));
+                let tf = bounds::turn_then_run_time(
+                    p0,
+                    start.theta,
+                    lim.v_max,
+                    lim.omega_max,
+                    &tg,
+                    lw,
+                    t_search,
+                )
+                .map(|t| to_s(t).max(lb_s));
                 let Some(tf) = tf else { continue };
                 let tf = tf.max(1e-6);
                 // Scan the guess family's own cost over T ≥ tf.
@@ -524,15 +562,37 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
                     }
                 }
                 let g_at_tf = direct::turn_then_run_guess(&sc, n, tf, lw);
-                best_guess_cost = best_guess_cost.min(direct::guess_cost(&sc, &g_at_tf)).min(best.0);
-                guesses.push((best.1, lw, if lw { "long turn, guess-cost optimum" } else { "short turn, guess-cost optimum" }));
+                best_guess_cost = best_guess_cost
+                    .min(direct::guess_cost(&sc, &g_at_tf))
+                    .min(best.0);
+                guesses.push((
+                    best.1,
+                    lw,
+                    if lw {
+                        "long turn, guess-cost optimum"
+                    } else {
+                        "short turn, guess-cost optimum"
+                    },
+                ));
                 if (best.1 - tf).abs() > 0.1 * tf {
-                    guesses.push((tf * 1.02, lw, if lw { "long turn, earliest" } else { "short turn, earliest" }));
+                    guesses.push((
+                        tf * 1.02,
+                        lw,
+                        if lw {
+                            "long turn, earliest"
+                        } else {
+                            "short turn, earliest"
+                        },
+                    ));
                 }
             }
             if guesses.is_empty() {
                 for &lw in ways {
-                    guesses.push(((lb_s * 1.5).min(hi_s), lw, "lower bound (turn-then-run never meets)"));
+                    guesses.push((
+                        (lb_s * 1.5).min(hi_s),
+                        lw,
+                        "lower bound (turn-then-run never meets)",
+                    ));
                 }
             }
             if sc.c_t > 0.0 && best_guess_cost.is_finite() {
@@ -776,13 +836,15 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
     };
     // Well-posedness on [0, T] with costate bounds from the solution.
     let (lp, lt) = match &polished {
-        Some(sr) => sr.samples.iter().fold((0.0_f64, 0.0_f64), |(a, b), (_, z)| {
-            (a.max(z[3].hypot(z[4])), b.max(z[5].abs()))
-        }),
-        None => best
-            .costates
+        Some(sr) => sr
+            .samples
             .iter()
-            .fold((0.0_f64, 0.0_f64), |(a, b), z| (a.max(z[0].hypot(z[1])), b.max(z[2].abs()))),
+            .fold((0.0_f64, 0.0_f64), |(a, b), (_, z)| {
+                (a.max(z[3].hypot(z[4])), b.max(z[5].abs()))
+            }),
+        None => best.costates.iter().fold((0.0_f64, 0.0_f64), |(a, b), z| {
+            (a.max(z[0].hypot(z[1])), b.max(z[2].abs()))
+        }),
     };
     let well = well_posed(&WellPosedInput {
         wd: w.wd,
@@ -920,7 +982,10 @@ pub fn plan(scene: &Scene) -> Result<PlanOutcome, ValidationError> {
     if let Value::Object(m) = &mut solver {
         m.insert("t_optimal".into(), json!(s.t_intercept));
         m.insert("lower_bound".into(), json!(s.lower_bound));
-        m.insert("cost".into(), serde_json::to_value(s.cost).unwrap_or(Value::Null));
+        m.insert(
+            "cost".into(),
+            serde_json::to_value(s.cost).unwrap_or(Value::Null),
+        );
         m.insert("well_posed".into(), s.well_posed);
         m.insert("feasible".into(), json!(s.feasible));
         if let Some(r) = &s.reason {

@@ -93,6 +93,9 @@ impl Scaled {
 
     /// Running cost density (scaled).
     pub fn running(&self, p: Vec2, tau: f64, v: f64, w: f64) -> f64 {
-        self.c_t + self.c_d * (p - self.tgt(tau)).norm_squared() + self.c_v * v * v + self.c_w * w * w
+        self.c_t
+            + self.c_d * (p - self.tgt(tau)).norm_squared()
+            + self.c_v * v * v
+            + self.c_w * w * w
     }
 }

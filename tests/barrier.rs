@@ -1,0 +1,250 @@
+//! Integration tests of the integrated log-barrier MPC (`"planner":"barrier"`):
+//! reduction to the intercept solution without obstacles, avoidance of a moving
+//! obstacle on a collision course, randomised scenes checked independently, and bad
+//! options rejected with the field named.
+
+#[path = "obstacle_check/mod.rs"]
+mod obstacle_check;
+
+use obstacle_check::{arc, limits_hold, min_true_clearance, request};
+use proptest::prelude::*;
+use proptest::test_runner::{Config, RngSeed};
+use pursuit::model::trajectory::check_consistency;
+use pursuit::model::{Obstacle, TrajectoryPoint};
+use pursuit::plan::intercept::{self, InterceptProblem};
+use pursuit::plan::{plan, Weights};
+use pursuit::wire::PlanRequest;
+
+/// Largest distance from any point of `a` (finely sampled) to the polyline of `b`.
+fn path_distance(a: &[TrajectoryPoint], b: &[TrajectoryPoint]) -> f64 {
+    let seg = |px: f64, py: f64| {
+        b.windows(2)
+            .map(|w| {
+                let (ax, ay, bx, by) = (w[0].x, w[0].y, w[1].x, w[1].y);
+                let (dx, dy) = (bx - ax, by - ay);
+                let l2 = dx * dx + dy * dy;
+                let s = if l2 > 0.0 {
+                    (((px - ax) * dx + (py - ay) * dy) / l2).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
+                (px - ax - s * dx).hypot(py - ay - s * dy)
+            })
+            .fold(f64::INFINITY, f64::min)
+    };
+    let mut worst: f64 = 0.0;
+    for w in a.windows(2) {
+        for k in 0..4 {
+            let tau = (w[1].t - w[0].t) * k as f64 / 4.0;
+            let (x, y) = arc(w[0].x, w[0].y, w[0].theta, w[0].v, w[0].omega, tau);
+            worst = worst.max(seg(x, y));
+        }
+    }
+    worst
+}
+
+const FREE: &str = r#"{
+  "pursuer": {"x": 0, "y": 0, "theta": 0},
+  "limits": {"v_max": 1, "omega_max": 2},
+  "target": {"x": 4, "y": 1.5, "vx": 0.1, "vy": 0.2},
+  "planner": "barrier"
+}"#;
+
+/// Without obstacles the barrier terms vanish and the MPC solves the intercept problem
+/// with logarithmic control barriers in place of the quadratic effort. Stated
+/// tolerances: (a) the intercept time is within 40 % above the free-time optimum `T*`
+/// of `intercept::solve` (the speed barrier keeps `v < v_max`, which the intercept
+/// solution uses, so the MPC cannot be faster than `T*` and arrives later); (b) with the
+/// terminal time fixed to the MPC's own intercept time, the intercept solution's path
+/// and the MPC's closed-loop path stay within 0.15 m of each other.
+#[test]
+fn no_obstacle_reduces_to_the_intercept_solution() {
+    let req = request(FREE);
+    let resp = plan(&req).unwrap();
+    assert_eq!(resp.status, "intercepted", "{:?}", resp.solver);
+    let t_mpc = resp.metrics.t_intercept.unwrap();
+    let target = req.target.unwrap();
+    let free = intercept::solve(&InterceptProblem::new(
+        req.pursuer,
+        req.limits,
+        target,
+        Weights::default(),
+    ))
+    .unwrap();
+    let t_star = free.t_intercept.expect("intercept solvable");
+    assert!(
+        t_mpc >= t_star - 0.1 && t_mpc <= 1.4 * t_star,
+        "T_mpc {t_mpc} vs T* {t_star}"
+    );
+    let mut fixed = InterceptProblem::new(req.pursuer, req.limits, target, Weights::default());
+    fixed.horizon = Some(t_mpc);
+    let fixed = intercept::solve(&fixed).unwrap();
+    assert!(fixed.feasible);
+    let d1 = path_distance(&resp.trajectory, &fixed.trajectory);
+    let d2 = path_distance(&fixed.trajectory, &resp.trajectory);
+    assert!(d1.max(d2) < 0.15, "paths differ by {d1} / {d2} m");
+    assert_eq!(resp.metrics.min_clearance, None);
+    assert!(resp.solver["initial_intercept_prediction"]["t"]
+        .as_f64()
+        .is_some());
+}
+
+const CROSSING: &str = r#"{
+  "pursuer": {"x": 0, "y": 0, "theta": 0},
+  "limits": {"v_max": 1, "omega_max": 2},
+  "target": {"x": 5, "y": 0, "vx": 0, "vy": 0},
+  "obstacles": [{"shape": "circle", "x": 2.6, "y": -2.6, "radius": 0.3, "vx": 0, "vy": 1.0}],
+  "planner": "barrier",
+  "options": {"horizon_steps": 16, "time_limit": 25}
+}"#;
+
+#[test]
+fn moving_obstacle_on_a_collision_course_is_avoided() {
+    // The straight intercept (no avoidance) hits the moving disc…
+    let mut straight = request(CROSSING);
+    straight.planner = "intercept".into();
+    let s = plan(&straight).unwrap();
+    assert!(
+        s.metrics.collisions >= 1,
+        "not a collision course: {:?}",
+        s.metrics
+    );
+    // …the barrier MPC does not.
+    let req = request(CROSSING);
+    let r = plan(&req).unwrap();
+    assert_eq!(r.status, "intercepted", "{:?}", r.metrics);
+    assert_eq!(r.metrics.collisions, 0);
+    let own = min_true_clearance(&r.trajectory, &req.obstacles);
+    assert!(own > 0.0, "own clearance check {own}");
+    assert!((own - r.metrics.min_clearance.unwrap()).abs() < 5e-3);
+    let (err, ok) = check_consistency(&r.trajectory, &req.limits, 1e-9);
+    assert!(err < 1e-9 && ok);
+    limits_hold(&r.trajectory, &req.limits).unwrap();
+    assert_eq!(r.solver["workspace_builds"], 1, "workspace rebuilt");
+    let steps = r.solver["per_step"].as_array().unwrap();
+    assert!(!steps.is_empty() && steps.iter().all(|s| s["solve_ms"].is_number()));
+}
+
+#[test]
+fn bad_options_are_rejected_with_the_field_named() {
+    let cases = [
+        (r#""update_period": -0.1"#, "options.update_period"),
+        (r#""horizon_steps": 2"#, "options.horizon_steps"),
+        (r#""sqp_iterations": "many""#, "options.sqp_iterations"),
+        (r#""influence_distance": 0"#, "options.influence_distance"),
+        (r#""warm_start": 3"#, "options.warm_start"),
+        (
+            r#""update_period": 0.01, "time_limit": 3000"#,
+            "options.time_limit",
+        ),
+    ];
+    for (opt, field) in cases {
+        let json = FREE.replace(
+            r#""planner": "barrier""#,
+            &format!(r#""planner": "barrier", "options": {{{opt}}}"#),
+        );
+        let err = plan(&request(&json)).unwrap_err();
+        assert_eq!(err.field, field, "{opt}");
+    }
+    let mut no_target = request(FREE);
+    no_target.target = None;
+    assert_eq!(plan(&no_target).unwrap_err().field, "target");
+    let mut nan = request(FREE);
+    nan.obstacles = vec![Obstacle::circle(1.0, f64::NAN, 0.2)];
+    assert_eq!(plan(&nan).unwrap_err().field, "obstacles[0].y");
+}
+
+#[derive(Debug, Clone)]
+struct Case {
+    req: PlanRequest,
+}
+
+fn case() -> impl Strategy<Value = Case> {
+    (
+        (-1.0..1.0f64, -1.0..1.0f64, -3.1..3.1f64),
+        (3.0..5.0f64, -3.1..3.1f64, -0.3..0.3f64, -0.3..0.3f64),
+        prop::collection::vec(
+            (
+                0.3..0.7f64,
+                -0.6..0.6f64,
+                0.15..0.4f64,
+                -0.4..0.4f64,
+                -0.4..0.4f64,
+                any::<bool>(),
+            ),
+            1..4,
+        ),
+        any::<bool>(),
+        any::<bool>(),
+    )
+        .prop_map(
+            |((px, py, th), (dist, dir, tvx, tvy), obs, polygon, rate)| {
+                let (tx, ty) = (px + dist * dir.cos(), py + dist * dir.sin());
+                let (ux, uy) = (dir.cos(), dir.sin());
+                let mut obstacles = Vec::new();
+                for (i, (f, lat, r, vx, vy, moving)) in obs.into_iter().enumerate() {
+                    let cx = px + f * dist * ux - lat * uy;
+                    let cy = py + f * dist * uy + lat * ux;
+                    let o = if polygon && i == 0 {
+                        Obstacle::polygon(vec![
+                            [cx - r, cy - r],
+                            [cx + r, cy - 0.5 * r],
+                            [cx, cy + r],
+                        ])
+                    } else {
+                        Obstacle::circle(cx, cy, r)
+                    };
+                    obstacles.push(if moving { o.moving(vx, vy) } else { o });
+                }
+                let json = format!(
+                    r#"{{"pursuer": {{"x": {px}, "y": {py}, "theta": {th}}},
+                    "limits": {{"v_max": 1, "omega_max": 2 {rate}}},
+                    "target": {{"x": {tx}, "y": {ty}, "vx": {tvx}, "vy": {tvy}}},
+                    "planner": "barrier",
+                    "options": {{"horizon_steps": 12, "sqp_iterations": 3, "time_limit": 20}}}}"#,
+                    rate = if rate {
+                        r#", "a_max": 1.5, "alpha_max": 6"#
+                    } else {
+                        ""
+                    }
+                );
+                let mut req = request(&json);
+                req.obstacles = obstacles;
+                Case { req }
+            },
+        )
+}
+
+proptest! {
+    #![proptest_config(Config {
+        cases: 4,
+        rng_seed: RngSeed::Fixed(0x0ba5_5e11),
+        failure_persistence: None,
+        ..Config::default()
+    })]
+
+    /// Whatever the planner reports, an independent check of the returned trajectory
+    /// agrees: no collision reported ⇒ our own fine sampling finds none; limits and
+    /// the ZOH convention hold at every point.
+    #[test]
+    fn randomised_scenes_agree_with_an_independent_check(c in case()) {
+        let req = c.req;
+        let r = plan(&req).unwrap();
+        let own = min_true_clearance(&r.trajectory, &req.obstacles);
+        if r.status != "collided" {
+            prop_assert_eq!(r.metrics.collisions, 0);
+            prop_assert!(own >= -1e-6, "status {} but own clearance {}", r.status, own);
+        } else {
+            prop_assert!(r.metrics.collisions > 0);
+        }
+        if own < -1e-3 {
+            prop_assert_eq!(r.status.as_str(), "collided");
+        }
+        let (err, ok) = check_consistency(&r.trajectory, &req.limits, 1e-9);
+        prop_assert!(err < 1e-9 && ok, "consistency {}", err);
+        if let Err(e) = limits_hold(&r.trajectory, &req.limits) {
+            prop_assert!(false, "{}", e);
+        }
+        prop_assert!(["intercepted", "timeout", "collided"].contains(&r.status.as_str()));
+    }
+}

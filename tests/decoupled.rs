@@ -1,0 +1,238 @@
+//! Integration tests of the decoupled controllers (`"planner":"decoupled"`): reduction
+//! to the intercept solution without obstacles, computed switching around a static and
+//! a moving obstacle with the mode of every segment, the smoothing filter's figures,
+//! randomised scenes checked independently, and bad options rejected with the field
+//! named.
+
+#[path = "obstacle_check/mod.rs"]
+mod obstacle_check;
+
+use obstacle_check::{limits_hold, min_true_clearance, request};
+use proptest::prelude::*;
+use proptest::test_runner::{Config, RngSeed};
+use pursuit::evaluate::{evaluate, Aim};
+use pursuit::model::trajectory::{check_consistency, sample};
+use pursuit::model::{Obstacle, SegmentMode};
+use pursuit::plan::intercept::{self, InterceptProblem, InterceptSettings};
+use pursuit::plan::{plan, Weights};
+use pursuit::wire::PlanRequest;
+
+const FREE: &str = r#"{
+  "pursuer": {"x": 0, "y": 0, "theta": 0},
+  "limits": {"v_max": 1, "omega_max": 2},
+  "target": {"x": 4, "y": 1.5, "vx": 0.1, "vy": 0.2},
+  "planner": "decoupled"
+}"#;
+
+/// Without obstacles the planner stays in tracking mode and replays the intercept
+/// solution: same intercept time within one ZOH step (0.02 s), same path within 1 cm.
+#[test]
+fn no_obstacle_reduces_to_the_intercept_solution() {
+    let req = request(FREE);
+    let resp = plan(&req).unwrap();
+    assert_eq!(resp.status, "intercepted");
+    let mut prob = InterceptProblem::new(
+        req.pursuer,
+        req.limits,
+        req.target.unwrap(),
+        Weights::default(),
+    );
+    prob.settings = InterceptSettings {
+        output_dt: 0.02,
+        ..InterceptSettings::default()
+    };
+    let sol = intercept::solve(&prob).unwrap();
+    // capture time of the intercept solution's own trajectory (within the capture radius)
+    let t_star = evaluate(
+        &sol.trajectory,
+        &Aim::Target(req.target.unwrap()),
+        &[],
+        0.05,
+    )
+    .t_intercept
+    .unwrap();
+    let t = resp.metrics.t_intercept.unwrap();
+    assert!((t - t_star).abs() <= 0.02 + 1e-9, "T {t} vs T* {t_star}");
+    for p in &resp.trajectory {
+        let q = sample(&sol.trajectory, p.t).unwrap();
+        assert!((p.x - q.x).hypot(p.y - q.y) < 0.01, "t = {}", p.t);
+        assert_eq!(p.mode, Some(SegmentMode::Tracking));
+    }
+    assert_eq!(resp.solver["switches"], 0);
+}
+
+const STATIC: &str = r#"{
+  "pursuer": {"x": 0, "y": 0, "theta": 1.5707963267948966},
+  "limits": {"v_max": 1, "omega_max": 2},
+  "target": {"x": -2, "y": 4, "vx": 0.2, "vy": 0.05},
+  "obstacles": [{"shape": "circle", "x": -0.5, "y": 2, "radius": 0.3, "buffer": 0.1}],
+  "planner": "decoupled",
+  "options": {"time_limit": 20, "nodes": 24, "starts": 2, "polish": false}
+}"#;
+
+#[test]
+fn switching_instants_are_computed_and_reported() {
+    let req = request(STATIC);
+    let r = plan(&req).unwrap();
+    assert_eq!(r.status, "intercepted", "{:?}", r.metrics);
+    assert_eq!(r.metrics.collisions, 0);
+    let ev = &r.solver["events"][0];
+    let t3 = ev["t3"].as_f64().unwrap();
+    let delta = ev["delta"].as_f64().unwrap();
+    let back = ev["t_switch_back"].as_f64().unwrap();
+    let t_hit = ev["t_hit"].as_f64().unwrap();
+    assert!(t3 <= t_hit && delta > 0.0 && back > t3, "{ev}");
+    assert!(["left", "right"].contains(&ev["side"].as_str().unwrap()));
+    // modes: tracking, then blending into avoidance, avoiding, blending, tracking
+    let modes: Vec<SegmentMode> = r.trajectory.iter().filter_map(|p| p.mode).collect();
+    assert!(modes.contains(&SegmentMode::Avoiding) && modes.contains(&SegmentMode::Blending));
+    for p in &r.trajectory {
+        if p.t > t3 + 1e-9 && p.t < back - ev["tau_out"].as_f64().unwrap() - 1e-9 {
+            assert_eq!(p.mode, Some(SegmentMode::Avoiding), "t = {}", p.t);
+        }
+    }
+    // smoothing figures: the filter lowers the peak slew rate of the turn rate
+    let sm = &r.solver["smoothing"];
+    let (s, h) = (
+        sm["peak_slew_omega"].as_f64().unwrap(),
+        sm["unsmoothed_peak_slew_omega"].as_f64().unwrap(),
+    );
+    assert!(s < h, "smoothed {s} vs unsmoothed {h}");
+    assert!(sm["max_deviation"].as_f64().unwrap() >= sm["rms_deviation"].as_f64().unwrap());
+    assert!(r.metrics.extra.contains_key("smoothing_max_deviation"));
+    let own = min_true_clearance(&r.trajectory, &req.obstacles);
+    assert!(own > 0.0);
+}
+
+const CROSSING: &str = r#"{
+  "pursuer": {"x": 0, "y": 0, "theta": 0},
+  "limits": {"v_max": 1, "omega_max": 2, "a_max": 2, "alpha_max": 6},
+  "target": {"x": 5, "y": 0, "vx": 0, "vy": 0},
+  "obstacles": [{"shape": "circle", "x": 2.6, "y": -2.6, "radius": 0.3, "vx": 0, "vy": 1.0}],
+  "planner": "decoupled",
+  "options": {"time_limit": 25, "nodes": 24, "starts": 2, "polish": false}
+}"#;
+
+#[test]
+fn moving_obstacle_on_a_collision_course_is_avoided() {
+    let mut straight = request(CROSSING);
+    straight.planner = "intercept".into();
+    assert!(
+        plan(&straight).unwrap().metrics.collisions >= 1,
+        "not a collision course"
+    );
+    let req = request(CROSSING);
+    let r = plan(&req).unwrap();
+    assert_eq!(r.status, "intercepted", "{:?}", r.solver["events"]);
+    assert_eq!(r.metrics.collisions, 0);
+    assert!(min_true_clearance(&r.trajectory, &req.obstacles) > 0.0);
+    limits_hold(&r.trajectory, &req.limits).unwrap();
+    let (err, ok) = check_consistency(&r.trajectory, &req.limits, 1e-9);
+    assert!(err < 1e-9 && ok);
+}
+
+#[test]
+fn bad_options_are_rejected_with_the_field_named() {
+    let cases = [
+        (r#""step": 0"#, "options.step"),
+        (r#""orbit_margin": -1"#, "options.orbit_margin"),
+        (r#""smoothing": "yes""#, "options.smoothing"),
+        (r#""max_switches": -2"#, "options.max_switches"),
+        (r#""step": 0.001, "time_limit": 3000"#, "options.time_limit"),
+        (r#""nodes": 3"#, "options.nodes"),
+    ];
+    for (opt, field) in cases {
+        let json = FREE.replace(
+            r#""planner": "decoupled""#,
+            &format!(r#""planner": "decoupled", "options": {{{opt}}}"#),
+        );
+        let err = plan(&request(&json)).unwrap_err();
+        assert_eq!(err.field, field, "{opt}");
+    }
+    let mut none = request(FREE);
+    none.target = None;
+    assert_eq!(plan(&none).unwrap_err().field, "target");
+}
+
+#[derive(Debug, Clone)]
+struct Case {
+    req: PlanRequest,
+}
+
+fn case() -> impl Strategy<Value = Case> {
+    (
+        (-1.0..1.0f64, -1.0..1.0f64, -3.1..3.1f64),
+        (3.0..4.5f64, -3.1..3.1f64, -0.2..0.2f64, -0.2..0.2f64),
+        prop::collection::vec(
+            (
+                0.3..0.7f64,
+                -0.5..0.5f64,
+                0.15..0.35f64,
+                -0.3..0.3f64,
+                -0.3..0.3f64,
+                any::<bool>(),
+            ),
+            1..3,
+        ),
+    )
+        .prop_map(|((px, py, th), (dist, dir, tvx, tvy), obs)| {
+            let (tx, ty) = (px + dist * dir.cos(), py + dist * dir.sin());
+            let (ux, uy) = (dir.cos(), dir.sin());
+            let obstacles = obs
+                .into_iter()
+                .map(|(f, lat, r, vx, vy, moving)| {
+                    let o = Obstacle::circle(
+                        px + f * dist * ux - lat * uy,
+                        py + f * dist * uy + lat * ux,
+                        r,
+                    );
+                    if moving {
+                        o.moving(vx, vy)
+                    } else {
+                        o
+                    }
+                })
+                .collect();
+            // cheaper intercept solves keep the debug test fast
+            let json = format!(
+                r#"{{"pursuer": {{"x": {px}, "y": {py}, "theta": {th}}},
+                    "limits": {{"v_max": 1, "omega_max": 2}},
+                    "target": {{"x": {tx}, "y": {ty}, "vx": {tvx}, "vy": {tvy}}},
+                    "planner": "decoupled",
+                    "options": {{"time_limit": 20, "nodes": 16, "starts": 1, "polish": false}}}}"#
+            );
+            let mut req = request(&json);
+            req.obstacles = obstacles;
+            Case { req }
+        })
+}
+
+proptest! {
+    #![proptest_config(Config {
+        cases: 3,
+        rng_seed: RngSeed::Fixed(0xdec0_0b1e),
+        failure_persistence: None,
+        ..Config::default()
+    })]
+
+    #[test]
+    fn randomised_scenes_agree_with_an_independent_check(c in case()) {
+        let req = c.req;
+        let r = plan(&req).unwrap();
+        let own = min_true_clearance(&r.trajectory, &req.obstacles);
+        let collided = r.status == "collided" || r.status == "collision-unavoidable";
+        if !collided {
+            prop_assert_eq!(r.metrics.collisions, 0);
+            prop_assert!(own >= -1e-6, "status {} but own clearance {}", r.status, own);
+        }
+        if own < -1e-3 {
+            prop_assert!(collided, "penetration {} but status {}", own, r.status);
+        }
+        let (err, ok) = check_consistency(&r.trajectory, &req.limits, 1e-9);
+        prop_assert!(err < 1e-9 && ok);
+        if let Err(e) = limits_hold(&r.trajectory, &req.limits) {
+            prop_assert!(false, "{}", e);
+        }
+        prop_assert!(r.trajectory.iter().all(|p| p.mode.is_some()));
+    }
+}
