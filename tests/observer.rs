@@ -486,14 +486,15 @@ mod fuzz {
         ]
     }
 
-    fn observation() -> impl Strategy<
-        Value = (
-            f64,
-            Option<(f64, f64)>,
-            Option<(f64, f64, f64)>,
-            Option<(f64, f64, f64, Option<f64>)>,
-        ),
-    > {
+    /// `(dt, wheels, imu, pose with capture lag)`.
+    type RawObservation = (
+        f64,
+        Option<(f64, f64)>,
+        Option<(f64, f64, f64)>,
+        Option<(f64, f64, f64, Option<f64>)>,
+    );
+
+    fn observation() -> impl Strategy<Value = RawObservation> {
         (
             prop_oneof![8 => 0.0..0.2f64, 1 => -0.5..0.0f64, 1 => 0.0..100.0f64],
             proptest::option::of((value(), value())),

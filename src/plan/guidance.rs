@@ -268,7 +268,6 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "fails at the session freeze; see issue #3 note"]
     fn pure_pursuit_goes_straight_at_a_target_ahead() {
         let tg = TargetMotion::stationary(3.0, 0.0);
         let run = simulate(

@@ -34,8 +34,7 @@ pub const DEFAULT_LINK_TIMEOUT: f64 = 0.5;
 pub const DEFAULT_FALLBACK_UPDATE_PERIOD: f64 = 0.1;
 
 /// Flags of `pursuit serve`. Every flag can also come from the environment variable
-/// shown, or from the TOML file given with `--config` (keys in `api/README` /
-/// [`FileConfig`]).
+/// shown, or from the TOML file given with `--config` (keys in [`FileConfig`]).
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct ServeArgs {
     /// TOML configuration file (flags and environment override its values).

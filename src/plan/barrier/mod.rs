@@ -220,6 +220,19 @@ pub fn simulate(scene: &Scene, settings: &BarrierSettings) -> Result<BarrierRun,
     })
 }
 
+/// RMS distance to the aim over the points of `traj` (m).
+pub fn tracking_error_rms(traj: &[TrajectoryPoint], aim: &crate::evaluate::Aim) -> f64 {
+    let e2: Vec<f64> = traj
+        .iter()
+        .filter_map(|p| aim.position(p.t).map(|a| (a - p.position()).norm_squared()))
+        .collect();
+    if e2.is_empty() {
+        0.0
+    } else {
+        (e2.iter().sum::<f64>() / e2.len() as f64).sqrt()
+    }
+}
+
 /// Median and maximum of `xs` (0 for an empty slice).
 pub fn p50_max(xs: &[f64]) -> (f64, f64) {
     if xs.is_empty() {
@@ -309,6 +322,10 @@ pub fn plan(scene: &Scene) -> Result<PlanOutcome, ValidationError> {
     extra.insert("solve_ms_p50".into(), json!(p50));
     extra.insert("solve_ms_max".into(), json!(max));
     extra.insert("mpc_steps".into(), json!(run.steps.len()));
+    extra.insert(
+        "tracking_error_rms".into(),
+        json!(tracking_error_rms(&run.trajectory, &scene.aim)),
+    );
     Ok(PlanOutcome {
         status: status.into(),
         trajectory: run.trajectory,

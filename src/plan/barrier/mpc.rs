@@ -359,6 +359,9 @@ impl Layout {
     }
 }
 
+/// The previous solution: controls, absolute stage start times, stage lengths.
+type PreviousSolution = (Vec<(f64, f64)>, Vec<f64>, Vec<f64>);
+
 /// The MPC of one planning run: configuration, scene, buffers and the QP workspace.
 pub struct BarrierMpc {
     cfg: MpcConfig,
@@ -383,7 +386,7 @@ pub struct BarrierMpc {
     xs: Vec<State>,
     u_try: Vec<(f64, f64)>,
     xs_try: Vec<State>,
-    prev: Option<(Vec<(f64, f64)>, Vec<f64>, Vec<f64>)>,
+    prev: Option<PreviousSolution>,
     trust: f64,
     layout: Layout,
     ws: QpWorkspace,

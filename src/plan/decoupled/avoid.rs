@@ -31,6 +31,10 @@ use crate::model::{wrap_angle, Limits, Obstacle, State, TargetMotion, Trajectory
 pub const LEAD_STEP: f64 = 0.1;
 /// Most lead candidates examined.
 pub const MAX_LEADS: usize = 30;
+/// Longest avoidance duration examined (s).
+pub const MAX_DELTA: f64 = 60.0;
+/// Most avoidance durations scored per side and lead.
+pub const MAX_DELTA_CANDIDATES: usize = 100;
 /// Gain of the outward correction inside the orbit circle.
 const RADIAL_GAIN: f64 = 3.0;
 
@@ -251,8 +255,11 @@ pub fn plan_avoidance(
             let d3 = (s.position() - o.center(t3)).norm();
             let closing = (inp.limits.v_max - o.velocity().norm()).max(0.25 * inp.limits.v_max);
             let delta_max = ((std::f64::consts::TAU * orbit + 2.0 * d3) / closing + 1.0)
-                .min((inp.t_limit - t3).max(0.0));
+                .min((inp.t_limit - t3).max(0.0))
+                .min(MAX_DELTA);
             let n_max = (delta_max / dt).ceil() as usize;
+            // at most MAX_DELTA_CANDIDATES durations scored per (side, lead)
+            let delta_stride = delta_stride.max(n_max.div_ceil(MAX_DELTA_CANDIDATES));
             let mut running = cum[i3];
             let mut min_clear = buffer_clearance(inp.obstacles, s.position(), t3).max(-1e9);
             let mut u_prev = (p3.v, p3.omega);

@@ -32,7 +32,7 @@
 //!
 //! Options: `step` (s, 0.02), `time_limit` (s, 60), `orbit_margin` (m, 0.05),
 //! `heading_gain` (1/s, default `ω_max / 0.5 rad`), `smoothing` (true), `max_switches`
-//! (default `4·obstacles + 4`), `capture_radius`, and the intercept planner's solver
+//! (default `4·obstacles + 4`, at most 40; range [0, 200]), `capture_radius`, and the intercept planner's solver
 //! options (`nodes`, `starts`, `polish`, …) for the tracking solves.
 
 pub mod avoid;
@@ -55,7 +55,7 @@ use std::time::Instant;
 /// Most simulation steps of one run.
 pub const MAX_STEPS: usize = 100_000;
 /// Most intercept solves of one run.
-pub const MAX_SOLVES: usize = 400;
+pub const MAX_SOLVES: usize = 120;
 
 /// Validated settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -99,7 +99,7 @@ impl DecoupledSettings {
             orbit_margin: o.f64_in("orbit_margin", 0.05, 0.0, 10.0)?,
             heading_gain: o.f64_in("heading_gain", scene.limits.omega_max / 0.5, 1e-3, 1e4)?,
             smoothing: o.bool_or("smoothing", true)?,
-            max_switches: o.usize_in("max_switches", 4 * n + 4, 0, 1000)?,
+            max_switches: o.usize_in("max_switches", (4 * n + 4).min(40), 0, 200)?,
             intercept: InterceptSettings {
                 output_dt: dt,
                 capture_radius: scene.capture_radius,
@@ -943,6 +943,10 @@ pub fn plan(scene: &Scene) -> Result<PlanOutcome, ValidationError> {
     });
     let mut extra = Map::new();
     extra.insert("switches".into(), json!(main.events.len()));
+    extra.insert(
+        "tracking_error_rms".into(),
+        json!(super::barrier::tracking_error_rms(&main.trajectory, &scene.aim)),
+    );
     extra.insert("t3".into(), json!(first.map(|e| e.t3)));
     extra.insert("delta".into(), json!(first.map(|e| e.plan.delta)));
     extra.insert("smoothing_max_deviation".into(), json!(dev_max));

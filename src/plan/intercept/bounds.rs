@@ -382,7 +382,6 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "fails at the session freeze; see issue #3 note"]
     fn well_posed_short_horizon_holds_long_fails() {
         let base = WellPosedInput {
             wd: 1.0,

@@ -464,3 +464,71 @@ pub fn solve(
         },
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{TargetMotion, Vec2};
+    use crate::plan::Weights;
+
+    fn scaled(target: TargetMotion) -> Scaled {
+        Scaled::new(
+            Vec2::new(0.5, -0.5),
+            0.3,
+            1.0,
+            1.2,
+            &target,
+            &Weights {
+                wt: 1.0,
+                wd: 0.7,
+                wv: 0.4,
+                wb: 0.0,
+            },
+            2.0,
+        )
+    }
+
+    #[test]
+    fn hamiltonian_is_conserved_for_a_stationary_target_even_when_saturated() {
+        // Autonomous canonical system with H-minimising controls: H is constant along
+        // any trajectory, through saturation switches too.
+        let sc = scaled(TargetMotion::stationary(2.5, 1.0));
+        for lam in [[-0.9, 0.2, 0.05], [0.4, -1.3, -0.6], [-3.0, -2.0, 1.0]] {
+            let z0 = [0.0, 0.0, sc.theta0, lam[0], lam[1], lam[2]];
+            let mut rec = Vec::new();
+            integrate_segment(&sc, &z0, [0.0; 3], 0.0, 1.5, 3000, Some(&mut rec));
+            let h0 = hamiltonian(&sc, 0.0, &rec[0].1);
+            for (t, z) in &rec {
+                assert!((hamiltonian(&sc, *t, z) - h0).abs() < 1e-7);
+            }
+        }
+    }
+
+    #[test]
+    fn hamiltonian_rate_matches_its_explicit_time_derivative() {
+        let sc = scaled(TargetMotion {
+            x: 2.0,
+            y: 1.0,
+            vx: -0.3,
+            vy: 0.2,
+            turn_rate: 0.5,
+        });
+        let z0 = [0.0, 0.0, sc.theta0, -0.8, -0.3, 0.02];
+        let mut rec = Vec::new();
+        integrate_segment(&sc, &z0, [0.0; 3], 0.0, 1.0, 2000, Some(&mut rec));
+        let h0 = hamiltonian(&sc, 0.0, &rec[0].1);
+        for (t, z) in &rec {
+            assert!((hamiltonian(&sc, *t, z) - h0 - z[6]).abs() < 1e-7);
+        }
+    }
+
+    #[test]
+    fn controls_are_clamped_and_nan_safe() {
+        let sc = scaled(TargetMotion::stationary(1.0, 0.0));
+        let (v, w) = controls(&sc, &[0.0, 0.0, 0.0, -1e9, 0.0, 1e9]);
+        assert_eq!(v, 1.0);
+        assert_eq!(w, -sc.w_max);
+        let (v, w) = controls(&sc, &[0.0, 0.0, f64::NAN, f64::NAN, 0.0, f64::NAN]);
+        assert!(v.is_finite() && w.is_finite());
+    }
+}

@@ -1010,3 +1010,66 @@ pub fn plan(scene: &Scene) -> Result<PlanOutcome, ValidationError> {
         extra_metrics: extra,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn trajectory_cost_of_a_straight_run() {
+        // v = 1 for 2 s toward a stationary target 3 m ahead: ∫(3 − t)² = 26/3.
+        let tr = rollout(&State::at_rest(0.0, 0.0, 0.0), 0.0, &[(1.0, 0.0); 4], 0.5);
+        let c = trajectory_cost(
+            &tr,
+            &TargetMotion::stationary(3.0, 0.0),
+            &Weights {
+                wt: 2.0,
+                wd: 1.0,
+                wv: 0.5,
+                wb: 0.0,
+            },
+        );
+        assert!((c.time - 4.0).abs() < 1e-12);
+        assert!((c.tracking - 26.0 / 3.0).abs() < 1e-12);
+        assert!((c.effort - 1.0).abs() < 1e-12);
+        assert!((c.total - (4.0 + 26.0 / 3.0 + 1.0)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn shooting_segments_divide_the_mesh() {
+        assert_eq!(shooting_segments(40, 0.0), 20);
+        assert_eq!(shooting_segments(40, 1e4), 40);
+        assert_eq!(shooting_segments(24, 100.0), 24);
+        assert_eq!(shooting_segments(9, 0.0), 3);
+        for n in 8..60 {
+            let m = shooting_segments(n, 50.0);
+            assert!(m >= 1 && n % m == 0);
+        }
+    }
+
+    #[test]
+    fn already_on_the_target_is_a_zero_time_intercept() {
+        let p = InterceptProblem::new(
+            State::at_rest(1.0, 2.0, 0.0),
+            Limits::default(),
+            TargetMotion::constant_velocity(1.0, 2.0, 0.3, 0.0),
+            Weights::default(),
+        );
+        let s = solve(&p).unwrap();
+        assert!(s.feasible);
+        assert_eq!(s.t_intercept, Some(0.0));
+        assert_eq!(s.cost.total, 0.0);
+    }
+
+    #[test]
+    fn settings_are_validated_by_name() {
+        let o = crate::plan::Options::new(
+            serde_json::from_str(r#"{"output_dt": 5.0}"#).unwrap(),
+        );
+        assert_eq!(
+            InterceptSettings::from_options(&o).unwrap_err().field,
+            "options.output_dt"
+        );
+        assert!(InterceptSettings::default().validate().is_ok());
+    }
+}
