@@ -18,8 +18,6 @@ struct Cli {
     command: Command,
 }
 
-// Parsed once per process: the size of the serve variant does not matter.
-#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand)]
 enum Command {
     /// Answer one `/v1/plan` request (JSON file, or `-` for stdin) on stdout.
