@@ -17,7 +17,6 @@
 
 use super::{PlanOutcome, Scene};
 use crate::error::ValidationError;
-use crate::evaluate::{truncate_at_capture, Aim};
 use crate::model::unicycle::exact_step;
 use crate::model::{wrap_angle, Limits, State, TargetMotion, TrajectoryPoint, Vec2};
 use serde_json::json;
@@ -103,7 +102,8 @@ pub fn command(law: Law, nav_constant: f64, s: &State, v: f64, pt: Vec2, vt: Vec
 
 /// Simulates `law` in closed loop from `pursuer` against `target` with steps of `dt`
 /// seconds until the pursuer comes within `capture_radius` (checked on sub-samples of
-/// each arc, the trajectory is cut at the capture instant) or `time_limit` passes.
+/// each arc, the capture instant located by bisection on the held arc and the
+/// trajectory cut there) or `time_limit` passes.
 /// Speed is commanded at `v_max`. Non-finite or non-positive `dt` / `time_limit` give a
 /// run of one point; at most [`MAX_STEPS`] steps are taken.
 #[allow(clippy::too_many_arguments)]
@@ -165,31 +165,64 @@ pub fn simulate(
         // Capture check on sub-samples of the arc.
         let rel = (v + target.speed()) * h;
         let subs = ((rel / (0.25 * capture_radius)).ceil() as usize).clamp(1, 1000);
-        for j in 1..=subs {
-            let tau = h * j as f64 / subs as f64;
-            let sp = if j == subs {
+        let dist = |tau: f64| {
+            let sp = if tau == h {
                 next
             } else {
                 exact_step(&s, v, w, tau)
             };
-            let d = (target.position(t + tau) - sp.position()).norm();
+            (target.position(t + tau) - sp.position()).norm()
+        };
+        let mut prev_tau = 0.0;
+        let mut hit = None;
+        for j in 1..=subs {
+            let tau = if j == subs {
+                h
+            } else {
+                h * j as f64 / subs as f64
+            };
+            let d = dist(tau);
             min_d = min_d.min(d);
             if d <= capture_radius {
-                captured = true;
+                // The distance crosses the capture radius in (prev_tau, tau]: bisect for
+                // the capture instant, keeping the side inside the radius.
+                let (mut lo, mut hi) = (prev_tau, tau);
+                for _ in 0..80 {
+                    let mid = 0.5 * (lo + hi);
+                    if dist(mid) <= capture_radius {
+                        hi = mid;
+                    } else {
+                        lo = mid;
+                    }
+                    if hi - lo <= 1e-15 * (1.0 + t) {
+                        break;
+                    }
+                }
+                hit = Some(hi);
+                break;
             }
+            prev_tau = tau;
+        }
+        if let Some(tau) = hit {
+            captured = true;
+            s = if tau == h {
+                next
+            } else {
+                exact_step(&s, v, w, tau)
+            };
+            traj.push(TrajectoryPoint::from_state(t + tau, &s));
+            break;
         }
         s = next;
         traj.push(TrajectoryPoint::from_state(t + h, &s));
         v_prev = v;
         w_prev = w;
-        if captured {
-            break;
-        }
     }
-    let mut t_intercept = None;
-    if captured {
-        t_intercept = truncate_at_capture(&mut traj, &Aim::Target(*target), capture_radius);
-    }
+    let t_intercept = if captured {
+        traj.last().map(|p| p.t)
+    } else {
+        None
+    };
     let end = traj
         .last()
         .copied()

@@ -173,23 +173,28 @@ pub struct WellPosedInput {
 /// The well-posedness (existence–uniqueness) check of the Pontryagin boundary value
 /// problem on `[0, T]` (thesis ch. 8).
 ///
-/// The state–costate system `z' = F(t, z)`, `z = (x, y, θ, λx, λy, λθ)`, with the
-/// clamped control laws, has bounded partial derivatives on the region
-/// `‖λ_p‖ ≤ Λp, |λθ| ≤ Λθ` (any position and heading), hence is Lipschitz there
-/// (`lipschitz.K`, ∞-norm): the flow of every costate guess is unique. For the BVP
-/// itself we split `F = A z + b(t) + N(t, z)`, where `A z + b` is the linear problem of
-/// the unconstrained, free-heading pursuer (`ṗ = −λ_p/(2wv)`, `λ̇_p = −2wd(p − p_tgt)`,
-/// `θ̇ = −λθ/(2wv)`, `λ̇θ = 0`) with the same boundary conditions (`p(0)`, `θ(0)`,
-/// `p(T)`, `λθ(T)`), which is uniquely solvable for every `T` and has a Green's function
-/// `G(t, s)`. The BVP is then the fixed point `z = z_lin + ∫ G N(s, z) ds`, a contraction
-/// (Banach: exactly one solution in the region) when
-/// `q = K_N · sup_t ∫₀ᵀ ‖G(t, s)‖∞ ds < 1`, with `K_N` the Lipschitz constant of the
-/// nonlinear remainder `N`. That is the sufficient condition checked (`value` = `q`,
-/// `holds` = `q < 1`); failing it does not mean the problem is ill posed, only that this
-/// bound cannot certify it — long horizons fail it, as the thesis notes.
+/// **Checked bound** (`bound = "bailey_shampine_waltman"`): eliminating the costates
+/// gives the thesis' pair of second-order equations for the position (its (8.7)),
+/// `p̈ = f(t, p, ṗ)`, whose acceleration grows with the tracking error at rate
+/// `K = wd/wv` (`λ̇_p = −2wd(p − p_tgt)` acting through `v* = −λ_p·e/(2wv)`) and
+/// turns the velocity at rate `|ω| ≤ ω_max`, so `f` is Lipschitz in `p` with `K` and
+/// in `ṗ` with `L = ω_max`. Bailey–Shampine–Waltman: the two-point problem
+/// `p(0) = p0`, `p(T) = p_tgt(T)` then has exactly one solution when `T < α(K, L)`,
+/// with `α = 2/√(4K−L²)·arccos(L/(2√K))` (`4K > L²`), `2/L` (`4K = L²`),
+/// `2/√(L²−4K)·artanh(√(L²−4K)/L)` (`4K < L²`), `∞` for `K = 0`.
+/// `value = T/α`, `holds = value < 1`. The condition is sufficient only: failing it
+/// does not mean the problem is ill posed, just that this bound cannot certify it —
+/// long horizons fail it, as the thesis notes.
+///
+/// Also reported (not the criterion): `lipschitz.K`, the ∞-norm Lipschitz constant of
+/// the full state–costate right-hand side with the clamped control laws on the region
+/// `‖λ_p‖ ≤ Λp, |λθ| ≤ Λθ` (so every costate guess has a unique flow), and
+/// `picard_green`, the contraction factor of the splitting `F = A z + b + N` around the
+/// free-heading linear pursuer (a cruder certificate that rarely holds, because the
+/// lateral costate channel couples at order one whatever `T`).
 ///
 /// `wv = 0` makes the control law discontinuous (bang–bang): not Lipschitz, reported as
-/// such.
+/// such (`holds = false`, `value = null`).
 pub fn well_posed(inp: &WellPosedInput) -> Value {
     let WellPosedInput {
         wd,
@@ -202,7 +207,7 @@ pub fn well_posed(inp: &WellPosedInput) -> Value {
     } = *inp;
     if wv <= 0.0 {
         return json!({
-            "bound": "picard_green_contraction",
+            "bound": "bailey_shampine_waltman",
             "holds": false,
             "lipschitz": null,
             "value": null,
@@ -222,29 +227,64 @@ pub fn well_posed(inp: &WellPosedInput) -> Value {
     let k = row_p.max(row_theta).max(row_lp).max(row_lt);
 
     // Remainder N = F − A z − b: p rows v e + λ_p/(2wv); θ row ω* + λθ/(2wv); λθ row as F.
-    // ∂(v e + λ_p/(2wv))/∂λ_p = (I − e eᵀ)/(2wv) (unsaturated) or I/(2wv): row sum ≤ (1+√2)/2 /(2wv)·2.
     let n_p = (v_max + lambda_p * inv) + 1.21 * inv;
     let n_theta = inv; // zero where unsaturated, slope 1/(2wv) where saturated
     let n_k = n_p.max(n_theta).max(row_lt);
     let gamma = green_norm(wd, wv, horizon);
     let q = n_k * gamma;
-    let holds = q < 1.0 && q.is_finite();
+
+    let kk = wd / wv;
+    let ll = omega_max;
+    let alpha = bsw_interval(kk, ll);
+    let ratio = if alpha.is_infinite() {
+        0.0
+    } else {
+        horizon.max(0.0) / alpha
+    };
+    let holds = ratio < 1.0 && ratio.is_finite();
     json!({
-        "bound": "picard_green_contraction",
-        "statement": "z = z_lin + ∫G(t,s)N(s,z)ds is a contraction on [0,T] if K_N·sup_t∫‖G(t,s)‖ds < 1 (unique solution)",
+        "bound": "bailey_shampine_waltman",
+        "statement": "p'' = f(t,p,p') with |df/dp| <= K = wd/wv, |df/dp'| <= L = omega_max: p(0), p(T) fixed has a unique solution if T < alpha(K, L)",
         "horizon": horizon,
+        "k": kk,
+        "l": ll,
+        "max_horizon": if alpha.is_finite() { json!(alpha) } else { Value::Null },
+        "value": ratio,
+        "threshold": 1.0,
+        "holds": holds,
         "lipschitz": {
             "K": k,
             "row_bounds": {"position": row_p, "heading": row_theta, "lambda_p": row_lp, "lambda_theta": row_lt},
             "region": {"lambda_p_max": lambda_p, "lambda_theta_max": lambda_theta, "v_max": v_max, "omega_max": omega_max},
             "ivp_sensitivity_growth": (k * horizon).min(700.0).exp(),
         },
-        "remainder_lipschitz": n_k,
-        "green_norm": gamma,
-        "value": q,
-        "threshold": 1.0,
-        "holds": holds,
+        "picard_green": {
+            "remainder_lipschitz": n_k,
+            "green_norm": gamma,
+            "value": q,
+            "holds": q < 1.0 && q.is_finite(),
+        },
     })
+}
+
+/// The Bailey–Shampine–Waltman interval length `α(K, L)` (s) below which
+/// `y'' = f(t, y, y')`, Lipschitz with `K` in `y` and `L` in `y'`, has a unique solution
+/// for any two-point (Dirichlet) data. `∞` when `K = 0`.
+pub fn bsw_interval(k: f64, l: f64) -> f64 {
+    let (k, l) = (k.max(0.0), l.max(0.0));
+    if k == 0.0 {
+        return f64::INFINITY;
+    }
+    let d = 4.0 * k - l * l;
+    let scale = 4.0 * k + l * l;
+    if d.abs() <= 1e-12 * scale {
+        2.0 / l
+    } else if d > 0.0 {
+        2.0 / d.sqrt() * (l / (2.0 * k.sqrt())).acos()
+    } else {
+        let r = (-d).sqrt();
+        2.0 / r * (r / l).atanh()
+    }
 }
 
 /// `sup_t ∫₀ᵀ ‖G(t, s)‖∞ ds` for the reference linear BVP (per axis
@@ -400,5 +440,25 @@ mod tests {
         });
         assert_eq!(long["holds"], false);
         assert!(long["value"].as_f64().unwrap() > short["value"].as_f64().unwrap());
+        // K = wd/wv = 1, L = 1: α = 2/√3·arccos(1/2) = 2π/(3√3).
+        let alpha = 2.0 * std::f64::consts::PI / (3.0 * 3f64.sqrt());
+        assert!((short["max_horizon"].as_f64().unwrap() - alpha).abs() < 1e-12);
+        assert!((short["value"].as_f64().unwrap() - 0.05 / alpha).abs() < 1e-12);
+        let bang = well_posed(&WellPosedInput { wv: 0.0, ..base });
+        assert_eq!(bang["holds"], false);
+        assert!(bang["value"].is_null());
+    }
+
+    #[test]
+    fn bsw_interval_is_continuous_across_its_cases() {
+        // L = 0: α = 2/√(4K)·arccos(0) = π/(2√K); the three cases meet at 4K = L².
+        let k = 2.0;
+        assert!((bsw_interval(k, 0.0) - std::f64::consts::PI / (2.0 * k.sqrt())).abs() < 1e-12);
+        let l = 2.0 * k.sqrt();
+        let at = bsw_interval(k, l);
+        assert!((at - 2.0 / l).abs() < 1e-12);
+        assert!((bsw_interval(k, l * (1.0 + 1e-6)) - at).abs() < 1e-5);
+        assert!((bsw_interval(k, l * (1.0 - 1e-6)) - at).abs() < 1e-5);
+        assert!(bsw_interval(0.0, 3.0).is_infinite());
     }
 }

@@ -79,6 +79,71 @@ pub fn hamiltonian(sc: &Scaled, tau: f64, z: &[f64]) -> f64 {
         + z[5] * w
 }
 
+/// Switching functions of the control saturations at `z`: each changes sign exactly
+/// where one of `v*`, `ω*` enters or leaves a bound (or, with a zero weight, where the
+/// bang-bang control flips), i.e. where the right-hand side loses smoothness.
+fn switches(sc: &Scaled, z: &[f64]) -> [f64; 4] {
+    let (sn, cs) = z[2].sin_cos();
+    let dir = z[3] * cs + z[4] * sn;
+    let [s0, s1] = if sc.c_v > 0.0 {
+        let a = -dir / (2.0 * sc.c_v);
+        [a, a - 1.0]
+    } else {
+        [dir, dir]
+    };
+    let [s2, s3] = if sc.c_w > 0.0 {
+        let b = -z[5] / (2.0 * sc.c_w);
+        [b - sc.w_max, b + sc.w_max]
+    } else {
+        [z[5], z[5]]
+    };
+    [s0, s1, s2, s3]
+}
+
+fn sign_changed(a: &[f64; 4], b: &[f64; 4]) -> bool {
+    a.iter()
+        .zip(b.iter())
+        .any(|(x, y)| (*x > 0.0) != (*y > 0.0))
+}
+
+/// One RK4 step of `dt` from `(tau, y)` that splits at every saturation switch met on
+/// the way (located by bisection on the step length), so that each RK4 sub-step sees a
+/// smooth right-hand side and keeps its fourth order. Without the split a step across
+/// a switch is only first/second order and `H` visibly drifts.
+fn step_across_switches(sc: &Scaled, tau: f64, y: &Aug, dt: f64) -> Aug {
+    let f = |s: f64, v: &Aug| rhs(sc, s, v);
+    let mut t = tau;
+    let mut cur = *y;
+    let mut left = dt;
+    // At most a few switches per step; the last attempt takes the rest regardless.
+    for _ in 0..6 {
+        let full = rk4_step(f, t, &cur, left);
+        let s0 = switches(sc, &cur);
+        if !full.iter().all(|x| x.is_finite()) || !sign_changed(&s0, &switches(sc, &full)) {
+            return full;
+        }
+        let (mut lo, mut hi) = (0.0, left);
+        for _ in 0..48 {
+            let mid = 0.5 * (lo + hi);
+            if sign_changed(&s0, &switches(sc, &rk4_step(f, t, &cur, mid))) {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+            if hi - lo <= 1e-14 * dt.abs().max(1e-300) {
+                break;
+            }
+        }
+        if hi >= left {
+            return full;
+        }
+        cur = rk4_step(f, t, &cur, hi);
+        t += hi;
+        left -= hi;
+    }
+    rk4_step(f, t, &cur, left)
+}
+
 /// Integrates one segment from `z` (state–costate) over `[ta, tb]` with `steps` RK4
 /// steps, accumulators starting at `acc` (∫∂H/∂τ, tracking, effort); records the grid
 /// points into `rec` when given.
@@ -99,7 +164,7 @@ pub fn integrate_segment(
     }
     for k in 0..steps {
         let tau = ta + k as f64 * dt;
-        y = rk4_step(|s, v| rhs(sc, s, v), tau, &y, dt);
+        y = step_across_switches(sc, tau, &y, dt);
         if !y.iter().all(|x| x.is_finite()) {
             return [f64::NAN; 9];
         }

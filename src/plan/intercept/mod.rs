@@ -311,16 +311,26 @@ pub fn trajectory_cost(traj: &[TrajectoryPoint], target: &TargetMotion, w: &Weig
     c
 }
 
-/// Shooting segments for `n` transcription intervals (segment starts on direct nodes):
-/// about `n/2`, up to `n` when the heading dynamics are stiff (`kappa_t` = κT).
+/// Shooting segments for `n` transcription intervals (segment starts on direct nodes,
+/// so the count divides `n`): about `n/2`, but never fewer than `⌈κT/8⌉` (`kappa_t` =
+/// κT, the heading stiffness over the horizon), which keeps the costate amplification
+/// of one segment below `e⁸`. The stiffness floor is rounded *up* to a divisor of `n`
+/// (fewer segments than it asks would break that guarantee), the `n/2` preference down.
 fn shooting_segments(n: usize, kappa_t: f64) -> usize {
-    let want = if kappa_t.is_finite() {
-        ((kappa_t / 8.0).ceil() as usize).max(n / 2)
+    let n = n.max(1);
+    let need = if kappa_t.is_finite() && kappa_t > 0.0 {
+        ((kappa_t / 8.0).ceil().min(n as f64) as usize).max(1)
     } else {
-        n / 2
+        // No stiffness estimate (κT = ∞ only without a turn weight, where the
+        // shooting polish does not run): no floor.
+        1
     };
-    let target = want.clamp(1, n.max(1));
-    (1..=target).rev().find(|m| n % m == 0).unwrap_or(1)
+    let pref = (n / 2).max(1);
+    (need..=pref)
+        .rev()
+        .find(|m| n % m == 0)
+        .or_else(|| (need..=n).find(|m| n % m == 0))
+        .unwrap_or(n)
 }
 
 /// Zero-order-hold controls (physical units) for `n_out` equal intervals from a fine
@@ -386,7 +396,7 @@ fn infeasible(
         trajectory: vec![TrajectoryPoint::from_state(0.0, start)],
         residuals: Residuals::default(),
         solver: extra,
-        well_posed: json!({"bound": "picard_green_contraction", "holds": false, "value": null, "note": "no solution to check"}),
+        well_posed: json!({"bound": "bailey_shampine_waltman", "holds": false, "value": null, "note": "no solution to check"}),
     }
 }
 
@@ -484,7 +494,7 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
             trajectory: traj,
             residuals: Residuals::default(),
             solver: json!({"method": "trivial", "note": "the pursuer starts on the target"}),
-            well_posed: json!({"bound": "picard_green_contraction", "holds": true, "value": 0.0, "horizon": 0.0}),
+            well_posed: json!({"bound": "bailey_shampine_waltman", "holds": true, "value": 0.0, "horizon": 0.0}),
         });
     }
 
@@ -1063,9 +1073,7 @@ mod tests {
 
     #[test]
     fn settings_are_validated_by_name() {
-        let o = crate::plan::Options::new(
-            serde_json::from_str(r#"{"output_dt": 5.0}"#).unwrap(),
-        );
+        let o = crate::plan::Options::new(serde_json::from_str(r#"{"output_dt": 5.0}"#).unwrap());
         assert_eq!(
             InterceptSettings::from_options(&o).unwrap_err().field,
             "options.output_dt"
