@@ -415,6 +415,13 @@ fn intercept_planner_ends_at_capture() {
     assert!((resp.trajectory.last().unwrap().t - t).abs() < 1e-9);
     assert!(resp.metrics.final_error <= 0.05 + 1e-9);
     assert!(resp.solver["t_optimal"].as_f64().unwrap() >= t);
+    // The metrics' cost is that of the returned (capture-cut) trajectory, recomputed.
+    let target = TargetMotion::constant_velocity(4.0, -1.0, 0.0, 0.4);
+    let c =
+        pursuit::plan::intercept::trajectory_cost(&resp.trajectory, &target, &Weights::default());
+    let reported = resp.metrics.extra["cost_total"].as_f64().unwrap();
+    assert!((reported - c.total).abs() < 1e-9 * (1.0 + c.total));
+    assert!(reported <= resp.metrics.extra["cost_optimal"].as_f64().unwrap() + 1e-9);
     // A goal is a stationary target; options.horizon fixes T.
     let req: PlanRequest = parse_json(
         br#"{"pursuer":{"x":0,"y":0,"theta":0},"limits":{"v_max":1,"omega_max":1.5},
@@ -431,4 +438,43 @@ fn intercept_planner_ends_at_capture() {
     .unwrap();
     let resp = pursuit::plan::plan(&req).unwrap();
     assert_eq!(resp.status, "infeasible");
+}
+
+#[test]
+fn study_sweep_is_monotone_and_polished() {
+    // The study's own scenario and sweep (thesis Tables 3.2/3.3): T and the total cost
+    // grow with wv, T shrinks as wd grows, every row is solved and polished, and each
+    // trajectory ends on the target.
+    use pursuit::study::intercept_weights::{solve_with, SWEEP};
+    let mut prev_wv: Option<(f64, f64)> = None;
+    let mut prev_wd: Option<f64> = None;
+    for &x in SWEEP.iter() {
+        let r = solve_with(Weights {
+            wv: x,
+            ..Weights::default()
+        })
+        .unwrap();
+        let s = &r.solution;
+        assert_eq!(s.status, InterceptStatus::Solved);
+        assert!(s.solver["polished"] == true);
+        assert!(s.residuals.trajectory_final_error < 1e-3);
+        let (t, c) = (s.t_intercept.unwrap(), s.cost.total);
+        if let Some((tp, cp)) = prev_wv {
+            assert!(
+                t > tp && c > cp,
+                "wv = {x}: T {tp} -> {t}, cost {cp} -> {c}"
+            );
+        }
+        prev_wv = Some((t, c));
+        let r = solve_with(Weights {
+            wd: x,
+            ..Weights::default()
+        })
+        .unwrap();
+        let t = r.solution.t_intercept.unwrap();
+        if let Some(tp) = prev_wd {
+            assert!(t < tp, "wd = {x}: T {tp} -> {t}");
+        }
+        prev_wd = Some(t);
+    }
 }

@@ -1011,7 +1011,11 @@ pub fn plan(scene: &Scene) -> Result<PlanOutcome, ValidationError> {
     let mut extra = serde_json::Map::new();
     extra.insert("t_optimal".into(), json!(s.t_intercept));
     extra.insert("lower_bound".into(), json!(s.lower_bound));
-    extra.insert("cost_total".into(), json!(s.cost.total));
+    // Metrics describe the returned (capture-cut) trajectory; the optimum's own cost
+    // (up to `t_optimal`) is kept beside it.
+    let returned = trajectory_cost(&traj, &target, &scene.weights);
+    extra.insert("cost_total".into(), json!(returned.total));
+    extra.insert("cost_optimal".into(), json!(s.cost.total));
     Ok(PlanOutcome {
         status: status.to_string(),
         trajectory: traj,
