@@ -29,8 +29,7 @@ const MAX_TRACE_STEPS: usize = 200_000;
 /// (`f` is Lipschitz with constant `s + v_max`, so a step of `f(t)/(s + v_max)` can never
 /// jump over a root), which returns the *earliest* root to within `1e-12` relative.
 pub fn lower_bound(pursuer_pos: Vec2, v_max: f64, target: &TargetMotion) -> Option<f64> {
-    if !(v_max > 0.0 && v_max.is_finite())
-        || !pursuer_pos.iter().all(|c| c.is_finite())
+    if !(v_max > 0.0 && v_max.is_finite() && pursuer_pos.iter().all(|c| c.is_finite()))
         || target.validate().is_err()
     {
         return None;
@@ -291,7 +290,7 @@ pub fn bsw_interval(k: f64, l: f64) -> f64 {
 /// `p' = −μ/(2wv)`, `μ' = −2wd p`, `p(0) = p(T) = 0`; heading `θ' = −λθ/(2wv)`,
 /// `λθ' = 0`, `θ(0) = λθ(T) = 0`), by quadrature of the closed-form Green's functions.
 fn green_norm(wd: f64, wv: f64, t_end: f64) -> f64 {
-    if !(t_end > 0.0) {
+    if t_end.is_nan() || t_end <= 0.0 {
         return 0.0;
     }
     let n = 200;

@@ -290,8 +290,8 @@ impl Problem<'_> {
             val += wgt * h * e2;
             for r in 0..2 {
                 let coef = wgt * h * 2.0 * e[r];
-                for j in 0..3 {
-                    g[j] += coef * half.jx[r][j];
+                for (gj, jx) in g.iter_mut().zip(half.jx[r].iter()) {
+                    *gj += coef * jx;
                 }
                 g[3] += coef * half.ju[r][0];
                 g[4] += coef * half.ju[r][1];
@@ -303,14 +303,14 @@ impl Problem<'_> {
         }
         if let Some(y) = y {
             let a = arc(&x, v, om, h);
-            for r in 0..3 {
-                val -= y[r] * a.next[r];
-                for j in 0..3 {
-                    g[j] -= y[r] * a.jx[r][j];
+            for (r, &yr) in y.iter().enumerate().take(3) {
+                val -= yr * a.next[r];
+                for (gj, jx) in g.iter_mut().zip(a.jx[r].iter()) {
+                    *gj -= yr * jx;
                 }
-                g[3] -= y[r] * a.ju[r][0];
-                g[4] -= y[r] * a.ju[r][1];
-                g[5] -= y[r] * a.jdt[r] / n;
+                g[3] -= yr * a.ju[r][0];
+                g[4] -= yr * a.ju[r][1];
+                g[5] -= yr * a.jdt[r] / n;
             }
         }
         (val, g)
@@ -695,8 +695,8 @@ pub fn solve(
     // Initial point, clamped into the bounds.
     let mut z = pack(&lay, guess);
     z[it] = tb.fixed.unwrap_or(guess.t);
-    for i in 0..nv {
-        z[i] = z[i].clamp(prob.lb[i], prob.ub[i]);
+    for ((zi, lo), hi) in z.iter_mut().zip(&prob.lb).zip(&prob.ub).take(nv) {
+        *zi = zi.clamp(*lo, *hi);
     }
     let x0 = [0.0, 0.0, sc.theta0];
     z[..3].copy_from_slice(&x0);
@@ -850,8 +850,8 @@ pub fn solve(
         if rho >= 0.1 {
             let at_boundary = dnorm >= 0.9 * radius;
             z = z_trial;
-            for i in 0..nv {
-                z[i] = z[i].clamp(prob.lb[i], prob.ub[i]);
+            for ((zi, lo), hi) in z.iter_mut().zip(&prob.lb).zip(&prob.ub).take(nv) {
+                *zi = zi.clamp(*lo, *hi);
             }
             f = f_trial;
             c.copy_from_slice(&c_trial);

@@ -837,9 +837,7 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
     if all_zero {
         cost = Cost::default();
     }
-    let status = if best.converged {
-        InterceptStatus::Solved
-    } else if polished.is_some() {
+    let status = if best.converged || polished.is_some() {
         InterceptStatus::Solved
     } else {
         InterceptStatus::MaxIterations

@@ -50,7 +50,7 @@ impl Scaled {
         let raw_v = w.wv * v_max * v_max * t0;
         let raw_w = w.wv / t0;
         let mut j0 = raw_t + raw_d + raw_v + raw_w;
-        if !(j0 > 0.0) || !j0.is_finite() {
+        if j0.is_nan() || j0 <= 0.0 || !j0.is_finite() {
             j0 = t0.max(1e-300);
         }
         let p = target.position(0.0);
@@ -87,7 +87,7 @@ impl Scaled {
     }
 
     /// Physical position of a scaled point (m).
-    pub fn to_world(&self, p: Vec2) -> Vec2 {
+    pub fn to_world(self, p: Vec2) -> Vec2 {
         self.origin + p * self.l0
     }
 
