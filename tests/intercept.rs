@@ -138,6 +138,13 @@ fn crossing_and_behind_targets_converge_with_small_residuals() {
         let s = solve(&p).unwrap();
         check_answer(&p, &s);
         assert_eq!(s.status, InterceptStatus::Solved);
+        // The direct transcription converges on its own from the cold-start guesses;
+        // the indirect polish then refines it.
+        assert!(
+            s.solver["direct"]["converged"] == true,
+            "{}",
+            s.solver["direct"]
+        );
         assert!(s.solver["polished"] == true, "{}", s.solver["polish"]);
         let r = s.residuals;
         let t = s.t_intercept.unwrap();
