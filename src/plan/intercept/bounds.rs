@@ -10,8 +10,9 @@
 //! - [`turn_then_run_time`]: the earliest time at which "turn in place at `ω_max`, then
 //!   run straight at `v_max`" meets the target: an upper bound on the minimum time and a
 //!   feasible construction used for initial guesses.
-//! - [`well_posed`]: Lipschitz bounds of the state–costate right-hand side and the
-//!   contraction (Picard) condition of the two-point boundary value problem on `[0, T]`.
+//! - [`well_posed`]: the Bailey–Shampine–Waltman existence–uniqueness interval of the
+//!   two-point boundary value problem on `[0, T]` ([`bsw_interval`]), with the Lipschitz
+//!   bounds of the state–costate right-hand side it rests on.
 
 use crate::model::{wrap_angle, TargetMotion, Vec2};
 use serde_json::{json, Value};
