@@ -110,6 +110,15 @@ pub fn evaluate(
             check(a.t + tau, Vec2::new(s.x, s.y), &mut m);
         }
     }
+    if let Some(tc) = m.t_intercept {
+        m.t_intercept = Some(refine_capture(
+            traj,
+            aim,
+            capture_radius,
+            obstacle_speed,
+            tc,
+        ));
+    }
     m.peak_velocity = m.peak_velocity.max(last.v);
     m.control_effort = effort;
     if m.duration > 0.0 {
@@ -122,6 +131,51 @@ pub fn evaluate(
         Some(min_clear)
     };
     m
+}
+
+/// Locates the capture instant found on the sub-sample grid to within 1e-9 s: bisection
+/// on the held arc between the last sub-sample outside the capture radius and `tc`, the
+/// first inside. The returned instant lies inside the radius (by 1e-9 m at least when the
+/// crossing is transversal), so the final point of a truncated plan is a capture.
+fn refine_capture(
+    traj: &[TrajectoryPoint],
+    aim: &Aim,
+    capture_radius: f64,
+    obstacle_speed: f64,
+    tc: f64,
+) -> f64 {
+    let Some(i) = traj.windows(2).position(|w| w[0].t < tc && tc <= w[1].t) else {
+        return tc;
+    };
+    let a = &traj[i];
+    let dt = traj[i + 1].t - a.t;
+    let target_speed = match aim {
+        Aim::Target(tm) => tm.speed(),
+        _ => 0.0,
+    };
+    let rel = (a.v.abs() + obstacle_speed.max(target_speed)) * dt;
+    let n = ((rel / SUBSAMPLE_STEP).ceil() as usize).clamp(1, 10_000);
+    let inside = |t: f64| {
+        let s = exact_step(&a.state(), a.v, a.omega, t - a.t);
+        aim.position(t)
+            .is_some_and(|g| (g - Vec2::new(s.x, s.y)).norm() <= capture_radius - 1e-9)
+    };
+    let (mut lo, mut hi) = ((tc - dt / n as f64).max(a.t), tc);
+    if !inside(hi) {
+        return tc;
+    }
+    for _ in 0..60 {
+        if hi - lo < 1e-9 {
+            break;
+        }
+        let mid = 0.5 * (lo + hi);
+        if inside(mid) {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    hi
 }
 
 /// Cuts `traj` right after the first point within `capture_radius` of the aim, with
@@ -163,7 +217,7 @@ mod tests {
         assert!((m.path_length - 3.0).abs() < 1e-9);
         assert!((m.min_clearance.unwrap() - 0.2).abs() < 1e-6);
         assert_eq!(m.collisions, 0);
-        assert!((m.t_intercept.unwrap() - 2.95).abs() < 0.01);
+        assert!((m.t_intercept.unwrap() - 2.95).abs() < 1e-8);
         assert!((m.control_effort - 3.0).abs() < 1e-9);
     }
 
@@ -184,6 +238,6 @@ mod tests {
         let mut tr = rollout(&s, 0.0, &vec![(1.0, 0.0); 40], 0.1);
         let tc = truncate_at_capture(&mut tr, &Aim::Goal(Vec2::new(2.0, 0.0)), 0.05).unwrap();
         let last = tr.last().unwrap();
-        assert!((last.t - tc).abs() < 1e-12 && (last.x - 1.95).abs() < 0.006);
+        assert!((last.t - tc).abs() < 1e-12 && (last.x - 1.95).abs() < 1e-8);
     }
 }
