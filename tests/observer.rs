@@ -539,3 +539,154 @@ mod fuzz {
         }
     }
 }
+
+/// Per-fix contraction of the Luenberger error norm `[x, y, θ, s, β]` while `command`
+/// drives the robot from `start` (given the estimate), the placed `z_max`, the error
+/// norms and the true positions at the fixes.
+fn luenberger_contraction(
+    start: State,
+    mut command: impl FnMut(f64, &State) -> (f64, f64),
+) -> (f64, f64, Vec<f64>, Vec<(f64, f64)>) {
+    let params = SimParams {
+        slip: SlipModel::slippery(),
+        sensors: SensorParams::ideal(),
+        ..SimParams::default()
+    };
+    let mut robot = SimRobot::new(params, start, 3);
+    let config = LuenbergerConfig {
+        slip: params.slip,
+        ..LuenbergerConfig::default()
+    };
+    let mut obs = LuenbergerObserver::new(config, &offset(&start), 0.0);
+    let zmax = obs.discrete_poles().iter().copied().fold(0.0, f64::max);
+    let mut est = obs.estimate();
+    let mut norms = Vec::new();
+    let mut path = Vec::new();
+    for _ in 0..300 {
+        let seen = State {
+            x: est.x,
+            y: est.y,
+            theta: est.theta,
+            v: est.v,
+            omega: est.omega,
+        };
+        let (v, w) = command(robot.time(), &seen);
+        let frame = robot.step(v, w, DT);
+        est = obs.update(&frame.to_observation()).unwrap();
+        if frame.pose.is_some() {
+            let t = robot.truth();
+            let err = [
+                t.x - est.x,
+                t.y - est.y,
+                wrap_angle(t.theta - est.theta),
+                t.slip_ratio - est.slip_ratio,
+                t.slip_angle - est.slip_angle,
+            ];
+            norms.push(err.iter().map(|v| v * v).sum::<f64>().sqrt());
+            path.push((t.x, t.y));
+        }
+    }
+    let rate = (norms[12] / norms[4]).powf(1.0 / 8.0);
+    (rate, zmax, norms, path)
+}
+
+#[test]
+fn luenberger_convergence_is_independent_of_the_controller() {
+    // the estimate drives a tracking controller; the robot starts 0.5 m and 0.3 rad off
+    // the plan, so the two gains steer it along different paths while the observer
+    // converges: its error must contract at the placed rate either way. (Much higher
+    // gains change the wheel speeds faster than the 50 Hz encoder inputs, held between
+    // readings, can follow: an input disturbance the IMU-less observer cannot see, which
+    // bumps the error — see the Luenberger module docs.)
+    use pursuit::control::{TrackingController, TrackingGains};
+    use pursuit::study::tracking::{limits, offset_start, reference_plan};
+    let plan = reference_plan();
+    let start = State {
+        v: 0.5,
+        ..offset_start()
+    };
+    let mut rates = Vec::new();
+    let mut paths = Vec::new();
+    for gain in [0.5, 1.0] {
+        let mut ctrl =
+            TrackingController::new(TrackingGains::with_natural_frequency(gain), limits());
+        let (rate, zmax, norms, path) =
+            luenberger_contraction(start, |t, seen| ctrl.command(t, seen, &plan));
+        paths.push(path);
+        assert!(
+            (rate - zmax).abs() < 0.15 * zmax,
+            "gain {gain}: measured {rate}, placed {zmax}; norms {norms:?}"
+        );
+        assert!(norms[20] < 1e-3 * norms[0], "gain {gain}: {norms:?}");
+        rates.push(rate);
+    }
+    assert!((rates[0] - rates[1]).abs() < 0.1 * rates[0], "{rates:?}");
+    // the controllers did steer differently while the observers converged
+    let apart = paths[0]
+        .iter()
+        .zip(&paths[1])
+        .take(20)
+        .map(|(a, b)| (a.0 - b.0).hypot(a.1 - b.1))
+        .fold(0.0, f64::max);
+    assert!(apart > 0.05, "paths only {apart} m apart");
+}
+
+#[test]
+fn out_of_order_fixes_equal_in_order_fixes() {
+    // two camera fixes delivered swapped (the newer first, then the older one, both
+    // late): re-filtering from the history gives the in-order answer
+    let mut params = SimParams::default();
+    params.sensors.camera.latency_s = 0.0;
+    params.sensors.camera.dropout_probability = 0.0;
+    let mut robot = SimRobot::new(params, State::default(), 8);
+    let mut in_order =
+        VehicleObserver::with_initial(ObserverConfig::default(), &State::default(), 0.0);
+    let mut swapped = in_order.clone();
+    let mut held: Option<Observation> = None;
+    let mut swaps = 0;
+    for _ in 0..300 {
+        let frame = robot.step(0.6, 0.5, DT).to_observation();
+        let mut motion = frame.clone();
+        motion.pose = None;
+        motion.t += 0.005;
+        if let Some(p) = frame.pose {
+            let fix = Observation {
+                t: frame.t,
+                pose: Some(p),
+                ..Observation::default()
+            };
+            in_order.update(&fix).unwrap();
+            match held.take() {
+                // every other fix is held back and delivered after the next one
+                None => held = Some(fix),
+                Some(older) => {
+                    swapped.update(&fix).unwrap();
+                    swapped
+                        .update(&Observation {
+                            t: frame.t,
+                            ..older
+                        })
+                        .unwrap();
+                    swaps += 1;
+                }
+            }
+        }
+        in_order.update(&motion).unwrap();
+        swapped.update(&motion).unwrap();
+    }
+    if let Some(older) = held {
+        let now = swapped.estimate().unwrap().t;
+        swapped.update(&Observation { t: now, ..older }).unwrap();
+    }
+    let (a, b) = (in_order.estimate().unwrap(), swapped.estimate().unwrap());
+    assert!(swaps > 10 && swapped.diagnostics().fixes_late > 10);
+    assert!(
+        (a.x - b.x).abs() < 1e-9 && (a.y - b.y).abs() < 1e-9,
+        "{a:?} vs {b:?}"
+    );
+    assert!((a.theta - b.theta).abs() < 1e-9);
+    assert!((a.slip_angle - b.slip_angle).abs() < 1e-9);
+    for (ca, cb) in a.covariance.iter().zip(&b.covariance) {
+        assert!((ca - cb).abs() < 1e-9);
+    }
+}

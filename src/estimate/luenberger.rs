@@ -18,7 +18,12 @@
 //! natural frequency `ω_c` (default `k = 3`, `ω_c = 2 rad/s`), spread by `σ` so they are
 //! distinct, mapped to discrete time by `z_i = e^{s_i T}`. The slowest error mode decays
 //! like `z_max^k` per fix, i.e. `e^{−k ω_c t}` — independently of the controller's
-//! `A − BK`. When the robot barely moves (`|v| < 0.05 m/s`) slip is unobservable and only
+//! `A − BK` (tested with the estimate in the loop under two controller gains). What does
+//! depend on the drive is the *input disturbance*: the encoder speeds are held between
+//! readings and their derivative is filtered, so a controller that changes the wheel
+//! speeds much faster than the encoder rate (high gains, saturated commands) feeds the
+//! model inputs it lags behind, which shows as bumps in the error after the transient
+//! (the EKF, with the IMU, does not rely on them). When the robot barely moves (`|v| < 0.05 m/s`) slip is unobservable and only
 //! the pose block is corrected.
 //!
 //! **Camera latency.** The innovation is formed against the estimate stored at the

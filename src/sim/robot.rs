@@ -434,6 +434,50 @@ mod tests {
     }
 
     #[test]
+    fn encoder_speeds_are_whole_ticks_over_the_sample_period() {
+        let mut r = SimRobot::new(SimParams::default(), State::default(), 4);
+        let enc = r.params().sensors.encoder;
+        let tick = std::f64::consts::TAU / enc.ticks_per_rev as f64;
+        let (mut readings, mut last_t) = (0, 0.0);
+        for k in 0..300 {
+            let f = r.step(0.3 + 0.001 * k as f64, 0.4, 0.01);
+            if let Some(w) = f.wheels {
+                readings += 1;
+                let elapsed = f.t - last_t;
+                last_t = f.t;
+                for speed in [w.left, w.right] {
+                    let ticks = speed * elapsed / tick;
+                    assert!((ticks - ticks.round()).abs() < 1e-6, "{ticks} ticks");
+                }
+            }
+        }
+        assert!(readings > 100);
+    }
+
+    #[test]
+    fn imu_bias_drifts_and_noise_is_added() {
+        let mut r = SimRobot::new(SimParams::default(), State::default(), 5);
+        let b0 = r.truth().gyro_bias;
+        assert!(b0 != 0.0, "initial bias drawn");
+        let mut wz = Vec::new();
+        for _ in 0..1000 {
+            if let Some(i) = r.step(0.0, 0.0, 0.01).imu {
+                wz.push(i.wz);
+            }
+        }
+        // at rest the gyro reads bias + noise: spread around the drifting bias
+        let b1 = r.truth().gyro_bias;
+        assert!(b1 != b0, "bias random walk");
+        let mean = wz.iter().sum::<f64>() / wz.len() as f64;
+        let std = (wz.iter().map(|w| (w - mean).powi(2)).sum::<f64>() / wz.len() as f64).sqrt();
+        assert!(
+            (mean - 0.5 * (b0 + b1)).abs() < 0.01,
+            "{mean} vs {b0}..{b1}"
+        );
+        assert!(std > 0.5 * r.params().sensors.imu.gyro_noise_std, "{std}");
+    }
+
+    #[test]
     fn slip_builds_up_when_accelerating() {
         let mut r = SimRobot::new(SimParams::default(), State::default(), 3);
         r.step(1.0, 0.0, 0.1);

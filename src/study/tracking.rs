@@ -8,7 +8,8 @@
 //! - `ekf`: the EKF estimate ([`crate::estimate::VehicleObserver`], slip model) on the
 //!   slippery floor with noisy sensors and late camera fixes — the whole chapter-6 loop.
 //!
-//! Rows: `gain, feedback, settle_s, peak_v, peak_omega, rmse_tracking, final_error`.
+//! Rows (`--json`): `gain, settle_s, peak_v, peak_omega, rmse_tracking` for the `truth`
+//! feedback; the `ekf` runs are printed as a second table under the first.
 //! `settle_s`: first time after which the true position error to the reference stays
 //! below [`SETTLE_M`]; `rmse_tracking`: RMS of that error over the run.
 
@@ -149,22 +150,30 @@ pub fn simulate(gain: f64, feedback: Feedback, seed: u64) -> TrackingRun {
     run
 }
 
+/// One row of the study (the columns exactly).
+fn row(gain: f64, r: &TrackingRun) -> serde_json::Value {
+    json!({
+        "gain": gain,
+        "settle_s": r.settle_s,
+        "peak_v": r.peak_v,
+        "peak_omega": r.peak_omega,
+        "rmse_tracking": r.rmse_tracking,
+    })
+}
+
 /// Runs the study.
 ///
 /// # Errors
 /// None in practice (the signature matches the other studies).
 pub fn run() -> anyhow::Result<StudyOutput> {
+    let columns = ["gain", "settle_s", "peak_v", "peak_omega", "rmse_tracking"];
     let mut table = Table::new(
-        "Chapter 6: tracking-controller gain (natural frequency a of the poles of A − BK) vs convergence and peak control",
-        &[
-            "gain",
-            "feedback",
-            "settle_s",
-            "peak_v",
-            "peak_omega",
-            "rmse_tracking",
-            "final_error",
-        ],
+        "Chapter 6: tracking-controller gain (natural frequency a of the poles of A − BK) vs convergence and peak control (controller alone: true state fed back, slip-free robot)",
+        &columns,
+    );
+    let mut ekf_table = Table::new(
+        "The whole chapter-6 loop (text only, not in --json): EKF estimate fed back, slippery floor, noisy sensors, late camera fixes",
+        &columns,
     );
     let mut plots = Vec::new();
     for feedback in [Feedback::Truth, Feedback::Ekf] {
@@ -174,15 +183,10 @@ pub fn run() -> anyhow::Result<StudyOutput> {
         let mut reference_drawn = false;
         for (i, &gain) in GAINS.iter().enumerate() {
             let r = simulate(gain, feedback, 11);
-            table.push(json!({
-                "gain": gain,
-                "feedback": feedback.name(),
-                "settle_s": r.settle_s,
-                "peak_v": r.peak_v,
-                "peak_omega": r.peak_omega,
-                "rmse_tracking": r.rmse_tracking,
-                "final_error": r.final_error,
-            }));
+            match feedback {
+                Feedback::Truth => table.push(row(gain, &r)),
+                Feedback::Ekf => ekf_table.push(row(gain, &r)),
+            }
             if !reference_drawn {
                 paths.push(Series::line(
                     "reference",
@@ -229,7 +233,8 @@ pub fn run() -> anyhow::Result<StudyOutput> {
         format!("Plan: 0.5 m/s, straight / left arc / straight / right arc (13 s); start 0.5 m and 0.3 rad off; limits v ≤ 1 m/s, |ω| ≤ 3 rad/s; control at 100 Hz."),
         "Poles of A − BK at −2ζa and −ζa ± i a√(1−ζ²), ζ = 0.7: higher a settles sooner but commands more (peaks saturate at the limits).".into(),
         format!("settle_s: first time after which the true position error stays below {SETTLE_M} m (— never)."),
-        "truth: slip-free robot, ideal sensors, true state fed back; ekf: slippery floor, noisy sensors, EKF estimate fed back.".into(),
+        "peak_v, peak_omega: largest commanded |v|, |ω| after clamping to the limits (the initial transient); rmse_tracking: RMS true position error to the reference over the run.".into(),
+        ekf_table.render(),
     ];
     Ok(StudyOutput {
         tables: vec![table],
