@@ -467,8 +467,20 @@ pub fn run() -> anyhow::Result<StudyOutput> {
                 .iter()
                 .map(|s| s.slip_angle)
                 .fold(f64::MAX, f64::min);
+            // the first time the true slip angle turns from positive to negative
+            let mut was_positive = false;
+            let crossing = run.truth.iter().find_map(|s| {
+                was_positive |= s.slip_angle > 1e-3;
+                (was_positive && s.slip_angle < -1e-3).then_some((s.t, s.ground_speed))
+            });
+            let crossing = crossing.map_or("never".to_string(), |(t, u)| {
+                format!(
+                    "at t = {t:.2} s (ground speed {u:.2} m/s, lateral acceleration {:.2} m/s²)",
+                    u * u / TURN_RADIUS
+                )
+            });
             sign_note = format!(
-                "turning: true slip angle ranges over [{min:.3}, {max:.3}] rad — positive (understeer side) at low lateral acceleration, negative (oversteer) beyond a_os = {:.2} m/s²",
+                "turning: true slip angle ranges over [{min:.3}, {max:.3}] rad — positive (understeer side) at low lateral acceleration, negative (oversteer) beyond a_os = {:.2} m/s²; it first turns negative {crossing}",
                 case.surface.oversteer_lateral_accel
             );
         }

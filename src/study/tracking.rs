@@ -161,6 +161,31 @@ fn row(gain: f64, r: &TrackingRun) -> serde_json::Value {
     })
 }
 
+/// The feedback law's demand at the offset start before clamping, per gain: the price of
+/// a high gain that the limits then cut off.
+fn initial_demand_note() -> String {
+    let plan = reference_plan();
+    let unlimited = Limits {
+        v_max: 1e9,
+        omega_max: 1e9,
+        a_max: None,
+        alpha_max: None,
+    };
+    let parts: Vec<String> = GAINS
+        .iter()
+        .map(|&a| {
+            let mut c =
+                TrackingController::new(TrackingGains::with_natural_frequency(a), unlimited);
+            let (v, w) = c.command(0.0, &offset_start(), &plan);
+            format!("a = {a}: ({v:.2} m/s, {w:.2} rad/s)")
+        })
+        .collect();
+    format!(
+        "Unclamped demand at t = 0 (the offset start): {}.",
+        parts.join("; ")
+    )
+}
+
 /// Runs the study.
 ///
 /// # Errors
@@ -234,7 +259,9 @@ pub fn run() -> anyhow::Result<StudyOutput> {
         "Poles of A − BK at −2ζa and −ζa ± i a√(1−ζ²), ζ = 0.7: higher a settles sooner but commands more (peaks saturate at the limits).".into(),
         format!("settle_s: first time after which the true position error stays below {SETTLE_M} m (— never)."),
         "peak_v, peak_omega: largest commanded |v|, |ω| after clamping to the limits (the initial transient); rmse_tracking: RMS true position error to the reference over the run.".into(),
-        ekf_table.render(),
+        initial_demand_note(),
+        "ekf loop: the law commands wheel-referenced (v, ω) with no slip compensation or integral action, so on the slippery floor low gains keep a steady lag ≈ s·v_r/(2ζa) (s ≈ 0.075 at 0.5 m/s: 5.4 cm at a = 0.5, 2.7 cm at a = 1; the final errors measured are 5.3 and 3.0 cm) and settle late or never.".into(),
+        ekf_table.render().trim_end().to_string(),
     ];
     Ok(StudyOutput {
         tables: vec![table],
