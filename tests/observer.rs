@@ -690,3 +690,36 @@ fn out_of_order_fixes_equal_in_order_fixes() {
         assert!((ca - cb).abs() < 1e-9);
     }
 }
+
+#[test]
+fn simulated_camera_outliers_are_gated_and_the_track_holds() {
+    // one camera fix in ten is a marker misdetection 0.5 m off
+    let mut params = SimParams {
+        slip: SlipModel::slippery(),
+        ..SimParams::default()
+    };
+    params.sensors.camera.outlier_probability = 0.1;
+    let mut robot = SimRobot::new(params, State::default(), 9);
+    let cfg = ObserverConfig {
+        slip: params.slip,
+        ..ObserverConfig::default()
+    };
+    let mut ekf = [VehicleObserver::with_initial(cfg, &State::default(), 0.0)];
+    let (truth, est) = run(&mut robot, 10.0, manoeuvre, &mut ekf);
+    let d = ekf[0].diagnostics();
+    let total = d.fixes_accepted + d.fixes_gated;
+    assert!(
+        d.fixes_gated >= 3 && (d.fixes_gated as f64) < 0.25 * total as f64,
+        "{d:?}"
+    );
+    assert_eq!(d.relocalisations, 0, "outliers never re-localise: {d:?}");
+    let stats = error_stats(&truth, &est[0]);
+    assert!(stats.rmse_position < 0.01, "{stats:?}");
+    let worst = truth
+        .iter()
+        .zip(&est[0])
+        .skip(100)
+        .map(|(t, e)| (t.x - e.x).hypot(t.y - e.y))
+        .fold(0.0, f64::max);
+    assert!(worst < 0.05, "an outlier got through: {worst} m");
+}
