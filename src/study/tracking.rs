@@ -8,7 +8,8 @@
 //! - `ekf`: the EKF estimate ([`crate::estimate::VehicleObserver`], slip model) on the
 //!   slippery floor with noisy sensors and late camera fixes — the whole chapter-6 loop.
 //!
-//! Rows: `gain, feedback, settle_s, peak_v, peak_omega, rmse_tracking, final_error`.
+//! Rows (`--json`): `gain, settle_s, peak_v, peak_omega, rmse_tracking` for the `truth`
+//! feedback; the `ekf` runs are printed as a second table under the first.
 //! `settle_s`: first time after which the true position error to the reference stays
 //! below [`SETTLE_M`]; `rmse_tracking`: RMS of that error over the run.
 
@@ -149,22 +150,55 @@ pub fn simulate(gain: f64, feedback: Feedback, seed: u64) -> TrackingRun {
     run
 }
 
+/// One row of the study (the columns exactly).
+fn row(gain: f64, r: &TrackingRun) -> serde_json::Value {
+    json!({
+        "gain": gain,
+        "settle_s": r.settle_s,
+        "peak_v": r.peak_v,
+        "peak_omega": r.peak_omega,
+        "rmse_tracking": r.rmse_tracking,
+    })
+}
+
+/// The feedback law's demand at the offset start before clamping, per gain: the price of
+/// a high gain that the limits then cut off.
+fn initial_demand_note() -> String {
+    let plan = reference_plan();
+    let unlimited = Limits {
+        v_max: 1e9,
+        omega_max: 1e9,
+        a_max: None,
+        alpha_max: None,
+    };
+    let parts: Vec<String> = GAINS
+        .iter()
+        .map(|&a| {
+            let mut c =
+                TrackingController::new(TrackingGains::with_natural_frequency(a), unlimited);
+            let (v, w) = c.command(0.0, &offset_start(), &plan);
+            format!("a = {a}: ({v:.2} m/s, {w:.2} rad/s)")
+        })
+        .collect();
+    format!(
+        "Unclamped demand at t = 0 (the offset start): {}.",
+        parts.join("; ")
+    )
+}
+
 /// Runs the study.
 ///
 /// # Errors
 /// None in practice (the signature matches the other studies).
 pub fn run() -> anyhow::Result<StudyOutput> {
+    let columns = ["gain", "settle_s", "peak_v", "peak_omega", "rmse_tracking"];
     let mut table = Table::new(
-        "Chapter 6: tracking-controller gain (natural frequency a of the poles of A − BK) vs convergence and peak control",
-        &[
-            "gain",
-            "feedback",
-            "settle_s",
-            "peak_v",
-            "peak_omega",
-            "rmse_tracking",
-            "final_error",
-        ],
+        "Chapter 6: tracking-controller gain (natural frequency a of the poles of A − BK) vs convergence and peak control (controller alone: true state fed back, slip-free robot)",
+        &columns,
+    );
+    let mut ekf_table = Table::new(
+        "The whole chapter-6 loop (text only, not in --json): EKF estimate fed back, slippery floor, noisy sensors, late camera fixes",
+        &columns,
     );
     let mut plots = Vec::new();
     for feedback in [Feedback::Truth, Feedback::Ekf] {
@@ -174,15 +208,10 @@ pub fn run() -> anyhow::Result<StudyOutput> {
         let mut reference_drawn = false;
         for (i, &gain) in GAINS.iter().enumerate() {
             let r = simulate(gain, feedback, 11);
-            table.push(json!({
-                "gain": gain,
-                "feedback": feedback.name(),
-                "settle_s": r.settle_s,
-                "peak_v": r.peak_v,
-                "peak_omega": r.peak_omega,
-                "rmse_tracking": r.rmse_tracking,
-                "final_error": r.final_error,
-            }));
+            match feedback {
+                Feedback::Truth => table.push(row(gain, &r)),
+                Feedback::Ekf => ekf_table.push(row(gain, &r)),
+            }
             if !reference_drawn {
                 paths.push(Series::line(
                     "reference",
@@ -229,7 +258,10 @@ pub fn run() -> anyhow::Result<StudyOutput> {
         format!("Plan: 0.5 m/s, straight / left arc / straight / right arc (13 s); start 0.5 m and 0.3 rad off; limits v ≤ 1 m/s, |ω| ≤ 3 rad/s; control at 100 Hz."),
         "Poles of A − BK at −2ζa and −ζa ± i a√(1−ζ²), ζ = 0.7: higher a settles sooner but commands more (peaks saturate at the limits).".into(),
         format!("settle_s: first time after which the true position error stays below {SETTLE_M} m (— never)."),
-        "truth: slip-free robot, ideal sensors, true state fed back; ekf: slippery floor, noisy sensors, EKF estimate fed back.".into(),
+        "peak_v, peak_omega: largest commanded |v|, |ω| after clamping to the limits (the initial transient); rmse_tracking: RMS true position error to the reference over the run.".into(),
+        initial_demand_note(),
+        "ekf loop: the law commands wheel-referenced (v, ω) with no slip compensation or integral action, so on the slippery floor low gains keep a steady lag ≈ s·v_r/(2ζa) (s ≈ 0.075 at 0.5 m/s: 5.4 cm at a = 0.5, 2.7 cm at a = 1; the final errors measured are 5.3 and 3.0 cm) and settle late or never.".into(),
+        ekf_table.render().trim_end().to_string(),
     ];
     Ok(StudyOutput {
         tables: vec![table],
