@@ -217,7 +217,7 @@ fn case() -> impl Strategy<Value = Case> {
 
 proptest! {
     #![proptest_config(Config {
-        cases: 4,
+        cases: 16,
         rng_seed: RngSeed::Fixed(0x0ba5_5e11),
         failure_persistence: None,
         ..Config::default()

@@ -209,7 +209,7 @@ fn case() -> impl Strategy<Value = Case> {
 
 proptest! {
     #![proptest_config(Config {
-        cases: 3,
+        cases: 16,
         rng_seed: RngSeed::Fixed(0xdec0_0b1e),
         failure_persistence: None,
         ..Config::default()
