@@ -125,6 +125,25 @@ fn moving_obstacle_on_a_collision_course_is_avoided() {
     assert!(!steps.is_empty() && steps.iter().all(|s| s["solve_ms"].is_number()));
 }
 
+/// Thirteen discs, four moving (`scenarios/obstacles-populated.json`): the linearised
+/// obstacle constraints cover enough neighbours that the SQP keeps finding strictly
+/// feasible iterates (with 4 constraint slots it spent 53 of 180 steps on the relaxed
+/// barrier and entered a buffer), and the run intercepts without a collision that an
+/// independent check would find.
+#[test]
+fn populated_scene_stays_strictly_feasible() {
+    let req = request(include_str!("../scenarios/obstacles-populated.json"));
+    assert!(req.obstacles.len() >= 10);
+    let r = plan(&req).unwrap();
+    assert_eq!(r.status, "intercepted", "{:?}", r.metrics);
+    let steps = r.solver["steps"].as_u64().unwrap();
+    let relaxed = r.solver["relaxed_steps"].as_u64().unwrap();
+    assert!(20 * relaxed <= steps, "{relaxed} relaxed of {steps} steps");
+    let own = min_true_clearance(&r.trajectory, &req.obstacles);
+    assert!(own > 0.0 && (own - r.metrics.min_clearance.unwrap()).abs() < 5e-3);
+    limits_hold(&r.trajectory, &req.limits).unwrap();
+}
+
 #[test]
 fn bad_options_are_rejected_with_the_field_named() {
     let cases = [

@@ -98,7 +98,7 @@ impl Default for MpcConfig {
             terminal_weight: 20.0,
             terminal_width: 0.05,
             sqp_iterations: 4,
-            obstacle_slots: 4,
+            obstacle_slots: 8,
             warm_start: true,
             reuse_workspace: true,
         }
