@@ -91,3 +91,47 @@ pub fn run() -> anyhow::Result<StudyOutput> {
         plots: run_plots("barrier-weights", "barrier weights", &base, &runs),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every configuration gives a row with the issue's fields, and `--out` gets the map
+    /// (with the moving obstacle swept) and the three profiles.
+    #[test]
+    fn rows_carry_the_issue_fields_and_plots_exist() {
+        let out = run().unwrap();
+        let rows = out.json_rows();
+        let rows = rows.as_array().unwrap();
+        assert_eq!(rows.len(), CONFIGS.len());
+        for r in rows {
+            for k in [
+                "config",
+                "wd",
+                "wb",
+                "wv",
+                "peak_velocity",
+                "min_clearance",
+                "collisions",
+                "t_intercept",
+                "control_effort",
+            ] {
+                assert!(r.get(k).is_some(), "{k} missing in {r}");
+            }
+            let collided = r["status"] == "collided";
+            assert_eq!(collided, r["collisions"].as_u64().unwrap() > 0, "{r}");
+        }
+        let names: Vec<&str> = out.plots.iter().map(|p| p.0.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "barrier-weights-paths.svg",
+                "barrier-weights-velocity.svg",
+                "barrier-weights-acceleration.svg",
+                "barrier-weights-angular-rate.svg"
+            ]
+        );
+        // two obstacles at t = 0 plus the moving one's swept positions
+        assert!(out.plots[0].1.matches("<polygon").count() > 2);
+    }
+}

@@ -270,6 +270,52 @@ pub fn run() -> anyhow::Result<StudyOutput> {
 mod tests {
     use super::*;
 
+    /// The study's rows carry the issue's fields; the obstacle planners' statuses agree
+    /// with the collision counts; PPN without avoidance hits the obstacles that lie on its straight path
+    /// (single-static, crossing); every scenario gets a map and three profiles.
+    #[test]
+    fn rows_carry_the_issue_fields_and_plots_exist() {
+        let out = run().unwrap();
+        let rows = out.json_rows();
+        let rows = rows.as_array().unwrap();
+        assert_eq!(rows.len(), SCENARIOS.len() * METHODS.len());
+        for r in rows {
+            for k in [
+                "scenario",
+                "method",
+                "t_intercept",
+                "min_clearance",
+                "collisions",
+                "peak_velocity",
+                "rms_acceleration",
+                "rms_angular_rate",
+                "solve_ms_p50",
+                "solve_ms_max",
+            ] {
+                assert!(r.get(k).is_some(), "{k} missing in {r}");
+            }
+            // the obstacle planners name a collision in their status
+            if r["method"] == "decoupled" || r["method"] == "barrier" {
+                let collided = r["status"].as_str().unwrap().starts_with("colli");
+                assert_eq!(collided, r["collisions"].as_u64().unwrap() > 0, "{r}");
+            }
+        }
+        for scenario in ["single-static", "crossing"] {
+            let ppn = rows
+                .iter()
+                .find(|r| r["scenario"] == scenario && r["method"] == "ppn-no-avoidance")
+                .unwrap();
+            assert!(ppn["collisions"].as_u64().unwrap() > 0, "{ppn}");
+        }
+        assert_eq!(out.plots.len(), 4 * SCENARIOS.len());
+        for (name, _) in SCENARIOS {
+            for kind in ["paths", "velocity", "acceleration", "angular-rate"] {
+                let file = format!("obstacle-methods-{name}-{kind}.svg");
+                assert!(out.plots.iter().any(|p| p.0 == file), "{file}");
+            }
+        }
+    }
+
     #[test]
     fn scenarios_parse_and_match_their_descriptions() {
         for (name, json) in SCENARIOS {
