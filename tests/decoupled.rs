@@ -98,6 +98,14 @@ fn switching_instants_are_computed_and_reported() {
         sm["unsmoothed_peak_slew_omega"].as_f64().unwrap(),
     );
     assert!(s < h, "smoothed {s} vs unsmoothed {h}");
+    // over the switching windows the filter lowers the turn-rate slew below the hard
+    // switch's jump (not down to the limit: the blended controllers' own controls move
+    // during the window, and τ is set from the jump at the window's start)
+    let (sw, hw) = (
+        sm["switch_peak_slew_omega"].as_f64().unwrap(),
+        sm["unsmoothed_switch_peak_slew_omega"].as_f64().unwrap(),
+    );
+    assert!(sw < hw, "switch windows: smoothed {sw} vs unsmoothed {hw}");
     assert!(sm["max_deviation"].as_f64().unwrap() >= sm["rms_deviation"].as_f64().unwrap());
     assert!(r.metrics.extra.contains_key("smoothing_max_deviation"));
     let own = min_true_clearance(&r.trajectory, &req.obstacles);

@@ -22,7 +22,10 @@
 //! 5. **Smoothing filter** ([`smooth`]) at each switch over `[t_s − τ, t_s]`, `τ` from the
 //!    control jump and the slew limits. The run is replayed with the same switching
 //!    instants and hard switches; the deviation between the two paths and the peak slew
-//!    rates of both are reported.
+//!    rates of both are reported (`solver.smoothing`): over the whole run
+//!    (`peak_slew_*`, which also includes the jumps of tracking re-solves, where no
+//!    filter applies) and over the switching windows only (`switch_peak_slew_*`,
+//!    `[t_s − τ, t_s]` plus the step at `t_s`, same windows for both runs).
 //! 6. Repeats for further obstacles (bounded by `options.max_switches`); the result ends
 //!    at the intercept or at `options.time_limit` (60 s).
 //!
@@ -803,6 +806,24 @@ pub fn peak_slew(traj: &[TrajectoryPoint]) -> (f64, f64) {
     (pv, pw)
 }
 
+/// Peak slew rates `(max |Δv|/dt, max |Δω|/dt)` of a ZOH trajectory over the steps
+/// that start inside one of the time `windows` `[a, b]` (s).
+pub fn peak_slew_in(traj: &[TrajectoryPoint], windows: &[(f64, f64)]) -> (f64, f64) {
+    let mut pv: f64 = 0.0;
+    let mut pw: f64 = 0.0;
+    for w in traj.windows(2) {
+        let h = w[1].t - w[0].t;
+        let inside = windows
+            .iter()
+            .any(|&(a, b)| w[0].t >= a - 1e-9 && w[0].t <= b + 1e-9);
+        if h > 1e-9 && inside {
+            pv = pv.max((w[1].v - w[0].v).abs() / h);
+            pw = pw.max((w[1].omega - w[0].omega).abs() / h);
+        }
+    }
+    (pv, pw)
+}
+
 /// Max and RMS position deviation between two trajectories at the first one's times
 /// over their common time span (m).
 pub fn path_deviation(a: &[TrajectoryPoint], b: &[TrajectoryPoint]) -> (f64, f64) {
@@ -871,12 +892,27 @@ pub fn plan(scene: &Scene) -> Result<PlanOutcome, ValidationError> {
         "timeout"
     };
     let (slew_v, slew_w) = peak_slew(&main.trajectory);
-    let (dev_max, dev_rms, hard_slew) = match &hard {
+    // the switching windows [t_s − τ, t_s] (plus the step at t_s, where an unsmoothed
+    // switch jumps)
+    let mut windows = Vec::new();
+    for e in &main.events {
+        windows.push((e.t3 - e.tau_in, e.t3 + set.dt));
+        if let Some(tb) = e.t_back {
+            windows.push((tb - e.tau_out, tb + set.dt));
+        }
+    }
+    let switch_slew = peak_slew_in(&main.trajectory, &windows);
+    let (dev_max, dev_rms, hard_slew, hard_switch_slew) = match &hard {
         Some(h) => {
             let (a, b) = path_deviation(&main.trajectory, &h.trajectory);
-            (a, b, Some(peak_slew(&h.trajectory)))
+            (
+                a,
+                b,
+                Some(peak_slew(&h.trajectory)),
+                Some(peak_slew_in(&h.trajectory, &windows)),
+            )
         }
-        None => (0.0, 0.0, None),
+        None => (0.0, 0.0, None, None),
     };
     let path_len = m.path_length.max(1e-9);
     let events: Vec<Value> = main
@@ -935,6 +971,11 @@ pub fn plan(scene: &Scene) -> Result<PlanOutcome, ValidationError> {
             "peak_slew_omega": slew_w,
             "unsmoothed_peak_slew_v": hard_slew.map(|h| h.0),
             "unsmoothed_peak_slew_omega": hard_slew.map(|h| h.1),
+            "switch_windows": windows.iter().map(|w| [w.0, w.1]).collect::<Vec<_>>(),
+            "switch_peak_slew_v": switch_slew.0,
+            "switch_peak_slew_omega": switch_slew.1,
+            "unsmoothed_switch_peak_slew_v": hard_switch_slew.map(|h| h.0),
+            "unsmoothed_switch_peak_slew_omega": hard_switch_slew.map(|h| h.1),
         },
         "solve_ms_p50": p50,
         "solve_ms_max": max,
