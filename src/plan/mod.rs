@@ -270,9 +270,16 @@ pub fn respond(kind: PlannerKind, scene: &Scene, outcome: PlanOutcome) -> PlanRe
     );
     metrics.iterations = outcome.iterations;
     metrics.extra = outcome.extra_metrics;
+    // No answer calls a colliding trajectory a success: whatever the planner reported
+    // (the guidance baselines ignore obstacles), the recomputed collisions decide.
+    let status = if metrics.collisions > 0 && !outcome.status.starts_with("colli") {
+        "collided".to_string()
+    } else {
+        outcome.status
+    };
     PlanResponse {
         planner: kind.as_str().to_string(),
-        status: outcome.status,
+        status,
         trajectory: outcome.trajectory,
         metrics,
         solver: outcome.solver,
