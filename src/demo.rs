@@ -578,12 +578,14 @@ pub async fn run_scenario(
         },
     )
     .await;
+    // Shut the service down first (the vehicle gets its farewell `stopped` plan over
+    // Zenoh), then the transport, then the sessions.
+    service.shutdown().await;
     let _ = stop_tx.send(true);
     let served = serve_task.await;
     drop(estimates);
     let _ = vehicle_session.close().await;
     let _ = service_session.close().await;
-    service.shutdown().await;
     let stats = stats?;
     served
         .map_err(|e| anyhow::anyhow!("Zenoh transport task: {e}"))?

@@ -3,11 +3,14 @@
 //! and off, restart persistence, observations → estimate + plan, link loss → `stopped`.
 
 use pursuit::service::config::{RequestLimits, ServiceConfig, VehicleDefaults};
+use pursuit::service::handler::SolveFailure;
 use pursuit::service::http::{router, OPENAPI_YAML, ROUTES};
 use pursuit::service::{Output, Service};
 use reqwest::{Method, StatusCode};
 use serde_json::{json, Value};
 use std::collections::BTreeSet;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::broadcast;
 use tokio::sync::oneshot;
@@ -718,36 +721,95 @@ async fn link_loss_stops_and_reconnect_replans_from_cold_start() {
     s.stop().await;
 }
 
+/// Solver slots held by CPU-bound work (a spin loop on the blocking pool, like a
+/// solve) until [`BusySlots::release`].
+struct BusySlots {
+    release: Arc<AtomicBool>,
+    tasks: Vec<tokio::task::JoinHandle<Result<(), SolveFailure>>>,
+}
+
+impl BusySlots {
+    /// Takes `n` slots of `service`'s solver pool; returns once all `n` are spinning.
+    async fn hold(service: &Service, n: usize) -> Self {
+        let release = Arc::new(AtomicBool::new(false));
+        let (tx, mut started) = tokio::sync::mpsc::unbounded_channel();
+        let mut tasks = Vec::new();
+        for _ in 0..n {
+            let pool = service.solve_pool().clone();
+            let (release, tx) = (release.clone(), tx.clone());
+            tasks.push(tokio::spawn(async move {
+                pool.solve("busy", "request", move || {
+                    let _ = tx.send(());
+                    let mut x = 1u64;
+                    while !release.load(Ordering::Relaxed) {
+                        x = std::hint::black_box(
+                            x.wrapping_mul(6364136223846793005).wrapping_add(1),
+                        );
+                    }
+                    Ok(())
+                })
+                .await
+            }));
+        }
+        for _ in 0..n {
+            tokio::time::timeout(EVENT_TIMEOUT, started.recv())
+                .await
+                .expect("busy solve started")
+                .unwrap();
+        }
+        Self { release, tasks }
+    }
+
+    /// Ends the work; every held solve must have run to completion.
+    async fn release(self) {
+        self.release.store(true, Ordering::Relaxed);
+        for t in self.tasks {
+            t.await.unwrap().expect("busy solve ends normally");
+        }
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn load_shedding_and_deadline() {
-    // No solver slot at all: every solve is shed, with Retry-After.
+    // Both solver slots busy: solves are shed with 503 + Retry-After, validation and
+    // the probes still answer.
     let s = Server::start(ServiceConfig {
         limits: RequestLimits {
-            max_concurrent_solves: 0,
+            max_concurrent_solves: 2,
             retry_after: 3,
             ..RequestLimits::default()
         },
         ..config()
     })
     .await;
-    let resp = s
-        .client
-        .post(s.url("/v1/plan"))
-        .json(&plan_request())
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(resp.headers()["retry-after"], "3");
-    let st = resp.status();
-    assert_problem(st, &resp.json().await.unwrap(), 503, "overloaded");
-    // Validation still answers under load.
+    let busy = BusySlots::hold(&s.service, 2).await;
+    for (path, body) in [
+        ("/v1/plan", plan_request()),
+        ("/v1/intercept-time", intercept_request()),
+    ] {
+        let resp = s.client.post(s.url(path)).json(&body).send().await.unwrap();
+        assert_eq!(resp.headers()["retry-after"], "3", "{path}");
+        let st = resp.status();
+        assert_problem(st, &resp.json().await.unwrap(), 503, "overloaded");
+    }
     let (st, v) = s.call(Method::POST, "/v1/plan", Some(&json!({}))).await;
     assert_problem(st, &v, 422, "invalid-field");
     let (st, _) = s.call(Method::GET, "/livez", None).await;
     assert_eq!(st, StatusCode::OK);
+    busy.release().await;
+    // Slots free again: the same request is solved.
+    let (st, v) = s
+        .call(Method::POST, "/v1/plan", Some(&plan_request()))
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let text = s.service.metrics_text();
+    assert!(
+        text.contains("outcome=\"overloaded\"") && text.contains("planner=\"intercept-time\""),
+        "{text}"
+    );
     s.stop().await;
 
-    // A deadline no solve can meet.
+    // A deadline no solve can meet: answered 504, counted.
     let s = Server::start(ServiceConfig {
         limits: RequestLimits {
             solve_deadline: Duration::from_nanos(1),
@@ -776,37 +838,55 @@ async fn load_shedding_and_deadline() {
         "{text}"
     );
     s.stop().await;
-}
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn livez_answers_while_solvers_are_busy() {
+    // A solve that never ends on its own: its caller is answered at the deadline, it
+    // keeps its slot until it really ends.
     let s = Server::start(ServiceConfig {
         limits: RequestLimits {
-            max_concurrent_solves: 2,
+            solve_deadline: Duration::from_millis(200),
+            max_concurrent_solves: 1,
             ..RequestLimits::default()
         },
         ..config()
     })
     .await;
-    let mut req = plan_request();
-    req["obstacles"] = json!((0..256)
-        .map(|i| json!({"shape":"circle","x": 20.0 + i as f64,"y":-20,"radius":0.3}))
-        .collect::<Vec<_>>());
-    let mut solves = Vec::new();
-    for _ in 0..4 {
-        let (c, u, b) = (s.client.clone(), s.url("/v1/plan"), req.clone());
-        solves.push(tokio::spawn(async move {
-            c.post(u).json(&b).send().await.unwrap().status()
-        }));
+    let (release_tx, release_rx) = std::sync::mpsc::channel::<()>();
+    let r = s
+        .service
+        .solve_pool()
+        .solve("stuck", "request", move || {
+            let _ = release_rx.recv();
+            Ok(())
+        })
+        .await;
+    assert!(matches!(r, Err(SolveFailure::DeadlineExceeded)), "{r:?}");
+    let (st, v) = s
+        .call(Method::POST, "/v1/plan", Some(&plan_request()))
+        .await;
+    assert_problem(st, &v, 503, "overloaded");
+    release_tx.send(()).unwrap();
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn livez_answers_while_every_core_is_solving() {
+    let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+    let s = Server::start(ServiceConfig {
+        limits: RequestLimits {
+            max_concurrent_solves: cores,
+            ..RequestLimits::default()
+        },
+        ..config()
+    })
+    .await;
+    // Every core spins in a solver slot (CPU-bound, off the reactor).
+    let busy = BusySlots::hold(&s.service, cores).await;
+    for probe in ["/livez", "/readyz", "/metrics", "/v1/vehicles"] {
+        let resp = s.client.get(s.url(probe)).send().await.unwrap();
+        assert_eq!(resp.status(), StatusCode::OK, "{probe}");
     }
-    let (st, _) = s.call(Method::GET, "/livez", None).await;
-    assert_eq!(st, StatusCode::OK);
-    for h in solves {
-        let st = h.await.unwrap();
-        assert!(
-            st == StatusCode::OK || st == StatusCode::SERVICE_UNAVAILABLE,
-            "{st}"
-        );
-    }
+    let (st, v) = s.call(Method::GET, "/livez", None).await;
+    assert_eq!((st, v["status"].as_str()), (StatusCode::OK, Some("alive")));
+    busy.release().await;
     s.stop().await;
 }

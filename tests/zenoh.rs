@@ -5,6 +5,7 @@
 //! Zenoh reaches the intercept. Every wait is on an event (a sample) with a timeout.
 
 use pursuit::model::{Obstacle, State, TargetMotion};
+use pursuit::service::config::{serve_on, Settings};
 use pursuit::service::zenoh::{free_loopback_port, serve, Keys, ZenohSettings};
 use pursuit::service::{Service, ServiceConfig};
 use pursuit::sim::{SensorParams, SimParams};
@@ -63,10 +64,12 @@ impl Harness {
     }
 
     async fn stop(self) {
+        // As `pursuit serve` does: the service first (farewell plans), then the
+        // transport, then the session.
+        self.service.shutdown().await;
         let _ = self.stop.send(true);
         self.task.await.unwrap().unwrap();
         self.service_session.close().await.unwrap();
-        self.service.shutdown().await;
     }
 }
 
@@ -353,4 +356,197 @@ async fn closed_loop_over_zenoh_reaches_the_intercept() {
     // The service's estimate follows the truth.
     assert!(out.estimates > 10);
     assert!(out.estimate_rms.unwrap() < 0.1, "{:?}", out.estimate_rms);
+}
+
+/// `POST {base}{path}` with the bearer token; status and JSON body.
+async fn http_post(
+    client: &reqwest::Client,
+    url: String,
+    token: Option<&str>,
+    body: &str,
+) -> (u16, Value) {
+    let mut req = client
+        .post(url)
+        .header("content-type", "application/json")
+        .body(body.to_string());
+    if let Some(t) = token {
+        req = req.bearer_auth(t);
+    }
+    let resp = req.send().await.unwrap();
+    let status = resp.status().as_u16();
+    (status, resp.json().await.unwrap())
+}
+
+async fn http_put(client: &reqwest::Client, url: String, token: &str, body: &Value) -> u16 {
+    client
+        .put(url)
+        .bearer_auth(token)
+        .json(body)
+        .send()
+        .await
+        .unwrap()
+        .status()
+        .as_u16()
+}
+
+/// The whole of `pursuit serve` ([`serve_on`]: HTTP + Zenoh + database, auth on): the
+/// fleet manager registers over HTTP, a simulated vehicle gets plans over Zenoh, HTTP
+/// and the queryable answer the same JSON, shutdown sends the vehicle a farewell
+/// `stopped` plan before the session closes, and a restart on the same database
+/// keeps the vehicle and its mission.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pursuit_serve_http_and_zenoh_shutdown_and_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let token = "t0ken";
+    let keys = Keys::new("pursuit");
+    // The test's session (fleet manager and vehicle) listens; the service connects to
+    // it, so it is there before the service starts.
+    let port = free_loopback_port().unwrap();
+    let site = ZenohSettings::loopback_listener(port).open().await.unwrap();
+    let plans = site.declare_subscriber(keys.plan("r1")).await.unwrap();
+    let settings = Settings {
+        http: "127.0.0.1:0".parse().unwrap(),
+        service: ServiceConfig {
+            auth_tokens: vec![token.into()],
+            ..ServiceConfig::with_db(dir.path().join("serve.redb"))
+        },
+        zenoh: ZenohSettings::loopback_connector(port),
+    };
+    let start = |settings: Settings| async move {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let base = format!("http://{}", listener.local_addr().unwrap());
+        let (stop, rx) = tokio::sync::oneshot::channel::<()>();
+        let task = tokio::spawn(serve_on(listener, settings, async move {
+            let _ = rx.await;
+        }));
+        (base, stop, task)
+    };
+    let client = reqwest::Client::new();
+    let (base, stop, task) = start(settings.clone()).await;
+
+    // Register over HTTP (auth on).
+    let vehicle = json!({"limits": {"v_max": 1, "omega_max": 2}, "planner": "pure-pursuit",
+                         "update_period": 0.1});
+    let unauthorized = client
+        .put(format!("{base}/v1/vehicles/r1"))
+        .json(&vehicle)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(unauthorized.status().as_u16(), 401);
+    let url = format!("{base}/v1/vehicles/r1");
+    assert_eq!(http_put(&client, url, token, &vehicle).await, 201);
+    // A target running away: no intercept while the test runs.
+    let mission = json!({"target": {"x": 4, "y": 1, "vx": 0.8, "vy": 0}, "obstacles": []});
+    let url = format!("{base}/v1/vehicles/r1/mission");
+    assert_eq!(http_put(&client, url, token, &mission).await, 200);
+
+    // A simulated vehicle on the site session: observations out, plans in.
+    let vehicle_task = {
+        let s = site.clone();
+        let options = LinkOptions {
+            wait_for_service: Some(WAIT),
+            ..LinkOptions::new("r1")
+        };
+        tokio::spawn(async move {
+            let mut v = sim_vehicle(State::at_rest(0.0, 0.0, 0.0), 5);
+            link::run(&s, &options, &mut v, std::future::pending::<()>(), |_| {
+                ControlFlow::Continue(())
+            })
+            .await
+        })
+    };
+    let tracking = plan_where(&plans, "a tracking plan", |p| p.mode == "tracking").await;
+    let replan = plan_where(&plans, "a replan", |p| p.seq > tracking.seq).await;
+    assert!(replan.t0 > tracking.t0);
+
+    // The same request over HTTP and over the queryable: the same JSON, answers and
+    // problems alike.
+    let plan_body = json!({"pursuer": {"x": 0, "y": 0, "theta": 0},
+        "limits": {"v_max": 1, "omega_max": 2}, "target": {"x": 3, "y": 1, "vx": 0, "vy": 0.2},
+        "planner": "pure-pursuit"})
+    .to_string();
+    let intercept_body = json!({"pursuer": {"x": 0, "y": 0, "theta": 0},
+        "limits": {"v_max": 1, "omega_max": 2}, "target": {"x": 2, "y": 0, "vx": 0, "vy": 0}})
+    .to_string();
+    for (path, key, body) in [
+        ("/v1/plan", keys.plan_query(), plan_body.clone()),
+        ("/v1/intercept-time", keys.intercept_query(), intercept_body),
+        (
+            "/v1/plan",
+            keys.plan_query(),
+            plan_body.replace("\"v_max\":1", "\"v_max\":-1"),
+        ),
+        ("/v1/plan", keys.plan_query(), "{oops".to_string()),
+    ] {
+        let (status, over_http) =
+            http_post(&client, format!("{base}{path}"), Some(token), &body).await;
+        let over_zenoh = query(&site, &key, body.as_bytes()).await;
+        match over_zenoh {
+            Ok(z) => {
+                assert_eq!(status, 200, "{over_http}");
+                assert_eq!(without_timings(z), without_timings(over_http), "{path}");
+            }
+            Err(problem) => {
+                assert_eq!(problem, over_http, "{path} {body}");
+                assert_eq!(problem["status"], status);
+            }
+        }
+    }
+    let metrics = client
+        .get(format!("{base}/metrics"))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    assert!(
+        metrics.contains("pursuit_replans_total{mode=\"tracking\"}"),
+        "{metrics}"
+    );
+    assert!(
+        metrics.contains("pursuit_vehicles{mode=\"tracking\"} 1"),
+        "{metrics}"
+    );
+
+    // Shutdown while the vehicle's link is up: its plan is terminated over Zenoh.
+    let last = h_seq(&plans);
+    stop.send(()).unwrap();
+    task.await.unwrap().expect("serve ends cleanly");
+    let farewell = plan_where(&plans, "the farewell stopped plan", |p| {
+        p.mode == "stopped" && p.seq > last.max(replan.seq)
+    })
+    .await;
+    assert_eq!(farewell.trajectory.last().map(|p| p.v), Some(0.0));
+    vehicle_task.abort();
+    let _ = vehicle_task.await;
+
+    // Restart on the same database: the vehicle and its mission are back.
+    let (base, stop, task) = start(settings).await;
+    let v: Value = client
+        .get(format!("{base}/v1/vehicles/r1"))
+        .bearer_auth(token)
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(v["config"]["planner"], "pure-pursuit");
+    assert_eq!(v["mission"]["target"]["vx"], 0.8);
+    stop.send(()).unwrap();
+    task.await.unwrap().expect("serve ends cleanly");
+    site.close().await.unwrap();
+}
+
+/// The highest plan seq already received on `plans` (drains what is queued).
+fn h_seq(plans: &Subscriber<FifoChannelHandler<Sample>>) -> u64 {
+    let mut seq = 0;
+    while let Ok(Some(s)) = plans.try_recv() {
+        if let Ok(p) = serde_json::from_slice::<Plan>(&s.payload().to_bytes()) {
+            seq = seq.max(p.seq);
+        }
+    }
+    seq
 }

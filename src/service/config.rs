@@ -438,12 +438,29 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
 }
 
 /// Serves until `shutdown` resolves, then shuts down gracefully: stops accepting HTTP
-/// connections, finishes in-flight requests, closes the Zenoh session, stops the vehicle
-/// actors and closes the database.
+/// connections and finishes in-flight requests, stops the vehicle actors (each vehicle
+/// whose link is up gets a last `stopped` plan, published over Zenoh), closes the
+/// Zenoh session and the database.
 ///
 /// # Errors
 /// As [`run`].
 pub async fn serve(
+    settings: Settings,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> anyhow::Result<()> {
+    let listener = tokio::net::TcpListener::bind(settings.http)
+        .await
+        .with_context(|| format!("binding {}", settings.http))?;
+    serve_on(listener, settings, shutdown).await
+}
+
+/// [`serve`] on an already bound HTTP listener (`settings.http` is ignored): tests bind
+/// `127.0.0.1:0` and read the port before the service starts.
+///
+/// # Errors
+/// As [`run`].
+pub async fn serve_on(
+    listener: tokio::net::TcpListener,
     settings: Settings,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
@@ -453,40 +470,44 @@ pub async fn serve(
         }
     }
     let service = super::Service::open(settings.service.clone()).await?;
-    let listener = tokio::net::TcpListener::bind(settings.http)
-        .await
-        .with_context(|| format!("binding {}", settings.http))?;
     tracing::info!(addr = %listener.local_addr()?, "HTTP listening");
-    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-    let stopped = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
+    let wait = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
         let _ = rx.wait_for(|stop| *stop).await;
     };
+    // `stop`: the signal (or a failed Zenoh transport) ends HTTP. `zenoh_stop`: sent
+    // only after the service has shut down, so its farewell plans still go out.
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let (zenoh_stop_tx, zenoh_stop_rx) = tokio::sync::watch::channel(false);
     let signal_tx = stop_tx.clone();
     tokio::spawn(async move {
         shutdown.await;
         let _ = signal_tx.send(true);
     });
-    let zenoh_settings = settings.zenoh.clone();
-    let zenoh_service = service.clone();
-    let zenoh_stop = stopped(stop_rx.clone());
-    let zenoh = async move {
-        let r = super::zenoh::run(&zenoh_settings, zenoh_service, zenoh_stop).await;
-        if r.is_err() {
-            // Without its Zenoh transport the service is not what was asked for.
-            let _ = stop_tx.send(true);
-        }
-        r
+    let zenoh = {
+        let (zs, svc) = (settings.zenoh.clone(), service.clone());
+        let stop = wait(zenoh_stop_rx);
+        tokio::spawn(async move {
+            let r = super::zenoh::run(&zs, svc, stop).await;
+            if r.is_err() {
+                // Without its Zenoh transport the service is not what was asked for.
+                let _ = stop_tx.send(true);
+            }
+            r
+        })
     };
     let app = super::http::router(service.clone());
-    let http = async {
-        axum::serve(listener, app)
-            .with_graceful_shutdown(stopped(stop_rx.clone()))
-            .await
-            .context("HTTP server")
-    };
-    let (http_result, zenoh_result) = tokio::join!(http, zenoh);
+    let http_result = axum::serve(listener, app)
+        .with_graceful_shutdown(wait(stop_rx))
+        .await
+        .context("HTTP server");
     tracing::info!("shutting down");
     service.shutdown().await;
+    let _ = zenoh_stop_tx.send(true);
+    let zenoh_result = match zenoh.await {
+        Ok(r) => r,
+        Err(e) => Err(anyhow::anyhow!("Zenoh transport task: {e}")),
+    };
+    tracing::info!("stopped");
     zenoh_result.context("Zenoh transport")?;
     http_result
 }

@@ -381,11 +381,13 @@ impl Fleet {
         Some(h.view())
     }
 
-    /// Stops every actor (no farewell plans) and waits for them.
-    pub async fn stop_all(&self) {
+    /// Stops every actor and waits for them. With `farewell`, every vehicle whose link
+    /// is up gets a last `stopped` plan on the output channel first (its current plan
+    /// is terminated rather than left to run until `valid_until`).
+    pub async fn stop_all(&self, farewell: bool) {
         let all: Vec<_> = self.lock().drain().collect();
         for (_, (h, _)) in &all {
-            let _ = h.commands.send(Command::Stop { farewell: false }).await;
+            let _ = h.commands.send(Command::Stop { farewell }).await;
         }
         for (_, (_, task)) in all {
             let _ = task.await;

@@ -285,6 +285,14 @@ impl Service {
         &self.inner.telemetry
     }
 
+    /// The solver pool every solve of this service goes through (bounded concurrency,
+    /// deadline). In-process callers may run their own CPU-bound work through it: it
+    /// counts against `max_concurrent_solves` like a solve (tests use this to hold
+    /// every slot).
+    pub fn solve_pool(&self) -> &SolvePool {
+        &self.inner.solver
+    }
+
     /// Database entries skipped at start (left in the file).
     pub fn skipped_entries(&self) -> usize {
         self.inner.skipped_entries
@@ -648,13 +656,16 @@ impl Service {
     }
 
     /// Stops the vehicle actors and closes the database (waiting up to 5 s for
-    /// in-flight writes). Afterwards every call that needs the database answers
-    /// `503 shutting-down`. Idempotent.
+    /// in-flight writes). Every vehicle whose link is up is sent a last `stopped` plan
+    /// on [`Self::outputs`] first: a transport must keep publishing the outputs until
+    /// this returns (the Zenoh transport drains them before its session closes).
+    /// Afterwards every call that needs the database answers `503 shutting-down`.
+    /// Idempotent.
     pub async fn shutdown(&self) {
         if self.inner.shutting_down.swap(true, Ordering::SeqCst) {
             return;
         }
-        self.inner.fleet.stop_all().await;
+        self.inner.fleet.stop_all(true).await;
         let store = self.inner.store.write().ok().and_then(|mut s| s.take());
         if let Some(mut store) = store {
             for _ in 0..500 {

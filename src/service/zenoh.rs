@@ -8,8 +8,9 @@
 //! - keep a [`ZenohSettings`] in the service's config file (serde, all fields
 //!   optional) and let the flags override it with [`ZenohArgs::apply`];
 //! - run it next to HTTP with [`run`]`(&settings, service.clone(), shutdown_future)`,
-//!   which opens the session, serves until `shutdown_future` completes, then closes
-//!   the session. (When `settings.enabled` is false, [`run`] just waits for shutdown.)
+//!   which opens the session, serves until `shutdown_future` completes, publishes the
+//!   outputs still pending (the farewell `stopped` plans of [`Service::shutdown`], so
+//!   call that first), then closes the session. (When `settings.enabled` is false, [`run`] just waits for shutdown.)
 //!   [`serve`] does the same on a session the caller opened (tests, the demo).
 //!
 //! What [`serve`] does on prefix `P` (default `pursuit`, see `api/zenoh.md`):
@@ -412,7 +413,10 @@ where
 }
 
 /// Serves `service` on an open `session` under `prefix` until `shutdown` completes
-/// (see the module doc for the keys). The session stays open.
+/// (see the module doc for the keys). The session stays open. The outputs the service
+/// sent before `shutdown` completed are published before this returns: complete
+/// `shutdown` after [`Service::shutdown`] so the vehicles get their farewell `stopped`
+/// plans.
 ///
 /// # Errors
 /// When the prefix is invalid or a declaration fails.
@@ -541,6 +545,15 @@ where
         }
     }
     drop(workers);
+    // Whatever the service sent before `shutdown` completed (above all the farewell
+    // `stopped` plans of `Service::shutdown`) still goes out on this session.
+    loop {
+        match outputs.try_recv() {
+            Ok(o) => publish_output(session, &keys, o).await,
+            Err(tokio::sync::broadcast::error::TryRecvError::Lagged(_)) => {}
+            Err(_) => break,
+        }
+    }
     let undeclare = |what: &str, r: ::zenoh::Result<()>| {
         if let Err(e) = r {
             tracing::debug!("undeclaring {what}: {e}");
