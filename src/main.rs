@@ -43,7 +43,7 @@ enum Command {
         out: Option<PathBuf>,
     },
     /// Run the planning service (HTTP + Zenoh).
-    Serve(pursuit::service::config::ServeArgs),
+    Serve(Box<pursuit::service::config::ServeArgs>),
     /// End-to-end demo: in-process service and Zenoh peer, a simulated vehicle
     /// intercepting a target in closed loop.
     Demo(pursuit::demo::DemoArgs),
@@ -118,7 +118,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 }
             }
         }
-        Command::Serve(args) => pursuit::service::config::run(args)?,
+        Command::Serve(args) => pursuit::service::config::run(*args)?,
         Command::Demo(args) => pursuit::demo::run(args)?,
     }
     Ok(ExitCode::SUCCESS)
