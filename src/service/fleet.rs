@@ -618,3 +618,59 @@ async fn sleep_until(deadline: Option<tokio::time::Instant>) {
         None => std::future::pending().await,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pending(t: f64) -> (PendingObservation, oneshot::Receiver<ObserveResult>) {
+        let (tx, rx) = oneshot::channel();
+        let obs = Observation {
+            t,
+            ..Observation::default()
+        };
+        (
+            PendingObservation {
+                obs,
+                reply: Some(tx),
+                wait_for_plan: false,
+            },
+            rx,
+        )
+    }
+
+    #[test]
+    fn the_observation_queue_is_bounded_and_the_latest_wins() {
+        let q = ObservationQueue::new();
+        let tel = Telemetry::new();
+        let extra = 5;
+        let mut replies = Vec::new();
+        for k in 0..OBSERVATION_QUEUE + extra {
+            let (p, rx) = pending(k as f64);
+            q.push(p, &tel);
+            replies.push(rx);
+        }
+        // The oldest were answered `overloaded` at once; the newest are kept in order.
+        for rx in replies.iter_mut().take(extra) {
+            let r = rx.try_recv().expect("answered at once");
+            assert_eq!(r.unwrap_err().code, "overloaded");
+        }
+        assert!(replies[extra].try_recv().is_err(), "still queued");
+        let kept: Vec<f64> = q.drain().iter().map(|p| p.obs.t).collect();
+        assert_eq!(kept.len(), OBSERVATION_QUEUE);
+        assert_eq!(kept.first().copied(), Some(extra as f64));
+        assert_eq!(
+            kept.last().copied(),
+            Some((OBSERVATION_QUEUE + extra - 1) as f64)
+        );
+        assert!(tel
+            .render(&BTreeMap::new())
+            .contains("pursuit_observations_total{outcome=\"dropped\"} 5"));
+        // Closed (actor gone): answered `unavailable`, never queued.
+        q.close();
+        let (p, mut rx) = pending(99.0);
+        q.push(p, &tel);
+        assert_eq!(rx.try_recv().unwrap().unwrap_err().code, "unavailable");
+        assert!(q.drain().is_empty());
+    }
+}

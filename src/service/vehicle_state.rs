@@ -1048,6 +1048,33 @@ mod tests {
     }
 
     #[test]
+    fn observations_during_a_solve_coalesce_into_one_replan_from_the_latest() {
+        let mut v = vehicle(Some(0.2), true);
+        v.observe(&obs(0.0, 0.0), 100.0).unwrap();
+        let job = expect_job(&mut v);
+        // A slow solve: observations covering three update periods arrive meanwhile.
+        for k in 1..=6 {
+            let t = 0.1 * k as f64;
+            v.observe(&obs(t, 0.05 * k as f64), 100.0 + t).unwrap();
+            assert!(v.poll().is_none(), "one solve in flight at most");
+        }
+        v.solved(&job, Ok(answer(straight(40), "converged", Some(3.0))))
+            .unwrap();
+        // One replan, from the latest estimate (t = 0.6), not one per missed period.
+        let next = expect_job(&mut v);
+        assert!((next.t0 - 0.6).abs() < 1e-12, "{}", next.t0);
+        assert!(v.poll().is_none());
+        v.solved(&next, Ok(answer(straight(30), "converged", Some(2.4))))
+            .unwrap();
+        assert_eq!(v.plan().seq, 2);
+        // Not due again before one period after it.
+        v.observe(&obs(0.7, 0.35), 100.7).unwrap();
+        assert!(v.poll().is_none());
+        v.observe(&obs(0.8, 0.4), 100.8).unwrap();
+        assert!((expect_job(&mut v).t0 - 0.8).abs() < 1e-12);
+    }
+
+    #[test]
     fn camera_period_sets_the_update_horizon() {
         let mut v = vehicle(None, true);
         assert_eq!(v.update_period(), defaults().fallback_update_period);
