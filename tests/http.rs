@@ -890,3 +890,213 @@ async fn livez_answers_while_every_core_is_solving() {
     busy.release().await;
     s.stop().await;
 }
+
+/// A `pursuit serve` child process (the real binary) and the HTTP address it logged.
+struct Child {
+    child: std::process::Child,
+    base: String,
+    log: std::sync::mpsc::Receiver<String>,
+}
+
+fn strip_ansi(s: &str) -> String {
+    let mut out = String::new();
+    let mut chars = s.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            for d in chars.by_ref() {
+                if d.is_ascii_alphabetic() {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+impl Child {
+    /// Starts `pursuit serve ARGS` with `env`; returns once it logs its HTTP address.
+    fn spawn(args: &[&str], env: &[(&str, String)]) -> Self {
+        use std::io::BufRead;
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_pursuit"));
+        cmd.arg("serve")
+            .args(args)
+            .env("RUST_LOG", "info")
+            .env("NO_COLOR", "1")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped());
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        let mut child = cmd.spawn().expect("pursuit serve starts");
+        let stderr = child.stderr.take().unwrap();
+        let (tx, log) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(stderr).lines() {
+                let Ok(line) = line else { break };
+                if tx.send(strip_ansi(&line)).is_err() {
+                    break;
+                }
+            }
+        });
+        let mut base = None;
+        let mut seen = Vec::new();
+        while base.is_none() {
+            let line = log
+                .recv_timeout(EVENT_TIMEOUT)
+                .unwrap_or_else(|e| panic!("no HTTP address logged ({e}): {seen:#?}"));
+            seen.push(line.clone());
+            if line.contains("HTTP listening") {
+                let addr = line
+                    .split("addr=")
+                    .nth(1)
+                    .unwrap()
+                    .split_whitespace()
+                    .next();
+                base = Some(format!("http://{}", addr.unwrap()));
+            }
+        }
+        Self {
+            child,
+            base: base.unwrap(),
+            log,
+        }
+    }
+
+    /// Sends `signal` (`TERM`, `INT`); waits for the exit; the log lines after start.
+    fn signal_and_wait(&mut self, signal: &str) -> (std::process::ExitStatus, Vec<String>) {
+        let pid = self.child.id().to_string();
+        let killed = std::process::Command::new("kill")
+            .args([&format!("-{signal}"), &pid])
+            .status()
+            .unwrap();
+        assert!(killed.success());
+        let status = self.child.wait().unwrap();
+        // Everything it wrote, up to the end of its stderr.
+        let mut lines = Vec::new();
+        while let Ok(line) = self.log.recv_timeout(EVENT_TIMEOUT) {
+            lines.push(line);
+        }
+        (status, lines)
+    }
+}
+
+impl Drop for Child {
+    /// A failed test leaves no server behind.
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// The real binary: settings from the config file, the environment and flags (flag >
+/// environment > file), HTTP + Zenoh up, graceful stop on SIGTERM and SIGINT, the
+/// database kept across the restart.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pursuit_serve_binary_reads_file_env_flags_and_stops_on_signals() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("pursuit.toml");
+    std::fs::write(
+        &cfg,
+        "http = \"127.0.0.1:9\"\nauth_tokens = [\"filetok\"]\n[limits]\nmax_horizon = 50.0\nmax_obstacles = 100\n[zenoh]\nmode = \"peer\"\nmulticast_scouting = true\n",
+    )
+    .unwrap();
+    let zport = pursuit::service::zenoh::free_loopback_port().unwrap();
+    let listen = format!("tcp/127.0.0.1:{zport}");
+    let args = [
+        "--config",
+        cfg.to_str().unwrap(),
+        "--http",
+        "127.0.0.1:0",
+        "--zenoh-listen",
+        &listen,
+        "--no-multicast-scouting",
+    ];
+    let env = [
+        (
+            "PURSUIT_DB",
+            dir.path().join("db/p.redb").display().to_string(),
+        ),
+        ("PURSUIT_MAX_OBSTACLES", "3".to_string()),
+    ];
+    let client = reqwest::Client::new();
+    let mut child = Child::spawn(&args, &env);
+    let base = child.base.clone();
+    let url = |p: &str| format!("{base}{p}");
+    let st = client.get(url("/livez")).send().await.unwrap().status();
+    assert_eq!(st, StatusCode::OK);
+    // Auth from the file.
+    let st = client
+        .get(url("/v1/vehicles"))
+        .send()
+        .await
+        .unwrap()
+        .status();
+    assert_eq!(st, StatusCode::UNAUTHORIZED);
+    // Obstacle limit from the environment (over the file's 100), horizon limit from
+    // the file.
+    let mut req = plan_request();
+    req["obstacles"] = json!(vec![
+        json!({"shape":"circle","x":10,"y":10,"radius":0.1});
+        4
+    ]);
+    let resp = client
+        .post(url("/v1/plan"))
+        .bearer_auth("filetok")
+        .json(&req)
+        .send()
+        .await
+        .unwrap();
+    let (st, v) = (resp.status(), resp.json::<Value>().await.unwrap());
+    assert_problem(st, &v, 422, "invalid-field");
+    assert_eq!(v["field"], "obstacles");
+    let mut req = intercept_request();
+    req["horizon"] = json!(60.0);
+    let resp = client
+        .post(url("/v1/intercept-time"))
+        .bearer_auth("filetok")
+        .json(&req)
+        .send()
+        .await
+        .unwrap();
+    let (st, v) = (resp.status(), resp.json::<Value>().await.unwrap());
+    assert_problem(st, &v, 422, "invalid-field");
+    assert_eq!(v["field"], "horizon");
+    let resp = client
+        .put(url("/v1/vehicles/r1"))
+        .bearer_auth("filetok")
+        .json(&vehicle_body())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(resp.status(), StatusCode::CREATED);
+    // The Zenoh session listens where the flag said.
+    assert!(std::net::TcpStream::connect(("127.0.0.1", zport)).is_ok());
+    let (status, log) = child.signal_and_wait("TERM");
+    assert!(status.success(), "{status}: {log:?}");
+    let text = log.join("\n");
+    for needle in ["shutting down", "database closed", "stopped"] {
+        assert!(text.contains(needle), "{needle} missing from\n{text}");
+    }
+
+    // Restart on the same database (token now from the environment, over the file).
+    let mut env = env.to_vec();
+    env.push(("PURSUIT_AUTH_TOKEN", "envtok".to_string()));
+    let mut child = Child::spawn(&args, &env);
+    let base = child.base.clone();
+    let url = |p: &str| format!("{base}{p}");
+    let get = |token: &'static str| client.get(url("/v1/vehicles/r1")).bearer_auth(token).send();
+    assert_eq!(
+        get("filetok").await.unwrap().status(),
+        StatusCode::UNAUTHORIZED
+    );
+    let resp = get("envtok").await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    let v: Value = resp.json().await.unwrap();
+    assert_eq!(v["config"]["planner"], "pure-pursuit");
+    let (status, log) = child.signal_and_wait("INT");
+    assert!(status.success(), "{status}: {log:?}");
+}
