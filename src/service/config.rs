@@ -436,8 +436,15 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
         .thread_name("pursuit")
         .build()
         .context("starting the tokio runtime")?;
-    runtime.block_on(serve(settings, shutdown_signal()))
+    let result = runtime.block_on(serve(settings, shutdown_signal()));
+    // A solve still running on the blocking pool has no one left to answer: do not
+    // let it hold the exit for longer than this.
+    runtime.shutdown_timeout(EXIT_GRACE);
+    result
 }
+
+/// Longest wait at exit for solves still running on the blocking pool.
+const EXIT_GRACE: Duration = Duration::from_secs(2);
 
 /// Serves until `shutdown` resolves, then shuts down gracefully: stops accepting HTTP
 /// connections and finishes in-flight requests, stops the vehicle actors (each vehicle
