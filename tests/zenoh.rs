@@ -261,9 +261,11 @@ async fn vehicle_gets_plans_link_loss_stops_it_and_reconnect_replans() {
     h.service
         .put_vehicle(
             "r1",
-            json!({"limits": {"v_max": 1, "omega_max": 2}, "planner": "pure-pursuit"})
-                .to_string()
-                .as_bytes(),
+            // A link timeout far beyond the test: only the liveliness token can stop it.
+            json!({"limits": {"v_max": 1, "omega_max": 2}, "planner": "pure-pursuit",
+                   "link_timeout": 60})
+            .to_string()
+            .as_bytes(),
         )
         .await
         .unwrap();
@@ -316,6 +318,11 @@ async fn vehicle_gets_plans_link_loss_stops_it_and_reconnect_replans() {
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
     assert_eq!(link, "lost");
+    let metrics = h.service.metrics_text();
+    assert!(
+        metrics.contains("pursuit_link_losses_total{cause=\"liveliness\"} 1"),
+        "{metrics}"
+    );
 
     // It comes back (a new session, a new token): a fresh plan from a cold start.
     let (vs2, vt2) = spawn_vehicle(&h, "r1", State::at_rest(0.5, 0.0, 0.0)).await;
