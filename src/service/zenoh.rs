@@ -16,9 +16,10 @@
 //! What [`serve`] does on prefix `P` (default `pursuit`, see `api/zenoh.md`):
 //! - `P/vehicles/*/observations` → [`Service::observe`]`(id, payload, true)`, in order
 //!   per vehicle (one bounded queue per vehicle; when a vehicle floods faster than the
-//!   service keeps up, the excess is dropped and counted, never queued without bound);
-//! - `P/vehicles/*/mission` → [`Service::put_mission`] (through the same queue, never
-//!   dropped);
+//!   service keeps up, the oldest queued observation is dropped — latest wins — and
+//!   counted, never queued without bound);
+//! - `P/vehicles/*/mission` → [`Service::put_mission`] (through the same queue; beyond
+//!   a few queued missions the oldest is dropped, latest wins);
 //! - liveliness tokens `P/vehicles/*/alive` (subscriber with history, so tokens that
 //!   existed before the service started count) → [`Service::link_up`] /
 //!   [`Service::link_lost`], through the same per-vehicle queue as the observations so
@@ -38,15 +39,19 @@ use ::zenoh::sample::SampleKind;
 use ::zenoh::Session;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
+use std::collections::VecDeque;
 use std::future::Future;
 use std::path::PathBuf;
-use tokio::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use tokio::sync::Notify;
 
 /// Default key prefix.
 pub const DEFAULT_PREFIX: &str = "pursuit";
 
-/// Observations queued per vehicle before the excess is dropped.
+/// Observations queued per vehicle before the oldest is dropped (latest wins).
 const OBSERVATION_QUEUE: usize = 256;
+/// Missions queued per vehicle before the oldest is dropped (latest wins).
+const MISSION_QUEUE: usize = 16;
 
 /// The Zenoh node's role.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
@@ -457,9 +462,9 @@ where
         .map_err(|e| zerr("the intercept-time queryable", e))?;
     let mut outputs = service.outputs();
 
-    let mut workers: HashMap<String, mpsc::Sender<VehicleEvent>> = HashMap::new();
+    let mut workers: HashMap<String, Arc<EventQueue>> = HashMap::new();
     let mut dropped: u64 = 0;
-    let worker = |workers: &mut HashMap<String, mpsc::Sender<VehicleEvent>>, id: &str| {
+    let worker = |workers: &mut HashMap<String, Arc<EventQueue>>, id: &str| {
         workers
             .entry(id.to_string())
             .or_insert_with(|| {
@@ -491,10 +496,7 @@ where
                 };
                 // Through the vehicle's queue, so it is handled after the observations
                 // that arrived before it. Link events are never dropped.
-                let tx = worker(&mut workers, id);
-                if tx.send(event).await.is_err() {
-                    workers.remove(id);
-                }
+                worker(&mut workers, id).push(event);
             }
             out = outputs.recv() => match out {
                 Ok(o) => publish_output(session, &keys, o).await,
@@ -507,10 +509,10 @@ where
                 let Ok(sample) = s else { break };
                 let Some(id) = keys.vehicle_id(sample.key_expr().as_str()) else { continue };
                 let body = sample.payload().to_bytes().into_owned();
-                if worker(&mut workers, id).try_send(VehicleEvent::Observation(body)).is_err() {
+                if worker(&mut workers, id).push(VehicleEvent::Observation(body)) {
                     dropped += 1;
                     if dropped.is_power_of_two() {
-                        tracing::warn!(vehicle = id, dropped, "observation queue full, dropping");
+                        tracing::warn!(vehicle = id, dropped, "observation queue full, dropping the oldest");
                     }
                 }
             }
@@ -518,11 +520,8 @@ where
                 let Ok(sample) = s else { break };
                 let Some(id) = keys.vehicle_id(sample.key_expr().as_str()) else { continue };
                 let body = sample.payload().to_bytes().into_owned();
-                // In order with the vehicle's observations; never dropped.
-                let tx = worker(&mut workers, id);
-                if tx.send(VehicleEvent::Mission(body)).await.is_err() {
-                    workers.remove(id);
-                }
+                // In order with the vehicle's observations; latest wins.
+                worker(&mut workers, id).push(VehicleEvent::Mission(body));
             }
             q = plan_q.recv_async() => {
                 let Ok(query) = q else { break };
@@ -543,6 +542,10 @@ where
                 });
             }
         }
+    }
+    // The workers finish what is queued, then end.
+    for q in workers.values() {
+        q.close();
     }
     drop(workers);
     // Whatever the service sent before `shutdown` completed (above all the farewell
@@ -575,15 +578,87 @@ enum VehicleEvent {
     LinkLost,
 }
 
+/// One vehicle's bounded event queue, in arrival order. Observations beyond
+/// [`OBSERVATION_QUEUE`] and missions beyond [`MISSION_QUEUE`] drop their *oldest*
+/// queued peer (latest wins); link events are never dropped (at most one per token
+/// change).
+#[derive(Default)]
+struct EventQueue {
+    state: Mutex<QueueState>,
+    notify: Notify,
+}
+
+#[derive(Default)]
+struct QueueState {
+    items: VecDeque<VehicleEvent>,
+    closed: bool,
+}
+
+impl EventQueue {
+    fn lock(&self) -> std::sync::MutexGuard<'_, QueueState> {
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Queues `event`; `true` when an older event was dropped to make room.
+    fn push(&self, event: VehicleEvent) -> bool {
+        let dropped = {
+            let mut q = self.lock();
+            let (is_same, cap): (fn(&VehicleEvent) -> bool, usize) = match event {
+                VehicleEvent::Observation(_) => (
+                    |e| matches!(e, VehicleEvent::Observation(_)),
+                    OBSERVATION_QUEUE,
+                ),
+                VehicleEvent::Mission(_) => {
+                    (|e| matches!(e, VehicleEvent::Mission(_)), MISSION_QUEUE)
+                }
+                _ => (|_| false, usize::MAX),
+            };
+            let dropped = if q.items.iter().filter(|e| is_same(e)).count() >= cap {
+                let oldest = q.items.iter().position(is_same);
+                oldest.and_then(|i| q.items.remove(i)).is_some()
+            } else {
+                false
+            };
+            q.items.push_back(event);
+            dropped
+        };
+        self.notify.notify_one();
+        dropped
+    }
+
+    /// The next event; `None` once closed and empty.
+    async fn pop(&self) -> Option<VehicleEvent> {
+        loop {
+            {
+                let mut q = self.lock();
+                if let Some(e) = q.items.pop_front() {
+                    return Some(e);
+                }
+                if q.closed {
+                    return None;
+                }
+            }
+            // `notify_one` stores a permit when nobody waits: no lost wake-up.
+            self.notify.notified().await;
+        }
+    }
+
+    fn close(&self) {
+        self.lock().closed = true;
+        self.notify.notify_one();
+    }
+}
+
 fn spawn_vehicle_worker(
     session: Session,
     keys: Keys,
     service: Service,
     id: String,
-) -> mpsc::Sender<VehicleEvent> {
-    let (tx, mut rx) = mpsc::channel::<VehicleEvent>(OBSERVATION_QUEUE);
+) -> Arc<EventQueue> {
+    let queue = Arc::new(EventQueue::default());
+    let rx = queue.clone();
     tokio::spawn(async move {
-        while let Some(event) = rx.recv().await {
+        while let Some(event) = rx.pop().await {
             match event {
                 VehicleEvent::Observation(body) => {
                     if let Err(p) = service.observe(&id, &body, true).await {
@@ -602,7 +677,7 @@ fn spawn_vehicle_worker(
             }
         }
     });
-    tx
+    queue
 }
 
 fn query_body(query: &::zenoh::query::Query) -> Vec<u8> {
@@ -685,6 +760,43 @@ mod tests {
     struct Cli {
         #[command(flatten)]
         z: ZenohArgs,
+    }
+
+    #[tokio::test]
+    async fn vehicle_event_queue_is_bounded_latest_wins_and_keeps_order() {
+        let q = EventQueue::default();
+        q.push(VehicleEvent::LinkUp);
+        let extra = 10;
+        let mut dropped = 0;
+        for k in 0..OBSERVATION_QUEUE + extra {
+            dropped += usize::from(q.push(VehicleEvent::Observation(k.to_string().into())));
+        }
+        for k in 0..MISSION_QUEUE + 1 {
+            dropped += usize::from(q.push(VehicleEvent::Mission(format!("m{k}").into())));
+        }
+        q.push(VehicleEvent::LinkLost);
+        assert_eq!(dropped, extra + 1);
+        q.close();
+        let mut seen = Vec::new();
+        while let Some(e) = q.pop().await {
+            seen.push(match e {
+                VehicleEvent::Observation(b) | VehicleEvent::Mission(b) => {
+                    String::from_utf8(b).unwrap()
+                }
+                VehicleEvent::LinkUp => "up".into(),
+                VehicleEvent::LinkLost => "lost".into(),
+            });
+        }
+        assert_eq!(seen.len(), 1 + OBSERVATION_QUEUE + MISSION_QUEUE + 1);
+        assert_eq!(seen[0], "up");
+        // The newest observations, in order; the oldest went first.
+        assert_eq!(seen[1], extra.to_string());
+        assert_eq!(
+            seen[OBSERVATION_QUEUE],
+            (OBSERVATION_QUEUE + extra - 1).to_string()
+        );
+        assert_eq!(seen[OBSERVATION_QUEUE + 1], "m1");
+        assert_eq!(seen.last().map(String::as_str), Some("lost"));
     }
 
     #[test]
