@@ -353,7 +353,8 @@ impl Fleet {
             view: view_rx,
             telemetry: self.ctx.telemetry.clone(),
         };
-        let span = tracing::info_span!("vehicle", id = %id);
+        // A root span: the actor outlives the request that created it.
+        let span = tracing::info_span!(parent: None, "vehicle", id = %id);
         let task = tokio::spawn(
             Actor {
                 state,
@@ -571,8 +572,9 @@ impl Actor {
                                     crate::plan::plan_scene(kind, &scene)
                                 })
                                 .await;
-                            if let Err(f) = &result {
-                                tracing::warn!(failure = ?f, "replan failed");
+                            match &result {
+                                Ok(r) => tracing::debug!(status = %r.status, "replan solved"),
+                                Err(f) => tracing::warn!(failure = ?f, "replan failed"),
                             }
                             let _ = tx.send((job, result)).await;
                         }
