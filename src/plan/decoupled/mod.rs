@@ -945,10 +945,7 @@ pub fn plan(scene: &Scene) -> Result<PlanOutcome, ValidationError> {
     extra.insert("switches".into(), json!(main.events.len()));
     extra.insert(
         "tracking_error_rms".into(),
-        json!(super::barrier::tracking_error_rms(
-            &main.trajectory,
-            &scene.aim
-        )),
+        json!(super::barrier::tracking_error_rms(&main.trajectory, &scene.aim)),
     );
     extra.insert("t3".into(), json!(first.map(|e| e.t3)));
     extra.insert("delta".into(), json!(first.map(|e| e.plan.delta)));

@@ -1063,7 +1063,9 @@ mod tests {
 
     #[test]
     fn settings_are_validated_by_name() {
-        let o = crate::plan::Options::new(serde_json::from_str(r#"{"output_dt": 5.0}"#).unwrap());
+        let o = crate::plan::Options::new(
+            serde_json::from_str(r#"{"output_dt": 5.0}"#).unwrap(),
+        );
         assert_eq!(
             InterceptSettings::from_options(&o).unwrap_err().field,
             "options.output_dt"
