@@ -3,11 +3,14 @@
 //! and off, restart persistence, observations → estimate + plan, link loss → `stopped`.
 
 use pursuit::service::config::{RequestLimits, ServiceConfig, VehicleDefaults};
+use pursuit::service::handler::SolveFailure;
 use pursuit::service::http::{router, OPENAPI_YAML, ROUTES};
 use pursuit::service::{Output, Service};
 use reqwest::{Method, StatusCode};
 use serde_json::{json, Value};
 use std::collections::BTreeSet;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::broadcast;
 use tokio::sync::oneshot;
@@ -718,36 +721,95 @@ async fn link_loss_stops_and_reconnect_replans_from_cold_start() {
     s.stop().await;
 }
 
+/// Solver slots held by CPU-bound work (a spin loop on the blocking pool, like a
+/// solve) until [`BusySlots::release`].
+struct BusySlots {
+    release: Arc<AtomicBool>,
+    tasks: Vec<tokio::task::JoinHandle<Result<(), SolveFailure>>>,
+}
+
+impl BusySlots {
+    /// Takes `n` slots of `service`'s solver pool; returns once all `n` are spinning.
+    async fn hold(service: &Service, n: usize) -> Self {
+        let release = Arc::new(AtomicBool::new(false));
+        let (tx, mut started) = tokio::sync::mpsc::unbounded_channel();
+        let mut tasks = Vec::new();
+        for _ in 0..n {
+            let pool = service.solve_pool().clone();
+            let (release, tx) = (release.clone(), tx.clone());
+            tasks.push(tokio::spawn(async move {
+                pool.solve("busy", "request", move || {
+                    let _ = tx.send(());
+                    let mut x = 1u64;
+                    while !release.load(Ordering::Relaxed) {
+                        x = std::hint::black_box(
+                            x.wrapping_mul(6364136223846793005).wrapping_add(1),
+                        );
+                    }
+                    Ok(())
+                })
+                .await
+            }));
+        }
+        for _ in 0..n {
+            tokio::time::timeout(EVENT_TIMEOUT, started.recv())
+                .await
+                .expect("busy solve started")
+                .unwrap();
+        }
+        Self { release, tasks }
+    }
+
+    /// Ends the work; every held solve must have run to completion.
+    async fn release(self) {
+        self.release.store(true, Ordering::Relaxed);
+        for t in self.tasks {
+            t.await.unwrap().expect("busy solve ends normally");
+        }
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn load_shedding_and_deadline() {
-    // No solver slot at all: every solve is shed, with Retry-After.
+    // Both solver slots busy: solves are shed with 503 + Retry-After, validation and
+    // the probes still answer.
     let s = Server::start(ServiceConfig {
         limits: RequestLimits {
-            max_concurrent_solves: 0,
+            max_concurrent_solves: 2,
             retry_after: 3,
             ..RequestLimits::default()
         },
         ..config()
     })
     .await;
-    let resp = s
-        .client
-        .post(s.url("/v1/plan"))
-        .json(&plan_request())
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(resp.headers()["retry-after"], "3");
-    let st = resp.status();
-    assert_problem(st, &resp.json().await.unwrap(), 503, "overloaded");
-    // Validation still answers under load.
+    let busy = BusySlots::hold(&s.service, 2).await;
+    for (path, body) in [
+        ("/v1/plan", plan_request()),
+        ("/v1/intercept-time", intercept_request()),
+    ] {
+        let resp = s.client.post(s.url(path)).json(&body).send().await.unwrap();
+        assert_eq!(resp.headers()["retry-after"], "3", "{path}");
+        let st = resp.status();
+        assert_problem(st, &resp.json().await.unwrap(), 503, "overloaded");
+    }
     let (st, v) = s.call(Method::POST, "/v1/plan", Some(&json!({}))).await;
     assert_problem(st, &v, 422, "invalid-field");
     let (st, _) = s.call(Method::GET, "/livez", None).await;
     assert_eq!(st, StatusCode::OK);
+    busy.release().await;
+    // Slots free again: the same request is solved.
+    let (st, v) = s
+        .call(Method::POST, "/v1/plan", Some(&plan_request()))
+        .await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    let text = s.service.metrics_text();
+    assert!(
+        text.contains("outcome=\"overloaded\"") && text.contains("planner=\"intercept-time\""),
+        "{text}"
+    );
     s.stop().await;
 
-    // A deadline no solve can meet.
+    // A deadline no solve can meet: answered 504, counted.
     let s = Server::start(ServiceConfig {
         limits: RequestLimits {
             solve_deadline: Duration::from_nanos(1),
@@ -776,37 +838,265 @@ async fn load_shedding_and_deadline() {
         "{text}"
     );
     s.stop().await;
-}
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn livez_answers_while_solvers_are_busy() {
+    // A solve that never ends on its own: its caller is answered at the deadline, it
+    // keeps its slot until it really ends.
     let s = Server::start(ServiceConfig {
         limits: RequestLimits {
-            max_concurrent_solves: 2,
+            solve_deadline: Duration::from_millis(200),
+            max_concurrent_solves: 1,
             ..RequestLimits::default()
         },
         ..config()
     })
     .await;
-    let mut req = plan_request();
-    req["obstacles"] = json!((0..256)
-        .map(|i| json!({"shape":"circle","x": 20.0 + i as f64,"y":-20,"radius":0.3}))
-        .collect::<Vec<_>>());
-    let mut solves = Vec::new();
-    for _ in 0..4 {
-        let (c, u, b) = (s.client.clone(), s.url("/v1/plan"), req.clone());
-        solves.push(tokio::spawn(async move {
-            c.post(u).json(&b).send().await.unwrap().status()
-        }));
-    }
-    let (st, _) = s.call(Method::GET, "/livez", None).await;
-    assert_eq!(st, StatusCode::OK);
-    for h in solves {
-        let st = h.await.unwrap();
-        assert!(
-            st == StatusCode::OK || st == StatusCode::SERVICE_UNAVAILABLE,
-            "{st}"
-        );
-    }
+    let (release_tx, release_rx) = std::sync::mpsc::channel::<()>();
+    let r = s
+        .service
+        .solve_pool()
+        .solve("stuck", "request", move || {
+            let _ = release_rx.recv();
+            Ok(())
+        })
+        .await;
+    assert!(matches!(r, Err(SolveFailure::DeadlineExceeded)), "{r:?}");
+    let (st, v) = s
+        .call(Method::POST, "/v1/plan", Some(&plan_request()))
+        .await;
+    assert_problem(st, &v, 503, "overloaded");
+    release_tx.send(()).unwrap();
     s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn livez_answers_while_every_core_is_solving() {
+    let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+    let s = Server::start(ServiceConfig {
+        limits: RequestLimits {
+            max_concurrent_solves: cores,
+            ..RequestLimits::default()
+        },
+        ..config()
+    })
+    .await;
+    // Every core spins in a solver slot (CPU-bound, off the reactor).
+    let busy = BusySlots::hold(&s.service, cores).await;
+    for probe in ["/livez", "/readyz", "/metrics", "/v1/vehicles"] {
+        let resp = s.client.get(s.url(probe)).send().await.unwrap();
+        assert_eq!(resp.status(), StatusCode::OK, "{probe}");
+    }
+    let (st, v) = s.call(Method::GET, "/livez", None).await;
+    assert_eq!((st, v["status"].as_str()), (StatusCode::OK, Some("alive")));
+    busy.release().await;
+    s.stop().await;
+}
+
+/// A `pursuit serve` child process (the real binary) and the HTTP address it logged.
+struct Child {
+    child: std::process::Child,
+    base: String,
+    log: std::sync::mpsc::Receiver<String>,
+}
+
+fn strip_ansi(s: &str) -> String {
+    let mut out = String::new();
+    let mut chars = s.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            for d in chars.by_ref() {
+                if d.is_ascii_alphabetic() {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+impl Child {
+    /// Starts `pursuit serve ARGS` with `env`; returns once it logs its HTTP address.
+    fn spawn(args: &[&str], env: &[(&str, String)]) -> Self {
+        use std::io::BufRead;
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_pursuit"));
+        cmd.arg("serve")
+            .args(args)
+            .env("RUST_LOG", "info")
+            .env("NO_COLOR", "1")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped());
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        let mut child = cmd.spawn().expect("pursuit serve starts");
+        let stderr = child.stderr.take().unwrap();
+        let (tx, log) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(stderr).lines() {
+                let Ok(line) = line else { break };
+                if tx.send(strip_ansi(&line)).is_err() {
+                    break;
+                }
+            }
+        });
+        let mut base = None;
+        let mut seen = Vec::new();
+        while base.is_none() {
+            let line = log
+                .recv_timeout(EVENT_TIMEOUT)
+                .unwrap_or_else(|e| panic!("no HTTP address logged ({e}): {seen:#?}"));
+            seen.push(line.clone());
+            if line.contains("HTTP listening") {
+                let addr = line
+                    .split("addr=")
+                    .nth(1)
+                    .unwrap()
+                    .split_whitespace()
+                    .next();
+                base = Some(format!("http://{}", addr.unwrap()));
+            }
+        }
+        Self {
+            child,
+            base: base.unwrap(),
+            log,
+        }
+    }
+
+    /// Sends `signal` (`TERM`, `INT`); waits for the exit; the log lines after start.
+    fn signal_and_wait(&mut self, signal: &str) -> (std::process::ExitStatus, Vec<String>) {
+        let pid = self.child.id().to_string();
+        let killed = std::process::Command::new("kill")
+            .args([&format!("-{signal}"), &pid])
+            .status()
+            .unwrap();
+        assert!(killed.success());
+        let status = self.child.wait().unwrap();
+        // Everything it wrote, up to the end of its stderr.
+        let mut lines = Vec::new();
+        while let Ok(line) = self.log.recv_timeout(EVENT_TIMEOUT) {
+            lines.push(line);
+        }
+        (status, lines)
+    }
+}
+
+impl Drop for Child {
+    /// A failed test leaves no server behind.
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// The real binary: settings from the config file, the environment and flags (flag >
+/// environment > file), HTTP + Zenoh up, graceful stop on SIGTERM and SIGINT, the
+/// database kept across the restart.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pursuit_serve_binary_reads_file_env_flags_and_stops_on_signals() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("pursuit.toml");
+    std::fs::write(
+        &cfg,
+        "http = \"127.0.0.1:9\"\nauth_tokens = [\"filetok\"]\n[limits]\nmax_horizon = 50.0\nmax_obstacles = 100\n[zenoh]\nmode = \"peer\"\nmulticast_scouting = true\n",
+    )
+    .unwrap();
+    let zport = pursuit::service::zenoh::free_loopback_port().unwrap();
+    let listen = format!("tcp/127.0.0.1:{zport}");
+    let args = [
+        "--config",
+        cfg.to_str().unwrap(),
+        "--http",
+        "127.0.0.1:0",
+        "--zenoh-listen",
+        &listen,
+        "--no-multicast-scouting",
+    ];
+    let env = [
+        (
+            "PURSUIT_DB",
+            dir.path().join("db/p.redb").display().to_string(),
+        ),
+        ("PURSUIT_MAX_OBSTACLES", "3".to_string()),
+    ];
+    let client = reqwest::Client::new();
+    let mut child = Child::spawn(&args, &env);
+    let base = child.base.clone();
+    let url = |p: &str| format!("{base}{p}");
+    let st = client.get(url("/livez")).send().await.unwrap().status();
+    assert_eq!(st, StatusCode::OK);
+    // Auth from the file.
+    let st = client
+        .get(url("/v1/vehicles"))
+        .send()
+        .await
+        .unwrap()
+        .status();
+    assert_eq!(st, StatusCode::UNAUTHORIZED);
+    // Obstacle limit from the environment (over the file's 100), horizon limit from
+    // the file.
+    let mut req = plan_request();
+    req["obstacles"] = json!(vec![
+        json!({"shape":"circle","x":10,"y":10,"radius":0.1});
+        4
+    ]);
+    let resp = client
+        .post(url("/v1/plan"))
+        .bearer_auth("filetok")
+        .json(&req)
+        .send()
+        .await
+        .unwrap();
+    let (st, v) = (resp.status(), resp.json::<Value>().await.unwrap());
+    assert_problem(st, &v, 422, "invalid-field");
+    assert_eq!(v["field"], "obstacles");
+    let mut req = intercept_request();
+    req["horizon"] = json!(60.0);
+    let resp = client
+        .post(url("/v1/intercept-time"))
+        .bearer_auth("filetok")
+        .json(&req)
+        .send()
+        .await
+        .unwrap();
+    let (st, v) = (resp.status(), resp.json::<Value>().await.unwrap());
+    assert_problem(st, &v, 422, "invalid-field");
+    assert_eq!(v["field"], "horizon");
+    let resp = client
+        .put(url("/v1/vehicles/r1"))
+        .bearer_auth("filetok")
+        .json(&vehicle_body())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(resp.status(), StatusCode::CREATED);
+    // The Zenoh session listens where the flag said.
+    assert!(std::net::TcpStream::connect(("127.0.0.1", zport)).is_ok());
+    let (status, log) = child.signal_and_wait("TERM");
+    assert!(status.success(), "{status}: {log:?}");
+    let text = log.join("\n");
+    for needle in ["shutting down", "database closed", "stopped"] {
+        assert!(text.contains(needle), "{needle} missing from\n{text}");
+    }
+
+    // Restart on the same database (token now from the environment, over the file).
+    let mut env = env.to_vec();
+    env.push(("PURSUIT_AUTH_TOKEN", "envtok".to_string()));
+    let mut child = Child::spawn(&args, &env);
+    let base = child.base.clone();
+    let url = |p: &str| format!("{base}{p}");
+    let get = |token: &'static str| client.get(url("/v1/vehicles/r1")).bearer_auth(token).send();
+    assert_eq!(
+        get("filetok").await.unwrap().status(),
+        StatusCode::UNAUTHORIZED
+    );
+    let resp = get("envtok").await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    let v: Value = resp.json().await.unwrap();
+    assert_eq!(v["config"]["planner"], "pure-pursuit");
+    let (status, log) = child.signal_and_wait("INT");
+    assert!(status.success(), "{status}: {log:?}");
 }
