@@ -6,7 +6,9 @@
 #[path = "obstacle_check/mod.rs"]
 mod obstacle_check;
 
-use obstacle_check::{arc, limits_hold, min_true_clearance, request};
+use obstacle_check::{
+    arc, independent_check, limits_hold, min_true_clearance, request, scene, SceneRanges,
+};
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngSeed};
 use pursuit::model::trajectory::check_consistency;
@@ -173,65 +175,24 @@ fn bad_options_are_rejected_with_the_field_named() {
     assert_eq!(plan(&nan).unwrap_err().field, "obstacles[0].y");
 }
 
-#[derive(Debug, Clone)]
-struct Case {
-    req: PlanRequest,
-}
-
-fn case() -> impl Strategy<Value = Case> {
-    (
-        (-1.0..1.0f64, -1.0..1.0f64, -3.1..3.1f64),
-        (3.0..5.0f64, -3.1..3.1f64, -0.3..0.3f64, -0.3..0.3f64),
-        prop::collection::vec(
-            (
-                0.3..0.7f64,
-                -0.6..0.6f64,
-                0.15..0.4f64,
-                -0.4..0.4f64,
-                -0.4..0.4f64,
-                any::<bool>(),
-            ),
-            1..4,
-        ),
-        any::<bool>(),
-        any::<bool>(),
+/// Randomised scenes: up to three obstacles (the first possibly a triangle), moving or
+/// not, between the pursuer and the target, with slew limits or without.
+fn case() -> impl Strategy<Value = PlanRequest> {
+    let ranges = SceneRanges {
+        target_dist: 3.0..5.0,
+        target_speed: 0.3,
+        lateral: 0.6,
+        radius: 0.15..0.4,
+        obstacle_speed: 0.4,
+        count: 1..4,
+        polygons: true,
+        rates: true,
+    };
+    scene(
+        ranges,
+        "barrier",
+        r#""horizon_steps": 12, "sqp_iterations": 3, "time_limit": 20"#,
     )
-        .prop_map(
-            |((px, py, th), (dist, dir, tvx, tvy), obs, polygon, rate)| {
-                let (tx, ty) = (px + dist * dir.cos(), py + dist * dir.sin());
-                let (ux, uy) = (dir.cos(), dir.sin());
-                let mut obstacles = Vec::new();
-                for (i, (f, lat, r, vx, vy, moving)) in obs.into_iter().enumerate() {
-                    let cx = px + f * dist * ux - lat * uy;
-                    let cy = py + f * dist * uy + lat * ux;
-                    let o = if polygon && i == 0 {
-                        Obstacle::polygon(vec![
-                            [cx - r, cy - r],
-                            [cx + r, cy - 0.5 * r],
-                            [cx, cy + r],
-                        ])
-                    } else {
-                        Obstacle::circle(cx, cy, r)
-                    };
-                    obstacles.push(if moving { o.moving(vx, vy) } else { o });
-                }
-                let json = format!(
-                    r#"{{"pursuer": {{"x": {px}, "y": {py}, "theta": {th}}},
-                    "limits": {{"v_max": 1, "omega_max": 2 {rate}}},
-                    "target": {{"x": {tx}, "y": {ty}, "vx": {tvx}, "vy": {tvy}}},
-                    "planner": "barrier",
-                    "options": {{"horizon_steps": 12, "sqp_iterations": 3, "time_limit": 20}}}}"#,
-                    rate = if rate {
-                        r#", "a_max": 1.5, "alpha_max": 6"#
-                    } else {
-                        ""
-                    }
-                );
-                let mut req = request(&json);
-                req.obstacles = obstacles;
-                Case { req }
-            },
-        )
 }
 
 proptest! {
@@ -246,23 +207,12 @@ proptest! {
     /// agrees: no collision reported ⇒ our own fine sampling finds none; limits and
     /// the ZOH convention hold at every point.
     #[test]
-    fn randomised_scenes_agree_with_an_independent_check(c in case()) {
-        let req = c.req;
+    fn randomised_scenes_agree_with_an_independent_check(req in case()) {
         let r = plan(&req).unwrap();
-        let own = min_true_clearance(&r.trajectory, &req.obstacles);
-        if r.status != "collided" {
-            prop_assert_eq!(r.metrics.collisions, 0);
-            prop_assert!(own >= -1e-6, "status {} but own clearance {}", r.status, own);
-        } else {
+        let collided = r.status == "collided";
+        independent_check(&req, &r, collided)?;
+        if collided {
             prop_assert!(r.metrics.collisions > 0);
-        }
-        if own < -1e-3 {
-            prop_assert_eq!(r.status.as_str(), "collided");
-        }
-        let (err, ok) = check_consistency(&r.trajectory, &req.limits, 1e-9);
-        prop_assert!(err < 1e-9 && ok, "consistency {}", err);
-        if let Err(e) = limits_hold(&r.trajectory, &req.limits) {
-            prop_assert!(false, "{}", e);
         }
         prop_assert!(["intercepted", "timeout", "collided"].contains(&r.status.as_str()));
     }

@@ -7,12 +7,14 @@
 #[path = "obstacle_check/mod.rs"]
 mod obstacle_check;
 
-use obstacle_check::{limits_hold, min_true_clearance, request};
+use obstacle_check::{
+    independent_check, limits_hold, min_true_clearance, request, scene, SceneRanges,
+};
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngSeed};
 use pursuit::evaluate::{evaluate, Aim};
 use pursuit::model::trajectory::{check_consistency, sample};
-use pursuit::model::{Obstacle, SegmentMode};
+use pursuit::model::SegmentMode;
 use pursuit::plan::intercept::{self, InterceptProblem, InterceptSettings};
 use pursuit::plan::{plan, Weights};
 use pursuit::wire::PlanRequest;
@@ -162,57 +164,25 @@ fn bad_options_are_rejected_with_the_field_named() {
     assert_eq!(plan(&none).unwrap_err().field, "target");
 }
 
-#[derive(Debug, Clone)]
-struct Case {
-    req: PlanRequest,
-}
-
-fn case() -> impl Strategy<Value = Case> {
-    (
-        (-1.0..1.0f64, -1.0..1.0f64, -3.1..3.1f64),
-        (3.0..4.5f64, -3.1..3.1f64, -0.2..0.2f64, -0.2..0.2f64),
-        prop::collection::vec(
-            (
-                0.3..0.7f64,
-                -0.5..0.5f64,
-                0.15..0.35f64,
-                -0.3..0.3f64,
-                -0.3..0.3f64,
-                any::<bool>(),
-            ),
-            1..3,
-        ),
+/// Randomised scenes: up to two circles, moving or not, between the pursuer and the
+/// target.
+fn case() -> impl Strategy<Value = PlanRequest> {
+    let ranges = SceneRanges {
+        target_dist: 3.0..4.5,
+        target_speed: 0.2,
+        lateral: 0.5,
+        radius: 0.15..0.35,
+        obstacle_speed: 0.3,
+        count: 1..3,
+        polygons: false,
+        rates: false,
+    };
+    // cheaper intercept solves keep the debug test fast
+    scene(
+        ranges,
+        "decoupled",
+        r#""time_limit": 20, "nodes": 16, "starts": 1, "polish": false"#,
     )
-        .prop_map(|((px, py, th), (dist, dir, tvx, tvy), obs)| {
-            let (tx, ty) = (px + dist * dir.cos(), py + dist * dir.sin());
-            let (ux, uy) = (dir.cos(), dir.sin());
-            let obstacles = obs
-                .into_iter()
-                .map(|(f, lat, r, vx, vy, moving)| {
-                    let o = Obstacle::circle(
-                        px + f * dist * ux - lat * uy,
-                        py + f * dist * uy + lat * ux,
-                        r,
-                    );
-                    if moving {
-                        o.moving(vx, vy)
-                    } else {
-                        o
-                    }
-                })
-                .collect();
-            // cheaper intercept solves keep the debug test fast
-            let json = format!(
-                r#"{{"pursuer": {{"x": {px}, "y": {py}, "theta": {th}}},
-                    "limits": {{"v_max": 1, "omega_max": 2}},
-                    "target": {{"x": {tx}, "y": {ty}, "vx": {tvx}, "vy": {tvy}}},
-                    "planner": "decoupled",
-                    "options": {{"time_limit": 20, "nodes": 16, "starts": 1, "polish": false}}}}"#
-            );
-            let mut req = request(&json);
-            req.obstacles = obstacles;
-            Case { req }
-        })
 }
 
 proptest! {
@@ -224,23 +194,10 @@ proptest! {
     })]
 
     #[test]
-    fn randomised_scenes_agree_with_an_independent_check(c in case()) {
-        let req = c.req;
+    fn randomised_scenes_agree_with_an_independent_check(req in case()) {
         let r = plan(&req).unwrap();
-        let own = min_true_clearance(&r.trajectory, &req.obstacles);
         let collided = r.status == "collided" || r.status == "collision-unavoidable";
-        if !collided {
-            prop_assert_eq!(r.metrics.collisions, 0);
-            prop_assert!(own >= -1e-6, "status {} but own clearance {}", r.status, own);
-        }
-        if own < -1e-3 {
-            prop_assert!(collided, "penetration {} but status {}", own, r.status);
-        }
-        let (err, ok) = check_consistency(&r.trajectory, &req.limits, 1e-9);
-        prop_assert!(err < 1e-9 && ok);
-        if let Err(e) = limits_hold(&r.trajectory, &req.limits) {
-            prop_assert!(false, "{}", e);
-        }
+        independent_check(&req, &r, collided)?;
         prop_assert!(r.trajectory.iter().all(|p| p.mode.is_some()));
     }
 }
