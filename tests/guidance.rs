@@ -4,7 +4,7 @@
 
 use pursuit::model::trajectory::check_consistency;
 use pursuit::model::{Limits, State, TargetMotion};
-use pursuit::plan::guidance::{simulate, Law};
+use pursuit::plan::guidance::{simulate, GuidanceRun, Law};
 use pursuit::wire::{parse_json, PlanRequest};
 
 fn lim() -> Limits {
@@ -14,6 +14,19 @@ fn lim() -> Limits {
         a_max: None,
         alpha_max: None,
     }
+}
+
+/// Closed-loop run of `law` (navigation constant `n`) from rest at the origin, heading
+/// along +x, under `limits`: capture radius 0.05 m, steps of 0.01 s, `time_limit` in s.
+fn from_origin(
+    law: Law,
+    n: f64,
+    limits: &Limits,
+    tg: &TargetMotion,
+    time_limit: f64,
+) -> GuidanceRun {
+    let start = State::at_rest(0.0, 0.0, 0.0);
+    simulate(law, n, &start, limits, tg, 0.05, 0.01, time_limit)
 }
 
 fn targets() -> [(&'static str, TargetMotion); 3] {
@@ -45,16 +58,7 @@ fn every_law_captures_every_target_within_limits() {
         let lb =
             pursuit::plan::intercept::lower_bound(pursuit::model::Vec2::zeros(), 1.0, &tg).unwrap();
         for law in [Law::PurePursuit, Law::Ppn, Law::Tpn] {
-            let run = simulate(
-                law,
-                3.0,
-                &State::at_rest(0.0, 0.0, 0.0),
-                &lim(),
-                &tg,
-                0.05,
-                0.01,
-                60.0,
-            );
+            let run = from_origin(law, 3.0, &lim(), &tg, 60.0);
             let t = run
                 .t_intercept
                 .unwrap_or_else(|| panic!("{law:?} missed the {name} target"));
@@ -72,40 +76,13 @@ fn every_law_captures_every_target_within_limits() {
 #[test]
 fn navigation_constant_changes_ppn() {
     let tg = targets()[1].1;
-    let a = simulate(
-        Law::Ppn,
-        3.0,
-        &State::at_rest(0.0, 0.0, 0.0),
-        &lim(),
-        &tg,
-        0.05,
-        0.01,
-        60.0,
-    );
-    let b = simulate(
-        Law::Ppn,
-        5.0,
-        &State::at_rest(0.0, 0.0, 0.0),
-        &lim(),
-        &tg,
-        0.05,
-        0.01,
-        60.0,
-    );
+    let a = from_origin(Law::Ppn, 3.0, &lim(), &tg, 60.0);
+    let b = from_origin(Law::Ppn, 5.0, &lim(), &tg, 60.0);
     assert!(a.t_intercept.is_some() && b.t_intercept.is_some());
     assert!(a.trajectory[50].theta != b.trajectory[50].theta);
     // N = 0: PPN never turns, the straight line misses a target off the bow.
     let off = targets()[0].1;
-    let z = simulate(
-        Law::Ppn,
-        0.0,
-        &State::at_rest(0.0, 0.0, 0.0),
-        &lim(),
-        &off,
-        0.05,
-        0.01,
-        20.0,
-    );
+    let z = from_origin(Law::Ppn, 0.0, &lim(), &off, 20.0);
     assert!(z.t_intercept.is_none());
     assert!(z.trajectory.iter().all(|p| p.omega == 0.0));
 }
@@ -118,16 +95,7 @@ fn rate_limits_are_respected() {
         ..lim()
     };
     let tg = targets()[1].1;
-    let run = simulate(
-        Law::Tpn,
-        3.0,
-        &State::at_rest(0.0, 0.0, 0.0),
-        &l,
-        &tg,
-        0.05,
-        0.01,
-        60.0,
-    );
+    let run = from_origin(Law::Tpn, 3.0, &l, &tg, 60.0);
     assert!(run.t_intercept.is_some());
     for w in run.trajectory.windows(2) {
         let dt = w[1].t - w[0].t;

@@ -28,6 +28,12 @@ fn problem(st: State, l: Limits, tg: TargetMotion, w: Weights) -> InterceptProbl
     p
 }
 
+/// [`problem`] from rest at the origin heading along +x, with `v_max` 1 m/s and
+/// `omega_max` 1 rad/s.
+fn unit_problem(tg: TargetMotion, w: Weights) -> InterceptProblem {
+    problem(State::at_rest(0.0, 0.0, 0.0), lim(1.0, 1.0), tg, w)
+}
+
 fn crossing() -> InterceptProblem {
     problem(
         State::at_rest(0.0, 0.0, 0.0),
@@ -107,9 +113,7 @@ fn crossing_and_behind_targets_converge_with_small_residuals() {
     let cases = [
         crossing(),
         // Target behind the pursuer.
-        problem(
-            State::at_rest(0.0, 0.0, 0.0),
-            lim(1.0, 1.0),
+        unit_problem(
             TargetMotion::constant_velocity(-3.0, 0.5, 0.0, 0.3),
             Weights::default(),
         ),
@@ -254,9 +258,7 @@ fn lower_bound_formula_and_every_intercept_respects_it() {
 
 #[test]
 fn wt_zero_with_non_escaping_target_is_reported_unbounded() {
-    let p = problem(
-        State::at_rest(0.0, 0.0, 0.0),
-        lim(1.0, 1.0),
+    let p = unit_problem(
         TargetMotion::stationary(3.0, 0.0),
         Weights {
             wt: 0.0,
@@ -268,9 +270,7 @@ fn wt_zero_with_non_escaping_target_is_reported_unbounded() {
     assert!(!s.feasible);
     assert!(s.reason.as_deref().unwrap().contains("T → ∞"));
     // A turning target with wd = 0 revisits its circle: also unbounded.
-    let p = problem(
-        State::at_rest(0.0, 0.0, 0.0),
-        lim(1.0, 1.0),
+    let p = unit_problem(
         TargetMotion {
             x: 2.0,
             y: 0.0,
@@ -286,9 +286,7 @@ fn wt_zero_with_non_escaping_target_is_reported_unbounded() {
     );
     assert_eq!(solve(&p).unwrap().status, InterceptStatus::Unbounded);
     // wt = 0 with a target moving away has a finite optimum.
-    let p = problem(
-        State::at_rest(0.0, 0.0, 0.0),
-        lim(1.0, 1.0),
+    let p = unit_problem(
         TargetMotion::constant_velocity(3.0, 0.0, 0.3, 0.0),
         Weights {
             wt: 0.0,
@@ -302,9 +300,7 @@ fn wt_zero_with_non_escaping_target_is_reported_unbounded() {
 #[test]
 fn infeasible_cases_are_answers_not_errors() {
     // Faster target running away: no meeting time, no lower bound.
-    let p = problem(
-        State::at_rest(0.0, 0.0, 0.0),
-        lim(1.0, 1.0),
+    let p = unit_problem(
         TargetMotion::constant_velocity(2.0, 0.0, 1.5, 0.0),
         Weights::default(),
     );
@@ -319,12 +315,7 @@ fn infeasible_cases_are_answers_not_errors() {
     assert!(!s.feasible && s.status == InterceptStatus::Infeasible);
     assert!(s.reason.unwrap().contains("lower bound"));
     // Horizon above the lower bound but too short to turn around for a target behind.
-    let mut p = problem(
-        State::at_rest(0.0, 0.0, 0.0),
-        lim(1.0, 1.0),
-        TargetMotion::stationary(-2.0, 0.0),
-        Weights::default(),
-    );
+    let mut p = unit_problem(TargetMotion::stationary(-2.0, 0.0), Weights::default());
     p.settings.nodes = 16;
     p.settings.starts = 1;
     p.horizon = Some(2.2);

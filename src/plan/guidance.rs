@@ -300,19 +300,16 @@ mod tests {
         }
     }
 
+    /// Closed-loop run from rest at the origin under [`lim`], capture radius 0.05 m.
+    fn from_origin(law: Law, n: f64, tg: &TargetMotion, dt: f64, time_limit: f64) -> GuidanceRun {
+        let start = State::at_rest(0.0, 0.0, 0.0);
+        simulate(law, n, &start, &lim(), tg, 0.05, dt, time_limit)
+    }
+
     #[test]
     fn pure_pursuit_goes_straight_at_a_target_ahead() {
         let tg = TargetMotion::stationary(3.0, 0.0);
-        let run = simulate(
-            Law::PurePursuit,
-            3.0,
-            &State::at_rest(0.0, 0.0, 0.0),
-            &lim(),
-            &tg,
-            0.05,
-            0.01,
-            10.0,
-        );
+        let run = from_origin(Law::PurePursuit, 3.0, &tg, 0.01, 10.0);
         let t = run.t_intercept.unwrap();
         assert!((t - 2.95).abs() < 1e-6, "{t}");
         assert!(run.trajectory.iter().all(|p| p.y.abs() < 1e-12));
@@ -322,16 +319,7 @@ mod tests {
     fn laws_capture_a_crossing_target_and_obey_limits() {
         let tg = TargetMotion::constant_velocity(5.0, -2.0, 0.0, 0.4);
         for law in [Law::PurePursuit, Law::Ppn, Law::Tpn] {
-            let run = simulate(
-                law,
-                3.0,
-                &State::at_rest(0.0, 0.0, 0.0),
-                &lim(),
-                &tg,
-                0.05,
-                0.01,
-                60.0,
-            );
+            let run = from_origin(law, 3.0, &tg, 0.01, 60.0);
             assert!(run.t_intercept.is_some(), "{law:?}");
             assert!(run.final_error <= 0.05 + 1e-9);
             let (err, ok) = check_consistency(&run.trajectory, &lim(), 1e-9);
@@ -342,16 +330,7 @@ mod tests {
     #[test]
     fn unreachable_target_times_out() {
         let tg = TargetMotion::constant_velocity(2.0, 0.0, 2.0, 0.0);
-        let run = simulate(
-            Law::Ppn,
-            3.0,
-            &State::at_rest(0.0, 0.0, 0.0),
-            &lim(),
-            &tg,
-            0.05,
-            0.02,
-            5.0,
-        );
+        let run = from_origin(Law::Ppn, 3.0, &tg, 0.02, 5.0);
         assert!(run.t_intercept.is_none());
         assert_eq!(run.status(), "timeout");
         assert!((run.trajectory.last().unwrap().t - 5.0).abs() < 1e-9);
