@@ -49,6 +49,57 @@ pub mod idx {
 }
 use idx::*;
 
+/// `dt` seconds of `q̇ = rhs(q)` by classical RK4 in `⌈dt / max_substep⌉` equal
+/// sub-steps (at least 1, at most 1000); `q` itself when `dt <= 0`.
+pub(crate) fn rk4<const D: usize>(
+    q: &SVector<f64, D>,
+    dt: f64,
+    max_substep: f64,
+    rhs: impl Fn(&SVector<f64, D>) -> SVector<f64, D>,
+) -> SVector<f64, D> {
+    if dt <= 0.0 {
+        return *q;
+    }
+    let n = (dt / max_substep).ceil().clamp(1.0, 1000.0) as usize;
+    let h = dt / n as f64;
+    let mut y = *q;
+    for _ in 0..n {
+        let k1 = rhs(&y);
+        let k2 = rhs(&(y + k1 * (0.5 * h)));
+        let k3 = rhs(&(y + k2 * (0.5 * h)));
+        let k4 = rhs(&(y + k3 * h));
+        y += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+    }
+    y
+}
+
+/// Column `j` of the Jacobian of `f` at `q` by central differences, with the step
+/// `1e-6·max(|q_j|, 1)`.
+pub(crate) fn central_column<const D: usize>(
+    q: &SVector<f64, D>,
+    j: usize,
+    f: impl Fn(&SVector<f64, D>) -> SVector<f64, D>,
+) -> SVector<f64, D> {
+    let h = 1e-6 * q[j].abs().max(1.0);
+    let mut qp = *q;
+    let mut qm = *q;
+    qp[j] += h;
+    qm[j] -= h;
+    (f(&qp) - f(&qm)) / (2.0 * h)
+}
+
+/// The Jacobian of `f` at `q` by central differences ([`central_column`] per column).
+fn central_jacobian<const D: usize>(
+    q: &SVector<f64, D>,
+    f: impl Fn(&SVector<f64, D>) -> SVector<f64, D>,
+) -> SMatrix<f64, D, D> {
+    let mut m = SMatrix::<f64, D, D>::zeros();
+    for j in 0..D {
+        m.set_column(j, &central_column(q, j, &f));
+    }
+    m
+}
+
 /// How the filter treats the slip states.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -88,34 +139,12 @@ impl ProcessModel {
 
     /// The state after `dt` seconds (RK4 sub-steps).
     pub fn step(&self, q: &StateVec, dt: f64) -> StateVec {
-        if dt <= 0.0 {
-            return *q;
-        }
-        let n = (dt / self.max_substep).ceil().clamp(1.0, 1000.0) as usize;
-        let h = dt / n as f64;
-        let mut y = *q;
-        for _ in 0..n {
-            let k1 = self.rhs(&y);
-            let k2 = self.rhs(&(y + k1 * (0.5 * h)));
-            let k3 = self.rhs(&(y + k2 * (0.5 * h)));
-            let k4 = self.rhs(&(y + k3 * h));
-            y += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
-        }
-        y
+        rk4(q, dt, self.max_substep, |y| self.rhs(y))
     }
 
     /// Jacobian `F = ∂q̇/∂q` of the continuous model, by central differences.
     pub fn rhs_jacobian(&self, q: &StateVec) -> Cov {
-        let mut f = Cov::zeros();
-        for j in 0..N {
-            let h = 1e-6 * q[j].abs().max(1.0);
-            let mut qp = *q;
-            let mut qm = *q;
-            qp[j] += h;
-            qm[j] -= h;
-            f.set_column(j, &((self.rhs(&qp) - self.rhs(&qm)) / (2.0 * h)));
-        }
-        f
+        central_jacobian(q, |y| self.rhs(y))
     }
 
     /// The state after `dt` seconds (RK4 sub-steps) and the transition matrix of the
@@ -147,17 +176,7 @@ impl ProcessModel {
     /// Jacobian `Φ = ∂ step(q, dt)/∂q` of the discrete map by central differences
     /// (reference for [`ProcessModel::step_with_jacobian`]).
     pub fn jacobian(&self, q: &StateVec, dt: f64) -> Cov {
-        let mut phi = Cov::zeros();
-        for j in 0..N {
-            let h = 1e-6 * q[j].abs().max(1.0);
-            let mut qp = *q;
-            let mut qm = *q;
-            qp[j] += h;
-            qm[j] -= h;
-            let d = (self.step(&qp, dt) - self.step(&qm, dt)) / (2.0 * h);
-            phi.set_column(j, &d);
-        }
-        phi
+        central_jacobian(q, |y| self.step(y, dt))
     }
 
     /// Discrete process noise for a step of `dt` seconds (`diag(q_c)·dt`).

@@ -37,6 +37,7 @@
 //! with the best-conditioned eigenvector matrix `W` is kept (the robust-placement
 //! criterion of Kautsky–Nichols–Van Dooren).
 
+use super::ekf::{central_column, rk4};
 use super::observer::{validate_observation, ObservationLimits};
 use super::slip::{pose_rate, SlipModel};
 use super::RobotGeometry;
@@ -353,20 +354,7 @@ impl LuenbergerObserver {
     }
 
     fn propagate(&self, q: &Q, dt: f64) -> Q {
-        if dt <= 0.0 {
-            return *q;
-        }
-        let n = (dt / self.config.max_substep).ceil().clamp(1.0, 1000.0) as usize;
-        let h = dt / n as f64;
-        let mut y = *q;
-        for _ in 0..n {
-            let k1 = self.rhs(&y);
-            let k2 = self.rhs(&(y + k1 * (0.5 * h)));
-            let k3 = self.rhs(&(y + k2 * (0.5 * h)));
-            let k4 = self.rhs(&(y + k3 * h));
-            y += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
-        }
-        y
+        rk4(q, dt, self.config.max_substep, |y| self.rhs(y))
     }
 
     /// `A` (`dim × dim`) of the discretised linearised model at `q` over the period.
@@ -374,12 +362,7 @@ impl LuenbergerObserver {
         let t = self.config.period_s;
         let mut a = DMatrix::<f64>::zeros(dim, dim);
         for j in 0..dim {
-            let h = 1e-6 * q[j].abs().max(1.0);
-            let mut qp = *q;
-            let mut qm = *q;
-            qp[j] += h;
-            qm[j] -= h;
-            let d = (self.propagate(&qp, t) - self.propagate(&qm, t)) / (2.0 * h);
+            let d = central_column(q, j, |y| self.propagate(y, t));
             for i in 0..dim {
                 a[(i, j)] = d[i];
             }
