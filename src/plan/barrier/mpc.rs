@@ -1059,15 +1059,20 @@ mod tests {
         }
     }
 
-    #[test]
-    fn horizon_ends_at_t_end() {
-        let mut mpc = BarrierMpc::new(
+    /// An MPC with the default configuration, limits and weights and no obstacles.
+    fn default_mpc(target: TargetMotion) -> BarrierMpc {
+        BarrierMpc::new(
             MpcConfig::default(),
             Limits::default(),
             Weights::default(),
-            TargetMotion::stationary(5.0, 0.0),
+            target,
             vec![],
-        );
+        )
+    }
+
+    #[test]
+    fn horizon_ends_at_t_end() {
+        let mut mpc = default_mpc(TargetMotion::stationary(5.0, 0.0));
         mpc.set_horizon(1.0, 9.0);
         let total: f64 = mpc.h.iter().sum();
         assert!((total - 8.0).abs() < 1e-9);
@@ -1079,13 +1084,7 @@ mod tests {
 
     #[test]
     fn one_step_heads_for_a_stationary_target() {
-        let mut mpc = BarrierMpc::new(
-            MpcConfig::default(),
-            Limits::default(),
-            Weights::default(),
-            TargetMotion::stationary(0.0, 4.0),
-            vec![],
-        );
+        let mut mpc = default_mpc(TargetMotion::stationary(0.0, 4.0));
         let s = State::at_rest(0.0, 0.0, 0.0);
         let r = mpc.step(&s, 0.0, (0.0, 0.0), 5.0);
         assert!(r.feasible && r.iterations >= 1);

@@ -375,25 +375,30 @@ fn avoider_stays_clear(ctx: &Ctx, av: &Avoider, s: &State, t: f64, horizon: f64)
     true
 }
 
-/// A placeholder plan for replayed events.
+/// A placeholder avoidance plan for a replayed switch at `t3` from `s`.
+fn replay_plan(av: Avoider, t3: f64, s: &State) -> AvoidPlan {
+    AvoidPlan {
+        avoider: av,
+        t_hit: t3,
+        t3,
+        lead: 0.0,
+        t3_index: 0,
+        delta: 0.0,
+        delta_max: f64::INFINITY,
+        cost: 0.0,
+        feasible: true,
+        min_clearance: 0.0,
+        resume_state: *s,
+        evaluations: 0,
+        tau_in: 0.0,
+    }
+}
+
+/// A placeholder event for replayed switches.
 fn replay_event(av: Avoider, t3: f64, s: &State) -> SwitchEvent {
     SwitchEvent {
         obstacle: av.obstacle,
-        plan: AvoidPlan {
-            avoider: av,
-            t_hit: t3,
-            t3,
-            lead: 0.0,
-            t3_index: 0,
-            delta: 0.0,
-            delta_max: f64::INFINITY,
-            cost: 0.0,
-            feasible: true,
-            min_clearance: 0.0,
-            resume_state: *s,
-            evaluations: 0,
-            tau_in: 0.0,
-        },
+        plan: replay_plan(av, t3, s),
         t_detect: t3,
         t3,
         tau_in: 0.0,
@@ -481,22 +486,7 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                 if let Some(sched) = replay {
                     if pending.is_none() {
                         if let Some(&(t3, _, av)) = sched.get(next_replay) {
-                            let plan = AvoidPlan {
-                                avoider: av,
-                                t_hit: t3,
-                                t3,
-                                lead: 0.0,
-                                t3_index: 0,
-                                delta: 0.0,
-                                delta_max: f64::INFINITY,
-                                cost: 0.0,
-                                feasible: true,
-                                min_clearance: 0.0,
-                                resume_state: s,
-                                evaluations: 0,
-                                tau_in: 0.0,
-                            };
-                            *pending = Some((plan, 0.0, t3));
+                            *pending = Some((replay_plan(av, t3, &s), 0.0, t3));
                         }
                     }
                 } else if pending.is_none() && need_check {
