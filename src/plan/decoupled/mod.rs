@@ -185,6 +185,25 @@ impl Ctx<'_> {
         }
     }
 
+    /// Plans the avoidance of the buffer entry at `t_hit` (point `hit_index` of the
+    /// predicted tracking `path`) into `obstacle`'s buffer, smoothing windows counted
+    /// from `window_from`; records the planning time.
+    fn plan_switch(
+        &mut self,
+        path: &[TrajectoryPoint],
+        hit_index: usize,
+        t_hit: f64,
+        obstacle: usize,
+        window_from: Option<f64>,
+    ) -> AvoidPlan {
+        let clock = Instant::now();
+        let (scene, set) = (self.scene, &self.set);
+        let inp = plan_input(scene, &scene.limits, &self.target, set, window_from);
+        let plan = plan_avoidance(&inp, path, hit_index, t_hit, obstacle);
+        self.plan_ms.push(clock.elapsed().as_secs_f64() * 1e3);
+        plan
+    }
+
     fn course_control(&self, s: &State, t: f64) -> (f64, f64) {
         let l = self.limits();
         let aim = match earliest_meeting(s.position(), l.v_max, &self.target, t, 1e4) {
@@ -494,16 +513,8 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                     if events.len() < ctx.set.max_switches && !obstacles.is_empty() {
                         let path = ctx.predict(&tracker, &s, t);
                         if let Some((hit_idx, t_hit, j)) = first_buffer_entry(&path, obstacles) {
-                            let clock = Instant::now();
-                            let inp = plan_input(
-                                scene,
-                                &limits,
-                                &target,
-                                &ctx.set,
-                                smoothing.then_some(t),
-                            );
-                            let plan = plan_avoidance(&inp, &path, hit_idx, t_hit, j);
-                            ctx.plan_ms.push(clock.elapsed().as_secs_f64() * 1e3);
+                            let window_from = smoothing.then_some(t);
+                            let plan = ctx.plan_switch(&path, hit_idx, t_hit, j, window_from);
                             let tau_in = plan.tau_in;
                             let start = (plan.t3 - tau_in).max(t);
                             events.push(SwitchEvent {
@@ -625,16 +636,8 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                             if events.len() < ctx.set.max_switches {
                                 if let Some((hi, th, k)) = first_buffer_entry(&path, obstacles) {
                                     if th - t <= REACTION_WINDOW {
-                                        let clock = Instant::now();
-                                        let inp = plan_input(
-                                            scene,
-                                            &limits,
-                                            &target,
-                                            &ctx.set,
-                                            smoothing.then_some(t),
-                                        );
-                                        let plan = plan_avoidance(&inp, &path, hi, th, k);
-                                        ctx.plan_ms.push(clock.elapsed().as_secs_f64() * 1e3);
+                                        let window_from = smoothing.then_some(t);
+                                        let plan = ctx.plan_switch(&path, hi, th, k, window_from);
                                         if plan.t3 - plan.tau_in <= t + dt + 1e-9 {
                                             handover = Some(plan);
                                         }
