@@ -7,7 +7,8 @@
 mod obstacle_check;
 
 use obstacle_check::{
-    arc, independent_check, limits_hold, min_true_clearance, request, scene, SceneRanges,
+    arc, independent_check, limits_hold, min_true_clearance, request, scene, segment_distance,
+    SceneRanges,
 };
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngSeed};
@@ -21,17 +22,7 @@ use pursuit::wire::PlanRequest;
 fn path_distance(a: &[TrajectoryPoint], b: &[TrajectoryPoint]) -> f64 {
     let seg = |px: f64, py: f64| {
         b.windows(2)
-            .map(|w| {
-                let (ax, ay, bx, by) = (w[0].x, w[0].y, w[1].x, w[1].y);
-                let (dx, dy) = (bx - ax, by - ay);
-                let l2 = dx * dx + dy * dy;
-                let s = if l2 > 0.0 {
-                    (((px - ax) * dx + (py - ay) * dy) / l2).clamp(0.0, 1.0)
-                } else {
-                    0.0
-                };
-                (px - ax - s * dx).hypot(py - ay - s * dy)
-            })
+            .map(|w| segment_distance(px, py, (w[0].x, w[0].y), (w[1].x, w[1].y)))
             .fold(f64::INFINITY, f64::min)
     };
     let mut worst: f64 = 0.0;

@@ -24,6 +24,19 @@ pub fn arc(x: f64, y: f64, th: f64, v: f64, w: f64, tau: f64) -> (f64, f64) {
     }
 }
 
+/// Distance from `(px, py)` to the segment from `a` to `b`.
+pub fn segment_distance(px: f64, py: f64, a: (f64, f64), b: (f64, f64)) -> f64 {
+    let ((ax, ay), (bx, by)) = (a, b);
+    let (dx, dy) = (bx - ax, by - ay);
+    let l2 = dx * dx + dy * dy;
+    let s = if l2 > 0.0 {
+        (((px - ax) * dx + (py - ay) * dy) / l2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    ((px - ax - s * dx).powi(2) + (py - ay - s * dy).powi(2)).sqrt()
+}
+
 /// Signed distance from `(px, py)` to the true boundary of `o` at time `t`.
 pub fn true_distance(o: &Obstacle, px: f64, py: f64, t: f64) -> f64 {
     let (sx, sy) = (o.vx * t, o.vy * t);
@@ -39,14 +52,8 @@ pub fn true_distance(o: &Obstacle, px: f64, py: f64, t: f64) -> f64 {
             for i in 0..n {
                 let (ax, ay) = (vertices[i][0], vertices[i][1]);
                 let (bx, by) = (vertices[(i + 1) % n][0], vertices[(i + 1) % n][1]);
+                best = best.min(segment_distance(qx, qy, (ax, ay), (bx, by)));
                 let (dx, dy) = (bx - ax, by - ay);
-                let l2 = dx * dx + dy * dy;
-                let s = if l2 > 0.0 {
-                    (((qx - ax) * dx + (qy - ay) * dy) / l2).clamp(0.0, 1.0)
-                } else {
-                    0.0
-                };
-                best = best.min(((qx - ax - s * dx).powi(2) + (qy - ay - s * dy).powi(2)).sqrt());
                 if (ay > qy) != (by > qy) && qx < ax + (qy - ay) * dx / dy {
                     crossings += 1;
                 }
