@@ -964,6 +964,21 @@ impl Child {
         }
     }
 
+    /// Waits for a log line containing `needle` (the lines read on the way are dropped).
+    fn wait_log(&mut self, needle: &str) {
+        let mut seen = Vec::new();
+        loop {
+            let line = self
+                .log
+                .recv_timeout(EVENT_TIMEOUT)
+                .unwrap_or_else(|e| panic!("no `{needle}` logged ({e}): {seen:#?}"));
+            if line.contains(needle) {
+                return;
+            }
+            seen.push(line);
+        }
+    }
+
     /// Sends `signal` (`TERM`, `INT`); waits for the exit; the log lines after start.
     fn signal_and_wait(&mut self, signal: &str) -> (std::process::ExitStatus, Vec<String>) {
         let pid = self.child.id().to_string();
@@ -1073,7 +1088,8 @@ async fn pursuit_serve_binary_reads_file_env_flags_and_stops_on_signals() {
         .await
         .unwrap();
     assert_eq!(resp.status(), StatusCode::CREATED);
-    // The Zenoh session listens where the flag said.
+    // The Zenoh session listens where the flag said (it opens beside HTTP: wait for it).
+    child.wait_log("Zenoh session open");
     assert!(std::net::TcpStream::connect(("127.0.0.1", zport)).is_ok());
     let (status, log) = child.signal_and_wait("TERM");
     assert!(status.success(), "{status}: {log:?}");
