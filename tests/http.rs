@@ -1058,28 +1058,25 @@ async fn pursuit_serve_binary_reads_file_env_flags_and_stops_on_signals() {
         json!({"shape":"circle","x":10,"y":10,"radius":0.1});
         4
     ]);
-    let resp = client
-        .post(url("/v1/plan"))
-        .bearer_auth("filetok")
-        .json(&req)
-        .send()
-        .await
-        .unwrap();
-    let (st, v) = (resp.status(), resp.json::<Value>().await.unwrap());
-    assert_problem(st, &v, 422, "invalid-field");
-    assert_eq!(v["field"], "obstacles");
+    let refused = |path: &'static str, req: Value| {
+        let (client, url) = (client.clone(), url(path));
+        async move {
+            let resp = client
+                .post(url)
+                .bearer_auth("filetok")
+                .json(&req)
+                .send()
+                .await
+                .unwrap();
+            let (st, v) = (resp.status(), resp.json::<Value>().await.unwrap());
+            assert_problem(st, &v, 422, "invalid-field");
+            v["field"].clone()
+        }
+    };
+    assert_eq!(refused("/v1/plan", req).await, "obstacles");
     let mut req = intercept_request();
     req["horizon"] = json!(60.0);
-    let resp = client
-        .post(url("/v1/intercept-time"))
-        .bearer_auth("filetok")
-        .json(&req)
-        .send()
-        .await
-        .unwrap();
-    let (st, v) = (resp.status(), resp.json::<Value>().await.unwrap());
-    assert_problem(st, &v, 422, "invalid-field");
-    assert_eq!(v["field"], "horizon");
+    assert_eq!(refused("/v1/intercept-time", req).await, "horizon");
     let resp = client
         .put(url("/v1/vehicles/r1"))
         .bearer_auth("filetok")
