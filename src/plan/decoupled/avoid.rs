@@ -38,20 +38,119 @@ pub const MAX_DELTA_CANDIDATES: usize = 100;
 /// Gain of the outward correction inside the orbit circle.
 const RADIAL_GAIN: f64 = 3.0;
 
-/// The anti-collision controller for one obstacle and side.
+/// Most obstacles a [`Members`] set can hold (indices `0..CAPACITY`), equal to
+/// [`crate::plan::MAX_OBSTACLES`]; obstacles of higher index are never grouped.
+pub const MEMBERS_CAPACITY: usize = 256;
+/// Two velocities closer than this (m/s) count as equal when grouping obstacles.
+pub const GROUP_VELOCITY_TOL: f64 = 1e-9;
+
+/// A set of obstacle indices (a bitmask over `0..MEMBERS_CAPACITY`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Members([u64; MEMBERS_CAPACITY / 64]);
+
+impl Members {
+    /// The set `{i}` (empty when `i ≥ MEMBERS_CAPACITY`).
+    pub fn single(i: usize) -> Self {
+        let mut m = Self::default();
+        m.insert(i);
+        m
+    }
+
+    /// Adds `i`; `false` (and nothing added) when `i ≥ MEMBERS_CAPACITY`.
+    pub fn insert(&mut self, i: usize) -> bool {
+        if i >= MEMBERS_CAPACITY {
+            return false;
+        }
+        self.0[i / 64] |= 1 << (i % 64);
+        true
+    }
+
+    /// Whether `i` is in the set.
+    pub fn contains(&self, i: usize) -> bool {
+        i < MEMBERS_CAPACITY && self.0[i / 64] & (1 << (i % 64)) != 0
+    }
+
+    /// Number of members.
+    pub fn len(&self) -> usize {
+        self.0.iter().map(|w| w.count_ones() as usize).sum()
+    }
+
+    /// Whether the set is empty.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The members in increasing order.
+    pub fn iter(&self) -> impl Iterator<Item = usize> + '_ {
+        (0..MEMBERS_CAPACITY).filter(|&i| self.contains(i))
+    }
+}
+
+/// The anti-collision controller for one obstacle, or one group of obstacles, and a
+/// side.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Avoider {
-    /// Index of the obstacle in the scene.
+    /// Index of the obstacle whose buffer entry is avoided (the lead member).
     pub obstacle: usize,
+    /// The avoided obstacles: `{obstacle}`, or the whole group (see [`cluster`]).
+    pub members: Members,
+    /// Centre of the avoided disc extrapolated to `t = 0` (m); it moves at `velocity`.
+    pub centre0: Vec2,
+    /// Velocity of the avoided disc (m/s).
+    pub velocity: Vec2,
     /// `+1`: pass on the left of the obstacle (circle it clockwise); `−1`: on the right.
     pub side: f64,
-    /// Orbit radius `R` (m).
+    /// Orbit radius `R` (m): `r_rep + orbit_margin` for one obstacle, the radius of the
+    /// enclosing disc of the members' orbit discs for a group.
     pub orbit_radius: f64,
     /// Heading-loop gain (1/s).
     pub heading_gain: f64,
 }
 
 impl Avoider {
+    /// The avoider of obstacle `j` of `obstacles` alone, orbit `r_rep + orbit_margin`.
+    pub fn single(
+        obstacles: &[Obstacle],
+        j: usize,
+        side: f64,
+        orbit_margin: f64,
+        heading_gain: f64,
+    ) -> Self {
+        let o = &obstacles[j];
+        Self {
+            obstacle: j,
+            members: Members::single(j),
+            centre0: o.center0(),
+            velocity: o.velocity(),
+            side,
+            orbit_radius: o.representative_radius() + orbit_margin,
+            heading_gain,
+        }
+    }
+
+    /// The avoider of a group (see [`cluster`]).
+    pub fn group(g: &Cluster, side: f64, heading_gain: f64) -> Self {
+        Self {
+            obstacle: g.lead,
+            members: g.members,
+            centre0: g.centre0,
+            velocity: g.velocity,
+            side,
+            orbit_radius: g.radius,
+            heading_gain,
+        }
+    }
+
+    /// Whether this avoider circles a group of more than one obstacle.
+    pub fn is_group(&self) -> bool {
+        self.members.len() > 1
+    }
+
+    /// Centre of the avoided disc at time `t` (s).
+    pub fn centre(&self, t: f64) -> Vec2 {
+        self.centre0 + self.velocity * t
+    }
+
     /// The side as a word (`left` / `right` of the obstacle, seen from the pursuer).
     pub fn side_name(&self) -> &'static str {
         if self.side > 0.0 {
@@ -62,8 +161,8 @@ impl Avoider {
     }
 
     /// The control `(v, ω)` at state `s`, time `t` (s), within the magnitude limits.
-    pub fn control(&self, s: &State, t: f64, o: &Obstacle, limits: &Limits) -> (f64, f64) {
-        let c = o.center(t);
+    pub fn control(&self, s: &State, t: f64, limits: &Limits) -> (f64, f64) {
+        let c = self.centre(t);
         let mut r = s.position() - c;
         let mut d = r.norm();
         if d < 1e-9 {
@@ -80,7 +179,7 @@ impl Avoider {
         };
         let phi = to_centre + self.side * ang;
         let dir = Vec2::new(phi.cos(), phi.sin());
-        let vo = o.velocity();
+        let vo = self.velocity;
         let vmax = limits.v_max;
         let b = vo.dot(&dir);
         let disc = b * b - vo.norm_squared() + vmax * vmax;
@@ -99,6 +198,102 @@ impl Avoider {
         let v = vel.norm().min(vmax) * (0.35 + 0.65 * err.cos().max(0.0));
         limits.clamp(v, w)
     }
+}
+
+/// A group of obstacles avoided as one disc.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cluster {
+    /// The obstacle the group was grown from.
+    pub lead: usize,
+    pub members: Members,
+    /// Centre of the enclosing disc extrapolated to `t = 0` (m).
+    pub centre0: Vec2,
+    /// Common velocity of the members (m/s).
+    pub velocity: Vec2,
+    /// Radius of the enclosing disc (m), orbit margin included.
+    pub radius: f64,
+}
+
+/// The smallest disc containing the discs `a` and `b` (`(centre, radius)`, m).
+fn merge_discs(a: (Vec2, f64), b: (Vec2, f64)) -> (Vec2, f64) {
+    let d = (b.0 - a.0).norm();
+    if d + b.1 <= a.1 {
+        return a;
+    }
+    if d + a.1 <= b.1 {
+        return b;
+    }
+    let r = 0.5 * (d + a.1 + b.1);
+    (a.0 + (b.0 - a.0) * ((r - a.1) / d), r)
+}
+
+/// A disc containing every disc of `discs` (`(centre, radius)`, m): exact for one or
+/// two discs; for more, discs are merged one at a time (each merge is the smallest disc
+/// containing the running disc and the next one, so the result contains them all),
+/// starting from each disc in turn and taking the others farthest first, and the
+/// smallest result is kept. Conservative: never smaller than the smallest enclosing
+/// disc, not always equal to it.
+pub fn enclosing_disc(discs: &[(Vec2, f64)]) -> Option<(Vec2, f64)> {
+    let mut best: Option<(Vec2, f64)> = None;
+    for (i, &start) in discs.iter().enumerate() {
+        let mut rest: Vec<(Vec2, f64)> = discs
+            .iter()
+            .enumerate()
+            .filter(|&(k, _)| k != i)
+            .map(|(_, &d)| d)
+            .collect();
+        let reach = |d: &(Vec2, f64)| (d.0 - start.0).norm() + d.1;
+        rest.sort_by(|a, b| reach(b).total_cmp(&reach(a)));
+        let disc = rest.into_iter().fold(start, merge_discs);
+        if best.is_none_or(|b| disc.1 < b.1) {
+            best = Some(disc);
+        }
+    }
+    best
+}
+
+/// The group of obstacle `j` at the conflict time `t_hit` (s): the obstacles connected
+/// to `j` by overlapping avoidance discs (representative radius + buffer + orbit
+/// margin, each centre predicted at its velocity at `t_hit`), counting only obstacles
+/// moving at `j`'s velocity (so the group is rigid and its enclosing disc, moving at
+/// that velocity, contains every member's disc at every time). `None` when `j` has no
+/// such neighbour.
+pub fn cluster(obstacles: &[Obstacle], j: usize, t_hit: f64, orbit_margin: f64) -> Option<Cluster> {
+    let lead = obstacles.get(j)?;
+    let vel = lead.velocity();
+    let disc = |k: usize| {
+        let o = &obstacles[k];
+        (o.center(t_hit), o.representative_radius() + orbit_margin)
+    };
+    let mut members = Members::single(j);
+    if members.is_empty() {
+        return None;
+    }
+    let mut queue = vec![j];
+    while let Some(a) = queue.pop() {
+        let (ca, ra) = disc(a);
+        for (k, o) in obstacles.iter().enumerate() {
+            if members.contains(k) || (o.velocity() - vel).norm() > GROUP_VELOCITY_TOL {
+                continue;
+            }
+            let (ck, rk) = disc(k);
+            if (ck - ca).norm() < ra + rk && members.insert(k) {
+                queue.push(k);
+            }
+        }
+    }
+    if members.len() < 2 {
+        return None;
+    }
+    let discs: Vec<(Vec2, f64)> = members.iter().map(disc).collect();
+    let (c, r) = enclosing_disc(&discs)?;
+    Some(Cluster {
+        lead: j,
+        members,
+        centre0: c - vel * t_hit,
+        velocity: vel,
+        radius: r + 1e-9,
+    })
 }
 
 /// What [`plan_avoidance`] chose.
@@ -159,8 +354,9 @@ pub fn buffer_clearance(obstacles: &[Obstacle], p: Vec2, t: f64) -> f64 {
 
 /// Predicted score and clearance of resuming tracking from `s` at `t`: turn onto the
 /// straight course to the earliest meeting point at `v_max`, then run along it.
-/// Returns `(score, clear_of_obstacle)`.
-pub fn resume_prediction(inp: &PlanInput, s: &State, t: f64, obstacle: usize) -> (f64, bool) {
+/// Returns `(score, clear_of_avoided)`: whether the course stays out of the buffer of
+/// every obstacle of `avoided`.
+pub fn resume_prediction(inp: &PlanInput, s: &State, t: f64, avoided: &Members) -> (f64, bool) {
     let vmax = inp.limits.v_max;
     let Some(tm) = earliest_meeting(s.position(), vmax, inp.target, t, inp.t_limit - t + 60.0)
     else {
@@ -191,19 +387,25 @@ pub fn resume_prediction(inp: &PlanInput, s: &State, t: f64, obstacle: usize) ->
         track += (pos(tau) - inp.target.position(t + tau)).norm_squared() * h;
     }
     let score = w.wt * total + w.wd * track;
-    let o = &inp.obstacles[obstacle];
-    let rel_speed = vmax + o.velocity().norm();
-    let nc = ((rel_speed * total / 0.02).ceil() as usize).clamp(4, 5000);
-    let clear = (0..=nc).all(|i| {
-        let tau = total * i as f64 / nc as f64;
-        o.representative_distance(pos(tau), t + tau) >= 0.0
-    });
+    let clear = avoided
+        .iter()
+        .filter_map(|k| inp.obstacles.get(k))
+        .all(|o| {
+            let rel_speed = vmax + o.velocity().norm();
+            let nc = ((rel_speed * total / 0.02).ceil() as usize).clamp(4, 5000);
+            (0..=nc).all(|i| {
+                let tau = total * i as f64 / nc as f64;
+                o.representative_distance(pos(tau), t + tau) >= 0.0
+            })
+        });
     (score, clear)
 }
 
 /// Chooses `(t3, side, Δ)` for the first buffer entry of the predicted tracking `path`
 /// (ZOH points from the current time; `hit_index` is the point at or before the entry
-/// at `t_hit` into `obstacle`'s buffer).
+/// at `t_hit`) into `obstacle`'s buffer). The candidates circle `obstacle` alone and,
+/// when it belongs to a [`cluster`] at `t_hit`, also the cluster's enclosing disc; the
+/// admissible candidate of least predicted score over both wins.
 pub fn plan_avoidance(
     inp: &PlanInput,
     path: &[TrajectoryPoint],
@@ -213,8 +415,20 @@ pub fn plan_avoidance(
 ) -> AvoidPlan {
     let dt = inp.dt;
     let w = inp.weights;
-    let o = &inp.obstacles[obstacle];
-    let orbit = o.representative_radius() + inp.orbit_margin;
+    let single = |side| {
+        Avoider::single(
+            inp.obstacles,
+            obstacle,
+            side,
+            inp.orbit_margin,
+            inp.heading_gain,
+        )
+    };
+    let mut avoiders = vec![single(1.0), single(-1.0)];
+    if let Some(g) = cluster(inp.obstacles, obstacle, t_hit, inp.orbit_margin) {
+        avoiders.push(Avoider::group(&g, 1.0, inp.heading_gain));
+        avoiders.push(Avoider::group(&g, -1.0, inp.heading_gain));
+    }
     // running tracking-path score up to each point
     let mut cum = vec![0.0; path.len()];
     for i in 1..path.len() {
@@ -230,13 +444,8 @@ pub fn plan_avoidance(
     let mut best_unfit: Option<AvoidPlan> = None;
     let mut fallback: Option<(f64, AvoidPlan)> = None;
     let mut evaluations = 0;
-    for side in [1.0, -1.0] {
-        let av = Avoider {
-            obstacle,
-            side,
-            orbit_radius: orbit,
-            heading_gain: inp.heading_gain,
-        };
+    for av in avoiders {
+        let orbit = av.orbit_radius;
         for l in 0..=MAX_LEADS {
             let Some(i3) = hit_index.checked_sub(l * lead_stride) else {
                 break;
@@ -246,14 +455,14 @@ pub fn plan_avoidance(
             let mut s = p3.state();
             let tau_in = match inp.window_from {
                 Some(_) => {
-                    let ua = av.control(&s, t3, o, inp.limits);
+                    let ua = av.control(&s, t3, inp.limits);
                     super::smooth::window(ua.0 - p3.v, ua.1 - p3.omega, inp.limits, 2.0 * dt)
                 }
                 None => 0.0,
             };
             let fits = inp.window_from.is_none_or(|t0| t3 - tau_in >= t0 - 1e-9);
-            let d3 = (s.position() - o.center(t3)).norm();
-            let closing = (inp.limits.v_max - o.velocity().norm()).max(0.25 * inp.limits.v_max);
+            let d3 = (s.position() - av.centre(t3)).norm();
+            let closing = (inp.limits.v_max - av.velocity.norm()).max(0.25 * inp.limits.v_max);
             let delta_max = ((std::f64::consts::TAU * orbit + 2.0 * d3) / closing + 1.0)
                 .min((inp.t_limit - t3).max(0.0))
                 .min(MAX_DELTA);
@@ -274,7 +483,7 @@ pub fn plan_avoidance(
                             fallback: &mut Option<(f64, AvoidPlan)>,
                             evaluations: &mut usize| {
                 *evaluations += 1;
-                let (score, clear) = resume_prediction(inp, s, t, obstacle);
+                let (score, clear) = resume_prediction(inp, s, t, &av.members);
                 let plan = AvoidPlan {
                     avoider: av,
                     t_hit,
@@ -307,7 +516,7 @@ pub fn plan_avoidance(
                 }
             };
             for k in 1..=n_max {
-                let (v, om) = av.control(&s, t, o, inp.limits);
+                let (v, om) = av.control(&s, t, inp.limits);
                 let (v, om) = inp.limits.clamp_with_rates(v, om, u_prev.0, u_prev.1, dt);
                 let e2 = (s.position() - inp.target.position(t)).norm_squared();
                 running += (w.wt + w.wd * e2) * dt;
@@ -338,12 +547,7 @@ pub fn plan_avoidance(
         .or(best_unfit)
         .or(fallback.map(|f| f.1))
         .unwrap_or(AvoidPlan {
-            avoider: Avoider {
-                obstacle,
-                side: 1.0,
-                orbit_radius: orbit,
-                heading_gain: inp.heading_gain,
-            },
+            avoider: single(1.0),
             t_hit,
             t3: path.first().map(|p| p.t).unwrap_or(0.0),
             lead: 0.0,
@@ -370,17 +574,12 @@ mod tests {
         let o = Obstacle::circle(0.0, 0.0, 0.4).with_buffer(0.1);
         let limits = Limits::default();
         for side in [1.0, -1.0] {
-            let av = Avoider {
-                obstacle: 0,
-                side,
-                orbit_radius: 0.55,
-                heading_gain: 6.0,
-            };
+            let av = Avoider::single(std::slice::from_ref(&o), 0, side, 0.05, 6.0);
             let mut s = State::at_rest(-2.0, 0.0, 0.0);
             let mut min_d = f64::INFINITY;
             let mut crossed = false;
             for i in 0..400 {
-                let (v, w) = av.control(&s, i as f64 * 0.02, &o, &limits);
+                let (v, w) = av.control(&s, i as f64 * 0.02, &limits);
                 s = exact_step(&s, v, w, 0.02);
                 min_d = min_d.min(o.representative_distance(s.position(), 0.0));
                 crossed |= s.x > 0.0;

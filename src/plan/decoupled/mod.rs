@@ -230,6 +230,52 @@ impl Ctx<'_> {
         }
     }
 
+    /// The tracking path predicted from `s` at `t` while a bumpless-transfer `ramp`
+    /// `(control before, start, end)` is active: the run's own control law (the ramp's
+    /// blend into the tracking control, then the tracking control, slew-clamped from
+    /// `u_prev`) simulated until capture, the end of the tracking solution or the time
+    /// limit. Without an active ramp, [`Ctx::predict`].
+    fn predict_ramped(
+        &self,
+        tr: &Tracker,
+        s: &State,
+        t: f64,
+        u_prev: (f64, f64),
+        ramp: Option<((f64, f64), f64, f64)>,
+    ) -> Vec<TrajectoryPoint> {
+        let Some((from, start, end)) = ramp.filter(|r| r.2 > t + 1e-9) else {
+            return self.predict(tr, s, t);
+        };
+        let dt = self.set.dt;
+        let limits = self.limits();
+        let cr = self.scene.capture_radius;
+        let mut out = vec![TrajectoryPoint::from_state(t, s)];
+        let (mut st, mut tt, mut up) = (*s, t, u_prev);
+        let n = (((self.set.time_limit - t) / dt).ceil().max(0.0) as usize).min(20_000);
+        for _ in 0..n {
+            if (self.target.position(tt) - st.position()).norm() <= cr {
+                break;
+            }
+            let Some(mut u) = self.track_control(tr, &st, tt) else {
+                break;
+            };
+            if tt < end - 1e-9 {
+                let span = (end - start).max(1e-9);
+                u = smooth::blend(from, u, smooth::mixing((tt - start) / span));
+            }
+            let (v, w) = limits.clamp_with_rates(u.0, u.1, up.0, up.1, dt);
+            if let Some(l) = out.last_mut() {
+                l.v = v;
+                l.omega = w;
+            }
+            st = exact_step(&st, v, w, dt);
+            tt += dt;
+            up = (v, w);
+            out.push(TrajectoryPoint::from_state(tt, &st));
+        }
+        out
+    }
+
     /// The tracking path predicted from `s` at `t` (ZOH points).
     fn predict(&self, tr: &Tracker, s: &State, t: f64) -> Vec<TrajectoryPoint> {
         match tr {
@@ -363,12 +409,12 @@ fn resume_tau_estimate(ctx: &Ctx, plan: &AvoidPlan, due: f64, smoothing: bool) -
     let rs = plan.resume_state;
     let av = plan.avoider;
     let ur = ctx.course_control(&rs, due);
-    let ua = av.control(&rs, due, &ctx.scene.obstacles[av.obstacle], &limits);
+    let ua = av.control(&rs, due, &limits);
     smooth::window(ur.0 - ua.0, ur.1 - ua.1, &limits, 2.0 * ctx.set.dt)
 }
 
-/// Whether the avoider, continued from `s` at `t` for `horizon` s, stays out of every
-/// other obstacle's buffer.
+/// Whether the avoider, continued from `s` at `t` for `horizon` s, stays out of the
+/// buffer of every obstacle it does not avoid.
 fn avoider_stays_clear(ctx: &Ctx, av: &Avoider, s: &State, t: f64, horizon: f64) -> bool {
     let obstacles = &ctx.scene.obstacles;
     let limits = ctx.scene.limits;
@@ -378,7 +424,7 @@ fn avoider_stays_clear(ctx: &Ctx, av: &Avoider, s: &State, t: f64, horizon: f64)
     let n = ((horizon / dt).ceil() as usize).min(10_000);
     for i in 0..n {
         let tt = t + i as f64 * dt;
-        let (v, w) = av.control(&st, tt, &obstacles[av.obstacle], &limits);
+        let (v, w) = av.control(&st, tt, &limits);
         let (v, w) = limits.clamp_with_rates(v, w, u_prev.0, u_prev.1, dt);
         st = exact_step(&st, v, w, dt);
         u_prev = (v, w);
@@ -386,7 +432,7 @@ fn avoider_stays_clear(ctx: &Ctx, av: &Avoider, s: &State, t: f64, horizon: f64)
         if obstacles
             .iter()
             .enumerate()
-            .any(|(k, o)| k != av.obstacle && o.representative_distance(p, tt + dt) < 0.0)
+            .any(|(k, o)| !av.members.contains(k) && o.representative_distance(p, tt + dt) < 0.0)
         {
             return false;
         }
@@ -511,7 +557,7 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                 } else if pending.is_none() && need_check {
                     need_check = false;
                     if events.len() < ctx.set.max_switches && !obstacles.is_empty() {
-                        let path = ctx.predict(&tracker, &s, t);
+                        let path = ctx.predict_ramped(&tracker, &s, t, u_prev, *ramp);
                         if let Some((hit_idx, t_hit, j)) = first_buffer_entry(&path, obstacles) {
                             let window_from = smoothing.then_some(t);
                             let plan = ctx.plan_switch(&path, hit_idx, t_hit, j, window_from);
@@ -555,7 +601,7 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                             e
                         };
                         label = SegmentMode::Avoiding;
-                        let ua = av.control(&s, t, &obstacles[av.obstacle], &limits);
+                        let ua = av.control(&s, t, &limits);
                         let due = plan.t3 + plan.delta;
                         let tau_estimate = resume_tau_estimate(ctx, plan, due, smoothing);
                         next_phase = Some(Phase::Avoiding {
@@ -569,7 +615,7 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                     Some((plan, _, start)) if smoothing && t >= *start => {
                         label = SegmentMode::Blending;
                         let av = plan.avoider;
-                        let ua = av.control(&s, t, &obstacles[av.obstacle], &limits);
+                        let ua = av.control(&s, t, &limits);
                         let span = (plan.t3 - *start).max(1e-9);
                         smooth::blend(tc, ua, smooth::mixing((t - *start) / span))
                     }
@@ -584,8 +630,7 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
             } => {
                 let ev = *event;
                 let av = events[ev].plan.avoider;
-                let ob = &obstacles[av.obstacle];
-                let ua = av.control(&s, t, ob, &limits);
+                let ua = av.control(&s, t, &limits);
                 let mut out = ua;
                 label = SegmentMode::Avoiding;
                 if let Some(sched) = replay {
@@ -596,7 +641,7 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                             Some(&(_, _, avn)) => {
                                 events.push(replay_event(avn, t, &s));
                                 next_replay = ev + 2;
-                                out = avn.control(&s, t, &obstacles[avn.obstacle], &limits);
+                                out = avn.control(&s, t, &limits);
                                 next_phase = Some(Phase::Avoiding {
                                     event: ev + 1,
                                     resume: None,
@@ -622,7 +667,9 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                     if resume.is_none() && t >= *due - *tau_estimate - 1e-9 {
                         let cand = ctx.solve_tracker(&s, t);
                         let path = ctx.predict(&cand, &s, t);
-                        let blocked = first_buffer_entry(&path, std::slice::from_ref(ob)).is_some();
+                        let avoided: Vec<Obstacle> =
+                            av.members.iter().map(|k| obstacles[k].clone()).collect();
+                        let blocked = first_buffer_entry(&path, &avoided).is_some();
                         let plan_j = events[ev].plan;
                         let can_wait = *due + 0.1 <= plan_j.t3 + plan_j.delta_max
                             && avoider_stays_clear(ctx, &av, &s, t, REACTION_WINDOW / 3.0);
@@ -646,12 +693,7 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                             }
                             match handover {
                                 Some(plan) => {
-                                    let ub = plan.avoider.control(
-                                        &s,
-                                        t,
-                                        &obstacles[plan.avoider.obstacle],
-                                        &limits,
-                                    );
+                                    let ub = plan.avoider.control(&s, t, &limits);
                                     let tau = if smoothing {
                                         smooth::window(ub.0 - ua.0, ub.1 - ua.1, &limits, 2.0 * dt)
                                     } else {
@@ -681,10 +723,7 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                             Next::Track(c) => ctx
                                 .track_control(c, &s, t)
                                 .unwrap_or_else(|| ctx.course_control(&s, t)),
-                            Next::Avoid(p) => {
-                                p.avoider
-                                    .control(&s, t, &obstacles[p.avoider.obstacle], &limits)
-                            }
+                            Next::Avoid(p) => p.avoider.control(&s, t, &limits),
                         };
                         if t >= *t_switch - 1e-9 {
                             events[ev].t_back = Some(t);
@@ -932,6 +971,7 @@ pub fn plan(scene: &Scene) -> Result<PlanOutcome, ValidationError> {
                 "feasible": e.plan.feasible,
                 "candidates": e.plan.evaluations,
                 "orbit_radius": e.plan.avoider.orbit_radius,
+                "group": e.plan.avoider.members.iter().map(|k| scene.obstacles[k].label(k)).collect::<Vec<_>>(),
             })
         })
         .collect();
