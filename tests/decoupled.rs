@@ -141,6 +141,49 @@ fn moving_obstacle_on_a_collision_course_is_avoided() {
     assert!(err < 1e-9 && ok);
 }
 
+/// Three static discs in a row across the straight path, overlapping (no gap to thread),
+/// the middle one on the path: circling it alone runs into a neighbour's buffer, so the
+/// anti-collision mode circles the cluster's enclosing disc and the run ends
+/// intercepted with no boundary crossed.
+const CLUSTER: &str = r#"{
+  "pursuer": {"x": 0, "y": 0, "theta": 0},
+  "limits": {"v_max": 1, "omega_max": 2},
+  "target": {"x": 5, "y": 0, "vx": 0, "vy": 0},
+  "obstacles": [
+    {"shape": "circle", "x": 2.5, "y": -0.55, "radius": 0.3},
+    {"shape": "circle", "x": 2.5, "y": 0.0, "radius": 0.3},
+    {"shape": "circle", "x": 2.5, "y": 0.55, "radius": 0.3}
+  ],
+  "planner": "decoupled",
+  "options": {"time_limit": 20, "nodes": 24, "starts": 2, "polish": false}
+}"#;
+
+#[test]
+fn a_cluster_of_overlapping_discs_across_the_path_is_passed() {
+    let mut straight = request(CLUSTER);
+    straight.planner = "intercept".into();
+    assert!(
+        plan(&straight).unwrap().metrics.collisions >= 1,
+        "the straight path does not cross the cluster"
+    );
+    let req = request(CLUSTER);
+    let r = plan(&req).unwrap();
+    assert_eq!(r.status, "intercepted", "{:?}", r.solver["events"]);
+    assert_eq!(r.metrics.collisions, 0);
+    assert!(min_true_clearance(&r.trajectory, &req.obstacles) > 0.0);
+    limits_hold(&r.trajectory, &req.limits).unwrap();
+    let (err, ok) = check_consistency(&r.trajectory, &req.limits, 1e-9);
+    assert!(err < 1e-9 && ok);
+    // the avoidance went around the group, not one disc of it
+    let events = r.solver["events"].as_array().unwrap();
+    assert!(
+        events
+            .iter()
+            .any(|e| e["group"].as_array().is_some_and(|g| g.len() >= 2)),
+        "{events:?}"
+    );
+}
+
 #[test]
 fn bad_options_are_rejected_with_the_field_named() {
     let cases = [
