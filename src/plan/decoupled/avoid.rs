@@ -590,6 +590,46 @@ mod tests {
     }
 
     #[test]
+    fn enclosing_disc_contains_every_disc() {
+        let discs = [
+            (Vec2::new(0.0, 0.0), 0.5),
+            (Vec2::new(1.0, 0.2), 0.3),
+            (Vec2::new(0.4, -0.9), 0.4),
+            (Vec2::new(0.1, 0.1), 0.1),
+        ];
+        let (c, r) = enclosing_disc(&discs).unwrap();
+        for (p, q) in discs {
+            assert!((p - c).norm() + q <= r + 1e-12);
+        }
+        // two discs: exact
+        let (c2, r2) = enclosing_disc(&discs[..2]).unwrap();
+        let d = (discs[1].0 - discs[0].0).norm();
+        assert!((r2 - 0.5 * (d + 0.8)).abs() < 1e-12, "{c2:?} {r2}");
+        assert!(enclosing_disc(&[]).is_none());
+    }
+
+    #[test]
+    fn clusters_group_overlapping_discs_of_equal_velocity_only() {
+        let obstacles = [
+            Obstacle::circle(0.0, 0.0, 0.3),
+            Obstacle::circle(0.7, 0.0, 0.3),
+            Obstacle::circle(1.4, 0.0, 0.3),
+            Obstacle::circle(5.0, 0.0, 0.3),
+            Obstacle::circle(0.0, 0.7, 0.3).moving(0.5, 0.0),
+        ];
+        let g = cluster(&obstacles, 0, 0.0, 0.05).unwrap();
+        assert_eq!(g.members.iter().collect::<Vec<_>>(), vec![0, 1, 2]);
+        assert!(cluster(&obstacles, 3, 0.0, 0.05).is_none());
+        assert!(cluster(&obstacles, 4, 0.0, 0.05).is_none());
+        let av = Avoider::group(&g, 1.0, 6.0);
+        for k in 0..3 {
+            let o = &obstacles[k];
+            let reach = (o.center(3.0) - av.centre(3.0)).norm() + o.representative_radius() + 0.05;
+            assert!(reach <= av.orbit_radius + 1e-9);
+        }
+    }
+
+    #[test]
     fn plan_finds_an_admissible_detour() {
         let obstacles = [Obstacle::circle(0.0, 2.0, 0.3)];
         let limits = Limits::default();
