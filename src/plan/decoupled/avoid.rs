@@ -622,8 +622,7 @@ mod tests {
         assert!(cluster(&obstacles, 3, 0.0, 0.05).is_none());
         assert!(cluster(&obstacles, 4, 0.0, 0.05).is_none());
         let av = Avoider::group(&g, 1.0, 6.0);
-        for k in 0..3 {
-            let o = &obstacles[k];
+        for o in &obstacles[..3] {
             let reach = (o.center(3.0) - av.centre(3.0)).norm() + o.representative_radius() + 0.05;
             assert!(reach <= av.orbit_radius + 1e-9);
         }
