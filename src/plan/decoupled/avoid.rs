@@ -9,6 +9,22 @@
 //! ground velocity at `v_max` (so a moving obstacle is circled in its own frame), then
 //! tracked by a saturated heading loop.
 //!
+//! **Clusters** ([`cluster`]): obstacles whose avoidance discs (representative radius,
+//! buffer included, plus the orbit margin) overlap, directly or through a chain, at the
+//! time of the predicted conflict (each centre predicted at its velocity) are avoided as
+//! one disc — an enclosing disc of the members' avoidance discs ([`enclosing_disc`],
+//! conservative, exact for two discs) — whose radius is the orbit radius. Only obstacles
+//! moving at the conflicting obstacle's velocity join its group: such a group is rigid,
+//! so its enclosing disc moving at that velocity contains every member's disc at every
+//! time, and circling it is as sound as circling one obstacle. A disc that merely
+//! crosses a cluster at the conflict time (different velocity) would leave the
+//! enclosing disc before or after it, so it is not grouped: it keeps the per-obstacle
+//! behaviour and, like every obstacle, is still checked by the admissibility test below.
+//! The planner scores both the single-obstacle and the group avoiders and keeps the
+//! cheaper admissible one (threading a gap between members is kept when admissible and
+//! cheaper). Metrics never use the enclosing disc: they are recomputed from the
+//! trajectory against the true obstacles.
+//!
 //! **Switching plan** ([`plan_avoidance`]): given the predicted tracking path and its
 //! first entry into a buffer at `t_hit`, every candidate first switching instant
 //! `t3 = t_hit − lead` (leads on a 0.1 s grid), side, and avoidance duration `Δ` (on the
@@ -17,8 +33,8 @@
 //! at `v_max` from the resulting state (after turning onto it at `ω_max`). The score is
 //! the intercept cost without effort, `∫ (wt + wd‖p − p_tgt‖²) dt` up to the predicted
 //! intercept. A candidate is admissible when the avoidance segment enters no buffer of
-//! any obstacle and the resumed straight course does not enter the avoided obstacle's
-//! buffer. The admissible candidate of least score gives `(t3, side, Δ)`; when none is
+//! any obstacle and the resumed straight course does not enter the buffer of any avoided
+//! obstacle (every member of a group). The admissible candidate of least score gives `(t3, side, Δ)`; when none is
 //! admissible the candidate with the largest predicted clearance is returned with
 //! `feasible = false`.
 

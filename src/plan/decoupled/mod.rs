@@ -13,10 +13,14 @@
 //!    `tracking_fallbacks`).
 //! 2. **Detection.** Each new tracking path is checked, finely sub-sampled, against
 //!    every representative circle (buffer included; moving obstacles at their velocity).
+//!    While a bumpless-transfer ramp into the new solution is running, the checked path
+//!    is the simulated ramp-then-solution path the run will actually follow.
 //! 3. **First switch `t3`, side and duration `Δ`** are chosen by [`avoid::plan_avoidance`]
-//!    before `t3`, by simulating both modes (see there).
+//!    before `t3`, by simulating both modes (see there); the anti-collision mode circles
+//!    one obstacle or, when its avoidance disc overlaps others of the same velocity at
+//!    the conflict time, the whole group's enclosing disc (events report `group`).
 //! 4. **Second switch.** At `t3 + Δ` the intercept problem is re-solved from the current
-//!    state; if its path would still enter the avoided buffer the switch is postponed in
+//!    state; if its path would still enter an avoided buffer the switch is postponed in
 //!    0.1 s steps (at most to the largest `Δ` examined), so tracking resumes from a state
 //!    whose optimal path is clear.
 //! 5. **Smoothing filter** ([`smooth`]) at each switch over `[t_s − τ, t_s]`, `τ` from the
