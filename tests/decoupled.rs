@@ -17,7 +17,7 @@ use pursuit::model::trajectory::{check_consistency, sample};
 use pursuit::model::SegmentMode;
 use pursuit::plan::intercept::{self, InterceptProblem, InterceptSettings};
 use pursuit::plan::{plan, Weights};
-use pursuit::wire::PlanRequest;
+use pursuit::wire::{PlanRequest, PlanResponse};
 
 const FREE: &str = r#"{
   "pursuer": {"x": 0, "y": 0, "theta": 0},
@@ -123,15 +123,17 @@ const CROSSING: &str = r#"{
   "options": {"time_limit": 25, "nodes": 24, "starts": 2, "polish": false}
 }"#;
 
-#[test]
-fn moving_obstacle_on_a_collision_course_is_avoided() {
-    let mut straight = request(CROSSING);
+/// Plans `scene` (a decoupled request) after checking that the intercept solution alone
+/// collides in it; asserts a collision-free intercept by the planner's count and ours,
+/// the limits and the ZOH convention.
+fn avoided(scene: &str) -> PlanResponse {
+    let mut straight = request(scene);
     straight.planner = "intercept".into();
     assert!(
         plan(&straight).unwrap().metrics.collisions >= 1,
-        "not a collision course"
+        "the straight intercept does not collide"
     );
-    let req = request(CROSSING);
+    let req = request(scene);
     let r = plan(&req).unwrap();
     assert_eq!(r.status, "intercepted", "{:?}", r.solver["events"]);
     assert_eq!(r.metrics.collisions, 0);
@@ -139,6 +141,12 @@ fn moving_obstacle_on_a_collision_course_is_avoided() {
     limits_hold(&r.trajectory, &req.limits).unwrap();
     let (err, ok) = check_consistency(&r.trajectory, &req.limits, 1e-9);
     assert!(err < 1e-9 && ok);
+    r
+}
+
+#[test]
+fn moving_obstacle_on_a_collision_course_is_avoided() {
+    avoided(CROSSING);
 }
 
 /// Three static discs in a row across the straight path, overlapping (no gap to thread),
@@ -160,20 +168,7 @@ const CLUSTER: &str = r#"{
 
 #[test]
 fn a_cluster_of_overlapping_discs_across_the_path_is_passed() {
-    let mut straight = request(CLUSTER);
-    straight.planner = "intercept".into();
-    assert!(
-        plan(&straight).unwrap().metrics.collisions >= 1,
-        "the straight path does not cross the cluster"
-    );
-    let req = request(CLUSTER);
-    let r = plan(&req).unwrap();
-    assert_eq!(r.status, "intercepted", "{:?}", r.solver["events"]);
-    assert_eq!(r.metrics.collisions, 0);
-    assert!(min_true_clearance(&r.trajectory, &req.obstacles) > 0.0);
-    limits_hold(&r.trajectory, &req.limits).unwrap();
-    let (err, ok) = check_consistency(&r.trajectory, &req.limits, 1e-9);
-    assert!(err < 1e-9 && ok);
+    let r = avoided(CLUSTER);
     // the avoidance went around the group, not one disc of it
     let events = r.solver["events"].as_array().unwrap();
     assert!(
