@@ -107,17 +107,13 @@ pub fn evaluate(
             } else {
                 exact_step(&a.state(), a.v, a.omega, tau)
             };
+            let captured = m.t_intercept.is_some();
             check(a.t + tau, Vec2::new(s.x, s.y), &mut m);
+            if !captured && m.t_intercept.is_some() {
+                let outside = a.t + dt * (j - 1) as f64 / n as f64;
+                m.t_intercept = Some(refine_capture(a, aim, capture_radius, outside, a.t + tau));
+            }
         }
-    }
-    if let Some(tc) = m.t_intercept {
-        m.t_intercept = Some(refine_capture(
-            traj,
-            aim,
-            capture_radius,
-            obstacle_speed,
-            tc,
-        ));
     }
     m.peak_velocity = m.peak_velocity.max(last.v);
     m.control_effort = effort;
@@ -134,42 +130,32 @@ pub fn evaluate(
 }
 
 /// Locates the capture instant found on the sub-sample grid to within 1e-9 s: bisection
-/// on the held arc between the last sub-sample outside the capture radius and `tc`, the
-/// first inside. The returned instant lies inside the radius (by 1e-9 m at least when the
-/// crossing is transversal), so the final point of a truncated plan is a capture.
+/// on the arc held from point `a` between `outside`, the last sub-sample outside the
+/// capture radius, and `inside`, the first within it. The returned instant lies inside
+/// the radius (by 1e-9 m at least when the crossing is transversal), so the final point
+/// of a truncated plan is a capture.
 fn refine_capture(
-    traj: &[TrajectoryPoint],
+    a: &TrajectoryPoint,
     aim: &Aim,
     capture_radius: f64,
-    obstacle_speed: f64,
-    tc: f64,
+    outside: f64,
+    inside: f64,
 ) -> f64 {
-    let Some(i) = traj.windows(2).position(|w| w[0].t < tc && tc <= w[1].t) else {
-        return tc;
-    };
-    let a = &traj[i];
-    let dt = traj[i + 1].t - a.t;
-    let target_speed = match aim {
-        Aim::Target(tm) => tm.speed(),
-        _ => 0.0,
-    };
-    let rel = (a.v.abs() + obstacle_speed.max(target_speed)) * dt;
-    let n = ((rel / SUBSAMPLE_STEP).ceil() as usize).clamp(1, 10_000);
-    let inside = |t: f64| {
+    let within = |t: f64| {
         let s = exact_step(&a.state(), a.v, a.omega, t - a.t);
         aim.position(t)
             .is_some_and(|g| (g - Vec2::new(s.x, s.y)).norm() <= capture_radius - 1e-9)
     };
-    let (mut lo, mut hi) = ((tc - dt / n as f64).max(a.t), tc);
-    if !inside(hi) {
-        return tc;
+    let (mut lo, mut hi) = (outside, inside);
+    if !within(hi) {
+        return inside;
     }
     for _ in 0..60 {
         if hi - lo < 1e-9 {
             break;
         }
         let mid = 0.5 * (lo + hi);
-        if inside(mid) {
+        if within(mid) {
             hi = mid;
         } else {
             lo = mid;
