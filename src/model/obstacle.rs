@@ -159,6 +159,27 @@ impl Obstacle {
         }
     }
 
+    /// The same obstacle re-based so that its `t = 0` is this obstacle's time `dt` (s):
+    /// a moving one advances along its velocity, a static one is unchanged.
+    pub fn shifted(&self, dt: f64) -> Self {
+        let (dx, dy) = (self.vx * dt, self.vy * dt);
+        let mut o = self.clone();
+        if dx == 0.0 && dy == 0.0 {
+            return o;
+        }
+        o.shape = match &self.shape {
+            Shape::Circle { x, y, radius } => Shape::Circle {
+                x: x + dx,
+                y: y + dy,
+                radius: *radius,
+            },
+            Shape::Polygon { vertices } => Shape::Polygon {
+                vertices: vertices.iter().map(|v| [v[0] + dx, v[1] + dy]).collect(),
+            },
+        };
+        o
+    }
+
     /// Centre of the representative circle at time `t` (s).
     pub fn center(&self, t: f64) -> Vec2 {
         self.center0() + self.velocity() * t

@@ -10,6 +10,8 @@
 //! - [`guidance`]: pure pursuit, PPN and TPN baselines.
 //! - [`decoupled`]: tracking / anti-collision mode switching with a smoothing filter.
 //! - [`barrier`]: integrated log-barrier shrinking-horizon MPC.
+//! - [`replan`]: every planner as a warm-started [`replan::Replanner`], and the one
+//!   closed loop ([`replan::closed_loop`]) that drives them.
 
 pub mod barrier;
 pub mod decoupled;
@@ -17,6 +19,7 @@ pub mod guidance;
 pub mod intercept;
 pub mod options;
 pub mod potential;
+pub mod replan;
 
 pub use options::Options;
 

@@ -23,7 +23,7 @@
 use super::config::{RequestLimits, VehicleDefaults};
 use crate::error::{finite, in_range, ValidationError};
 use crate::estimate::{ObserverConfig, VehicleObserver};
-use crate::model::{Limits, Obstacle, SegmentMode, Shape, State, TrajectoryPoint};
+use crate::model::{Limits, Obstacle, SegmentMode, State, TrajectoryPoint};
 use crate::plan::{PlannerKind, Scene};
 use crate::wire::{
     Estimate, Observation, Plan, PlanRequest, PlanResponse, Point, Target, WeightsMsg,
@@ -878,27 +878,7 @@ pub fn extend_tracking(
 
 /// Obstacles re-based by `dt` seconds (moving ones advance along their velocity).
 pub fn shift_obstacles(obstacles: &[Obstacle], dt: f64) -> Vec<Obstacle> {
-    obstacles
-        .iter()
-        .map(|o| {
-            let (dx, dy) = (o.vx * dt, o.vy * dt);
-            if dx == 0.0 && dy == 0.0 {
-                return o.clone();
-            }
-            let mut o = o.clone();
-            o.shape = match o.shape {
-                Shape::Circle { x, y, radius } => Shape::Circle {
-                    x: x + dx,
-                    y: y + dy,
-                    radius,
-                },
-                Shape::Polygon { vertices } => Shape::Polygon {
-                    vertices: vertices.iter().map(|v| [v[0] + dx, v[1] + dy]).collect(),
-                },
-            };
-            o
-        })
-        .collect()
+    obstacles.iter().map(|o| o.shifted(dt)).collect()
 }
 
 /// The plan mode of a planner answer: `infeasible` (empty trajectory or an
@@ -1037,7 +1017,7 @@ mod tests {
         assert!(job2.imposed_horizon);
         // The mission's moving obstacle is re-based to t0 (0.2 s at 0.1 m/s).
         match &job2.scene.obstacles[0].shape {
-            Shape::Circle { x, .. } => assert!((x - 2.02).abs() < 1e-12),
+            crate::model::Shape::Circle { x, .. } => assert!((x - 2.02).abs() < 1e-12),
             s => panic!("{s:?}"),
         }
         let p2 = v

@@ -36,7 +36,10 @@
 pub mod bounds;
 pub mod direct;
 pub mod indirect;
+pub mod replan;
 mod scaling;
+
+pub use replan::InterceptReplanner;
 
 pub use bounds::{lower_bound, meeting_window, well_posed, WellPosedInput};
 
