@@ -84,6 +84,56 @@ pub struct DirectSettings {
     pub max_iterations: usize,
     /// Constraint tolerance (scaled units).
     pub tolerance: f64,
+    /// Initial trust radius (scaled units); `None`: 0.5 cold, 0.05 with warm
+    /// multipliers.
+    pub initial_radius: Option<f64>,
+}
+
+/// The SQP's stopping rule, once the iterate is feasible and the QP step is tiny
+/// (`dnorm` in trust-region units): converged when the step was not cut by the trust
+/// region (`dnorm < radius/2`, so it is the SQP step itself) or the projected KKT
+/// residual is small relative to the gradient. A radius that collapsed after rejected
+/// steps gives tiny steps on the region's boundary at a non-stationary point: not
+/// converged.
+fn stationary(dnorm: f64, radius: f64, kkt: f64, gnorm: f64) -> bool {
+    dnorm < 0.5 * radius || kkt <= 1e-5 * (1.0 + gnorm)
+}
+
+/// Largest projected component of `∇f + Jᵀy` (the Lagrangian's gradient; at a bound,
+/// only the sign a bound multiplier cannot absorb counts). The initial rows carry
+/// their own multipliers; a fixed `T` is left out.
+fn kkt_residual(
+    prob: &Problem<'_>,
+    z: &[f64],
+    g: &[f64],
+    jac: &[(usize, usize, f64)],
+    y: &[f64],
+) -> f64 {
+    let mut gl = g.to_vec();
+    for &(r, c, v) in jac {
+        gl[c] += v * y[r];
+    }
+    let it = prob.lay.t();
+    let mut worst: f64 = 0.0;
+    for (i, &gi) in gl.iter().enumerate() {
+        if i == it && prob.fixed_t.is_some() {
+            continue;
+        }
+        let span = 1e-9 * (1.0 + z[i].abs());
+        let at_lo = z[i] <= prob.lb[i] + span;
+        let at_hi = z[i] >= prob.ub[i] - span;
+        let r = if at_lo && at_hi {
+            0.0
+        } else if at_lo {
+            (-gi).max(0.0)
+        } else if at_hi {
+            gi.max(0.0)
+        } else {
+            gi.abs()
+        };
+        worst = worst.max(r);
+    }
+    worst
 }
 
 /// Bounds on the terminal time (scaled).
@@ -421,17 +471,13 @@ impl Problem<'_> {
             let row = 3 + 3 * k;
             for r in 0..3 {
                 tr.push((row + r, lay.x(k + 1) + r, 1.0));
+                // Every entry, structural zeros included: the QP's sparsity pattern stays
+                // fixed across SQP iterations (see [`QpWorkspace`]).
                 for j in 0..3 {
-                    let v = a.jx[r][j];
-                    if v != 0.0 {
-                        tr.push((row + r, lay.x(k) + j, -v));
-                    }
+                    tr.push((row + r, lay.x(k) + j, -a.jx[r][j]));
                 }
                 for j in 0..2 {
-                    let v = a.ju[r][j];
-                    if v != 0.0 {
-                        tr.push((row + r, u + j, -v));
-                    }
+                    tr.push((row + r, u + j, -a.ju[r][j]));
                 }
                 tr.push((row + r, lay.t(), -a.jdt[r] / n));
             }
@@ -494,9 +540,7 @@ impl Problem<'_> {
         let row = 3 + 3 * lay.n;
         let at = self.sc.target.acceleration(z[it]);
         let htt = -(y[row] * at.x + y[row + 1] * at.y);
-        if htt > 0.0 {
-            tr.push((it, it, htt));
-        }
+        tr.push((it, it, htt.max(0.0)));
     }
 }
 
@@ -504,9 +548,6 @@ fn push_upper(tr: &mut Vec<(usize, usize, f64)>, idx: &[usize], col_major: &[f64
     for c in 0..n {
         for r in 0..n {
             let v = col_major[c * n + r];
-            if v == 0.0 {
-                continue;
-            }
             let (gi, gj) = (idx[r], idx[c]);
             if gi < gj || r == c {
                 tr.push((gi, gj, v));
@@ -529,18 +570,125 @@ fn project_psd(m: DMatrix<f64>) -> DMatrix<f64> {
     q * DMatrix::from_diagonal(&vals) * q.transpose()
 }
 
-fn csc(m: usize, n: usize, tr: &[(usize, usize, f64)]) -> CscMatrix<f64> {
-    let (mut i, mut j, mut v) = (
-        Vec::with_capacity(tr.len()),
-        Vec::with_capacity(tr.len()),
-        Vec::with_capacity(tr.len()),
-    );
-    for &(r, c, x) in tr {
-        i.push(r);
-        j.push(c);
-        v.push(x);
+/// A sparse matrix pattern built from triplets (duplicates summed): the CSC matrix and,
+/// for each triplet, the index of its value in `nzval`.
+#[derive(Debug, Clone)]
+struct Pattern {
+    keys: Vec<(usize, usize)>,
+    pos: Vec<usize>,
+    matrix: CscMatrix<f64>,
+}
+
+impl Pattern {
+    fn new(m: usize, n: usize, tr: &[(usize, usize, f64)]) -> Self {
+        let mut cols: Vec<(usize, usize)> = tr.iter().map(|&(r, c, _)| (c, r)).collect();
+        cols.sort_unstable();
+        cols.dedup();
+        let mut colptr = vec![0; n + 1];
+        for &(c, _) in &cols {
+            colptr[c + 1] += 1;
+        }
+        for c in 0..n {
+            colptr[c + 1] += colptr[c];
+        }
+        let rowval = cols.iter().map(|k| k.1).collect();
+        let pos = tr
+            .iter()
+            .map(|&(r, c, _)| cols.binary_search(&(c, r)).unwrap_or(0))
+            .collect();
+        let mut matrix = CscMatrix::new(m, n, colptr, rowval, vec![0.0; cols.len()]);
+        let keys = tr.iter().map(|&(r, c, _)| (r, c)).collect();
+        let mut p = Self { keys, pos, matrix: CscMatrix::zeros((0, 0)) };
+        p.fill(&mut matrix.nzval, tr);
+        p.matrix = matrix;
+        p
     }
-    CscMatrix::new_from_triplets(m, n, i, j, v)
+
+    /// Whether `tr` has exactly this pattern's triplet sequence.
+    fn matches(&self, tr: &[(usize, usize, f64)]) -> bool {
+        self.keys.len() == tr.len() && self.keys.iter().zip(tr).all(|(k, t)| k.0 == t.0 && k.1 == t.1)
+    }
+
+    fn fill(&self, nz: &mut [f64], tr: &[(usize, usize, f64)]) {
+        nz.iter_mut().for_each(|x| *x = 0.0);
+        for (&p, &(_, _, v)) in self.pos.iter().zip(tr) {
+            nz[p] += v;
+        }
+    }
+
+    /// The values of `tr` in this pattern's `nzval` order.
+    fn values(&self, tr: &[(usize, usize, f64)]) -> Vec<f64> {
+        let mut nz = vec![0.0; self.matrix.nzval.len()];
+        self.fill(&mut nz, tr);
+        nz
+    }
+}
+
+/// A QP in clarabel's form: `min ½xᵀPx + qᵀx` s.t. `Ax + s = b`, `s` in
+/// `{0}^nzero × ℝ₊^(rows − nzero)`.
+struct QpData {
+    n: usize,
+    p: Vec<(usize, usize, f64)>,
+    q: Vec<f64>,
+    a: Vec<(usize, usize, f64)>,
+    b: Vec<f64>,
+    nzero: usize,
+}
+
+/// A clarabel solver kept across the SQP iterations of one solve. Every QP of a kind
+/// has the same sparsity pattern (structural zeros are stored), so after the first
+/// solve each iteration only overwrites the values (`update_P`, `update_q`,
+/// `update_A`, `update_b`): equilibration scaling, the KKT symbolic factorisation and
+/// every allocation are made once. A QP of another shape (which a caller never sends)
+/// rebuilds the solver.
+#[derive(Default)]
+struct QpWorkspace {
+    solver: Option<(DefaultSolver<f64>, Pattern, Pattern, usize, usize)>,
+}
+
+impl QpWorkspace {
+    /// Solves `qp`; the primal and dual solutions, or `None` if clarabel fails.
+    fn solve(&mut self, qp: &QpData) -> Option<(Vec<f64>, Vec<f64>)> {
+        let rows = qp.b.len();
+        let reusable = self.solver.as_ref().is_some_and(|(_, pp, pa, nz, m)| {
+            *nz == qp.nzero && *m == rows && pp.matches(&qp.p) && pa.matches(&qp.a)
+        });
+        if reusable {
+            let (solver, pp, pa, _, _) = self.solver.as_mut()?;
+            let pv = pp.values(&qp.p);
+            let av = pa.values(&qp.a);
+            solver.update_P(&pv).ok()?;
+            solver.update_q(&qp.q).ok()?;
+            solver.update_A(&av).ok()?;
+            solver.update_b(&qp.b).ok()?;
+        } else {
+            let pp = Pattern::new(qp.n, qp.n, &qp.p);
+            let pa = Pattern::new(rows, qp.n, &qp.a);
+            let cones: Vec<SupportedConeT<f64>> =
+                vec![ZeroConeT(qp.nzero), NonnegativeConeT(rows - qp.nzero)];
+            let settings = DefaultSettings::<f64> {
+                verbose: false,
+                max_iter: 200,
+                presolve_enable: false,
+                input_sparse_dropzeros: false,
+                ..DefaultSettings::default()
+            };
+            let solver =
+                DefaultSolver::new(&pp.matrix, &qp.q, &pa.matrix, &qp.b, &cones, settings).ok()?;
+            self.solver = Some((solver, pp, pa, qp.nzero, rows));
+        }
+        let (solver, ..) = self.solver.as_mut()?;
+        solver.solve();
+        match solver.solution.status {
+            SolverStatus::Solved | SolverStatus::AlmostSolved => {}
+            _ => return None,
+        }
+        let x = &solver.solution.x;
+        if !x.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        Some((x.clone(), solver.solution.z.clone()))
+    }
 }
 
 struct QpOut {
@@ -551,9 +699,10 @@ struct QpOut {
     lin_violation: f64,
 }
 
-/// Solves the elastic trust-region QP; `None` if clarabel fails.
+/// Solves the elastic trust-region QP in `ws`; `None` if clarabel fails.
 #[allow(clippy::too_many_arguments)]
 fn solve_qp(
+    ws: &mut QpWorkspace,
     nvar: usize,
     rows: usize,
     hess: &[(usize, usize, f64)],
@@ -569,11 +718,11 @@ fn solve_qp(
     let ne = if elastic { rows - 3 } else { 0 };
     let nq = nvar + 2 * ne;
     // P
-    let mut ptr: Vec<(usize, usize, f64)> = hess.to_vec();
+    let mut ptr: Vec<(usize, usize, f64)> = Vec::with_capacity(hess.len() + nvar);
+    ptr.extend_from_slice(hess);
     for i in 0..nvar {
         ptr.push((i, i, 1e-9));
     }
-    let p = csc(nq, nq, &ptr);
     let mut q = vec![0.0; nq];
     q[..nvar].copy_from_slice(grad);
     for qi in q.iter_mut().skip(nvar) {
@@ -582,9 +731,7 @@ fn solve_qp(
     // A, b
     let mut a: Vec<(usize, usize, f64)> = Vec::with_capacity(jac.len() + 6 * nq);
     let mut b: Vec<f64> = Vec::with_capacity(rows + 2 * nq + 1);
-    for &(r, col, v) in jac {
-        a.push((r, col, v));
-    }
+    a.extend_from_slice(jac);
     for (r, &cr) in c.iter().enumerate().take(rows) {
         b.push(-cr);
         if elastic && r >= 3 {
@@ -619,30 +766,22 @@ fn solve_qp(
             row += 1;
         }
     }
-    let am = csc(row, nq, &a);
-    let cones: Vec<SupportedConeT<f64>> = vec![ZeroConeT(nzero), NonnegativeConeT(row - nzero)];
-    let settings = DefaultSettings::<f64> {
-        verbose: false,
-        max_iter: 200,
-        ..DefaultSettings::default()
+    let qp = QpData {
+        n: nq,
+        p: ptr,
+        q,
+        a,
+        b,
+        nzero,
     };
-    let mut solver = DefaultSolver::new(&p, &q, &am, &b, &cones, settings).ok()?;
-    solver.solve();
-    match solver.solution.status {
-        SolverStatus::Solved | SolverStatus::AlmostSolved => {}
-        _ => return None,
-    }
-    let x = &solver.solution.x;
-    if !x.iter().all(|v| v.is_finite()) {
-        return None;
-    }
+    let (x, z) = ws.solve(&qp)?;
     let d = x[..nvar].to_vec();
     let lin_violation = if elastic {
         x[nvar..].iter().map(|s| s.max(0.0)).sum()
     } else {
         0.0
     };
-    let y = solver.solution.z[..rows].to_vec();
+    let y = z[..rows].to_vec();
     Some(QpOut {
         d,
         y,
@@ -721,7 +860,9 @@ pub fn solve(
         let ymax = y.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
         mu = mu.max(2.0 * ymax);
     }
-    let mut radius: f64 = if warm.is_some() { 0.05 } else { 0.5 };
+    let mut radius: f64 = set
+        .initial_radius
+        .unwrap_or(if warm.is_some() { 0.05 } else { 0.5 });
     // Trust-region scale per variable (turn rates in units of ω_max, T relative).
     let tr_scale: Vec<f64> = (0..nv)
         .map(|i| {
@@ -743,6 +884,9 @@ pub fn solve(
     let t_scale = |z: &[f64]| z[it].abs().max(0.5);
     let mut c_trial = vec![0.0; rows];
     let mut c_soc = vec![0.0; rows];
+    // One clarabel workspace per QP kind for the whole solve.
+    let mut ws_step = QpWorkspace::default();
+    let mut ws_soc = QpWorkspace::default();
 
     while iterations < set.max_iterations {
         iterations += 1;
@@ -774,7 +918,20 @@ pub fn solve(
             dhi[it] = f64::INFINITY;
         }
         let fixed = prob.fixed_t.map(|_| (it, 0.0));
-        let Some(qp) = solve_qp(nv, rows, &hess, &g, &jac, &c, &dlo, &dhi, mu, fixed, true) else {
+        let Some(qp) = solve_qp(
+            &mut ws_step,
+            nv,
+            rows,
+            &hess,
+            &g,
+            &jac,
+            &c,
+            &dlo,
+            &dhi,
+            mu,
+            fixed,
+            true,
+        ) else {
             qp_failures += 1;
             radius *= 0.25;
             if radius < 1e-10 {
@@ -797,9 +954,16 @@ pub fn solve(
         });
         let viol = linf(&c);
         if viol <= set.tolerance && (pred <= 1e-9 * (1.0 + f.abs()) || dnorm <= 1e-10) {
-            y = qp.y;
-            converged = true;
-            break;
+            // A tiny step is a KKT point only if the trust region did not cut it, or
+            // the first-order residual itself is small: a stalled iterate whose radius
+            // collapsed also takes tiny steps.
+            let kkt = kkt_residual(&prob, &z, &g, &jac, &qp.y);
+            let gnorm = g.iter().fold(0.0_f64, |m, x| m.max(x.abs()));
+            if stationary(dnorm, radius, kkt, gnorm) {
+                y = qp.y;
+                converged = true;
+                break;
+            }
         }
         let merit = f + mu * l1(&c);
         let mut z_trial: Vec<f64> = z.iter().zip(d).map(|(a, b)| a + b).collect();
@@ -830,7 +994,18 @@ pub fn solve(
             let ident: Vec<(usize, usize, f64)> = (0..nv).map(|i| (i, i, 1.0)).collect();
             let zero = vec![0.0; nv];
             if let Some(corr) = solve_qp(
-                nv, rows, &ident, &zero, &jac, &c_trial, &lo2, &hi2, mu, fixed, false,
+                &mut ws_soc,
+                nv,
+                rows,
+                &ident,
+                &zero,
+                &jac,
+                &c_trial,
+                &lo2,
+                &hi2,
+                mu,
+                fixed,
+                false,
             ) {
                 let z_soc: Vec<f64> = z_trial.iter().zip(&corr.d).map(|(a, b)| a + b).collect();
                 let f_soc = prob.cost(&z_soc);
@@ -898,6 +1073,49 @@ pub fn solve(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn stopping_rule_rejects_a_collapsed_radius() {
+        // Tiny step cut by a collapsed radius at a non-stationary point: not converged.
+        assert!(!stationary(1e-11, 1e-11, 0.3, 1.0));
+        // Tiny step well inside the region (the SQP step itself): converged.
+        assert!(stationary(1e-11, 0.2, 0.3, 1.0));
+        // Cut by the radius but first-order stationary: converged.
+        assert!(stationary(1e-11, 1e-11, 1e-9, 1.0));
+    }
+
+    #[test]
+    fn stalled_iterate_is_not_reported_converged() {
+        use crate::model::TargetMotion;
+        use crate::plan::Weights;
+        // Target dead ahead: the straight run at constant speed is exactly feasible
+        // (and not optimal).
+        let tg = TargetMotion::stationary(3.0, 0.0);
+        let sc = Scaled::new(Vec2::zeros(), 0.0, 2.0, 2.0, &tg, &Weights::default(), 3.0);
+        let g = turn_then_run_guess(&sc, 12, 1.5, false);
+        let tb = TimeBounds {
+            lo: 0.5,
+            hi: 10.0,
+            fixed: None,
+        };
+        // A trust radius that cannot move the guess within the budget: every step is
+        // tiny and on the region's boundary, the guess is feasible but not optimal.
+        let stalled = DirectSettings {
+            max_iterations: 4,
+            tolerance: 1e-8,
+            initial_radius: Some(1e-13),
+        };
+        let r = solve(&sc, &g, tb, &stalled, None);
+        assert!(!r.converged, "stalled iterate reported converged");
+        // The same start with a normal radius converges, to a lower cost.
+        let normal = DirectSettings {
+            max_iterations: 80,
+            tolerance: 1e-8,
+            initial_radius: None,
+        };
+        let ok = solve(&sc, &g, tb, &normal, None);
+        assert!(ok.converged && ok.cost < r.cost);
+    }
 
     #[test]
     fn arc_jacobians_match_finite_differences() {

@@ -9,9 +9,13 @@
 //! the continuity defects `z_{j+1} − Φ_j(z_j)`, `p(T) − p_tgt(T)`, `λθ(T)` and for free
 //! time the transversality `H(T) − λ_p(T)·ṗ_tgt(T)`. `M = 1` is single shooting; more
 //! segments tame the strong amplification of costate errors when turning is cheap
-//! relative to tracking (`ω* = −λθ/(2c_w)` with a small `c_w`). Solved by a
-//! Levenberg–Marquardt-damped Newton method with a block central-difference Jacobian
-//! and classical RK4 on a fine grid. Costates are solved for in control units
+//! relative to tracking (`ω* = −λθ/(2c_w)` with a small `c_w`). Solved by Newton's
+//! method with a backtracking line search (a Levenberg–Marquardt step, by QR, when the
+//! Newton step does not descend), classical RK4 on a fine grid, and the *exact*
+//! Jacobian of the discrete shooting map: the variational equations (sensitivities
+//! with respect to the segment start and to `T`) are integrated by the same RK4 steps
+//! alongside the trajectory, which differentiates the RK4 map itself (no finite
+//! differences). The Newton systems are solved by LU with partial pivoting. Costates are solved for in control units
 //! (`−λ_p/(2c_v)` a speed, `−λθ/(2c_w)` a turn rate).
 //!
 //! Along the solution `dH/dτ = ∂H/∂τ = −2c_d(p − p_tgt)·ṗ_tgt`, integrated alongside so
@@ -45,8 +49,38 @@ pub fn controls(sc: &Scaled, z: &[f64]) -> (f64, f64) {
     (v, w)
 }
 
-fn rhs(sc: &Scaled, tau: f64, z: &Aug) -> Aug {
-    let (v, w) = controls(sc, z);
+/// Saturation modes of the two controls on a sub-step between switches: `−1` at the
+/// lower bound, `1` at the upper bound, `0` free (the unclamped law, so that a
+/// sub-step ending on a switch integrates one smooth vector field throughout).
+/// `None`: clamp at every evaluation (steps that meet no switch).
+type Modes = Option<[i8; 2]>;
+
+/// [`controls`] in the saturation modes `mode` (see [`Modes`]).
+fn controls_in(sc: &Scaled, z: &[f64], mode: Modes) -> (f64, f64) {
+    let Some([mv, mw]) = mode else {
+        return controls(sc, z);
+    };
+    let (sn, cs) = z[2].sin_cos();
+    let v = match mv {
+        -1 => 0.0,
+        1 => 1.0,
+        _ if sc.c_v > 0.0 => -(z[3] * cs + z[4] * sn) / (2.0 * sc.c_v),
+        _ => controls(sc, z).0,
+    };
+    let w = match mw {
+        -1 => -sc.w_max,
+        1 => sc.w_max,
+        _ if sc.c_w > 0.0 => -z[5] / (2.0 * sc.c_w),
+        _ => controls(sc, z).1,
+    };
+    (
+        if v.is_finite() { v } else { 0.0 },
+        if w.is_finite() { w } else { 0.0 },
+    )
+}
+
+fn rhs(sc: &Scaled, tau: f64, z: &Aug, mode: Modes) -> Aug {
+    let (v, w) = controls_in(sc, z, mode);
     let (sn, cs) = z[2].sin_cos();
     let pt = sc.tgt(tau);
     let vt = sc.tgt_vel(tau);
@@ -106,26 +140,154 @@ fn sign_changed(a: &[f64; 4], b: &[f64; 4]) -> bool {
         .any(|(x, y)| (*x > 0.0) != (*y > 0.0))
 }
 
+/// The state–costate part of [`rhs`] (no accumulators).
+fn rhs6(sc: &Scaled, tau: f64, z: &[f64; 6], mode: Modes) -> [f64; 6] {
+    let (v, w) = controls_in(sc, z, mode);
+    let (sn, cs) = z[2].sin_cos();
+    let pt = sc.tgt(tau);
+    [
+        v * cs,
+        v * sn,
+        w,
+        -2.0 * sc.c_d * (z[0] - pt.x),
+        -2.0 * sc.c_d * (z[1] - pt.y),
+        v * (z[3] * sn - z[4] * cs),
+    ]
+}
+
+/// [`rhs6`] with its Jacobian `∂f/∂z` (row-major) and its explicit time derivative
+/// `∂f/∂τ`. The control laws are clamps, so the Jacobian is piecewise (the saturated
+/// control's derivative is zero); the flow stays C¹ because the right-hand side is
+/// continuous across a switch.
+fn rhs_jac(
+    sc: &Scaled,
+    tau: f64,
+    z: &[f64; 6],
+    mode: Modes,
+) -> ([f64; 6], [[f64; 6]; 6], [f64; 6]) {
+    let (v, w) = controls_in(sc, z, mode);
+    let (sn, cs) = z[2].sin_cos();
+    let mut dv = [0.0; 6];
+    if sc.c_v > 0.0 {
+        let raw = -(z[3] * cs + z[4] * sn) / (2.0 * sc.c_v);
+        let free = match mode {
+            Some([m, _]) => m == 0,
+            None => raw > 0.0 && raw < 1.0,
+        };
+        if free {
+            let k = -1.0 / (2.0 * sc.c_v);
+            dv[2] = k * (-z[3] * sn + z[4] * cs);
+            dv[3] = k * cs;
+            dv[4] = k * sn;
+        }
+    }
+    let mut dw = 0.0;
+    if sc.c_w > 0.0 {
+        let raw = -z[5] / (2.0 * sc.c_w);
+        let free = match mode {
+            Some([_, m]) => m == 0,
+            None => raw.abs() < sc.w_max,
+        };
+        if free {
+            dw = -1.0 / (2.0 * sc.c_w);
+        }
+    }
+    let pt = sc.tgt(tau);
+    let vt = sc.tgt_vel(tau);
+    let g = z[3] * sn - z[4] * cs;
+    let f = [
+        v * cs,
+        v * sn,
+        w,
+        -2.0 * sc.c_d * (z[0] - pt.x),
+        -2.0 * sc.c_d * (z[1] - pt.y),
+        v * g,
+    ];
+    let mut j = [[0.0; 6]; 6];
+    for c in 0..6 {
+        j[0][c] = cs * dv[c];
+        j[1][c] = sn * dv[c];
+        j[5][c] = g * dv[c];
+    }
+    j[0][2] -= v * sn;
+    j[1][2] += v * cs;
+    j[2][5] = dw;
+    j[3][0] = -2.0 * sc.c_d;
+    j[4][1] = -2.0 * sc.c_d;
+    j[5][2] += v * (z[3] * cs + z[4] * sn);
+    j[5][3] += v * sn;
+    j[5][4] -= v * cs;
+    let ft = [0.0, 0.0, 0.0, 2.0 * sc.c_d * vt.x, 2.0 * sc.c_d * vt.y, 0.0];
+    (f, j, ft)
+}
+
+/// State–costate with its sensitivities: `z` (6), then seven columns of 6,
+/// `∂z/∂z_a[c]` (`c < 6`, the segment start) and `∂z/∂T`.
+type Var = [f64; 48];
+
+/// Right-hand side of [`Var`]: the variational equations `Ṡ = f_z S` and, for the
+/// terminal time (every segment time is proportional to `T`, `τ = T·σ`),
+/// `Ṡ_T = f/T + f_z S_T + f_τ·τ/T`. RK4 on this system is the exact derivative of RK4
+/// on the trajectory (RK methods commute with differentiation for fixed steps).
+fn var_rhs(sc: &Scaled, tau: f64, y: &Var, inv_t: f64, mode: Modes) -> Var {
+    let z = [y[0], y[1], y[2], y[3], y[4], y[5]];
+    let (f, j, ft) = rhs_jac(sc, tau, &z, mode);
+    let mut out = [0.0; 48];
+    out[..6].copy_from_slice(&f);
+    for c in 0..7 {
+        let b = 6 + 6 * c;
+        let col = &y[b..b + 6];
+        for r in 0..6 {
+            let mut acc = 0.0;
+            for k in 0..6 {
+                acc += j[r][k] * col[k];
+            }
+            out[b + r] = acc;
+        }
+    }
+    for r in 0..6 {
+        out[42 + r] += f[r] * inv_t + ft[r] * tau * inv_t;
+    }
+    out
+}
+
 /// One RK4 step of `dt` from `(tau, y)` that splits at every saturation switch met on
-/// the way (located by bisection on the step length), so that each RK4 sub-step sees a
-/// smooth right-hand side and keeps its fourth order. Without the split a step across
-/// a switch is only first/second order and `H` visibly drifts.
-fn step_across_switches(sc: &Scaled, tau: f64, y: &Aug, dt: f64) -> Aug {
-    let f = |s: f64, v: &Aug| rhs(sc, s, v);
+/// the way (located by bisection on the step length), so that each RK4 sub-step sees
+/// a smooth right-hand side and keeps its fourth order (the sub-step ending on a
+/// switch evaluates its last stage on the far side: for the sensitivities that is an
+/// `O(h)` error local to the switch, harmless to Newton). Without the split a step across a switch is only
+/// first/second order and `H` visibly drifts. `y` starts with the state–costate (its
+/// first six components, integrated by [`rhs6`] for the bisection); `f` is the
+/// right-hand side of all of `y` in given modes.
+fn step_across_switches<const N: usize>(
+    sc: &Scaled,
+    f: &impl Fn(f64, &[f64; N], Modes) -> [f64; N],
+    tau: f64,
+    y: &[f64; N],
+    dt: f64,
+) -> [f64; N] {
+    let head = |y: &[f64; N]| -> [f64; 6] { [y[0], y[1], y[2], y[3], y[4], y[5]] };
+    let f6 = |s: f64, v: &[f64; 6]| rhs6(sc, s, v, None);
     let mut t = tau;
     let mut cur = *y;
     let mut left = dt;
+    // Clamped evaluation throughout (forced modes, [`Modes`], were tried: they make
+    // the sensitivities exact across a switch but cost Hamiltonian accuracy there).
+    let mode: Modes = None;
+    // Switching values of a point known to lie on the current side.
+    let mut s_ref = switches(sc, &head(y));
     // At most a few switches per step; the last attempt takes the rest regardless.
     for _ in 0..6 {
-        let full = rk4_step(f, t, &cur, left);
-        let s0 = switches(sc, &cur);
-        if !full.iter().all(|x| x.is_finite()) || !sign_changed(&s0, &switches(sc, &full)) {
+        let full = rk4_step(|s, v| f(s, v, mode), t, &cur, left);
+        if !full.iter().all(|x| x.is_finite()) || !sign_changed(&s_ref, &switches(sc, &head(&full)))
+        {
             return full;
         }
+        let z0 = head(&cur);
         let (mut lo, mut hi) = (0.0, left);
         for _ in 0..48 {
             let mid = 0.5 * (lo + hi);
-            if sign_changed(&s0, &switches(sc, &rk4_step(f, t, &cur, mid))) {
+            if sign_changed(&s_ref, &switches(sc, &rk4_step(f6, t, &z0, mid))) {
                 hi = mid;
             } else {
                 lo = mid;
@@ -137,11 +299,49 @@ fn step_across_switches(sc: &Scaled, tau: f64, y: &Aug, dt: f64) -> Aug {
         if hi >= left {
             return full;
         }
-        cur = rk4_step(f, t, &cur, hi);
+        cur = rk4_step(|s, v| f(s, v, mode), t, &cur, hi);
+        s_ref = switches(sc, &rk4_step(f6, t, &z0, hi));
         t += hi;
         left -= hi;
     }
-    rk4_step(f, t, &cur, left)
+    rk4_step(|s, v| f(s, v, mode), t, &cur, left)
+}
+
+/// Integrates the state–costate alone over `[ta, tb]` with `steps` RK4 steps.
+fn integrate_z(sc: &Scaled, z: &[f64; 6], ta: f64, tb: f64, steps: usize) -> [f64; 6] {
+    let f = |s: f64, v: &[f64; 6], m: Modes| rhs6(sc, s, v, m);
+    let steps = steps.max(1);
+    let dt = (tb - ta) / steps as f64;
+    let mut y = *z;
+    for k in 0..steps {
+        y = step_across_switches(sc, &f, ta + k as f64 * dt, &y, dt);
+        if !y.iter().all(|x| x.is_finite()) {
+            return [f64::NAN; 6];
+        }
+    }
+    y
+}
+
+/// Integrates the state–costate with its sensitivities ([`Var`]) over
+/// `[ta, tb] = [σa·T, σb·T]` with `steps` RK4 steps, from `z` (sensitivity to the start
+/// the identity, to `T` zero).
+fn integrate_var(sc: &Scaled, z: &[f64; 6], ta: f64, tb: f64, t: f64, steps: usize) -> Var {
+    let inv_t = if t > 0.0 { 1.0 / t } else { 0.0 };
+    let f = |s: f64, v: &Var, m: Modes| var_rhs(sc, s, v, inv_t, m);
+    let steps = steps.max(1);
+    let dt = (tb - ta) / steps as f64;
+    let mut y = [0.0; 48];
+    y[..6].copy_from_slice(z);
+    for c in 0..6 {
+        y[6 + 6 * c + c] = 1.0;
+    }
+    for k in 0..steps {
+        y = step_across_switches(sc, &f, ta + k as f64 * dt, &y, dt);
+        if !y.iter().all(|x| x.is_finite()) {
+            return [f64::NAN; 48];
+        }
+    }
+    y
 }
 
 /// Integrates one segment from `z` (state–costate) over `[ta, tb]` with `steps` RK4
@@ -162,9 +362,10 @@ pub fn integrate_segment(
     if let Some(r) = rec.as_deref_mut() {
         r.push((ta, y));
     }
+    let f = |s: f64, v: &Aug, m: Modes| rhs(sc, s, v, m);
     for k in 0..steps {
         let tau = ta + k as f64 * dt;
-        y = step_across_switches(sc, tau, &y, dt);
+        y = step_across_switches(sc, &f, tau, &y, dt);
         if !y.iter().all(|x| x.is_finite()) {
             return [f64::NAN; 9];
         }
@@ -262,21 +463,13 @@ impl Ms<'_> {
         }
     }
 
-    fn seg_end(&self, z: &[f64; 6], j: usize, t: f64) -> Aug {
+    fn seg_end(&self, z: &[f64; 6], j: usize, t: f64) -> [f64; 6] {
         let h = t / self.m as f64;
-        integrate_segment(
-            self.sc,
-            z,
-            [0.0; 3],
-            j as f64 * h,
-            (j + 1) as f64 * h,
-            self.sps,
-            None,
-        )
+        integrate_z(self.sc, z, j as f64 * h, (j + 1) as f64 * h, self.sps)
     }
 
-    /// Residual rows of segment `j` given its end point.
-    fn seg_rows(&self, q: &[f64], j: usize, end: &Aug, t: f64, out: &mut [f64]) {
+    /// Residual rows of segment `j` given its end point (state–costate).
+    fn seg_rows(&self, q: &[f64], j: usize, end: &[f64; 6], t: f64, out: &mut [f64]) {
         if j + 1 < self.m {
             let next = self.node(q, j + 1);
             for i in 0..6 {
@@ -326,43 +519,90 @@ impl Ms<'_> {
         }
     }
 
-    fn jacobian(&self, q: &[f64], jac: &mut nalgebra::DMatrix<f64>) {
+    /// State–costate component of node `j` that unknown `a` of the node (in
+    /// [`Self::cols_of`] order) sets: the costates for node 0, all six otherwise.
+    fn comp(j: usize, a: usize) -> usize {
+        if j == 0 {
+            3 + a
+        } else {
+            a
+        }
+    }
+
+    /// The residual and its exact Jacobian at `q`: one integration of the variational
+    /// system ([`integrate_var`]) per segment.
+    fn residual_and_jacobian(&self, q: &[f64], r: &mut [f64], jac: &mut nalgebra::DMatrix<f64>) {
         jac.fill(0.0);
         let nu = self.nu();
+        let t = self.t_of(q);
         let free_t = self.fixed_t.is_none();
+        let h = t / self.m as f64;
+        let cs = self.cs;
         for j in 0..self.m {
+            let z = self.node(q, j);
+            let y = integrate_var(self.sc, &z, j as f64 * h, (j + 1) as f64 * h, t, self.sps);
+            let end = [y[0], y[1], y[2], y[3], y[4], y[5]];
             let rows = self.rows_of(j);
-            let nr = rows.len();
-            let mut rp = vec![0.0; nr];
-            let mut rm = vec![0.0; nr];
-            let mut perturb = |col: usize, jac: &mut nalgebra::DMatrix<f64>| {
-                let eps = 1e-6 * (1.0 + q[col].abs());
-                let mut qp = q.to_vec();
-                let mut qm = q.to_vec();
-                qp[col] += eps;
-                qm[col] -= eps;
-                let (tp, tm) = (self.t_of(&qp), self.t_of(&qm));
-                let ep = self.seg_end(&self.node(&qp, j), j, tp);
-                let em = self.seg_end(&self.node(&qm, j), j, tm);
-                self.seg_rows(&qp, j, &ep, tp, &mut rp);
-                self.seg_rows(&qm, j, &em, tm, &mut rm);
-                for (a, r) in rows.clone().enumerate() {
-                    let v = (rp[a] - rm[a]) / (2.0 * eps);
-                    jac[(r, col)] = if v.is_finite() { v } else { 0.0 };
-                }
+            self.seg_rows(q, j, &end, t, &mut r[rows.clone()]);
+            // ∂end_i/∂(unknown a of node j) = S[i][comp]·cs[comp]; ∂end_i/∂T = S_T[i].
+            let sens = |i: usize, a: usize| {
+                let c = Self::comp(j, a);
+                y[6 + 6 * c + i] * cs[c]
             };
-            for col in self.cols_of(j) {
-                perturb(col, jac);
-            }
-            if free_t {
-                perturb(nu - 1, jac);
-            }
-            // The next node enters its continuity rows linearly: ∂/∂q_{j+1} = I.
+            let cols = self.cols_of(j);
             if j + 1 < self.m {
-                for (a, col) in self.cols_of(j + 1).enumerate() {
-                    jac[(rows.start + a, col)] = 1.0;
+                let next = self.cols_of(j + 1).start;
+                for i in 0..6 {
+                    let row = rows.start + i;
+                    for (a, col) in cols.clone().enumerate() {
+                        jac[(row, col)] = -sens(i, a) / cs[i];
+                    }
+                    if free_t {
+                        jac[(row, nu - 1)] = -y[42 + i] / cs[i];
+                    }
+                    jac[(row, next + i)] = 1.0;
+                }
+            } else {
+                let sc = self.sc;
+                let vt = sc.tgt_vel(t);
+                let row = rows.start;
+                for (a, col) in cols.clone().enumerate() {
+                    jac[(row, col)] = sens(0, a);
+                    jac[(row + 1, col)] = sens(1, a);
+                    jac[(row + 2, col)] = sens(5, a) / cs[5];
+                }
+                if free_t {
+                    jac[(row, nu - 1)] = y[42] - vt.x;
+                    jac[(row + 1, nu - 1)] = y[43] - vt.y;
+                    jac[(row + 2, nu - 1)] = y[47] / cs[5];
+                    // Transversality H(T, z(T)) − λ_p·ṗ_tgt(T): ∂H/∂z at the optimal
+                    // controls (envelope theorem), explicit ∂/∂T through the target.
+                    let (v, w) = controls(sc, &end);
+                    let (sn, co) = end[2].sin_cos();
+                    let pt = sc.tgt(t);
+                    let (ex, ey) = (end[0] - pt.x, end[1] - pt.y);
+                    let at = sc.target.acceleration(t);
+                    let gh = [
+                        2.0 * sc.c_d * ex,
+                        2.0 * sc.c_d * ey,
+                        v * (-end[3] * sn + end[4] * co),
+                        v * co - vt.x,
+                        v * sn - vt.y,
+                        w,
+                    ];
+                    for (a, col) in cols.clone().enumerate() {
+                        jac[(row + 3, col)] = (0..6).map(|i| gh[i] * sens(i, a)).sum();
+                    }
+                    let explicit =
+                        -2.0 * sc.c_d * (ex * vt.x + ey * vt.y) - (end[3] * at.x + end[4] * at.y);
+                    jac[(row + 3, nu - 1)] =
+                        (0..6).map(|i| gh[i] * y[42 + i]).sum::<f64>() + explicit;
                 }
             }
+        }
+        if !r.iter().all(|x| x.is_finite()) || !jac.iter().all(|x| x.is_finite()) {
+            r.iter_mut().for_each(|x| *x = 1e6);
+            jac.fill(0.0);
         }
     }
 }
@@ -410,11 +650,18 @@ pub fn solve(
         q[nu - 1] = t;
     }
     let t_floor = t_lo.max(1e-9);
-    let mut r = ms.residual(&q);
-    let mut rn = norm(&r);
-    let mut lm = 1e-6;
-    let mut iterations = 0;
+    let floor_t = |from: &[f64], to: &mut [f64]| {
+        if !fixed && to[nu - 1] < t_floor {
+            to[nu - 1] = 0.5 * (from[nu - 1] + t_floor);
+        }
+    };
+    let mut r = vec![0.0; nu];
     let mut jac = nalgebra::DMatrix::<f64>::zeros(nu, nu);
+    ms.residual_and_jacobian(&q, &mut r, &mut jac);
+    let mut rn = norm(&r);
+    // Whether `jac` (and `r`) belong to the current `q`.
+    let mut jac_current = true;
+    let mut iterations = 0;
     // Stagnation guard: give up when 6 iterations gain less than a factor 2.
     let mut history: Vec<f64> = Vec::new();
     while iterations < set.max_iterations && rn > set.tolerance {
@@ -423,46 +670,73 @@ pub fn solve(
             break;
         }
         iterations += 1;
-        ms.jacobian(&q, &mut jac);
-        let jt = jac.transpose();
-        let jtj = &jt * &jac;
+        if !jac_current {
+            ms.residual_and_jacobian(&q, &mut r, &mut jac);
+            rn = norm(&r);
+            jac_current = true;
+        }
         let rv = nalgebra::DVector::from_column_slice(&r);
-        let jtr = &jt * &rv;
-        let scale = (0..nu)
-            .map(|i| jtj[(i, i)])
-            .fold(0.0_f64, f64::max)
-            .max(1e-12);
-        let mut accepted = false;
-        for _ in 0..8 {
-            let mut a = jtj.clone();
-            for i in 0..nu {
-                a[(i, i)] += lm * (jtj[(i, i)] + 1e-6 * scale);
+        let mut accepted: Option<(Vec<f64>, Vec<f64>, f64)> = None;
+        // Newton step (LU), backtracking on ‖r‖ (Armijo).
+        if let Some(d) = jac
+            .clone()
+            .lu()
+            .solve(&(-&rv))
+            .filter(|d| d.iter().all(|x| x.is_finite()))
+        {
+            let mut alpha = 1.0;
+            for _ in 0..12 {
+                let mut qn: Vec<f64> = q.iter().zip(d.iter()).map(|(a, b)| a + alpha * b).collect();
+                floor_t(&q, &mut qn);
+                let rnew = ms.residual(&qn);
+                let nn = norm(&rnew);
+                if nn < (1.0 - 1e-4 * alpha) * rn {
+                    accepted = Some((qn, rnew, nn));
+                    break;
+                }
+                alpha *= 0.5;
             }
-            let Some(step) = a.cholesky().map(|c| c.solve(&(-&jtr))) else {
-                lm = (lm * 10.0).max(1e-6);
-                continue;
-            };
-            let mut qn: Vec<f64> = q.iter().zip(step.iter()).map(|(a, b)| a + b).collect();
-            if !fixed && qn[nu - 1] < t_floor {
-                qn[nu - 1] = 0.5 * (q[nu - 1] + t_floor);
-            }
-            let rnew = ms.residual(&qn);
-            let nn = norm(&rnew);
-            if nn < rn {
-                q = qn;
-                r = rnew;
-                rn = nn;
-                lm = (lm * 0.2).max(1e-12);
-                accepted = true;
-                break;
-            }
-            lm = (lm * 10.0).max(1e-6);
         }
-        if !accepted {
+        // Fallback: Levenberg–Marquardt steps, min ‖J d + r‖² + μ‖D d‖² by QR of the
+        // stacked [J; √μ D] (D the column norms), with growing μ.
+        if accepted.is_none() {
+            let dcol: Vec<f64> = (0..nu)
+                .map(|c| jac.column(c).norm().max(1e-12))
+                .collect();
+            for mu in [1e-6_f64, 1e-4, 1e-2, 1.0, 1e2, 1e4] {
+                let mut a = nalgebra::DMatrix::<f64>::zeros(2 * nu, nu);
+                a.view_mut((0, 0), (nu, nu)).copy_from(&jac);
+                for c in 0..nu {
+                    a[(nu + c, c)] = mu.sqrt() * dcol[c];
+                }
+                let mut b = nalgebra::DVector::<f64>::zeros(2 * nu);
+                b.rows_mut(0, nu).copy_from(&(-&rv));
+                let (qm, rm) = a.qr().unpack();
+                let Some(d) = rm.solve_upper_triangular(&(qm.transpose() * b)) else {
+                    continue;
+                };
+                let mut qn: Vec<f64> = q.iter().zip(d.iter()).map(|(a, b)| a + b).collect();
+                floor_t(&q, &mut qn);
+                let rnew = ms.residual(&qn);
+                let nn = norm(&rnew);
+                if nn < rn {
+                    accepted = Some((qn, rnew, nn));
+                    break;
+                }
+            }
+        }
+        let Some((qn, rnew, nn)) = accepted else {
             break;
-        }
+        };
+        q = qn;
+        r = rnew;
+        rn = nn;
+        jac_current = false;
     }
-    ms.jacobian(&q, &mut jac);
+    if !jac_current {
+        let mut r_final = vec![0.0; nu];
+        ms.residual_and_jacobian(&q, &mut r_final, &mut jac);
+    }
     let sv = jac.clone().singular_values();
     let smin = sv.iter().cloned().fold(f64::INFINITY, f64::min);
     let smax = sv.iter().cloned().fold(0.0_f64, f64::max);
@@ -584,6 +858,62 @@ mod tests {
         let h0 = hamiltonian(&sc, 0.0, &rec[0].1);
         for (t, z) in &rec {
             assert!((hamiltonian(&sc, *t, z) - h0 - z[6]).abs() < 1e-7);
+        }
+    }
+
+    #[test]
+    fn exact_shooting_jacobian_matches_finite_differences() {
+        let sc = scaled(TargetMotion {
+            x: 2.0,
+            y: 1.0,
+            vx: -0.3,
+            vy: 0.2,
+            turn_rate: 0.5,
+        });
+        for fixed in [false, true] {
+            let ms = Ms {
+                sc: &sc,
+                m: 3,
+                sps: 300,
+                fixed_t: fixed.then_some(0.3),
+                cs: comp_scales(&sc),
+            };
+            let nu = ms.nu();
+            // Unsaturated controls along the way (v ≈ 0.6, |ω| small; segments of
+            // 0.1, before the speed reaches its bound).
+            let mut q = vec![-0.6, -0.2, 0.05];
+            for j in 1..3 {
+                let z = [0.06 * j as f64, 0.02 * j as f64, 0.3, -0.6, -0.2, 0.05];
+                for i in 0..6 {
+                    q.push(z[i] / ms.cs[i]);
+                }
+            }
+            if !fixed {
+                q.push(0.3);
+            }
+            assert_eq!(q.len(), nu);
+            let mut r = vec![0.0; nu];
+            let mut jac = nalgebra::DMatrix::<f64>::zeros(nu, nu);
+            ms.residual_and_jacobian(&q, &mut r, &mut jac);
+            let r0 = ms.residual(&q);
+            for (a, b) in r.iter().zip(&r0) {
+                assert!((a - b).abs() < 1e-12, "{a} vs {b}");
+            }
+            for col in 0..nu {
+                let eps = 1e-6;
+                let (mut qp, mut qm) = (q.clone(), q.clone());
+                qp[col] += eps;
+                qm[col] -= eps;
+                let (rp, rm) = (ms.residual(&qp), ms.residual(&qm));
+                for row in 0..nu {
+                    let fd = (rp[row] - rm[row]) / (2.0 * eps);
+                    let ex = jac[(row, col)];
+                    assert!(
+                        (fd - ex).abs() < 1e-6 * (1.0 + ex.abs()),
+                        "fixed {fixed}, ({row}, {col}): exact {ex} vs central difference {fd}"
+                    );
+                }
+            }
         }
     }
 

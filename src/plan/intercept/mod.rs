@@ -34,12 +34,17 @@
 //! bounds the search.
 
 pub mod bounds;
+pub mod cases;
 pub mod direct;
 pub mod indirect;
 pub mod replan;
 mod scaling;
 
 pub use replan::InterceptReplanner;
+
+/// A second start (the other turning direction) is run after a converged one only when
+/// its guess's cost is below this multiple of the converged cost.
+const OTHER_WAY_RATIO: f64 = 1.5;
 
 pub use bounds::{lower_bound, meeting_window, well_posed, WellPosedInput};
 
@@ -403,12 +408,123 @@ fn infeasible(
     }
 }
 
+/// A polished solution's continuous extremal in physical units: the warm state a
+/// replanner carries to the next solve.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Extremal {
+    /// Terminal time (s).
+    pub t: f64,
+    /// Shooting segments it was solved with.
+    pub segments: usize,
+    /// `(t, [x, y, θ, λx, λy, λθ])` on the integration grid: position (m), heading
+    /// (rad), `λ_p` (cost per metre), `λθ` (cost per radian).
+    pub samples: Vec<(f64, [f64; 6])>,
+}
+
+impl Extremal {
+    fn from_shooting(sc: &Scaled, sr: &indirect::ShootResult) -> Self {
+        let lp = sc.j0 / sc.l0;
+        Self {
+            t: sr.t * sc.t0,
+            segments: sr.nodes.len(),
+            samples: sr
+                .samples
+                .iter()
+                .map(|(t, z)| {
+                    (
+                        t * sc.t0,
+                        [
+                            sc.origin.x + z[0] * sc.l0,
+                            sc.origin.y + z[1] * sc.l0,
+                            z[2],
+                            z[3] * lp,
+                            z[4] * lp,
+                            z[5] * sc.j0,
+                        ],
+                    )
+                })
+                .collect(),
+        }
+    }
+
+    /// The state–costate at `t` (s), linearly interpolated, clamped to `[0, T]`.
+    pub fn at(&self, t: f64) -> [f64; 6] {
+        let s = &self.samples;
+        let Some(last) = s.last() else {
+            return [0.0; 6];
+        };
+        let i = s.partition_point(|(ts, _)| *ts <= t);
+        if i == 0 {
+            return s[0].1;
+        }
+        if i >= s.len() {
+            return last.1;
+        }
+        let ((ta, za), (tb, zb)) = (&s[i - 1], &s[i]);
+        let a = if tb > ta { (t - ta) / (tb - ta) } else { 0.0 };
+        std::array::from_fn(|k| za[k] + a * (zb[k] - za[k]))
+    }
+}
+
+/// A warm start: the previous solve's extremal, `shift` seconds later.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct WarmStart<'a> {
+    pub extremal: &'a Extremal,
+    /// Time since the previous solve's `t = 0` (s).
+    pub shift: f64,
+}
+
+/// The `solver.polish` report of an indirect solution.
+fn polish_report(sc: &Scaled, sr: &indirect::ShootResult, extra: Value) -> Value {
+    let l0 = sr.nodes[0];
+    let mut v = json!({
+        "attempted": true, "iterations": sr.iterations, "segments": sr.nodes.len(),
+        "t": sr.t * sc.t0, "cost": sr.cost * sc.j0, "residual_norm_scaled": sr.residual_norm,
+        "continuity": sr.continuity * sc.l0,
+        "jacobian_min_singular_value": sr.jacobian_min_singular, "jacobian_condition": sr.jacobian_condition,
+        "lambda0": [l0[3] * sc.j0 / sc.l0, l0[4] * sc.j0 / sc.l0, l0[5] * sc.j0],
+    });
+    if let (Value::Object(m), Value::Object(e)) = (&mut v, extra) {
+        m.extend(e);
+    }
+    v
+}
+
 /// Solves the intercept problem.
+///
+/// Method: see the module doc. A cold solve: one direct start from the cheapest
+/// turn-then-run guess (another for the other turning direction only when competitive,
+/// more when none converges), then the indirect polish.
 ///
 /// # Errors
 /// [`ValidationError`] for non-finite input or out-of-range settings; infeasible and
 /// unbounded problems are answers ([`InterceptStatus`]), not errors.
 pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, ValidationError> {
+    solve_warm(problem, None).map(|(s, _)| s)
+}
+
+/// [`solve`], warm-started from `warm` when given: the previous extremal shifted in
+/// time seeds the indirect shooting directly (no direct transcription); when that
+/// Newton solve does not converge to an admissible extremal near the predicted `T`,
+/// the cold solve runs. Returns the extremal of a polished answer (the next warm
+/// state).
+///
+/// # Errors
+/// As [`solve`].
+pub(crate) fn solve_warm(
+    problem: &InterceptProblem,
+    warm: Option<WarmStart<'_>>,
+) -> Result<(InterceptSolution, Option<Extremal>), ValidationError> {
+    let mut extremal = None;
+    let s = solve_inner(problem, warm, &mut extremal)?;
+    Ok((s, extremal))
+}
+
+fn solve_inner(
+    problem: &InterceptProblem,
+    warm: Option<WarmStart<'_>>,
+    extremal_out: &mut Option<Extremal>,
+) -> Result<InterceptSolution, ValidationError> {
     problem.validate()?;
     let set = problem.settings;
     let lim = problem.limits;
@@ -510,6 +626,7 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
     let dset = direct::DirectSettings {
         max_iterations: set.max_iterations,
         tolerance: set.tolerance,
+        initial_radius: None,
     };
     let to_s = |t: f64| t / sc.t0;
     let lb_s = to_s(lbv);
@@ -521,6 +638,78 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
             if t2.is_finite() {
                 hi_s = hi_s.min(to_s(t2));
             }
+        }
+    }
+    // Warm start: straight to the indirect polish from the shifted extremal.
+    let mut warm_json = Value::Null;
+    if let Some(ws) = warm {
+        if set.polish && w.wv > 0.0 && set.max_shooting_iterations > 0 {
+            let ex = ws.extremal;
+            let t_pred = problem.horizon.unwrap_or(ex.t - ws.shift);
+            let t_s = to_s(t_pred).max(lb_s);
+            let m = ex.segments.max(1);
+            // Headings continue the previous extremal's, unwrapped onto the estimate.
+            let offset = {
+                let th = ex.at(ws.shift)[2];
+                ((start.theta - th) / std::f64::consts::TAU).round() * std::f64::consts::TAU
+            };
+            let lp = sc.l0 / sc.j0;
+            let nodes: Vec<[f64; 6]> = (0..m)
+                .map(|j| {
+                    let z = ex.at(ws.shift + j as f64 * t_s * sc.t0 / m as f64);
+                    [
+                        (z[0] - p0.x) / sc.l0,
+                        (z[1] - p0.y) / sc.l0,
+                        z[2] + offset,
+                        z[3] * lp,
+                        z[4] * lp,
+                        z[5] / sc.j0,
+                    ]
+                })
+                .collect();
+            let sset = indirect::ShootSettings {
+                steps: set.shooting_steps,
+                segments: m,
+                max_iterations: set.max_shooting_iterations,
+                tolerance: 1e-9,
+            };
+            let sr = indirect::solve(&sc, &nodes, t_s, !free, lb_s * (1.0 - 1e-9), &sset);
+            let in_bounds = sr.t >= lb_s * (1.0 - 1e-9) && (!free || sr.t <= hi_s);
+            let near = (sr.t - t_s).abs() <= 0.05 * t_s + 1e-9;
+            let accepted = sr.converged && in_bounds && near;
+            warm_json = json!({
+                "attempted": true, "accepted": accepted, "shift": ws.shift, "t_predicted": t_pred,
+                "iterations": sr.iterations, "residual_norm_scaled": sr.residual_norm,
+            });
+            if accepted {
+                let polish_json = polish_report(
+                    &sc,
+                    &sr,
+                    json!({"accepted": true, "why": "accepted", "initial_costates": "previous extremal, shifted"}),
+                );
+                let ctx = Ctx {
+                    problem,
+                    sc,
+                    start,
+                    lb,
+                    w,
+                    all_zero,
+                    notes,
+                };
+                let (sol, ext) = finish(
+                    ctx,
+                    None,
+                    json!({"skipped": "warm start"}),
+                    Some(sr),
+                    polish_json,
+                    Value::Null,
+                    warm_json,
+                );
+                *extremal_out = ext;
+                return Ok(sol);
+            }
+        } else {
+            warm_json = json!({"attempted": false, "why": "no indirect polish (polish off or wv = 0)"});
         }
     }
     let bearing = {
@@ -614,18 +803,45 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
             }
         }
     }
-    // Order: cheapest guess first, limited to `starts`.
-    guesses.truncate(set.starts);
     let tb = direct::TimeBounds {
         lo: lb_s * (1.0 - 1e-9),
         hi: hi_s.max(lb_s * 1.01),
         fixed: problem.horizon.map(to_s),
     };
+    // Order: cheapest guess first (its own transcribed cost), limited to `starts`.
+    let mut cands: Vec<(direct::Guess, bool, &'static str, f64)> = guesses
+        .iter()
+        .map(|&(t, lw, label)| {
+            let g = direct::turn_then_run_guess(&sc, n, t.clamp(tb.lo, tb.hi), lw);
+            let c = direct::guess_cost(&sc, &g);
+            (g, lw, label, if c.is_finite() { c } else { f64::INFINITY })
+        })
+        .collect();
+    cands.sort_by(|a, b| a.3.total_cmp(&b.3));
+    cands.truncate(set.starts);
+    // One start when it converges; another only for the other turning direction when
+    // its guess is competitive (the SQP rarely lowers a turn-then-run guess's cost by
+    // a factor OTHER_WAY_RATIO), or when no start has converged yet.
     let mut runs: Vec<(direct::DirectResult, &'static str)> = Vec::new();
-    for &(t, lw, label) in &guesses {
-        let t = t.clamp(tb.lo, tb.hi);
-        let g = direct::turn_then_run_guess(&sc, n, t, lw);
-        runs.push((direct::solve(&sc, &g, tb, &dset, None), label));
+    let mut run_ways: Vec<bool> = Vec::new();
+    let mut skipped: Vec<Value> = Vec::new();
+    for (g, lw, label, gcost) in &cands {
+        let best_so_far = runs
+            .iter()
+            .zip(&run_ways)
+            .filter(|((r, _), _)| r.converged && r.violation <= 1e-6_f64.max(set.tolerance * 10.0))
+            .map(|((r, _), way)| (r.cost, *way))
+            .min_by(|a, b| a.0.total_cmp(&b.0));
+        let run = match best_so_far {
+            None => true,
+            Some((cost, way)) => way != *lw && *gcost < OTHER_WAY_RATIO * cost,
+        };
+        if run {
+            runs.push((direct::solve(&sc, g, tb, &dset, None), label));
+            run_ways.push(*lw);
+        } else {
+            skipped.push(json!({"guess": label, "guess_cost": gcost * sc.j0}));
+        }
     }
     let feas_tol = 1e-6_f64.max(set.tolerance * 10.0);
     let starts_json: Vec<Value> = runs
@@ -747,15 +963,11 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
         } else {
             "accepted"
         };
-        let l0 = sr.nodes[0];
-        polish_json = json!({
-            "attempted": true, "accepted": accepted, "why": why, "iterations": sr.iterations,
-            "segments": segments, "initial_costates": variant, "kappa_t": kappa_t,
-            "t": sr.t * sc.t0, "cost": sr.cost * sc.j0, "residual_norm_scaled": sr.residual_norm,
-            "continuity": sr.continuity * sc.l0,
-            "jacobian_min_singular_value": sr.jacobian_min_singular, "jacobian_condition": sr.jacobian_condition,
-            "lambda0": [l0[3] * sc.j0 / sc.l0, l0[4] * sc.j0 / sc.l0, l0[5] * sc.j0],
-        });
+        polish_json = polish_report(
+            &sc,
+            &sr,
+            json!({"accepted": accepted, "why": why, "initial_costates": variant, "kappa_t": kappa_t}),
+        );
         if accepted {
             polished = Some(sr);
         }
@@ -789,12 +1001,82 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
             }
         }
     }
-    let n = best.controls.len();
+    let direct_json = json!({
+        "best_start": best_label, "t": best.t * sc.t0, "cost": best.cost * sc.j0,
+        "violation": best.violation * sc.l0, "iterations": iterations_direct,
+        "converged": best.converged, "starts": starts_json, "skipped_starts": skipped,
+    });
+    let ctx = Ctx {
+        problem,
+        sc,
+        start,
+        lb,
+        w,
+        all_zero,
+        notes,
+    };
+    let (sol, ext) = finish(
+        ctx,
+        Some(&best),
+        direct_json,
+        polished,
+        polish_json,
+        refine_json,
+        warm_json,
+    );
+    *extremal_out = ext;
+    Ok(sol)
+}
+
+/// What [`finish`] needs of a solve besides its results.
+struct Ctx<'a> {
+    problem: &'a InterceptProblem,
+    sc: Scaled,
+    start: State,
+    lb: Option<f64>,
+    /// The weights solved for (all-zero weights replaced by `wt = 1`).
+    w: Weights,
+    all_zero: bool,
+    notes: Vec<String>,
+}
+
+/// The answer from the direct solution `best` (absent for a warm start that went
+/// straight to the indirect polish) and the accepted indirect solution `polished`:
+/// the ZOH trajectory, its cost and residuals, the well-posedness check, the solver
+/// report; with the extremal for a warm start when polished.
+fn finish(
+    ctx: Ctx<'_>,
+    best: Option<&direct::DirectResult>,
+    direct_json: Value,
+    polished: Option<indirect::ShootResult>,
+    polish_json: Value,
+    refine_json: Value,
+    warm_json: Value,
+) -> (InterceptSolution, Option<Extremal>) {
+    let Ctx {
+        problem,
+        sc,
+        start,
+        lb,
+        w,
+        all_zero,
+        mut notes,
+    } = ctx;
+    let set = problem.settings;
+    let lim = problem.limits;
+    let tg = problem.target;
+    let free = problem.horizon.is_none();
+    let p0 = start.position();
+    let n = best.map_or(0, |b| b.controls.len());
 
     // Trajectory.
-    let t_phys_direct = best.t * sc.t0;
+    let t_phys_direct = best.map(|b| b.t * sc.t0);
     let mut residuals = Residuals {
-        dynamics: best.violation * sc.l0,
+        dynamics: match (best, &polished) {
+            (Some(b), _) => b.violation * sc.l0,
+            (None, Some(sr)) => sr.continuity * sc.l0,
+            (None, None) => 0.0,
+        },
         ..Residuals::default()
     };
     let (traj, t_end, boundary) = match &polished {
@@ -808,12 +1090,28 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
                 residuals.transversality = Some(sr.transversality * sc.j0 / sc.t0);
             }
             residuals.hamiltonian_variation = Some(sr.h_variation * sc.j0 / sc.t0);
-            residuals.direct_indirect_t = Some((t_end - t_phys_direct).abs());
-            residuals.direct_indirect_cost =
-                Some((best.cost - sr.cost).abs() / sr.cost.abs().max(1e-12));
+            if let Some(b) = best {
+                residuals.direct_indirect_t = t_phys_direct.map(|t| (t_end - t).abs());
+                residuals.direct_indirect_cost =
+                    Some((b.cost - sr.cost).abs() / sr.cost.abs().max(1e-12));
+            }
             (traj, t_end, sr.boundary * sc.l0)
         }
         None => {
+            // `finish` is only called without a polished solution with a direct one.
+            let Some(best) = best else {
+                return (
+                    infeasible(
+                        InterceptStatus::MaxIterations,
+                        "no solution".into(),
+                        lb,
+                        &start,
+                        json!({}),
+                    ),
+                    None,
+                );
+            };
+            let t_phys_direct = best.t * sc.t0;
             let h = t_phys_direct / n as f64;
             let m = ((h / set.output_dt).ceil() as usize).clamp(1, 10_000);
             let mut controls = Vec::with_capacity(n * m);
@@ -840,7 +1138,7 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
     if all_zero {
         cost = Cost::default();
     }
-    let status = if best.converged || polished.is_some() {
+    let status = if best.is_some_and(|b| b.converged) || polished.is_some() {
         InterceptStatus::Solved
     } else {
         InterceptStatus::MaxIterations
@@ -853,8 +1151,10 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
             .fold((0.0_f64, 0.0_f64), |(a, b), (_, z)| {
                 (a.max(z[3].hypot(z[4])), b.max(z[5].abs()))
             }),
-        None => best.costates.iter().fold((0.0_f64, 0.0_f64), |(a, b), z| {
-            (a.max(z[0].hypot(z[1])), b.max(z[2].abs()))
+        None => best.map_or((0.0, 0.0), |best| {
+            best.costates.iter().fold((0.0_f64, 0.0_f64), |(a, b), z| {
+                (a.max(z[0].hypot(z[1])), b.max(z[2].abs()))
+            })
         }),
     };
     let well = well_posed(&WellPosedInput {
@@ -887,11 +1187,8 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
         "method": "multiple-shooting SQP (clarabel) + indirect shooting",
         "nodes": n,
         "scales": {"length": sc.l0, "time": sc.t0, "cost": sc.j0},
-        "direct": {
-            "best_start": best_label, "t": t_phys_direct, "cost": best.cost * sc.j0,
-            "violation": best.violation * sc.l0, "iterations": iterations_direct,
-            "converged": best.converged, "starts": starts_json,
-        },
+        "direct": direct_json,
+        "warm": warm_json,
         "polish": polish_json,
         "polished": polished.is_some(),
         "refinement": refine_json,
@@ -899,8 +1196,9 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
         "status": status.as_str(),
         "notes": notes,
     });
+    let extremal = polished.as_ref().map(|sr| Extremal::from_shooting(&sc, sr));
     let ip = tg.position(t_end);
-    Ok(InterceptSolution {
+    let solution = InterceptSolution {
         status,
         feasible: true,
         reason: None,
@@ -912,7 +1210,8 @@ pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, Validation
         residuals,
         solver,
         well_posed: well,
-    })
+    };
+    (solution, extremal)
 }
 
 /// Answers an `/v1/intercept-time` request (free time, or fixed with `horizon`).

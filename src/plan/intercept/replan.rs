@@ -1,11 +1,22 @@
 //! [`InterceptReplanner`]: the intercept planner in a receding-horizon loop.
 //!
-//! Keeps the previous solution (terminal time, trajectory) between replans. The
-//! current implementation re-solves each replan from the problem's own cold start and
-//! only carries the predicted terminal time for the shrinking horizon; the warm start
-//! of the solver itself (shifted controls, costates, workspace) belongs here.
+//! Keeps the previous solution and its continuous extremal (state and costates on the
+//! integration grid, terminal time, shooting segments) between replans. A replan `Δt`
+//! after the previous one shifts the extremal by `Δt` (nodes at the new segment
+//! starts, `T − Δt`, the costates carried over) and goes straight to the indirect
+//! shooting Newton from there (see [`super::solve_warm`]); when that does not
+//! converge to an admissible extremal near the predicted `T` — or there is no
+//! previous extremal (first replan, `t0` going backwards, after [`Replanner::reset`],
+//! a previous answer that was not polished) — the replan is a cold solve.
+//!
+//! **Horizon.** `options.horizon` is an absolute terminal time counted from the first
+//! replan (after a reset): replanning at `t0` solves with the fixed, shrinking
+//! `T = horizon − (t0 − t0_first)`; a horizon that has passed is answered infeasible.
+//! Without it the terminal time is free.
 
-use super::{InterceptProblem, InterceptSettings, InterceptSolution, InterceptStatus};
+use super::{
+    Extremal, InterceptProblem, InterceptSettings, InterceptSolution, InterceptStatus, WarmStart,
+};
 use crate::error::ValidationError;
 use crate::evaluate::{truncate_at_capture, Aim};
 use crate::model::Limits;
@@ -20,6 +31,8 @@ struct Previous {
     t0: f64,
     /// Its solution.
     solution: InterceptSolution,
+    /// Its extremal (when the answer was polished): the warm start of the next solve.
+    extremal: Option<Extremal>,
 }
 
 /// The intercept planner's replanner (see the module doc).
@@ -32,6 +45,9 @@ pub struct InterceptReplanner {
     /// counted from the first replan.
     horizon: Option<f64>,
     capture_radius: f64,
+    /// `t0` of the first replan since construction or the last reset (the origin of
+    /// the fixed horizon).
+    first_t0: Option<f64>,
     previous: Option<Previous>,
 }
 
@@ -51,6 +67,7 @@ impl InterceptReplanner {
             settings,
             horizon,
             capture_radius: scene.capture_radius,
+            first_t0: None,
             previous: None,
         })
     }
@@ -77,18 +94,34 @@ impl InterceptReplanner {
                 ))
             }
         };
+        // Time running backwards: a new pursuit, cold.
+        if self.previous.as_ref().is_some_and(|p| input.t0 < p.t0)
+            || self.first_t0.is_some_and(|t| input.t0 < t)
+        {
+            self.reset();
+        }
+        let first = *self.first_t0.get_or_insert(input.t0);
+        // A passed horizon: the smallest admissible one, answered infeasible.
+        let horizon = self.horizon.map(|h| (h - (input.t0 - first)).max(1e-6));
         let problem = InterceptProblem {
             pursuer: input.state,
             limits: self.limits,
             target,
             weights: self.weights,
-            horizon: None,
+            horizon,
             settings: self.settings,
         };
-        let sol = super::solve(&problem)?;
+        let warm = self.previous.as_ref().and_then(|p| {
+            p.extremal.as_ref().map(|e| WarmStart {
+                extremal: e,
+                shift: input.t0 - p.t0,
+            })
+        });
+        let (sol, extremal) = super::solve_warm(&problem, warm)?;
         self.previous = Some(Previous {
             t0: input.t0,
             solution: sol.clone(),
+            extremal,
         });
         Ok(sol)
     }
@@ -100,9 +133,8 @@ impl Replanner for InterceptReplanner {
     }
 
     fn replan(&mut self, input: &ReplanInput) -> Result<Replan, ValidationError> {
-        let _ = self.horizon; // fixed horizons: see the module doc (to do)
-        let warm = self.previous.as_ref().is_some_and(|p| input.t0 >= p.t0);
         let sol = self.solve(input)?;
+        let warm = sol.solver["warm"]["accepted"] == true;
         let mut trajectory = sol.trajectory.clone();
         let captured = truncate_at_capture(&mut trajectory, &input.aim, self.capture_radius);
         let status = match sol.status {
@@ -115,18 +147,26 @@ impl Replanner for InterceptReplanner {
             }
             other => other.as_str(),
         };
-        let iterations = sol.solver["direct"]["iterations"].as_u64().unwrap_or(0) as usize;
+        let iterations = if warm {
+            sol.solver["polish"]["iterations"].as_u64().unwrap_or(0) as usize
+        } else {
+            sol.solver["direct"]["iterations"].as_u64().unwrap_or(0) as usize
+        };
         Ok(Replan {
             status: status.to_string(),
             trajectory,
             t_intercept: captured,
             iterations,
             warm,
-            solver: json!({ "t_optimal": sol.t_intercept, "status": sol.status.as_str() }),
+            solver: json!({
+                "t_optimal": sol.t_intercept, "status": sol.status.as_str(),
+                "warm": sol.solver["warm"], "polished": sol.solver["polished"],
+            }),
         })
     }
 
     fn reset(&mut self) {
         self.previous = None;
+        self.first_t0 = None;
     }
 }
