@@ -476,3 +476,91 @@ fn study_sweep_is_monotone_and_polished() {
         prev_wd = Some(t);
     }
 }
+
+/// A tight cold solve of `p`: finer mesh, every start, finer shooting grid, tighter
+/// tolerance.
+fn tight(p: &InterceptProblem) -> InterceptSolution {
+    let mut q = p.clone();
+    q.settings.nodes = 60;
+    q.settings.starts = 6;
+    q.settings.shooting_steps = 2400;
+    q.settings.tolerance = 1e-10;
+    solve(&q).unwrap()
+}
+
+fn rel(a: f64, b: f64) -> f64 {
+    (a - b).abs() / b.abs().max(1e-12)
+}
+
+#[test]
+fn warm_replans_match_a_tight_cold_solve() {
+    use pursuit::plan::intercept::cases::{named, random, warm_case};
+    let mut cases = named();
+    cases.extend(random(4, 3));
+    let mut warm_accepted = 0;
+    let mut n = 0;
+    for (name, p) in &cases {
+        let Some(w) = warm_case(p, 0.1, 0.01, 5).unwrap() else {
+            continue;
+        };
+        n += 1;
+        let mut r = w.replanner.clone();
+        let s = r.solve(&w.input()).unwrap();
+        if s.solver["warm"]["accepted"] == true {
+            warm_accepted += 1;
+        }
+        let t = tight(&w.problem);
+        let (ts, tt) = (s.t_intercept.unwrap(), t.t_intercept.unwrap());
+        assert!(rel(ts, tt) < 1e-3, "{name}: T {ts} vs tight {tt}");
+        assert!(
+            rel(s.cost.total, t.cost.total) < 1e-3,
+            "{name}: cost {} vs tight {}",
+            s.cost.total,
+            t.cost.total
+        );
+        // A fixed horizon shrinks with the time since the first replan.
+        if let Some(h) = p.horizon {
+            assert!((ts - (h - 0.1)).abs() < 1e-9, "{name}: T {ts}, horizon {h}");
+        }
+    }
+    // Warm starts are the rule, not the exception.
+    assert!(
+        4 * warm_accepted >= 3 * n,
+        "warm start accepted {warm_accepted}/{n}"
+    );
+}
+
+#[test]
+fn random_cases_polish_and_match_a_tight_cold_solve() {
+    // Property over random geometries, speeds, limits and weights: the polish is
+    // accepted on most of them, and every polished answer (the continuous optimum) is
+    // within 0.1 % of a tight cold solve in T and cost. Unpolished answers (stiff
+    // cases where shooting is ill-conditioned) are the transcription's optimum and
+    // only checked for consistency.
+    use pursuit::plan::intercept::cases::random;
+    let cases = random(10, 21);
+    let mut polished = 0;
+    for (name, p) in &cases {
+        let s = solve(p).unwrap();
+        check_answer(p, &s);
+        if s.solver["polished"] != true {
+            continue;
+        }
+        polished += 1;
+        let t = tight(p);
+        let (ts, tt) = (s.t_intercept.unwrap(), t.t_intercept.unwrap());
+        assert!(rel(ts, tt) < 1e-3, "{name}: T {ts} vs tight {tt}");
+        assert!(
+            rel(s.cost.total, t.cost.total) < 1e-3,
+            "{name}: cost {} vs tight {}",
+            s.cost.total,
+            t.cost.total
+        );
+    }
+    eprintln!("polished {polished}/{}", cases.len());
+    assert!(
+        10 * polished >= 7 * cases.len(),
+        "polished {polished}/{}",
+        cases.len()
+    );
+}

@@ -5,8 +5,12 @@
 //! horizons) from a seeded generator. Pure: no IO, no clock.
 
 use super::bounds::turn_then_run_time;
-use super::InterceptProblem;
+use super::{InterceptProblem, InterceptReplanner, InterceptSolution};
+use crate::error::ValidationError;
+use crate::evaluate::Aim;
+use crate::model::unicycle::exact_step;
 use crate::model::{Limits, State, TargetMotion, Vec2};
+use crate::plan::replan::ReplanInput;
 use crate::plan::Weights;
 
 fn lim(v: f64, w: f64) -> Limits {
@@ -48,11 +52,21 @@ pub fn named() -> Vec<(String, InterceptProblem)> {
     let mut v: Vec<(&str, InterceptProblem)> = vec![
         (
             "stationary_ahead",
-            InterceptProblem::new(at(0.0, 0.0, 0.0), lim(3.0, 2.0), TargetMotion::stationary(2.0, 0.0), w),
+            InterceptProblem::new(
+                at(0.0, 0.0, 0.0),
+                lim(3.0, 2.0),
+                TargetMotion::stationary(2.0, 0.0),
+                w,
+            ),
         ),
         (
             "stationary_behind",
-            InterceptProblem::new(at(0.0, 0.0, 0.0), lim(1.0, 1.0), TargetMotion::stationary(-3.0, 0.4), w),
+            InterceptProblem::new(
+                at(0.0, 0.0, 0.0),
+                lim(1.0, 1.0),
+                TargetMotion::stationary(-3.0, 0.4),
+                w,
+            ),
         ),
         (
             "crossing",
@@ -190,4 +204,92 @@ pub fn varied(count: usize, seed: u64) -> Vec<(String, InterceptProblem)> {
     let mut v = named();
     v.extend(random(count, seed));
     v
+}
+
+/// A warm-replan scenario: the replanner after its cold replan of a case at `t0 = 0`,
+/// and the estimate `dt` later — the pursuer advanced `dt` along the plan, with
+/// estimate noise — with the target re-based to that time.
+#[derive(Debug, Clone)]
+pub struct WarmCase {
+    /// The replanner holding the first replan's warm state.
+    pub replanner: InterceptReplanner,
+    /// The first (cold) replan's solution.
+    pub first: InterceptSolution,
+    /// `t0` of the second replan (s).
+    pub t0: f64,
+    /// The noisy estimate at `t0`.
+    pub state: State,
+    /// The target re-based to `t0`.
+    pub target: TargetMotion,
+    /// The problem the second replan solves (for a cold reference solve).
+    pub problem: InterceptProblem,
+}
+
+impl WarmCase {
+    /// The second replan's input.
+    pub fn input(&self) -> ReplanInput<'static> {
+        ReplanInput {
+            t0: self.t0,
+            state: self.state,
+            aim: Aim::Target(self.target),
+            obstacles: &[],
+        }
+    }
+}
+
+/// The state `dt` along a zero-order-hold trajectory (its last point beyond the end).
+fn along(traj: &[crate::model::TrajectoryPoint], dt: f64) -> State {
+    let i = traj.partition_point(|p| p.t <= dt).saturating_sub(1);
+    let p = &traj[i];
+    let s = exact_step(&p.state(), p.v, p.omega, (dt - p.t).max(0.0));
+    State {
+        v: p.v,
+        omega: p.omega,
+        ..s
+    }
+}
+
+/// The warm scenario of `problem` ([`WarmCase`]): the estimate `dt` s along the first
+/// plan, off by up to `noise` m in position (and `noise` rad in heading), drawn from
+/// `seed`. `None` when the first replan has no trajectory to follow.
+///
+/// # Errors
+/// [`ValidationError`] from the replanner.
+pub fn warm_case(
+    problem: &InterceptProblem,
+    dt: f64,
+    noise: f64,
+    seed: u64,
+) -> Result<Option<WarmCase>, ValidationError> {
+    let mut replanner = InterceptReplanner::for_problem(problem);
+    let first = replanner.solve(&ReplanInput {
+        t0: 0.0,
+        state: problem.pursuer,
+        aim: Aim::Target(problem.target),
+        obstacles: &[],
+    })?;
+    if !first.feasible || first.trajectory.len() < 2 {
+        return Ok(None);
+    }
+    let mut r = random(1, seed);
+    let jitter = r.pop().map(|(_, p)| p.target).unwrap_or(problem.target);
+    // Three numbers in [−1, 1] from the generator's target position and speed.
+    let unit = |x: f64| (x / 25.0).clamp(-1.0, 1.0);
+    let mut state = along(&first.trajectory, dt);
+    state.x += noise * unit(jitter.x);
+    state.y += noise * unit(jitter.y);
+    state.theta += noise * unit(jitter.vx.signum() * 25.0 * jitter.vy.abs().min(1.0));
+    let target = problem.target.shifted(dt);
+    let mut next = problem.clone();
+    next.pursuer = state;
+    next.target = target;
+    next.horizon = problem.horizon.map(|h| h - dt);
+    Ok(Some(WarmCase {
+        replanner,
+        first,
+        t0: dt,
+        state,
+        target,
+        problem: next,
+    }))
 }

@@ -598,7 +598,11 @@ impl Pattern {
             .collect();
         let mut matrix = CscMatrix::new(m, n, colptr, rowval, vec![0.0; cols.len()]);
         let keys = tr.iter().map(|&(r, c, _)| (r, c)).collect();
-        let mut p = Self { keys, pos, matrix: CscMatrix::zeros((0, 0)) };
+        let mut p = Self {
+            keys,
+            pos,
+            matrix: CscMatrix::zeros((0, 0)),
+        };
         p.fill(&mut matrix.nzval, tr);
         p.matrix = matrix;
         p
@@ -606,7 +610,12 @@ impl Pattern {
 
     /// Whether `tr` has exactly this pattern's triplet sequence.
     fn matches(&self, tr: &[(usize, usize, f64)]) -> bool {
-        self.keys.len() == tr.len() && self.keys.iter().zip(tr).all(|(k, t)| k.0 == t.0 && k.1 == t.1)
+        self.keys.len() == tr.len()
+            && self
+                .keys
+                .iter()
+                .zip(tr)
+                .all(|(k, t)| k.0 == t.0 && k.1 == t.1)
     }
 
     fn fill(&self, nz: &mut [f64], tr: &[(usize, usize, f64)]) {

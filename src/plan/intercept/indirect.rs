@@ -700,9 +700,7 @@ pub fn solve(
         // Fallback: Levenberg–Marquardt steps, min ‖J d + r‖² + μ‖D d‖² by QR of the
         // stacked [J; √μ D] (D the column norms), with growing μ.
         if accepted.is_none() {
-            let dcol: Vec<f64> = (0..nu)
-                .map(|c| jac.column(c).norm().max(1e-12))
-                .collect();
+            let dcol: Vec<f64> = (0..nu).map(|c| jac.column(c).norm().max(1e-12)).collect();
             for mu in [1e-6_f64, 1e-4, 1e-2, 1.0, 1e2, 1e4] {
                 let mut a = nalgebra::DMatrix::<f64>::zeros(2 * nu, nu);
                 a.view_mut((0, 0), (nu, nu)).copy_from(&jac);

@@ -709,7 +709,8 @@ fn solve_inner(
                 return Ok(sol);
             }
         } else {
-            warm_json = json!({"attempted": false, "why": "no indirect polish (polish off or wv = 0)"});
+            warm_json =
+                json!({"attempted": false, "why": "no indirect polish (polish off or wv = 0)"});
         }
     }
     let bearing = {

@@ -72,6 +72,20 @@ impl InterceptReplanner {
         })
     }
 
+    /// A replanner for the problem class of `problem` (its limits, weights, settings,
+    /// capture radius; its horizon, if any, counted from the first replan).
+    pub fn for_problem(problem: &InterceptProblem) -> Self {
+        Self {
+            limits: problem.limits,
+            weights: problem.weights,
+            settings: problem.settings,
+            horizon: problem.horizon,
+            capture_radius: problem.settings.capture_radius,
+            first_t0: None,
+            previous: None,
+        }
+    }
+
     /// The previous solution, if any (for callers that build on it, e.g. the
     /// decoupled planner's tracking mode).
     pub fn previous(&self) -> Option<&InterceptSolution> {
