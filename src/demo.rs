@@ -7,9 +7,19 @@
 //! vehicle and its mission (a moving target and obstacles), and runs a simulated
 //! vehicle — [`crate::sim::SimRobot`] with noisy encoders, IMU and camera, the local
 //! [`DeadReckoning`] estimate, the [`crate::control::TrackingController`] and the
-//! watchdog — over Zenoh in closed loop ([`link::run`], lockstep pacing: simulated time
-//! runs faster than real time, every message goes over the sessions, the vehicle waits
-//! for the service's replans). It stops at the intercept (the *true* pursuer within the
+//! watchdog — over Zenoh in closed loop ([`link::run`]). Two pacings:
+//! - **lockstep** (default, reproducible): simulated time runs faster than real time,
+//!   every message goes over the sessions, the vehicle waits for the service's replans;
+//! - **real time** (`--realtime`): simulated time runs with the wall clock and the
+//!   vehicle never waits, as on a robot: it ticks at its control rate, publishes its
+//!   observations and follows the latest plan it holds; its watchdog brakes on a stale
+//!   plan. The summary then says whether the service kept up: `replans_due` (update
+//!   periods from the first plan to the end), `plans_received`, `plans_late` (plans that
+//!   arrived more than one update period after their `t0`, plus due periods no plan came
+//!   for), `stale_braking_ticks` (watchdog braking on a stale plan) and, apart,
+//!   `braking_before_first_plan_ticks`.
+//!
+//! It stops at the intercept (the *true* pursuer within the
 //! capture radius of the *true* target) or at the time limit, prints a summary and
 //! exits 0 on intercept. The seed fixes the sensor noise; a replan is applied at the
 //! first control tick after it arrives, so runs agree to within a tick of message
@@ -27,8 +37,8 @@ use crate::sim::{SensorParams, SimParams};
 use crate::study::plot::{xy_plot, Disc, Figure, Series};
 use crate::study::Table;
 use crate::vehicle::{
-    link, Autopilot, AutopilotConfig, DeadReckoning, DeadReckoningConfig, LinkOptions, Pacing,
-    SimulatedRobot, Vehicle,
+    link, Autopilot, AutopilotConfig, BrakeReason, DeadReckoning, DeadReckoningConfig, LinkOptions,
+    Pacing, SimulatedRobot, Vehicle,
 };
 use crate::wire::{Estimate, Plan, WeightsMsg};
 use anyhow::Context;
@@ -57,6 +67,13 @@ pub struct DemoArgs {
     /// Print the summary as JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Run in real time: simulated time follows the wall clock and the vehicle never
+    /// waits for the service (default: lockstep, reproducible).
+    #[arg(long)]
+    pub realtime: bool,
+    /// The service's replan period for the vehicle, s (default: the scenario's).
+    #[arg(long, value_name = "SECONDS")]
+    pub update_period: Option<f64>,
 }
 
 fn default_vehicle() -> String {
@@ -265,6 +282,21 @@ pub struct DemoOutcome {
     pub sim_time: f64,
     /// Wall-clock time, s.
     pub wall_time: f64,
+    /// Whether the run was paced in real time (else lockstep).
+    pub realtime: bool,
+    /// Update periods from the first plan's arrival to the end.
+    pub replans_due: u64,
+    /// New plans the vehicle received (distinct `seq`).
+    pub plans_received: u64,
+    /// Plans that arrived more than one update period after their `t0`, plus due
+    /// periods for which no plan came.
+    pub plans_late: u64,
+    /// Largest plan latency (arrival − `t0`, vehicle clock), s.
+    pub plan_latency_max: Option<f64>,
+    /// Ticks the watchdog braked on a stale plan.
+    pub stale_braking_ticks: u64,
+    /// Ticks the watchdog braked before the first plan arrived.
+    pub braking_before_first_plan_ticks: u64,
     /// Every tick.
     #[serde(skip)]
     pub trace: Vec<TracePoint>,
@@ -314,6 +346,29 @@ impl DemoOutcome {
         row(
             "replan waits timed out",
             json!(self.plan_waits_timed_out),
+            "",
+        );
+        row(
+            "pacing",
+            json!(if self.realtime {
+                "real time"
+            } else {
+                "lockstep"
+            }),
+            "",
+        );
+        row("replans due", json!(self.replans_due), "");
+        row("plans received", json!(self.plans_received), "");
+        row("plans late", json!(self.plans_late), "");
+        row("plan latency max", json!(self.plan_latency_max), "s");
+        row(
+            "stale-plan braking ticks",
+            json!(self.stale_braking_ticks),
+            "",
+        );
+        row(
+            "braking ticks before the first plan",
+            json!(self.braking_before_first_plan_ticks),
             "",
         );
         row("simulated time", json!(self.sim_time), "s");
@@ -425,6 +480,7 @@ pub async fn run_scenario(
     scenario: &Scenario,
     seed: u64,
     db_dir: &Path,
+    realtime: bool,
 ) -> anyhow::Result<DemoOutcome> {
     scenario
         .validate()
@@ -443,10 +499,12 @@ pub async fn run_scenario(
         "planner": scenario.planner,
         "options": options,
         "update_period": scenario.update_period,
+    });
+    if !realtime {
         // Lockstep hides the solver's wall-clock time from the simulation, but not
         // from the service's link timeout (service clock): allow for slow solves.
-        "link_timeout": scenario.plan_timeout + 5.0,
-    });
+        vehicle_body["link_timeout"] = json!(scenario.plan_timeout + 5.0);
+    }
     if let Some(w) = scenario.weights {
         vehicle_body["weights"] = json!(w);
     }
@@ -515,9 +573,13 @@ pub async fn run_scenario(
         prefix: crate::service::zenoh::DEFAULT_PREFIX.into(),
         control_period: scenario.control_period,
         t_start: 0.0,
-        pacing: Pacing::Lockstep {
-            update_period: scenario.update_period,
-            plan_timeout: Duration::from_secs_f64(scenario.plan_timeout),
+        pacing: if realtime {
+            Pacing::RealTime { time_scale: 1.0 }
+        } else {
+            Pacing::Lockstep {
+                update_period: scenario.update_period,
+                plan_timeout: Duration::from_secs_f64(scenario.plan_timeout),
+            }
         },
         wait_for_service: Some(Duration::from_secs(10)),
     };
@@ -527,6 +589,7 @@ pub async fn run_scenario(
     let mut plan_log: Vec<Plan> = Vec::new();
     let mut last_seq = None;
     let mut t_intercept = None;
+    let mut timing = PlanTiming::new(scenario.update_period);
     let dt = scenario.control_period;
     let time_limit = scenario.time_limit;
     let stats = link::run(
@@ -548,10 +611,12 @@ pub async fn run_scenario(
                 omega: tick.command.omega,
                 braking: tick.command.brake.is_some(),
             });
+            timing.tick(tick.command.brake);
             if let Some(p) = tick.plan {
                 if last_seq != Some(p.seq) {
                     last_seq = Some(p.seq);
                     plan_log.push(p.clone());
+                    timing.plan(tick.t, p.t0);
                 }
             }
             while let Ok(Some(s)) = estimates.try_recv() {
@@ -651,9 +716,75 @@ pub async fn run_scenario(
         plan_waits_timed_out: stats.plan_waits_timed_out,
         sim_time: stats.t_end,
         wall_time: wall.elapsed().as_secs_f64(),
+        realtime,
+        replans_due: timing.replans_due(stats.t_end),
+        plans_received: timing.plans,
+        plans_late: timing.late(stats.t_end),
+        plan_latency_max: timing.latency_max,
+        stale_braking_ticks: timing.stale_ticks,
+        braking_before_first_plan_ticks: timing.no_plan_ticks,
         trace,
         plan_log,
     })
+}
+
+/// Whether the plans kept up with the update period (vehicle clock, see the module
+/// doc).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct PlanTiming {
+    period: f64,
+    first_arrival: Option<f64>,
+    plans: u64,
+    late_plans: u64,
+    latency_max: Option<f64>,
+    stale_ticks: u64,
+    no_plan_ticks: u64,
+}
+
+impl PlanTiming {
+    fn new(period: f64) -> Self {
+        Self {
+            period,
+            first_arrival: None,
+            plans: 0,
+            late_plans: 0,
+            latency_max: None,
+            stale_ticks: 0,
+            no_plan_ticks: 0,
+        }
+    }
+
+    /// A control tick at `t` with the watchdog's brake reason.
+    fn tick(&mut self, brake: Option<BrakeReason>) {
+        match brake {
+            Some(BrakeReason::Stale) => self.stale_ticks += 1,
+            Some(BrakeReason::NoPlan) => self.no_plan_ticks += 1,
+            _ => {}
+        }
+    }
+
+    /// A new plan (`t0` on the vehicle clock) first held at tick `t`.
+    fn plan(&mut self, t: f64, t0: f64) {
+        self.first_arrival.get_or_insert(t);
+        self.plans += 1;
+        let latency = t - t0;
+        self.latency_max = Some(self.latency_max.map_or(latency, |m| m.max(latency)));
+        if latency > self.period + 1e-9 {
+            self.late_plans += 1;
+        }
+    }
+
+    /// Update periods from the first plan's arrival to `t_end` (the first included).
+    fn replans_due(&self, t_end: f64) -> u64 {
+        self.first_arrival.map_or(0, |t1| {
+            ((t_end - t1) / self.period + 1e-9).floor() as u64 + 1
+        })
+    }
+
+    /// Late plans plus due periods without a plan.
+    fn late(&self, t_end: f64) -> u64 {
+        self.late_plans + self.replans_due(t_end).saturating_sub(self.plans)
+    }
 }
 
 /// Runs the demo.
@@ -669,6 +800,9 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     if let Some(t) = args.time_limit {
         scenario.time_limit = t;
     }
+    if let Some(p) = args.update_period {
+        scenario.update_period = p;
+    }
     scenario
         .validate()
         .map_err(|e| anyhow::anyhow!("scenario: {e}"))?;
@@ -677,7 +811,12 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         .worker_threads(2)
         .enable_all()
         .build()?;
-    let outcome = rt.block_on(run_scenario(&scenario, args.seed, dir.path()));
+    let outcome = rt.block_on(run_scenario(
+        &scenario,
+        args.seed,
+        dir.path(),
+        args.realtime,
+    ));
     drop(rt);
     let outcome = outcome?;
     if args.json {

@@ -239,3 +239,79 @@ proptest! {
         prop_assert!(r.trajectory.iter().all(|p| p.mode.is_some()));
     }
 }
+
+/// The decoupled replanner carries its plan forward: where no event happened (the
+/// state on the predicted path, the world unchanged) a warm replan solves nothing and
+/// gives the same plan as a cold replan of the same situation, within the replanner's
+/// own drift tolerance (the capture radius, at least 2 cm: what it does not count as
+/// an event) — over the tracking part: the cold replan plans a pending avoidance anew
+/// from its own instant, the warm one keeps the switch it planned.
+#[test]
+fn a_warm_replan_without_event_matches_a_cold_replan() {
+    use pursuit::plan::replan::closed_loop::{aim_at, obstacles_at};
+    use pursuit::plan::replan::{replanner, ReplanInput};
+    use pursuit::plan::{PlannerKind, Scene};
+    const OFF_PATH: &str = r#"{
+      "pursuer": {"x": 0, "y": 0, "theta": 0},
+      "limits": {"v_max": 1, "omega_max": 2},
+      "target": {"x": 4, "y": 1.5, "vx": 0.1, "vy": 0.2},
+      "obstacles": [{"shape": "circle", "x": 1.0, "y": -2.0, "radius": 0.3}],
+      "planner": "decoupled"
+    }"#;
+    for text in [FREE, OFF_PATH] {
+        let req = request(text);
+        let scene = Scene::from_request(&req).unwrap();
+        let mut warm = replanner(PlannerKind::Decoupled, &scene).unwrap();
+        let mut cold = replanner(PlannerKind::Decoupled, &scene).unwrap();
+        let input = |t0: f64, state| ReplanInput {
+            t0,
+            state,
+            aim: aim_at(&scene.aim, t0),
+            obstacles: &[],
+        };
+        let obstacles0 = obstacles_at(&scene.obstacles, 0.0);
+        let first = warm
+            .replan(&ReplanInput {
+                obstacles: &obstacles0,
+                ..input(0.0, scene.pursuer)
+            })
+            .unwrap();
+        assert!(!first.warm);
+        // 0.1 s on along the plan (held control of the segment before)
+        let t0 = 0.1;
+        let p = sample(&first.trajectory, t0).unwrap();
+        let before = sample(&first.trajectory, t0 - 1e-9).unwrap();
+        let mut s = p;
+        (s.v, s.omega) = (before.v, before.omega);
+        let obstacles = obstacles_at(&scene.obstacles, t0);
+        let inp = ReplanInput {
+            obstacles: &obstacles,
+            ..input(t0, s)
+        };
+        let w = warm.replan(&inp).unwrap();
+        assert!(w.warm);
+        assert_eq!(w.solver["event"], serde_json::Value::Null, "{}", w.solver);
+        assert_eq!(w.iterations, 0, "no solve without an event");
+        let c = cold.replan(&inp).unwrap();
+        assert!(!c.warm);
+        let tracking_until = |tr: &[pursuit::model::TrajectoryPoint]| {
+            tr.iter()
+                .find(|q| q.mode != Some(SegmentMode::Tracking))
+                .or(tr.last())
+                .unwrap()
+                .t
+        };
+        let horizon = tracking_until(&w.trajectory).min(tracking_until(&c.trajectory));
+        assert!(horizon >= 1.0, "plans track for {horizon} s");
+        let tol = pursuit::plan::decoupled::drift_tolerance(scene.capture_radius);
+        let mut worst: f64 = 0.0;
+        for q in w.trajectory.iter().filter(|q| q.t <= horizon) {
+            let r = sample(&c.trajectory, q.t).unwrap();
+            worst = worst.max((q.x - r.x).hypot(q.y - r.y));
+        }
+        assert!(
+            worst < tol,
+            "warm and cold plans {worst} m apart (tolerance {tol} m)"
+        );
+    }
+}

@@ -1113,3 +1113,50 @@ async fn pursuit_serve_binary_reads_file_env_flags_and_stops_on_signals() {
     let (status, log) = child.signal_and_wait("INT");
     assert!(status.success(), "{status}: {log:?}");
 }
+
+/// A registered vehicle keeps one replanner: its first replan after the mission is a
+/// cold start, every later one is warm-started from the previous plan (counted in the
+/// vehicle's view); a new mission starts cold again.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_vehicle_replans_warm_after_its_first_plan() {
+    let service = Service::open(config()).await.unwrap();
+    let vehicle = json!({"limits": {"v_max": 1.0, "omega_max": 2.0},
+                         "planner": "decoupled", "update_period": 0.1});
+    service
+        .put_vehicle("warm", vehicle.to_string().as_bytes())
+        .await
+        .unwrap();
+    service
+        .put_mission("warm", mission_body().to_string().as_bytes())
+        .await
+        .unwrap();
+    for k in 0..4 {
+        let t = 0.1 * k as f64;
+        let body = json!({"t": t, "odometry": {"v": 0.5, "omega": 0.0},
+                          "pose": {"x": 0.5 * t, "y": 0.0, "theta": 0.0}});
+        let r = service
+            .observe("warm", body.to_string().as_bytes(), false)
+            .await
+            .unwrap();
+        assert!(r["plan"]["seq"].as_u64().is_some(), "{r}");
+    }
+    let v = service.get_vehicle("warm").unwrap();
+    assert_eq!(v["replans"], 4, "{v}");
+    assert_eq!(v["warm_replans"], 3, "{v}");
+    service
+        .put_mission("warm", mission_body().to_string().as_bytes())
+        .await
+        .unwrap();
+    let body = json!({"t": 0.5, "odometry": {"v": 0.5, "omega": 0.0},
+                      "pose": {"x": 0.25, "y": 0.0, "theta": 0.0}});
+    service
+        .observe("warm", body.to_string().as_bytes(), false)
+        .await
+        .unwrap();
+    let v = service.get_vehicle("warm").unwrap();
+    assert_eq!(
+        (v["replans"].as_u64(), v["warm_replans"].as_u64()),
+        (Some(5), Some(3))
+    );
+    service.shutdown().await;
+}

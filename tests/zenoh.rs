@@ -349,7 +349,7 @@ async fn closed_loop_over_zenoh_reaches_the_intercept() {
         ..pursuit::demo::Scenario::default()
     };
     let dir = tempfile::tempdir().unwrap();
-    let out = pursuit::demo::run_scenario(&scenario, 11, dir.path())
+    let out = pursuit::demo::run_scenario(&scenario, 11, dir.path(), false)
         .await
         .unwrap();
     assert!(

@@ -1,7 +1,11 @@
 //! Per-vehicle actors: one tokio task per vehicle owning its [`VehicleState`], fed by a
 //! bounded command channel and a bounded, latest-wins observation queue, running its
 //! solves off the async reactor (through the shared [`SolvePool`]) and publishing plans
-//! and estimates on the service's output channel.
+//! and estimates on the service's output channel. Each actor keeps one
+//! [`Replanner`] for its vehicle (built by [`replanner`] for the configured planner):
+//! every replan is answered by it from its warm state; a cold start of the state machine
+//! (link loss, new mission, new configuration) resets it or, for another planner or
+//! epoch, replaces it.
 //!
 //! Nothing queues without bound: commands are rare and awaited (bounded channel);
 //! observations go to a queue of [`OBSERVATION_QUEUE`] entries that drops its *oldest*
@@ -19,6 +23,8 @@ use super::vehicle_state::{
     Action, LinkLossCause, Mission, PlanJob, SolveFailure, VehicleConfig, VehicleState,
 };
 use crate::error::ValidationError;
+use crate::plan::replan::{replanner, Replan, ReplanInput, Replanner};
+use crate::plan::PlannerKind;
 use crate::wire::{Estimate, Observation, Plan, Problem};
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap, VecDeque};
@@ -84,6 +90,10 @@ pub struct VehicleView {
     /// Why the last replan failed, if it did.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub last_failure: Option<String>,
+    /// Replans answered since the vehicle was registered.
+    pub replans: u64,
+    /// Of them, those the vehicle's replanner warm-started from its previous plan.
+    pub warm_replans: u64,
 }
 
 fn view_of(s: &VehicleState) -> VehicleView {
@@ -97,6 +107,8 @@ fn view_of(s: &VehicleState) -> VehicleView {
         estimate: s.estimate().cloned(),
         plan: (s.plan().seq > 0).then(|| s.plan().clone()),
         last_failure: s.last_failure().map(str::to_string),
+        replans: s.replan_counts().0,
+        warm_replans: s.replan_counts().1,
     }
 }
 
@@ -362,6 +374,7 @@ impl Fleet {
                 view: view_tx,
                 waiters: Vec::new(),
                 observations: observations.clone(),
+                replanner: Arc::default(),
             }
             .run(cmd_rx)
             .instrument(span),
@@ -407,6 +420,54 @@ struct Actor {
     view: watch::Sender<VehicleView>,
     waiters: Vec<Waiter>,
     observations: Arc<ObservationQueue>,
+    /// The vehicle's replanner, its warm state between replans; locked by the (single)
+    /// solve in flight, so a solve that missed its deadline still hands it on.
+    replanner: Arc<Mutex<Option<WarmReplanner>>>,
+}
+
+/// A replanner and the cold-start epoch and planner it serves.
+struct WarmReplanner {
+    epoch: u64,
+    kind: PlannerKind,
+    replanner: Box<dyn Replanner>,
+}
+
+/// One replan of `job` on the vehicle's replanner: a new replanner for a new epoch or
+/// planner (cold start), a reset one for a cold job.
+///
+/// # Errors
+/// What the planner rejects.
+fn replan_job(
+    warm: &Mutex<Option<WarmReplanner>>,
+    job: &PlanJob,
+) -> Result<Replan, ValidationError> {
+    // A solve that panicked leaves its replanner behind: start cold.
+    let mut guard = warm.lock().unwrap_or_else(|poisoned| {
+        let mut g = poisoned.into_inner();
+        *g = None;
+        g
+    });
+    let reusable = guard
+        .as_ref()
+        .is_some_and(|w| w.epoch == job.epoch && w.kind == job.kind);
+    if !reusable {
+        *guard = Some(WarmReplanner {
+            epoch: job.epoch,
+            kind: job.kind,
+            replanner: replanner(job.kind, &job.scene)?,
+        });
+    }
+    let w = guard.as_mut().expect("just set");
+    if job.cold {
+        w.replanner.reset();
+    }
+    let scene = &job.scene;
+    w.replanner.replan(&ReplanInput {
+        t0: job.t0,
+        state: scene.pursuer,
+        aim: scene.aim,
+        obstacles: &scene.obstacles,
+    })
 }
 
 impl Drop for Actor {
@@ -419,10 +480,8 @@ impl Drop for Actor {
 impl Actor {
     async fn run(mut self, mut commands: mpsc::Receiver<Command>) {
         let obs = self.observations.clone();
-        let (solved_tx, mut solved_rx) = mpsc::channel::<(
-            Box<PlanJob>,
-            Result<crate::wire::PlanResponse, SolveFailure>,
-        )>(2);
+        let (solved_tx, mut solved_rx) =
+            mpsc::channel::<(Box<PlanJob>, Result<Replan, SolveFailure>)>(2);
         loop {
             let deadline = self
                 .state
@@ -501,10 +560,7 @@ impl Actor {
     fn observation(
         &mut self,
         p: PendingObservation,
-        solved_tx: &mpsc::Sender<(
-            Box<PlanJob>,
-            Result<crate::wire::PlanResponse, SolveFailure>,
-        )>,
+        solved_tx: &mpsc::Sender<(Box<PlanJob>, Result<Replan, SolveFailure>)>,
     ) {
         match self.state.observe(&p.obs, self.ctx.clock.now()) {
             Err(e) => {
@@ -545,13 +601,7 @@ impl Actor {
     }
 
     /// Runs what the state machine asks for until it asks for nothing.
-    fn drive(
-        &mut self,
-        solved_tx: &mpsc::Sender<(
-            Box<PlanJob>,
-            Result<crate::wire::PlanResponse, SolveFailure>,
-        )>,
-    ) {
+    fn drive(&mut self, solved_tx: &mpsc::Sender<(Box<PlanJob>, Result<Replan, SolveFailure>)>) {
         // Each poll either starts the (single) solve or publishes; bounded anyway.
         for _ in 0..4 {
             match self.state.poll() {
@@ -560,16 +610,17 @@ impl Actor {
                 Some(Action::Solve(job)) => {
                     let pool = self.ctx.solver.clone();
                     let tx = solved_tx.clone();
+                    let warm = self.replanner.clone();
                     let span = tracing::info_span!("replan",
                         vehicle = %self.state.id(), planner = job.kind.as_str(),
                         t0 = job.t0, cold = job.cold);
                     tokio::spawn(
                         async move {
                             let kind = job.kind;
-                            let scene = job.scene.clone();
+                            let solve_job = job.clone();
                             let result = pool
                                 .solve(kind.as_str(), "replan", move || {
-                                    crate::plan::plan_scene(kind, &scene)
+                                    replan_job(&warm, &solve_job)
                                 })
                                 .await;
                             match &result {

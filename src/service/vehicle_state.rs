@@ -24,10 +24,9 @@ use super::config::{RequestLimits, VehicleDefaults};
 use crate::error::{finite, in_range, ValidationError};
 use crate::estimate::{ObserverConfig, VehicleObserver};
 use crate::model::{Limits, Obstacle, SegmentMode, State, TrajectoryPoint};
+use crate::plan::replan::Replan;
 use crate::plan::{PlannerKind, Scene};
-use crate::wire::{
-    Estimate, Observation, Plan, PlanRequest, PlanResponse, Point, Target, WeightsMsg,
-};
+use crate::wire::{Estimate, Observation, Plan, PlanRequest, Point, Target, WeightsMsg};
 use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
@@ -294,10 +293,9 @@ pub struct PlanJob {
     pub kind: PlannerKind,
     /// The validated scene, re-based to `t0`.
     pub scene: Scene,
-    /// Whether this is a cold start (no previous plan to continue).
+    /// Whether this is a cold start (no previous plan to continue): the actor's
+    /// replanner is then reset (a new one when the epoch or the planner changed).
     pub cold: bool,
-    /// Whether the service set `options.horizon` (the shrinking horizon).
-    pub imposed_horizon: bool,
 }
 
 /// Why a solve produced no plan.
@@ -322,14 +320,6 @@ pub enum Action {
     Publish(Plan),
 }
 
-/// What the previous plan (the warm start) carries into the next replan.
-#[derive(Debug, Clone, PartialEq)]
-struct Warm {
-    /// Vehicle-clock time of the predicted intercept, if the plan intercepts: the end
-    /// of the shrinking horizon.
-    t_end: Option<f64>,
-}
-
 /// The per-vehicle state machine (see the module doc).
 #[derive(Debug, Clone)]
 pub struct VehicleState {
@@ -344,7 +334,11 @@ pub struct VehicleState {
     link: Link,
     last_heard: Option<f64>,
     plan: Plan,
-    warm: Option<Warm>,
+    /// A plan was made since the last cold start (the replanner has warm state).
+    warm: bool,
+    /// Replans answered, and those of them warm-started (the replanner's figures).
+    replans: u64,
+    warm_replans: u64,
     last_replan_t: Option<f64>,
     /// Vehicle time of a replan that failed without a plan (deadline, overload): the
     /// next one is due with the next newer estimate.
@@ -354,7 +348,6 @@ pub struct VehicleState {
     last_pose_t: Option<f64>,
     camera_period: Option<f64>,
     fallback_period: f64,
-    max_horizon: f64,
     max_obstacles: usize,
     last_failure: Option<String>,
 }
@@ -394,7 +387,9 @@ impl VehicleState {
                 mode: "stopped".into(),
                 trajectory: Vec::new(),
             },
-            warm: None,
+            warm: false,
+            replans: 0,
+            warm_replans: 0,
             last_replan_t: None,
             retry_after: None,
             solving: false,
@@ -402,7 +397,6 @@ impl VehicleState {
             last_pose_t: None,
             camera_period: None,
             fallback_period: defaults.fallback_update_period,
-            max_horizon: limits.max_horizon,
             max_obstacles: limits.max_obstacles,
             last_failure: None,
         })
@@ -444,6 +438,10 @@ impl VehicleState {
     pub fn last_failure(&self) -> Option<&str> {
         self.last_failure.as_deref()
     }
+    /// Replans answered so far, and how many of them the replanner warm-started.
+    pub fn replan_counts(&self) -> (u64, u64) {
+        (self.replans, self.warm_replans)
+    }
     /// The measured camera period (s), once two pose fixes have been seen.
     pub fn camera_period(&self) -> Option<f64> {
         self.camera_period
@@ -460,7 +458,7 @@ impl VehicleState {
 
     /// Drops the warm start and any in-flight result: the next plan is a cold start.
     fn cold_start(&mut self) {
-        self.warm = None;
+        self.warm = false;
         self.last_replan_t = None;
         self.retry_after = None;
         self.epoch += 1;
@@ -627,7 +625,7 @@ impl VehicleState {
     }
 
     /// Builds the plan request of a replan at vehicle time `t0` from the current
-    /// estimate, the mission re-based to `t0`, the shrinking horizon and the warm start.
+    /// estimate and the mission re-based to `t0`.
     fn job(&self, t0: f64) -> Result<PlanJob, ValidationError> {
         let est = self.estimate.as_ref().expect("job needs an estimate");
         let mission = self.mission.as_ref().expect("job needs a mission");
@@ -650,19 +648,7 @@ impl VehicleState {
             Some((o, ts)) => shift_obstacles(o, t0 - ts),
             None => shift_obstacles(&mission.obstacles, t0 - mission_t),
         };
-        let mut options = self.config.options.clone();
-        let period = self.update_period();
-        let mut imposed_horizon = false;
-        if let Some(end) = self.warm.as_ref().and_then(|w| w.t_end) {
-            let remaining = end - t0;
-            if !options.contains_key("horizon") && remaining > 2.0 * period {
-                options.insert(
-                    "horizon".into(),
-                    Value::from(remaining.min(self.max_horizon)),
-                );
-                imposed_horizon = true;
-            }
-        }
+        let options = self.config.options.clone();
         let req = PlanRequest {
             pursuer,
             limits,
@@ -680,19 +666,14 @@ impl VehicleState {
             t0,
             kind,
             scene,
-            cold: self.warm.is_none(),
-            imposed_horizon,
+            cold: !self.warm,
         })
     }
 
     /// A finished solve. Returns the new plan to publish, or `None` when the job is
     /// stale (a cold start happened meanwhile) or failed without a plan (deadline,
     /// overload: the current plan stays; the next observation retries).
-    pub fn solved(
-        &mut self,
-        job: &PlanJob,
-        result: Result<PlanResponse, SolveFailure>,
-    ) -> Option<Plan> {
+    pub fn solved(&mut self, job: &PlanJob, result: Result<Replan, SolveFailure>) -> Option<Plan> {
         self.solving = false;
         if job.epoch != self.epoch || self.link != Link::Up {
             return None;
@@ -700,32 +681,21 @@ impl VehicleState {
         match result {
             Ok(resp) => {
                 self.last_failure = None;
+                self.replans += 1;
+                self.warm_replans += u64::from(resp.warm);
                 let mode = classify(&resp, &job.scene, self.update_period());
-                if mode == "infeasible" && job.imposed_horizon {
-                    // The shrinking horizon has become infeasible (the target moved
-                    // away from the predicted intercept): re-plan at once with a free
-                    // horizon instead of stopping.
-                    self.warm = None;
-                    self.last_replan_t = None;
-                    return None;
-                }
                 if mode == "infeasible" {
-                    self.warm = None;
+                    self.warm = false;
                     self.last_failure = Some(format!("planner status `{}`", resp.status));
                     return Some(self.stopped_plan("infeasible"));
                 }
                 let validity = self.config.link_timeout + self.update_period();
-                self.warm = Some(Warm {
-                    t_end: resp.metrics.t_intercept.map(|ti| job.t0 + ti),
-                });
+                self.warm = true;
                 let mut trajectory = resp.trajectory;
                 let mut duration = trajectory.last().map_or(0.0, |p| p.t);
                 // A plan that intercepts ends at the intercept; keep tracking the
                 // target after it until the next replan instead of stopping there.
-                let ends_at_capture = resp
-                    .metrics
-                    .t_intercept
-                    .is_some_and(|ti| ti >= duration - 1e-6);
+                let ends_at_capture = resp.t_intercept.is_some_and(|ti| ti >= duration - 1e-6);
                 if let (true, crate::evaluate::Aim::Target(target)) =
                     (mode == "intercepted" || ends_at_capture, &job.scene.aim)
                 {
@@ -742,7 +712,7 @@ impl VehicleState {
                 Some(self.make_plan(mode, job.t0, job.t0 + duration.min(validity), trajectory))
             }
             Err(SolveFailure::Invalid(e)) => {
-                self.warm = None;
+                self.warm = false;
                 self.last_failure = Some(e.to_string());
                 Some(self.stopped_plan("infeasible"))
             }
@@ -885,7 +855,7 @@ pub fn shift_obstacles(obstacles: &[Obstacle], dt: f64) -> Vec<Obstacle> {
 /// `infeasible` / `unbounded` status), `intercepted` (already within the capture
 /// radius), `avoiding` (a segment within the next update period is marked avoiding or
 /// blending), else `tracking`.
-pub fn classify(resp: &PlanResponse, scene: &Scene, period: f64) -> &'static str {
+pub fn classify(resp: &Replan, scene: &Scene, period: f64) -> &'static str {
     let status = resp.status.to_ascii_lowercase();
     if resp.trajectory.is_empty() || status.contains("infeasible") || status.contains("unbounded") {
         return "infeasible";
@@ -946,16 +916,12 @@ mod tests {
         }
     }
 
-    fn answer(traj: Vec<TrajectoryPoint>, status: &str, t_intercept: Option<f64>) -> PlanResponse {
-        PlanResponse {
-            planner: "decoupled".into(),
+    fn answer(traj: Vec<TrajectoryPoint>, status: &str, t_intercept: Option<f64>) -> Replan {
+        Replan {
             status: status.into(),
             trajectory: traj,
-            metrics: Metrics {
-                t_intercept,
-                ..Metrics::default()
-            },
-            solver: Value::Null,
+            t_intercept,
+            ..Replan::default()
         }
     }
 
@@ -1011,10 +977,8 @@ mod tests {
         let job2 = expect_job(&mut v);
         assert!(!job2.cold);
         assert_eq!(job2.t0, 0.2);
-        // Shrinking horizon: intercept predicted at 3.0 → 2.8 s left.
-        let h = job2.scene.options.0["horizon"].as_f64().unwrap();
-        assert!((h - 2.8).abs() < 1e-9);
-        assert!(job2.imposed_horizon);
+        // The service imposes no horizon: the replanner keeps its own warm state.
+        assert!(!job2.scene.options.0.contains_key("horizon"));
         // The mission's moving obstacle is re-based to t0 (0.2 s at 0.1 m/s).
         match &job2.scene.obstacles[0].shape {
             crate::model::Shape::Circle { x, .. } => assert!((x - 2.02).abs() < 1e-12),

@@ -43,12 +43,16 @@
 //! options (`nodes`, `starts`, `polish`, …) for the tracking solves.
 
 pub mod avoid;
+pub mod replan;
 pub mod smooth;
 
 pub use avoid::{plan_avoidance, AvoidPlan, Avoider, PlanInput};
+pub use replan::DecoupledReplanner;
 
 use super::barrier::{earliest_meeting, p50_max};
-use super::intercept::{self, InterceptProblem, InterceptSettings};
+use super::intercept::{InterceptReplanner, InterceptSettings};
+use super::replan::closed_loop::{self, LoopSettings};
+use super::replan::ReplanInput;
 use super::{PlanOutcome, Scene};
 use crate::error::ValidationError;
 use crate::evaluate::{evaluate, truncate_at_capture, Aim, SUBSAMPLE_STEP};
@@ -57,7 +61,17 @@ use crate::model::{
     wrap_angle, Limits, Obstacle, SegmentMode, State, TargetMotion, TrajectoryPoint, Vec2,
 };
 use serde_json::{json, Map, Value};
+use std::sync::Arc;
 use std::time::Instant;
+
+/// Default closed-loop replan period of [`plan`] (s).
+pub const DEFAULT_UPDATE_PERIOD: f64 = 0.1;
+
+/// Seconds on a monotonic wall clock (its origin is the first call), to time solves.
+fn wall_seconds() -> f64 {
+    static ORIGIN: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+    ORIGIN.get_or_init(Instant::now).elapsed().as_secs_f64()
+}
 
 /// Most simulation steps of one run.
 pub const MAX_STEPS: usize = 100_000;
@@ -138,49 +152,94 @@ pub struct SwitchEvent {
 #[derive(Debug, Clone)]
 enum Tracker {
     /// Intercept solution, absolute times.
-    Solution(Vec<TrajectoryPoint>),
+    Solution(Arc<Vec<TrajectoryPoint>>),
     /// Collision course to the earliest meeting point.
     Course,
 }
 
-struct Ctx<'a> {
-    scene: &'a Scene,
+/// What the controllers plan against: the world at machine time 0, the settings, the
+/// warm intercept solver, and the run's counters.
+struct Ctx {
+    scene: Arc<Scene>,
     target: TargetMotion,
     set: DecoupledSettings,
+    /// The tracking solves, warm-started from one another.
+    intercept: InterceptReplanner,
+    /// Most tracking solves (a budget for one-shot runs); `None`: unbounded.
+    max_solves: Option<usize>,
+    /// The caller's wall clock (s), to time solves and switch plans; `None`: untimed.
+    clock: Option<fn() -> f64>,
     solves: usize,
+    switch_plans: usize,
     fallbacks: usize,
     solve_ms: Vec<f64>,
     plan_ms: Vec<f64>,
 }
 
-impl Ctx<'_> {
+impl Ctx {
+    /// The context of the decoupled controllers on `scene` (its obstacles and aim at
+    /// machine time 0).
+    ///
+    /// # Errors
+    /// [`ValidationError`] when the scene has no aim or for options out of range.
+    fn new(scene: Scene, clock: Option<fn() -> f64>) -> Result<Self, ValidationError> {
+        let target = scene.require_target()?;
+        let set = DecoupledSettings::from_scene(&scene)?;
+        // the tracking solves share the run's options, with its step as output step
+        let mut tracking = scene.clone();
+        tracking
+            .options
+            .0
+            .insert("output_dt".into(), Value::from(set.dt));
+        let intercept = InterceptReplanner::new(&tracking)?;
+        Ok(Self {
+            scene: Arc::new(scene),
+            target,
+            set,
+            intercept,
+            max_solves: None,
+            clock,
+            solves: 0,
+            switch_plans: 0,
+            fallbacks: 0,
+            solve_ms: Vec::new(),
+            plan_ms: Vec::new(),
+        })
+    }
+
+    /// Milliseconds since `started` on the clock, if timed.
+    fn lap(&self, started: Option<f64>) -> Option<f64> {
+        self.clock.zip(started).map(|(c, a)| (c() - a) * 1e3)
+    }
+
     fn limits(&self) -> &Limits {
         &self.scene.limits
     }
 
     fn solve_tracker(&mut self, s: &State, t: f64) -> Tracker {
-        if self.solves >= MAX_SOLVES {
+        if self.max_solves.is_some_and(|m| self.solves >= m) {
             self.fallbacks += 1;
             return Tracker::Course;
         }
         self.solves += 1;
-        let mut prob = InterceptProblem::new(
-            *s,
-            self.scene.limits,
-            self.target.shifted(t),
-            self.scene.weights,
-        );
-        prob.settings = self.set.intercept;
-        let clock = Instant::now();
-        let sol = intercept::solve(&prob);
-        self.solve_ms.push(clock.elapsed().as_secs_f64() * 1e3);
+        let input = ReplanInput {
+            t0: t,
+            state: *s,
+            aim: Aim::Target(self.target.shifted(t)),
+            obstacles: &[],
+        };
+        let started = self.clock.map(|c| c());
+        let sol = self.intercept.solve(&input);
+        if let Some(ms) = self.lap(started) {
+            self.solve_ms.push(ms);
+        }
         match sol {
             Ok(sol) if sol.feasible && sol.trajectory.len() >= 2 => {
                 let mut traj = sol.trajectory;
                 for p in traj.iter_mut() {
                     p.t += t;
                 }
-                Tracker::Solution(traj)
+                Tracker::Solution(Arc::new(traj))
             }
             _ => {
                 self.fallbacks += 1;
@@ -200,11 +259,14 @@ impl Ctx<'_> {
         obstacle: usize,
         window_from: Option<f64>,
     ) -> AvoidPlan {
-        let clock = Instant::now();
-        let (scene, set) = (self.scene, &self.set);
+        self.switch_plans += 1;
+        let started = self.clock.map(|c| c());
+        let (scene, set) = (&*self.scene, &self.set);
         let inp = plan_input(scene, &scene.limits, &self.target, set, window_from);
         let plan = plan_avoidance(&inp, path, hit_index, t_hit, obstacle);
-        self.plan_ms.push(clock.elapsed().as_secs_f64() * 1e3);
+        if let Some(ms) = self.lap(started) {
+            self.plan_ms.push(ms);
+        }
         plan
     }
 
@@ -347,6 +409,7 @@ pub fn first_buffer_entry(
     None
 }
 
+#[derive(Debug, Clone)]
 enum Phase {
     Tracking {
         pending: Option<(AvoidPlan, f64, f64)>, // plan, tau_in, blend start
@@ -362,6 +425,7 @@ enum Phase {
 }
 
 /// What follows an avoidance episode.
+#[derive(Debug, Clone)]
 enum Next {
     Track(Tracker),
     Avoid(AvoidPlan),
@@ -485,38 +549,120 @@ struct RunResult {
     events: Vec<SwitchEvent>,
 }
 
-fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
-    let scene = ctx.scene;
-    let limits = scene.limits;
-    let dt = ctx.set.dt;
-    let cr = scene.capture_radius;
-    let smoothing = ctx.set.smoothing && replay.is_none();
-    let obstacles = &scene.obstacles;
-    let target = ctx.target;
-    let mut s = scene.pursuer;
-    let (v0, w0) = limits.clamp(s.v, s.omega);
-    s.v = v0;
-    s.omega = w0;
-    let mut u_prev = (v0, w0);
-    let mut traj = vec![TrajectoryPoint::from_state(0.0, &s)];
-    traj[0].mode = Some(SegmentMode::Tracking);
-    let mut events: Vec<SwitchEvent> = Vec::new();
-    let mut tracker = ctx.solve_tracker(&s, 0.0);
-    let mut tracker_t0 = 0.0;
-    let mut need_check = true;
-    let mut phase = Phase::Tracking {
-        pending: None,
-        ramp: None,
-    };
-    let mut next_replay = 0usize;
-    let n_steps = ((ctx.set.time_limit / dt) - 1e-9).ceil().max(1.0) as usize;
-    let mut captured = (target.position(0.0) - s.position()).norm() <= cr;
-    let drift_tol = cr.max(0.02);
-    for i in 0..n_steps {
-        if captured {
-            break;
+/// The state of the decoupled controllers' run at one instant: everything a step needs
+/// (mode, tracking solution, pending or running avoidance, ramps, switch events). A
+/// [`Machine`] advances in ZOH steps of `options.step`; the replanner keeps it (and a
+/// tape of its predicted future) between replans.
+#[derive(Debug, Clone)]
+struct Machine {
+    /// Time of step 0 (s, machine clock).
+    t_base: f64,
+    /// Steps since `t_base`.
+    i: usize,
+    s: State,
+    u_prev: (f64, f64),
+    events: Vec<SwitchEvent>,
+    tracker: Tracker,
+    tracker_t0: f64,
+    need_check: bool,
+    /// Re-solve the tracking problem at the next tracking step (the state was re-anchored
+    /// on an estimate that drifted from the prediction).
+    force_solve: bool,
+    phase: Phase,
+    next_replay: usize,
+    captured: bool,
+}
+
+/// The control a step applied and its segment mode.
+#[derive(Debug, Clone, Copy)]
+struct Applied {
+    v: f64,
+    omega: f64,
+    mode: SegmentMode,
+}
+
+impl Machine {
+    /// A run starting from `s0` at machine time `t0`: controls clamped to the limits,
+    /// the first tracking solve done.
+    fn start(ctx: &mut Ctx, s0: &State, t0: f64) -> Self {
+        let limits = ctx.scene.limits;
+        let mut s = *s0;
+        let (v0, w0) = limits.clamp(s.v, s.omega);
+        s.v = v0;
+        s.omega = w0;
+        let tracker = ctx.solve_tracker(&s, t0);
+        let captured = (ctx.target.position(t0) - s.position()).norm() <= ctx.scene.capture_radius;
+        Self {
+            t_base: t0,
+            i: 0,
+            s,
+            u_prev: (v0, w0),
+            events: Vec::new(),
+            tracker,
+            tracker_t0: t0,
+            need_check: true,
+            force_solve: false,
+            phase: Phase::Tracking {
+                pending: None,
+                ramp: None,
+            },
+            next_replay: 0,
+            captured,
         }
-        let t = i as f64 * dt;
+    }
+
+    /// Machine time of the next step (s).
+    fn t(&self, dt: f64) -> f64 {
+        self.t_base + self.i as f64 * dt
+    }
+
+    /// Whether the run is over (captured, or at the time limit).
+    fn done(&self, set: &DecoupledSettings) -> bool {
+        self.captured || self.t(set.dt) >= set.time_limit - 1e-9 * set.dt
+    }
+
+    /// Continues from `s` (an estimate at machine time `t`): the next step starts there;
+    /// a tracking mode re-solves its tracking problem first.
+    fn reanchor(&mut self, s: &State, t: f64, ctx: &Ctx) {
+        let (v, w) = ctx.scene.limits.clamp(s.v, s.omega);
+        self.captured = (ctx.target.position(t) - s.position()).norm() <= ctx.scene.capture_radius;
+        self.s = *s;
+        self.s.v = v;
+        self.s.omega = w;
+        self.u_prev = (v, w);
+        self.t_base = t;
+        self.i = 0;
+        self.force_solve = matches!(self.phase, Phase::Tracking { .. });
+    }
+
+    /// One ZOH step of the controllers (replaying `replay` without decisions when
+    /// given).
+    fn step(&mut self, ctx: &mut Ctx, replay: Option<&Schedule>) -> Applied {
+        let scene = ctx.scene.clone();
+        let limits = scene.limits;
+        let dt = ctx.set.dt;
+        let cr = scene.capture_radius;
+        let smoothing = ctx.set.smoothing && replay.is_none();
+        let obstacles = &scene.obstacles;
+        let target = ctx.target;
+        let drift_tol = drift_tolerance(cr);
+        let mut s = self.s;
+        let mut u_prev = self.u_prev;
+        let mut events = std::mem::take(&mut self.events);
+        let mut tracker = std::mem::replace(&mut self.tracker, Tracker::Course);
+        let mut tracker_t0 = self.tracker_t0;
+        let mut need_check = self.need_check;
+        let mut phase = std::mem::replace(
+            &mut self.phase,
+            Phase::Tracking {
+                pending: None,
+                ramp: None,
+            },
+        );
+        let mut next_replay = self.next_replay;
+        let mut captured = self.captured;
+        let forced = std::mem::take(&mut self.force_solve);
+        let t = self.t(dt);
         let mut label = SegmentMode::Tracking;
         let u: (f64, f64);
         let mut next_phase: Option<Phase> = None;
@@ -531,7 +677,7 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                     Tracker::Course => false,
                 };
                 let settle = ramp.map_or(tracker_t0, |r| r.2.max(tracker_t0));
-                if tc.is_none() || (drifted && t - settle >= 0.5) {
+                if forced || tc.is_none() || (drifted && t - settle >= 0.5) {
                     let expired = tc.is_none();
                     tracker = ctx.solve_tracker(&s, t);
                     tracker_t0 = t;
@@ -796,11 +942,6 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
             phase = np;
         }
         let (v, w) = limits.clamp_with_rates(u.0, u.1, u_prev.0, u_prev.1, dt);
-        if let Some(last) = traj.last_mut() {
-            last.v = v;
-            last.omega = w;
-            last.mode = Some(label);
-        }
         s.v = v;
         s.omega = w;
         let next = exact_step(&s, v, w, dt);
@@ -814,17 +955,70 @@ fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
                 break;
             }
         }
-        let mut p = TrajectoryPoint::from_state(t + dt, &next);
-        p.mode = Some(label);
-        traj.push(p);
         s = next;
         u_prev = (v, w);
+        *self = Self {
+            t_base: self.t_base,
+            i: self.i + 1,
+            s,
+            u_prev,
+            events,
+            tracker,
+            tracker_t0,
+            need_check,
+            force_solve: false,
+            phase,
+            next_replay,
+            captured,
+        };
+        Applied {
+            v,
+            omega: w,
+            mode: label,
+        }
     }
-    truncate_at_capture(&mut traj, &Aim::Target(target), cr);
+}
+
+/// Position drift (m) from the tracking solution, or from the predicted path, beyond
+/// which the tracking problem is re-solved: the capture radius, at least 2 cm.
+pub fn drift_tolerance(capture_radius: f64) -> f64 {
+    capture_radius.max(0.02)
+}
+
+/// Runs the controllers open-loop from `ctx`'s scene to the capture or the time limit
+/// (the hard-switch replay of a schedule, for the smoothing figures).
+fn run(ctx: &mut Ctx, replay: Option<&Schedule>) -> RunResult {
+    let s0 = ctx.scene.pursuer;
+    let mut m = Machine::start(ctx, &s0, 0.0);
+    let mut traj = vec![TrajectoryPoint::from_state(0.0, &m.s)];
+    traj[0].mode = Some(SegmentMode::Tracking);
+    while !m.done(&ctx.set) {
+        let t = m.t(ctx.set.dt);
+        let a = m.step(ctx, replay);
+        push_step(&mut traj, &a, t + ctx.set.dt, &m.s);
+    }
+    truncate_at_capture(
+        &mut traj,
+        &Aim::Target(ctx.target),
+        ctx.scene.capture_radius,
+    );
     RunResult {
         trajectory: traj,
-        events,
+        events: m.events,
     }
+}
+
+/// Appends a step to a ZOH trajectory: the applied control on its last point, the
+/// state `s` reached at `t`.
+fn push_step(traj: &mut Vec<TrajectoryPoint>, a: &Applied, t: f64, s: &State) {
+    if let Some(last) = traj.last_mut() {
+        last.v = a.v;
+        last.omega = a.omega;
+        last.mode = Some(a.mode);
+    }
+    let mut p = TrajectoryPoint::from_state(t, s);
+    p.mode = Some(a.mode);
+    traj.push(p);
 }
 
 /// Peak slew rates `(max |Δv|/dt, max |Δω|/dt)` of a ZOH trajectory.
@@ -887,18 +1081,34 @@ pub fn path_deviation(a: &[TrajectoryPoint], b: &[TrajectoryPoint]) -> (f64, f64
 /// [`ValidationError`] when the scene has neither target nor goal, or for options out
 /// of range (named `options.<name>`).
 pub fn plan(scene: &Scene) -> Result<PlanOutcome, ValidationError> {
-    let target = scene.require_target()?;
+    scene.require_target()?;
     let set = DecoupledSettings::from_scene(scene)?;
-    let mut ctx = Ctx {
-        scene,
-        target,
-        set,
-        solves: 0,
-        fallbacks: 0,
-        solve_ms: Vec::new(),
-        plan_ms: Vec::new(),
+    let loop_settings = LoopSettings {
+        update_period: scene
+            .options
+            .f64_in("update_period", DEFAULT_UPDATE_PERIOD, 0.01, 2.0)?,
+        time_limit: set.time_limit,
+        capture_radius: scene.capture_radius,
     };
-    let main = run(&mut ctx, None);
+    let mut replanner = DecoupledReplanner::new(scene)?
+        .with_clock(wall_seconds)
+        .with_solve_budget(MAX_SOLVES);
+    let flown = closed_loop::run(scene, &mut replanner, &loop_settings, Some(&wall_seconds))?;
+    let (mut ctx, mut events) = match replanner.into_run() {
+        Some(run) => run,
+        // captured at the start: no replan
+        None => (Ctx::new(scene.clone(), Some(wall_seconds))?, Vec::new()),
+    };
+    ctx.max_solves = Some(MAX_SOLVES);
+    // the tape may reach past where the flown run stopped
+    let t_end = flown.trajectory.last().map_or(0.0, |p| p.t);
+    events.retain(|e| e.t3 <= t_end + 1e-9);
+    let replan_ms = flown.solve_ms();
+    let warm_replans = flown.replans.iter().filter(|r| r.warm).count();
+    let main = RunResult {
+        trajectory: flown.trajectory,
+        events,
+    };
     let schedule: Vec<(f64, Option<f64>, Avoider)> = main
         .events
         .iter()
@@ -994,6 +1204,13 @@ pub fn plan(scene: &Scene) -> Result<PlanOutcome, ValidationError> {
         "t_switch_back": first.and_then(|e| e.t_back),
         "side": first.map(|e| e.plan.avoider.side_name()),
         "intercept_solves": ctx.solves,
+        "replans": {
+            "count": replan_ms.len(),
+            "warm": warm_replans,
+            "update_period": loop_settings.update_period,
+            "replan_ms_p50": p50_max(&replan_ms).0,
+            "replan_ms_max": p50_max(&replan_ms).1,
+        },
         "tracking_fallbacks": ctx.fallbacks,
         "smoothing": {
             "enabled": set.smoothing,

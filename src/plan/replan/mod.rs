@@ -19,7 +19,7 @@
 
 pub mod closed_loop;
 
-use super::{intercept, plan_scene, PlanOutcome, PlannerKind, Scene};
+use super::{decoupled, intercept, plan_scene, PlanOutcome, PlannerKind, Scene};
 use crate::error::ValidationError;
 use crate::evaluate::Aim;
 use crate::model::{Obstacle, State, TrajectoryPoint};
@@ -83,6 +83,7 @@ pub trait Replanner: Send {
 pub fn replanner(kind: PlannerKind, scene: &Scene) -> Result<Box<dyn Replanner>, ValidationError> {
     Ok(match kind {
         PlannerKind::Intercept => Box::new(intercept::InterceptReplanner::new(scene)?),
+        PlannerKind::Decoupled => Box::new(decoupled::DecoupledReplanner::new(scene)?),
         _ => Box::new(OneShot::new(kind, scene)),
     })
 }
