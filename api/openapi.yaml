@@ -651,6 +651,8 @@ components:
         estimate: { $ref: '#/components/schemas/Estimate' }
         plan: { $ref: '#/components/schemas/Plan' }
         last_failure: { type: string, description: 'Why the last replan failed (deadline, overload, rejected scene).' }
+        replans: { type: integer, description: Replans answered since the vehicle was registered. }
+        warm_replans: { type: integer, description: "Of them, those the vehicle's replanner warm-started from its previous plan (every one after a cold start: registration, new mission or configuration, link loss)." }
     Mode:
       enum: [tracking, avoiding, intercepted, stopped, infeasible]
     Observation:

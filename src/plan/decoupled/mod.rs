@@ -2,8 +2,14 @@
 //! follows the optimal intercept solution and an anti-collision mode that steers around
 //! the representative obstacle, switched at computed instants with a smoothing filter.
 //!
-//! The run is a closed-loop simulation on the exact unicycle (ZOH steps of
-//! `options.step`, default 0.02 s):
+//! The controllers are a state machine stepped on the exact unicycle in
+//! ZOH steps of `options.step` (default 0.02 s). [`DecoupledReplanner`] ([`replan`])
+//! runs it in a receding-horizon loop: it carries the machine and its predicted future
+//! between replans and re-solves only on a real event (drift, a changed world, a
+//! switch or a tracking solution running out). [`plan`] is the closed loop
+//! ([`closed_loop::run`], a replan every `options.update_period`, default 0.1 s) over
+//! that replanner; on the exact model no drift event fires, so the flown run is the
+//! controllers' own. The steps:
 //!
 //! 1. **Tracking.** The intercept problem ([`crate::plan::intercept::solve`]) is solved
 //!    from the current state; the pursuer applies its controls. It is re-solved when
@@ -37,7 +43,12 @@
 //! (a true boundary was crossed although every avoidance was predicted admissible), or
 //! `collision-unavoidable` (crossed, and some avoidance had no admissible candidate).
 //!
-//! Options: `step` (s, 0.02), `time_limit` (s, 60), `orbit_margin` (m, 0.05),
+//! The switching figures come from the flown run; the smoothing comparison replays its
+//! switching schedule open-loop with hard switches.
+//!
+//! Options: `step` (s, 0.02), `time_limit` (s, 60), `update_period` (s, 0.1, range
+//! [0.01, 2], the closed loop of [`plan`]), `plan_horizon` (s, 3, how far each replan
+//! predicts), `orbit_margin` (m, 0.05),
 //! `heading_gain` (1/s, default `ω_max / 0.5 rad`), `smoothing` (true), `max_switches`
 //! (default `4·obstacles + 4`, at most 40; range [0, 200]), `capture_radius`, and the intercept planner's solver
 //! options (`nodes`, `starts`, `polish`, …) for the tracking solves.
@@ -565,9 +576,6 @@ struct Machine {
     tracker: Tracker,
     tracker_t0: f64,
     need_check: bool,
-    /// Re-solve the tracking problem at the next tracking step (the state was re-anchored
-    /// on an estimate that drifted from the prediction).
-    force_solve: bool,
     phase: Phase,
     next_replay: usize,
     captured: bool,
@@ -601,7 +609,6 @@ impl Machine {
             tracker,
             tracker_t0: t0,
             need_check: true,
-            force_solve: false,
             phase: Phase::Tracking {
                 pending: None,
                 ramp: None,
@@ -621,8 +628,9 @@ impl Machine {
         self.captured || self.t(set.dt) >= set.time_limit - 1e-9 * set.dt
     }
 
-    /// Continues from `s` (an estimate at machine time `t`): the next step starts there;
-    /// a tracking mode re-solves its tracking problem first.
+    /// Continues from `s` (an estimate at machine time `t`): the next step starts there.
+    /// A tracking mode re-solves by its own drift rule (drifted from its solution beyond
+    /// [`drift_tolerance`], at most once per 0.5 s).
     fn reanchor(&mut self, s: &State, t: f64, ctx: &Ctx) {
         let (v, w) = ctx.scene.limits.clamp(s.v, s.omega);
         self.captured = (ctx.target.position(t) - s.position()).norm() <= ctx.scene.capture_radius;
@@ -632,7 +640,6 @@ impl Machine {
         self.u_prev = (v, w);
         self.t_base = t;
         self.i = 0;
-        self.force_solve = matches!(self.phase, Phase::Tracking { .. });
     }
 
     /// One ZOH step of the controllers (replaying `replay` without decisions when
@@ -661,7 +668,6 @@ impl Machine {
         );
         let mut next_replay = self.next_replay;
         let mut captured = self.captured;
-        let forced = std::mem::take(&mut self.force_solve);
         let t = self.t(dt);
         let mut label = SegmentMode::Tracking;
         let u: (f64, f64);
@@ -677,7 +683,7 @@ impl Machine {
                     Tracker::Course => false,
                 };
                 let settle = ramp.map_or(tracker_t0, |r| r.2.max(tracker_t0));
-                if forced || tc.is_none() || (drifted && t - settle >= 0.5) {
+                if tc.is_none() || (drifted && t - settle >= 0.5) {
                     let expired = tc.is_none();
                     tracker = ctx.solve_tracker(&s, t);
                     tracker_t0 = t;
@@ -966,7 +972,6 @@ impl Machine {
             tracker,
             tracker_t0,
             need_check,
-            force_solve: false,
             phase,
             next_replay,
             captured,

@@ -1,7 +1,7 @@
 //! [`DecoupledReplanner`]: the decoupled controllers (chapter 4) in a receding-horizon
 //! loop.
 //!
-//! The replanner keeps the controllers' [`Machine`] — the mode, the tracking (intercept)
+//! The replanner keeps the controllers' state machine — the mode, the tracking (intercept)
 //! solution, the pending or running avoidance plan, the smoothing ramps and the switch
 //! events — and a *tape*: the machine's predicted future from the last replan, step by
 //! step (ZOH steps of `options.step`) over `options.plan_horizon` seconds. A replan
@@ -14,10 +14,11 @@
 //!   second switch's re-solve, a re-solve when the tracking solution runs out) are
 //!   taken once, when they first enter the horizon;
 //! - **drift** (position beyond [`super::drift_tolerance`] or heading beyond
-//!   [`HEADING_TOLERANCE`]): the machine is re-anchored at the estimate, a tracking mode
-//!   re-solves its intercept problem (warm-started, through
-//!   [`crate::plan::intercept::InterceptReplanner`]) and checks the new path for hazards,
-//!   and the tape is re-simulated;
+//!   [`HEADING_TOLERANCE`]): the machine is re-anchored at the estimate and the tape is
+//!   re-simulated from there; a tracking mode then re-solves its intercept problem by
+//!   its own drift rule (beyond the tolerance from its solution, at most once per 0.5 s;
+//!   warm-started, through [`crate::plan::intercept::InterceptReplanner`]) and checks
+//!   the new path for hazards;
 //! - **world** (the target or the obstacles differ from those planned against by more
 //!   than the tolerances): the machine restarts from the estimate against the new world
 //!   (the intercept solver stays warm);
