@@ -1,18 +1,22 @@
 //! The extended Kalman filter on the slip-augmented state.
 //!
-//! State `q = [x, y, θ, v, ω, s, β, a, b_g]`: pose (m, rad), wheel-referenced speed and
-//! turn rate (m/s, rad/s), slip ratio and slip angle, wheel acceleration `a = v̇` (m/s²)
-//! and the gyro bias `b_g` (rad/s). Process model (continuous time, see
+//! State `q = [x, y, θ, v, ω, s, β, a, b_g, e]`: pose (m, rad), wheel-referenced speed
+//! and turn rate (m/s, rad/s), slip ratio and slip angle, wheel acceleration `a = v̇`
+//! (m/s²), the gyro bias `b_g` (rad/s) and the yaw-slip excess `e` (how much more the
+//! yaw rate slips than the ground speed). Process model (continuous time, see
 //! [`crate::estimate::slip`]):
 //!
 //! ```text
-//! ẋ = v(1−s)cos(θ+β)   ẏ = v(1−s)sin(θ+β)   θ̇ = ω(1−s)   v̇ = a   ω̇ = 0
-//! ṡ, β̇ from the slip propagation model      ȧ = 0   ḃ_g = 0
+//! ẋ = v(1−s)cos(θ+β)   ẏ = v(1−s)sin(θ+β)   θ̇ = ω(1−s−e)   v̇ = a   ω̇ = 0
+//! ṡ, β̇ from the slip propagation model      ȧ = 0   ḃ_g = 0   ė = 0
 //! ```
 //!
 //! plus white process noise on every component ([`ProcessNoise`], spectral densities).
 //! Without the slip model ([`SlipEstimation::RandomWalk`]) `s` and `β` are random walks;
-//! with [`SlipEstimation::Off`] they are pinned at zero (the plain unicycle EKF).
+//! [`SlipEstimation::Adaptive`] adds the yaw-slip excess `e` as a random walk and scales
+//! the slip states' process noise by [`Adaptation::slip_noise_scale`] (set from the camera
+//! innovations by the observer); with [`SlipEstimation::Off`] the slip states are pinned
+//! at zero (the plain unicycle EKF). `e` is pinned at zero except in `Adaptive`.
 //!
 //! The prediction integrates the model with RK4 (sub-steps of at most `max_substep`)
 //! and propagates the covariance with the transition matrix of the linearisation,
@@ -29,7 +33,7 @@ use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
 /// Dimension of the filter state.
-pub const N: usize = 9;
+pub const N: usize = 10;
 /// The filter state vector.
 pub type StateVec = SVector<f64, N>;
 /// Its covariance.
@@ -46,6 +50,7 @@ pub mod idx {
     pub const SLIP_ANGLE: usize = 6;
     pub const ACCEL: usize = 7;
     pub const GYRO_BIAS: usize = 8;
+    pub const YAW_SLIP: usize = 9;
 }
 use idx::*;
 
@@ -111,6 +116,17 @@ pub enum SlipEstimation {
     RandomWalk,
     /// No slip states: the plain unicycle EKF.
     Off,
+    /// `s`, `β` and the yaw-slip excess `e` are random walks whose process noise is
+    /// scaled up while the camera innovations are larger than the filter expects
+    /// (innovation-based adaptive estimation): for robots the slip model does not fit.
+    Adaptive,
+}
+
+impl SlipEstimation {
+    /// Whether the yaw-slip excess `e` is estimated.
+    pub fn yaw_slip(self) -> bool {
+        self == Self::Adaptive
+    }
 }
 
 /// The process model of the filter.
@@ -134,7 +150,8 @@ impl ProcessModel {
             SlipEstimation::Model => self.slip.slip_rate(v, a, w, s, b),
             _ => (0.0, 0.0),
         };
-        StateVec::from([pr[0], pr[1], pr[2], a, 0.0, ds, db, 0.0, 0.0])
+        let yaw = pr[2] - w * q[YAW_SLIP];
+        StateVec::from([pr[0], pr[1], yaw, a, 0.0, ds, db, 0.0, 0.0, 0.0])
     }
 
     /// The state after `dt` seconds (RK4 sub-steps).
@@ -179,11 +196,22 @@ impl ProcessModel {
         central_jacobian(q, |y| self.step(y, dt))
     }
 
-    /// Discrete process noise for a step of `dt` seconds (`diag(q_c)·dt`).
-    pub fn process_cov(&self, dt: f64) -> Cov {
+    /// Discrete process noise for a step of `dt` seconds (`diag(q_c)·dt`), the slip
+    /// states' densities multiplied by `slip_scale`.
+    pub fn process_cov(&self, dt: f64, slip_scale: f64) -> Cov {
         let n = &self.noise;
         let slip = self.mode != SlipEstimation::Off;
-        let s = |v: f64| if slip { v } else { 0.0 };
+        let k = if slip_scale.is_finite() {
+            slip_scale.max(0.0)
+        } else {
+            1.0
+        };
+        let s = |v: f64| if slip { v * k } else { 0.0 };
+        let e = if self.mode.yaw_slip() {
+            n.yaw_slip * k
+        } else {
+            0.0
+        };
         Cov::from_diagonal(&StateVec::from([
             n.position,
             n.position,
@@ -194,6 +222,7 @@ impl ProcessModel {
             s(n.slip_angle),
             n.accel,
             n.gyro_bias,
+            e,
         ])) * dt
     }
 
@@ -212,8 +241,10 @@ impl ProcessModel {
     pub fn h_imu(&self, q: &StateVec) -> SVector<f64, 3> {
         let d = self.rhs(q);
         let (v, w, s, b, a) = (q[V], q[OMEGA], q[SLIP_RATIO], q[SLIP_ANGLE], q[ACCEL]);
-        let (ax, ay) = body_acceleration(v, a, w, s, b, d[SLIP_RATIO], d[SLIP_ANGLE]);
-        SVector::<f64, 3>::new(ax, ay, w * (1.0 - s) + q[GYRO_BIAS])
+        // the turn rate whose `ω(1 − s)` is the model's yaw rate `ω(1 − s − e)`
+        let w_eff = w * (1.0 - s - q[YAW_SLIP]) / (1.0 - s).max(0.05);
+        let (ax, ay) = body_acceleration(v, a, w_eff, s, b, d[SLIP_RATIO], d[SLIP_ANGLE]);
+        SVector::<f64, 3>::new(ax, ay, d[THETA] + q[GYRO_BIAS])
     }
 
     /// Predicted camera fix `(x, y, θ)`.
@@ -237,21 +268,56 @@ pub struct Ekf {
     pub x: StateVec,
     pub p: Cov,
     pub t: f64,
+    /// The adaptive part of the filter (travels with the posterior, so re-filtering after
+    /// a late fix repeats it exactly).
+    pub adapt: Adaptation,
+}
+
+/// Innovation-based adaptation and per-sensor gate state of an [`Ekf`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Adaptation {
+    /// Factor on the slip states' process noise (1: as configured).
+    pub slip_noise_scale: f64,
+    /// Exponentially weighted mean of the camera fixes' NIS per degree of freedom.
+    pub nis_average: f64,
+    /// Consecutive gated readings of wheels, odometry, IMU.
+    pub consecutive_rejects: [u32; 3],
+}
+
+impl Default for Adaptation {
+    fn default() -> Self {
+        Self {
+            slip_noise_scale: 1.0,
+            nis_average: 1.0,
+            consecutive_rejects: [0; 3],
+        }
+    }
 }
 
 impl Ekf {
+    /// A filter at `x`, `p`, `t` with the configured slip process noise.
+    pub fn new(x: StateVec, p: Cov, t: f64) -> Self {
+        Self {
+            x,
+            p,
+            t,
+            adapt: Adaptation::default(),
+        }
+    }
+
     /// Propagates to `t` (no-op if `t` is not later).
     pub fn predict_to(&mut self, model: &ProcessModel, t: f64) {
         let dt = t - self.t;
         if dt > 0.0 {
             let (x, phi) = model.step_with_jacobian(&self.x, dt);
-            let p = phi * self.p * phi.transpose() + model.process_cov(dt);
+            let q = model.process_cov(dt, self.adapt.slip_noise_scale);
+            let p = phi * self.p * phi.transpose() + q;
             if x.iter().chain(p.iter()).all(|v| v.is_finite()) {
                 self.x = x;
                 self.p = (p + p.transpose()) * 0.5;
             } else {
                 // numerically lost: hold the mean, grow the uncertainty
-                self.p += model.process_cov(dt);
+                self.p += q;
             }
             self.t = t;
         }
@@ -421,7 +487,7 @@ mod tests {
     #[test]
     fn transition_matrix_matches_the_discrete_jacobian() {
         let m = model(SlipEstimation::Model);
-        let q = StateVec::from([0.3, -0.2, 0.7, 0.8, 1.1, 0.05, -0.03, 0.4, 0.01]);
+        let q = StateVec::from([0.3, -0.2, 0.7, 0.8, 1.1, 0.05, -0.03, 0.4, 0.01, 0.0]);
         for dt in [0.01, 0.05] {
             let (y, phi) = m.step_with_jacobian(&q, dt);
             assert!((y - m.step(&q, dt)).norm() < 1e-14);
@@ -437,11 +503,7 @@ mod tests {
     #[test]
     fn update_pulls_toward_measurement_and_gate_rejects() {
         let m = model(SlipEstimation::Model);
-        let mut f = Ekf {
-            x: StateVec::zeros(),
-            p: Cov::identity(),
-            t: 0.0,
-        };
+        let mut f = Ekf::new(StateVec::zeros(), Cov::identity(), 0.0);
         let r = SMatrix::<f64, 3, 3>::identity() * 1e-4;
         let z = SVector::<f64, 3>::new(0.1, -0.1, 0.05);
         let o = f.update(&z, |q| m.h_pose(q), &r, &[2], None);

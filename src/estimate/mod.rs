@@ -2,8 +2,10 @@
 //!
 //! - [`slip`]: the slip-augmented kinematics and the first-order slip propagation model
 //!   shared by the simulator and the observers.
+//! - [`baseline`]: re-anchored wheel odometry and hold-last-fix, the no-filter baselines.
 //! - [`ekf`]: the extended Kalman filter on the slip-augmented state
-//!   `[x, y, θ, v, ω, s, β, a, b_g]`.
+//!   `[x, y, θ, v, ω, s, β, a, b_g, e]` (slip by the propagation model, as random walks,
+//!   or as random walks with innovation-adaptive noise).
 //! - [`observer`]: [`VehicleObserver`], the contract's observer-update API
 //!   (`wire::Observation` in, `wire::Estimate` out) with validation, delayed camera fixes,
 //!   a Mahalanobis gate and observability diagnostics. This is what the service keeps per
@@ -15,6 +17,7 @@
 //! `v = r(ω_R + ω_L)/2`, `ω = r(ω_R − ω_L)/b` (what a controller commands); the ground
 //! moves at `v(1 − s)` in the direction `θ + β` and yaws at `ω(1 − s)`.
 
+pub mod baseline;
 pub mod ekf;
 pub mod luenberger;
 pub mod observer;
@@ -22,8 +25,8 @@ pub mod slip;
 
 pub use luenberger::{LuenbergerConfig, LuenbergerObserver, ObserverPoles};
 pub use observer::{
-    NoiseConfig, ObservationLimits, ObserverConfig, ObserverDiagnostics, ProcessNoise,
-    SlipEstimation, VehicleObserver,
+    AdaptationConfig, NoiseConfig, ObservationLimits, ObserverConfig, ObserverDiagnostics,
+    ProcessNoise, SlipEstimation, VehicleObserver,
 };
 pub use slip::SlipModel;
 

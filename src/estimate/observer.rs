@@ -36,7 +36,7 @@
 //! the standard deviations, the time since the last accepted fix and the gate counts.
 
 pub use super::ekf::SlipEstimation;
-use super::ekf::{self, chi_square_quantile, idx, Cov, Ekf, ProcessModel, StateVec};
+use super::ekf::{self, chi_square_quantile, idx, Cov, Ekf, ProcessModel, StateVec, UpdateOutcome};
 use super::slip::SlipModel;
 use super::RobotGeometry;
 use crate::error::{finite, in_range, positive, ValidationError};
@@ -131,6 +131,8 @@ pub struct ProcessNoise {
     pub accel: f64,
     /// Gyro bias drift, (rad/s)²/s.
     pub gyro_bias: f64,
+    /// Yaw-slip excess `e` (only with `adaptive` slip estimation), 1/s.
+    pub yaw_slip: f64,
 }
 
 impl Default for ProcessNoise {
@@ -144,6 +146,7 @@ impl Default for ProcessNoise {
             slip_angle: 4e-3,
             accel: 25.0,
             gyro_bias: 1e-5,
+            yaw_slip: 1e-3,
         }
     }
 }
@@ -163,6 +166,7 @@ impl ProcessNoise {
         non_negative("slip_angle", self.slip_angle)?;
         non_negative("accel", self.accel)?;
         non_negative("gyro_bias", self.gyro_bias)?;
+        non_negative("yaw_slip", self.yaw_slip)?;
         Ok(())
     }
 }
@@ -179,6 +183,7 @@ pub struct InitialUncertainty {
     pub slip_angle: f64,
     pub accel: f64,
     pub gyro_bias: f64,
+    pub yaw_slip: f64,
 }
 
 impl Default for InitialUncertainty {
@@ -192,6 +197,7 @@ impl Default for InitialUncertainty {
             slip_angle: 0.1,
             accel: 1.0,
             gyro_bias: 0.05,
+            yaw_slip: 0.05,
         }
     }
 }
@@ -230,6 +236,52 @@ impl Default for ObservationLimits {
     }
 }
 
+/// Innovation-based adaptive process noise (`adaptive` slip estimation): after each
+/// camera fix the normalised innovation squared per degree of freedom, `NIS/3` (capped
+/// at the gate), enters an exponentially weighted mean `n̄ ← n̄ + γ (NIS/3 − n̄)`; the
+/// slip states' process noise is multiplied by `clamp(n̄, 1, max_scale)^exponent`. A
+/// filter whose innovations are as large as it expects (`n̄ ≈ 1`) keeps the configured
+/// noise; one whose fixes keep surprising it (slip changed) opens up its slip states.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct AdaptationConfig {
+    /// Weight `γ` of the newest fix, in (0, 1] (default 0.3).
+    pub forgetting: f64,
+    /// Exponent on the mean (default 2).
+    pub exponent: f64,
+    /// Largest factor on the slip process noise (default 400).
+    pub max_scale: f64,
+}
+
+impl Default for AdaptationConfig {
+    fn default() -> Self {
+        Self {
+            forgetting: 0.3,
+            exponent: 2.0,
+            max_scale: 400.0,
+        }
+    }
+}
+
+impl AdaptationConfig {
+    /// Checks the settings.
+    ///
+    /// # Errors
+    /// [`ValidationError`] naming `forgetting`, `exponent` or `max_scale`.
+    pub fn validate(&self) -> Result<(), ValidationError> {
+        in_range("forgetting", self.forgetting, 1e-3, 1.0)?;
+        in_range("exponent", self.exponent, 0.0, 4.0)?;
+        in_range("max_scale", self.max_scale, 1.0, 1e6)?;
+        Ok(())
+    }
+
+    /// The noise factor for the mean NIS per degree of freedom `nis_average`.
+    pub fn scale(&self, nis_average: f64) -> f64 {
+        let base = nis_average.clamp(1.0, self.max_scale);
+        base.powf(self.exponent).min(self.max_scale)
+    }
+}
+
 /// Configuration of a [`VehicleObserver`] (serde, all fields optional with defaults, so
 /// a vehicle's configuration can carry it).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -247,6 +299,12 @@ pub struct ObserverConfig {
     pub gate_probability: f64,
     /// Consecutive gated fixes after which the next one re-localises (default 5).
     pub gate_reset_after: u32,
+    /// Probability mass inside the gates on wheel, odometry and IMU readings (default
+    /// 0.9999); after `gate_reset_after` consecutive rejections of one sensor its next
+    /// reading is taken ungated (the filter, not the sensor, is off).
+    pub sensor_gate_probability: f64,
+    /// Innovation-based adaptation of the slip process noise (`adaptive` mode).
+    pub adaptation: AdaptationConfig,
     /// Length of the history kept for delayed fixes, s (default 0.5).
     pub history_s: f64,
     /// Longest gap between observations before the track is considered lost, s
@@ -268,6 +326,8 @@ impl Default for ObserverConfig {
             initial: InitialUncertainty::default(),
             gate_probability: 0.999,
             gate_reset_after: 5,
+            sensor_gate_probability: 0.9999,
+            adaptation: AdaptationConfig::default(),
             history_s: 0.5,
             max_gap_s: 2.0,
             max_substep: 0.02,
@@ -297,10 +357,20 @@ impl ObserverConfig {
             ("initial.slip_angle", i.slip_angle),
             ("initial.accel", i.accel),
             ("initial.gyro_bias", i.gyro_bias),
+            ("initial.yaw_slip", i.yaw_slip),
         ] {
             positive(f, v)?;
         }
         in_range("gate_probability", self.gate_probability, 0.5, 1.0 - 1e-9)?;
+        in_range(
+            "sensor_gate_probability",
+            self.sensor_gate_probability,
+            0.5,
+            1.0 - 1e-9,
+        )?;
+        self.adaptation
+            .validate()
+            .map_err(|e| e.within("adaptation"))?;
         in_range("history_s", self.history_s, 0.0, 10.0)?;
         in_range("max_gap_s", self.max_gap_s, 1e-3, 60.0)?;
         in_range("max_substep", self.max_substep, 1e-4, 0.5)?;
@@ -332,6 +402,7 @@ impl ObserverConfig {
 
 /// What the observer reports about itself (observability, gate counts).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default)]
 pub struct ObserverDiagnostics {
     /// Whether the pose is known (a camera fix or an initial state was given).
     pub localised: bool,
@@ -361,6 +432,16 @@ pub struct ObserverDiagnostics {
     pub relocalisations: u64,
     /// Normalised innovation squared of the last camera fix.
     pub last_pose_nis: Option<f64>,
+    /// Mean NIS of the accepted camera fixes (3 for a consistent filter).
+    pub mean_pose_nis: Option<f64>,
+    /// Wheel, odometry and IMU readings rejected by their gates.
+    pub wheels_gated: u64,
+    pub odometry_gated: u64,
+    pub imu_gated: u64,
+    /// Current factor on the slip process noise (`adaptive` mode; 1 otherwise).
+    pub slip_noise_scale: f64,
+    /// Estimated yaw-slip excess `e` (`adaptive` mode; 0 otherwise).
+    pub yaw_slip: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -392,6 +473,9 @@ pub struct VehicleObserver {
     config: ObserverConfig,
     model: ProcessModel,
     gate: f64,
+    /// Gates of wheels (2 dof), odometry (2), IMU (3).
+    sensor_gates: [f64; 3],
+    nis_sum: f64,
     ekf: Option<Ekf>,
     localised: bool,
     history: VecDeque<Entry>,
@@ -418,6 +502,12 @@ impl VehicleObserver {
         Self {
             model: config.process_model(),
             gate: chi_square_quantile(config.gate_probability, 3),
+            sensor_gates: [
+                chi_square_quantile(config.sensor_gate_probability, 2),
+                chi_square_quantile(config.sensor_gate_probability, 2),
+                chi_square_quantile(config.sensor_gate_probability, 3),
+            ],
+            nis_sum: 0.0,
             config,
             ekf: None,
             localised: false,
@@ -462,10 +552,11 @@ impl VehicleObserver {
             i.slip_angle,
             i.accel,
             i.gyro_bias,
+            i.yaw_slip,
         ]);
         let mut p = Cov::from_diagonal(&diag.component_mul(&diag));
         o.pin_slip(&mut x, &mut p);
-        let f = Ekf { x, p, t };
+        let f = Ekf::new(x, p, t);
         o.ekf = Some(f);
         o.localised = true;
         o.history.push_back(Entry {
@@ -499,6 +590,7 @@ impl VehicleObserver {
         self.history.clear();
         self.diag = ObserverDiagnostics::default();
         self.consecutive_gated = 0;
+        self.nis_sum = 0.0;
     }
 
     /// The current estimate; `None` before any observation.
@@ -574,13 +666,19 @@ impl VehicleObserver {
 
     /// Zeroes the slip states and their covariance when slip is not estimated.
     fn pin_slip(&self, x: &mut StateVec, p: &mut Cov) {
-        if self.config.slip_estimation == SlipEstimation::Off {
-            for i in [idx::SLIP_RATIO, idx::SLIP_ANGLE] {
-                x[i] = 0.0;
-                for j in 0..ekf::N {
-                    p[(i, j)] = 0.0;
-                    p[(j, i)] = 0.0;
-                }
+        let mode = self.config.slip_estimation;
+        let mut pinned = Vec::with_capacity(3);
+        if mode == SlipEstimation::Off {
+            pinned.extend([idx::SLIP_RATIO, idx::SLIP_ANGLE]);
+        }
+        if !mode.yaw_slip() {
+            pinned.push(idx::YAW_SLIP);
+        }
+        for i in pinned {
+            x[i] = 0.0;
+            for j in 0..ekf::N {
+                p[(i, j)] = 0.0;
+                p[(j, i)] = 0.0;
             }
         }
     }
@@ -601,11 +699,12 @@ impl VehicleObserver {
             i.slip_angle,
             i.accel,
             i.gyro_bias,
+            i.yaw_slip,
         ]);
         let mut x = StateVec::zeros();
         let mut p = Cov::from_diagonal(&diag.component_mul(&diag));
         self.pin_slip(&mut x, &mut p);
-        let f = Ekf { x, p, t };
+        let f = Ekf::new(x, p, t);
         self.ekf = Some(f);
         self.localised = false;
         self.history.clear();
@@ -637,6 +736,41 @@ impl VehicleObserver {
         self.diag.last_fix_t = Some(f.t);
     }
 
+    /// The gate for sensor `k` (0 wheels, 1 odometry, 2 IMU) of `f`: none after
+    /// `gate_reset_after` consecutive rejections.
+    fn sensor_gate(&self, f: &Ekf, k: usize) -> Option<f64> {
+        (f.adapt.consecutive_rejects[k] < self.config.gate_reset_after.max(1))
+            .then_some(self.sensor_gates[k])
+    }
+
+    /// Books the outcome of a gated motion-sensor update.
+    fn count_sensor(&mut self, f: &mut Ekf, k: usize, o: UpdateOutcome) {
+        if o.accepted {
+            f.adapt.consecutive_rejects[k] = 0;
+            return;
+        }
+        f.adapt.consecutive_rejects[k] += 1;
+        if !self.replaying {
+            match k {
+                0 => self.diag.wheels_gated += 1,
+                1 => self.diag.odometry_gated += 1,
+                _ => self.diag.imu_gated += 1,
+            }
+        }
+    }
+
+    /// Innovation-based adaptation of the slip process noise after a camera fix.
+    fn adapt(&self, f: &mut Ekf, nis: f64) {
+        if self.config.slip_estimation != SlipEstimation::Adaptive || !nis.is_finite() {
+            return;
+        }
+        let a = self.config.adaptation;
+        let per_dof = nis.min(self.gate) / 3.0;
+        let avg = &mut f.adapt.nis_average;
+        *avg += a.forgetting * (per_dof - *avg);
+        f.adapt.slip_noise_scale = a.scale(*avg);
+    }
+
     /// Applies one measurement to `f`.
     fn apply(&mut self, f: &mut Ekf, m: &Meas) {
         let n = self.config.noise;
@@ -645,7 +779,9 @@ impl VehicleObserver {
             Meas::Wheels(l, r) => {
                 let z = SVector::<f64, 2>::new(l, r);
                 let rm = SMatrix::<f64, 2, 2>::identity() * (n.wheel_speed * n.wheel_speed);
-                f.update(&z, |q| model.h_wheels(q), &rm, &[], None);
+                let gate = self.sensor_gate(f, 0);
+                let o = f.update(&z, |q| model.h_wheels(q), &rm, &[], gate);
+                self.count_sensor(f, 0, o);
             }
             Meas::Odometry(v, w) => {
                 let z = SVector::<f64, 2>::new(v, w);
@@ -653,7 +789,9 @@ impl VehicleObserver {
                     n.odometry_v * n.odometry_v,
                     n.odometry_omega * n.odometry_omega,
                 ));
-                f.update(&z, |q| model.h_odometry(q), &rm, &[], None);
+                let gate = self.sensor_gate(f, 1);
+                let o = f.update(&z, |q| model.h_odometry(q), &rm, &[], gate);
+                self.count_sensor(f, 1, o);
             }
             Meas::Imu(ax, ay, wz) => {
                 let z = SVector::<f64, 3>::new(ax, ay, wz);
@@ -662,7 +800,9 @@ impl VehicleObserver {
                     n.accel * n.accel,
                     n.gyro * n.gyro,
                 ));
-                f.update(&z, |q| model.h_imu(q), &rm, &[], None);
+                let gate = self.sensor_gate(f, 2);
+                let o = f.update(&z, |q| model.h_imu(q), &rm, &[], gate);
+                self.count_sensor(f, 2, o);
             }
             Meas::Pose(x, y, th) => {
                 if !self.localised {
@@ -678,6 +818,9 @@ impl VehicleObserver {
                     n.pose_heading * n.pose_heading,
                 ));
                 let o = f.update(&z, |q| model.h_pose(q), &rm, &[2], Some(self.gate));
+                if o.accepted {
+                    self.adapt(f, o.nis);
+                }
                 if self.replaying {
                     return;
                 }
@@ -685,6 +828,7 @@ impl VehicleObserver {
                 if o.accepted {
                     self.consecutive_gated = 0;
                     self.diag.fixes_accepted += 1;
+                    self.nis_sum += o.nis;
                     self.diag.last_fix_t = Some(f.t);
                 } else {
                     self.diag.fixes_gated += 1;
@@ -718,10 +862,11 @@ impl VehicleObserver {
                 i.slip_angle,
                 i.accel,
                 keep.p[(idx::GYRO_BIAS, idx::GYRO_BIAS)].sqrt() + i.gyro_bias,
+                i.yaw_slip,
             ]);
             let mut p = Cov::from_diagonal(&diag.component_mul(&diag));
             self.pin_slip(&mut x, &mut p);
-            *f = Ekf { x, p, t };
+            *f = Ekf::new(x, p, t);
             self.localised = false;
         } else {
             f.predict_to(&self.model, t);
@@ -815,6 +960,10 @@ impl VehicleObserver {
         self.diag.slip_angle_std = p[(idx::SLIP_ANGLE, idx::SLIP_ANGLE)].max(0.0).sqrt();
         self.diag.gyro_bias = f.x[idx::GYRO_BIAS];
         self.diag.slip_observable = f.x[idx::V].abs() > SLIP_OBSERVABLE_SPEED;
+        self.diag.slip_noise_scale = f.adapt.slip_noise_scale;
+        self.diag.yaw_slip = f.x[idx::YAW_SLIP];
+        self.diag.mean_pose_nis =
+            (self.diag.fixes_accepted > 0).then(|| self.nis_sum / self.diag.fixes_accepted as f64);
     }
 }
 
@@ -883,6 +1032,7 @@ pub fn validate_observation(
 /// Keeps the slip states in their physical ranges.
 fn clamp_slip(f: &mut Ekf) {
     f.x[idx::SLIP_RATIO] = f.x[idx::SLIP_RATIO].clamp(-SLIP_RATIO_RANGE, SLIP_RATIO_RANGE);
+    f.x[idx::YAW_SLIP] = f.x[idx::YAW_SLIP].clamp(-SLIP_RATIO_RANGE, SLIP_RATIO_RANGE);
     f.x[idx::SLIP_ANGLE] = f.x[idx::SLIP_ANGLE].clamp(-SLIP_ANGLE_RANGE, SLIP_ANGLE_RANGE);
 }
 

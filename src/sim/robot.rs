@@ -13,17 +13,13 @@
 //! **Time.** The robot's clock starts at 0 and advances by each `dt` (clamped to
 //! `[0, MAX_STEP]`); non-finite commands or `dt` mean "stop" / "no time passes".
 
-use super::sensors::{ImuReading, PoseReading, SensorFrame, SensorParams, WheelReading};
+use super::sensors::{BodySample, SensorFrame, SensorParams, SensorSuite};
 use crate::error::{positive, ValidationError};
 use crate::estimate::slip::{body_acceleration, pose_rate, SlipModel};
 use crate::estimate::RobotGeometry;
 use crate::model::unicycle::rk4_step;
 use crate::model::{wrap_angle, State};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
-use std::collections::VecDeque;
 
 /// Longest time one `step` advances, s.
 pub const MAX_STEP: f64 = 5.0;
@@ -125,12 +121,6 @@ const PL: usize = 7;
 const PR: usize = 8;
 const N: usize = 9;
 
-#[derive(Debug, Clone, Copy)]
-struct PendingFix {
-    deliver_at: f64,
-    reading: PoseReading,
-}
-
 /// The simulated robot. See the module docs.
 #[derive(Debug, Clone)]
 pub struct SimRobot {
@@ -138,14 +128,7 @@ pub struct SimRobot {
     q: [f64; N],
     t: f64,
     target: (f64, f64),
-    gyro_bias: f64,
-    accel_bias: (f64, f64),
-    rng: ChaCha8Rng,
-    next_encoder: f64,
-    last_encoder: (f64, f64, f64),
-    next_imu: f64,
-    next_camera: f64,
-    pending: VecDeque<PendingFix>,
+    sensors: SensorSuite,
 }
 
 impl SimRobot {
@@ -164,13 +147,6 @@ impl SimRobot {
             State::default()
         };
         let (wl, wr) = params.geometry.wheels_from_body(initial.v, initial.omega);
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let imu = params.sensors.imu;
-        let gyro_bias = imu.gyro_bias_std * rng.sample::<f64, _>(StandardNormal);
-        let accel_bias = (
-            imu.accel_bias_std * rng.sample::<f64, _>(StandardNormal),
-            imu.accel_bias_std * rng.sample::<f64, _>(StandardNormal),
-        );
         let mut q = [0.0; N];
         q[X] = initial.x;
         q[Y] = initial.y;
@@ -182,14 +158,7 @@ impl SimRobot {
             q,
             t: 0.0,
             target: (wl, wr),
-            gyro_bias,
-            accel_bias,
-            rng,
-            next_encoder: 0.0,
-            last_encoder: (0.0, 0.0, 0.0),
-            next_imu: 0.0,
-            next_camera: 0.0,
-            pending: VecDeque::new(),
+            sensors: SensorSuite::new(params.sensors, seed),
         }
     }
 
@@ -233,11 +202,7 @@ impl SimRobot {
                 self.q = rk4_step(rhs, self.t, &self.q, h);
                 self.t += h;
             }
-            let imu = self.params.sensors.imu;
-            let sq = dt.sqrt();
-            self.gyro_bias += imu.gyro_bias_walk * sq * self.normal();
-            self.accel_bias.0 += imu.accel_bias_walk * sq * self.normal();
-            self.accel_bias.1 += imu.accel_bias_walk * sq * self.normal();
+            self.sensors.drift(dt);
         }
         self.sample_sensors()
     }
@@ -260,12 +225,8 @@ impl SimRobot {
             yaw_rate: w * (1.0 - q[S]),
             wheel_left: q[WL],
             wheel_right: q[WR],
-            gyro_bias: self.gyro_bias,
+            gyro_bias: self.sensors.gyro_bias(),
         }
-    }
-
-    fn normal(&mut self) -> f64 {
-        self.rng.sample::<f64, _>(StandardNormal)
     }
 
     /// Time derivative of the integration state under the current wheel targets.
@@ -283,100 +244,24 @@ impl SimRobot {
     }
 
     fn sample_sensors(&mut self) -> SensorFrame {
-        let eps = 1e-9;
-        let t = self.t;
-        let sensors = self.params.sensors;
-        let mut frame = SensorFrame {
-            t,
-            ..SensorFrame::default()
+        let q = self.q;
+        let d = self.rhs(&q);
+        let g = &self.params.geometry;
+        let (v, w) = g.body_from_wheels(q[WL], q[WR]);
+        let (accel, _) = g.body_from_wheels(d[WL], d[WR]);
+        let (s, b) = (q[S], q[B]);
+        let body = BodySample {
+            t: self.t,
+            x: q[X],
+            y: q[Y],
+            theta: q[TH],
+            wheel_angle: (q[PL], q[PR]),
+            wheel_speed: (q[WL], q[WR]),
+            specific_force: body_acceleration(v, accel, w, s, b, d[S], d[B]),
+            yaw_rate: w * (1.0 - s),
         };
-        // encoders
-        if t + eps >= self.next_encoder {
-            let (t0, pl0, pr0) = self.last_encoder;
-            let (pl, pr) = if sensors.encoder.quantised {
-                let tick = std::f64::consts::TAU / sensors.encoder.ticks_per_rev as f64;
-                (
-                    (self.q[PL] / tick).floor() * tick,
-                    (self.q[PR] / tick).floor() * tick,
-                )
-            } else {
-                (self.q[PL], self.q[PR])
-            };
-            if !sensors.encoder.quantised {
-                frame.wheels = Some(WheelReading {
-                    left: self.q[WL],
-                    right: self.q[WR],
-                });
-            } else if t > t0 + eps {
-                frame.wheels = Some(WheelReading {
-                    left: (pl - pl0) / (t - t0),
-                    right: (pr - pr0) / (t - t0),
-                });
-            }
-            self.last_encoder = (t, pl, pr);
-            self.next_encoder = advance(self.next_encoder, 1.0 / sensors.encoder.rate_hz, t);
-        }
-        // IMU
-        if t + eps >= self.next_imu {
-            let d = self.rhs(&self.q);
-            let g = &self.params.geometry;
-            let (v, w) = g.body_from_wheels(self.q[WL], self.q[WR]);
-            let (accel, _) = g.body_from_wheels(d[WL], d[WR]);
-            let (s, b) = (self.q[S], self.q[B]);
-            let (ax, ay) = body_acceleration(v, accel, w, s, b, d[S], d[B]);
-            let imu = sensors.imu;
-            let n = (self.normal(), self.normal(), self.normal());
-            frame.imu = Some(ImuReading {
-                ax: ax + self.accel_bias.0 + imu.accel_noise_std * n.0,
-                ay: ay + self.accel_bias.1 + imu.accel_noise_std * n.1,
-                wz: w * (1.0 - s) + self.gyro_bias + imu.gyro_noise_std * n.2,
-            });
-            self.next_imu = advance(self.next_imu, 1.0 / imu.rate_hz, t);
-        }
-        // camera: capture, then deliver what is due
-        let cam = sensors.camera;
-        if t + eps >= self.next_camera {
-            self.next_camera = advance(self.next_camera, 1.0 / cam.rate_hz, t);
-            let dropped = self.rng.random::<f64>() < cam.dropout_probability;
-            let outlier = self.rng.random::<f64>() < cam.outlier_probability;
-            let n = (self.normal(), self.normal(), self.normal());
-            if !dropped {
-                let mut reading = PoseReading {
-                    x: self.q[X] + cam.position_std * n.0,
-                    y: self.q[Y] + cam.position_std * n.1,
-                    theta: wrap_angle(self.q[TH] + cam.heading_std * n.2),
-                    t_capture: t,
-                };
-                if outlier {
-                    let dir = std::f64::consts::TAU * self.rng.random::<f64>();
-                    reading.x += cam.outlier_jump * dir.cos();
-                    reading.y += cam.outlier_jump * dir.sin();
-                }
-                self.pending.push_back(PendingFix {
-                    deliver_at: t + cam.latency_s,
-                    reading,
-                });
-            }
-        }
-        while let Some(p) = self.pending.front() {
-            if p.deliver_at <= t + eps {
-                frame.pose = Some(p.reading);
-                self.pending.pop_front();
-            } else {
-                break;
-            }
-        }
-        frame
+        self.sensors.sample(&body)
     }
-}
-
-/// The next sample time after `t` on the grid `next + k·period`.
-fn advance(next: f64, period: f64, t: f64) -> f64 {
-    let mut n = next + period;
-    if n <= t {
-        n += ((t - n) / period).floor() * period + period;
-    }
-    n
 }
 
 #[cfg(test)]

@@ -14,8 +14,13 @@
 //! Sensors are sampled at the end of a simulation step once they are due, so with a
 //! step shorter than their period they run at their own rate.
 
+use crate::model::wrap_angle;
 use crate::wire::{self, Observation};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
 
 /// Wheel encoders.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -255,4 +260,184 @@ impl SensorFrame {
             ..Observation::default()
         }
     }
+}
+
+/// What the sensors see of a robot body at one instant (the robot model computes it,
+/// the [`SensorSuite`] turns it into readings).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct BodySample {
+    /// Time, s.
+    pub t: f64,
+    /// Pose of the camera marker / reference point (m, m, rad).
+    pub x: f64,
+    pub y: f64,
+    pub theta: f64,
+    /// Accumulated wheel angles `(left, right)`, rad.
+    pub wheel_angle: (f64, f64),
+    /// Wheel angular speeds `(left, right)`, rad/s.
+    pub wheel_speed: (f64, f64),
+    /// True body-frame specific force at the IMU `(forward, left)`, m/s².
+    pub specific_force: (f64, f64),
+    /// True yaw rate, rad/s.
+    pub yaw_rate: f64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct PendingFix {
+    deliver_at: f64,
+    reading: PoseReading,
+}
+
+/// The sensors of a simulated robot with their state: the seeded random stream, the IMU
+/// biases (random walks), the sample schedules and the camera fixes in flight. Shared by
+/// every robot model of [`crate::sim`], so each reports exactly the same kind of data.
+#[derive(Debug, Clone)]
+pub struct SensorSuite {
+    params: SensorParams,
+    rng: ChaCha8Rng,
+    gyro_bias: f64,
+    accel_bias: (f64, f64),
+    next_encoder: f64,
+    last_encoder: (f64, f64, f64),
+    next_imu: f64,
+    next_camera: f64,
+    pending: VecDeque<PendingFix>,
+}
+
+impl SensorSuite {
+    /// Sensors with `params`, their random stream seeded by `seed` (the initial IMU
+    /// biases are drawn first).
+    pub fn new(params: SensorParams, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let imu = params.imu;
+        let gyro_bias = imu.gyro_bias_std * rng.sample::<f64, _>(StandardNormal);
+        let accel_bias = (
+            imu.accel_bias_std * rng.sample::<f64, _>(StandardNormal),
+            imu.accel_bias_std * rng.sample::<f64, _>(StandardNormal),
+        );
+        Self {
+            params,
+            rng,
+            gyro_bias,
+            accel_bias,
+            next_encoder: 0.0,
+            last_encoder: (0.0, 0.0, 0.0),
+            next_imu: 0.0,
+            next_camera: 0.0,
+            pending: VecDeque::new(),
+        }
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &SensorParams {
+        &self.params
+    }
+
+    /// The current gyro bias, rad/s.
+    pub fn gyro_bias(&self) -> f64 {
+        self.gyro_bias
+    }
+
+    fn normal(&mut self) -> f64 {
+        self.rng.sample::<f64, _>(StandardNormal)
+    }
+
+    /// Lets the IMU biases walk for `dt` seconds.
+    pub fn drift(&mut self, dt: f64) {
+        let imu = self.params.imu;
+        let sq = dt.max(0.0).sqrt();
+        self.gyro_bias += imu.gyro_bias_walk * sq * self.normal();
+        self.accel_bias.0 += imu.accel_bias_walk * sq * self.normal();
+        self.accel_bias.1 += imu.accel_bias_walk * sq * self.normal();
+    }
+
+    /// The readings due at `body.t` (see the module docs).
+    pub fn sample(&mut self, body: &BodySample) -> SensorFrame {
+        let eps = 1e-9;
+        let t = body.t;
+        let sensors = self.params;
+        let mut frame = SensorFrame {
+            t,
+            ..SensorFrame::default()
+        };
+        // encoders
+        if t + eps >= self.next_encoder {
+            let (t0, pl0, pr0) = self.last_encoder;
+            let (al, ar) = body.wheel_angle;
+            let (pl, pr) = if sensors.encoder.quantised {
+                let tick = std::f64::consts::TAU / sensors.encoder.ticks_per_rev as f64;
+                ((al / tick).floor() * tick, (ar / tick).floor() * tick)
+            } else {
+                (al, ar)
+            };
+            if !sensors.encoder.quantised {
+                frame.wheels = Some(WheelReading {
+                    left: body.wheel_speed.0,
+                    right: body.wheel_speed.1,
+                });
+            } else if t > t0 + eps {
+                frame.wheels = Some(WheelReading {
+                    left: (pl - pl0) / (t - t0),
+                    right: (pr - pr0) / (t - t0),
+                });
+            }
+            self.last_encoder = (t, pl, pr);
+            self.next_encoder = advance(self.next_encoder, 1.0 / sensors.encoder.rate_hz, t);
+        }
+        // IMU
+        if t + eps >= self.next_imu {
+            let (ax, ay) = body.specific_force;
+            let imu = sensors.imu;
+            let n = (self.normal(), self.normal(), self.normal());
+            frame.imu = Some(ImuReading {
+                ax: ax + self.accel_bias.0 + imu.accel_noise_std * n.0,
+                ay: ay + self.accel_bias.1 + imu.accel_noise_std * n.1,
+                wz: body.yaw_rate + self.gyro_bias + imu.gyro_noise_std * n.2,
+            });
+            self.next_imu = advance(self.next_imu, 1.0 / imu.rate_hz, t);
+        }
+        // camera: capture, then deliver what is due
+        let cam = sensors.camera;
+        if t + eps >= self.next_camera {
+            self.next_camera = advance(self.next_camera, 1.0 / cam.rate_hz, t);
+            let dropped = self.rng.random::<f64>() < cam.dropout_probability;
+            let outlier = self.rng.random::<f64>() < cam.outlier_probability;
+            let n = (self.normal(), self.normal(), self.normal());
+            if !dropped {
+                let mut reading = PoseReading {
+                    x: body.x + cam.position_std * n.0,
+                    y: body.y + cam.position_std * n.1,
+                    theta: wrap_angle(body.theta + cam.heading_std * n.2),
+                    t_capture: t,
+                };
+                if outlier {
+                    let dir = std::f64::consts::TAU * self.rng.random::<f64>();
+                    reading.x += cam.outlier_jump * dir.cos();
+                    reading.y += cam.outlier_jump * dir.sin();
+                }
+                self.pending.push_back(PendingFix {
+                    deliver_at: t + cam.latency_s,
+                    reading,
+                });
+            }
+        }
+        while let Some(p) = self.pending.front() {
+            if p.deliver_at <= t + eps {
+                frame.pose = Some(p.reading);
+                self.pending.pop_front();
+            } else {
+                break;
+            }
+        }
+        frame
+    }
+}
+
+/// The next sample time after `t` on the grid `next + k·period`.
+fn advance(next: f64, period: f64, t: f64) -> f64 {
+    let mut n = next + period;
+    if n <= t {
+        n += ((t - n) / period).floor() * period + period;
+    }
+    n
 }

@@ -1,28 +1,38 @@
-//! Study `observer`: the chapter-6 estimation case studies on the simulated robot
-//! ([`crate::sim::SimRobot`], noisy quantised encoders, drifting IMU, late and dropped
-//! camera fixes), every observer started 0.25 m and 0.15 rad off.
+//! Study `observer`: the chapter-6 estimation case studies, every case run on two
+//! robots side by side — `kinematic` ([`crate::sim::SimRobot`], the slip propagation model
+//! the `ekf-slip-model` filter itself predicts with) and `dynamic`
+//! ([`crate::sim::DynamicRobot`], a rigid body with motors and tyre forces on a floor
+//! with friction patches and ramps, [`Floor::patchy`], written independently of the
+//! observers). Both with noisy quantised encoders, drifting IMU, late and dropped camera
+//! fixes; every observer started 0.25 m and 0.15 rad off.
 //!
 //! | case | what | look for |
 //! |---|---|---|
-//! | `linear-velocity` | straight run with speed changes (accelerate, cruise, brake, accelerate) | slip ratio follows traction demand |
-//! | `turning` | constant-radius turn, speed ramped up and down | slip angle changes sign (understeer → oversteer) |
-//! | `slip-model` | S-curves with speed changes on a slippery floor | EKF with the slip model beats random-walk slip and no slip |
+//! | `linear-velocity` | straight run with speed changes (accelerate, cruise, brake, accelerate) | slip ratio follows traction demand (and, dynamic, the patch at 3–5 m) |
+//! | `turning` | constant-radius turn, speed ramped up and down | slip angle changes sign (kinematic); half the circle on a slippery band (dynamic) |
+//! | `slip-model` | S-curves with speed changes | which slip handling holds on which robot |
 //! | `gains` | Luenberger pole speed-ups `k`, EKF noise scalings | faster poles converge sooner but pass more noise |
 //!
-//! Rows: `case, observer, rmse_position, rmse_heading, rmse_slip_ratio,
-//! rmse_slip_angle, converged_s` (RMSE after the first `RMSE_SKIP_S` seconds;
-//! `converged_s` = first time after which the position error stays below
-//! `CONVERGED_M`). Seeded: every run is reproducible.
+//! Every case × robot also has the two baselines of [`crate::estimate::baseline`]:
+//! `odometry-reanchored` (wheel odometry re-anchored at each fix's capture time) and
+//! `hold-last-fix`.
+//!
+//! Rows: `case, robot, observer, rmse_position, vs_reanchored, rmse_heading,
+//! rmse_slip_ratio, rmse_slip_angle, converged_s, slip_follow_s, nees_pose, nis_pose`
+//! (RMSE after the first `RMSE_SKIP_S` seconds; see [`ErrorStats`] for the others).
+//! Seeded: every run is reproducible.
 
 use super::plot::{xy_plot, Figure, Series};
 use super::{StudyOutput, Table};
+use crate::estimate::baseline::{HoldLastFix, ReanchoredOdometry};
 use crate::estimate::{
     LuenbergerConfig, LuenbergerObserver, NoiseConfig, ObserverConfig, ObserverPoles, ProcessNoise,
-    SlipEstimation, SlipModel, VehicleObserver,
+    RobotGeometry, SlipEstimation, SlipModel, VehicleObserver,
 };
 use crate::model::{wrap_angle, State};
-use crate::sim::{SimParams, SimRobot, TruthState};
+use crate::sim::{DynamicParams, DynamicRobot, Floor, Plant, SimParams, SimRobot, TruthState};
 use crate::wire::{Estimate, Observation};
+use nalgebra::{Matrix3, Vector3};
 use serde_json::json;
 
 /// Simulation step, s.
@@ -30,13 +40,24 @@ pub(crate) const SIM_DT: f64 = 0.01;
 /// RMSE is computed after this time, s (the initial transient is in `converged_s`).
 pub const RMSE_SKIP_S: f64 = 1.0;
 /// Position error below which an observer counts as converged, m.
-pub const CONVERGED_M: f64 = 0.03;
+pub const CONVERGED_M: f64 = 0.01;
+/// Heading error below which an observer counts as converged, rad.
+pub const CONVERGED_RAD: f64 = 0.01;
+/// Slip-ratio error within which the slip counts as followed.
+pub const SLIP_FOLLOW: f64 = 0.03;
+/// A change of the true slip ratio by more than [`SLIP_FOLLOW`] within this time is an
+/// abrupt change, s.
+pub const SLIP_CHANGE_WINDOW_S: f64 = 0.3;
+/// How long after an abrupt change the slip is scored (or until the next change), s.
+pub const SLIP_SCORE_WINDOW_S: f64 = 3.0;
 
-/// An observer under study.
+/// An observer (or baseline) under study.
 #[derive(Debug, Clone)]
 pub(crate) enum AnyObserver {
     Ekf(Box<VehicleObserver>),
     Linear(Box<LuenbergerObserver>),
+    Reanchored(Box<ReanchoredOdometry>),
+    HoldFix(HoldLastFix),
 }
 
 impl AnyObserver {
@@ -44,13 +65,23 @@ impl AnyObserver {
         match self {
             Self::Ekf(o) => o.update(obs).ok(),
             Self::Linear(o) => o.update(obs).ok(),
+            Self::Reanchored(o) => o.update(obs),
+            Self::HoldFix(o) => o.update(obs),
+        }
+    }
+
+    /// Mean NIS of the accepted camera fixes (EKF only).
+    fn mean_nis(&self) -> Option<f64> {
+        match self {
+            Self::Ekf(o) => o.diagnostics().mean_pose_nis,
+            _ => None,
         }
     }
 }
 
 /// A simulated run: truth and each observer's estimates at every step.
 #[derive(Debug, Clone, Default)]
-pub(crate) struct Run {
+pub struct Run {
     pub truth: Vec<TruthState>,
     pub estimates: Vec<Vec<Estimate>>,
 }
@@ -58,7 +89,7 @@ pub(crate) struct Run {
 /// Drives `robot` open loop with `command(t)` for `duration` seconds, feeding every
 /// observer the sensor frames.
 pub(crate) fn run_open_loop(
-    robot: &mut SimRobot,
+    robot: &mut dyn Plant,
     duration: f64,
     command: &dyn Fn(f64) -> (f64, f64),
     observers: &mut [AnyObserver],
@@ -77,6 +108,19 @@ pub(crate) fn run_open_loop(
                 est.push(e);
             } else if let Some(prev) = est.last().cloned() {
                 est.push(prev);
+            } else {
+                // a baseline before its first fix: nothing known, scored as the origin
+                est.push(Estimate {
+                    t: frame.t,
+                    x: 0.0,
+                    y: 0.0,
+                    theta: 0.0,
+                    v: 0.0,
+                    omega: 0.0,
+                    slip_ratio: 0.0,
+                    slip_angle: 0.0,
+                    covariance: Vec::new(),
+                });
             }
         }
         run.truth.push(robot.truth());
@@ -91,18 +135,33 @@ pub struct ErrorStats {
     pub rmse_heading: f64,
     pub rmse_slip_ratio: f64,
     pub rmse_slip_angle: f64,
-    /// First time after which the position error stays below [`CONVERGED_M`].
+    /// First time after which the position error stays below [`CONVERGED_M`] and the
+    /// heading error below [`CONVERGED_RAD`] to the end of the run (`None`: never).
     pub converged_s: Option<f64>,
+    /// Number of abrupt changes of the true slip ratio (by more than [`SLIP_FOLLOW`]
+    /// within [`SLIP_CHANGE_WINDOW_S`]), each starting at least that long after the
+    /// previous one's end.
+    pub slip_changes: usize,
+    /// The worst, over those changes, of the time from the change until the slip-ratio
+    /// error stays within [`SLIP_FOLLOW`] for the rest of its scoring window
+    /// ([`SLIP_SCORE_WINDOW_S`] or to the next change); `None` when some change was
+    /// never followed (or there was none).
+    pub slip_follow_s: Option<f64>,
+    /// Mean NEES of `(x, y, θ)` against the estimate's covariance (3 when consistent;
+    /// `None` without covariance).
+    pub nees_pose: Option<f64>,
 }
 
 /// Errors of `est` against `truth` (same length and times).
 pub fn error_stats(truth: &[TruthState], est: &[Estimate]) -> ErrorStats {
     let mut n = 0usize;
     let (mut p, mut h, mut s, mut b) = (0.0, 0.0, 0.0, 0.0);
+    let (mut nees, mut nees_n) = (0.0, 0usize);
     let mut converged: Option<f64> = None;
     for (tr, e) in truth.iter().zip(est) {
         let dp = (tr.x - e.x).hypot(tr.y - e.y);
-        if dp < CONVERGED_M {
+        let dh = wrap_angle(tr.theta - e.theta);
+        if dp < CONVERGED_M && dh.abs() < CONVERGED_RAD {
             converged.get_or_insert(tr.t);
         } else {
             converged = None;
@@ -112,18 +171,78 @@ pub fn error_stats(truth: &[TruthState], est: &[Estimate]) -> ErrorStats {
         }
         n += 1;
         p += dp * dp;
-        h += wrap_angle(tr.theta - e.theta).powi(2);
+        h += dh * dh;
         s += (tr.slip_ratio - e.slip_ratio).powi(2);
         b += (tr.slip_angle - e.slip_angle).powi(2);
+        if let Some(v) = pose_nees(tr, e) {
+            nees += v;
+            nees_n += 1;
+        }
     }
     let k = 1.0 / n.max(1) as f64;
+    let (slip_changes, slip_follow_s) = slip_following(truth, est);
     ErrorStats {
         rmse_position: (p * k).sqrt(),
         rmse_heading: (h * k).sqrt(),
         rmse_slip_ratio: (s * k).sqrt(),
         rmse_slip_angle: (b * k).sqrt(),
         converged_s: converged,
+        slip_changes,
+        slip_follow_s,
+        nees_pose: (nees_n > 0).then(|| nees / nees_n as f64),
     }
+}
+
+/// `eᵀ P⁻¹ e` of the pose error `e = (x, y, θ)` with the estimate's 3×3 block.
+fn pose_nees(tr: &TruthState, e: &Estimate) -> Option<f64> {
+    if e.covariance.len() != 49 {
+        return None;
+    }
+    let c = |i: usize, j: usize| e.covariance[i * 7 + j];
+    let pm = Matrix3::from_fn(c);
+    let err = Vector3::new(tr.x - e.x, tr.y - e.y, wrap_angle(tr.theta - e.theta));
+    let chol = pm.cholesky()?;
+    Some(err.dot(&chol.solve(&err)))
+}
+
+/// See [`ErrorStats::slip_changes`] and [`ErrorStats::slip_follow_s`].
+fn slip_following(truth: &[TruthState], est: &[Estimate]) -> (usize, Option<f64>) {
+    let lag = (SLIP_CHANGE_WINDOW_S / SIM_DT).round() as usize;
+    let mut starts = Vec::new();
+    let mut k = lag;
+    while k < truth.len() {
+        if truth[k].t >= RMSE_SKIP_S
+            && (truth[k].slip_ratio - truth[k - lag].slip_ratio).abs() > SLIP_FOLLOW
+        {
+            starts.push(k - lag);
+            k += 2 * lag;
+        } else {
+            k += 1;
+        }
+    }
+    let mut worst: Option<f64> = Some(0.0);
+    for (i, &k0) in starts.iter().enumerate() {
+        let t0 = truth[k0].t;
+        let end = starts.get(i + 1).map_or(t0 + SLIP_SCORE_WINDOW_S, |&k1| {
+            truth[k1].t.min(t0 + SLIP_SCORE_WINDOW_S)
+        });
+        let mut since: Option<f64> = None;
+        for (tr, e) in truth[k0..].iter().zip(&est[k0..]) {
+            if tr.t > end {
+                break;
+            }
+            if (tr.slip_ratio - e.slip_ratio).abs() < SLIP_FOLLOW {
+                since.get_or_insert(tr.t);
+            } else {
+                since = None;
+            }
+        }
+        worst = match (worst, since) {
+            (Some(w), Some(t)) => Some(w.max(t - t0)),
+            _ => None,
+        };
+    }
+    (starts.len(), if starts.is_empty() { None } else { worst })
 }
 
 /// Piecewise-linear interpolation through `(t, value)` knots (held beyond the ends).
@@ -273,8 +392,9 @@ fn contenders_for(case: &Case, start: &State) -> Vec<Contender> {
         observer: AnyObserver::Linear(Box::new(LuenbergerObserver::new(cfg, start, 0.0))),
     };
     let s = case.surface;
-    match case.name {
+    let mut out = match case.name {
         "slip-model" => vec![
+            ekf("ekf-adaptive", ekf_config(s, SlipEstimation::Adaptive)),
             ekf("ekf-slip-model", ekf_config(s, SlipEstimation::Model)),
             ekf(
                 "ekf-slip-model-dry-params",
@@ -306,15 +426,88 @@ fn contenders_for(case: &Case, start: &State) -> Vec<Contender> {
             ),
         ],
         _ => vec![
+            ekf("ekf-adaptive", ekf_config(s, SlipEstimation::Adaptive)),
             ekf("ekf-slip-model", ekf_config(s, SlipEstimation::Model)),
             ekf("ekf-no-slip", ekf_config(s, SlipEstimation::Off)),
             lin("luenberger-k3".into(), luenberger_config(s, 3.0)),
         ],
+    };
+    out.extend(baselines());
+    out
+}
+
+/// The two no-filter baselines.
+fn baselines() -> [Contender; 2] {
+    [
+        Contender {
+            label: REANCHORED.into(),
+            observer: AnyObserver::Reanchored(Box::new(ReanchoredOdometry::new(
+                RobotGeometry::default(),
+            ))),
+        },
+        Contender {
+            label: "hold-last-fix".into(),
+            observer: AnyObserver::HoldFix(HoldLastFix::new()),
+        },
+    ]
+}
+
+/// Label of the re-anchored odometry baseline.
+const REANCHORED: &str = "odometry-reanchored";
+
+/// The robot a case runs on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RobotKind {
+    /// [`SimRobot`] with the case's slip propagation model.
+    Kinematic,
+    /// [`DynamicRobot`] on [`Floor::patchy`].
+    Dynamic,
+}
+
+impl RobotKind {
+    /// Both, in table order.
+    pub const BOTH: [RobotKind; 2] = [RobotKind::Kinematic, RobotKind::Dynamic];
+
+    /// The row label.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Kinematic => "kinematic",
+            Self::Dynamic => "dynamic",
+        }
+    }
+
+    /// The robot at `start`, sensors seeded by `seed` (default sensors).
+    pub fn build(self, surface: SlipModel, start: State, seed: u64) -> Box<dyn Plant> {
+        match self {
+            Self::Kinematic => Box::new(SimRobot::new(
+                SimParams {
+                    slip: surface,
+                    ..SimParams::default()
+                },
+                start,
+                seed,
+            )),
+            Self::Dynamic => Box::new(DynamicRobot::new(
+                DynamicParams {
+                    floor: Floor::patchy(),
+                    ..DynamicParams::default()
+                },
+                start,
+                seed,
+            )),
+        }
     }
 }
 
 fn gain_contenders(surface: SlipModel, start: &State) -> Vec<Contender> {
-    let mut out = Vec::new();
+    let mut out = vec![Contender {
+        label: "ekf-adaptive".into(),
+        observer: AnyObserver::Ekf(Box::new(VehicleObserver::with_initial(
+            ekf_config(surface, SlipEstimation::Adaptive),
+            start,
+            0.0,
+        ))),
+    }];
     for k in [1.0, 2.0, 3.0, 5.0, 8.0] {
         out.push(Contender {
             label: format!("luenberger-k{k}"),
@@ -335,21 +528,101 @@ fn gain_contenders(surface: SlipModel, start: &State) -> Vec<Contender> {
             observer: AnyObserver::Ekf(Box::new(VehicleObserver::with_initial(cfg, start, 0.0))),
         });
     }
+    out.extend(baselines());
     out
 }
 
 const SEED: u64 = 6;
 
-fn row(case: &str, observer: &str, s: &ErrorStats) -> serde_json::Value {
+/// The columns of the study table.
+pub const COLUMNS: [&str; 12] = [
+    "case",
+    "robot",
+    "observer",
+    "rmse_position",
+    "vs_reanchored",
+    "rmse_heading",
+    "rmse_slip_ratio",
+    "rmse_slip_angle",
+    "converged_s",
+    "slip_follow_s",
+    "nees_pose",
+    "nis_pose",
+];
+
+/// One scored contender of a case × robot run.
+#[derive(Debug, Clone)]
+pub struct Scored {
+    pub label: String,
+    pub stats: ErrorStats,
+    /// Mean NIS of the accepted camera fixes (EKF only).
+    pub nis_pose: Option<f64>,
+}
+
+fn row(case: &str, robot: RobotKind, s: &Scored, reanchored: f64) -> serde_json::Value {
+    let st = &s.stats;
     json!({
         "case": case,
-        "observer": observer,
-        "rmse_position": s.rmse_position,
-        "rmse_heading": s.rmse_heading,
-        "rmse_slip_ratio": s.rmse_slip_ratio,
-        "rmse_slip_angle": s.rmse_slip_angle,
-        "converged_s": s.converged_s,
+        "robot": robot.name(),
+        "observer": s.label,
+        "rmse_position": st.rmse_position,
+        "vs_reanchored": st.rmse_position / reanchored.max(1e-12),
+        "rmse_heading": st.rmse_heading,
+        "rmse_slip_ratio": st.rmse_slip_ratio,
+        "rmse_slip_angle": st.rmse_slip_angle,
+        "converged_s": st.converged_s,
+        "slip_follow_s": st.slip_follow_s,
+        "nees_pose": st.nees_pose,
+        "nis_pose": s.nis_pose,
     })
+}
+
+/// Runs `contenders` on `robot` with `command` for `duration` seconds; the scores and
+/// the run (for plots).
+fn score(
+    robot: &mut dyn Plant,
+    duration: f64,
+    command: &dyn Fn(f64) -> (f64, f64),
+    contenders: Vec<Contender>,
+) -> (Vec<Scored>, Run) {
+    let labels: Vec<String> = contenders.iter().map(|c| c.label.clone()).collect();
+    let mut observers: Vec<AnyObserver> = contenders.into_iter().map(|c| c.observer).collect();
+    let run = run_open_loop(robot, duration, command, &mut observers);
+    let scored = labels
+        .into_iter()
+        .zip(&run.estimates)
+        .zip(&observers)
+        .map(|((label, est), o)| Scored {
+            label,
+            stats: error_stats(&run.truth, est),
+            nis_pose: o.mean_nis(),
+        })
+        .collect();
+    (scored, run)
+}
+
+/// The scores of one case on one robot (the study's rows for it), with the run.
+pub fn score_case(name: &str, robot: RobotKind) -> Option<(Vec<Scored>, Run)> {
+    let start_truth = State::default();
+    let start = offset_start(&start_truth);
+    if name == "gains" {
+        let surface = SlipModel::slippery();
+        let mut plant = robot.build(surface, start_truth, SEED);
+        return Some(score(
+            plant.as_mut(),
+            16.0,
+            &s_curve_cmd,
+            gain_contenders(surface, &start),
+        ));
+    }
+    let case = cases().into_iter().find(|c| c.name == name)?;
+    let mut plant = robot.build(case.surface, start_truth, SEED);
+    Some(score(
+        plant.as_mut(),
+        case.duration,
+        &case.command,
+        contenders_for(&case, &start),
+    ))
 }
 
 fn plots_for(case: &str, labels: &[String], run: &Run, out: &mut Vec<(String, String)>) {
@@ -428,90 +701,92 @@ fn plots_for(case: &str, labels: &[String], run: &Run, out: &mut Vec<(String, St
 /// None in practice (the signature matches the other studies).
 pub fn run() -> anyhow::Result<StudyOutput> {
     let mut table = Table::new(
-        "Chapter 6: observers on the simulated robot (slippery floor, noisy sensors, camera 10 Hz with 50 ms latency and 5% dropouts)",
-        &[
-            "case",
-            "observer",
-            "rmse_position",
-            "rmse_heading",
-            "rmse_slip_ratio",
-            "rmse_slip_angle",
-            "converged_s",
-        ],
+        "Chapter 6: observers on two simulated robots side by side (kinematic = the slip model the filter predicts with; dynamic = rigid body, motors, tyre forces, friction patches and ramps), noisy sensors, camera 10 Hz with 50 ms latency and 5% dropouts",
+        &COLUMNS,
     );
     let mut plots = Vec::new();
-    let start_truth = State::default();
-    let start = offset_start(&start_truth);
     let mut sign_note = String::new();
-    for case in cases() {
-        let params = SimParams {
-            slip: case.surface,
-            ..SimParams::default()
-        };
-        let mut robot = SimRobot::new(params, start_truth, SEED);
-        let contenders = contenders_for(&case, &start);
-        let labels: Vec<String> = contenders.iter().map(|c| c.label.clone()).collect();
-        let mut observers: Vec<AnyObserver> = contenders.into_iter().map(|c| c.observer).collect();
-        let run = run_open_loop(&mut robot, case.duration, &case.command, &mut observers);
-        for (label, est) in labels.iter().zip(&run.estimates) {
-            table.push(row(case.name, label, &error_stats(&run.truth, est)));
-        }
-        if case.name == "turning" {
-            let max = run
-                .truth
+    let mut summary = Vec::new();
+    let names = cases().map(|c| c.name);
+    for name in names.iter().copied().chain(std::iter::once("gains")) {
+        for robot in RobotKind::BOTH {
+            let Some((scored, run)) = score_case(name, robot) else {
+                continue;
+            };
+            let reanchored = scored
                 .iter()
-                .map(|s| s.slip_angle)
-                .fold(f64::MIN, f64::max);
-            let min = run
-                .truth
-                .iter()
-                .map(|s| s.slip_angle)
-                .fold(f64::MAX, f64::min);
-            // the first time the true slip angle turns from positive to negative
-            let mut was_positive = false;
-            let crossing = run.truth.iter().find_map(|s| {
-                was_positive |= s.slip_angle > 1e-3;
-                (was_positive && s.slip_angle < -1e-3).then_some((s.t, s.ground_speed))
-            });
-            let crossing = crossing.map_or("never".to_string(), |(t, u)| {
-                format!(
-                    "at t = {t:.2} s (ground speed {u:.2} m/s, lateral acceleration {:.2} m/s²)",
-                    u * u / TURN_RADIUS
-                )
-            });
-            sign_note = format!(
-                "turning: true slip angle ranges over [{min:.3}, {max:.3}] rad — positive (understeer side) at low lateral acceleration, negative (oversteer) beyond a_os = {:.2} m/s²; it first turns negative {crossing}",
-                case.surface.oversteer_lateral_accel
+                .find(|s| s.label == REANCHORED)
+                .map_or(f64::NAN, |s| s.stats.rmse_position);
+            for s in &scored {
+                table.push(row(name, robot, s, reanchored));
+            }
+            if let Some(a) = scored.iter().find(|s| s.label == "ekf-adaptive") {
+                let st = &a.stats;
+                summary.push(format!(
+                    "{name}/{}: {:.1} mm = {:.2}× re-anchored odometry ({:.1} mm), heading {:.4} rad, slip followed within {SLIP_FOLLOW} after {} of {} abrupt changes",
+                    robot.name(),
+                    1e3 * st.rmse_position,
+                    st.rmse_position / reanchored,
+                    1e3 * reanchored,
+                    st.rmse_heading,
+                    st.slip_follow_s.map_or("— (not every change followed)".to_string(), |t| format!("{t:.2} s at worst")),
+                    st.slip_changes,
+                ));
+            }
+            if name == "turning" && robot == RobotKind::Kinematic {
+                sign_note = turning_note(&run);
+            }
+            let labels: Vec<String> = scored.iter().map(|s| s.label.clone()).collect();
+            plots_for(
+                &format!("{name}-{}", robot.name()),
+                &labels,
+                &run,
+                &mut plots,
             );
         }
-        plots_for(case.name, &labels, &run, &mut plots);
-    }
-    // gains: observer pole choices on the S-curve run
-    {
-        let surface = SlipModel::slippery();
-        let params = SimParams {
-            slip: surface,
-            ..SimParams::default()
-        };
-        let mut robot = SimRobot::new(params, start_truth, SEED);
-        let contenders = gain_contenders(surface, &start);
-        let labels: Vec<String> = contenders.iter().map(|c| c.label.clone()).collect();
-        let mut observers: Vec<AnyObserver> = contenders.into_iter().map(|c| c.observer).collect();
-        let run = run_open_loop(&mut robot, 16.0, &s_curve_cmd, &mut observers);
-        for (label, est) in labels.iter().zip(&run.estimates) {
-            table.push(row("gains", label, &error_stats(&run.truth, est)));
-        }
-        plots_for("gains", &labels, &run, &mut plots);
     }
     table.notes = vec![
-        format!("RMSE after t = {RMSE_SKIP_S} s; converged_s: first time after which the position error stays below {CONVERGED_M} m (— never). Every observer starts 0.25 m / 0.15 rad off."),
-        "ekf-slip-model: EKF on [x,y,θ,v,ω,s,β,a,b_g] with the slip propagation model; -dry-params: same filter with the dry-floor slip parameters (model mismatch); random-walk-slip: s, β without the propagation model; no-slip: plain unicycle EKF (its biased predictions get camera fixes gated, then re-localised); -inflated-q: no-slip with 100× position/heading process noise (the usual fix for model error).".into(),
+        format!("RMSE after t = {RMSE_SKIP_S} s; vs_reanchored: rmse_position / that of odometry-reanchored in the same run; converged_s: first time after which the position error stays below {CONVERGED_M} m and the heading error below {CONVERGED_RAD} rad to the end (— never); slip_follow_s: worst time, over the abrupt changes of the true slip ratio (> {SLIP_FOLLOW} within {SLIP_CHANGE_WINDOW_S} s), until the slip-ratio error stays within {SLIP_FOLLOW} for {SLIP_SCORE_WINDOW_S} s or to the next change (— some change never followed, or none); nees_pose: mean (x, y, θ) NEES (3 = consistent); nis_pose: mean camera-fix NIS (3 = consistent). Every observer starts 0.25 m / 0.15 rad off."),
+        "ekf-adaptive: EKF on [x,y,θ,v,ω,s,β,a,b_g,e] with s, β and the yaw-slip excess e as random walks, their process noise scaled by the camera innovations (innovation-based adaptation), gates on every sensor; ekf-slip-model: the slip propagation model (kinematic robot's own surface parameters); -dry-params: same filter with the dry-floor slip parameters; random-walk-slip: s, β without the propagation model, fixed noise; no-slip: plain unicycle EKF; -inflated-q: no-slip with 100× position/heading process noise.".into(),
+        "odometry-reanchored: the camera fix at its capture time, then wheel odometry (no filter, no slip model); hold-last-fix: the last fix as it is.".into(),
         "luenberger-kK: observer poles s_i = −K·ω_c(1 + 0.3 i), ω_c = 2 rad/s (the controller's), z_i = e^{s_i T}, T = 0.1 s; encoders as inputs, camera as output, no IMU.".into(),
         "ekf-R×c: measurement noise levels scaled by c (smaller R = larger Kalman gain).".into(),
+        format!("ekf-adaptive: {}.", summary.join("; ")),
         sign_note,
     ];
     Ok(StudyOutput {
         tables: vec![table],
         plots,
     })
+}
+
+/// The turning case's note on the true slip angle's sign change (kinematic robot).
+fn turning_note(run: &Run) -> String {
+    let surface = SlipModel::slippery();
+    let max = run
+        .truth
+        .iter()
+        .map(|s| s.slip_angle)
+        .fold(f64::MIN, f64::max);
+    let min = run
+        .truth
+        .iter()
+        .map(|s| s.slip_angle)
+        .fold(f64::MAX, f64::min);
+    // the first time the true slip angle turns from positive to negative
+    let mut was_positive = false;
+    let crossing = run.truth.iter().find_map(|s| {
+        was_positive |= s.slip_angle > 1e-3;
+        (was_positive && s.slip_angle < -1e-3).then_some((s.t, s.ground_speed))
+    });
+    let crossing = crossing.map_or("never".to_string(), |(t, u)| {
+        format!(
+            "at t = {t:.2} s (ground speed {u:.2} m/s, lateral acceleration {:.2} m/s²)",
+            u * u / TURN_RADIUS
+        )
+    });
+    format!(
+        "turning (kinematic): true slip angle ranges over [{min:.3}, {max:.3}] rad — positive (understeer side) at low lateral acceleration, negative (oversteer) beyond a_os = {:.2} m/s²; it first turns negative {crossing}",
+        surface.oversteer_lateral_accel
+    )
 }
