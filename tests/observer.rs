@@ -723,3 +723,40 @@ fn simulated_camera_outliers_are_gated_and_the_track_holds() {
         .fold(0.0, f64::max);
     assert!(worst < 0.05, "an outlier got through: {worst} m");
 }
+
+/// On the independent dynamic robot (patch at 3–5 m, ramp at 7–10 m) the adaptive EKF
+/// beats wheel odometry re-anchored at each fix, holds the heading and follows the slip
+/// after its abrupt changes; the slip-model EKF, scored on a robot it was not modelled
+/// on, does not.
+#[test]
+fn adaptive_ekf_holds_on_the_dynamic_robot() {
+    use pursuit::study::observer::{score_case, RobotKind};
+    let (scored, _) = score_case("linear-velocity", RobotKind::Dynamic).unwrap();
+    let get = |label: &str| {
+        scored
+            .iter()
+            .find(|s| s.label == label)
+            .map(|s| s.stats)
+            .unwrap()
+    };
+    let (adaptive, model) = (get("ekf-adaptive"), get("ekf-slip-model"));
+    let (reanchored, hold) = (get("odometry-reanchored"), get("hold-last-fix"));
+    assert!(
+        adaptive.rmse_position < 0.85 * reanchored.rmse_position,
+        "{adaptive:?} vs {reanchored:?}"
+    );
+    assert!(adaptive.rmse_position < 0.2 * hold.rmse_position);
+    assert!(
+        adaptive.rmse_position < 0.2 * model.rmse_position,
+        "{model:?}"
+    );
+    assert!(adaptive.rmse_heading < 0.01, "{adaptive:?}");
+    assert!(adaptive.slip_changes >= 2, "{adaptive:?}");
+    assert!(
+        adaptive.slip_follow_s.is_some_and(|t| t < 1.5),
+        "{adaptive:?}"
+    );
+    assert!(adaptive.rmse_slip_ratio < 0.03, "{adaptive:?}");
+    let nees = adaptive.nees_pose.unwrap();
+    assert!(nees > 0.3 && nees < 10.0, "NEES {nees}");
+}
