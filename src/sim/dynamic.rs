@@ -47,7 +47,7 @@
 //! tyre-wheel modes are fast). The same [`SensorSuite`] as [`super::SimRobot`] produces
 //! the readings.
 
-use super::robot::{TruthState, MAX_STEP};
+use super::robot::{step_length, substeps, wheel_targets, TruthState};
 use super::sensors::{BodySample, SensorFrame, SensorParams, SensorSuite};
 use super::Plant;
 use crate::error::{in_range, non_negative, positive, ValidationError};
@@ -522,29 +522,13 @@ impl DynamicRobot {
 
 impl Plant for DynamicRobot {
     /// A non-finite command stops the wheels; a non-finite or negative `dt` passes no
-    /// time; `dt` is clamped to [`MAX_STEP`].
+    /// time; `dt` is clamped to [`super::robot::MAX_STEP`].
     fn step(&mut self, cmd_v: f64, cmd_omega: f64, dt: f64) -> SensorFrame {
-        let (cv, cw) = if cmd_v.is_finite() && cmd_omega.is_finite() {
-            (cmd_v, cmd_omega)
-        } else {
-            (0.0, 0.0)
-        };
-        let (mut l, mut r) = self.params.geometry.wheels_from_body(cv, cw);
-        let peak = l.abs().max(r.abs());
-        if peak > self.params.max_wheel_speed {
-            let k = self.params.max_wheel_speed / peak;
-            l *= k;
-            r *= k;
-        }
-        self.target = (l, r);
-        let dt = if dt.is_finite() {
-            dt.clamp(0.0, MAX_STEP)
-        } else {
-            0.0
-        };
+        let p = &self.params;
+        self.target = wheel_targets(&p.geometry, p.max_wheel_speed, cmd_v, cmd_omega);
+        let dt = step_length(dt);
         if dt > 0.0 {
-            let n = (dt / self.params.max_substep).ceil().max(1.0) as usize;
-            let h = dt / n as f64;
+            let (n, h) = substeps(dt, self.params.max_substep);
             for _ in 0..n {
                 let rhs = |_t: f64, q: &[f64; N]| self.rhs(q);
                 self.q = rk4_step(rhs, self.t, &self.q, h);

@@ -24,6 +24,44 @@ use serde::{Deserialize, Serialize};
 /// Longest time one `step` advances, s.
 pub const MAX_STEP: f64 = 5.0;
 
+/// Wheel speed targets `(ω_L, ω_R)` for a wheel-referenced command, scaled together
+/// below `max_wheel_speed` (the curvature is kept); a non-finite command stops.
+pub(crate) fn wheel_targets(
+    geometry: &RobotGeometry,
+    max_wheel_speed: f64,
+    cmd_v: f64,
+    cmd_omega: f64,
+) -> (f64, f64) {
+    let (cv, cw) = if cmd_v.is_finite() && cmd_omega.is_finite() {
+        (cmd_v, cmd_omega)
+    } else {
+        (0.0, 0.0)
+    };
+    let (mut l, mut r) = geometry.wheels_from_body(cv, cw);
+    let peak = l.abs().max(r.abs());
+    if peak > max_wheel_speed {
+        let k = max_wheel_speed / peak;
+        l *= k;
+        r *= k;
+    }
+    (l, r)
+}
+
+/// A step's length clamped to `[0, MAX_STEP]` (non-finite: 0).
+pub(crate) fn step_length(dt: f64) -> f64 {
+    if dt.is_finite() {
+        dt.clamp(0.0, MAX_STEP)
+    } else {
+        0.0
+    }
+}
+
+/// `(count, length)` of the equal RK4 sub-steps of at most `max_substep` in `dt`.
+pub(crate) fn substeps(dt: f64, max_substep: f64) -> (usize, f64) {
+    let n = (dt / max_substep).ceil().max(1.0) as usize;
+    (n, dt / n as f64)
+}
+
 /// Parameters of the simulated robot.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -176,27 +214,11 @@ impl SimRobot {
     /// `dt` seconds and returns what the sensors report at the end of the step. A
     /// non-finite command stops the wheels; a non-finite or negative `dt` passes no time.
     pub fn step(&mut self, cmd_v: f64, cmd_omega: f64, dt: f64) -> SensorFrame {
-        let (cv, cw) = if cmd_v.is_finite() && cmd_omega.is_finite() {
-            (cmd_v, cmd_omega)
-        } else {
-            (0.0, 0.0)
-        };
-        let (mut l, mut r) = self.params.geometry.wheels_from_body(cv, cw);
-        let peak = l.abs().max(r.abs());
-        if peak > self.params.max_wheel_speed {
-            let k = self.params.max_wheel_speed / peak;
-            l *= k;
-            r *= k;
-        }
-        self.target = (l, r);
-        let dt = if dt.is_finite() {
-            dt.clamp(0.0, MAX_STEP)
-        } else {
-            0.0
-        };
+        let p = &self.params;
+        self.target = wheel_targets(&p.geometry, p.max_wheel_speed, cmd_v, cmd_omega);
+        let dt = step_length(dt);
         if dt > 0.0 {
-            let n = (dt / self.params.max_substep).ceil().max(1.0) as usize;
-            let h = dt / n as f64;
+            let (n, h) = substeps(dt, self.params.max_substep);
             for _ in 0..n {
                 let rhs = |_t: f64, q: &[f64; N]| self.rhs(q);
                 self.q = rk4_step(rhs, self.t, &self.q, h);
