@@ -3,11 +3,13 @@
 # pursuit: the planning service (`pursuit serve`) and the vehicle bridge
 # (`vehicle-bridge`) in one slim image.
 #
-#   docker build -t pursuit .
-#   docker run --rm -p 8080:8080 -p 7447:7447 pursuit            # service, peer mode
-#   docker run --rm --entrypoint vehicle-bridge pursuit --sim ... # simulated vehicle
+#   docker build -t pursuit .                  # or: podman build --format docker ...
+#   docker run --rm -p 127.0.0.1:8080:8080 pursuit                    # service, peer mode
+#   docker run --rm --entrypoint vehicle-bridge pursuit --sim ...      # simulated vehicle
 #
-# See compose.yaml for a Zenoh router + service + simulated vehicle.
+# See compose.yaml for a Zenoh router + service + simulated vehicle, and
+# scripts/compose-test, which builds this file with base images made locally
+# (RUST_IMAGE, RUNTIME_IMAGE) and tests the compose deployment.
 
 ARG RUST_IMAGE=rust:1-slim-bookworm
 ARG RUNTIME_IMAGE=debian:bookworm-slim
@@ -15,25 +17,38 @@ ARG RUNTIME_IMAGE=debian:bookworm-slim
 # ---- builder ---------------------------------------------------------------------
 FROM ${RUST_IMAGE} AS builder
 WORKDIR /src
-# Only what the build needs (see .dockerignore); the lock file pins every crate.
+# 1. The dependencies alone, in their own layer: manifests, the lock file (--locked: it
+#    pins every crate) and stub sources. A source change leaves this layer cached.
 COPY Cargo.toml Cargo.lock ./
-COPY src ./src
+COPY clients/vehicle-bridge/Cargo.toml ./clients/vehicle-bridge/
 COPY benches ./benches
+RUN mkdir -p src clients/vehicle-bridge/src \
+    && echo 'fn main() {}' >src/main.rs && touch src/lib.rs \
+    && echo 'fn main() {}' >clients/vehicle-bridge/src/main.rs \
+    && touch clients/vehicle-bridge/src/lib.rs
+RUN --mount=type=cache,target=/usr/local/cargo/registry \
+    cargo build --release --locked -p pursuit -p vehicle-bridge
+# 2. The sources (see .dockerignore). `touch`: newer than the stubs' build.
+COPY src ./src
 COPY clients ./clients
 COPY api ./api
 COPY scenarios ./scenarios
 RUN --mount=type=cache,target=/usr/local/cargo/registry \
-    --mount=type=cache,target=/src/target \
-    cargo build --release --locked -p pursuit -p vehicle-bridge \
+    find src clients -name '*.rs' -exec touch {} + \
+    && cargo build --release --locked -p pursuit -p vehicle-bridge \
     && mkdir -p /out \
     && cp target/release/pursuit target/release/vehicle-bridge /out/
+# No symbol tables in the image (backtraces keep function names from .eh_frame-less
+# addresses only; build locally for debugging).
+RUN strip /out/pursuit /out/vehicle-bridge
 
 # ---- runtime ---------------------------------------------------------------------
+# The binaries need only libc and libgcc_s (TLS is rustls with built-in roots); tini
+# is PID 1. The healthcheck is `pursuit healthcheck` (no curl).
 FROM ${RUNTIME_IMAGE} AS runtime
-# curl: the compose healthcheck on /livez; ca-certificates: TLS to Zenoh routers.
 RUN apt-get update \
-    && apt-get install -y --no-install-recommends ca-certificates curl tini \
-    && rm -rf /var/lib/apt/lists/* \
+    && apt-get install -y --no-install-recommends tini \
+    && rm -rf /var/lib/apt/lists/* /var/cache/apt/*.bin /var/log/apt /var/log/dpkg.log \
     && useradd --system --uid 10001 --home-dir /var/lib/pursuit --create-home pursuit
 COPY --from=builder /out/pursuit /out/vehicle-bridge /usr/local/bin/
 COPY --from=builder /src/scenarios /usr/share/pursuit/scenarios
@@ -47,6 +62,6 @@ ENV RUST_LOG=info \
 # 8080: HTTP API; 7447: Zenoh (when the service listens, e.g. --zenoh-listen tcp/0.0.0.0:7447).
 EXPOSE 8080 7447
 HEALTHCHECK --interval=10s --timeout=3s --start-period=10s --retries=5 \
-    CMD curl -fsS http://127.0.0.1:8080/livez || exit 1
+    CMD ["pursuit", "healthcheck"]
 ENTRYPOINT ["/usr/bin/tini", "--", "pursuit"]
 CMD ["serve"]

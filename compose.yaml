@@ -2,10 +2,17 @@
 # vehicle (vehicle-bridge --sim) that publishes its mission, observations and liveliness
 # token through the router and tracks the plans it receives.
 #
-#   docker compose up --build
-#   curl http://localhost:8080/v1/vehicles/pursuer-1        # mode, link, estimate, plan
+#   docker compose up -d --build             # or: podman-compose up -d
+#   curl http://127.0.0.1:8080/v1/vehicles/pursuer-1     # mode, link, estimate, plan
 #
-# Pin ZENOH_IMAGE to the router release matching the zenoh crate (1.10.x) in production.
+# Any start order works: the service and the vehicle retry the router until it
+# answers. Ports are published on 127.0.0.1 only; set PURSUIT_HTTP_PUBLISH /
+# PURSUIT_ZENOH_PUBLISH (e.g. 0.0.0.0:7447) to reach them from other machines.
+# Zenoh over TLS with user/password authentication: add compose.secure.yaml.
+# ZENOH_IMAGE: the router release matching the zenoh crate (1.10.2, see Cargo.lock);
+# scripts/compose-test builds one from the zenohd crate when it cannot be pulled.
+# The Zenoh settings are environment variables (PURSUIT_ZENOH_*, the same as the
+# --zenoh-* flags) so that an override file can change them.
 name: pursuit
 
 services:
@@ -16,13 +23,13 @@ services:
     environment:
       RUST_LOG: info
     ports:
-      - "7447:7447/tcp"
+      - "${PURSUIT_ZENOH_PUBLISH:-127.0.0.1:7447}:7447/tcp"
 
   service:
     build:
       context: .
       dockerfile: Dockerfile
-    image: pursuit:local
+    image: ${PURSUIT_IMAGE:-pursuit:local}
     restart: unless-stopped
     depends_on:
       - router
@@ -32,26 +39,24 @@ services:
       - 0.0.0.0:8080
       - --db
       - /var/lib/pursuit/pursuit.redb
-      - --zenoh-mode
-      - client
-      - --zenoh-connect
-      - tcp/router:7447
-      - --no-multicast-scouting
     environment:
       RUST_LOG: info
+      PURSUIT_ZENOH_MODE: client
+      PURSUIT_ZENOH_CONNECT: tcp/router:7447
+      PURSUIT_NO_MULTICAST_SCOUTING: "true"
     ports:
-      - "8080:8080"
+      - "${PURSUIT_HTTP_PUBLISH:-127.0.0.1:8080}:8080"
     volumes:
       - pursuit-db:/var/lib/pursuit
     healthcheck:
-      test: ["CMD", "curl", "-fsS", "http://127.0.0.1:8080/livez"]
+      test: ["CMD", "pursuit", "healthcheck"]
       interval: 10s
       timeout: 3s
       retries: 5
       start_period: 10s
 
   vehicle:
-    image: pursuit:local
+    image: ${PURSUIT_IMAGE:-pursuit:local}
     restart: on-failure
     depends_on:
       service:
@@ -59,22 +64,20 @@ services:
     entrypoint: ["/usr/bin/tini", "--", "vehicle-bridge"]
     # The image's HTTP healthcheck is the service's; the bridge has no HTTP.
     healthcheck:
-      disable: true
+      test: ["NONE"]
     command:
       - --id
       - pursuer-1
       - --sim
       - --seed
       - "3"
-      - --zenoh-mode
-      - client
-      - --zenoh-connect
-      - tcp/router:7447
-      - --no-multicast-scouting
       - --mission
       - /usr/share/pursuit/scenarios/compose-mission.json
     environment:
       RUST_LOG: info
+      PURSUIT_ZENOH_MODE: client
+      PURSUIT_ZENOH_CONNECT: tcp/router:7447
+      PURSUIT_NO_MULTICAST_SCOUTING: "true"
 
 volumes:
   pursuit-db: {}

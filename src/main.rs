@@ -1,11 +1,14 @@
-//! The `pursuit` command line: `plan`, `intercept`, `study`, `serve`, `demo`.
+//! The `pursuit` command line: `plan`, `intercept`, `study`, `serve`, `demo`,
+//! `healthcheck`.
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use pursuit::wire::{self, Problem};
-use std::io::Read;
+use std::io::{Read, Write};
+use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr, TcpStream};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::Duration;
 
 #[derive(Parser)]
 #[command(
@@ -47,6 +50,17 @@ enum Command {
     /// End-to-end demo: in-process service and Zenoh peer, a simulated vehicle
     /// intercepting a target in closed loop.
     Demo(pursuit::demo::DemoArgs),
+    /// Exit 0 when the local service answers `GET /livez` with 200 (the container
+    /// image's healthcheck; needs no curl). An unspecified address (0.0.0.0, ::)
+    /// means the loopback address of its family.
+    Healthcheck {
+        /// The service's HTTP address.
+        #[arg(long, value_name = "ADDR", env = "PURSUIT_HTTP", default_value = pursuit::service::config::DEFAULT_HTTP)]
+        http: SocketAddr,
+        /// Connect, send and receive timeout, s.
+        #[arg(long, value_name = "SECONDS", default_value_t = 2.0)]
+        timeout: f64,
+    },
 }
 
 fn read_request(path: &Path) -> anyhow::Result<Vec<u8>> {
@@ -62,6 +76,32 @@ fn read_request(path: &Path) -> anyhow::Result<Vec<u8>> {
 fn fail(p: &Problem) -> ExitCode {
     eprintln!("{}", serde_json::to_string_pretty(p).unwrap_or_default());
     ExitCode::from(2)
+}
+
+/// `GET /livez` on `addr` over plain HTTP/1.0; `Ok` when the status is 200.
+///
+/// # Errors
+/// Connection, timeout or I/O failures, and any other status line.
+fn healthcheck(mut addr: SocketAddr, timeout: Duration) -> anyhow::Result<()> {
+    if addr.ip().is_unspecified() {
+        addr.set_ip(match addr.ip() {
+            IpAddr::V4(_) => IpAddr::V4(Ipv4Addr::LOCALHOST),
+            IpAddr::V6(_) => IpAddr::V6(Ipv6Addr::LOCALHOST),
+        });
+    }
+    let mut stream = TcpStream::connect_timeout(&addr, timeout)
+        .with_context(|| format!("connecting to {addr}"))?;
+    stream.set_read_timeout(Some(timeout))?;
+    stream.set_write_timeout(Some(timeout))?;
+    write!(stream, "GET /livez HTTP/1.0\r\nHost: {addr}\r\n\r\n")?;
+    let mut head = Vec::new();
+    stream.take(256).read_to_end(&mut head)?;
+    let status = String::from_utf8_lossy(&head);
+    let status = status.lines().next().unwrap_or_default();
+    match status.split_whitespace().nth(1) {
+        Some("200") => Ok(()),
+        _ => anyhow::bail!("GET http://{addr}/livez answered {status:?}"),
+    }
 }
 
 fn main() -> ExitCode {
@@ -120,6 +160,13 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         }
         Command::Serve(args) => pursuit::service::config::run(*args)?,
         Command::Demo(args) => pursuit::demo::run(args)?,
+        Command::Healthcheck { http, timeout } => {
+            let timeout = Duration::try_from_secs_f64(timeout)
+                .ok()
+                .filter(|t| !t.is_zero())
+                .context("--timeout must be a positive number of seconds")?;
+            healthcheck(http, timeout)?;
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

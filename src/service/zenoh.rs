@@ -48,6 +48,10 @@ use tokio::sync::Notify;
 /// Default key prefix.
 pub const DEFAULT_PREFIX: &str = "pursuit";
 
+/// `connect.timeout_ms` unless the config file sets one: -1 (retry until connected)
+/// in every mode; Zenoh's own default is 0 (one attempt) for clients.
+const CONNECT_TIMEOUT_MS: &str = "{ router: -1, peer: -1, client: -1 }";
+
 /// Observations queued per vehicle before the oldest is dropped (latest wins).
 const OBSERVATION_QUEUE: usize = 256;
 /// Missions queued per vehicle before the oldest is dropped (latest wins).
@@ -170,6 +174,10 @@ impl ZenohSettings {
             })?,
             None => ::zenoh::Config::default(),
         };
+        let file_sets_timeout = matches!(
+            config.get_json("connect/timeout_ms").as_deref(),
+            Ok(v) if v != "null"
+        );
         let mut set = |key: &str, value: String| -> anyhow::Result<()> {
             config
                 .insert_json5(key, &value)
@@ -187,14 +195,22 @@ impl ZenohSettings {
         if let Some(on) = self.multicast_scouting {
             set("scouting/multicast/enabled", on.to_string())?;
         }
+        // A client keeps retrying its routers (back-off 1 s → 4 s) until one answers,
+        // as peers and routers do, instead of Zenoh's default of giving up at once: a
+        // service or vehicle started before its router (compose, systemd) just waits.
+        // A `connect.timeout_ms` of the config file wins.
+        if !file_sets_timeout {
+            set("connect/timeout_ms", CONNECT_TIMEOUT_MS.to_string())?;
+        }
         Ok(config)
     }
 
-    /// Opens a session with [`Self::to_config`].
+    /// Opens a session with [`Self::to_config`]. A client waits (retrying) until it
+    /// reaches one of its routers, unless its config file sets `connect.timeout_ms`.
     ///
     /// # Errors
     /// When the configuration is invalid or Zenoh cannot start (e.g. the listen port
-    /// is taken, or a client finds no router).
+    /// is taken, or a client with a finite `connect.timeout_ms` finds no router).
     pub async fn open(&self) -> anyhow::Result<Session> {
         let config = self.to_config()?;
         ::zenoh::open(config)
@@ -823,6 +839,21 @@ mod tests {
         let connect = c.get_json("connect/endpoints").unwrap();
         assert!(connect.contains("tcp/10.0.0.1:7447"), "{connect}");
         assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
+        let timeout = c.get_json("connect/timeout_ms").unwrap();
+        assert!(timeout.contains("\"client\":-1"), "{timeout}");
+    }
+
+    #[test]
+    fn config_file_connect_timeout_wins() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("z.json5");
+        std::fs::write(&path, r#"{ mode: "client", connect: { timeout_ms: 2000 } }"#).unwrap();
+        let s = ZenohSettings {
+            config_file: Some(path),
+            ..ZenohSettings::default()
+        };
+        let c = s.to_config().unwrap();
+        assert_eq!(c.get_json("connect/timeout_ms").unwrap(), "2000");
     }
 
     #[test]
