@@ -13,6 +13,7 @@ ARG ZENOH_VERSION
 RUN --mount=type=cache,target=/usr/local/cargo/registry \
     test -n "${ZENOH_VERSION}" \
     && cargo install --locked --root /out zenohd --version "=${ZENOH_VERSION}"
+RUN strip /out/bin/zenohd
 
 FROM ${RUNTIME_IMAGE}
 COPY --from=builder /out/bin/zenohd /usr/local/bin/zenohd

@@ -847,7 +847,11 @@ mod tests {
     fn config_file_connect_timeout_wins() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("z.json5");
-        std::fs::write(&path, r#"{ mode: "client", connect: { timeout_ms: 2000 } }"#).unwrap();
+        std::fs::write(
+            &path,
+            r#"{ mode: "client", connect: { timeout_ms: 2000 } }"#,
+        )
+        .unwrap();
         let s = ZenohSettings {
             config_file: Some(path),
             ..ZenohSettings::default()
