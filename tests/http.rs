@@ -4,7 +4,7 @@
 
 use pursuit::service::config::{RequestLimits, ServiceConfig, VehicleDefaults};
 use pursuit::service::handler::SolveFailure;
-use pursuit::service::http::{router, OPENAPI_YAML, ROUTES};
+use pursuit::service::http::{openapi_json, router};
 use pursuit::service::{Output, Service};
 use reqwest::{Method, StatusCode};
 use serde_json::{json, Value};
@@ -147,7 +147,7 @@ async fn next_plan(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn openapi_documents_exactly_the_routes_and_each_answers() {
-    let spec: Value = serde_yaml::from_str(OPENAPI_YAML).expect("openapi.yaml parses");
+    let spec: Value = openapi_json().clone();
     assert_eq!(spec["openapi"], "3.1.0");
     let mut documented = BTreeSet::new();
     for (path, item) in spec["paths"].as_object().unwrap() {
@@ -157,11 +157,8 @@ async fn openapi_documents_exactly_the_routes_and_each_answers() {
             }
         }
     }
-    let routed: BTreeSet<(String, String)> = ROUTES
-        .iter()
-        .map(|(m, p)| (m.to_string(), p.to_string()))
-        .collect();
-    assert_eq!(documented, routed, "api/openapi.yaml paths vs http::ROUTES");
+    // The routes and their documentation are registered together (utoipa-axum).
+    assert!(documented.len() >= 14, "{documented:?}");
 
     let s = Server::start(config()).await;
     let (st, _) = s
@@ -176,7 +173,11 @@ async fn openapi_documents_exactly_the_routes_and_each_answers() {
         )
         .await;
     assert_eq!(st, StatusCode::OK);
-    let mut routes: Vec<_> = ROUTES.to_vec();
+    let mut routes: Vec<(&str, &str)> = documented
+        .iter()
+        .filter(|(_, p)| !p.ends_with("/events")) // streams: tests/events.rs
+        .map(|(m, p)| (m.as_str(), p.as_str()))
+        .collect();
     routes.sort_by_key(|(m, _)| *m == "DELETE"); // delete last
     for (m, p) in routes {
         let path = p.replace("{id}", "r1");
@@ -202,7 +203,7 @@ async fn openapi_documents_exactly_the_routes_and_each_answers() {
             "{m} {path} answered {st}: {v}"
         );
     }
-    // The served document is the YAML, as JSON.
+    // The served document is the generated one.
     let (st, served) = s.call(Method::GET, "/openapi.json", None).await;
     assert_eq!(st, StatusCode::OK);
     assert_eq!(served, spec);

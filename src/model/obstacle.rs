@@ -19,17 +19,25 @@ pub const DEFAULT_BUFFER: f64 = 0.1;
 pub const MAX_POLYGON_VERTICES: usize = 64;
 
 /// Geometry of an obstacle at `t = 0`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(tag = "shape", rename_all = "lowercase")]
 pub enum Shape {
     /// A disc centred at `(x, y)` with `radius` (m).
-    Circle { x: f64, y: f64, radius: f64 },
+    Circle {
+        x: f64,
+        y: f64,
+        #[schema(exclusive_minimum = 0.0)]
+        radius: f64,
+    },
     /// A simple polygon, vertices in order (either orientation), m.
-    Polygon { vertices: Vec<[f64; 2]> },
+    Polygon {
+        #[schema(min_items = 3, max_items = 64)]
+        vertices: Vec<[f64; 2]>,
+    },
 }
 
 /// An obstacle: its shape at `t = 0`, an optional constant velocity and a buffer.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Obstacle {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub id: Option<String>,
@@ -41,6 +49,7 @@ pub struct Obstacle {
     pub vy: f64,
     /// Safety margin added to the representative radius (m); default [`DEFAULT_BUFFER`].
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0.0)]
     pub buffer: Option<f64>,
 }
 

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 /// Unicycle state: position (m), heading θ (rad, CCW from +x), forward speed `v` (m/s)
 /// and turn rate `omega` (rad/s).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default, utoipa::ToSchema)]
 pub struct State {
     pub x: f64,
     pub y: f64,
@@ -55,13 +55,17 @@ impl State {
 
 /// Actuation limits: `0 ≤ v ≤ v_max` (m/s), `|ω| ≤ omega_max` (rad/s), optional
 /// `|v̇| ≤ a_max` (m/s²) and `|ω̇| ≤ alpha_max` (rad/s²).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Limits {
+    #[schema(exclusive_minimum = 0.0)]
     pub v_max: f64,
+    #[schema(exclusive_minimum = 0.0)]
     pub omega_max: f64,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(exclusive_minimum = 0.0)]
     pub a_max: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(exclusive_minimum = 0.0)]
     pub alpha_max: Option<f64>,
 }
 

@@ -9,7 +9,8 @@ use serde::{Deserialize, Serialize};
 /// The target's motion from `t = 0`: initial position `(x, y)` (m), initial velocity
 /// `(vx, vy)` (m/s), and `turn_rate` (rad/s, CCW positive) by which the velocity vector
 /// rotates (0 = straight line).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[schema(as = Target)]
 pub struct TargetMotion {
     pub x: f64,
     pub y: f64,

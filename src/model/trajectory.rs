@@ -10,7 +10,7 @@ use super::{Limits, State};
 use serde::{Deserialize, Serialize};
 
 /// Which controller produced a segment (decoupled planner), when it matters.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum SegmentMode {
     /// Following the intercept / tracking solution.
@@ -22,7 +22,7 @@ pub enum SegmentMode {
 }
 
 /// One point of a trajectory; `t` in seconds from the start of the plan.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct TrajectoryPoint {
     pub t: f64,
     pub x: f64,

@@ -505,8 +505,13 @@ pub async fn serve_on(
         })
     };
     let app = super::http::router(service.clone());
+    let events = service.events().clone();
     let http_result = axum::serve(listener, app)
-        .with_graceful_shutdown(wait(stop_rx))
+        .with_graceful_shutdown(async move {
+            wait(stop_rx).await;
+            // Open event streams end, so that the graceful shutdown is not held up.
+            events.close();
+        })
         .await
         .context("HTTP server");
     tracing::info!("shutting down");

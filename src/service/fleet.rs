@@ -65,15 +65,18 @@ impl Clock {
 }
 
 /// What a vehicle looks like from outside (`GET /v1/vehicles/{id}`).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[schema(as = Vehicle)]
 pub struct VehicleView {
     pub id: String,
     pub config: VehicleConfig,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mission: Option<Mission>,
     /// The current plan's mode.
+    #[schema(value_type = crate::wire::schema::ModeName)]
     pub mode: String,
     /// `unknown`, `up` or `lost`.
+    #[schema(value_type = super::vehicle_state::Link)]
     pub link: String,
     /// Replan period in use (s).
     pub update_period: f64,
@@ -101,7 +104,7 @@ fn view_of(s: &VehicleState) -> VehicleView {
 }
 
 /// The answer to one observation: the new estimate and the plan current after it.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct ObserveReply {
     pub estimate: Estimate,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -211,6 +214,8 @@ enum Command {
         oneshot::Sender<Result<(), ValidationError>>,
     ),
     SetMission(Mission, oneshot::Sender<()>),
+    /// Cancel the mission; answers whether there was one.
+    CancelMission(oneshot::Sender<bool>),
     LinkUp,
     LinkLost,
     /// Stop the actor; with `farewell`, publish a `stopped` plan first.
@@ -285,6 +290,19 @@ impl VehicleHandle {
         let (tx, rx) = oneshot::channel();
         self.commands
             .send(Command::SetMission(mission, tx))
+            .await
+            .map_err(|_| unavailable())?;
+        rx.await.map_err(|_| unavailable())
+    }
+
+    /// Cancels the mission (publishing a `stopped` plan); whether there was one.
+    ///
+    /// # Errors
+    /// 503 when the actor stopped.
+    pub async fn cancel_mission(&self) -> Result<bool, Problem> {
+        let (tx, rx) = oneshot::channel();
+        self.commands
+            .send(Command::CancelMission(tx))
             .await
             .map_err(|_| unavailable())?;
         rx.await.map_err(|_| unavailable())
@@ -483,6 +501,14 @@ impl Actor {
             Command::SetMission(m, reply) => {
                 self.state.set_mission(m);
                 let _ = reply.send(());
+            }
+            Command::CancelMission(reply) => {
+                let plan = self.state.cancel_mission();
+                let had = plan.is_some();
+                if let Some(p) = plan {
+                    self.publish(p);
+                }
+                let _ = reply.send(had);
             }
             Command::LinkUp => self.state.link_up(self.ctx.clock.now()),
             Command::LinkLost => {

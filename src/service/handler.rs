@@ -21,6 +21,7 @@
 #![allow(clippy::result_large_err)]
 
 use super::config::ServiceConfig;
+use super::events::EventBus;
 use super::fleet::{ActorContext, Clock, Fleet, VehicleHandle, VehicleView};
 use super::store::{Store, StoreError};
 use super::telemetry::Telemetry;
@@ -158,6 +159,15 @@ fn not_found(id: &str) -> Problem {
     )
 }
 
+fn no_mission(id: &str) -> Problem {
+    Problem::new(
+        404,
+        "not-found",
+        "Not found",
+        format!("vehicle `{id}` has no mission"),
+    )
+}
+
 fn storage_problem(e: &StoreError) -> Problem {
     tracing::error!("{e}");
     Problem::new(
@@ -189,10 +199,11 @@ fn validation(e: ValidationError) -> Problem {
 struct Inner {
     config: ServiceConfig,
     store: RwLock<Option<Arc<Store>>>,
-    fleet: Fleet,
+    fleet: Arc<Fleet>,
     solver: SolvePool,
     telemetry: Arc<Telemetry>,
     outputs: broadcast::Sender<Output>,
+    events: EventBus,
     registry: tokio::sync::Mutex<()>,
     shutting_down: AtomicBool,
     skipped_entries: usize,
@@ -254,6 +265,16 @@ impl Service {
                 Err(e) => tracing::warn!(id = %id, "vehicle not restored: {e}"),
             }
         }
+        let events = EventBus::new();
+        let fleet = Arc::new(fleet);
+        {
+            let fleet = Arc::downgrade(&fleet);
+            tokio::spawn(super::events::bridge(
+                outputs.subscribe(),
+                events.clone(),
+                move |id| Some(fleet.upgrade()?.get(id)?.view().link),
+            ));
+        }
         tracing::info!(
             vehicles = restored_count,
             skipped = restored.skipped.len(),
@@ -267,6 +288,7 @@ impl Service {
                 solver,
                 telemetry,
                 outputs,
+                events,
                 registry: tokio::sync::Mutex::new(()),
                 shutting_down: AtomicBool::new(false),
                 skipped_entries: restored.skipped.len(),
@@ -544,7 +566,41 @@ impl Service {
         let (sid, sm) = (id.to_string(), mission.clone());
         self.with_store(move |s| s.put_mission(&sid, &sm)).await?;
         h.set_mission(mission.clone()).await?;
+        self.publish_mission(id, "pending", Some(&mission));
         to_json(&mission)
+    }
+
+    /// `DELETE /v1/vehicles/{id}/mission` and a `null` mission over Zenoh: cancels the
+    /// mission (database first). The vehicle stays registered and gets a `stopped` plan
+    /// at once; its observations do not bring the mission back. Answers the cancelled
+    /// mission.
+    ///
+    /// # Errors
+    /// 404 for an unknown vehicle or one without a mission, 503.
+    pub async fn cancel_mission(&self, id: &str) -> Result<Value, Problem> {
+        let _guard = self.inner.registry.lock().await;
+        let h = self.handle(id)?;
+        let Some(mission) = h.view().mission else {
+            return Err(no_mission(id));
+        };
+        let sid = id.to_string();
+        self.with_store(move |s| s.delete_mission(&sid)).await?;
+        h.cancel_mission().await?;
+        self.publish_mission(id, "cancelled", None);
+        to_json(&mission)
+    }
+
+    fn publish_mission(&self, id: &str, status: &str, mission: Option<&Mission>) {
+        let e = super::events::MissionEvent {
+            vehicle: id.to_string(),
+            status: status.to_string(),
+            mission: mission.cloned(),
+        };
+        self.inner.events.publish(
+            "mission",
+            id,
+            serde_json::to_value(&e).unwrap_or(Value::Null),
+        );
     }
 
     /// `GET /v1/vehicles/{id}/mission`.
@@ -554,12 +610,7 @@ impl Service {
     pub fn get_mission(&self, id: &str) -> Result<Value, Problem> {
         match self.handle(id)?.view().mission {
             Some(m) => to_json(&m),
-            None => Err(Problem::new(
-                404,
-                "not-found",
-                "Not found",
-                format!("vehicle `{id}` has no mission"),
-            )),
+            None => Err(no_mission(id)),
         }
     }
 
@@ -650,6 +701,11 @@ impl Service {
         self.inner.outputs.subscribe()
     }
 
+    /// The live event bus (`/v1/events`).
+    pub fn events(&self) -> &EventBus {
+        &self.inner.events
+    }
+
     /// The Prometheus text exposition.
     pub fn metrics_text(&self) -> String {
         self.inner.telemetry.render(&self.inner.fleet.modes())
@@ -665,6 +721,7 @@ impl Service {
         if self.inner.shutting_down.swap(true, Ordering::SeqCst) {
             return;
         }
+        self.inner.events.close();
         self.inner.fleet.stop_all(true).await;
         let store = self.inner.store.write().ok().and_then(|mut s| s.take());
         if let Some(mut store) = store {

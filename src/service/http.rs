@@ -1,5 +1,6 @@
-//! The HTTP transport (axum): thin routes over [`Service`], documented in
-//! `api/openapi.yaml` (served as JSON at `/openapi.json`).
+//! The HTTP transport (axum): thin routes over [`Service`], each registered together with
+//! its OpenAPI operation (`utoipa-axum`, see [`super::openapi`]); the document is served
+//! at `/openapi.json` and checked in as `api/openapi.json`.
 //!
 //! Every error is `application/problem+json` with a stable `code`, including axum's own
 //! rejections: bodies are taken as raw bytes (and parsed by [`crate::wire::parse_json`]),
@@ -16,53 +17,41 @@
 // Problems are returned by value across the transports (the contract type).
 #![allow(clippy::result_large_err)]
 
+use super::fleet::{ObserveReply, VehicleView};
 use super::handler::Service;
-use crate::wire::Problem;
+use super::openapi::{
+    ApiDoc, DeleteProblems, ListProblems, MissionWriteProblems, NotReady, ReadProblems,
+    RegisterProblems, SolveProblems, Status, VehicleId, WriteProblems,
+};
+use super::vehicle_state::{Mission, VehicleConfigMsg};
+use crate::wire::{InterceptRequest, InterceptResponse, Observation, Plan, PlanRequest, PlanResponse, Problem};
 use axum::body::Bytes;
 use axum::extract::rejection::BytesRejection;
 use axum::extract::{DefaultBodyLimit, MatchedPath, Path, Request, State};
 use axum::http::{header, HeaderMap, HeaderValue, Method, StatusCode};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{get, post, put};
 use axum::Router;
+use utoipa::OpenApi as _;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 use serde_json::Value;
 use std::sync::OnceLock;
 use std::time::Instant;
 use tower_http::trace::TraceLayer;
 
-/// Every route the server answers, `(method, path)` in OpenAPI path syntax. A test
-/// checks this list against `api/openapi.yaml` both ways.
-pub const ROUTES: &[(&str, &str)] = &[
-    ("POST", "/v1/intercept-time"),
-    ("POST", "/v1/plan"),
-    ("GET", "/v1/vehicles"),
-    ("PUT", "/v1/vehicles/{id}"),
-    ("GET", "/v1/vehicles/{id}"),
-    ("DELETE", "/v1/vehicles/{id}"),
-    ("PUT", "/v1/vehicles/{id}/mission"),
-    ("GET", "/v1/vehicles/{id}/mission"),
-    ("POST", "/v1/vehicles/{id}/observations"),
-    ("GET", "/v1/vehicles/{id}/plan"),
-    ("GET", "/livez"),
-    ("GET", "/readyz"),
-    ("GET", "/metrics"),
-    ("GET", "/openapi.json"),
-];
+/// The OpenAPI document (paths from the handlers' annotations, schemas from the wire
+/// types), as the router registers them ([`super::openapi`]).
+pub fn openapi_document() -> utoipa::openapi::OpenApi {
+    let mut doc = api_routes().split_for_parts().1;
+    super::openapi::add_links(&mut doc);
+    doc
+}
 
-/// The OpenAPI document (YAML source).
-pub const OPENAPI_YAML: &str = include_str!("../../api/openapi.yaml");
-
-/// The OpenAPI document as JSON (parsed once).
+/// [`openapi_document`] as a JSON value (computed once).
 pub fn openapi_json() -> &'static Value {
     static DOC: OnceLock<Value> = OnceLock::new();
-    DOC.get_or_init(|| {
-        serde_yaml::from_str::<Value>(OPENAPI_YAML).unwrap_or_else(|e| {
-            serde_json::json!({"openapi": "3.1.0", "info": {"title": "pursuit",
-                "version": env!("CARGO_PKG_VERSION"), "description": format!("api/openapi.yaml does not parse: {e}")},
-                "paths": {}})
-        })
-    })
+    DOC.get_or_init(|| serde_json::to_value(openapi_document()).unwrap_or(Value::Null))
 }
 
 /// A problem as an HTTP response.
@@ -154,6 +143,10 @@ fn id_of(p: IdPath) -> Result<String, Problem> {
     })
 }
 
+#[utoipa::path(post, path = "/v1/intercept-time", tag = "planning", operation_id = "interceptTime",
+    summary = "Optimal intercept of a moving target (free or fixed terminal time)",
+    request_body = InterceptRequest, security((), ("bearerAuth" = [])),
+    responses((status = 200, description = "The intercept (infeasible or unbounded problems are data, `feasible` false with a `reason`).", body = InterceptResponse), SolveProblems))]
 async fn intercept_time(
     State(s): State<Service>,
     headers: HeaderMap,
@@ -166,6 +159,10 @@ async fn intercept_time(
     ok(&s, r)
 }
 
+#[utoipa::path(post, path = "/v1/plan", tag = "planning", operation_id = "plan",
+    summary = "Plan a trajectory with one of the planners",
+    request_body = PlanRequest, security((), ("bearerAuth" = [])),
+    responses((status = 200, description = "The plan; solver outcomes (infeasible, local minimum, not converged) are reported in `status`.", body = PlanResponse), SolveProblems))]
 async fn plan(
     State(s): State<Service>,
     headers: HeaderMap,
@@ -178,11 +175,20 @@ async fn plan(
     ok(&s, r)
 }
 
+#[utoipa::path(get, path = "/v1/vehicles", tag = "vehicles", operation_id = "listVehicles",
+    summary = "Every registered vehicle, sorted by id", security((), ("bearerAuth" = [])),
+    responses((status = 200, description = "The vehicles.", body = Vec<VehicleView>), ListProblems))]
 async fn list_vehicles(State(s): State<Service>) -> Answer {
     let r = s.list_vehicles();
     ok(&s, r)
 }
 
+#[utoipa::path(put, path = "/v1/vehicles/{id}", tag = "vehicles", operation_id = "putVehicle",
+    summary = "Register or replace a vehicle (persisted before the answer)",
+    description = "Replacing a vehicle keeps its mission; the next plan is a cold start (a new observer when its configuration changed).",
+    params(VehicleId), request_body = VehicleConfigMsg, security((), ("bearerAuth" = [])),
+    responses((status = 200, description = "Replaced.", body = VehicleView),
+        (status = 201, description = "Created.", body = VehicleView), RegisterProblems))]
 async fn put_vehicle(
     State(s): State<Service>,
     id: IdPath,
@@ -206,11 +212,19 @@ async fn put_vehicle(
     Answer(r, s.config().limits.retry_after)
 }
 
+#[utoipa::path(get, path = "/v1/vehicles/{id}", tag = "vehicles", operation_id = "getVehicle",
+    summary = "One vehicle", params(VehicleId), security((), ("bearerAuth" = [])),
+    responses((status = 200, description = "The vehicle.", body = VehicleView), ReadProblems))]
 async fn get_vehicle(State(s): State<Service>, id: IdPath) -> Answer {
     let r = id_of(id).and_then(|id| s.get_vehicle(&id));
     ok(&s, r)
 }
 
+#[utoipa::path(delete, path = "/v1/vehicles/{id}", tag = "vehicles", operation_id = "deleteVehicle",
+    summary = "Remove a vehicle and its mission",
+    description = "Removed from the database first; a final `stopped` plan is published (Zenoh) when its link was up. Answers the vehicle as it was.",
+    params(VehicleId), security((), ("bearerAuth" = [])),
+    responses((status = 200, description = "The removed vehicle.", body = VehicleView), DeleteProblems))]
 async fn delete_vehicle(State(s): State<Service>, id: IdPath) -> Answer {
     let r = match id_of(id) {
         Ok(id) => s.delete_vehicle(&id).await,
@@ -219,6 +233,10 @@ async fn delete_vehicle(State(s): State<Service>, id: IdPath) -> Answer {
     ok(&s, r)
 }
 
+#[utoipa::path(put, path = "/v1/vehicles/{id}/mission", tag = "vehicles", operation_id = "putMission",
+    summary = "Set the vehicle's mission (persisted before the answer); the next plan is a cold start",
+    params(VehicleId), request_body = Mission, security((), ("bearerAuth" = [])),
+    responses((status = 200, description = "The mission.", body = Mission), MissionWriteProblems))]
 async fn put_mission(
     State(s): State<Service>,
     id: IdPath,
@@ -234,11 +252,32 @@ async fn put_mission(
     ok(&s, r)
 }
 
+#[utoipa::path(delete, path = "/v1/vehicles/{id}/mission", tag = "vehicles", operation_id = "cancelMission",
+    summary = "Cancel the mission: the vehicle stops (a `stopped` plan at once) and stays registered",
+    description = "Removed from the database first; a `mission` event with status `cancelled` follows. Until a new mission is set every plan is `stopped`; targets in the vehicle's observations do not bring the mission back. Answers the cancelled mission.",
+    params(VehicleId), security((), ("bearerAuth" = [])),
+    responses((status = 200, description = "The cancelled mission.", body = Mission), DeleteProblems))]
+async fn cancel_mission(State(s): State<Service>, id: IdPath) -> Answer {
+    let r = match id_of(id) {
+        Ok(id) => s.cancel_mission(&id).await,
+        Err(p) => Err(p),
+    };
+    ok(&s, r)
+}
+
+#[utoipa::path(get, path = "/v1/vehicles/{id}/mission", tag = "vehicles", operation_id = "getMission",
+    summary = "The vehicle's mission", params(VehicleId), security((), ("bearerAuth" = [])),
+    responses((status = 200, description = "The mission.", body = Mission), ReadProblems))]
 async fn get_mission(State(s): State<Service>, id: IdPath) -> Answer {
     let r = id_of(id).and_then(|id| s.get_mission(&id));
     ok(&s, r)
 }
 
+#[utoipa::path(post, path = "/v1/vehicles/{id}/observations", tag = "vehicles", operation_id = "observe",
+    summary = "Feed one observation; answers the new estimate and the current plan",
+    description = "Updates the vehicle's observer. When the observation makes a replan due (once per update period) the answer waits for that plan (bounded by the solve deadline) and carries it; otherwise it carries the current plan (omitted before the first). Over Zenoh an unknown vehicle is registered with the default configuration; over HTTP it is `404`.",
+    params(VehicleId), request_body = Observation, security((), ("bearerAuth" = [])),
+    responses((status = 200, description = "The estimate and plan.", body = ObserveReply), WriteProblems))]
 async fn observe(
     State(s): State<Service>,
     id: IdPath,
@@ -254,15 +293,24 @@ async fn observe(
     ok(&s, r)
 }
 
+#[utoipa::path(get, path = "/v1/vehicles/{id}/plan", tag = "vehicles", operation_id = "getPlan",
+    summary = "The vehicle's current plan (`seq` 0, `stopped`, empty before the first)", params(VehicleId), security((), ("bearerAuth" = [])),
+    responses((status = 200, description = "The plan.", body = Plan), ReadProblems))]
 async fn get_plan(State(s): State<Service>, id: IdPath) -> Answer {
     let r = id_of(id).and_then(|id| s.get_plan(&id));
     ok(&s, r)
 }
 
+#[utoipa::path(get, path = "/livez", tag = "operations", operation_id = "livez",
+    summary = "Liveness (always open, answers while every core is solving)", security(()),
+    responses((status = 200, description = "Alive.", body = Status)))]
 async fn livez() -> Response {
     json_response(StatusCode::OK, &serde_json::json!({"status": "alive"}))
 }
 
+#[utoipa::path(get, path = "/readyz", tag = "operations", operation_id = "readyz",
+    summary = "Readiness (database open, not shutting down)", security(()),
+    responses((status = 200, description = "Ready.", body = Status), NotReady))]
 async fn readyz(State(s): State<Service>) -> Response {
     if s.ready() {
         json_response(StatusCode::OK, &serde_json::json!({"status": "ready"}))
@@ -279,6 +327,11 @@ async fn readyz(State(s): State<Service>) -> Response {
     }
 }
 
+#[utoipa::path(get, path = "/metrics", tag = "operations", operation_id = "metrics",
+    summary = "Prometheus metrics",
+    description = "`pursuit_http_requests_total{route,method,status}`, `pursuit_http_request_duration_seconds{route,method}` (histogram), `pursuit_solve_duration_seconds{planner,source}` (histogram; `source` is `request` or `replan`, `planner` is `intercept-time` for that endpoint), `pursuit_solves_total{planner,source,outcome}`, `pursuit_vehicles{mode}`, `pursuit_replans_total{mode}`, `pursuit_deadline_misses_total{source}`, `pursuit_link_losses_total{cause}` (`liveliness`, `timeout`), `pursuit_observations_total{outcome}` (`accepted`, `rejected`, `dropped`), `pursuit_store_skipped_entries`.",
+    security(()),
+    responses((status = 200, description = "Prometheus text exposition format 0.0.4.", body = String, content_type = "text/plain")))]
 async fn metrics(State(s): State<Service>) -> Response {
     let mut r = s.metrics_text().into_response();
     r.headers_mut().insert(
@@ -288,6 +341,9 @@ async fn metrics(State(s): State<Service>) -> Response {
     r
 }
 
+#[utoipa::path(get, path = "/openapi.json", tag = "operations", operation_id = "openapi",
+    summary = "This document, as JSON", security(()),
+    responses((status = 200, description = "The OpenAPI document.", body = Object)))]
 async fn openapi() -> Response {
     json_response(StatusCode::OK, openapi_json())
 }
@@ -340,31 +396,44 @@ async fn record(State(s): State<Service>, req: Request, next: Next) -> Response 
     resp
 }
 
+/// The `/v1` routes (authenticated) and the open ones, with their documentation.
+fn route_sets() -> (OpenApiRouter<Service>, OpenApiRouter<Service>) {
+    let v1 = OpenApiRouter::new()
+        .routes(routes!(intercept_time))
+        .routes(routes!(plan))
+        .routes(routes!(list_vehicles))
+        .routes(routes!(put_vehicle, get_vehicle, delete_vehicle))
+        .routes(routes!(put_mission, get_mission, cancel_mission))
+        .routes(routes!(observe))
+        .routes(routes!(get_plan))
+        .routes(routes!(super::sse::all_events))
+        .routes(routes!(super::sse::vehicle_events));
+    let open = OpenApiRouter::new()
+        .routes(routes!(livez))
+        .routes(routes!(readyz))
+        .routes(routes!(metrics))
+        .routes(routes!(openapi));
+    (v1, open)
+}
+
+/// Every route with its documentation, without layers (for the document).
+fn api_routes() -> OpenApiRouter<Service> {
+    let (v1, open) = route_sets();
+    OpenApiRouter::with_openapi(ApiDoc::openapi())
+        .merge(v1)
+        .merge(open)
+}
+
 /// The HTTP application of `service`.
 pub fn router(service: Service) -> Router {
-    let v1 = Router::new()
-        .route("/v1/intercept-time", post(intercept_time))
-        .route("/v1/plan", post(plan))
-        .route("/v1/vehicles", get(list_vehicles))
-        .route(
-            "/v1/vehicles/{id}",
-            put(put_vehicle).get(get_vehicle).delete(delete_vehicle),
-        )
-        .route(
-            "/v1/vehicles/{id}/mission",
-            put(put_mission).get(get_mission),
-        )
-        .route("/v1/vehicles/{id}/observations", post(observe))
-        .route("/v1/vehicles/{id}/plan", get(get_plan))
-        .route_layer(middleware::from_fn_with_state(service.clone(), auth));
-    let open = Router::new()
-        .route("/livez", get(livez))
-        .route("/readyz", get(readyz))
-        .route("/metrics", get(metrics))
-        .route("/openapi.json", get(openapi));
+    let (v1, open) = route_sets();
+    let v1 = v1.route_layer(middleware::from_fn_with_state(service.clone(), auth));
+    let (app, _) = OpenApiRouter::with_openapi(ApiDoc::openapi())
+        .merge(v1)
+        .merge(open)
+        .split_for_parts();
     let limit = service.config().limits.max_body_bytes;
-    v1.merge(open)
-        .fallback(not_found)
+    app.fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(middleware::from_fn_with_state(service.clone(), record))
         .layer(DefaultBodyLimit::max(limit))

@@ -5,9 +5,12 @@
 //! the `pursuit serve` flags and [`config::run`].
 
 pub mod config;
+pub mod events;
 pub mod fleet;
 pub mod handler;
 pub mod http;
+pub mod openapi;
+pub mod sse;
 pub mod store;
 pub mod telemetry;
 pub mod vehicle_state;

@@ -140,6 +140,21 @@ impl Store {
         self.put(MISSIONS, id, &bytes)
     }
 
+    /// Removes a vehicle's mission (the vehicle stays); whether there was one.
+    ///
+    /// # Errors
+    /// [`StoreError`].
+    pub fn delete_mission(&self, id: &str) -> Result<bool, StoreError> {
+        let tx = self.db.begin_write().map_err(err)?;
+        let existed = {
+            let mut m = tx.open_table(MISSIONS).map_err(err)?;
+            let existed = m.remove(id).map_err(err)?.is_some();
+            existed
+        };
+        tx.commit().map_err(err)?;
+        Ok(existed)
+    }
+
     /// Removes a vehicle and its mission; whether the vehicle was there.
     ///
     /// # Errors

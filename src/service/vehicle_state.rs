@@ -63,38 +63,47 @@ pub fn validate_id(id: &str) -> Result<(), ValidationError> {
 }
 
 /// Body of `PUT /v1/vehicles/{id}`: everything but `limits` optional.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, utoipa::ToSchema)]
+#[schema(as = VehicleConfigRequest)]
 pub struct VehicleConfigMsg {
     pub limits: Limits,
     #[serde(default)]
+    #[schema(value_type = Option<crate::wire::schema::PlannerName>)]
     pub planner: Option<String>,
     #[serde(default)]
     pub weights: Option<WeightsMsg>,
     #[serde(default)]
+    #[schema(value_type = Option<Object>)]
     pub options: Option<Map<String, Value>>,
     #[serde(default)]
+    #[schema(value_type = Option<Object>)]
     pub observer: Option<ObserverConfig>,
     #[serde(default)]
+    #[schema(minimum = 0.001, maximum = 60.0)]
     pub update_period: Option<f64>,
     #[serde(default)]
+    #[schema(minimum = 0.01, maximum = 3600.0)]
     pub link_timeout: Option<f64>,
 }
 
 /// A vehicle's resolved configuration (what is stored and shown as `config`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct VehicleConfig {
     /// Actuation limits.
     pub limits: Limits,
     /// Planner used for its receding-horizon plans.
+    #[schema(value_type = crate::wire::schema::PlannerName)]
     pub planner: String,
     /// Cost weights (planner defaults when absent).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub weights: Option<WeightsMsg>,
     /// Planner options (as in `/v1/plan`).
     #[serde(default)]
+    #[schema(value_type = Object)]
     pub options: Map<String, Value>,
     /// Observer configuration.
     #[serde(default)]
+    #[schema(value_type = Object)]
     pub observer: ObserverConfig,
     /// Replan period (s); absent: the measured camera period.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -170,7 +179,7 @@ impl VehicleConfig {
 
 /// A vehicle's mission: a target to intercept and track (or a fixed goal), and the
 /// known obstacles.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Mission {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target: Option<Target>,
@@ -241,7 +250,7 @@ pub fn validate_obstacles(
 }
 
 /// The link to the vehicle.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Link {
     /// Nothing heard since registration (or since the service started).
@@ -489,6 +498,21 @@ impl VehicleState {
         // A mission changes what the sensed target means only when it carries its own.
         self.sensed_target = None;
         self.cold_start();
+    }
+
+    /// Cancels the mission (the vehicle stays registered): a `stopped` plan to publish
+    /// at once (braking from the latest estimate), or `None` without a mission. Until a
+    /// new mission arrives every replan is this `stopped` plan; targets sensed in later
+    /// observations do not bring the mission back.
+    pub fn cancel_mission(&mut self) -> Option<Plan> {
+        self.mission.take()?;
+        self.mission_t = None;
+        self.sensed_target = None;
+        self.sensed_obstacles = None;
+        self.cold_start();
+        // Counted as the replan of this instant: the next one is a period away.
+        self.last_replan_t = self.estimate.as_ref().map(|e| e.t);
+        Some(self.stopped_plan("stopped"))
     }
 
     /// Feeds one observation (received at service time `now`). The link comes up.

@@ -1,4 +1,4 @@
-//! The JSON types of the wire contract (`../shared/CONTRACT.md`, `api/openapi.yaml`),
+//! The JSON types of the wire contract (`../shared/CONTRACT.md`, `api/openapi.json`),
 //! shared by the CLI, the HTTP and the Zenoh transports.
 //!
 //! The model types ([`crate::model::State`], [`crate::model::Limits`],
@@ -11,12 +11,15 @@
 use crate::model::{Limits, Obstacle, State, TargetMotion, TrajectoryPoint};
 use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
+use utoipa::ToSchema;
+
+pub mod schema;
 
 /// The contract's `Target`.
 pub type Target = TargetMotion;
 
 /// A point in the plane (m).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Point {
     pub x: f64,
     pub y: f64,
@@ -25,20 +28,24 @@ pub struct Point {
 /// Weights of the costs, all optional on the wire (defaults in
 /// [`crate::plan::Weights`]): `wt` time, `wd` tracking, `wv` control effort / speed
 /// barrier, `wb` obstacle / steering barrier.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ToSchema)]
 pub struct WeightsMsg {
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0.0)]
     pub wt: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0.0)]
     pub wd: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0.0)]
     pub wv: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0.0)]
     pub wb: Option<f64>,
 }
 
 /// Body of `POST /v1/plan`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct PlanRequest {
     pub pursuer: State,
     pub limits: Limits,
@@ -47,25 +54,30 @@ pub struct PlanRequest {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub goal: Option<Point>,
     #[serde(default)]
+    #[schema(max_items = 256)]
     pub obstacles: Vec<Obstacle>,
+    #[schema(value_type = schema::PlannerName)]
     pub planner: String,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub weights: Option<WeightsMsg>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Object>)]
     pub options: Option<Map<String, Value>>,
 }
 
 /// Metrics of a plan, computed from the returned trajectory
 /// ([`crate::evaluate::evaluate`]); planners may add more under `extra`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, ToSchema)]
 pub struct Metrics {
     /// First time within the capture radius of the target (or goal), s; null if never.
+    #[schema(required = true)]
     pub t_intercept: Option<f64>,
     /// Distance to the target (or goal) at the last point, m.
     pub final_error: f64,
     /// Arc length of the path, m.
     pub path_length: f64,
     /// Smallest signed distance to any true obstacle boundary, m; null without obstacles.
+    #[schema(required = true)]
     pub min_clearance: Option<f64>,
     /// Largest speed, m/s.
     pub peak_velocity: f64,
@@ -85,35 +97,41 @@ pub struct Metrics {
     pub duration: f64,
     /// Planner-specific extra metrics.
     #[serde(flatten)]
+    #[schema(value_type = Object)]
     pub extra: Map<String, Value>,
 }
 
 /// Answer of `POST /v1/plan`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct PlanResponse {
+    #[schema(value_type = schema::PlannerName)]
     pub planner: String,
     pub status: String,
     pub trajectory: Vec<TrajectoryPoint>,
     pub metrics: Metrics,
+    #[schema(value_type = Object)]
     pub solver: Value,
 }
 
 /// Body of `POST /v1/intercept-time`; `horizon` given means fixed terminal time.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct InterceptRequest {
     pub pursuer: State,
     pub limits: Limits,
     pub target: Target,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub weights: Option<WeightsMsg>,
+    /// Fixed terminal time (s); absent: free terminal time.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0.0)]
     pub horizon: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Object>)]
     pub options: Option<Map<String, Value>>,
 }
 
 /// The four parts of the intercept cost.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default, ToSchema)]
 pub struct Cost {
     pub total: f64,
     pub time: f64,
@@ -122,15 +140,21 @@ pub struct Cost {
 }
 
 /// Answer of `POST /v1/intercept-time`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct InterceptResponse {
     pub feasible: bool,
+    #[schema(required = true)]
     pub t_intercept: Option<f64>,
+    #[schema(required = true)]
     pub intercept_point: Option<Point>,
+    /// Earliest possible intercept at `v_max` (s).
+    #[schema(required = true)]
     pub lower_bound: Option<f64>,
     pub cost: Cost,
     pub trajectory: Vec<TrajectoryPoint>,
+    #[schema(value_type = Object)]
     pub solver: Value,
+    #[schema(value_type = Object)]
     pub well_posed: Value,
     /// Why the problem is infeasible or unbounded, when it is.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -138,21 +162,21 @@ pub struct InterceptResponse {
 }
 
 /// Wheel angular speeds (rad/s).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Wheels {
     pub left: f64,
     pub right: f64,
 }
 
 /// Body-frame odometry (m/s, rad/s).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Odometry {
     pub v: f64,
     pub omega: f64,
 }
 
 /// IMU: body-frame accelerations (m/s², `ax` forward, `ay` left) and yaw rate (rad/s).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Imu {
     pub ax: f64,
     pub ay: f64,
@@ -160,7 +184,7 @@ pub struct Imu {
 }
 
 /// Camera pose fix; `t` is the capture time when it arrives late.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct PoseFix {
     pub x: f64,
     pub y: f64,
@@ -170,7 +194,7 @@ pub struct PoseFix {
 }
 
 /// A vehicle's observation at time `t` (s, vehicle clock).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, ToSchema)]
 pub struct Observation {
     pub t: f64,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -184,12 +208,13 @@ pub struct Observation {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target: Option<Target>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(max_items = 256)]
     pub obstacles: Option<Vec<Obstacle>>,
 }
 
 /// The observer's estimate. `covariance` is the row-major covariance of
 /// `[x, y, θ, v, ω, slip_ratio, slip_angle]` (7×7, 49 numbers).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Estimate {
     pub t: f64,
     pub x: f64,
@@ -199,30 +224,33 @@ pub struct Estimate {
     pub omega: f64,
     pub slip_ratio: f64,
     pub slip_angle: f64,
+    #[schema(min_items = 49, max_items = 49)]
     pub covariance: Vec<f64>,
 }
 
 /// A vehicle's current plan. `t0`, `valid_until` are on the vehicle's clock (the
 /// observation `t`); trajectory `t` is relative to `t0`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Plan {
     pub vehicle: String,
     pub seq: u64,
     pub t0: f64,
     pub valid_until: f64,
     /// `tracking`, `avoiding`, `intercepted`, `stopped` or `infeasible`.
+    #[schema(value_type = schema::ModeName)]
     pub mode: String,
     pub trajectory: Vec<TrajectoryPoint>,
 }
 
 /// RFC 9457 problem details, plus a stable `code` and the offending `field`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Problem {
     #[serde(rename = "type")]
     pub kind: String,
     pub title: String,
     pub status: u16,
     pub detail: String,
+    #[schema(value_type = schema::ProblemCode)]
     pub code: String,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub field: Option<String>,
