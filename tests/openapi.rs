@@ -5,7 +5,7 @@
 //! After changing a wire type or a route: `PURSUIT_BLESS=1 cargo test --test openapi`
 //! rewrites `api/openapi.json`; review and commit the diff.
 
-use pursuit::service::http::{openapi_document, openapi_json};
+use pursuit::service::http::openapi_json;
 use pursuit::service::openapi::to_pretty_json;
 use serde_json::Value;
 
@@ -13,7 +13,7 @@ const CHECKED_IN: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/api/openapi.json"
 
 #[test]
 fn the_checked_in_document_is_the_generated_one() {
-    let generated = to_pretty_json(&openapi_document());
+    let generated = to_pretty_json(openapi_json());
     if std::env::var_os("PURSUIT_BLESS").is_some() {
         std::fs::write(CHECKED_IN, &generated).expect("write api/openapi.json");
     }

@@ -43,15 +43,18 @@ use tower_http::trace::TraceLayer;
 /// The OpenAPI document (paths from the handlers' annotations, schemas from the wire
 /// types), as the router registers them ([`super::openapi`]).
 pub fn openapi_document() -> utoipa::openapi::OpenApi {
-    let mut doc = api_routes().split_for_parts().1;
-    super::openapi::add_links(&mut doc);
-    doc
+    api_routes().split_for_parts().1
 }
 
-/// [`openapi_document`] as a JSON value (computed once).
+/// The served document: [`openapi_document`] as JSON with the operation links added
+/// ([`super::openapi::add_links`]); computed once.
 pub fn openapi_json() -> &'static Value {
     static DOC: OnceLock<Value> = OnceLock::new();
-    DOC.get_or_init(|| serde_json::to_value(openapi_document()).unwrap_or(Value::Null))
+    DOC.get_or_init(|| {
+        let mut doc = serde_json::to_value(openapi_document()).unwrap_or(Value::Null);
+        super::openapi::add_links(&mut doc);
+        doc
+    })
 }
 
 /// A problem as an HTTP response.

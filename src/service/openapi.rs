@@ -232,7 +232,7 @@ impl Modify for Components {
 pub struct ApiDoc;
 
 /// The document as pretty JSON with a trailing newline (the form of `api/openapi.json`).
-pub fn to_pretty_json(doc: &OpenApi) -> String {
+pub fn to_pretty_json(doc: &serde_json::Value) -> String {
     let mut s = serde_json::to_string_pretty(doc).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"));
     s.push('\n');
     s
@@ -262,33 +262,30 @@ const LINKS: &[(&str, &str, &str, &str)] = &[
     ("getVehicle", "200", "DeleteVehicle", "deleteVehicle"),
 ];
 
-/// Completes the router's document: the operation [`LINKS`].
-pub fn add_links(doc: &mut OpenApi) {
-    for item in doc.paths.paths.values_mut() {
-        let ops = [
-            item.get.as_mut(),
-            item.put.as_mut(),
-            item.post.as_mut(),
-            item.delete.as_mut(),
-        ];
-        for op in ops.into_iter().flatten() {
-            let Some(id) = op.operation_id.clone() else {
+/// Completes the router's document (as JSON: utoipa 5 spells a link's `operationId`
+/// wrongly): the operation [`LINKS`].
+pub fn add_links(doc: &mut serde_json::Value) {
+    let Some(paths) = doc.get_mut("paths").and_then(|p| p.as_object_mut()) else {
+        return;
+    };
+    for item in paths.values_mut() {
+        let Some(item) = item.as_object_mut() else {
+            continue;
+        };
+        for op in item.values_mut() {
+            let Some(id) = op.get("operationId").and_then(|v| v.as_str()).map(str::to_string)
+            else {
                 continue;
             };
             for (from, status, name, to) in LINKS {
                 if *from != id {
                     continue;
                 }
-                if let Some(RefOr::T(r)) = op.responses.responses.get_mut(*status) {
-                    r.links.insert(
-                        (*name).to_string(),
-                        RefOr::T(
-                            utoipa::openapi::link::LinkBuilder::new()
-                                .operation_id(*to)
-                                .parameter("id", "$request.path.id")
-                                .build(),
-                        ),
-                    );
+                if let Some(r) = op.pointer_mut(&format!("/responses/{status}")) {
+                    r["links"][*name] = serde_json::json!({
+                        "operationId": to,
+                        "parameters": {"id": "$request.path.id"}
+                    });
                 }
             }
         }
