@@ -118,14 +118,20 @@ impl Server {
     }
 
     async fn call(&self, method: reqwest::Method, path: &str, body: Option<Value>) -> (u16, Value) {
-        let mut req = self.client.request(method, self.url(path)).bearer_auth(TOKEN);
+        let mut req = self
+            .client
+            .request(method, self.url(path))
+            .bearer_auth(TOKEN);
         if let Some(b) = body {
             req = req.json(&b);
         }
         let resp = req.send().await.unwrap();
         let status = resp.status().as_u16();
         let text = resp.text().await.unwrap();
-        (status, serde_json::from_str(&text).unwrap_or(Value::String(text)))
+        (
+            status,
+            serde_json::from_str(&text).unwrap_or(Value::String(text)),
+        )
     }
 
     async fn events(&self, path: &str, last_event_id: Option<u64>) -> reqwest::Response {
@@ -184,8 +190,10 @@ async fn typed_events_resume_and_shutdown() {
         .call(
             Method::PUT,
             "/v1/vehicles/r1",
-            Some(json!({"limits": {"v_max": 1.0, "omega_max": 2.0, "a_max": 2.0},
-                        "planner": "pure-pursuit", "update_period": 0.1})),
+            Some(
+                json!({"limits": {"v_max": 1.0, "omega_max": 2.0, "a_max": 2.0},
+                        "planner": "pure-pursuit", "update_period": 0.1}),
+            ),
         )
         .await;
     assert_eq!(st, 201);
@@ -223,11 +231,20 @@ async fn typed_events_resume_and_shutdown() {
         seen.push(m);
     }
     let kinds: Vec<&str> = seen.iter().map(|m| m.event.as_str()).collect();
-    assert!(kinds.contains(&"link") && kinds.contains(&"estimate") && kinds.contains(&"mode"), "{kinds:?}");
+    assert!(
+        kinds.contains(&"link") && kinds.contains(&"estimate") && kinds.contains(&"mode"),
+        "{kinds:?}"
+    );
     let link = seen.iter().find(|m| m.event == "link").unwrap();
-    assert_eq!((link.data["vehicle"].as_str(), link.data["link"].as_str()), (Some("r1"), Some("up")));
+    assert_eq!(
+        (link.data["vehicle"].as_str(), link.data["link"].as_str()),
+        (Some("r1"), Some("up"))
+    );
     let est = seen.iter().find(|m| m.event == "estimate").unwrap();
-    assert_eq!(est.data["estimate"]["covariance"].as_array().unwrap().len(), 49);
+    assert_eq!(
+        est.data["estimate"]["covariance"].as_array().unwrap().len(),
+        49
+    );
     let plan = plan.unwrap();
     assert_eq!(plan.data["vehicle"], "r1");
     assert!(plan.data["seq"].as_u64().unwrap() >= 1);
@@ -267,20 +284,37 @@ async fn cancelling_a_mission_stops_the_vehicle_and_keeps_it_registered() {
         .call(
             Method::PUT,
             "/v1/vehicles/c1",
-            Some(json!({"limits": {"v_max": 1.0, "omega_max": 2.0, "a_max": 2.0},
-                        "planner": "pure-pursuit", "update_period": 0.1})),
+            Some(
+                json!({"limits": {"v_max": 1.0, "omega_max": 2.0, "a_max": 2.0},
+                        "planner": "pure-pursuit", "update_period": 0.1}),
+            ),
         )
         .await;
     assert_eq!(st, 201);
-    let (st, v) = s.call(Method::DELETE, "/v1/vehicles/c1/mission", None).await;
-    assert_eq!((st, v["code"].as_str()), (404, Some("not-found")), "no mission yet");
+    let (st, v) = s
+        .call(Method::DELETE, "/v1/vehicles/c1/mission", None)
+        .await;
+    assert_eq!(
+        (st, v["code"].as_str()),
+        (404, Some("not-found")),
+        "no mission yet"
+    );
     let mission = json!({"target": {"x": 3.0, "y": 1.0, "vx": 0.0, "vy": 0.1}, "t": 0.0});
-    assert_eq!(s.call(Method::PUT, "/v1/vehicles/c1/mission", Some(mission)).await.0, 200);
+    assert_eq!(
+        s.call(Method::PUT, "/v1/vehicles/c1/mission", Some(mission))
+            .await
+            .0,
+        200
+    );
     let mut t = 0.0;
     let mut x = 0.0;
     let moving = loop {
         let (st, v) = s
-            .call(Method::POST, "/v1/vehicles/c1/observations", Some(observation(t, x)))
+            .call(
+                Method::POST,
+                "/v1/vehicles/c1/observations",
+                Some(observation(t, x)),
+            )
             .await;
         assert_eq!(st, 200, "{v}");
         t += 0.1;
@@ -290,7 +324,9 @@ async fn cancelling_a_mission_stops_the_vehicle_and_keeps_it_registered() {
             break p;
         }
     };
-    let (st, v) = s.call(Method::DELETE, "/v1/vehicles/c1/mission", None).await;
+    let (st, v) = s
+        .call(Method::DELETE, "/v1/vehicles/c1/mission", None)
+        .await;
     assert_eq!(st, 200, "{v}");
     assert_eq!(v["target"]["x"], 3.0, "answers the cancelled mission");
     let stopped = events.until("plan").await;
@@ -303,19 +339,29 @@ async fn cancelling_a_mission_stops_the_vehicle_and_keeps_it_registered() {
     assert_eq!(st, 200);
     assert!(v.get("mission").is_none(), "{v}");
     assert_eq!(v["mode"], "stopped");
-    assert_eq!(s.call(Method::GET, "/v1/vehicles/c1/mission", None).await.0, 404);
+    assert_eq!(
+        s.call(Method::GET, "/v1/vehicles/c1/mission", None).await.0,
+        404
+    );
     // A live vehicle's next observations (even carrying a target) do not resurrect it.
     for _ in 0..5 {
         let mut obs = observation(t, x);
         obs["target"] = json!({"x": 2.0, "y": 0.0, "vx": 0.0, "vy": 0.0});
-        let (st, v) = s.call(Method::POST, "/v1/vehicles/c1/observations", Some(obs)).await;
+        let (st, v) = s
+            .call(Method::POST, "/v1/vehicles/c1/observations", Some(obs))
+            .await;
         assert_eq!(st, 200, "{v}");
         assert_eq!(v["plan"]["mode"], "stopped", "{v}");
         t += 0.1;
     }
     let (_, v) = s.call(Method::GET, "/v1/vehicles/c1/plan", None).await;
     assert_eq!(v["seq"], stopped.data["seq"], "no new plan after the stop");
-    assert_eq!(s.call(Method::DELETE, "/v1/vehicles/c1/mission", None).await.0, 404);
+    assert_eq!(
+        s.call(Method::DELETE, "/v1/vehicles/c1/mission", None)
+            .await
+            .0,
+        404
+    );
     let _ = s.stop.send(());
     s.task.await.unwrap().unwrap();
 }

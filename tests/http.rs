@@ -178,7 +178,8 @@ async fn openapi_documents_exactly_the_routes_and_each_answers() {
         .filter(|(_, p)| !p.ends_with("/events")) // streams: tests/events.rs
         .map(|(m, p)| (m.as_str(), p.as_str()))
         .collect();
-    routes.sort_by_key(|(m, _)| *m == "DELETE"); // delete last
+    // Deletes last, the vehicle's after its mission's.
+    routes.sort_by_key(|(m, p)| (*m == "DELETE", *p == "/v1/vehicles/{id}"));
     for (m, p) in routes {
         let path = p.replace("{id}", "r1");
         let body = match (m, p) {

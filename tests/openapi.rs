@@ -106,7 +106,15 @@ fn the_document_is_faithful_to_the_contract() {
         .collect();
     assert_eq!(
         planners,
-        ["potential", "intercept", "decoupled", "barrier", "pure-pursuit", "ppn", "tpn"]
+        [
+            "potential",
+            "intercept",
+            "decoupled",
+            "barrier",
+            "pure-pursuit",
+            "ppn",
+            "tpn"
+        ]
     );
     // Problem answers: named responses in problem+json, referenced by the operations.
     for (name, status) in [

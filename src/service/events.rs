@@ -283,8 +283,7 @@ pub async fn bridge(
             Output::Plan(plan) => publish_plan(&bus, s, plan),
             Output::Estimate { vehicle, estimate } => {
                 let now = tokio::time::Instant::now();
-                if s
-                    .last_estimate
+                if s.last_estimate
                     .is_none_or(|t| now.duration_since(t) >= ESTIMATE_INTERVAL)
                 {
                     s.last_estimate = Some(now);

@@ -24,7 +24,9 @@ use super::openapi::{
     RegisterProblems, SolveProblems, Status, VehicleId, WriteProblems,
 };
 use super::vehicle_state::{Mission, VehicleConfigMsg};
-use crate::wire::{InterceptRequest, InterceptResponse, Observation, Plan, PlanRequest, PlanResponse, Problem};
+use crate::wire::{
+    InterceptRequest, InterceptResponse, Observation, Plan, PlanRequest, PlanResponse, Problem,
+};
 use axum::body::Bytes;
 use axum::extract::rejection::BytesRejection;
 use axum::extract::{DefaultBodyLimit, MatchedPath, Path, Request, State};
@@ -32,13 +34,13 @@ use axum::http::{header, HeaderMap, HeaderValue, Method, StatusCode};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::Router;
-use utoipa::OpenApi as _;
-use utoipa_axum::router::OpenApiRouter;
-use utoipa_axum::routes;
 use serde_json::Value;
 use std::sync::OnceLock;
 use std::time::Instant;
 use tower_http::trace::TraceLayer;
+use utoipa::OpenApi as _;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 
 /// The OpenAPI document (paths from the handlers' annotations, schemas from the wire
 /// types), as the router registers them ([`super::openapi`]).

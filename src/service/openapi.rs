@@ -59,7 +59,8 @@ const PROBLEM_ANSWERS: &[ProblemAnswer] = &[
     ProblemAnswer {
         status: 412,
         name: "PreconditionFailed",
-        description: "`precondition-failed`: `If-Match` does not match the mission's current `ETag`.",
+        description:
+            "`precondition-failed`: `If-Match` does not match the mission's current `ETag`.",
         header: None,
     },
     ProblemAnswer {
@@ -83,7 +84,8 @@ const PROBLEM_ANSWERS: &[ProblemAnswer] = &[
     ProblemAnswer {
         status: 503,
         name: "Unavailable",
-        description: "`overloaded`, `shutting-down`, `storage-unavailable`, `unavailable`, `not-ready`.",
+        description:
+            "`overloaded`, `shutting-down`, `storage-unavailable`, `unavailable`, `not-ready`.",
         header: Some((
             "Retry-After",
             "Seconds (`--retry-after`, default 1).",
@@ -179,11 +181,7 @@ problem_set!(
     [401, 422],
     "The problems of a listing (`limit`, `cursor`)."
 );
-problem_set!(
-    NotReady,
-    [503],
-    "Not ready (shutting down)."
-);
+problem_set!(NotReady, [503], "Not ready (shutting down).");
 
 /// Adds the bearer security scheme, the shared problem responses and the overview.
 struct Components;
@@ -233,7 +231,8 @@ pub struct ApiDoc;
 
 /// The document as pretty JSON with a trailing newline (the form of `api/openapi.json`).
 pub fn to_pretty_json(doc: &serde_json::Value) -> String {
-    let mut s = serde_json::to_string_pretty(doc).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"));
+    let mut s =
+        serde_json::to_string_pretty(doc).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"));
     s.push('\n');
     s
 }
@@ -273,7 +272,10 @@ pub fn add_links(doc: &mut serde_json::Value) {
             continue;
         };
         for op in item.values_mut() {
-            let Some(id) = op.get("operationId").and_then(|v| v.as_str()).map(str::to_string)
+            let Some(id) = op
+                .get("operationId")
+                .and_then(|v| v.as_str())
+                .map(str::to_string)
             else {
                 continue;
             };

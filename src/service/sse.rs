@@ -34,7 +34,9 @@ pub const EVENT_TYPES: [&str; 6] = ["plan", "mode", "estimate", "link", "mission
 pub struct EventQuery {
     /// Comma-separated event types to receive (`plan`, `mode`, `estimate`, `link`,
     /// `mission`); default all. `gap` is always sent.
-    #[param(pattern = r"^(plan|mode|estimate|link|mission|gap)(,(plan|mode|estimate|link|mission|gap))*$")]
+    #[param(
+        pattern = r"^(plan|mode|estimate|link|mission|gap)(,(plan|mode|estimate|link|mission|gap))*$"
+    )]
     pub types: Option<String>,
     /// Resume after this event id (as the `Last-Event-ID` header; the header wins).
     pub last_event_id: Option<u64>,
@@ -84,7 +86,10 @@ fn parse(
             if let Some(bad) = list.iter().find(|s| !EVENT_TYPES.contains(&s.as_str())) {
                 return Err(invalid(
                     "types",
-                    format!("unknown event type `{bad}` (one of {})", EVENT_TYPES.join(", ")),
+                    format!(
+                        "unknown event type `{bad}` (one of {})",
+                        EVENT_TYPES.join(", ")
+                    ),
                 ));
             }
             Some(list)
@@ -121,9 +126,7 @@ fn stream(
                 let e = sub.next().await?;
                 let wanted = e.kind == "gap"
                     || (vehicle.as_deref().is_none_or(|v| v == e.vehicle)
-                        && types
-                            .as_ref()
-                            .is_none_or(|t| t.iter().any(|k| k == e.kind)));
+                        && types.as_ref().is_none_or(|t| t.iter().any(|k| k == e.kind)));
                 if wanted {
                     let msg = SseEvent::default()
                         .id(e.id.to_string())

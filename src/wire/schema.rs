@@ -7,7 +7,13 @@ use utoipa::openapi::schema::{ObjectBuilder, Schema, Type};
 use utoipa::openapi::RefOr;
 
 /// A plan's (and vehicle's) mode.
-pub const MODES: [&str; 5] = ["tracking", "avoiding", "intercepted", "stopped", "infeasible"];
+pub const MODES: [&str; 5] = [
+    "tracking",
+    "avoiding",
+    "intercepted",
+    "stopped",
+    "infeasible",
+];
 
 /// Every stable problem `code` the service answers with.
 pub const PROBLEM_CODES: [&str; 17] = [
@@ -62,7 +68,10 @@ macro_rules! string_enum_schema {
 string_enum_schema!(
     PlannerName,
     "Planner",
-    crate::plan::PlannerKind::ALL.iter().map(|k| k.as_str()).collect(),
+    crate::plan::PlannerKind::ALL
+        .iter()
+        .map(|k| k.as_str())
+        .collect(),
     "A planner's wire name."
 );
 string_enum_schema!(
