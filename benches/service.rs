@@ -149,7 +149,7 @@ fn replan_path(c: &mut Criterion, rt: &tokio::runtime::Runtime, service: &Servic
     };
     let mut cold_ms = Vec::new();
     let mut warm_ms = Vec::new();
-    let mut restart = |t: &mut f64, plan: &mut serde_json::Value| {
+    let restart = |t: &mut f64, plan: &mut serde_json::Value| {
         *t += PERIOD;
         rt.block_on(service.put_mission("replan", &mission(*t)))
             .expect("mission");

@@ -329,10 +329,20 @@ async fn cancelling_a_mission_stops_the_vehicle_and_keeps_it_registered() {
         .await;
     assert_eq!(st, 200, "{v}");
     assert_eq!(v["target"]["x"], 3.0, "answers the cancelled mission");
-    let stopped = events.until("plan").await;
+    // The stopped plan (published by the vehicle's actor) and the `cancelled` mission
+    // event (published by the handler) have no order between them: take both.
+    let (mut stopped, mut cancelled) = (None, None);
+    while stopped.is_none() || cancelled.is_none() {
+        let m = events.next().await.expect("stream open");
+        match m.event.as_str() {
+            "plan" if stopped.is_none() => stopped = Some(m),
+            "mission" if cancelled.is_none() => cancelled = Some(m),
+            _ => {}
+        }
+    }
+    let (stopped, cancelled) = (stopped.unwrap(), cancelled.unwrap());
     assert_eq!(stopped.data["mode"], "stopped");
     assert!(stopped.data["seq"].as_u64() > moving.data["seq"].as_u64());
-    let cancelled = events.until("mission").await;
     assert_eq!(cancelled.data["status"], "cancelled");
     // Still registered, without a mission.
     let (st, v) = s.call(Method::GET, "/v1/vehicles/c1", None).await;

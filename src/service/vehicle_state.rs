@@ -904,7 +904,7 @@ pub fn classify(resp: &Replan, scene: &Scene, period: f64) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::wire::{Metrics, Odometry, PoseFix};
+    use crate::wire::{Odometry, PoseFix};
 
     fn defaults() -> VehicleDefaults {
         VehicleDefaults::default()

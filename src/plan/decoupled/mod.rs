@@ -436,6 +436,9 @@ enum Phase {
 }
 
 /// What follows an avoidance episode.
+// One value per running machine, held in its phase: boxing the plan would only add an
+// allocation per switch.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 enum Next {
     Track(Tracker),

@@ -882,8 +882,8 @@ mod tests {
             let mut q = vec![-0.6, -0.2, 0.05];
             for j in 1..3 {
                 let z = [0.06 * j as f64, 0.02 * j as f64, 0.3, -0.6, -0.2, 0.05];
-                for i in 0..6 {
-                    q.push(z[i] / ms.cs[i]);
+                for (zi, ci) in z.iter().zip(&ms.cs) {
+                    q.push(zi / ci);
                 }
             }
             if !fixed {
