@@ -83,6 +83,7 @@ pub trait Replanner: Send {
 pub fn replanner(kind: PlannerKind, scene: &Scene) -> Result<Box<dyn Replanner>, ValidationError> {
     Ok(match kind {
         PlannerKind::Intercept => Box::new(intercept::InterceptReplanner::new(scene)?),
+        PlannerKind::Barrier => Box::new(super::barrier::BarrierReplanner::new(scene)?),
         _ => Box::new(OneShot::new(kind, scene)),
     })
 }
