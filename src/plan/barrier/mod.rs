@@ -27,8 +27,9 @@
 //!   turn onto the line of sight at `ω_max`.
 //!
 //! A step without a strictly feasible iterate (e.g. a moving obstacle already inside the
-//! buffer) says so (`status: "braking"`) and its plan brakes to a stop within the slew
-//! limits. The run's status is computed from the flown trajectory against the true
+//! buffer) says so: its plan is flown (`status: "relaxed"`) only when its first period
+//! stays clear of the buffered circles and no knot is inside a true boundary; otherwise
+//! (`status: "braking"`) it brakes to a stop within the slew limits. The run's status is computed from the flown trajectory against the true
 //! (moving) obstacle boundaries by [`crate::evaluate::evaluate`]: `collided` when any
 //! boundary is crossed, else `intercepted` or `timeout`.
 //!
@@ -178,7 +179,8 @@ pub fn plan(scene: &Scene) -> Result<PlanOutcome, ValidationError> {
     let steps = replanner.history();
     let iterations: usize = steps.iter().map(|s| s.1.iterations).sum();
     let qp_iterations: usize = steps.iter().map(|s| s.1.qp_iterations).sum();
-    let braking = steps.iter().filter(|s| !s.1.feasible).count();
+    let relaxed = steps.iter().filter(|s| !s.1.feasible).count();
+    let braking = run.replans.iter().filter(|r| r.status == "braking").count();
     let mut status_counts = Map::new();
     let mut seed_counts = Map::new();
     for (_, r) in steps {
@@ -223,6 +225,7 @@ pub fn plan(scene: &Scene) -> Result<PlanOutcome, ValidationError> {
         "steps": steps.len(),
         "sqp_iterations": iterations,
         "qp_iterations": qp_iterations,
+        "relaxed_steps": relaxed,
         "braking_steps": braking,
         "qp_status_counts": status_counts,
         "seed_counts": seed_counts,

@@ -43,9 +43,11 @@
 //! fraction-to-the-boundary rule on the K nearest obstacles of each node; conservative
 //! since the distance is convex), and line-search on the *true* cost, in which a knot
 //! inside a representative circle, or a sub-sample of the applied first period inside
-//! one, costs `+∞`. A cold start (no previous solution, or the shifted one not strictly
-//! feasible) seeds from guidance rollouts toward the predicted meeting point and runs
-//! four times the iterations (a cold start is the one-off initial solve). When no strictly feasible iterate is found (a moving obstacle
+//! one, costs `+∞`. When the shifted solution is not strictly feasible the step also
+//! scores guidance rollouts toward the predicted meeting point and runs twice the
+//! iterations; a cold start (no previous solution: the one-off initial solve) four
+//! times. When no
+//! strictly feasible iterate is found (a moving obstacle
 //! has already entered the buffer) the step is solved on a relaxed barrier (quadratic
 //! extension below `s = δ`) and reported as not feasible; callers brake.
 //!
@@ -97,7 +99,8 @@ pub struct MpcConfig {
     pub terminal_weight: f64,
     /// Width `δ` of the pseudo-Huber terminal penalty (m), the capture radius.
     pub terminal_width: f64,
-    /// SQP iterations of a warm step (a cold step runs four times as many).
+    /// SQP iterations of a warm step (twice as many when the shifted solution is not
+    /// strictly feasible, four times on a cold start).
     pub sqp_iterations: usize,
     /// Obstacle constraint slots per node (the K nearest obstacles).
     pub obstacle_slots: usize,
@@ -423,6 +426,9 @@ pub struct BarrierMpc {
     prev_u: Vec<(f64, f64)>,
     prev_h: Vec<f64>,
     prev_t0: Option<f64>,
+    /// How long the control in force before the step has been held (s): the slew
+    /// budget of the first stage.
+    rate0: f64,
     trust: f64,
     layout: Layout,
     ws: QpWorkspace,
@@ -471,6 +477,7 @@ impl BarrierMpc {
             prev_u: vec![(0.0, 0.0); n],
             prev_h: vec![0.0; n],
             prev_t0: None,
+            rate0: cfg.update_period,
             trust: 0.5,
             layout,
             ws,
@@ -544,6 +551,12 @@ impl BarrierMpc {
         &self.h
     }
 
+    /// Whether the first update period of the last solution stays outside every
+    /// representative circle (fine sub-samples).
+    pub fn applied_period_clear(&self) -> bool {
+        self.applied_clear(&self.u, &self.h)
+    }
+
     fn free_time(&self) -> bool {
         self.cfg.objective == Objective::Intercept
     }
@@ -566,7 +579,7 @@ impl BarrierMpc {
         let (vh, wh) = (self.v_hi(), self.w_hi());
         let mut prev = self.u_prev;
         for (k, c) in u.iter_mut().enumerate() {
-            let dt = Self::rate_dt(&self.h, k, self.cfg.update_period);
+            let dt = Self::rate_dt(&self.h, k, self.rate0);
             let (mut v, mut w) = self.limits.clamp_with_rates(c.0, c.1, prev.0, prev.1, dt);
             v = v.clamp(0.0, vh);
             w = w.clamp(-wh, wh);
@@ -761,7 +774,11 @@ impl BarrierMpc {
             let hi = self.prev_h[i];
             if rest >= hi - 1e-12 {
                 rest -= hi;
+                self.rate0 = hi;
                 continue;
+            }
+            if m == 0 && rest > 1e-12 {
+                self.rate0 = rest;
             }
             self.h[m] = hi - rest;
             self.u_seed[m] = self.prev_u[i];
@@ -815,7 +832,7 @@ impl BarrierMpc {
                 w.clamp(-0.95 * self.limits.omega_max, 0.95 * self.limits.omega_max),
                 prev.0,
                 prev.1,
-                Self::rate_dt(&self.h, k, self.cfg.update_period),
+                Self::rate_dt(&self.h, k, self.rate0),
             );
             self.u_seed[k] = (v, w);
             prev = (v, w);
@@ -864,6 +881,7 @@ impl BarrierMpc {
         let n = self.cfg.horizon_steps;
         self.x0 = *state;
         self.u_prev = self.limits.clamp(u_prev.0, u_prev.1);
+        self.rate0 = self.cfg.update_period;
         let mut best: Option<(Merit, f64, &'static str)> = None;
         let fixed_end = (!self.free_time()).then_some(t_end);
         let warm = self.cfg.warm_start && self.shift_previous(t0, fixed_end);
@@ -897,6 +915,8 @@ impl BarrierMpc {
         }
         let iters = if warm_ok {
             self.cfg.sqp_iterations
+        } else if warm {
+            2 * self.cfg.sqp_iterations
         } else {
             4 * self.cfg.sqp_iterations
         };
@@ -1233,7 +1253,7 @@ impl BarrierMpc {
         ws.b[l.sigma_row] = s_hi;
         ws.b[l.sigma_row + 1] = -s_lo;
         // slew-rate rows
-        let period = self.cfg.update_period;
+        let period = self.rate0;
         let fill_rate = |ws: &mut QpWorkspace,
                          rl: &(usize, Vec<[usize; 4]>),
                          lim: f64,

@@ -48,6 +48,18 @@ fn predict_intercept(
     }
 }
 
+/// Whether every knot of a plan (states at the stage ends) is outside the true
+/// obstacle boundaries.
+fn knots_clear(xs: &[State], h: &[f64], obstacles: &[crate::model::Obstacle]) -> bool {
+    let mut t = 0.0;
+    h.iter().zip(&xs[1..]).all(|(hk, s)| {
+        t += hk;
+        obstacles
+            .iter()
+            .all(|o| o.boundary_distance(s.position(), t) > 0.0)
+    })
+}
+
 /// The barrier planner's replanner (see the module doc).
 pub struct BarrierReplanner {
     settings: BarrierSettings,
@@ -236,7 +248,13 @@ impl Replanner for BarrierReplanner {
         if self.settings.mpc.objective == Objective::Intercept {
             self.t_end = input.t0 + rep.horizon;
         }
-        let trajectory = if rep.feasible {
+        // Not strictly feasible (a knot in a buffer): the plan is still flown when its
+        // first period is clear of the buffered circles and no knot is inside a true
+        // boundary; otherwise the step brakes.
+        let usable = rep.feasible
+            || (mpc.applied_period_clear()
+                && knots_clear(mpc.states(), mpc.stages(), input.obstacles));
+        let trajectory = if usable {
             let (u, xs, h) = (mpc.controls(), mpc.states(), mpc.stages());
             let mut out = Vec::with_capacity(xs.len());
             let mut t = 0.0;
@@ -260,7 +278,14 @@ impl Replanner for BarrierReplanner {
             self.history.push((input.t0, rep));
         }
         Ok(Replan {
-            status: if rep.feasible { "solved" } else { "braking" }.into(),
+            status: if rep.feasible {
+                "solved"
+            } else if usable {
+                "relaxed"
+            } else {
+                "braking"
+            }
+            .into(),
             trajectory,
             t_intercept,
             iterations: rep.iterations,
