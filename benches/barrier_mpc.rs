@@ -434,7 +434,10 @@ fn main() {
         println!(
             "| {i} | {} | {} | {} | {} | {} | {} | {} | {} |",
             c.obstacles.len(),
-            c.obstacles.iter().filter(|o| o.vx != 0.0 || o.vy != 0.0).count(),
+            c.obstacles
+                .iter()
+                .filter(|o| o.vx != 0.0 || o.vy != 0.0)
+                .count(),
             c.target.turn_rate != 0.0,
             resp.status,
             tc.map_or("—".into(), |t| format!("{t:.3}")),

@@ -82,20 +82,10 @@ fn no_obstacle_matches_the_intercept_optimum() {
         ))
         .unwrap();
         let t_star = free.t_intercept.expect("intercept solvable");
-        if std::env::var("BARRIER_DEBUG").is_ok() {
-            for st in resp.solver["per_step"].as_array().unwrap() {
-                eprintln!("{st}");
-            }
-            let tr = &resp.trajectory;
-            for p in tr.iter().step_by(5) {
-                eprintln!("t {:.2} v {:.3} w {:.3}", p.t, p.v, p.omega);
-            }
-            let ft = &free.trajectory;
-            for p in ft.iter().step_by(10) {
-                eprintln!("opt t {:.2} v {:.3} w {:.3}", p.t, p.v, p.omega);
-            }
-        }
-        eprintln!("case {i}: T_mpc {t_mpc:.4} T* {t_star:.4} ratio {:.4}", t_mpc / t_star);
+        eprintln!(
+            "case {i}: T_mpc {t_mpc:.4} T* {t_star:.4} ratio {:.4}",
+            t_mpc / t_star
+        );
         assert!(
             (t_mpc - t_star).abs() <= 0.02 * t_star,
             "case {i}: T_mpc {t_mpc} vs T* {t_star}"
@@ -210,7 +200,11 @@ fn random_scenes_are_intercepted_without_collision() {
             ok += 1;
         }
     }
-    assert!(ok >= 11, "{ok} of {} intercepted collision-free", reqs.len());
+    assert!(
+        ok >= 11,
+        "{ok} of {} intercepted collision-free",
+        reqs.len()
+    );
 }
 
 /// The thesis' chapter-5 formulation stays selectable (`speed_barrier: "log"`): it
@@ -271,27 +265,5 @@ proptest! {
             prop_assert!(r.metrics.collisions > 0);
         }
         prop_assert!(["intercepted", "timeout", "collided"].contains(&r.status.as_str()));
-    }
-}
-
-#[test]
-fn debug_open_loop_convergence() {
-    use pursuit::model::{Limits, State, TargetMotion};
-    use pursuit::plan::barrier::{BarrierMpc, MpcConfig};
-    if std::env::var("BARRIER_DEBUG").is_err() {
-        return;
-    }
-    let lim = Limits { v_max: 1.0, omega_max: 2.0, a_max: None, alpha_max: None };
-    let tg = TargetMotion { x: 4.0, y: 1.5, vx: 0.1, vy: 0.2, turn_rate: 0.0 };
-    let n: usize = std::env::var("BARRIER_N").map(|s| s.parse().unwrap()).unwrap_or(24);
-    let cfg = MpcConfig { horizon_steps: n, terminal_width: 0.05, min_stage: 0.001, ..MpcConfig::default() };
-    let mut mpc = BarrierMpc::new(cfg, lim, Weights::default(), tg, vec![]);
-    let s = State::at_rest(0.0, 0.0, 0.0);
-    for i in 0..200 {
-        let r = mpc.step(&s, 0.0, (0.0, 0.0), 7.0);
-        if i % 10 == 0 || i < 10 {
-            let vs: Vec<String> = mpc.controls().iter().step_by(4).map(|c| format!("{:.2}", c.0)).collect();
-            eprintln!("{i} T {:.4} cost {:.5} e {:.4} it {} seed {} v {:?}", r.horizon, r.cost, r.terminal_error, r.iterations, r.seed, vs);
-        }
     }
 }

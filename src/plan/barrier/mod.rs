@@ -185,7 +185,10 @@ pub fn plan(scene: &Scene) -> Result<PlanOutcome, ValidationError> {
     let mut seed_counts = Map::new();
     for (_, r) in steps {
         count(&mut status_counts, r.qp_status);
-        count(&mut seed_counts, if r.seed == "warm" { "warm" } else { "fresh" });
+        count(
+            &mut seed_counts,
+            if r.seed == "warm" { "warm" } else { "fresh" },
+        );
     }
     let per_step: Vec<Value> = steps
         .iter()

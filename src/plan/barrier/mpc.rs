@@ -518,11 +518,7 @@ impl BarrierMpc {
                 r: o.representative_radius(),
             });
         }
-        self.obstacle_speed = self
-            .discs
-            .iter()
-            .map(|d| d.vel.norm())
-            .fold(0.0, f64::max);
+        self.obstacle_speed = self.discs.iter().map(|d| d.vel.norm()).fold(0.0, f64::max);
     }
 
     /// Forgets the previous solution (the next step is a cold start).
@@ -842,11 +838,7 @@ impl BarrierMpc {
 
     /// Scores `u_seed` (projected); keeps it in `u` when it beats `best` under the
     /// strict merit, or under the relaxed one while no strict seed is known.
-    fn try_seed(
-        &mut self,
-        name: &'static str,
-        best: &mut Option<(Merit, f64, &'static str)>,
-    ) {
+    fn try_seed(&mut self, name: &'static str, best: &mut Option<(Merit, f64, &'static str)>) {
         let mut u = std::mem::take(&mut self.u_seed);
         self.project(&mut u);
         Self::rollout(&self.x0, &self.h, &u, &mut self.xs_try);
@@ -1002,8 +994,7 @@ impl BarrierMpc {
                 for k in 0..n {
                     self.u_try[k] = (
                         (self.u[k].0 + alpha * self.z[col_v(k)]).clamp(0.0, self.v_hi()),
-                        (self.u[k].1 + alpha * self.z[col_w(k)])
-                            .clamp(-self.w_hi(), self.w_hi()),
+                        (self.u[k].1 + alpha * self.z[col_w(k)]).clamp(-self.w_hi(), self.w_hi()),
                     );
                 }
                 Self::rollout(&self.x0, &self.h_try, &self.u_try, &mut self.xs_try);

@@ -85,12 +85,13 @@ impl BarrierReplanner {
     /// [`ValidationError`] for options out of range (`options.<name>`).
     pub fn new(scene: &Scene) -> Result<Self, ValidationError> {
         let settings = BarrierSettings::from_scene(scene)?;
-        let intercept_settings = InterceptSettings::from_options(&scene.options)
-            .ok()
-            .map(|mut s| {
-                s.capture_radius = scene.capture_radius;
-                s
-            });
+        let intercept_settings =
+            InterceptSettings::from_options(&scene.options)
+                .ok()
+                .map(|mut s| {
+                    s.capture_radius = scene.capture_radius;
+                    s
+                });
         Ok(Self {
             settings,
             limits: scene.limits,
@@ -154,7 +155,10 @@ impl BarrierReplanner {
             let (t, src) = match objective {
                 Objective::LogSpeed => match self.intercept_time(s, target) {
                     Some(t) => (t, "intercept-solve"),
-                    None => (predict_intercept(s, cruise, wmax, target, 1.0), "cruise-bound"),
+                    None => (
+                        predict_intercept(s, cruise, wmax, target, 1.0),
+                        "cruise-bound",
+                    ),
                 },
                 Objective::Intercept => (
                     predict_intercept(s, self.limits.v_max, wmax, target, 0.5),
@@ -183,9 +187,7 @@ impl BarrierReplanner {
         let mut out = Vec::new();
         let mut t = 0.0;
         for _ in 0..1000 {
-            let (v, w) = self
-                .limits
-                .clamp_with_rates(0.0, 0.0, st.v, st.omega, dt);
+            let (v, w) = self.limits.clamp_with_rates(0.0, 0.0, st.v, st.omega, dt);
             st.v = v;
             st.omega = w;
             out.push(TrajectoryPoint::from_state(t, &st));
@@ -272,8 +274,8 @@ impl Replanner for BarrierReplanner {
         } else {
             self.braking_plan(&s)
         };
-        let t_intercept = (rep.feasible && rep.terminal_error <= self.capture_radius)
-            .then_some(rep.horizon);
+        let t_intercept =
+            (rep.feasible && rep.terminal_error <= self.capture_radius).then_some(rep.horizon);
         if self.record {
             self.history.push((input.t0, rep));
         }
