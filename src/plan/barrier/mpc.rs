@@ -18,9 +18,13 @@
 //! (distance `d` to the moving representative centre, `r_rep` its radius with buffer,
 //! `d_inf` the influence distance), `φ(s) = −ln s + s − 1` for `s < 1` and `0` beyond
 //! (a C¹ log barrier that vanishes at the edge of the influence zone), the control
-//! barrier `ψ(r) = −ln(1 − r²)`, and the terminal penalty
-//! `Φ(e) = w_T(√(‖e‖² + δ²) − δ)`, `w_T = terminal_weight · wd`, `δ` the capture radius,
-//! which stands for the intercept condition `p(T) = p_tgt(T)`. In the intercept
+//! barrier `ψ(r) = −ln(1 − r²)`, and the terminal penalty standing for the intercept
+//! condition `p(T) = p_tgt(T)`, `w_T = terminal_weight · wd`, `δ` the capture radius:
+//! the pseudo-Huber `Φ(e) = w_T(√(‖e‖² + δ²) − δ)` (quadratic near the target, linear far
+//! from it, so that a far target's pull does not swamp the obstacle barrier), plus, with
+//! free `T`, `κ‖e‖²` with `κ = max(wd·T, w_T/(8δ))` (`T` at the step's start): a
+//! terminal penalty that grew slower than the tracking integral (`≈ wd‖e‖²T/3`) and the
+//! barriers would let a far target be given up by shrinking `T`. In the intercept
 //! objective the limits `0 ≤ v ≤ v_max`, `|ω| ≤ ω_max` (and the slew limits) are hard
 //! box rows of the QP and the only log barriers are the obstacles'.
 //!
@@ -70,6 +74,9 @@ const FRACTION_TO_BOUNDARY: f64 = 0.1;
 const FINE_CHECK_STEP: f64 = 0.01;
 /// Largest change of the stage scale `σ` per iteration, times the trust radius.
 const SIGMA_STEP: f64 = 0.5;
+/// Floor of the free-time quadratic terminal weight `κ`, as a share of the terminal
+/// curvature `w_T/δ` (module doc).
+const KAPPA_SHARE: f64 = 0.125;
 /// Line-search step lengths.
 const ALPHAS: [f64; 5] = [1.0, 0.5, 0.25, 0.1, 0.03];
 
@@ -429,6 +436,8 @@ pub struct BarrierMpc {
     /// How long the control in force before the step has been held (s): the slew
     /// budget of the first stage.
     rate0: f64,
+    /// Quadratic terminal weight of the free-time objective (module doc).
+    kappa: f64,
     trust: f64,
     layout: Layout,
     ws: QpWorkspace,
@@ -478,6 +487,7 @@ impl BarrierMpc {
             prev_h: vec![0.0; n],
             prev_t0: None,
             rate0: cfg.update_period,
+            kappa: 0.0,
             trust: 0.5,
             layout,
             ws,
@@ -668,7 +678,7 @@ impl BarrierMpc {
             let e2 = (p - self.target.position(tau)).norm_squared();
             j += wk * self.w.wd * e2;
             if k + 1 == n {
-                j += w_term * ((e2 + delta * delta).sqrt() - delta);
+                j += w_term * ((e2 + delta * delta).sqrt() - delta) + self.kappa * e2;
             }
             for d in &self.discs {
                 let s = ((p - d.center(tau)).norm() - d.r) / d_inf;
@@ -877,10 +887,19 @@ impl BarrierMpc {
         let mut best: Option<(Merit, f64, &'static str)> = None;
         let fixed_end = (!self.free_time()).then_some(t_end);
         let warm = self.cfg.warm_start && self.shift_previous(t0, fixed_end);
+        if !warm {
+            self.set_horizon(t_end);
+        }
+        self.kappa = if self.free_time() {
+            (self.w.wd * self.h.iter().sum::<f64>()).max(
+                KAPPA_SHARE * self.cfg.terminal_weight * self.w.wd
+                    / self.cfg.terminal_width.max(1e-6),
+            )
+        } else {
+            0.0
+        };
         if warm {
             self.try_seed("warm", &mut best);
-        } else {
-            self.set_horizon(t_end);
         }
         let warm_ok = matches!(best, Some((Merit::Strict, _, _)));
         if !warm_ok {
@@ -1067,6 +1086,7 @@ impl BarrierMpc {
         let (vh, wh) = (self.v_hi(), self.w_hi());
         let tr = self.trust;
         let free = self.free_time();
+        let kappa = self.kappa;
         let (wt, wd, wv, wb) = (self.w.wt, self.w.wd, self.w.wv, self.w.wb);
         let mu = 1e-6;
         let l = &self.layout;
@@ -1118,13 +1138,14 @@ impl BarrierMpc {
             if k + 1 == n {
                 // pseudo-Huber terminal penalty: exact (PSD) Hessian
                 let rho = (e.norm_squared() + delta * delta).sqrt();
-                let gt = w_term * e / rho;
-                g += gt;
                 let c = w_term / rho;
                 let c3 = w_term / (rho * rho * rho);
-                hxx += c - c3 * e.x * e.x;
+                hxx += c - c3 * e.x * e.x + 2.0 * kappa;
                 hxy += -c3 * e.x * e.y;
-                hyy += c - c3 * e.y * e.y;
+                hyy += c - c3 * e.y * e.y + 2.0 * kappa;
+                let gt = w_term * e / rho + 2.0 * kappa * e;
+                let c = c + 2.0 * kappa;
+                g += gt;
                 q_s += -gt.dot(&vt) * dtau;
                 p_s += c * vt.norm_squared() * dtau * dtau;
             }
