@@ -25,7 +25,7 @@
 
 use optimization_engine::constraints::Rectangle;
 use optimization_engine::panoc::{PANOCCache, PANOCOptimizer};
-use optimization_engine::{Optimizer, Problem, SolverError};
+use optimization_engine::{Problem, SolverError};
 use pursuit::model::unicycle::exact_step;
 use pursuit::model::{Limits, Obstacle, State, TargetMotion, Vec2};
 use pursuit::plan::barrier::mpc::arc_terms;
