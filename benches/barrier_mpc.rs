@@ -23,6 +23,9 @@
 //!
 //! Run: `cargo bench --bench barrier_mpc` (release).
 
+// index loops over stages, states and controls read as the formulas they implement
+#![allow(clippy::needless_range_loop)]
+
 use optimization_engine::constraints::Rectangle;
 use optimization_engine::panoc::{PANOCCache, PANOCOptimizer};
 use optimization_engine::{Problem, SolverError};

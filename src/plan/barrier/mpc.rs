@@ -1272,12 +1272,11 @@ impl BarrierMpc {
                          get: &dyn Fn(usize) -> f64,
                          prev0: f64| {
             let (base, ids) = rl;
-            for k in 0..n {
+            for (k, &id) in ids.iter().enumerate().take(n) {
                 let cur = get(k);
                 let before = if k == 0 { prev0 } else { get(k - 1) };
                 let diff = cur - before;
                 let cap = lim * Self::rate_dt(&self.h, k, period);
-                let id = ids[k];
                 ws.a_vals[id[0]] = 1.0;
                 ws.a_vals[id[2]] = -1.0;
                 if id[1] != NONE {
