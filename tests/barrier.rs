@@ -46,8 +46,11 @@ const FREE: &str = r#"{
   "planner": "barrier"
 }"#;
 
-/// Obstacle-free cases: (pursuer x, y, θ; target x, y, vx, vy, turn rate).
-const FREE_CASES: [(f64, f64, f64, f64, f64, f64, f64, f64); 5] = [
+/// An obstacle-free case: pursuer x, y, θ; target x, y, vx, vy, turn rate.
+type FreeCase = (f64, f64, f64, f64, f64, f64, f64, f64);
+
+/// Obstacle-free cases.
+const FREE_CASES: [FreeCase; 5] = [
     (0.0, 0.0, 0.0, 4.0, 1.5, 0.1, 0.2, 0.0),
     (0.0, 0.0, 3.0, 3.0, 0.5, 0.0, 0.0, 0.0),
     (0.0, 0.0, 1.5, 5.0, -2.0, -0.3, 0.2, 0.0),
