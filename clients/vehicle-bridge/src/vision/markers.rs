@@ -207,9 +207,11 @@ impl TagMap {
             match (body, o.polygon.is_some(), o.radius.is_some(), corners) {
                 (true, true, false, false) | (true, false, true, false) => {}
                 (false, false, false, true) if o.corners.len() >= 3 => {}
-                _ => return Err(format!(
+                _ => {
+                    return Err(format!(
                     "{path}: give `markers` with `polygon` or `radius`, or three or more `corners`"
-                )),
+                ))
+                }
             }
             if let Some(p) = &o.polygon {
                 Obstacle::polygon(p.clone())
