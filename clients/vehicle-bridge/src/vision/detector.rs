@@ -388,9 +388,13 @@ impl Detector {
             {
                 continue;
             }
-            // The crate's order is [TR, BR, BL, TL] of the tag as printed.
-            let q = &d.quad.corners;
-            let corners = [3, 0, 1, 2].map(|i| [q[i].x as f64, q[i].y as f64]);
+            // The crate keeps the quad's corners in image order and puts the decoded
+            // rotation into the homography only: the printed tag's corners are the
+            // homography's images of the tag-frame corners (x right, y down).
+            let corners = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)].map(|(x, y)| {
+                let p = d.quad.homography_project(x, y);
+                [p.x as f64, p.y as f64]
+            });
             if corners
                 .iter()
                 .any(|c| !(c[0] >= b && c[1] >= b && c[0] <= w - 1.0 - b && c[1] <= h - 1.0 - b))
