@@ -13,15 +13,6 @@ use pursuit::plan::intercept::cases::{named, warm_case};
 use pursuit::plan::intercept::solve;
 use std::time::Instant;
 
-fn lim(v: f64, w: f64) -> Limits {
-    Limits {
-        v_max: v,
-        omega_max: w,
-        a_max: None,
-        alpha_max: None,
-    }
-}
-
 /// Median wall time (s) of `k` runs of `f`.
 fn median_of(k: usize, mut f: impl FnMut()) -> f64 {
     let mut t: Vec<f64> = (0..k)
@@ -102,7 +93,7 @@ fn intercept(c: &mut Criterion) {
                     law,
                     3.0,
                     &State::at_rest(0.0, 0.0, 0.0),
-                    &lim(1.0, 1.5),
+                    &Limits::new(1.0, 1.5),
                     black_box(&tg),
                     0.05,
                     0.01,

@@ -10,15 +10,6 @@ use pursuit::plan::intercept::{
 use pursuit::plan::Weights;
 use pursuit::wire::{parse_json, InterceptRequest, PlanRequest};
 
-fn lim(v: f64, w: f64) -> Limits {
-    Limits {
-        v_max: v,
-        omega_max: w,
-        a_max: None,
-        alpha_max: None,
-    }
-}
-
 /// A problem with modest settings so the suite stays fast in debug builds.
 fn problem(st: State, l: Limits, tg: TargetMotion, w: Weights) -> InterceptProblem {
     let mut p = InterceptProblem::new(st, l, tg, w);
@@ -31,13 +22,13 @@ fn problem(st: State, l: Limits, tg: TargetMotion, w: Weights) -> InterceptProbl
 /// [`problem`] from rest at the origin heading along +x, with `v_max` 1 m/s and
 /// `omega_max` 1 rad/s.
 fn unit_problem(tg: TargetMotion, w: Weights) -> InterceptProblem {
-    problem(State::at_rest(0.0, 0.0, 0.0), lim(1.0, 1.0), tg, w)
+    problem(State::at_rest(0.0, 0.0, 0.0), Limits::new(1.0, 1.0), tg, w)
 }
 
 fn crossing() -> InterceptProblem {
     problem(
         State::at_rest(0.0, 0.0, 0.0),
-        lim(2.0, 2.0),
+        Limits::new(2.0, 2.0),
         TargetMotion::constant_velocity(3.0, 1.5, -0.2, 0.4),
         Weights::default(),
     )
@@ -86,7 +77,7 @@ fn stationary_target_dead_ahead_matches_closed_form() {
     ] {
         let p = problem(
             State::at_rest(1.0, -1.0, 0.0),
-            lim(vmax, 2.0),
+            Limits::new(vmax, 2.0),
             TargetMotion::stationary(1.0 + d, -1.0),
             w,
         );
@@ -120,14 +111,14 @@ fn crossing_and_behind_targets_converge_with_small_residuals() {
         // Target faster than the pursuer along one axis, coming closer.
         problem(
             State::at_rest(0.0, 0.0, 0.0),
-            lim(1.0, 1.5),
+            Limits::new(1.0, 1.5),
             TargetMotion::constant_velocity(5.0, -2.0, -1.0, 1.2),
             Weights::default(),
         ),
         // Manoeuvring target.
         problem(
             State::at_rest(0.0, 0.0, 0.5),
-            lim(1.0, 1.0),
+            Limits::new(1.0, 1.0),
             TargetMotion {
                 x: 3.0,
                 y: 2.0,
@@ -247,7 +238,7 @@ fn lower_bound_formula_and_every_intercept_respects_it() {
         };
         let p = problem(
             State::at_rest(0.0, 0.0, 6.0 * rnd()),
-            lim(1.0, 1.0 + rnd()),
+            Limits::new(1.0, 1.0 + rnd()),
             tg,
             Weights::default(),
         );

@@ -81,6 +81,16 @@ impl Default for Limits {
 }
 
 impl Limits {
+    /// Speed and turn-rate limits (m/s, rad/s) without rate limits.
+    pub fn new(v_max: f64, omega_max: f64) -> Self {
+        Self {
+            v_max,
+            omega_max,
+            a_max: None,
+            alpha_max: None,
+        }
+    }
+
     /// Checks the limits are finite and positive.
     ///
     /// # Errors

@@ -13,15 +13,6 @@ use crate::model::{Limits, State, TargetMotion, Vec2};
 use crate::plan::replan::ReplanInput;
 use crate::plan::Weights;
 
-fn lim(v: f64, w: f64) -> Limits {
-    Limits {
-        v_max: v,
-        omega_max: w,
-        a_max: None,
-        alpha_max: None,
-    }
-}
-
 fn weights(wt: f64, wd: f64, wv: f64) -> Weights {
     Weights {
         wt,
@@ -54,7 +45,7 @@ pub fn named() -> Vec<(String, InterceptProblem)> {
             "stationary_ahead",
             InterceptProblem::new(
                 at(0.0, 0.0, 0.0),
-                lim(3.0, 2.0),
+                Limits::new(3.0, 2.0),
                 TargetMotion::stationary(2.0, 0.0),
                 w,
             ),
@@ -63,7 +54,7 @@ pub fn named() -> Vec<(String, InterceptProblem)> {
             "stationary_behind",
             InterceptProblem::new(
                 at(0.0, 0.0, 0.0),
-                lim(1.0, 1.0),
+                Limits::new(1.0, 1.0),
                 TargetMotion::stationary(-3.0, 0.4),
                 w,
             ),
@@ -72,7 +63,7 @@ pub fn named() -> Vec<(String, InterceptProblem)> {
             "crossing",
             InterceptProblem::new(
                 at(0.0, 0.0, 0.0),
-                lim(2.0, 2.0),
+                Limits::new(2.0, 2.0),
                 TargetMotion::constant_velocity(3.0, 1.5, -0.2, 0.4),
                 w,
             ),
@@ -81,7 +72,7 @@ pub fn named() -> Vec<(String, InterceptProblem)> {
             "behind_moving",
             InterceptProblem::new(
                 at(0.0, 0.0, 0.0),
-                lim(1.0, 1.0),
+                Limits::new(1.0, 1.0),
                 TargetMotion::constant_velocity(-3.0, 0.5, 0.0, 0.3),
                 w,
             ),
@@ -90,7 +81,7 @@ pub fn named() -> Vec<(String, InterceptProblem)> {
             "receding",
             InterceptProblem::new(
                 at(0.0, 0.0, 0.3),
-                lim(1.5, 1.5),
+                Limits::new(1.5, 1.5),
                 TargetMotion::constant_velocity(4.0, 1.0, 0.8, 0.2),
                 w,
             ),
@@ -99,7 +90,7 @@ pub fn named() -> Vec<(String, InterceptProblem)> {
             "approaching_fast",
             InterceptProblem::new(
                 at(0.0, 0.0, 0.0),
-                lim(1.0, 1.5),
+                Limits::new(1.0, 1.5),
                 TargetMotion::constant_velocity(5.0, -2.0, -1.0, 1.2),
                 w,
             ),
@@ -108,7 +99,7 @@ pub fn named() -> Vec<(String, InterceptProblem)> {
             "turning",
             InterceptProblem::new(
                 at(0.0, 0.0, 0.5),
-                lim(1.0, 1.0),
+                Limits::new(1.0, 1.0),
                 TargetMotion {
                     x: 3.0,
                     y: 2.0,
@@ -123,7 +114,7 @@ pub fn named() -> Vec<(String, InterceptProblem)> {
             "heavy_wd",
             InterceptProblem::new(
                 at(0.0, 0.0, 1.0),
-                lim(1.5, 2.0),
+                Limits::new(1.5, 2.0),
                 TargetMotion::constant_velocity(4.0, -1.0, 0.2, 0.3),
                 weights(1.0, 8.0, 1.0),
             ),
@@ -132,7 +123,7 @@ pub fn named() -> Vec<(String, InterceptProblem)> {
             "heavy_wv",
             InterceptProblem::new(
                 at(0.0, 0.0, -0.5),
-                lim(1.5, 2.0),
+                Limits::new(1.5, 2.0),
                 TargetMotion::constant_velocity(3.0, 2.0, -0.3, 0.1),
                 weights(1.0, 1.0, 8.0),
             ),
@@ -140,7 +131,7 @@ pub fn named() -> Vec<(String, InterceptProblem)> {
     ];
     let mut fixed = InterceptProblem::new(
         at(0.0, 0.0, 0.0),
-        lim(2.0, 2.0),
+        Limits::new(2.0, 2.0),
         TargetMotion::constant_velocity(3.0, 1.5, -0.2, 0.4),
         w,
     );
@@ -187,7 +178,7 @@ pub fn random(count: usize, seed: u64) -> Vec<(String, InterceptProblem)> {
             let w = weights(0.2 + 1.8 * u(), 8.0 * u(), 0.1 + 7.9 * u());
             let mut prob = InterceptProblem::new(
                 State::at_rest(0.0, 0.0, tau * u() - std::f64::consts::PI),
-                lim(v_max, omega_max),
+                Limits::new(v_max, omega_max),
                 tg,
                 w,
             );
