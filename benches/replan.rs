@@ -212,9 +212,154 @@ fn bench(c: &mut Criterion) {
     }
 }
 
+/// The kind of a warm decoupled replan, from its `solver` figures: `event` when it
+/// re-solved, planned a switch or re-anchored (drift, a changed world), else `carry`.
+fn is_event(r: &pursuit::plan::replan::Replan) -> bool {
+    let n = |k: &str| r.solver[k].as_u64().unwrap_or(0);
+    !r.solver["event"].is_null() || n("intercept_solves") > 0 || n("switch_plans") > 0
+}
+
+/// The decoupled scenes of the event table: the bench scenes with obstacles and the
+/// four chapter-4 obstacle scenarios.
+fn event_scenes() -> Vec<(String, serde_json::Value)> {
+    let mut out: Vec<(String, serde_json::Value)> = scenes()
+        .into_iter()
+        .filter(|(n, _)| *n != "free")
+        .map(|(n, r)| (n.to_string(), r))
+        .collect();
+    for name in ["single-static", "corridor", "crossing", "populated"] {
+        let path = format!(
+            "{}/scenarios/obstacles-{name}.json",
+            env!("CARGO_MANIFEST_DIR")
+        );
+        let text = std::fs::read_to_string(&path).expect("scenario file");
+        out.push((
+            name.into(),
+            serde_json::from_str(&text).expect("scenario json"),
+        ));
+    }
+    out
+}
+
+/// Decoupled replans by kind (ms): cold, warm without event, warm event replans, the
+/// same warm replans with every estimate 5 cm off the plan's prediction at every 5th
+/// replan (drift events), those with one decision per replan
+/// (`options.replan_decisions`), and the [`pursuit::plan::replan::bounded`] replanner
+/// with a 2 ms budget (and one decision per replan) run in real time on the drifted
+/// inputs (latency seen by the caller).
+fn decoupled_events() {
+    use pursuit::plan::replan::bounded::Bounded;
+    println!();
+    println!("Decoupled replans by kind (ms; one run per row, side by side)");
+    println!();
+    println!(
+        "| scene | replans | cold p50 | warm no-event p50 / p99 | event p50 / p99 / max (n) | all warm p99 | drifted all p99 / max (events) | drifted, 1 decision/replan p99 / max | bounded 2 ms p99 / max (carried) | cold/warm p50 | cold/event p50 |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    for (name, req) in event_scenes() {
+        let (scene, inputs) = setup(PlannerKind::Decoupled, &req);
+        if inputs.len() < 2 {
+            continue;
+        }
+        let mut rp = replanner(PlannerKind::Decoupled, &scene).expect("replanner");
+        let (cold, _) = pass(rp.as_mut(), &inputs, true);
+        // warm, split by kind
+        rp.reset();
+        rp.replan(&inputs[0].get()).expect("replan");
+        let (mut quiet, mut events, mut all) = (Vec::new(), Vec::new(), Vec::new());
+        for inp in &inputs[1..] {
+            let start = Instant::now();
+            let r = rp.replan(&inp.get()).expect("replan");
+            let ms = start.elapsed().as_secs_f64() * 1e3;
+            all.push(ms);
+            if is_event(&r) {
+                events.push(ms);
+            } else {
+                quiet.push(ms);
+            }
+            black_box(r);
+        }
+        // drifted estimates: every 5th one 5 cm sideways of the flown state
+        let drifted: Vec<Input> = inputs
+            .iter()
+            .enumerate()
+            .map(|(i, inp)| {
+                let mut state = inp.state;
+                if i % 5 == 4 {
+                    state.x -= 0.05 * state.theta.sin();
+                    state.y += 0.05 * state.theta.cos();
+                }
+                Input {
+                    t0: inp.t0,
+                    state,
+                    aim: inp.aim,
+                    obstacles: inp.obstacles.clone(),
+                }
+            })
+            .collect();
+        rp.reset();
+        rp.replan(&drifted[0].get()).expect("replan");
+        let (mut noisy, mut noisy_events) = (Vec::new(), 0usize);
+        for inp in &drifted[1..] {
+            let start = Instant::now();
+            let r = rp.replan(&inp.get()).expect("replan");
+            noisy.push(start.elapsed().as_secs_f64() * 1e3);
+            noisy_events += usize::from(is_event(&r));
+        }
+        // the same with one decision per replan (`options.replan_decisions`)
+        let mut spread_scene = scene.clone();
+        spread_scene
+            .options
+            .0
+            .insert("replan_decisions".into(), json!(1));
+        let mut spread = replanner(PlannerKind::Decoupled, &spread_scene).expect("replanner");
+        let (spread_ms, _) = pass(spread.as_mut(), &drifted, false);
+        // the bounded replanner in real time (one replan per period of wall time)
+        let inner = replanner(PlannerKind::Decoupled, &spread_scene).expect("replanner");
+        let mut bounded = Bounded::new(inner, 0.002).expect("budget");
+        bounded.replan(&drifted[0].get()).expect("replan");
+        let (mut seen, mut carried) = (Vec::new(), 0usize);
+        for inp in &drifted[1..] {
+            let start = Instant::now();
+            let r = bounded.replan(&inp.get()).expect("replan");
+            let elapsed = start.elapsed();
+            seen.push(elapsed.as_secs_f64() * 1e3);
+            carried += usize::from(!r.solver["carried"].is_null());
+            black_box(r);
+            std::thread::sleep(Duration::from_secs_f64(PERIOD).saturating_sub(elapsed));
+        }
+        let p = percentile;
+        println!(
+            "| {name} | {} | {:.3} | {:.4} / {:.4} | {:.3} / {:.3} / {:.3} ({}) | {:.3} | {:.3} / {:.3} ({noisy_events}) | {:.3} / {:.3} | {:.3} / {:.3} ({carried}) | {:.0}× | {:.1}× |",
+            inputs.len(),
+            p(&cold, 0.5),
+            p(&quiet, 0.5),
+            p(&quiet, 0.99),
+            p(&events, 0.5),
+            p(&events, 0.99),
+            p(&events, 1.0),
+            events.len(),
+            p(&all, 0.99),
+            p(&noisy, 0.99),
+            p(&noisy, 1.0),
+            p(&spread_ms, 0.99),
+            p(&spread_ms, 1.0),
+            p(&seen, 0.99),
+            p(&seen, 1.0),
+            p(&cold, 0.5) / p(&quiet, 0.5),
+            p(&cold, 0.5) / p(&events, 0.5),
+        );
+    }
+}
+
 criterion_group!(benches, bench);
 
 fn main() {
+    if std::env::args().any(|a| a == "--decoupled-events") {
+        decoupled_events();
+        return;
+    }
     benches();
+    decoupled_events();
     Criterion::default().configure_from_args().final_summary();
 }

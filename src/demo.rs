@@ -74,7 +74,20 @@ pub struct DemoArgs {
     /// The service's replan period for the vehicle, s (default: the scenario's).
     #[arg(long, value_name = "SECONDS")]
     pub update_period: Option<f64>,
+    /// The planner (default: the scenario's).
+    #[arg(long, value_name = "NAME")]
+    pub planner: Option<String>,
+    /// Wall-clock budget of one replan, s (`options.replan_budget`: a late solve is
+    /// answered with the carried plan); `0` answers every replan synchronously. Default
+    /// with `--realtime`: the scenario's, else [`REALTIME_BUDGET_SHARE`] of the update
+    /// period.
+    #[arg(long, value_name = "SECONDS")]
+    pub replan_budget: Option<f64>,
 }
+
+/// Share of the update period a real-time replan may take by default (the rest is
+/// left for the transport and the vehicle's control tick).
+pub const REALTIME_BUDGET_SHARE: f64 = 0.4;
 
 fn default_vehicle() -> String {
     "pursuer-1".into()
@@ -494,6 +507,17 @@ pub async fn run_scenario(
     options
         .entry("capture_radius")
         .or_insert(json!(scenario.capture_radius));
+    if realtime {
+        // the vehicle never waits: a late solve is answered with the carried plan
+        options
+            .entry("replan_budget")
+            .or_insert(json!(REALTIME_BUDGET_SHARE * scenario.update_period));
+        // the decoupled planner spreads an event's decisions over the next replans
+        // (its plans then cover at least 1 s: enough for periods up to 0.5 s)
+        if scenario.update_period <= 0.5 {
+            options.entry("replan_decisions").or_insert(json!(1));
+        }
+    }
     let mut vehicle_body = json!({
         "limits": scenario.limits,
         "planner": scenario.planner,
@@ -802,6 +826,16 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     }
     if let Some(p) = args.update_period {
         scenario.update_period = p;
+    }
+    if let Some(p) = &args.planner {
+        scenario.planner = p.clone();
+    }
+    if let Some(b) = args.replan_budget {
+        let options = scenario.options.get_or_insert_with(Map::new);
+        options.insert(
+            "replan_budget".into(),
+            if b > 0.0 { json!(b) } else { Value::Null },
+        );
     }
     scenario
         .validate()

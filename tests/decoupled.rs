@@ -315,3 +315,44 @@ fn a_warm_replan_without_event_matches_a_cold_replan() {
         );
     }
 }
+
+/// A replanner with a real-time budget (`options.replan_budget`) that is never
+/// exceeded answers exactly as the synchronous one: the same flown closed loop.
+#[test]
+fn a_budgeted_replanner_in_time_flies_the_synchronous_run() {
+    use pursuit::plan::replan::closed_loop::{self, LoopSettings};
+    use pursuit::plan::replan::replanner;
+    use pursuit::plan::{PlannerKind, Scene};
+    let text = r#"{
+      "pursuer": {"x": 0, "y": 0, "theta": 0},
+      "limits": {"v_max": 1, "omega_max": 2},
+      "target": {"x": 4, "y": 1.5, "vx": 0.1, "vy": 0.2},
+      "obstacles": [{"shape": "circle", "x": 2.0, "y": 0.9, "radius": 0.3}],
+      "planner": "decoupled"
+    }"#;
+    let scene = Scene::from_request(&request(text)).unwrap();
+    let mut budgeted = scene.clone();
+    budgeted
+        .options
+        .0
+        .insert("replan_budget".into(), serde_json::json!(10.0));
+    let settings = LoopSettings {
+        update_period: 0.1,
+        time_limit: 30.0,
+        capture_radius: scene.capture_radius,
+    };
+    let mut plain = replanner(PlannerKind::Decoupled, &scene).unwrap();
+    let mut bounded = replanner(PlannerKind::Decoupled, &budgeted).unwrap();
+    let a = closed_loop::run(&scene, plain.as_mut(), &settings, None).unwrap();
+    let b = closed_loop::run(&scene, bounded.as_mut(), &settings, None).unwrap();
+    assert!(a.t_intercept.is_some());
+    assert_eq!(a, b);
+    let bad = {
+        let mut s = scene.clone();
+        s.options
+            .0
+            .insert("replan_budget".into(), serde_json::json!(-1));
+        replanner(PlannerKind::Decoupled, &s).err().unwrap()
+    };
+    assert_eq!(bad.field, "options.replan_budget");
+}

@@ -373,6 +373,18 @@ pub fn buffer_clearance(obstacles: &[Obstacle], p: Vec2, t: f64) -> f64 {
 /// Returns `(score, clear_of_avoided)`: whether the course stays out of the buffer of
 /// every obstacle of `avoided`.
 pub fn resume_prediction(inp: &PlanInput, s: &State, t: f64, avoided: &Members) -> (f64, bool) {
+    resume_prediction_unless(inp, s, t, avoided, |_| false)
+}
+
+/// [`resume_prediction`], skipping the clearance check (reported `false`) when
+/// `enough(score)`: the candidate is scored out already, its clearance cannot matter.
+fn resume_prediction_unless(
+    inp: &PlanInput,
+    s: &State,
+    t: f64,
+    avoided: &Members,
+    enough: impl Fn(f64) -> bool,
+) -> (f64, bool) {
     let vmax = inp.limits.v_max;
     let Some(tm) = earliest_meeting(s.position(), vmax, inp.target, t, inp.t_limit - t + 60.0)
     else {
@@ -403,6 +415,9 @@ pub fn resume_prediction(inp: &PlanInput, s: &State, t: f64, avoided: &Members) 
         track += (pos(tau) - inp.target.position(t + tau)).norm_squared() * h;
     }
     let score = w.wt * total + w.wd * track;
+    if enough(score) {
+        return (score, false);
+    }
     let clear = avoided
         .iter()
         .filter_map(|k| inp.obstacles.get(k))
@@ -460,6 +475,7 @@ pub fn plan_avoidance(
     let mut best_unfit: Option<AvoidPlan> = None;
     let mut fallback: Option<(f64, AvoidPlan)> = None;
     let mut evaluations = 0;
+    let nonneg_weights = w.wt >= 0.0 && w.wd >= 0.0;
     for av in avoiders {
         let orbit = av.orbit_radius;
         for l in 0..=MAX_LEADS {
@@ -477,6 +493,10 @@ pub fn plan_avoidance(
                 None => 0.0,
             };
             let fits = inp.window_from.is_none_or(|t0| t3 - tau_in >= t0 - 1e-9);
+            if !fits && best.is_some() {
+                // an unfit candidate only counts while no fitting admissible one exists
+                continue;
+            }
             let d3 = (s.position() - av.centre(t3)).norm();
             let closing = (inp.limits.v_max - av.velocity.norm()).max(0.25 * inp.limits.v_max);
             let delta_max = ((std::f64::consts::TAU * orbit + 2.0 * d3) / closing + 1.0)
@@ -498,8 +518,15 @@ pub fn plan_avoidance(
                             best_unfit: &mut Option<AvoidPlan>,
                             fallback: &mut Option<(f64, AvoidPlan)>,
                             evaluations: &mut usize| {
+                // with a fitting admissible plan known, only a cheaper fitting one can
+                // change the answer (the unfit and fallback slots are then unused)
+                let beaten = |score: f64| best.as_ref().is_some_and(|b| running + score >= b.cost);
+                let (score, clear) =
+                    resume_prediction_unless(inp, s, t, &av.members, |sc| fits && beaten(sc));
+                if fits && beaten(score) {
+                    return;
+                }
                 *evaluations += 1;
-                let (score, clear) = resume_prediction(inp, s, t, &av.members);
                 let plan = AvoidPlan {
                     avoider: av,
                     t_hit,
@@ -554,6 +581,10 @@ pub fn plan_avoidance(
                     );
                 }
                 if min_clear < 0.0 && fallback.is_some() {
+                    break;
+                }
+                // the score is non-negative: every longer duration is beaten as well
+                if nonneg_weights && best.as_ref().is_some_and(|b| running >= b.cost) {
                     break;
                 }
             }

@@ -25,6 +25,13 @@
 //! - **cold** (first replan, after [`Replanner::reset`], or `t0` going backwards): a new
 //!   machine.
 //!
+//! **Decision budget** (`options.replan_decisions`, default none): a replan makes at
+//! most that many decisions (tracking solves, switch plans) once its tape reaches
+//! [`MIN_COVER`] (at least twice `options.update_period`) ahead; the tape is extended
+//! the rest of the way by the next replans. The machine steps the same either way, so
+//! the flown run is the same; only an event replan's work is spread over several
+//! replans (its plan is shorter meanwhile).
+//!
 //! The returned plan is the tape from `t0`: the tracking solution with the planned
 //! avoidance, as the vehicle is to follow it, until the capture, the time limit or the
 //! horizon. In an exact closed loop ([`crate::plan::replan::closed_loop`]) no event ever
@@ -47,6 +54,9 @@ pub const HEADING_TOLERANCE: f64 = 0.1;
 pub const VELOCITY_TOLERANCE: f64 = 0.05;
 /// Default `options.plan_horizon` (s): how far ahead each plan reaches.
 pub const DEFAULT_PLAN_HORIZON: f64 = 3.0;
+/// Shortest plan (s) a replan with `options.replan_decisions` returns (at least twice
+/// `options.update_period`, at most the horizon).
+pub const MIN_COVER: f64 = 1.0;
 
 /// One step of the tape: the machine before the step and the control it applied.
 #[derive(Debug, Clone)]
@@ -72,6 +82,11 @@ struct Warm {
 pub struct DecoupledReplanner {
     problem: Scene,
     horizon: f64,
+    /// Most decisions (tracking solves and switch plans) per replan once the tape
+    /// covers `min_cover`; `None`: the whole horizon at once.
+    decisions: Option<usize>,
+    /// Shortest plan a replan returns (s): twice the update period, at least 1 s.
+    min_cover: f64,
     clock: Option<fn() -> f64>,
     max_solves: Option<usize>,
     warm: Option<Warm>,
@@ -98,9 +113,16 @@ impl DecoupledReplanner {
         let horizon = scene
             .options
             .f64_in("plan_horizon", DEFAULT_PLAN_HORIZON, 0.05, 600.0)?;
+        let decisions = scene.options.usize_in("replan_decisions", 0, 0, 1000)?;
+        let period =
+            scene
+                .options
+                .f64_in("update_period", super::DEFAULT_UPDATE_PERIOD, 0.01, 2.0)?;
         Ok(Self {
             problem: scene.clone(),
             horizon,
+            decisions: (decisions > 0).then_some(decisions),
+            min_cover: (2.0 * period).max(MIN_COVER).min(horizon),
             clock: None,
             max_solves: None,
             warm: None,
@@ -251,11 +273,19 @@ impl Warm {
         Some("drift")
     }
 
-    /// Extends the tape to machine time `until`.
-    fn extend(&mut self, until: f64) -> usize {
+    /// Extends the tape to machine time `until`; with a `decisions` budget, stops
+    /// once that many tracking solves and switch plans were made and the tape reaches
+    /// `cover` (the rest is extended by the next replans).
+    fn extend(&mut self, until: f64, cover: f64, decisions: Option<usize>) -> usize {
         let dt = self.ctx.set.dt;
         let mut steps = 0;
+        let made = |ctx: &Ctx| ctx.solves + ctx.switch_plans;
+        let before = made(&self.ctx);
         while !self.end.done(&self.ctx.set) && self.end.t(dt) < until - 1e-9 {
+            let spent = decisions.is_some_and(|d| made(&self.ctx) - before >= d);
+            if spent && self.end.t(dt) >= cover - 1e-9 {
+                break;
+            }
             let machine = self.end.clone();
             let applied = self.end.step(&mut self.ctx, None);
             self.tape.push(TapeStep { machine, applied });
@@ -318,7 +348,7 @@ impl Replanner for DecoupledReplanner {
         };
         let tau = input.t0 - w.origin;
         let (solves0, plans0) = before;
-        let steps = w.extend(tau + self.horizon);
+        let steps = w.extend(tau + self.horizon, tau + self.min_cover, self.decisions);
         w.last_tau = tau;
         let mut trajectory = w.plan_from(tau);
         let cr = w.ctx.scene.capture_radius;

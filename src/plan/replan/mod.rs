@@ -17,6 +17,7 @@
 //! **Cost.** A warm replan is one solve: no closed-loop simulation, no multi-start.
 //! Replanners never read a clock; [`closed_loop`] takes the caller's stopwatch.
 
+pub mod bounded;
 pub mod closed_loop;
 
 use super::{decoupled, intercept, plan_scene, PlanOutcome, PlannerKind, Scene};
@@ -76,15 +77,27 @@ pub trait Replanner: Send {
 
 /// The replanner of `kind` for the problem class of `scene` (limits, weights, options,
 /// capture radius); `scene`'s pursuer, aim and obstacles are only defaults, each
-/// [`ReplanInput`] brings its own.
+/// [`ReplanInput`] brings its own. With `options.replan_budget` (s, range
+/// [`bounded::BUDGET_RANGE`]) the replanner runs on a worker thread and answers within
+/// that wall-clock budget, with the carried plan when a solve is late
+/// ([`bounded::Bounded`]); without it, every replan is answered synchronously.
 ///
 /// # Errors
 /// [`ValidationError`] for options out of range (named `options.<name>`).
 pub fn replanner(kind: PlannerKind, scene: &Scene) -> Result<Box<dyn Replanner>, ValidationError> {
-    Ok(match kind {
+    let budget = scene.options.opt_f64_in(
+        "replan_budget",
+        bounded::BUDGET_RANGE.0,
+        bounded::BUDGET_RANGE.1,
+    )?;
+    let inner: Box<dyn Replanner> = match kind {
         PlannerKind::Intercept => Box::new(intercept::InterceptReplanner::new(scene)?),
         PlannerKind::Decoupled => Box::new(decoupled::DecoupledReplanner::new(scene)?),
         _ => Box::new(OneShot::new(kind, scene)),
+    };
+    Ok(match budget {
+        Some(b) => Box::new(bounded::Bounded::new(inner, b)?),
+        None => inner,
     })
 }
 
