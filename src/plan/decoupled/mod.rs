@@ -51,7 +51,11 @@
 //! predicts), `orbit_margin` (m, 0.05),
 //! `heading_gain` (1/s, default `ω_max / 0.5 rad`), `smoothing` (true), `max_switches`
 //! (default `4·obstacles + 4`, at most 40; range [0, 200]), `capture_radius`, and the intercept planner's solver
-//! options (`nodes`, `starts`, `polish`, …) for the tracking solves.
+//! options (`nodes`, `starts`, `polish`, …) for the tracking solves. For the
+//! replanner only: `replan_decisions` (most tracking solves and switch plans per replan
+//! once the plan covers 1 s; default all, see [`replan`]) and `replan_budget` (s, a
+//! wall-clock budget per replan, see [`crate::plan::replan::bounded`]); neither changes
+//! the flown run of [`plan`].
 
 pub mod avoid;
 pub mod replan;
