@@ -5,12 +5,27 @@
 //! vehicle-bridge --id pursuer-1 --robot-udp 192.168.4.1:9870 \
 //!     --camera-udp 0.0.0.0:9871 --camera-config camera.json
 //! vehicle-bridge fake-robot --listen 127.0.0.1:9870 [--camera-to 127.0.0.1:9871 --camera-config camera.json]
+//! vehicle-bridge --sim --camera render [--camera-config cal.yaml --markers markers.yaml]
+//! vehicle-bridge --robot-udp ADDR --camera v4l|files --camera-config cal.yaml --markers markers.yaml
+//! vehicle-bridge detect --image frame.png --camera-config cal.yaml [--markers markers.yaml]
+//! vehicle-bridge tag-sheet --ids 0-11 --out tags.png
+//! vehicle-bridge render-frame --camera-config cal.yaml --tag 0:1,0.5,0.3 --out frame.png
 //! ```
 
+use crate::camera_tools::{
+    self, load_calibration, load_markers, DetectArgs, RenderFrameArgs, TagSheetArgs,
+};
 use crate::fake_robot::{FakeRobot, FakeRobotConfig};
 use crate::udp_robot::{UdpRobot, UdpRobotConfig};
+use crate::vision::detector::{Detector, DetectorConfig};
+use crate::vision::lens::{Calibration, CameraModel};
+use crate::vision::markers::{Scene, TagMap};
+use crate::vision::render::RenderOptions;
+use crate::vision::source::{
+    CameraRobot, CameraStats, CameraThread, FileSource, FrameSource, RenderSource, TruthCell,
+};
 use anyhow::Context;
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 use pursuit::control::TrackingGains;
 use pursuit::model::{Limits, State};
 use pursuit::service::zenoh::{json_encoding, Keys, ZenohArgs};
@@ -49,6 +64,23 @@ pub struct Cli {
 pub enum Tool {
     /// A fake microcontroller: the simulated robot behind the UDP protocol.
     FakeRobot(FakeRobotArgs),
+    /// Detect AprilTags in an image and print them (with ground poses) as JSON.
+    Detect(DetectArgs),
+    /// Write a PNG sheet of printable AprilTags.
+    TagSheet(TagSheetArgs),
+    /// Render a synthetic camera frame of AprilTags on the ground.
+    RenderFrame(RenderFrameArgs),
+}
+
+/// Where the bridge's camera frames come from (`--camera`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum CameraKind {
+    /// Frames rendered from the simulator's true pose (`--sim` only).
+    Render,
+    /// Image files or directories (`--frames`), replayed at `--frame-rate`.
+    Files,
+    /// A V4L2 camera (`--video-device`; needs the `v4l` build feature).
+    V4l,
 }
 
 /// Flags of the bridge.
@@ -69,9 +101,41 @@ pub struct BridgeArgs {
     /// Listen for marker detections (JSON datagrams) on this UDP address.
     #[arg(long, value_name = "ADDR", requires = "camera_config")]
     pub camera_udp: Option<SocketAddr>,
-    /// Camera mount, intrinsics and registered markers (JSON).
+    /// Accept camera datagrams only from this address (others are counted and dropped).
+    #[arg(long, value_name = "ADDR", requires = "camera_udp")]
+    pub camera_udp_source: Option<SocketAddr>,
+    /// With `--camera-udp`: camera mount, intrinsics and registered markers (JSON).
+    /// With `--camera`: the calibration file (OpenCV / ROS camera_info YAML with a
+    /// `mount` section; see api/camera.md).
     #[arg(long, value_name = "FILE")]
     pub camera_config: Option<PathBuf>,
+    /// See through a camera with the built-in AprilTag detector.
+    #[arg(long, value_enum, conflicts_with = "camera_udp")]
+    pub camera: Option<CameraKind>,
+    /// With `--camera`: the marker map (YAML or JSON).
+    #[arg(long, value_name = "FILE", requires = "camera")]
+    pub markers: Option<PathBuf>,
+    /// With `--camera files`: image files or directories of PNG / JPEG frames.
+    #[arg(long, value_name = "PATH", num_args = 1..)]
+    pub frames: Vec<PathBuf>,
+    /// With `--camera files`: start again after the last frame.
+    #[arg(long)]
+    pub loop_frames: bool,
+    /// Camera frames per second (`files`, `render`; a V4L2 camera runs at its own rate).
+    #[arg(long, default_value_t = 15.0)]
+    pub frame_rate: f64,
+    /// With `--camera v4l`: the device.
+    #[arg(long, value_name = "PATH", default_value = "/dev/video0")]
+    pub video_device: PathBuf,
+    /// With `--camera v4l`: the frame size.
+    #[arg(long, value_name = "WxH", default_value = "1280x720")]
+    pub video_size: String,
+    /// With `--camera v4l`: the pixel format (MJPG, YUYV or GREY).
+    #[arg(long, value_name = "FOURCC", default_value = "MJPG")]
+    pub video_format: String,
+    /// AprilTag quad search decimation (1 = full resolution, slower).
+    #[arg(long, default_value_t = 2)]
+    pub decimate: usize,
     /// Command timeout the robot applies, ms.
     #[arg(long, default_value_t = 200)]
     pub command_timeout_ms: u16,
@@ -166,6 +230,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         .build()?;
     match cli.command {
         Some(Tool::FakeRobot(args)) => rt.block_on(fake_robot(args)),
+        Some(Tool::Detect(args)) => camera_tools::detect(&args),
+        Some(Tool::TagSheet(args)) => camera_tools::tag_sheet_cmd(&args),
+        Some(Tool::RenderFrame(args)) => camera_tools::render_frame(&args),
         None => rt.block_on(bridge(cli.bridge)),
     }
 }
@@ -222,6 +289,10 @@ async fn bridge(args: BridgeArgs) -> anyhow::Result<()> {
         geometry,
         ..DeadReckoningConfig::default()
     }));
+    let vision = match args.camera {
+        Some(kind) => Some(Vision::load(&args, kind)?),
+        None => None,
+    };
     let settings = args.zenoh.to_settings();
     let session = settings.open().await?;
     tracing::info!(zid = %session.zid(), id = %args.id, "Zenoh session open");
@@ -270,8 +341,16 @@ async fn bridge(args: BridgeArgs) -> anyhow::Result<()> {
     let result = if args.sim {
         let initial = parse_pose(&args.start)?;
         let robot = SimulatedRobot::new(params, initial, args.seed, 0.0);
-        let mut vehicle = Vehicle::new(robot, estimator, autopilot);
-        drive(&session, &options, &mut vehicle, shutdown, &planning).await
+        if let Some(vision) = vision {
+            let robot = vision.attach(robot, args.time_scale)?;
+            let mut vehicle = Vehicle::new(robot, estimator, autopilot);
+            let r = drive(&session, &options, &mut vehicle, shutdown, &planning).await;
+            log_camera(vehicle.robot.stats());
+            r
+        } else {
+            let mut vehicle = Vehicle::new(robot, estimator, autopilot);
+            drive(&session, &options, &mut vehicle, shutdown, &planning).await
+        }
     } else {
         let camera = match (args.camera_udp, &args.camera_config) {
             (Some(addr), Some(path)) => Some((addr, read_camera_config(path)?)),
@@ -283,12 +362,23 @@ async fn bridge(args: BridgeArgs) -> anyhow::Result<()> {
             geometry,
             timeout_ms: args.command_timeout_ms,
             camera,
+            camera_source: args.camera_udp_source,
         })?;
-        let mut vehicle = Vehicle::new(robot, estimator, autopilot);
-        let r = drive(&session, &options, &mut vehicle, shutdown, &planning).await;
-        vehicle.robot.stop();
-        tracing::info!(stats = ?vehicle.robot.stats(), "robot link");
-        r
+        if let Some(vision) = vision {
+            let robot = vision.attach(robot, 1.0)?;
+            let mut vehicle = Vehicle::new(robot, estimator, autopilot);
+            let r = drive(&session, &options, &mut vehicle, shutdown, &planning).await;
+            vehicle.robot.inner.stop();
+            tracing::info!(stats = ?vehicle.robot.inner.stats(), "robot link");
+            log_camera(vehicle.robot.stats());
+            r
+        } else {
+            let mut vehicle = Vehicle::new(robot, estimator, autopilot);
+            let r = drive(&session, &options, &mut vehicle, shutdown, &planning).await;
+            vehicle.robot.stop();
+            tracing::info!(stats = ?vehicle.robot.stats(), "robot link");
+            r
+        }
     };
     if let Err(e) = session.close().await {
         tracing::debug!("closing the Zenoh session: {e}");
@@ -304,7 +394,11 @@ async fn drive<R: Robot>(
     planning: &AtomicBool,
 ) -> anyhow::Result<()> {
     let mut next_log = 0.0;
+    let mut err = EstimateError::default();
     let stats = link::run(session, options, vehicle, shutdown, |tick| {
+        if let (Some(e), Some(t)) = (tick.estimate, tick.truth) {
+            err.add(&e, &t);
+        }
         if let Some(p) = tick.plan {
             planning.store(p.mode != "stopped", Ordering::Relaxed);
         }
@@ -325,7 +419,211 @@ async fn drive<R: Robot>(
     })
     .await?;
     tracing::info!(?stats, "vehicle stopped");
+    if err.n > 0 {
+        tracing::info!(
+            ticks = err.n,
+            position_rms_m = err.position_rms(),
+            position_max_m = err.position_max,
+            heading_rms_rad = err.heading_rms(),
+            heading_max_rad = err.heading_max,
+            "local estimate error against the simulator's truth"
+        );
+    }
     Ok(())
+}
+
+/// The local estimate's error against the simulator's truth, over a run.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct EstimateError {
+    /// Ticks compared.
+    pub n: u64,
+    /// Sum of squared position errors, m².
+    pub position_sq: f64,
+    /// Largest position error, m.
+    pub position_max: f64,
+    /// Sum of squared heading errors, rad².
+    pub heading_sq: f64,
+    /// Largest heading error, rad.
+    pub heading_max: f64,
+}
+
+impl EstimateError {
+    /// Adds one tick.
+    pub fn add(&mut self, estimate: &State, truth: &State) {
+        let e = (estimate.x - truth.x).hypot(estimate.y - truth.y);
+        let h = pursuit::model::wrap_angle(estimate.theta - truth.theta).abs();
+        self.n += 1;
+        self.position_sq += e * e;
+        self.position_max = self.position_max.max(e);
+        self.heading_sq += h * h;
+        self.heading_max = self.heading_max.max(h);
+    }
+
+    /// RMS position error, m.
+    pub fn position_rms(&self) -> f64 {
+        (self.position_sq / self.n.max(1) as f64).sqrt()
+    }
+
+    /// RMS heading error, rad.
+    pub fn heading_rms(&self) -> f64 {
+        (self.heading_sq / self.n.max(1) as f64).sqrt()
+    }
+}
+
+fn log_camera(s: &CameraStats) {
+    tracing::info!(
+        frames = s.frames,
+        pursuer_fixes = s.pursuer_fixes,
+        latency_mean_ms = s.latency_mean() * 1e3,
+        latency_max_ms = s.latency_max * 1e3,
+        fixes_vs_truth = s.compared,
+        fix_position_rms_m = s.position_rms(),
+        fix_position_max_m = s.position_max,
+        fix_heading_rms_rad = s.heading_rms(),
+        fix_heading_max_rad = s.heading_max,
+        error = s.error.as_deref().unwrap_or(""),
+        "camera"
+    );
+}
+
+/// The camera pipeline of `--camera`: calibration, marker map, detector, source kind.
+struct Vision {
+    kind: CameraKind,
+    model: CameraModel,
+    map: TagMap,
+    detector: Detector,
+    frames: Vec<PathBuf>,
+    loop_frames: bool,
+    frame_rate: f64,
+    video: (PathBuf, String, String),
+}
+
+impl Vision {
+    fn load(args: &BridgeArgs, kind: CameraKind) -> anyhow::Result<Self> {
+        match (kind, args.sim) {
+            (CameraKind::Render, false) => anyhow::bail!("--camera render needs --sim"),
+            (CameraKind::Files | CameraKind::V4l, true) => {
+                anyhow::bail!("--sim sees through --camera render only")
+            }
+            _ => {}
+        }
+        if kind == CameraKind::Files && args.frames.is_empty() {
+            anyhow::bail!("--camera files needs --frames PATH...");
+        }
+        let defaults = kind == CameraKind::Render;
+        let model = match &args.camera_config {
+            Some(p) => load_calibration(p)?.model,
+            None if defaults => {
+                Calibration::parse(camera_tools::DEFAULT_CALIBRATION)
+                    .map_err(anyhow::Error::msg)?
+                    .model
+            }
+            None => anyhow::bail!("--camera needs --camera-config (the calibration file)"),
+        };
+        let map = match &args.markers {
+            Some(p) => load_markers(p)?,
+            None if defaults => {
+                TagMap::parse(camera_tools::DEFAULT_MARKERS).map_err(anyhow::Error::msg)?
+            }
+            None => anyhow::bail!("--camera needs --markers (the marker map)"),
+        };
+        let detector = Detector::new(DetectorConfig {
+            families: map.families(),
+            decimate: args.decimate,
+            ..DetectorConfig::default()
+        })
+        .map_err(|e| anyhow::anyhow!("detector: {e}"))?;
+        Ok(Self {
+            kind,
+            model,
+            map,
+            detector,
+            frames: args.frames.clone(),
+            loop_frames: args.loop_frames,
+            frame_rate: args.frame_rate,
+            video: (
+                args.video_device.clone(),
+                args.video_size.clone(),
+                args.video_format.clone(),
+            ),
+        })
+    }
+
+    /// Starts the camera thread and wraps `robot`.
+    fn attach<R: Robot>(self, robot: R, time_scale: f64) -> anyhow::Result<CameraRobot<R>> {
+        let truth: TruthCell = Arc::default();
+        let source: Box<dyn FrameSource> = match self.kind {
+            CameraKind::Render => Box::new(RenderSource::new(
+                self.model,
+                self.map.clone(),
+                truth.clone(),
+                self.frame_rate,
+                RenderOptions {
+                    blur: 0.7,
+                    noise: 2.0,
+                    gradient: 0.25,
+                    vignette: 0.3,
+                    supersample: 3,
+                    ..RenderOptions::default()
+                },
+            )?),
+            CameraKind::Files => Box::new(FileSource::new(
+                &self.frames,
+                self.frame_rate,
+                self.loop_frames,
+            )?),
+            CameraKind::V4l => v4l_source(&self.video)?,
+        };
+        tracing::info!(
+            camera = ?self.kind,
+            size = ?(self.model.width, self.model.height),
+            markers = self.map.markers().len(),
+            "camera pipeline"
+        );
+        let render = self.kind == CameraKind::Render;
+        let thread = CameraThread::spawn(source, self.detector, self.model, self.map.clone());
+        Ok(CameraRobot::new(
+            robot,
+            thread,
+            Scene::new(self.map),
+            time_scale,
+            render,
+            render.then_some(truth),
+        ))
+    }
+}
+
+#[cfg(feature = "v4l")]
+fn v4l_source(video: &(PathBuf, String, String)) -> anyhow::Result<Box<dyn FrameSource>> {
+    let (w, h) = parse_size(&video.1)?;
+    Ok(Box::new(crate::vision::source::V4lSource::open(
+        &video.0, w, h, &video.2,
+    )?))
+}
+
+#[cfg(not(feature = "v4l"))]
+fn v4l_source(_video: &(PathBuf, String, String)) -> anyhow::Result<Box<dyn FrameSource>> {
+    anyhow::bail!(
+        "--camera v4l: this vehicle-bridge was built without the `v4l` feature \
+         (cargo build -p vehicle-bridge --features v4l; needs libclang)"
+    )
+}
+
+/// Parses `WxH`.
+///
+/// # Errors
+/// When it is not two positive integers.
+pub fn parse_size(s: &str) -> anyhow::Result<(u32, u32)> {
+    let bad = || anyhow::anyhow!("size `{s}`: expected WIDTHxHEIGHT");
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
+    let (w, h): (u32, u32) = (
+        w.trim().parse().map_err(|_| bad())?,
+        h.trim().parse().map_err(|_| bad())?,
+    );
+    if w == 0 || h == 0 {
+        return Err(bad());
+    }
+    Ok((w, h))
 }
 
 #[cfg(test)]
@@ -358,5 +656,19 @@ mod tests {
         );
         let cli = Cli::parse_from(["vehicle-bridge", "fake-robot", "--listen", "127.0.0.1:0"]);
         assert!(matches!(cli.command, Some(Tool::FakeRobot(_))));
+        let cli = Cli::parse_from(["vehicle-bridge", "--sim", "--camera", "render"]);
+        assert_eq!(cli.bridge.camera, Some(CameraKind::Render));
+        let cli = Cli::parse_from([
+            "vehicle-bridge",
+            "detect",
+            "--image",
+            "f.png",
+            "--camera-config",
+            "c.yaml",
+        ]);
+        assert!(matches!(cli.command, Some(Tool::Detect(_))));
+        assert!(Cli::try_parse_from(["vehicle-bridge", "--markers", "m.yaml"]).is_err());
+        assert_eq!(parse_size("1920x1080").unwrap(), (1920, 1080));
+        assert!(parse_size("1920").is_err());
     }
 }

@@ -59,6 +59,7 @@ impl FakeRobotConfig {
 /// A running fake microcontroller.
 pub struct FakeRobot {
     addr: SocketAddr,
+    camera_addr: Option<SocketAddr>,
     truth: Arc<Mutex<TruthState>>,
     commands: Arc<Mutex<u64>>,
     task: tokio::task::JoinHandle<()>,
@@ -79,7 +80,11 @@ impl FakeRobot {
             None => None,
         };
         let camera_sock = match &config.camera {
-            Some(_) => Some(UdpSocket::bind("0.0.0.0:0").await?),
+            Some(_) => Some(UdpSocket::bind(SocketAddr::new(config.bind.ip(), 0)).await?),
+            None => None,
+        };
+        let camera_addr = match &camera_sock {
+            Some(s) => Some(s.local_addr()?),
             None => None,
         };
         let sim = SimRobot::new(config.params, config.initial, config.seed);
@@ -96,6 +101,7 @@ impl FakeRobot {
         ));
         Ok(Self {
             addr,
+            camera_addr,
             truth,
             commands,
             task,
@@ -105,6 +111,11 @@ impl FakeRobot {
     /// The address it listens on.
     pub fn addr(&self) -> SocketAddr {
         self.addr
+    }
+
+    /// The address its camera datagrams come from, when it plays the camera.
+    pub fn camera_addr(&self) -> Option<SocketAddr> {
+        self.camera_addr
     }
 
     /// The simulated robot's true state.

@@ -28,6 +28,8 @@ pub struct UdpRobotConfig {
     pub timeout_ms: u16,
     /// Where marker detections arrive, with the camera and marker registry.
     pub camera: Option<(SocketAddr, CameraConfig)>,
+    /// The only sender accepted on the camera socket (`None`: any, with a warning).
+    pub camera_source: Option<SocketAddr>,
 }
 
 /// One camera datagram: a frame of detections, or a single detection.
@@ -60,7 +62,8 @@ pub struct UdpStats {
     pub rejected: u64,
     /// Camera datagrams used.
     pub camera_frames: u64,
-    /// Camera datagrams that were not valid JSON detections.
+    /// Camera datagrams that were not valid JSON detections, or came from another
+    /// sender than the configured source.
     pub camera_rejected: u64,
     /// Last command `seq` the robot acknowledged.
     pub acked: u32,
@@ -77,6 +80,7 @@ pub struct UdpRobot {
     tel_seqs: SeqTracker,
     odometry: WheelOdometry,
     camera: Option<(UdpSocket, CameraFrontEnd)>,
+    camera_source: Option<SocketAddr>,
     stats: UdpStats,
 }
 
@@ -93,6 +97,11 @@ impl UdpRobot {
                 let map = MarkerMap::new(cfg).map_err(|e| anyhow::anyhow!("camera config: {e}"))?;
                 let s = UdpSocket::bind(addr)?;
                 s.set_nonblocking(true)?;
+                if config.camera_source.is_none() {
+                    tracing::warn!(
+                        "camera detections accepted from any sender (set --camera-udp-source)"
+                    );
+                }
                 Some((s, CameraFrontEnd::new(map)))
             }
             None => None,
@@ -107,6 +116,7 @@ impl UdpRobot {
             tel_seqs: SeqTracker::default(),
             odometry: WheelOdometry::default(),
             camera,
+            camera_source: config.camera_source,
             stats: UdpStats::default(),
         })
     }
@@ -207,6 +217,9 @@ impl Robot for UdpRobot {
             let mut buf = [0u8; 65_536];
             loop {
                 match sock.recv_from(&mut buf) {
+                    Ok((_, from)) if self.camera_source.is_some_and(|s| s != from) => {
+                        self.stats.camera_rejected += 1;
+                    }
                     Ok((n, _)) => match serde_json::from_slice::<CameraDatagram>(&buf[..n]) {
                         Ok(CameraDatagram::Frame {
                             t: tc,

@@ -59,8 +59,14 @@ async fn wheels_encoders_imu_and_camera_over_loopback() {
         geometry: params.geometry,
         timeout_ms: 150,
         camera: Some((cam_addr, camera())),
+        camera_source: fake.camera_addr(),
     })
     .unwrap();
+    // A stranger's detection (a pose far away) is dropped.
+    let stranger = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    stranger
+        .send_to(br#"{"id": 4, "center": [10.0, 10.0]}"#, cam_addr)
+        .unwrap();
     let mut est = DeadReckoning::new(DeadReckoningConfig {
         geometry: params.geometry,
         ..DeadReckoningConfig::default()
@@ -94,6 +100,7 @@ async fn wheels_encoders_imu_and_camera_over_loopback() {
     assert!(poses_seen > 5, "{poses_seen}");
     let stats = robot.stats();
     assert!(stats.telemetry > 30 && stats.camera_frames > 5, "{stats:?}");
+    assert_eq!(stats.camera_rejected, 1, "{stats:?}");
     // Moved forward along θ = 0.3 by roughly 0.3 m/s for 1.5 s.
     let moved = (truth.x - 0.5).hypot(truth.y - 0.2);
     assert!(moved > 0.3 && moved < 0.5, "{truth:?}");

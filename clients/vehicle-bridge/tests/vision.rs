@@ -1,0 +1,228 @@
+//! The camera pipeline on synthetic overhead frames with known ground truth: tag36h11
+//! markers rendered through a calibrated, distorting camera (blur, noise, uneven
+//! light), detected by the real detector and mapped to the ground.
+
+use pursuit::model::{wrap_angle, State};
+use pursuit::sim::{SensorParams, SimParams};
+use pursuit::vehicle::{Robot, SimulatedRobot};
+use std::f64::consts::FRAC_PI_2;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use vehicle_bridge::vision::detector::{Detector, DetectorConfig, Family};
+use vehicle_bridge::vision::lens::{Calibration, CameraModel, Distortion, Lens, Mount};
+use vehicle_bridge::vision::markers::{fixes, Scene, TagMap};
+use vehicle_bridge::vision::render::{clutter, render, Patch, RenderOptions};
+use vehicle_bridge::vision::source::{CameraRobot, CameraThread, RenderSource, TruthCell};
+
+/// A camera 2.5 m above `(1, 0.5)` looking straight down, image top facing `pan`.
+fn model(width: u32, height: u32) -> CameraModel {
+    // About 70° across, like a common USB camera.
+    let f = width as f64 * 0.72;
+    let lens = Lens {
+        fx: f,
+        fy: f * 1.002,
+        cx: width as f64 / 2.0 + 3.5,
+        cy: height as f64 / 2.0 - 2.0,
+        skew: 0.0,
+        distortion: Distortion {
+            k1: -0.24,
+            k2: 0.07,
+            p1: 0.0009,
+            p2: -0.0006,
+            k3: -0.008,
+        },
+    };
+    let mount = Mount {
+        x: 1.0,
+        y: 0.5,
+        height: 2.5,
+        tilt: FRAC_PI_2,
+        pan: 0.4,
+    };
+    CameraModel::new(width, height, lens, &mount).unwrap()
+}
+
+fn hard_light(seed: u64) -> RenderOptions {
+    RenderOptions {
+        level: 200.0,
+        gradient: 0.4,
+        vignette: 0.35,
+        floor: 0.45,
+        blur: 0.8,
+        noise: 3.0,
+        supersample: 4,
+        seed,
+    }
+}
+
+const MAP: &str = "
+family: tag36h11
+size: 0.1
+pursuer: [{id: 3}]
+target: [{id: 7}]
+obstacles:
+  - {name: box, markers: [{id: 11}], polygon: [[-0.3, -0.2], [0.3, -0.2], [0.3, 0.2], [-0.3, 0.2]]}
+";
+
+#[test]
+fn pose_within_a_centimetre_and_half_a_degree() {
+    let map = TagMap::parse(MAP).unwrap();
+    let mut det = Detector::new(DetectorConfig::default()).unwrap();
+    for (w, h) in [(1280, 720), (1920, 1080)] {
+        let cam = model(w, h);
+        // Markers spread over the view: near the centre, towards a corner (strongest
+        // distortion) and an edge, at assorted headings.
+        let corner = cam.to_ground(w as f64 * 0.1, h as f64 * 0.12, 0.0).unwrap();
+        let edge = cam
+            .to_ground(w as f64 * 0.85, h as f64 * 0.55, 0.0)
+            .unwrap();
+        let truth = [
+            (3, 1.05, 0.45, 0.7),
+            (7, corner.0, corner.1, -2.6),
+            (11, edge.0, edge.1, 1.9),
+        ];
+        let patches: Vec<Patch> = truth
+            .iter()
+            .map(|&(id, x, y, th)| Patch::tag(Family::Tag36h11, id, 0.1, x, y, 0.0, th).unwrap())
+            .collect();
+        let img = render(&cam, &patches, &hard_light(w as u64));
+        let dets = det.detect(&img).unwrap();
+        assert_eq!(dets.len(), 3, "{w}×{h}: {dets:?}");
+        let fx = fixes(&cam, &map, &dets);
+        assert_eq!(fx.len(), 3);
+        for &(id, x, y, th) in &truth {
+            let f = fx.iter().find(|f| f.marker.id == id).unwrap();
+            let e = (f.pose.x - x).hypot(f.pose.y - y);
+            let eh = wrap_angle(f.pose.theta - th).abs().to_degrees();
+            println!("{w}×{h} id {id}: {:.2} mm, {eh:.3}°", e * 1e3);
+            assert!(e <= 0.01, "{w}×{h} id {id}: position error {e} m");
+            assert!(eh <= 0.5, "{w}×{h} id {id}: heading error {eh}°");
+            assert!((f.pose.side - 0.1).abs() < 0.005);
+        }
+        // The marker map turns them into the observation.
+        let mut scene = Scene::new(map.clone());
+        let mut obs = pursuit::wire::Observation::default();
+        let seen = scene.apply(0.0, &fx, &mut obs);
+        let p = obs.pose.unwrap();
+        assert!((p.x - 1.05).abs() < 0.01 && (p.y - 0.45).abs() < 0.01);
+        assert!(seen.target.is_some());
+        let o = &obs.obstacles.unwrap()[0];
+        assert!((o.center0().x - edge.0).abs() < 0.01 && (o.center0().y - edge.1).abs() < 0.01);
+        assert!((o.body_radius() - 0.3f64.hypot(0.2)).abs() < 1e-9);
+    }
+}
+
+#[test]
+fn no_detections_in_marker_free_clutter() {
+    let mut det = Detector::new(DetectorConfig::default()).unwrap();
+    for (k, (w, h)) in [(1280, 720), (1920, 1080)].into_iter().enumerate() {
+        let cam = model(w, h);
+        // Tag-like decoys: black squares in a white ring with random interior bits.
+        let img = render(
+            &cam,
+            &clutter(&cam, 60, 10 + k as u64),
+            &hard_light(k as u64),
+        );
+        let dets = det.detect(&img).unwrap();
+        assert!(dets.is_empty(), "{w}×{h}: false detections {dets:?}");
+    }
+}
+
+#[test]
+fn a_marker_half_out_of_frame_is_not_reported_wrong() {
+    let map = TagMap::parse(MAP).unwrap();
+    let mut det = Detector::new(DetectorConfig::default()).unwrap();
+    let cam = model(1280, 720);
+    // Centres on the left, right, top and bottom borders, plus one in full view.
+    let inside = (1.0, 0.5, 0.3);
+    let mut placed = vec![(3, inside.0, inside.1, inside.2)];
+    for (k, (u, v)) in [(0.0, 300.0), (1279.0, 420.0), (500.0, 0.0), (800.0, 719.0)]
+        .into_iter()
+        .enumerate()
+    {
+        let (x, y) = cam.to_ground(u, v, 0.0).unwrap();
+        placed.push((7 + 4 * k as u32, x, y, 0.4 * k as f64));
+    }
+    let patches: Vec<Patch> = placed
+        .iter()
+        .map(|&(id, x, y, th)| Patch::tag(Family::Tag36h11, id, 0.1, x, y, 0.0, th).unwrap())
+        .collect();
+    let img = render(&cam, &patches, &hard_light(5));
+    let dets = det.detect(&img).unwrap();
+    for d in &dets {
+        let &(_, x, y, th) = placed.iter().find(|p| p.0 == d.id).expect("a real id");
+        let p = vehicle_bridge::vision::detector::ground_pose(&cam, &d.corners, 0.0).unwrap();
+        assert!(
+            (p.x - x).hypot(p.y - y) < 0.01 && wrap_angle(p.theta - th).abs() < 0.01,
+            "id {} reported at {p:?}, truth ({x}, {y}, {th})",
+            d.id
+        );
+    }
+    assert!(
+        dets.iter().any(|d| d.id == 3),
+        "the marker in view: {dets:?}"
+    );
+    assert!(fixes(&cam, &map, &dets)
+        .iter()
+        .all(|f| f.marker.id == 3 || f.marker.id == 7));
+}
+
+#[test]
+fn calibration_file_round_trip_drives_the_same_model() {
+    let cam = model(1280, 720);
+    let cal = Calibration {
+        name: Some("test".into()),
+        model: cam,
+    };
+    assert_eq!(Calibration::parse(&cal.to_yaml()).unwrap().model, cam);
+}
+
+/// The simulator seen through rendered frames and the real detector: fixes arrive on
+/// the camera thread, stamped at capture, and agree with the truth.
+#[test]
+fn simulated_robot_through_rendered_frames() {
+    let cal = Calibration::parse(vehicle_bridge::camera_tools::DEFAULT_CALIBRATION).unwrap();
+    let map = TagMap::parse(vehicle_bridge::camera_tools::DEFAULT_MARKERS).unwrap();
+    let params = SimParams {
+        sensors: SensorParams::ideal(),
+        ..SimParams::default()
+    };
+    let sim = SimulatedRobot::new(params, State::at_rest(1.5, 1.0, 0.4), 1, 0.0);
+    let truth: TruthCell = Arc::default();
+    let source = RenderSource::new(
+        cal.model,
+        map.clone(),
+        truth.clone(),
+        10.0,
+        RenderOptions {
+            blur: 0.7,
+            noise: 2.0,
+            supersample: 2,
+            ..RenderOptions::default()
+        },
+    )
+    .unwrap();
+    let detector = Detector::new(DetectorConfig::default()).unwrap();
+    let thread = CameraThread::spawn(Box::new(source), detector, cal.model, map.clone());
+    let mut robot = CameraRobot::new(sim, thread, Scene::new(map), 1.0, true, Some(truth));
+    let start = Instant::now();
+    let mut fixes_seen = 0;
+    while start.elapsed() < Duration::from_secs(3) && fixes_seen < 4 {
+        std::thread::sleep(Duration::from_millis(20));
+        let t = start.elapsed().as_secs_f64();
+        robot.command(0.2, 0.1);
+        let obs = robot.read(t);
+        if let Some(p) = obs.pose {
+            fixes_seen += 1;
+            let tc = p.t.unwrap();
+            assert!(tc <= t && tc > t - 1.0, "capture {tc} at {t}");
+        }
+    }
+    let s = robot.stats().clone();
+    assert!(fixes_seen >= 2, "{s:?}");
+    assert!(
+        s.compared >= 2 && s.position_max < 0.01 && s.heading_max < 0.5f64.to_radians(),
+        "{s:?}"
+    );
+    assert!(s.latency_max > 0.0 && s.error.is_none(), "{s:?}");
+}
