@@ -18,14 +18,16 @@ ARG RUNTIME_IMAGE=debian:bookworm-slim
 FROM ${RUST_IMAGE} AS builder
 WORKDIR /src
 # 1. The dependencies alone, in their own layer: manifests, the lock file (--locked: it
-#    pins every crate) and stub sources. A source change leaves this layer cached.
+#    pins every crate) and stub sources (a stub for the bridge's declared bench too). A
+#    source change leaves this layer cached.
 COPY Cargo.toml Cargo.lock ./
 COPY clients/vehicle-bridge/Cargo.toml ./clients/vehicle-bridge/
 COPY benches ./benches
-RUN mkdir -p src clients/vehicle-bridge/src \
+RUN mkdir -p src clients/vehicle-bridge/src clients/vehicle-bridge/benches \
     && echo 'fn main() {}' >src/main.rs && touch src/lib.rs \
     && echo 'fn main() {}' >clients/vehicle-bridge/src/main.rs \
-    && touch clients/vehicle-bridge/src/lib.rs
+    && touch clients/vehicle-bridge/src/lib.rs \
+    && echo 'fn main() {}' >clients/vehicle-bridge/benches/detect.rs
 RUN --mount=type=cache,target=/usr/local/cargo/registry \
     cargo build --release --locked -p pursuit -p vehicle-bridge
 # 2. The sources (see .dockerignore). `touch`: newer than the stubs' build.

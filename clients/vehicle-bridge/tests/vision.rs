@@ -112,6 +112,56 @@ fn pose_within_a_centimetre_and_half_a_degree() {
     }
 }
 
+/// Detected corners carry no systematic offset against the calibration's pixel
+/// convention (pixel centres at integers): half a pixel of convention mismatch is a
+/// 0.5 px mean error in both axes, several millimetres on the ground.
+#[test]
+fn corners_have_no_half_pixel_bias() {
+    let mut det = Detector::new(DetectorConfig::default()).unwrap();
+    let cam = model(1280, 720);
+    // Twelve markers over the view at assorted headings.
+    let mut truth = Vec::new();
+    for k in 0..12u32 {
+        let (u, v) = (
+            160.0 + 320.0 * (k % 4) as f64,
+            140.0 + 220.0 * (k / 4) as f64,
+        );
+        let (x, y) = cam.to_ground(u, v, 0.0).unwrap();
+        truth.push((k, x, y, 0.53 * k as f64));
+    }
+    let patches: Vec<Patch> = truth
+        .iter()
+        .map(|&(id, x, y, th)| Patch::tag(Family::Tag36h11, id, 0.14, x, y, 0.0, th).unwrap())
+        .collect();
+    let opts = RenderOptions {
+        blur: 0.6,
+        ..RenderOptions::default()
+    };
+    let dets = det.detect(&render(&cam, &patches, &opts)).unwrap();
+    assert_eq!(dets.len(), truth.len(), "{dets:?}");
+    let (mut du, mut dv) = (0.0, 0.0);
+    for d in &dets {
+        let &(_, x, y, th) = &truth[d.id as usize];
+        let (s, c) = f64::sin_cos(th);
+        // The printed tag's top-left, top-right, bottom-right, bottom-left corners in
+        // (forward, left) of the marker.
+        for (k, (f, l)) in [(0.07, 0.07), (0.07, -0.07), (-0.07, -0.07), (-0.07, 0.07)]
+            .into_iter()
+            .enumerate()
+        {
+            let (u, v) = cam
+                .to_pixel(x + c * f - s * l, y + s * f + c * l, 0.0)
+                .unwrap();
+            du += d.corners[k][0] - u;
+            dv += d.corners[k][1] - v;
+        }
+    }
+    let n = 4.0 * dets.len() as f64;
+    let (du, dv) = (du / n, dv / n);
+    println!("mean corner offset: ({du:.3}, {dv:.3}) px");
+    assert!(du.abs() < 0.1 && dv.abs() < 0.1, "mean corner offset ({du}, {dv}) px");
+}
+
 #[test]
 fn no_detections_in_marker_free_clutter() {
     let mut det = Detector::new(DetectorConfig::default()).unwrap();

@@ -19,6 +19,12 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
 
+/// Where the AprilTag detector puts the centre of pixel `(0, 0)`: at `(0.5, 0.5)`, as
+/// the reference C library does. [`TagDetection`] reports corners with pixel centres at
+/// integers (`(0, 0)`), the convention of OpenCV / ROS calibrations and the
+/// [`CameraModel`].
+pub const PIXEL_CENTRE: f64 = 0.5;
+
 /// A grey 8-bit image, row-major.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct GrayImage {
@@ -282,8 +288,9 @@ pub struct TagDetection {
     pub id: u32,
     /// Family.
     pub family: Family,
-    /// Raw-image corners `[u, v]` (px): the printed tag's top-left, top-right,
-    /// bottom-right, bottom-left corners of the black square.
+    /// Raw-image corners `[u, v]` (px, the top-left pixel's centre at `(0, 0)`): the
+    /// printed tag's top-left, top-right, bottom-right, bottom-left corners of the
+    /// black square.
     pub corners: [[f64; 2]; 4],
     /// Image centre (the homography's image of the tag centre), px.
     pub center: [f64; 2],
@@ -391,9 +398,13 @@ impl Detector {
             // The crate keeps the quad's corners in image order and puts the decoded
             // rotation into the homography only: the printed tag's corners are the
             // homography's images of the tag-frame corners (x right, y down).
+            // The AprilTag detector puts pixel centres at half-integer coordinates (pixel
+            // `i` spans `[i, i + 1]`); the calibration (OpenCV / ROS) at integers: shift
+            // by half a pixel, which is 0.5 px × the ground sampling distance of bias
+            // in both axes otherwise.
             let corners = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)].map(|(x, y)| {
                 let p = d.quad.homography_project(x, y);
-                [p.x as f64, p.y as f64]
+                [p.x as f64 - PIXEL_CENTRE, p.y as f64 - PIXEL_CENTRE]
             });
             if corners
                 .iter()
@@ -405,7 +416,10 @@ impl Detector {
                 id: d.id as u32,
                 family,
                 corners,
-                center: [d.center.x as f64, d.center.y as f64],
+                center: [
+                    d.center.x as f64 - PIXEL_CENTRE,
+                    d.center.y as f64 - PIXEL_CENTRE,
+                ],
                 decision_margin: d.decision_margin as f64,
                 hamming: d.hamming,
             });
