@@ -1,6 +1,6 @@
 //! Detection time per frame: the AprilTag detector on rendered 1280×720 and 1920×1080
 //! overhead frames (four 10 cm tag36h11 markers 2.5 m below the camera, blur, noise,
-//! uneven light), at decimation 2 (the default). Run on one core:
+//! uneven light), at decimation 1 (full resolution) and 2 (the default). Run on one core:
 //! `RAYON_NUM_THREADS=1 cargo bench -p vehicle-bridge --bench detect`.
 //! The accuracy of the same pipeline is checked in `tests/vision.rs`.
 
@@ -60,7 +60,7 @@ fn bench(c: &mut Criterion) {
     g.sample_size(20);
     for (w, h) in [(1280, 720), (1920, 1080)] {
         let (_, img) = frame(w, h);
-        for decimate in [2] {
+        for decimate in [1, 2] {
             let mut det = Detector::new(DetectorConfig {
                 decimate,
                 ..DetectorConfig::default()

@@ -159,7 +159,10 @@ fn corners_have_no_half_pixel_bias() {
     let n = 4.0 * dets.len() as f64;
     let (du, dv) = (du / n, dv / n);
     println!("mean corner offset: ({du:.3}, {dv:.3}) px");
-    assert!(du.abs() < 0.1 && dv.abs() < 0.1, "mean corner offset ({du}, {dv}) px");
+    assert!(
+        du.abs() < 0.1 && dv.abs() < 0.1,
+        "mean corner offset ({du}, {dv}) px"
+    );
 }
 
 #[test]

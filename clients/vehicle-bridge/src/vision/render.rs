@@ -286,7 +286,7 @@ pub fn clutter(model: &CameraModel, count: usize, seed: u64) -> Vec<Patch> {
             x,
             y,
             z: 0.0,
-            theta: rng.random_range(-3.14..3.14),
+            theta: rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
             cell: rng.random_range(0.008..0.03),
             n,
             albedo,
