@@ -4,7 +4,9 @@
 //! solve (80 nodes, every start, 3000 RK4 steps, tolerance 1e-10): relative
 //! differences of `T` and of the cost, polish acceptance.
 //!
-//! Run: `cargo run --release --example intercept_percentiles [RANDOM_CASES] [SEED]`.
+//! Run: `cargo run --release --example intercept_percentiles [RANDOM_CASES] [SEED]
+//! [--no-check]`; `--no-check` skips the tight reference solves (e.g. to profile the
+//! solver alone under callgrind).
 
 use pursuit::plan::intercept::cases::{varied, warm_case};
 use pursuit::plan::intercept::{solve, InterceptProblem, InterceptSolution};
@@ -42,7 +44,9 @@ fn pct(v: &mut [f64], q: f64) -> f64 {
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
+    let mut args: Vec<String> = std::env::args().collect();
+    let check = !args.iter().any(|a| a == "--no-check");
+    args.retain(|a| a != "--no-check");
     let count = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(24);
     let seed = args.get(2).and_then(|a| a.parse().ok()).unwrap_or(11);
     let cases = varied(count, seed);
@@ -50,8 +54,8 @@ fn main() {
     let (mut polished, mut warm_ok, mut n_warm) = (0, 0, 0);
     let (mut worst_cold, mut worst_warm) = (0.0_f64, 0.0_f64);
     println!(
-        "{:<18} {:>9} {:>9} {:>9} {:>10} {:>10} {:>10} {:>10}",
-        "case", "cold ms", "warm ms", "T (s)", "dT cold", "dJ cold", "dT warm", "dJ warm"
+        "{:<18} {:>9} {:>9} {:>9} {:>10} {:>10} {:>10} {:>10} {:>7}",
+        "case", "cold ms", "warm ms", "T (s)", "dT cold", "dJ cold", "dT warm", "dJ warm", "status"
     );
     for (name, p) in &cases {
         let (tc, cold) = timed(3, || solve(p).ok());
@@ -60,7 +64,7 @@ fn main() {
         if cold.solver["polished"] == true {
             polished += 1;
         }
-        let reference = tight(p);
+        let reference = if check { tight(p) } else { None };
         let (mut d_tc, mut d_jc) = (f64::NAN, f64::NAN);
         if let (Some(r), Some(t), Some(tr)) = (
             &reference,
@@ -72,6 +76,7 @@ fn main() {
             worst_cold = worst_cold.max(d_tc).max(d_jc);
         }
         let (mut tw, mut d_tw, mut d_jw) = (f64::NAN, f64::NAN, f64::NAN);
+        let mut warm_flag = false;
         if let Ok(Some(w)) = warm_case(p, 0.1, 0.01, 7) {
             let input = w.input();
             let (t, sol) = timed(5, || w.replanner.clone().solve(&input).ok());
@@ -81,8 +86,10 @@ fn main() {
             if let Some(s) = sol {
                 if s.solver["warm"]["accepted"] == true {
                     warm_ok += 1;
+                    warm_flag = true;
                 }
-                if let (Some(r), Some(ts)) = (tight(&w.problem), s.t_intercept) {
+                let reference = if check { tight(&w.problem) } else { None };
+                if let (Some(r), Some(ts)) = (reference, s.t_intercept) {
                     if let Some(tr) = r.t_intercept {
                         d_tw = rel(ts, tr);
                         d_jw = rel(s.cost.total, r.cost.total);
@@ -91,8 +98,23 @@ fn main() {
                 }
             }
         }
+        // d: direct converged, p: polished, w: warm start accepted.
+        let flags = format!(
+            "{}{}{}",
+            if cold.solver["direct"]["converged"] == true {
+                "d"
+            } else {
+                "-"
+            },
+            if cold.solver["polished"] == true {
+                "p"
+            } else {
+                "-"
+            },
+            if warm_flag { "w" } else { "-" },
+        );
         println!(
-            "{:<18} {:>9.3} {:>9.3} {:>9.3} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e}",
+            "{:<18} {:>9.3} {:>9.3} {:>9.3} {:>10.2e} {:>10.2e} {:>10.2e} {:>10.2e} {:>7}",
             name,
             tc * 1e3,
             tw * 1e3,
@@ -100,7 +122,8 @@ fn main() {
             d_tc,
             d_jc,
             d_tw,
-            d_jw
+            d_jw,
+            flags
         );
     }
     let n = cold_t.len();

@@ -294,7 +294,8 @@ fn green_norm(wd: f64, wv: f64, t_end: f64) -> f64 {
     if t_end.is_nan() || t_end <= 0.0 {
         return 0.0;
     }
-    let n = 200;
+    // Midpoint rule on 64 cells (a diagnostic: the kink of G at s = t costs O(1/n)).
+    let n = 64;
     let c = 1.0 / (2.0 * wv);
     // Heading block: z = (θ, λθ); λθ(t) = −∫ₜᵀ f2, θ(t) = ∫₀ᵗ (f1 − c λθ).
     // G rows: θ: f1 weight 1 on s<t, f2 weight c·min(s,t)... ∫|G| ds ≤ t + c·t·(T) ; λθ row: T − t.
@@ -336,23 +337,25 @@ fn green_norm(wd: f64, wv: f64, t_end: f64) -> f64 {
     };
     let b0 = [[1.0, 0.0], [0.0, 0.0]];
     let b1 = [[0.0, 0.0], [1.0, 0.0]];
+    // G(t, s) = Φ(t) Q⁻¹ B0 Φ(s)⁻¹ for s < t, −Φ(t) Q⁻¹ B1 Φ(T) Φ(s)⁻¹ otherwise: the
+    // right factors depend on s only, the left ones on t only (computed once each).
+    let mut right = Vec::with_capacity(n);
+    for j in 0..n {
+        let s = t_end * (j as f64 + 0.5) / n as f64;
+        let Some(phs_inv) = inv2(phi(s)) else {
+            return f64::INFINITY;
+        };
+        right.push((mul(b0, phs_inv), mul(mul(b1, pt), phs_inv)));
+    }
     let mut worst: f64 = heading;
     for i in 0..=n {
         let t = t_end * i as f64 / n as f64;
-        let pht = phi(t);
+        let left = mul(phi(t), qi);
         let mut acc = [0.0_f64; 2];
-        for j in 0..n {
+        for (j, (before, after)) in right.iter().enumerate() {
             let s = t_end * (j as f64 + 0.5) / n as f64;
-            let Some(phs_inv) = inv2(phi(s)) else {
-                return f64::INFINITY;
-            };
-            let g = if s < t {
-                mul(mul(mul(pht, qi), b0), phs_inv)
-            } else {
-                let m = mul(mul(mul(pht, qi), b1), pt);
-                let m = mul(m, phs_inv);
-                [[-m[0][0], -m[0][1]], [-m[1][0], -m[1][1]]]
-            };
+            // The sign of the s ≥ t branch does not change the absolute values.
+            let g = mul(left, if s < t { *before } else { *after });
             for r in 0..2 {
                 acc[r] += (g[r][0].abs() + g[r][1].abs()) * t_end / n as f64;
             }

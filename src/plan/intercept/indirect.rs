@@ -410,7 +410,8 @@ pub struct ShootResult {
     pub h_variation: f64,
     /// `c_t T` + tracking + effort (scaled).
     pub cost: f64,
-    /// Smallest singular value and condition number of the shooting Jacobian.
+    /// Smallest singular value and condition number of the shooting Jacobian (at the
+    /// last Newton linearisation point).
     pub jacobian_min_singular: f64,
     pub jacobian_condition: f64,
 }
@@ -659,8 +660,6 @@ pub fn solve(
     let mut jac = nalgebra::DMatrix::<f64>::zeros(nu, nu);
     ms.residual_and_jacobian(&q, &mut r, &mut jac);
     let mut rn = norm(&r);
-    // Whether `jac` (and `r`) belong to the current `q`.
-    let mut jac_current = true;
     let mut iterations = 0;
     // Stagnation guard: give up when 6 iterations gain less than a factor 2.
     let mut history: Vec<f64> = Vec::new();
@@ -670,10 +669,10 @@ pub fn solve(
             break;
         }
         iterations += 1;
-        if !jac_current {
+        // After an accepted step `jac` belongs to the previous iterate.
+        if iterations > 1 {
             ms.residual_and_jacobian(&q, &mut r, &mut jac);
             rn = norm(&r);
-            jac_current = true;
         }
         let rv = nalgebra::DVector::from_column_slice(&r);
         let mut accepted: Option<(Vec<f64>, Vec<f64>, f64)> = None;
@@ -729,12 +728,10 @@ pub fn solve(
         q = qn;
         r = rnew;
         rn = nn;
-        jac_current = false;
     }
-    if !jac_current {
-        let mut r_final = vec![0.0; nu];
-        ms.residual_and_jacobian(&q, &mut r_final, &mut jac);
-    }
+    // Conditioning from the Jacobian of the last Newton linearisation (one step, of
+    // the converged size, from the solution): re-integrating the variational system
+    // at the solution only for this report would cost a Newton iteration.
     let sv = jac.clone().singular_values();
     let smin = sv.iter().cloned().fold(f64::INFINITY, f64::min);
     let smax = sv.iter().cloned().fold(0.0_f64, f64::max);

@@ -14,7 +14,9 @@
 //!    by a trust-region Sℓ1QP SQP with clarabel, from several cold-start guesses ("turn
 //!    in place toward the meeting point, then run", the short and the long way, at the
 //!    earliest such time and at the time minimising the guess's own cost); the best
-//!    feasible result wins.
+//!    feasible result wins. It runs first on a coarse mesh (`min(nodes, 12)`
+//!    intervals), whose solution only seeds the polish; the full `nodes` mesh (and its
+//!    refinement) runs only when that polish is not accepted (`solver.direct.coarse`).
 //! 3. [`indirect`]: polish by shooting on the Pontryagin conditions, started from the
 //!    transcription's multipliers (`λ_k ≈ −y_{k−1}`); accepted only if it converges and
 //!    agrees with the direct solution (T within 5 %, cost not worse by more than 2 %),
@@ -42,6 +44,9 @@ mod scaling;
 
 pub use replan::InterceptReplanner;
 
+/// Intervals of the coarse direct mesh that seeds the polish first (see [`solve`]).
+const COARSE_NODES: usize = 12;
+
 /// A second start (the other turning direction) is run after a converged one only when
 /// its guess's cost is below this multiple of the converged cost.
 const OTHER_WAY_RATIO: f64 = 1.5;
@@ -68,7 +73,8 @@ pub struct InterceptSettings {
     pub max_iterations: usize,
     /// Most Newton iterations of the indirect polish, in `[0, 500]` (default 40).
     pub max_shooting_iterations: usize,
-    /// RK4 steps of the indirect integration, in `[100, 100000]` (default 1500).
+    /// RK4 steps of the indirect integration over the horizon, in `[100, 100000]`
+    /// (default 300; the saturation switches are located exactly within a step).
     pub shooting_steps: usize,
     /// Tolerance on the transcription's constraint violation, scaled by the initial
     /// range (default 1e-8).
@@ -95,7 +101,7 @@ impl Default for InterceptSettings {
             nodes: 40,
             max_iterations: 80,
             max_shooting_iterations: 40,
-            shooting_steps: 1500,
+            shooting_steps: 300,
             tolerance: 1e-8,
             t_max: 600.0,
             output_dt: 0.02,
@@ -494,7 +500,8 @@ fn polish_report(sc: &Scaled, sr: &indirect::ShootResult, extra: Value) -> Value
 ///
 /// Method: see the module doc. A cold solve: one direct start from the cheapest
 /// turn-then-run guess (another for the other turning direction only when competitive,
-/// more when none converges), then the indirect polish.
+/// more when none converges) on the coarse mesh, then the indirect polish; the full
+/// mesh, its polish and refinement when the coarse polish is not accepted.
 ///
 /// # Errors
 /// [`ValidationError`] for non-finite input or out-of-range settings; infeasible and
@@ -713,6 +720,182 @@ fn solve_inner(
                 json!({"attempted": false, "why": "no indirect polish (polish off or wv = 0)"});
         }
     }
+    let cc = ColdCtx {
+        problem,
+        sc,
+        start,
+        lbv,
+        lb_s,
+        hi_s,
+        w,
+        dset,
+    };
+    // A coarse mesh first: its direct solution only seeds the polish (the answer is
+    // then the continuous extremal); the full mesh runs when that polish is not
+    // accepted.
+    let coarse_n = COARSE_NODES.min(n);
+    let mut coarse_json = Value::Null;
+    let mut iterations_before = 0;
+    let mut accepted_level = None;
+    if coarse_n < n && set.polish && w.wv > 0.0 && set.max_shooting_iterations > 0 {
+        let l = cold_level(&cc, coarse_n);
+        if l.polished.is_some() {
+            accepted_level = Some(l);
+        } else {
+            iterations_before = l.iterations;
+            coarse_json = json!({
+                "nodes": coarse_n, "iterations": l.iterations, "accepted": false,
+                "starts": l.starts_json, "polish": l.polish_json,
+            });
+        }
+    }
+    let Level {
+        n,
+        tb,
+        starts_json,
+        skipped,
+        best,
+        iterations,
+        polished,
+        polish_json,
+    } = accepted_level.unwrap_or_else(|| cold_level(&cc, n));
+    let iterations_direct = iterations_before + iterations;
+    let feas_tol = 1e-6_f64.max(set.tolerance * 10.0);
+    let Some((mut best, best_label)) = best else {
+        let reason = match problem.horizon {
+            Some(h) => format!(
+                "no admissible control found that meets the target at T = {h:.4} s (lower bound {lbv:.4} s; turning to face the meeting point takes time the horizon does not leave)"
+            ),
+            None => "no admissible control found that meets the target (it passes by faster than the pursuer can turn and run)".to_string(),
+        };
+        return Ok(infeasible(
+            InterceptStatus::Infeasible,
+            reason,
+            lb,
+            &start,
+            json!({"method": "multiple-shooting SQP (clarabel) + indirect shooting", "starts": starts_json}),
+        ));
+    };
+    if free && w.wt == 0.0 && best.t_at_upper {
+        return Ok(infeasible(
+            InterceptStatus::Unbounded,
+            format!(
+                "wt = 0: the optimal T reached its cap t_max = {:.1} s with the cost still decreasing; the infimum is only approached as T → ∞",
+                set.t_max
+            ),
+            lb,
+            &start,
+            json!({"method": "multiple-shooting SQP (clarabel)", "starts": starts_json}),
+        ));
+    }
+
+    // Mesh refinement of the direct solution when it is the answer.
+    let mut refine_json = Value::Null;
+    if polished.is_none() && set.refine > 1 {
+        let factor = set.refine.min(200 / n).max(1);
+        if factor > 1 {
+            let g = direct::refine_guess(&best, factor);
+            // Costates on the fine mesh: linear interpolation of the coarse ones.
+            let warm: Vec<[f64; 3]> = (0..=n * factor)
+                .map(|j| {
+                    let (k, a) = (j / factor, (j % factor) as f64 / factor as f64);
+                    let c0 = best.costates[k.min(n)];
+                    let c1 = best.costates[(k + 1).min(n)];
+                    [0, 1, 2].map(|i| c0[i] * (1.0 - a) + c1[i] * a)
+                })
+                .collect();
+            let r = direct::solve(&sc, &g, tb, &dset, Some(&warm));
+            let accepted = r.violation <= feas_tol && r.cost <= best.cost + 1e-9 * best.cost.abs();
+            refine_json = json!({
+                "nodes": n * factor, "iterations": r.iterations, "converged": r.converged,
+                "t": r.t * sc.t0, "cost": r.cost * sc.j0, "accepted": accepted,
+            });
+            if accepted {
+                best = r;
+            }
+        }
+    }
+    let direct_json = json!({
+        "best_start": best_label, "t": best.t * sc.t0, "cost": best.cost * sc.j0,
+        "violation": best.violation * sc.l0, "iterations": iterations_direct,
+        "converged": best.converged, "starts": starts_json, "skipped_starts": skipped,
+        "nodes": n, "coarse": coarse_json,
+    });
+    let ctx = Ctx {
+        problem,
+        sc,
+        start,
+        lb,
+        w,
+        all_zero,
+        notes,
+    };
+    let (sol, ext) = finish(
+        ctx,
+        Some(&best),
+        direct_json,
+        polished,
+        polish_json,
+        refine_json,
+        warm_json,
+    );
+    *extremal_out = ext;
+    Ok(sol)
+}
+
+/// What every mesh level of a cold solve shares ([`cold_level`]).
+struct ColdCtx<'a> {
+    problem: &'a InterceptProblem,
+    sc: Scaled,
+    /// The pursuer at rest at its initial pose.
+    start: State,
+    /// The lower bound on `T` (s) and in scaled time.
+    lbv: f64,
+    lb_s: f64,
+    /// Upper cap on `T` (scaled) before the guesses tighten it.
+    hi_s: f64,
+    /// The weights solved for.
+    w: Weights,
+    dset: direct::DirectSettings,
+}
+
+/// One mesh level of a cold solve: the direct starts on `n` intervals and the indirect
+/// polish of the best feasible one.
+struct Level {
+    n: usize,
+    tb: direct::TimeBounds,
+    starts_json: Vec<Value>,
+    skipped: Vec<Value>,
+    /// The best feasible direct result and its start's label.
+    best: Option<(direct::DirectResult, &'static str)>,
+    iterations: usize,
+    /// The accepted indirect solution.
+    polished: Option<indirect::ShootResult>,
+    polish_json: Value,
+}
+
+/// Runs one mesh level (see [`Level`]): turn-then-run guesses on `n` intervals (the
+/// cheapest first, the other turning direction only when competitive), the direct
+/// SQP from them, then the polish of the best feasible result. Not polished when no
+/// start is feasible or the free `T` with `wt = 0` ends on its cap (unbounded).
+fn cold_level(c: &ColdCtx<'_>, n: usize) -> Level {
+    let ColdCtx {
+        problem,
+        sc,
+        start,
+        lbv,
+        lb_s,
+        w,
+        dset,
+        ..
+    } = *c;
+    let mut hi_s = c.hi_s;
+    let set = problem.settings;
+    let lim = problem.limits;
+    let tg = problem.target;
+    let p0 = start.position();
+    let free = problem.horizon.is_none();
+    let to_s = |t: f64| t / sc.t0;
     let bearing = {
         let d = tg.position(lbv) - p0;
         crate::model::wrap_angle(d.y.atan2(d.x) - start.theta).abs()
@@ -856,37 +1039,26 @@ fn solve_inner(
         .iter()
         .filter(|(r, _)| r.violation <= feas_tol)
         .min_by(|a, b| a.0.cost.total_cmp(&b.0.cost));
-    let Some((mut best, best_label)) = best.cloned() else {
-        let reason = match problem.horizon {
-            Some(h) => format!(
-                "no admissible control found that meets the target at T = {h:.4} s (lower bound {lbv:.4} s; turning to face the meeting point takes time the horizon does not leave)"
-            ),
-            None => "no admissible control found that meets the target (it passes by faster than the pursuer can turn and run)".to_string(),
-        };
-        return Ok(infeasible(
-            InterceptStatus::Infeasible,
-            reason,
-            lb,
-            &start,
-            json!({"method": "multiple-shooting SQP (clarabel) + indirect shooting", "starts": starts_json}),
-        ));
+    let iterations: usize = runs.iter().map(|r| r.0.iterations).sum();
+    let mut level = Level {
+        n,
+        tb,
+        starts_json,
+        skipped,
+        best: best.cloned(),
+        iterations,
+        polished: None,
+        polish_json: json!({"attempted": false}),
     };
-    let iterations_direct: usize = runs.iter().map(|r| r.0.iterations).sum();
+    let Some((best, _)) = &level.best else {
+        return level;
+    };
     if free && w.wt == 0.0 && best.t_at_upper {
-        return Ok(infeasible(
-            InterceptStatus::Unbounded,
-            format!(
-                "wt = 0: the optimal T reached its cap t_max = {:.1} s with the cost still decreasing; the infimum is only approached as T → ∞",
-                set.t_max
-            ),
-            lb,
-            &start,
-            json!({"method": "multiple-shooting SQP (clarabel)", "starts": starts_json}),
-        ));
+        return level;
     }
 
     // Indirect polish.
-    let mut polish_json = json!({"attempted": false});
+    let mut polish_json = level.polish_json.clone();
     let mut polished: Option<indirect::ShootResult> = None;
     // Stiffness of the heading subsystem: with a small turn-effort weight c_w the
     // linearised λθ–θ dynamics grow like exp(κτ), κ = √(‖λ_p‖/(2c_w)); shooting is
@@ -975,58 +1147,9 @@ fn solve_inner(
     } else if w.wv == 0.0 {
         polish_json = json!({"attempted": false, "why": "wv = 0: bang-bang / singular controls, the direct solution is returned"});
     }
-
-    // Mesh refinement of the direct solution when it is the answer.
-    let mut refine_json = Value::Null;
-    if polished.is_none() && set.refine > 1 {
-        let factor = set.refine.min(200 / n).max(1);
-        if factor > 1 {
-            let g = direct::refine_guess(&best, factor);
-            // Costates on the fine mesh: linear interpolation of the coarse ones.
-            let warm: Vec<[f64; 3]> = (0..=n * factor)
-                .map(|j| {
-                    let (k, a) = (j / factor, (j % factor) as f64 / factor as f64);
-                    let c0 = best.costates[k.min(n)];
-                    let c1 = best.costates[(k + 1).min(n)];
-                    [0, 1, 2].map(|i| c0[i] * (1.0 - a) + c1[i] * a)
-                })
-                .collect();
-            let r = direct::solve(&sc, &g, tb, &dset, Some(&warm));
-            let accepted = r.violation <= feas_tol && r.cost <= best.cost + 1e-9 * best.cost.abs();
-            refine_json = json!({
-                "nodes": n * factor, "iterations": r.iterations, "converged": r.converged,
-                "t": r.t * sc.t0, "cost": r.cost * sc.j0, "accepted": accepted,
-            });
-            if accepted {
-                best = r;
-            }
-        }
-    }
-    let direct_json = json!({
-        "best_start": best_label, "t": best.t * sc.t0, "cost": best.cost * sc.j0,
-        "violation": best.violation * sc.l0, "iterations": iterations_direct,
-        "converged": best.converged, "starts": starts_json, "skipped_starts": skipped,
-    });
-    let ctx = Ctx {
-        problem,
-        sc,
-        start,
-        lb,
-        w,
-        all_zero,
-        notes,
-    };
-    let (sol, ext) = finish(
-        ctx,
-        Some(&best),
-        direct_json,
-        polished,
-        polish_json,
-        refine_json,
-        warm_json,
-    );
-    *extremal_out = ext;
-    Ok(sol)
+    level.polished = polished;
+    level.polish_json = polish_json;
+    level
 }
 
 /// What [`finish`] needs of a solve besides its results.
