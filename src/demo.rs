@@ -582,6 +582,7 @@ pub async fn run_scenario(
             }
         },
         wait_for_service: Some(Duration::from_secs(10)),
+        plan_key: None,
     };
 
     let mut trace: Vec<TracePoint> = Vec::new();

@@ -239,7 +239,8 @@ pub fn simulate(
 
 /// Plans `scene` with `law` (`"pure-pursuit"`, `"ppn"`, `"tpn"`): a closed-loop run
 /// with `options.nav_constant` (default 3, in `[0, 100]`), `options.dt` (s, default 0.01,
-/// in `[1e-4, 0.5]`) and `options.time_limit` (s, default 60, in `(0, 3600]`). A goal is
+/// in `[1e-4, 0.5]`) and `options.time_limit` (s, default 60, in `(0, 3600]`), with
+/// `time_limit / dt` at most [`crate::plan::options::MAX_TRAJECTORY_POINTS`]. A goal is
 /// a stationary target; obstacles are not considered. Status `intercepted` or
 /// `timeout`.
 ///
@@ -254,6 +255,13 @@ pub fn plan(scene: &Scene, law: Law) -> Result<PlanOutcome, ValidationError> {
     let time_limit = scene
         .options
         .f64_in("time_limit", DEFAULT_TIME_LIMIT, 1e-6, 3600.0)?;
+    scene.options.steps_within(
+        "dt",
+        dt,
+        "time_limit",
+        time_limit,
+        crate::plan::options::MAX_TRAJECTORY_POINTS,
+    )?;
     let run = simulate(
         law,
         n,

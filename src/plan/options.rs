@@ -1,8 +1,17 @@
 //! Planner options: the request's free-form `options` object with typed, validated
-//! getters whose errors name the field (`options.capture_radius`).
+//! getters whose errors name the field (`options.capture_radius`), and the work bound
+//! every planner shares: [`MAX_TRAJECTORY_POINTS`] simulation steps or trajectory
+//! points per request ([`Options::steps_within`]).
 
 use crate::error::ValidationError;
 use serde_json::{Map, Value};
+
+/// Most simulation steps, and so trajectory points, one planning request may ask for
+/// (`time_limit / dt` and the like), checked up front by every planner. Bounds the work
+/// and the answer: a point costs 48 B in memory and about 130 B of JSON, so the
+/// answer of the largest request stays near 6.5 MB of JSON and well under 64 MiB of
+/// peak allocation (`tests/bounded_work.rs`).
+pub const MAX_TRAJECTORY_POINTS: usize = 50_000;
 
 /// The `options` object of a request.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -82,6 +91,36 @@ impl Options {
         }
     }
 
+    /// Checks that a run of `span` seconds in steps of `step` seconds takes at most
+    /// `max_steps` steps; the number of steps (`⌈span / step⌉`) when it does.
+    ///
+    /// # Errors
+    /// A [`ValidationError`] naming `options.{step_name}` when the request set that
+    /// option, else `options.{span_name}` (the one the client can lower or raise).
+    pub fn steps_within(
+        &self,
+        step_name: &str,
+        step: f64,
+        span_name: &str,
+        span: f64,
+        max_steps: usize,
+    ) -> Result<usize, ValidationError> {
+        // A relative tolerance so that exact multiples are not rounded one step up.
+        let steps = (span / step * (1.0 - 1e-12)).ceil();
+        if steps.is_finite() && steps <= max_steps as f64 {
+            return Ok(steps.max(0.0) as usize);
+        }
+        let step_given = !matches!(self.0.get(step_name), None | Some(Value::Null));
+        let field = if step_given { step_name } else { span_name };
+        Err(ValidationError::new(
+            Self::field(field),
+            format!(
+                "{span_name} / {step_name} = {span} s / {step} s is {steps} steps; at most \
+                 {max_steps} are allowed (raise {step_name} or lower {span_name})"
+            ),
+        ))
+    }
+
     /// A boolean, or `default` when absent.
     ///
     /// # Errors
@@ -117,5 +156,40 @@ impl Options {
             }),
             Some(_) => Err(ValidationError::new(Self::field(name), "must be a string")),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn opts(j: &str) -> Options {
+        Options::new(serde_json::from_str(j).unwrap())
+    }
+
+    #[test]
+    fn steps_within_names_the_field_the_client_set() {
+        let o = opts(r#"{"dt": 0.0001, "time_limit": 3600}"#);
+        let e = o
+            .steps_within("dt", 1e-4, "time_limit", 3600.0, MAX_TRAJECTORY_POINTS)
+            .unwrap_err();
+        assert_eq!(e.field, "options.dt");
+        assert!(e.message.contains("36000000 steps"), "{}", e.message);
+        let o = opts(r#"{"time_limit": 3600}"#);
+        let e = o
+            .steps_within("dt", 0.01, "time_limit", 3600.0, MAX_TRAJECTORY_POINTS)
+            .unwrap_err();
+        assert_eq!(e.field, "options.time_limit");
+        assert_eq!(
+            opts("{}").steps_within("dt", 0.01, "time_limit", 60.0, MAX_TRAJECTORY_POINTS),
+            Ok(6000)
+        );
+        assert_eq!(
+            opts("{}").steps_within("dt", 0.01, "time_limit", 500.0, MAX_TRAJECTORY_POINTS),
+            Ok(MAX_TRAJECTORY_POINTS)
+        );
+        assert!(opts("{}")
+            .steps_within("dt", 0.0, "time_limit", 1.0, 10)
+            .is_err());
     }
 }

@@ -146,7 +146,8 @@ pub fn solve_problem(f: &SolveFailure, deadline: Duration) -> Problem {
                 deadline.as_secs_f64()
             ),
         ),
-        SolveFailure::Internal(m) => Problem::new(500, "internal", "Internal error", m.clone()),
+        // A planner panic (caught at the solve boundary): a 503, never a 500.
+        SolveFailure::Internal(m) => Problem::new(503, "solver-failed", "Solver failed", m.clone()),
     }
 }
 
@@ -242,6 +243,7 @@ impl Service {
         })
         .await??;
         let telemetry = Arc::new(Telemetry::new());
+        Telemetry::spawn_upkeep(&telemetry, super::telemetry::UPKEEP_PERIOD);
         telemetry.store_skipped(restored.skipped.len());
         let solver = SolvePool::new(
             config.limits.max_concurrent_solves,
@@ -743,9 +745,10 @@ impl Service {
     }
 }
 
+/// Compares the SHA-256 digests of `a` and `b` in constant time (`subtle`): neither the
+/// contents nor the length of a token leak through timing.
 fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
-    if a.len() != b.len() {
-        return false;
-    }
-    a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+    use subtle::ConstantTimeEq;
+    let digest = |x: &[u8]| ring::digest::digest(&ring::digest::SHA256, x);
+    digest(a).as_ref().ct_eq(digest(b).as_ref()).into()
 }

@@ -16,6 +16,10 @@
 //! | `pursuit_link_losses_total` | counter | `cause` (`liveliness`, `timeout`) |
 //! | `pursuit_observations_total` | counter | `outcome` (`accepted`, `rejected`, `dropped`) |
 //! | `pursuit_store_skipped_entries` | gauge | |
+//!
+//! Label values are bounded: `method` is one of [`HTTP_METHODS`] or `other`, `route`
+//! the matched route template or `unmatched`. [`Telemetry::spawn_upkeep`] drains the
+//! histograms periodically (the recorder's upkeep), so they do not grow between scrapes.
 
 use metrics_exporter_prometheus::{PrometheusBuilder, PrometheusRecorder};
 use std::collections::BTreeMap;
@@ -34,6 +38,12 @@ pub const MODES: [&str; 5] = [
     "stopped",
     "infeasible",
 ];
+
+/// The `method` label values; any other method is recorded as `other`.
+pub const HTTP_METHODS: [&str; 7] = ["GET", "HEAD", "POST", "PUT", "DELETE", "PATCH", "OPTIONS"];
+
+/// Default period of [`Telemetry::spawn_upkeep`].
+pub const UPKEEP_PERIOD: Duration = Duration::from_secs(5);
 
 /// The service's metrics registry.
 pub struct Telemetry {
@@ -92,8 +102,41 @@ impl Telemetry {
         metrics::with_local_recorder(&self.recorder, f)
     }
 
+    /// Drains the histograms into their buckets (the recorder's upkeep).
+    pub fn run_upkeep(&self) {
+        self.recorder.handle().run_upkeep();
+    }
+
+    /// Runs [`Self::run_upkeep`] every `period` on the current tokio runtime until the
+    /// last other reference to `telemetry` is gone.
+    ///
+    /// # Panics
+    /// Outside a tokio runtime.
+    pub fn spawn_upkeep(
+        telemetry: &std::sync::Arc<Self>,
+        period: Duration,
+    ) -> tokio::task::JoinHandle<()> {
+        let weak = std::sync::Arc::downgrade(telemetry);
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(period.max(Duration::from_millis(1)));
+            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+            tick.tick().await;
+            loop {
+                tick.tick().await;
+                match weak.upgrade() {
+                    Some(t) => t.run_upkeep(),
+                    None => break,
+                }
+            }
+        })
+    }
+
     /// One HTTP request answered.
     pub fn http_request(&self, route: &str, method: &str, status: u16, elapsed: Duration) {
+        let method = HTTP_METHODS
+            .into_iter()
+            .find(|m| *m == method)
+            .unwrap_or("other");
         let (route, method) = (route.to_string(), method.to_string());
         self.with(|| {
             metrics::counter!("pursuit_http_requests_total",
@@ -189,5 +232,44 @@ mod tests {
         let other = b.render(&BTreeMap::new());
         assert!(!other.contains("route=\"/v1/plan\""));
         assert!(other.contains("pursuit_vehicles{mode=\"tracking\"} 0"));
+    }
+
+    #[test]
+    fn method_label_values_are_bounded() {
+        let t = Telemetry::new();
+        for m in ["GET", "BREW", "X-ATTACKER-1", "X-ATTACKER-2", "get"] {
+            t.http_request("unmatched", m, 405, Duration::from_millis(1));
+        }
+        let text = t.render(&BTreeMap::new());
+        assert!(text.contains("method=\"GET\""), "{text}");
+        assert!(
+            !text.contains("BREW") && !text.contains("ATTACKER"),
+            "{text}"
+        );
+        assert!(
+            text.contains("method=\"other\",status=\"405\"} 4"),
+            "{text}"
+        );
+    }
+
+    #[tokio::test(flavor = "current_thread")]
+    async fn upkeep_runs_until_the_registry_is_dropped() {
+        let t = std::sync::Arc::new(Telemetry::new());
+        t.solve("intercept", "request", "ok", Some(Duration::from_millis(2)));
+        let task = Telemetry::spawn_upkeep(&t, Duration::from_millis(10));
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        assert!(!task.is_finished());
+        let text = t.render(&BTreeMap::new());
+        assert!(
+            text.contains(
+                "pursuit_solve_duration_seconds_count{planner=\"intercept\",source=\"request\"} 1"
+            ),
+            "{text}"
+        );
+        drop(t);
+        tokio::time::timeout(Duration::from_secs(10), task)
+            .await
+            .expect("the upkeep task ends with its registry")
+            .unwrap();
     }
 }

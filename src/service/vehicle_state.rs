@@ -37,29 +37,8 @@ const CAMERA_PERIOD_EMA: f64 = 0.2;
 /// A replan is due once this fraction of the update period has elapsed (absorbs
 /// jitter in the observation times).
 const PERIOD_TOLERANCE: f64 = 0.9;
-/// Longest id of a vehicle.
-pub const MAX_ID_LEN: usize = 64;
-
-/// Checks a vehicle id: 1–64 characters of `A–Z a–z 0–9 _ - .` (usable as a Zenoh key
-/// chunk and a URL path segment).
-///
-/// # Errors
-/// [`ValidationError`] on field `id`.
-pub fn validate_id(id: &str) -> Result<(), ValidationError> {
-    let ok = !id.is_empty()
-        && id.len() <= MAX_ID_LEN
-        && id
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'));
-    if ok {
-        Ok(())
-    } else {
-        Err(ValidationError::new(
-            "id",
-            format!("must be 1–{MAX_ID_LEN} characters of A–Z, a–z, 0–9, `_`, `-`, `.`"),
-        ))
-    }
-}
+// The one vehicle-id rule, shared with the vehicle bridge.
+pub use crate::wire::{validate_vehicle_id as validate_id, MAX_VEHICLE_ID_LEN as MAX_ID_LEN};
 
 /// Body of `PUT /v1/vehicles/{id}`: everything but `limits` optional.
 #[derive(Debug, Clone, PartialEq, Deserialize, utoipa::ToSchema)]

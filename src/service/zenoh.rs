@@ -32,6 +32,7 @@
 //!   for a put).
 
 use super::handler::{Output, Service};
+use crate::wire::signing::{PlanKey, Seal};
 use crate::wire::Problem;
 use ::zenoh::bytes::Encoding;
 use ::zenoh::qos::{CongestionControl, Priority};
@@ -114,6 +115,10 @@ pub struct ZenohSettings {
     /// Key prefix (no wildcards), default `pursuit`.
     #[serde(default = "default_prefix")]
     pub prefix: String,
+    /// The service's master plan-signing key file (hex, `crate::wire::signing`):
+    /// every published plan is signed with the vehicle's key derived from it. `None`:
+    /// plans carry the epoch only (open development profile).
+    pub plan_signing_key: Option<PathBuf>,
 }
 
 impl Default for ZenohSettings {
@@ -126,6 +131,7 @@ impl Default for ZenohSettings {
             config_file: None,
             multicast_scouting: None,
             prefix: default_prefix(),
+            plan_signing_key: None,
         }
     }
 }
@@ -285,6 +291,14 @@ pub struct ZenohArgs {
     /// Do not start the Zenoh transport (HTTP only).
     #[arg(long = "no-zenoh", env = "PURSUIT_NO_ZENOH")]
     pub no_zenoh: bool,
+    /// Service only: master plan-signing key file (64 hex digits, written by
+    /// `scripts/gen-zenoh-certs`); plans are signed with each vehicle's derived key.
+    #[arg(
+        long = "plan-signing-key",
+        env = "PURSUIT_PLAN_SIGNING_KEY",
+        value_name = "FILE"
+    )]
+    pub plan_signing_key: Option<PathBuf>,
 }
 
 impl ZenohArgs {
@@ -311,6 +325,9 @@ impl ZenohArgs {
         }
         if self.no_zenoh {
             settings.enabled = false;
+        }
+        if let Some(k) = &self.plan_signing_key {
+            settings.plan_signing_key = Some(k.clone());
         }
     }
 
@@ -424,9 +441,10 @@ where
         shutdown.await;
         return Ok(());
     }
+    let signer = PlanSigner::new(settings.read_plan_signing_key()?);
     let session = settings.open().await?;
-    tracing::info!(zid = %session.zid(), prefix = %settings.prefix, "Zenoh session open");
-    let result = serve(&session, &settings.prefix, service, shutdown).await;
+    tracing::info!(zid = %session.zid(), prefix = %settings.prefix, epoch = signer.epoch(), signed = signer.signs(), "Zenoh session open");
+    let result = serve_signed(&session, &settings.prefix, service, signer, shutdown).await;
     if let Err(e) = session.close().await {
         tracing::warn!("closing the Zenoh session: {e}");
     }
@@ -439,12 +457,31 @@ where
 /// `shutdown` after [`Service::shutdown`] so the vehicles get their farewell `stopped`
 /// plans.
 ///
+/// Plans carry an epoch-only seal (no key: [`serve_signed`] signs).
+///
 /// # Errors
 /// When the prefix is invalid or a declaration fails.
 pub async fn serve<F>(
     session: &Session,
     prefix: &str,
     service: Service,
+    shutdown: F,
+) -> anyhow::Result<()>
+where
+    F: Future<Output = ()> + Send,
+{
+    serve_signed(session, prefix, service, PlanSigner::new(None), shutdown).await
+}
+
+/// [`serve`], sealing every published plan with `signer`.
+///
+/// # Errors
+/// When the prefix is invalid or a declaration fails.
+pub async fn serve_signed<F>(
+    session: &Session,
+    prefix: &str,
+    service: Service,
+    signer: PlanSigner,
     shutdown: F,
 ) -> anyhow::Result<()>
 where
@@ -515,7 +552,7 @@ where
                 worker(&mut workers, id).push(event);
             }
             out = outputs.recv() => match out {
-                Ok(o) => publish_output(session, &keys, o).await,
+                Ok(o) => publish_output(session, &keys, &signer, o).await,
                 Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
                     tracing::warn!(skipped = n, "Zenoh publisher lagged behind the service outputs");
                 }
@@ -568,7 +605,7 @@ where
     // `stopped` plans of `Service::shutdown`) still goes out on this session.
     loop {
         match outputs.try_recv() {
-            Ok(o) => publish_output(session, &keys, o).await,
+            Ok(o) => publish_output(session, &keys, &signer, o).await,
             Err(tokio::sync::broadcast::error::TryRecvError::Lagged(_)) => {}
             Err(_) => break,
         }
@@ -733,19 +770,26 @@ async fn publish_problem(session: &Session, keys: &Keys, id: &str, p: &Problem) 
     }
 }
 
-async fn publish_output(session: &Session, keys: &Keys, output: Output) {
-    let (key, body, critical) = match &output {
-        Output::Plan(plan) => (keys.plan(&plan.vehicle), serde_json::to_vec(plan), true),
+async fn publish_output(session: &Session, keys: &Keys, signer: &PlanSigner, output: Output) {
+    let (key, body, vehicle) = match &output {
+        Output::Plan(plan) => (
+            keys.plan(&plan.vehicle),
+            serde_json::to_vec(plan),
+            Some(&plan.vehicle),
+        ),
         Output::Estimate { vehicle, estimate } => {
-            (keys.estimate(vehicle), serde_json::to_vec(estimate), false)
+            (keys.estimate(vehicle), serde_json::to_vec(estimate), None)
         }
     };
     let Ok(body) = body else { return };
+    // The plan's seal (epoch, signature over the exact bytes) rides as the attachment.
+    let seal = vehicle.map(|v| signer.seal(v, &body));
     // Plans (and "stopped" plans above all) must arrive: block on congestion, highest
     // data priority, no batching. Estimates are informative: dropped on congestion.
     let put = session.put(&key, body).encoding(json_encoding());
-    let put = if critical {
-        put.congestion_control(CongestionControl::Block)
+    let put = if let Some(seal) = seal {
+        put.attachment(seal)
+            .congestion_control(CongestionControl::Block)
             .priority(Priority::InteractiveHigh)
             .express(true)
     } else {
@@ -754,6 +798,63 @@ async fn publish_output(session: &Session, keys: &Keys, output: Output) {
     };
     if let Err(e) = put.await {
         tracing::warn!(key = %key, "publishing: {e}");
+    }
+}
+
+/// How the service seals the plans it publishes (`crate::wire::signing`): its epoch
+/// (its start time, µs since the Unix epoch, so a restarted service's plans are newer)
+/// and, with a master key, an HMAC-SHA256 signature under each vehicle's derived key.
+#[derive(Debug, Clone)]
+pub struct PlanSigner {
+    master: Option<PlanKey>,
+    epoch: u64,
+}
+
+impl PlanSigner {
+    /// A signer whose epoch is now (µs since the Unix epoch, at least 1).
+    pub fn new(master: Option<PlanKey>) -> Self {
+        let micros = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(1, |d| d.as_micros() as u64);
+        Self::with_epoch(master, micros.max(1))
+    }
+
+    /// A signer with a given epoch (tests).
+    pub fn with_epoch(master: Option<PlanKey>, epoch: u64) -> Self {
+        Self { master, epoch }
+    }
+
+    /// The epoch.
+    pub fn epoch(&self) -> u64 {
+        self.epoch
+    }
+
+    /// Whether plans are signed.
+    pub fn signs(&self) -> bool {
+        self.master.is_some()
+    }
+
+    /// The seal bytes of `payload`, a plan of `vehicle`.
+    pub fn seal(&self, vehicle: &str, payload: &[u8]) -> Vec<u8> {
+        let key = self.master.as_ref().map(|m| m.for_vehicle(vehicle));
+        Seal::new(key.as_ref(), vehicle, self.epoch, payload).encode()
+    }
+}
+
+impl ZenohSettings {
+    /// Reads [`Self::plan_signing_key`], when set.
+    ///
+    /// # Errors
+    /// When the file cannot be read or is not a hex key.
+    pub fn read_plan_signing_key(&self) -> anyhow::Result<Option<PlanKey>> {
+        let Some(path) = &self.plan_signing_key else {
+            return Ok(None);
+        };
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| anyhow::anyhow!("reading plan signing key {}: {e}", path.display()))?;
+        PlanKey::from_hex(&text)
+            .map(Some)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
     }
 }
 

@@ -85,10 +85,16 @@ impl Autopilot {
         self.plans
     }
 
-    /// Offers a plan received from the service.
+    /// Offers a plan received from the service (epoch 0, no clock check).
     pub fn on_plan(&mut self, plan: Plan) -> Accepted {
-        let a = self.watchdog.accept(plan);
-        if a != Accepted::Old {
+        self.on_plan_at(0, plan, None)
+    }
+
+    /// Offers a plan of service epoch `epoch` received at vehicle time `now`
+    /// ([`Watchdog::accept_at`]).
+    pub fn on_plan_at(&mut self, epoch: u64, plan: Plan, now: Option<f64>) -> Accepted {
+        let a = self.watchdog.accept_at(epoch, plan, now);
+        if matches!(a, Accepted::New | Accepted::Invalid) {
             self.plans += 1;
         }
         a

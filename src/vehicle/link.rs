@@ -19,6 +19,7 @@ use super::robot::Robot;
 use super::watchdog::Accepted;
 use crate::model::State;
 use crate::service::zenoh::{json_encoding, Keys};
+use crate::wire::signing::{self, PlanKey};
 use crate::wire::{Observation, Plan};
 use ::zenoh::qos::{CongestionControl, Priority};
 use ::zenoh::Session;
@@ -82,7 +83,7 @@ pub enum Pacing {
 /// Where and how fast the vehicle runs.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LinkOptions {
-    /// Vehicle id (a single key chunk: no `/`, `*`, `$`, `?`, `#`).
+    /// Vehicle id ([`crate::wire::validate_vehicle_id`]: the service's rule).
     pub id: String,
     /// Key prefix (default `pursuit`).
     pub prefix: String,
@@ -96,6 +97,10 @@ pub struct LinkOptions {
     /// subscriber is reachable (Zenoh matching status), so the first observations are
     /// not published into the void. `None`: start at once.
     pub wait_for_service: Option<Duration>,
+    /// This vehicle's plan key ([`crate::wire::signing`]): when set, only plans whose
+    /// seal verifies under it are offered to the watchdog. `None` (the open
+    /// development profile): any plan is, still ordered by its seal's epoch.
+    pub plan_key: Option<PlanKey>,
 }
 
 impl LinkOptions {
@@ -108,6 +113,7 @@ impl LinkOptions {
             t_start: 0.0,
             pacing: Pacing::RealTime { time_scale: 1.0 },
             wait_for_service: None,
+            plan_key: None,
         }
     }
 }
@@ -140,6 +146,9 @@ pub struct LinkStats {
     pub plans_received: u64,
     /// Payloads on the plan key that were not a plan.
     pub bad_plans: u64,
+    /// Plans refused: no valid signature (with a plan key), another vehicle's id, or
+    /// a `t0` too far in the future.
+    pub plans_refused: u64,
     /// Lockstep waits for a plan that timed out.
     pub plan_waits_timed_out: u64,
     /// Vehicle time at the end, s.
@@ -156,10 +165,7 @@ fn has_sensor_data(o: &Observation) -> bool {
 }
 
 fn validate_id(id: &str) -> anyhow::Result<()> {
-    if id.is_empty() || id.contains(['/', '*', '$', '?', '#']) {
-        anyhow::bail!("vehicle id `{id}` must be one non-empty key chunk (no / * $ ? #)");
-    }
-    Ok(())
+    crate::wire::validate_vehicle_id(id).map_err(|e| anyhow::anyhow!("vehicle id `{id}`: {e}"))
 }
 
 /// Runs `vehicle` over `session` until `shutdown` completes or `on_tick` breaks; on
@@ -278,7 +284,7 @@ where
 
         // Plans that arrived meanwhile.
         while let Ok(Some(sample)) = plans.try_recv() {
-            offer(vehicle, &sample, &mut stats);
+            offer(vehicle, options, t, &sample, &mut stats);
         }
         if let Pacing::Lockstep {
             update_period,
@@ -297,7 +303,7 @@ where
                         () = &mut shutdown => break None,
                         r = tokio::time::timeout_at(deadline, plans.recv_async()) => match r {
                             Ok(Ok(sample)) => {
-                                if offer(vehicle, &sample, &mut stats) == Some(true) {
+                                if offer(vehicle, options, t, &sample, &mut stats) == Some(true) {
                                     break Some(true);
                                 }
                             }
@@ -362,18 +368,49 @@ async fn matching(p: &::zenoh::pubsub::Publisher<'_>) -> bool {
         .unwrap_or(false)
 }
 
-/// Offers a received sample as a plan: `Some(true)` when it replaced the held plan,
-/// `Some(false)` when it was older, `None` when it was not a plan.
+/// Offers a received sample as a plan at vehicle time `now`: `Some(true)` when it
+/// replaced the held plan, `Some(false)` when it was older or refused (its seal does
+/// not verify under [`LinkOptions::plan_key`], it names another vehicle, or its `t0`
+/// is too far ahead), `None` when it was not a plan.
 fn offer<R: Robot>(
     vehicle: &mut Vehicle<R>,
+    options: &LinkOptions,
+    now: f64,
     sample: &::zenoh::sample::Sample,
     stats: &mut LinkStats,
 ) -> Option<bool> {
     let bytes = sample.payload().to_bytes();
+    let seal = sample.attachment().map(|a| a.to_bytes());
+    let epoch = match signing::check(
+        options.plan_key.as_ref(),
+        &options.id,
+        &bytes,
+        seal.as_deref(),
+    ) {
+        Ok(epoch) => epoch,
+        Err(e) => {
+            stats.plans_refused += 1;
+            tracing::warn!(id = %options.id, "plan refused: {e}");
+            return Some(false);
+        }
+    };
     match serde_json::from_slice::<Plan>(&bytes) {
+        Ok(plan) if plan.vehicle != options.id => {
+            stats.plans_refused += 1;
+            tracing::warn!(id = %options.id, vehicle = %plan.vehicle, "plan for another vehicle refused");
+            Some(false)
+        }
         Ok(plan) => {
             stats.plans_received += 1;
-            Some(vehicle.autopilot.on_plan(plan) != Accepted::Old)
+            match vehicle.autopilot.on_plan_at(epoch, plan, Some(now)) {
+                Accepted::New | Accepted::Invalid => Some(true),
+                Accepted::Old => Some(false),
+                Accepted::Future => {
+                    stats.plans_refused += 1;
+                    tracing::warn!(id = %options.id, "plan with a t0 in the future refused");
+                    Some(false)
+                }
+            }
         }
         Err(e) => {
             stats.bad_plans += 1;

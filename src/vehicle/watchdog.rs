@@ -6,9 +6,12 @@
 //! plan is **stale** (the clock is past its `valid_until` plus a grace period, or past
 //! the end of its trajectory), when the service says **`stopped`** (link lost, no
 //! mission) or **`infeasible`**, and when the plan is **invalid** (empty trajectory,
-//! non-finite numbers, non-increasing times). Plans older than the one held (lower
-//! `seq` and not later in time) are ignored, so a late duplicate never revives a
-//! stopped vehicle.
+//! non-finite numbers, non-increasing times). Plans are ordered by `(epoch, seq)`
+//! ([`crate::wire::signing::is_newer`]: the service's epoch grows with each of its
+//! starts), never by `t0`: a plan not newer than the one held is ignored, so a late
+//! duplicate never revives a stopped vehicle and a forged `t0` wins nothing. A plan
+//! whose `t0` lies further in the future than [`WatchdogConfig::max_future`] is
+//! refused.
 //!
 //! Time is passed in (seconds on the vehicle's clock, the clock of the observations'
 //! `t`), so the state machine is pure and tested with a fake clock. [`Brake`] turns a
@@ -67,6 +70,9 @@ pub enum Accepted {
     Old,
     /// Held, but it is invalid: the vehicle brakes until a valid plan arrives.
     Invalid,
+    /// Refused: its `t0` is further ahead of the vehicle's clock than
+    /// [`WatchdogConfig::max_future`] (the held plan stays).
+    Future,
 }
 
 /// Watchdog settings.
@@ -76,11 +82,17 @@ pub struct WatchdogConfig {
     /// Extra time past `valid_until` a plan is still tracked, s (default 0.1: about one
     /// missed camera frame).
     pub grace: f64,
+    /// Largest `t0` ahead of the vehicle's clock accepted, s (default 1: the service
+    /// plans from observations, whose times are the vehicle's past).
+    pub max_future: f64,
 }
 
 impl Default for WatchdogConfig {
     fn default() -> Self {
-        Self { grace: 0.1 }
+        Self {
+            grace: 0.1,
+            max_future: 1.0,
+        }
     }
 }
 
@@ -89,6 +101,7 @@ impl Default for WatchdogConfig {
 pub struct Watchdog {
     config: WatchdogConfig,
     plan: Option<Plan>,
+    epoch: u64,
     invalid: bool,
     commanded_stop: bool,
     last: Option<BrakeReason>,
@@ -125,16 +138,29 @@ impl Watchdog {
         self.plan.as_ref()
     }
 
-    /// Offers a received plan. A plan is newer when its `seq` is higher, or when it
-    /// starts later (`t0`) — the service restarted and its `seq` began again.
+    /// Offers a plan of epoch 0 without a clock check (tests, plans without a seal):
+    /// [`Self::accept_at`]`(0, plan, None)`.
     pub fn accept(&mut self, plan: Plan) -> Accepted {
+        self.accept_at(0, plan, None)
+    }
+
+    /// Offers a received plan of service epoch `epoch` at vehicle time `now` (s; `None`
+    /// skips the future check). It replaces the held plan when `(epoch, seq)` is newer
+    /// and its `t0` is at most [`WatchdogConfig::max_future`] ahead of `now`.
+    pub fn accept_at(&mut self, epoch: u64, plan: Plan, now: Option<f64>) -> Accepted {
         if let Some(held) = &self.plan {
-            let newer = plan.seq > held.seq || plan.t0 > held.t0;
-            if !newer {
+            if !crate::wire::signing::is_newer(epoch, plan.seq, self.epoch, held.seq) {
                 return Accepted::Old;
             }
         }
+        if let Some(now) = now {
+            // NaN `t0` or `now` falls through to the validity check (held, braking).
+            if plan.t0 > now + self.config.max_future.max(0.0) {
+                return Accepted::Future;
+            }
+        }
         self.invalid = !plan_is_valid(&plan);
+        self.epoch = epoch;
         self.plan = Some(plan);
         if self.invalid {
             Accepted::Invalid
@@ -269,7 +295,7 @@ mod tests {
 
     #[test]
     fn fresh_plan_tracks_then_goes_stale() {
-        let mut w = Watchdog::new(WatchdogConfig { grace: 0.1 });
+        let mut w = Watchdog::new(WatchdogConfig::default());
         assert_eq!(w.accept(plan(1, 10.0, 0.5, "tracking")), Accepted::New);
         assert!(matches!(w.decide(10.0), Decision::Track(_)));
         assert!(matches!(w.decide(10.55), Decision::Track(_)));
@@ -283,7 +309,10 @@ mod tests {
 
     #[test]
     fn trajectory_end_is_stale_even_if_valid_until_is_later() {
-        let mut w = Watchdog::new(WatchdogConfig { grace: 0.0 });
+        let mut w = Watchdog::new(WatchdogConfig {
+            grace: 0.0,
+            ..WatchdogConfig::default()
+        });
         w.accept(plan(1, 0.0, 100.0, "tracking")); // trajectory ends at 2.0
         assert!(matches!(w.decide(1.99), Decision::Track(_)));
         assert_eq!(w.decide(2.01), Decision::Brake(BrakeReason::Stale));
@@ -302,13 +331,46 @@ mod tests {
     #[test]
     fn old_plans_are_ignored_but_restarted_service_is_followed() {
         let mut w = Watchdog::new(WatchdogConfig::default());
-        w.accept(plan(5, 1.0, 1.0, "stopped"));
+        w.accept_at(7, plan(5, 1.0, 1.0, "stopped"), Some(1.0));
         // A late duplicate of an older tracking plan must not revive the vehicle.
-        assert_eq!(w.accept(plan(4, 0.8, 1.0, "tracking")), Accepted::Old);
+        assert_eq!(
+            w.accept_at(7, plan(4, 0.8, 1.0, "tracking"), Some(1.0)),
+            Accepted::Old
+        );
         assert_eq!(w.decide(1.1), Decision::Brake(BrakeReason::Stopped));
-        // A restarted service starts again at seq 0 but later in time.
-        assert_eq!(w.accept(plan(0, 1.2, 1.0, "tracking")), Accepted::New);
+        // A later `t0` alone wins nothing.
+        assert_eq!(
+            w.accept_at(7, plan(5, 1.5, 1.0, "tracking"), Some(1.0)),
+            Accepted::Old
+        );
+        // A plan of an older service run neither, whatever its seq.
+        assert_eq!(
+            w.accept_at(6, plan(99, 1.2, 1.0, "tracking"), Some(1.2)),
+            Accepted::Old
+        );
+        // A restarted service (later epoch) starts again at seq 1.
+        assert_eq!(
+            w.accept_at(8, plan(1, 1.2, 1.0, "tracking"), Some(1.2)),
+            Accepted::New
+        );
         assert!(matches!(w.decide(1.3), Decision::Track(_)));
+    }
+
+    #[test]
+    fn plans_from_the_future_are_refused() {
+        let mut w = Watchdog::new(WatchdogConfig::default());
+        w.accept_at(1, plan(1, 10.0, 1.0, "tracking"), Some(10.0));
+        assert_eq!(
+            w.accept_at(1, plan(2, 1e6, 1e9, "tracking"), Some(10.1)),
+            Accepted::Future
+        );
+        assert_eq!(w.plan().unwrap().seq, 1);
+        assert!(matches!(w.decide(10.2), Decision::Track(_)));
+        // Within the tolerance it is taken.
+        assert_eq!(
+            w.accept_at(1, plan(3, 10.9, 1.0, "tracking"), Some(10.1)),
+            Accepted::New
+        );
     }
 
     #[test]

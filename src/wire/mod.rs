@@ -14,6 +14,31 @@ use serde_json::{Map, Value};
 use utoipa::ToSchema;
 
 pub mod schema;
+pub mod signing;
+
+/// Longest vehicle id, bytes.
+pub const MAX_VEHICLE_ID_LEN: usize = 64;
+
+/// The one vehicle-id rule of the service and the vehicle bridge: 1–64 characters of
+/// `A–Z a–z 0–9 _ - .` (one Zenoh key chunk, one URL path segment).
+///
+/// # Errors
+/// [`crate::error::ValidationError`] on field `id`.
+pub fn validate_vehicle_id(id: &str) -> Result<(), crate::error::ValidationError> {
+    let ok = !id.is_empty()
+        && id.len() <= MAX_VEHICLE_ID_LEN
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'));
+    if ok {
+        Ok(())
+    } else {
+        Err(crate::error::ValidationError::new(
+            "id",
+            format!("must be 1–{MAX_VEHICLE_ID_LEN} characters of A–Z, a–z, 0–9, `_`, `-`, `.`"),
+        ))
+    }
+}
 
 /// The contract's `Target`.
 pub type Target = TargetMotion;
@@ -408,6 +433,26 @@ fn find_sentinel(v: &Value, path: String) -> Option<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn one_vehicle_id_rule() {
+        for ok in ["r1", "robot-1.a_b", &"x".repeat(64)] {
+            assert!(validate_vehicle_id(ok).is_ok(), "{ok}");
+        }
+        for bad in [
+            "",
+            "a/b",
+            "a*",
+            "a b",
+            "é",
+            "a$",
+            "a?",
+            "a#",
+            &"x".repeat(65),
+        ] {
+            assert_eq!(validate_vehicle_id(bad).unwrap_err().field, "id", "{bad}");
+        }
+    }
 
     #[test]
     fn plan_request_parses_contract_example() {

@@ -16,7 +16,7 @@ pub const MODES: [&str; 5] = [
 ];
 
 /// Every stable problem `code` the service answers with.
-pub const PROBLEM_CODES: [&str; 17] = [
+pub const PROBLEM_CODES: [&str; 18] = [
     "malformed-json",
     "bad-request",
     "unauthorized",
@@ -34,6 +34,7 @@ pub const PROBLEM_CODES: [&str; 17] = [
     "deadline-exceeded",
     "not-acceptable",
     "internal",
+    "solver-failed",
 ];
 
 fn string_enum(values: &[&str], description: &str) -> RefOr<Schema> {

@@ -20,6 +20,7 @@ use pursuit::vehicle::{
     link, Autopilot, AutopilotConfig, DeadReckoning, DeadReckoningConfig, LinkOptions, Pacing,
     Robot, SimulatedRobot, Vehicle,
 };
+use pursuit::wire::signing::PlanKey;
 use std::net::SocketAddr;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
@@ -106,6 +107,11 @@ pub struct BridgeArgs {
     /// key until the service answers with a plan.
     #[arg(long, value_name = "FILE")]
     pub mission: Option<PathBuf>,
+    /// This vehicle's plan key (64 hex digits, written by `scripts/gen-zenoh-certs`):
+    /// only plans signed with it are obeyed. Without it (open development profile)
+    /// unsigned plans are obeyed too.
+    #[arg(long, value_name = "FILE", env = "PURSUIT_PLAN_KEY")]
+    pub plan_key: Option<PathBuf>,
     /// Stop after this many seconds (default: run until Ctrl-C / SIGTERM).
     #[arg(long, value_name = "SECONDS")]
     pub duration: Option<f64>,
@@ -154,6 +160,16 @@ fn read_camera_config(path: &Path) -> anyhow::Result<CameraConfig> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
+/// Reads a plan key file (hex).
+///
+/// # Errors
+/// When it cannot be read or is not a key.
+pub fn read_plan_key(path: &Path) -> anyhow::Result<PlanKey> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    PlanKey::from_hex(&text).with_context(|| format!("plan key {}", path.display()))
 }
 
 /// Runs the command line.
@@ -222,6 +238,14 @@ async fn bridge(args: BridgeArgs) -> anyhow::Result<()> {
         geometry,
         ..DeadReckoningConfig::default()
     }));
+    pursuit::wire::validate_vehicle_id(&args.id).map_err(|e| anyhow::anyhow!("--id: {e}"))?;
+    if args.zenoh.plan_signing_key.is_some() {
+        anyhow::bail!("--plan-signing-key is the service's master key; a vehicle takes --plan-key");
+    }
+    let plan_key = args.plan_key.as_deref().map(read_plan_key).transpose()?;
+    if plan_key.is_none() {
+        tracing::warn!("no --plan-key: unsigned plans are obeyed (development profile)");
+    }
     let settings = args.zenoh.to_settings();
     let session = settings.open().await?;
     tracing::info!(zid = %session.zid(), id = %args.id, "Zenoh session open");
@@ -234,6 +258,7 @@ async fn bridge(args: BridgeArgs) -> anyhow::Result<()> {
             time_scale: if args.sim { args.time_scale } else { 1.0 },
         },
         wait_for_service: None,
+        plan_key,
     };
     let planning = Arc::new(AtomicBool::new(false));
     if let Some(path) = &args.mission {

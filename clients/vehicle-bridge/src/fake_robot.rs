@@ -156,6 +156,8 @@ async fn firmware(
         .and_then(|m| m.role(MarkerRole::Pursuer))
         .map(|m| m.id);
     let mut seqs = SeqTracker::default();
+    // This power-up's boot id (telemetry), so the host resynchronizes after a reboot.
+    let boot = crate::udp_robot::session_nonce();
     let mut peer: Option<SocketAddr> = None;
     let mut setpoint = (0.0f64, 0.0f64);
     let mut last_cmd_at = f64::NEG_INFINITY;
@@ -178,7 +180,8 @@ async fn firmware(
                     let Ok(cmd) = CommandMsg::decode(&buf[..n]) else {
                         continue;
                     };
-                    if !seqs.accept(cmd.seq) {
+                    // A new host session (the bridge restarted) starts the tracking over.
+                    if !seqs.accept_in(cmd.session, cmd.seq) {
                         continue;
                     }
                     peer = Some(from);
@@ -240,6 +243,7 @@ async fn firmware(
             ay,
             wz,
             ticks_per_rev,
+            boot,
         };
         let _ = sock.send_to(&msg.encode(), to).await;
         // The overhead camera and its marker detector.

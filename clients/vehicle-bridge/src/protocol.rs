@@ -1,25 +1,29 @@
 //! The robot's UDP protocol (`api/robot-udp.md`): fixed-size little-endian datagrams
 //! with a magic, a version, sequence numbers and a CRC-32.
 //!
-//! - [`CommandMsg`] (host → microcontroller, 32 bytes): wheel speed set-points.
-//! - [`TelemetryMsg`] (microcontroller → host, 48 bytes): encoder counts and IMU.
-//! - [`SeqTracker`]: accepts only newer sequence numbers (wrapping, RFC 1982 style).
+//! - [`CommandMsg`] (host → microcontroller, 36 bytes): wheel speed set-points, with
+//!   the host's session nonce.
+//! - [`TelemetryMsg`] (microcontroller → host, 52 bytes): encoder counts and IMU, with
+//!   the robot's boot id.
+//! - [`SeqTracker`]: accepts only newer sequence numbers (wrapping, RFC 1982 style)
+//!   within one session, and starts over when the other side's session (boot id)
+//!   changes — a reboot of either side resynchronizes at once.
 //! - [`WheelOdometry`]: encoder counts → wheel angular speeds.
 //!
 //! Pure: no sockets here.
 
 use std::f64::consts::TAU;
 
-/// Protocol version carried in byte 2.
-pub const VERSION: u8 = 1;
+/// Protocol version carried in byte 2 (2: session nonce and boot id).
+pub const VERSION: u8 = 2;
 /// Magic of a command datagram: `"PC"`.
 pub const COMMAND_MAGIC: [u8; 2] = *b"PC";
 /// Magic of a telemetry datagram: `"PT"`.
 pub const TELEMETRY_MAGIC: [u8; 2] = *b"PT";
 /// Size of a command datagram, bytes.
-pub const COMMAND_LEN: usize = 32;
+pub const COMMAND_LEN: usize = 36;
 /// Size of a telemetry datagram, bytes.
-pub const TELEMETRY_LEN: usize = 48;
+pub const TELEMETRY_LEN: usize = 52;
 /// Command timeout the robot applies when a command says 0, ms.
 pub const DEFAULT_TIMEOUT_MS: u16 = 200;
 
@@ -81,10 +85,13 @@ pub struct CommandMsg {
     /// The robot stops its wheels when no newer command arrives within this, ms
     /// (0: [`DEFAULT_TIMEOUT_MS`]).
     pub timeout_ms: u16,
+    /// The host's session nonce: random per bridge start, the same for every command
+    /// of that run. A new value tells the robot to restart its sequence tracking.
+    pub session: u32,
 }
 
 impl CommandMsg {
-    /// Encodes into the 32-byte datagram.
+    /// Encodes into the 36-byte datagram.
     pub fn encode(&self) -> [u8; COMMAND_LEN] {
         let mut b = [0u8; COMMAND_LEN];
         b[0..2].copy_from_slice(&COMMAND_MAGIC);
@@ -95,8 +102,9 @@ impl CommandMsg {
         b[16..20].copy_from_slice(&self.left.to_le_bytes());
         b[20..24].copy_from_slice(&self.right.to_le_bytes());
         b[24..26].copy_from_slice(&self.timeout_ms.to_le_bytes());
-        let crc = crc32(&b[..28]);
-        b[28..32].copy_from_slice(&crc.to_le_bytes());
+        b[28..32].copy_from_slice(&self.session.to_le_bytes());
+        let crc = crc32(&b[..32]);
+        b[32..36].copy_from_slice(&crc.to_le_bytes());
         b
     }
 
@@ -113,6 +121,7 @@ impl CommandMsg {
             left: f32_at(b, 16),
             right: f32_at(b, 20),
             timeout_ms: u16::from_le_bytes([b[24], b[25]]),
+            session: u32_at(b, 28),
         };
         if !(m.left.is_finite() && m.right.is_finite()) {
             return Err(DecodeError::NonFinite);
@@ -154,10 +163,14 @@ pub struct TelemetryMsg {
     pub wz: f32,
     /// Encoder counts per wheel revolution.
     pub ticks_per_rev: u32,
+    /// The robot's boot id: random per power-up, the same for every report until the
+    /// next. A new value tells the host that the robot rebooted (sequence numbers,
+    /// encoder counts and clock start over).
+    pub boot: u32,
 }
 
 impl TelemetryMsg {
-    /// Encodes into the 48-byte datagram.
+    /// Encodes into the 52-byte datagram.
     pub fn encode(&self) -> [u8; TELEMETRY_LEN] {
         let mut b = [0u8; TELEMETRY_LEN];
         b[0..2].copy_from_slice(&TELEMETRY_MAGIC);
@@ -172,8 +185,9 @@ impl TelemetryMsg {
         b[32..36].copy_from_slice(&self.ay.to_le_bytes());
         b[36..40].copy_from_slice(&self.wz.to_le_bytes());
         b[40..44].copy_from_slice(&self.ticks_per_rev.to_le_bytes());
-        let crc = crc32(&b[..44]);
-        b[44..48].copy_from_slice(&crc.to_le_bytes());
+        b[44..48].copy_from_slice(&self.boot.to_le_bytes());
+        let crc = crc32(&b[..48]);
+        b[48..52].copy_from_slice(&crc.to_le_bytes());
         b
     }
 
@@ -195,6 +209,7 @@ impl TelemetryMsg {
             ay: f32_at(b, 32),
             wz: f32_at(b, 36),
             ticks_per_rev: u32_at(b, 40),
+            boot: u32_at(b, 44),
         };
         let imu_ok = m.ax.is_finite() && m.ay.is_finite() && m.wz.is_finite();
         if (m.flags & TEL_IMU_VALID != 0 && !imu_ok) || m.ticks_per_rev == 0 {
@@ -229,14 +244,35 @@ fn f32_at(b: &[u8], i: usize) -> f32 {
 }
 
 /// Accepts strictly newer sequence numbers, with wrap-around: `seq` is newer than
-/// `last` when `seq − last (mod 2³²)` lies in `1..2³¹`.
+/// `last` when `seq − last (mod 2³²)` lies in `1..2³¹`. Numbers are compared within
+/// one session of the sender ([`Self::accept_in`]): a datagram of another session (the
+/// sender restarted) is accepted and starts the tracking over.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct SeqTracker {
+    session: Option<u32>,
     last: Option<u32>,
 }
 
 impl SeqTracker {
-    /// Whether `seq` is newer; if so it becomes the last one.
+    /// Whether `seq` of the sender's `session` is to be accepted: always when the
+    /// session differs from the last accepted one (the sender restarted; `true` is
+    /// returned and tracking starts over from `seq`), else when `seq` is newer.
+    pub fn accept_in(&mut self, session: u32, seq: u32) -> bool {
+        if self.session != Some(session) {
+            self.session = Some(session);
+            self.last = None;
+        }
+        self.accept(seq)
+    }
+
+    /// Whether `session` differs from the tracked one (the sender restarted); the
+    /// tracker is not changed.
+    pub fn is_new_session(&self, session: u32) -> bool {
+        self.session.is_some_and(|s| s != session)
+    }
+
+    /// Whether `seq` is newer (within the current session); if so it becomes the last
+    /// one.
     pub fn accept(&mut self, seq: u32) -> bool {
         let newer = match self.last {
             None => true,
@@ -305,6 +341,7 @@ mod tests {
             left: -3.5,
             right: 7.25,
             timeout_ms: 150,
+            session: 0xDEAD_BEEF,
         };
         let b = c.encode();
         assert_eq!(b.len(), COMMAND_LEN);
@@ -314,12 +351,12 @@ mod tests {
         bad[17] ^= 0x40;
         assert_eq!(CommandMsg::decode(&bad), Err(DecodeError::Crc));
         assert_eq!(
-            CommandMsg::decode(&b[..31]),
-            Err(DecodeError::Length(31, 32))
+            CommandMsg::decode(&b[..35]),
+            Err(DecodeError::Length(35, 36))
         );
-        let mut v2 = b;
-        v2[2] = 2;
-        assert_eq!(CommandMsg::decode(&v2), Err(DecodeError::Version(2)));
+        let mut v1 = b;
+        v1[2] = 1;
+        assert_eq!(CommandMsg::decode(&v1), Err(DecodeError::Version(1)));
         let mut magic = b;
         magic[1] = b'T';
         assert_eq!(CommandMsg::decode(&magic), Err(DecodeError::Magic));
@@ -347,6 +384,7 @@ mod tests {
             ay: -0.25,
             wz: 1.5,
             ticks_per_rev: 1440,
+            boot: 0x0102_0304,
         };
         assert_eq!(TelemetryMsg::decode(&m.encode()).unwrap(), m);
         let zero_ticks = TelemetryMsg {
@@ -369,6 +407,21 @@ mod tests {
     }
 
     #[test]
+    fn a_reboot_of_the_sender_resynchronizes_at_once() {
+        let mut s = SeqTracker::default();
+        assert!(s.accept_in(7, 1_000_000));
+        assert!(s.accept_in(7, 1_000_001));
+        assert!(!s.accept_in(7, 5)); // old, same session
+                                     // The sender rebooted: new session, counting from 1 again.
+        assert!(s.is_new_session(8));
+        assert!(s.accept_in(8, 1));
+        assert!(!s.is_new_session(8));
+        assert!(s.accept_in(8, 2));
+        assert!(!s.accept_in(8, 2));
+        assert_eq!(s.last(), Some(2));
+    }
+
+    #[test]
     fn odometry_from_wrapping_counts() {
         let mut o = WheelOdometry::default();
         let base = TelemetryMsg {
@@ -382,6 +435,7 @@ mod tests {
             ay: 0.0,
             wz: 0.0,
             ticks_per_rev: 1000,
+            boot: 1,
         };
         assert_eq!(o.update(&base), None);
         let next = TelemetryMsg {

@@ -62,6 +62,8 @@ pub struct UdpStats {
     pub camera_frames: u64,
     /// Camera datagrams that were not valid JSON detections.
     pub camera_rejected: u64,
+    /// Robot reboots seen (a new boot id in its telemetry).
+    pub robot_reboots: u64,
     /// Last command `seq` the robot acknowledged.
     pub acked: u32,
 }
@@ -73,6 +75,7 @@ pub struct UdpRobot {
     geometry: RobotGeometry,
     timeout_ms: u16,
     seq: u32,
+    session: u32,
     last_t: f64,
     tel_seqs: SeqTracker,
     odometry: WheelOdometry,
@@ -103,6 +106,7 @@ impl UdpRobot {
             geometry: config.geometry,
             timeout_ms: config.timeout_ms,
             seq: 0,
+            session: session_nonce(),
             last_t: 0.0,
             tel_seqs: SeqTracker::default(),
             odometry: WheelOdometry::default(),
@@ -143,6 +147,7 @@ impl UdpRobot {
             left: left as f32,
             right: right as f32,
             timeout_ms: self.timeout_ms,
+            session: self.session,
         };
         match self.sock.send_to(&msg.encode(), self.robot) {
             Ok(_) => self.stats.commands_sent += 1,
@@ -179,7 +184,14 @@ impl Robot for UdpRobot {
                         self.stats.rejected += 1;
                         continue;
                     };
-                    if !self.tel_seqs.accept(m.seq) {
+                    if self.tel_seqs.is_new_session(m.boot) {
+                        // The robot rebooted: its counters, encoders and clock start
+                        // over; so does the tracking of them.
+                        tracing::warn!(boot = m.boot, "the robot rebooted: resynchronizing");
+                        self.stats.robot_reboots += 1;
+                        self.odometry = WheelOdometry::default();
+                    }
+                    if !self.tel_seqs.accept_in(m.boot, m.seq) {
                         self.stats.rejected += 1;
                         continue;
                     }
@@ -233,4 +245,18 @@ impl Robot for UdpRobot {
         }
         obs
     }
+}
+
+/// A session nonce for this bridge run: random (std's per-process hasher keys, mixed
+/// with the clock), never 0.
+pub fn session_nonce() -> u32 {
+    use std::hash::{BuildHasher, Hasher};
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u128(
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos()),
+    );
+    h.write_u32(std::process::id());
+    (h.finish() as u32).max(1)
 }

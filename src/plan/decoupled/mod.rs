@@ -85,7 +85,7 @@ fn wall_seconds() -> f64 {
 }
 
 /// Most simulation steps of one run.
-pub const MAX_STEPS: usize = 100_000;
+pub const MAX_STEPS: usize = crate::plan::options::MAX_TRAJECTORY_POINTS;
 /// Most intercept solves of one run.
 pub const MAX_SOLVES: usize = 120;
 
@@ -118,12 +118,7 @@ impl DecoupledSettings {
         let o = &scene.options;
         let dt = o.f64_in("step", 0.02, 1e-3, 0.5)?;
         let time_limit = o.f64_in("time_limit", 60.0, 0.01, 3600.0)?;
-        if time_limit / dt > MAX_STEPS as f64 {
-            return Err(ValidationError::new(
-                "options.time_limit",
-                format!("time_limit / step must not exceed {MAX_STEPS} steps"),
-            ));
-        }
+        o.steps_within("step", dt, "time_limit", time_limit, MAX_STEPS)?;
         let n = scene.obstacles.len();
         Ok(Self {
             dt,

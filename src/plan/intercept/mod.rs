@@ -1083,7 +1083,8 @@ fn finish(
     let (traj, t_end, boundary) = match &polished {
         Some(sr) => {
             let t_end = sr.t * sc.t0;
-            let n_out = ((t_end / set.output_dt).ceil() as usize).clamp(1, 200_000);
+            let n_out = ((t_end / set.output_dt).ceil() as usize)
+                .clamp(1, crate::plan::options::MAX_TRAJECTORY_POINTS);
             let controls = zoh_from_samples(&sc, &sr.samples, n_out, &lim);
             let traj = rollout(&start, 0.0, &controls, t_end / n_out as f64);
             residuals.lambda_theta_t = Some(sr.lambda_theta_t * sc.j0);
@@ -1114,7 +1115,10 @@ fn finish(
             };
             let t_phys_direct = best.t * sc.t0;
             let h = t_phys_direct / n as f64;
-            let m = ((h / set.output_dt).ceil() as usize).clamp(1, 10_000);
+            let m = ((h / set.output_dt).ceil() as usize).clamp(
+                1,
+                (crate::plan::options::MAX_TRAJECTORY_POINTS / n.max(1)).max(1),
+            );
             let mut controls = Vec::with_capacity(n * m);
             for c in &best.controls {
                 let (v, om) = lim.clamp(c[0] * lim.v_max, c[1] / sc.t0);

@@ -29,7 +29,7 @@ pub const DEFAULT_LOOKAHEAD: f64 = 0.3;
 /// Default braking deceleration when `a_max` is not given (m/s²).
 pub const DEFAULT_BRAKE_DECEL: f64 = 1.0;
 /// Most control steps of one run.
-pub const MAX_STEPS: usize = 200_000;
+pub const MAX_STEPS: usize = crate::plan::options::MAX_TRAJECTORY_POINTS;
 
 /// Path-following settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
