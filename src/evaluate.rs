@@ -5,7 +5,10 @@
 //! Between trajectory points the pursuer moves along the exact unicycle arc of the held
 //! control (see [`crate::model::trajectory`]); clearance and capture are checked on
 //! sub-samples of each segment fine enough that neither the pursuer nor any obstacle
-//! moves more than [`SUBSAMPLE_STEP`] between checks.
+//! moves more than [`SUBSAMPLE_STEP`] between checks — unless that would take more than
+//! [`MAX_CHECKS`] obstacle distance evaluations over the whole trajectory (a very long
+//! run among many obstacles), in which case the step grows just enough to stay within
+//! that budget, so the evaluation's work is bounded whatever the request.
 
 use crate::model::trajectory::sample;
 use crate::model::unicycle::exact_step;
@@ -14,6 +17,10 @@ use crate::wire::Metrics;
 
 /// Largest relative motion (m) between two clearance / capture checks.
 pub const SUBSAMPLE_STEP: f64 = 0.005;
+
+/// Most obstacle-distance evaluations (sub-samples × obstacles, plus one per sub-sample
+/// for the capture check) of one evaluation.
+pub const MAX_CHECKS: f64 = 2e7;
 
 /// What the pursuer is after: a moving target, a fixed goal, or nothing.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -83,6 +90,15 @@ pub fn evaluate(
     };
     check(first.t, first.position(), &mut m);
 
+    // The sub-sample step: SUBSAMPLE_STEP, or coarser when the checks would exceed
+    // MAX_CHECKS over the whole trajectory.
+    let relative_motion: f64 = traj
+        .windows(2)
+        .map(|w| (w[0].v.abs() + obstacle_speed.max(target_speed)) * (w[1].t - w[0].t).max(0.0))
+        .sum();
+    let per_sample = (obstacles.len() + 1) as f64;
+    let step = SUBSAMPLE_STEP.max(relative_motion * per_sample / MAX_CHECKS);
+
     let mut effort = 0.0;
     let mut omega_sq = 0.0;
     let mut acc_sq = 0.0;
@@ -99,7 +115,7 @@ pub fn evaluate(
             acc_sq += acc * acc * dt;
         }
         let rel = (a.v.abs() + obstacle_speed.max(target_speed)) * dt;
-        let n = ((rel / SUBSAMPLE_STEP).ceil() as usize).clamp(1, 10_000);
+        let n = ((rel / step).ceil() as usize).clamp(1, 10_000);
         for j in 1..=n {
             let tau = dt * j as f64 / n as f64;
             let s = if j == n {
@@ -205,6 +221,27 @@ mod tests {
         assert_eq!(m.collisions, 0);
         assert!((m.t_intercept.unwrap() - 2.95).abs() < 1e-8);
         assert!((m.control_effort - 3.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn long_runs_among_many_obstacles_stay_within_the_check_budget() {
+        // 3600 m in 50 000 segments among 256 discs: 2.8e6 sub-samples at 5 mm would
+        // take 7e8 distance checks; the step grows so that at most MAX_CHECKS are made,
+        // and the disc on the path is still found (it is far wider than the step).
+        let s = State::at_rest(0.0, 0.0, 0.0);
+        let tr = rollout(&s, 0.0, &vec![(1.0, 0.0); 50_000], 0.072);
+        let mut obs: Vec<Obstacle> = (0..255)
+            .map(|k| Obstacle::circle(10.0 * k as f64, 5.0, 0.2))
+            .collect();
+        obs.push(Obstacle::circle(1800.0, 0.0, 0.3));
+        let m = evaluate(&tr, &Aim::None, &obs, 0.05);
+        assert_eq!(m.collisions, 1);
+        assert!(
+            (m.min_clearance.unwrap() + 0.3).abs() < 0.2,
+            "{:?}",
+            m.min_clearance
+        );
+        assert!((m.path_length - 3600.0).abs() < 1e-6);
     }
 
     #[test]
