@@ -76,30 +76,59 @@ async fn wait_for(
     got.unwrap_or_else(|| panic!("timed out waiting for {what}: last {:?}", *rx.borrow()))
 }
 
+/// The service on a router session (so that every peer's puts reach every other peer
+/// through it), serving with `signer`.
+struct Site {
+    service: Service,
+    port: u16,
+    router: Session,
+    stop: tokio::sync::watch::Sender<bool>,
+    task: tokio::task::JoinHandle<anyhow::Result<()>>,
+}
+
+impl Site {
+    async fn start(signer: PlanSigner) -> Self {
+        let service = Service::open(ServiceConfig::default()).await.unwrap();
+        let port = free_loopback_port().unwrap();
+        let router = ZenohSettings {
+            mode: Some(ZenohMode::Router),
+            ..ZenohSettings::loopback_listener(port)
+        }
+        .open()
+        .await
+        .unwrap();
+        let (stop, mut stop_rx) = tokio::sync::watch::channel(false);
+        let task = {
+            let (s, svc) = (router.clone(), service.clone());
+            tokio::spawn(async move {
+                serve_signed(&s, "pursuit", svc, signer, async move {
+                    let _ = stop_rx.wait_for(|v| *v).await;
+                })
+                .await
+            })
+        };
+        Self {
+            service,
+            port,
+            router,
+            stop,
+            task,
+        }
+    }
+
+    async fn stop(self) {
+        self.service.shutdown().await;
+        let _ = self.stop.send(true);
+        self.task.await.unwrap().unwrap();
+        self.router.close().await.unwrap();
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn forged_plans_change_nothing_and_the_service_stays_obeyed() {
     let master = PlanKey::from_hex(&"5a".repeat(32)).unwrap();
-    let service = Service::open(ServiceConfig::default()).await.unwrap();
-    let port = free_loopback_port().unwrap();
-    // A router, so that the attacker's puts reach the vehicle through it.
-    let router = ZenohSettings {
-        mode: Some(ZenohMode::Router),
-        ..ZenohSettings::loopback_listener(port)
-    }
-    .open()
-    .await
-    .unwrap();
-    let (stop, mut stop_rx) = tokio::sync::watch::channel(false);
-    let serve_task = {
-        let (s, svc) = (router.clone(), service.clone());
-        let signer = PlanSigner::with_epoch(Some(master.clone()), EPOCH);
-        tokio::spawn(async move {
-            serve_signed(&s, "pursuit", svc, signer, async move {
-                let _ = stop_rx.wait_for(|v| *v).await;
-            })
-            .await
-        })
-    };
+    let site = Site::start(PlanSigner::with_epoch(Some(master.clone()), EPOCH)).await;
+    let (service, port) = (site.service.clone(), site.port);
     let peer = || async {
         ZenohSettings::loopback_connector(port)
             .open()
@@ -241,33 +270,13 @@ async fn forged_plans_change_nothing_and_the_service_stays_obeyed() {
     spy.undeclare().await.unwrap();
     attacker.close().await.unwrap();
     vehicle_session.close().await.unwrap();
-    service.shutdown().await;
-    let _ = stop.send(true);
-    serve_task.await.unwrap().unwrap();
-    router.close().await.unwrap();
+    site.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_vehicle_with_a_key_refuses_an_unsigned_service() {
-    let service = Service::open(ServiceConfig::default()).await.unwrap();
-    let port = free_loopback_port().unwrap();
-    let router = ZenohSettings {
-        mode: Some(ZenohMode::Router),
-        ..ZenohSettings::loopback_listener(port)
-    }
-    .open()
-    .await
-    .unwrap();
-    let (stop, mut stop_rx) = tokio::sync::watch::channel(false);
-    let serve_task = {
-        let (s, svc) = (router.clone(), service.clone());
-        tokio::spawn(async move {
-            serve_signed(&s, "pursuit", svc, PlanSigner::new(None), async move {
-                let _ = stop_rx.wait_for(|v| *v).await;
-            })
-            .await
-        })
-    };
+    let site = Site::start(PlanSigner::new(None)).await;
+    let port = site.port;
     let keys = Keys::new("pursuit");
     let fleet = ZenohSettings::loopback_connector(port)
         .open()
@@ -323,8 +332,5 @@ async fn a_vehicle_with_a_key_refuses_an_unsigned_service() {
     assert_eq!(stats.plans_received, 0, "{stats:?}");
     vehicle_session.close().await.unwrap();
     fleet.close().await.unwrap();
-    service.shutdown().await;
-    let _ = stop.send(true);
-    serve_task.await.unwrap().unwrap();
-    router.close().await.unwrap();
+    site.stop().await;
 }

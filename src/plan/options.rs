@@ -95,8 +95,8 @@ impl Options {
     /// `max_steps` steps; the number of steps (`⌈span / step⌉`) when it does.
     ///
     /// # Errors
-    /// A [`ValidationError`] naming `options.{step_name}` when the request set that
-    /// option, else `options.{span_name}` (the one the client can lower or raise).
+    /// A [`ValidationError`] naming `options.{span_name}` when the request set it or
+    /// set neither, else `options.{step_name}` (the one the client did set).
     pub fn steps_within(
         &self,
         step_name: &str,
@@ -110,8 +110,12 @@ impl Options {
         if steps.is_finite() && steps <= max_steps as f64 {
             return Ok(steps.max(0.0) as usize);
         }
-        let step_given = !matches!(self.0.get(step_name), None | Some(Value::Null));
-        let field = if step_given { step_name } else { span_name };
+        let given = |name: &str| !matches!(self.0.get(name), None | Some(Value::Null));
+        let field = if given(step_name) && !given(span_name) {
+            step_name
+        } else {
+            span_name
+        };
         Err(ValidationError::new(
             Self::field(field),
             format!(
@@ -173,13 +177,18 @@ mod tests {
         let e = o
             .steps_within("dt", 1e-4, "time_limit", 3600.0, MAX_TRAJECTORY_POINTS)
             .unwrap_err();
-        assert_eq!(e.field, "options.dt");
+        assert_eq!(e.field, "options.time_limit");
         assert!(e.message.contains("36000000 steps"), "{}", e.message);
         let o = opts(r#"{"time_limit": 3600}"#);
         let e = o
             .steps_within("dt", 0.01, "time_limit", 3600.0, MAX_TRAJECTORY_POINTS)
             .unwrap_err();
         assert_eq!(e.field, "options.time_limit");
+        // Only the step given (a default span): the step is named.
+        let e = opts(r#"{"dt": 0.0001}"#)
+            .steps_within("dt", 1e-4, "time_limit", 60.0, MAX_TRAJECTORY_POINTS)
+            .unwrap_err();
+        assert_eq!(e.field, "options.dt");
         assert_eq!(
             opts("{}").steps_within("dt", 0.01, "time_limit", 60.0, MAX_TRAJECTORY_POINTS),
             Ok(6000)

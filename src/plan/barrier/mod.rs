@@ -50,6 +50,13 @@ use std::time::Instant;
 /// Most closed-loop steps of one run (`time_limit / update_period`).
 pub const MAX_STEPS: usize = 20_000;
 
+/// Most stage iterations (`steps × horizon_steps × sqp_iterations`) of one run: the
+/// MPC's work. The defaults (60 s at 0.1 s, 24 stages, 4 iterations) take 57 600;
+/// measured in the dev profile with 256 obstacles, 600 steps took 8 s
+/// (`tests/bounded_work.rs`), so this bound keeps the worst request near the default
+/// solve deadline only in an optimised build.
+pub const MAX_WORK: usize = 100_000;
+
 /// Validated settings of a barrier run.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BarrierSettings {
@@ -65,19 +72,21 @@ impl BarrierSettings {
     ///
     /// # Errors
     /// [`ValidationError`] naming `options.<name>` for a value out of range, or
-    /// `options.time_limit` when the run would exceed [`MAX_STEPS`] steps.
+    /// `options.time_limit` when the run would exceed [`MAX_STEPS`] steps or
+    /// [`MAX_WORK`] stage iterations.
     pub fn from_scene(scene: &Scene) -> Result<Self, ValidationError> {
         let o = &scene.options;
         let l = &scene.limits;
         let d_inf_default = (2.0 * l.v_max / l.omega_max).clamp(0.3, 3.0);
         let update_period = o.f64_in("update_period", 0.1, 0.01, 2.0)?;
         let time_limit = o.f64_in("time_limit", 60.0, 0.01, 3600.0)?;
-        if time_limit / update_period > MAX_STEPS as f64 {
-            return Err(ValidationError::new(
-                "options.time_limit",
-                format!("time_limit / update_period must not exceed {MAX_STEPS} closed-loop steps"),
-            ));
-        }
+        let steps = o.steps_within(
+            "update_period",
+            update_period,
+            "time_limit",
+            time_limit,
+            MAX_STEPS,
+        )?;
         let mpc = MpcConfig {
             horizon_steps: o.usize_in("horizon_steps", 24, 4, 120)?,
             update_period,
@@ -90,6 +99,18 @@ impl BarrierSettings {
             warm_start: o.bool_or("warm_start", true)?,
             reuse_workspace: true,
         };
+        // The work of a run: closed-loop steps × horizon stages × SQP iterations.
+        let work = steps * mpc.horizon_steps * mpc.sqp_iterations;
+        if work > MAX_WORK {
+            return Err(ValidationError::new(
+                "options.time_limit",
+                format!(
+                    "time_limit / update_period × horizon_steps × sqp_iterations = {work} \
+                     stage iterations; at most {MAX_WORK} are allowed (lower time_limit, \
+                     horizon_steps or sqp_iterations, or raise update_period)"
+                ),
+            ));
+        }
         Ok(Self {
             mpc,
             time_limit,

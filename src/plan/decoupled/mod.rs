@@ -84,8 +84,11 @@ fn wall_seconds() -> f64 {
     ORIGIN.get_or_init(Instant::now).elapsed().as_secs_f64()
 }
 
-/// Most simulation steps of one run.
-pub const MAX_STEPS: usize = crate::plan::options::MAX_TRAJECTORY_POINTS;
+/// Most simulation steps of one run: a quarter of
+/// [`crate::plan::options::MAX_TRAJECTORY_POINTS`], because the flown trajectory also
+/// carries the breakpoints of each replan's plan (about 1.7 points per step measured on
+/// a 3600 s chase, `tests/bounded_work.rs`).
+pub const MAX_STEPS: usize = crate::plan::options::MAX_TRAJECTORY_POINTS / 4;
 /// Most intercept solves of one run.
 pub const MAX_SOLVES: usize = 120;
 
