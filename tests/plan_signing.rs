@@ -26,6 +26,9 @@ use zenoh::Session;
 const WAIT: Duration = Duration::from_secs(30);
 const EPOCH: u64 = 1_000;
 
+/// A forged plan: what it tries, its payload, its seal (attachment) if any.
+type Forgery = (&'static str, Vec<u8>, Option<Vec<u8>>);
+
 /// What the vehicle held at its last tick.
 #[derive(Debug, Clone, Default, PartialEq)]
 struct Held {
@@ -209,7 +212,7 @@ async fn forged_plans_change_nothing_and_the_service_stays_obeyed() {
     if let Some(t) = bogus_tag.tag.as_mut() {
         t[0] ^= 0x80;
     }
-    let forgeries: Vec<(&str, Vec<u8>, Option<Vec<u8>>)> = vec![
+    let forgeries: Vec<Forgery> = vec![
         ("no seal", body.clone(), None),
         (
             "epoch-only seal",
