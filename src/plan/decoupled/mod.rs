@@ -88,8 +88,11 @@ fn wall_seconds() -> f64 {
     ORIGIN.get_or_init(Instant::now).elapsed().as_secs_f64()
 }
 
-/// Most simulation steps of one run.
-pub const MAX_STEPS: usize = 100_000;
+/// Most simulation steps of one run: a quarter of
+/// [`crate::plan::options::MAX_TRAJECTORY_POINTS`], because the flown trajectory also
+/// carries the breakpoints of each replan's plan (about 1.7 points per step measured on
+/// a 3600 s chase, `tests/bounded_work.rs`).
+pub const MAX_STEPS: usize = crate::plan::options::MAX_TRAJECTORY_POINTS / 4;
 /// Most intercept solves of one run.
 pub const MAX_SOLVES: usize = 120;
 
@@ -122,12 +125,7 @@ impl DecoupledSettings {
         let o = &scene.options;
         let dt = o.f64_in("step", 0.02, 1e-3, 0.5)?;
         let time_limit = o.f64_in("time_limit", 60.0, 0.01, 3600.0)?;
-        if time_limit / dt > MAX_STEPS as f64 {
-            return Err(ValidationError::new(
-                "options.time_limit",
-                format!("time_limit / step must not exceed {MAX_STEPS} steps"),
-            ));
-        }
+        o.steps_within("step", dt, "time_limit", time_limit, MAX_STEPS)?;
         let n = scene.obstacles.len();
         Ok(Self {
             dt,
