@@ -431,13 +431,7 @@ impl DemoOutcome {
         }
         if let Some(ti) = self.t_intercept {
             if let Some(p) = self.trace.iter().find(|p| p.t >= ti) {
-                series.push(Series {
-                    name: "intercept".into(),
-                    points: vec![(p.pursuer.x, p.pursuer.y)],
-                    color: 2,
-                    markers: true,
-                    ..Series::default()
-                });
+                series.push(Series::marker("intercept", (p.pursuer.x, p.pursuer.y), 2));
             }
         }
         let map = xy_plot(

@@ -53,6 +53,36 @@ pub fn finite(field: &str, value: f64) -> Result<f64, ValidationError> {
     }
 }
 
+/// Largest accepted coordinate magnitude (m): positions, obstacle geometry, goals.
+pub const MAX_COORDINATE: f64 = 1e6;
+/// Largest accepted speed (m/s): pursuer, target and obstacle velocities, `v_max`.
+pub const MAX_SPEED: f64 = 1e3;
+/// Largest accepted angular rate (rad/s): `omega`, `turn_rate`, `omega_max`.
+pub const MAX_RATE: f64 = 1e3;
+/// Largest accepted heading magnitude (rad).
+pub const MAX_ANGLE: f64 = 1e6;
+/// Largest accepted acceleration limit (m/s², rad/s²): `a_max`, `alpha_max`.
+pub const MAX_ACCELERATION: f64 = 1e4;
+/// Smallest accepted actuation limit (`v_max`, `omega_max`, `a_max`, `alpha_max`).
+pub const MIN_LIMIT: f64 = 1e-6;
+
+/// Checks that `value` is finite and `|value| <= max`: beyond the ranges above, a
+/// wheeled vehicle's numbers are input errors, and products of them overflow.
+///
+/// # Errors
+/// [`ValidationError`] otherwise.
+pub fn bounded(field: &str, value: f64, max: f64) -> Result<f64, ValidationError> {
+    finite(field, value)?;
+    if value.abs() <= max {
+        Ok(value)
+    } else {
+        Err(ValidationError::new(
+            field,
+            format!("must be within [-{max:e}, {max:e}]"),
+        ))
+    }
+}
+
 /// Checks that `value` is finite and strictly positive.
 ///
 /// # Errors

@@ -91,10 +91,11 @@ fn the_document_is_faithful_to_the_contract() {
         s(&["type", "title", "status", "detail", "code"])
     );
     assert_eq!(required(doc, "Observation"), s(&["t"]));
-    for f in ["v_max", "omega_max"] {
+    for (f, max) in [("v_max", 1e3), ("omega_max", 1e3)] {
+        let p = &schema(doc, "Limits")["properties"][f];
         assert_eq!(
-            schema(doc, "Limits")["properties"][f]["exclusiveMinimum"],
-            0.0,
+            (p["minimum"].as_f64(), p["maximum"].as_f64()),
+            (Some(1e-6), Some(max)),
             "Limits.{f}"
         );
     }

@@ -10,7 +10,7 @@
 //!   circle including its buffer. Planners avoid this one.
 
 use super::Vec2;
-use crate::error::{finite, non_negative, positive, ValidationError};
+use crate::error::{bounded, in_range, ValidationError, MAX_COORDINATE, MAX_SPEED};
 use serde::{Deserialize, Serialize};
 
 /// Default safety buffer added to every representative obstacle (m).
@@ -24,9 +24,11 @@ pub const MAX_POLYGON_VERTICES: usize = 64;
 pub enum Shape {
     /// A disc centred at `(x, y)` with `radius` (m).
     Circle {
+        #[schema(minimum = -1e6, maximum = 1e6)]
         x: f64,
+        #[schema(minimum = -1e6, maximum = 1e6)]
         y: f64,
-        #[schema(exclusive_minimum = 0.0)]
+        #[schema(exclusive_minimum = 0.0, maximum = 1e6)]
         radius: f64,
     },
     /// A simple polygon, vertices in order (either orientation), m.
@@ -44,12 +46,14 @@ pub struct Obstacle {
     #[serde(flatten)]
     pub shape: Shape,
     #[serde(default)]
+    #[schema(minimum = -1e3, maximum = 1e3)]
     pub vx: f64,
     #[serde(default)]
+    #[schema(minimum = -1e3, maximum = 1e3)]
     pub vy: f64,
     /// Safety margin added to the representative radius (m); default [`DEFAULT_BUFFER`].
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    #[schema(minimum = 0.0)]
+    #[schema(minimum = 0.0, maximum = 1e6)]
     pub buffer: Option<f64>,
 }
 
@@ -96,16 +100,18 @@ impl Obstacle {
     /// fewer than three or more than [`MAX_POLYGON_VERTICES`] vertices, zero area, or a
     /// self-intersecting polygon.
     pub fn validate(&self) -> Result<(), ValidationError> {
-        finite("vx", self.vx)?;
-        finite("vy", self.vy)?;
+        bounded("vx", self.vx, MAX_SPEED)?;
+        bounded("vy", self.vy, MAX_SPEED)?;
         if let Some(b) = self.buffer {
-            non_negative("buffer", b)?;
+            in_range("buffer", b, 0.0, MAX_COORDINATE)?;
         }
         match &self.shape {
             Shape::Circle { x, y, radius } => {
-                finite("x", *x)?;
-                finite("y", *y)?;
-                positive("radius", *radius)?;
+                bounded("x", *x, MAX_COORDINATE)?;
+                bounded("y", *y, MAX_COORDINATE)?;
+                if in_range("radius", *radius, 0.0, MAX_COORDINATE)? <= 0.0 {
+                    return Err(ValidationError::new("radius", "must be > 0"));
+                }
             }
             Shape::Polygon { vertices } => {
                 if vertices.len() < 3 {
@@ -121,10 +127,10 @@ impl Obstacle {
                     ));
                 }
                 for (i, v) in vertices.iter().enumerate() {
-                    if !v[0].is_finite() || !v[1].is_finite() {
+                    if !v.iter().all(|c| c.is_finite() && c.abs() <= MAX_COORDINATE) {
                         return Err(ValidationError::new(
                             format!("vertices[{i}]"),
-                            "must be finite numbers",
+                            format!("must be finite numbers within [-{MAX_COORDINATE:e}, {MAX_COORDINATE:e}]"),
                         ));
                     }
                 }

@@ -1,21 +1,31 @@
 //! The pursuer's state and its actuation limits.
 
 use super::Vec2;
-use crate::error::{finite, non_negative, positive, ValidationError};
+use crate::error::{
+    bounded, in_range, non_negative, ValidationError, MAX_ACCELERATION, MAX_ANGLE, MAX_COORDINATE,
+    MAX_RATE, MAX_SPEED, MIN_LIMIT,
+};
 use serde::{Deserialize, Serialize};
 
 /// Unicycle state: position (m), heading θ (rad, CCW from +x), forward speed `v` (m/s)
 /// and turn rate `omega` (rad/s).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default, utoipa::ToSchema)]
+#[serde(remote = "Self")]
 pub struct State {
+    #[schema(minimum = -1e6, maximum = 1e6)]
     pub x: f64,
+    #[schema(minimum = -1e6, maximum = 1e6)]
     pub y: f64,
+    #[schema(minimum = -1e6, maximum = 1e6)]
     pub theta: f64,
     #[serde(default)]
+    #[schema(minimum = -1e3, maximum = 1e3)]
     pub v: f64,
     #[serde(default)]
+    #[schema(minimum = -1e3, maximum = 1e3)]
     pub omega: f64,
 }
+crate::wire::map_only::map_only!(State, "a State object");
 
 impl State {
     /// A state at rest.
@@ -39,16 +49,18 @@ impl State {
         Vec2::new(self.v * self.theta.cos(), self.v * self.theta.sin())
     }
 
-    /// Checks every component is finite.
+    /// Checks every component is finite and in range: `|x|, |y| ≤`
+    /// [`MAX_COORDINATE`], `|θ| ≤` [`MAX_ANGLE`], `|v| ≤` [`MAX_SPEED`], `|ω| ≤`
+    /// [`MAX_RATE`].
     ///
     /// # Errors
-    /// [`ValidationError`] naming the first non-finite component.
+    /// [`ValidationError`] naming the first offending component.
     pub fn validate(&self) -> Result<(), ValidationError> {
-        finite("x", self.x)?;
-        finite("y", self.y)?;
-        finite("theta", self.theta)?;
-        finite("v", self.v)?;
-        finite("omega", self.omega)?;
+        bounded("x", self.x, MAX_COORDINATE)?;
+        bounded("y", self.y, MAX_COORDINATE)?;
+        bounded("theta", self.theta, MAX_ANGLE)?;
+        bounded("v", self.v, MAX_SPEED)?;
+        bounded("omega", self.omega, MAX_RATE)?;
         Ok(())
     }
 }
@@ -56,18 +68,20 @@ impl State {
 /// Actuation limits: `0 ≤ v ≤ v_max` (m/s), `|ω| ≤ omega_max` (rad/s), optional
 /// `|v̇| ≤ a_max` (m/s²) and `|ω̇| ≤ alpha_max` (rad/s²).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(remote = "Self")]
 pub struct Limits {
-    #[schema(exclusive_minimum = 0.0)]
+    #[schema(minimum = 1e-6, maximum = 1e3)]
     pub v_max: f64,
-    #[schema(exclusive_minimum = 0.0)]
+    #[schema(minimum = 1e-6, maximum = 1e3)]
     pub omega_max: f64,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    #[schema(exclusive_minimum = 0.0)]
+    #[schema(minimum = 1e-6, maximum = 1e4)]
     pub a_max: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    #[schema(exclusive_minimum = 0.0)]
+    #[schema(minimum = 1e-6, maximum = 1e4)]
     pub alpha_max: Option<f64>,
 }
+crate::wire::map_only::map_only!(Limits, "a Limits object");
 
 impl Default for Limits {
     fn default() -> Self {
@@ -91,18 +105,20 @@ impl Limits {
         }
     }
 
-    /// Checks the limits are finite and positive.
+    /// Checks the limits are finite, positive and in range: `v_max` in
+    /// [[`MIN_LIMIT`], [`MAX_SPEED`]], `omega_max` in [[`MIN_LIMIT`], [`MAX_RATE`]],
+    /// `a_max` and `alpha_max` in [[`MIN_LIMIT`], [`MAX_ACCELERATION`]].
     ///
     /// # Errors
     /// [`ValidationError`] naming the offending limit.
     pub fn validate(&self) -> Result<(), ValidationError> {
-        positive("v_max", self.v_max)?;
-        positive("omega_max", self.omega_max)?;
+        in_range("v_max", self.v_max, MIN_LIMIT, MAX_SPEED)?;
+        in_range("omega_max", self.omega_max, MIN_LIMIT, MAX_RATE)?;
         if let Some(a) = self.a_max {
-            positive("a_max", a)?;
+            in_range("a_max", a, MIN_LIMIT, MAX_ACCELERATION)?;
         }
         if let Some(a) = self.alpha_max {
-            positive("alpha_max", a)?;
+            in_range("alpha_max", a, MIN_LIMIT, MAX_ACCELERATION)?;
         }
         Ok(())
     }
@@ -179,6 +195,26 @@ mod tests {
             ..Limits::default()
         };
         assert_eq!(l.validate().unwrap_err().field, "omega_max");
+    }
+
+    #[test]
+    fn degenerate_and_huge_numbers_are_out_of_range() {
+        for (l, field) in [
+            (Limits::new(5e-324, 1.0), "v_max"),
+            (Limits::new(4e307, 1.0), "v_max"),
+            (Limits::new(1.0, 1e-9), "omega_max"),
+        ] {
+            assert_eq!(l.validate().unwrap_err().field, field);
+        }
+        assert!(Limits::new(1e-6, 1e3).validate().is_ok());
+        let mut s = State::at_rest(0.0, 3.3e222, 0.0);
+        assert_eq!(s.validate().unwrap_err().field, "y");
+        s.y = 1e6;
+        s.theta = 1.2e189;
+        assert_eq!(s.validate().unwrap_err().field, "theta");
+        s.theta = -3.0;
+        s.v = 2e3;
+        assert_eq!(s.validate().unwrap_err().field, "v");
     }
 
     #[test]

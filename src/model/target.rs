@@ -3,7 +3,7 @@
 //! Both are integrated in closed form, so `position(t)` is exact for any `t`.
 
 use super::Vec2;
-use crate::error::{finite, ValidationError};
+use crate::error::{bounded, ValidationError, MAX_COORDINATE, MAX_RATE, MAX_SPEED};
 use serde::{Deserialize, Serialize};
 
 /// The target's motion from `t = 0`: initial position `(x, y)` (m), initial velocity
@@ -11,14 +11,21 @@ use serde::{Deserialize, Serialize};
 /// rotates (0 = straight line).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[schema(as = Target)]
+#[serde(remote = "Self")]
 pub struct TargetMotion {
+    #[schema(minimum = -1e6, maximum = 1e6)]
     pub x: f64,
+    #[schema(minimum = -1e6, maximum = 1e6)]
     pub y: f64,
+    #[schema(minimum = -1e3, maximum = 1e3)]
     pub vx: f64,
+    #[schema(minimum = -1e3, maximum = 1e3)]
     pub vy: f64,
     #[serde(default)]
+    #[schema(minimum = -1e3, maximum = 1e3)]
     pub turn_rate: f64,
 }
+crate::wire::map_only::map_only!(TargetMotion, "a Target object");
 
 const TURN_EPS: f64 = 1e-9;
 
@@ -45,16 +52,17 @@ impl TargetMotion {
         }
     }
 
-    /// Checks every component is finite.
+    /// Checks every component is finite and in range (`|x|, |y| ≤`
+    /// [`MAX_COORDINATE`], `|vx|, |vy| ≤` [`MAX_SPEED`], `|turn_rate| ≤` [`MAX_RATE`]).
     ///
     /// # Errors
-    /// [`ValidationError`] naming the first non-finite component.
+    /// [`ValidationError`] naming the first offending component.
     pub fn validate(&self) -> Result<(), ValidationError> {
-        finite("x", self.x)?;
-        finite("y", self.y)?;
-        finite("vx", self.vx)?;
-        finite("vy", self.vy)?;
-        finite("turn_rate", self.turn_rate)?;
+        bounded("x", self.x, MAX_COORDINATE)?;
+        bounded("y", self.y, MAX_COORDINATE)?;
+        bounded("vx", self.vx, MAX_SPEED)?;
+        bounded("vy", self.vy, MAX_SPEED)?;
+        bounded("turn_rate", self.turn_rate, MAX_RATE)?;
         Ok(())
     }
 

@@ -35,6 +35,13 @@ pub struct TrajectoryPoint {
 }
 
 impl TrajectoryPoint {
+    /// Whether every number of the point is finite (JSON cannot carry the others).
+    pub fn is_finite(&self) -> bool {
+        [self.t, self.x, self.y, self.theta, self.v, self.omega]
+            .iter()
+            .all(|c| c.is_finite())
+    }
+
     /// The point at time `t` with state `s` (its `v`, `omega` are the held control).
     pub fn from_state(t: f64, s: &State) -> Self {
         Self {

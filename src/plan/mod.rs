@@ -170,8 +170,8 @@ impl Scene {
                 Aim::Target(*t)
             }
             (None, Some(g)) => {
-                crate::error::finite("goal.x", g.x)?;
-                crate::error::finite("goal.y", g.y)?;
+                crate::error::bounded("goal.x", g.x, crate::error::MAX_COORDINATE)?;
+                crate::error::bounded("goal.y", g.y, crate::error::MAX_COORDINATE)?;
                 Aim::Goal(Vec2::new(g.x, g.y))
             }
             (None, None) => Aim::None,
@@ -235,6 +235,9 @@ pub struct PlanOutcome {
     pub extra_metrics: Map<String, Value>,
 }
 
+/// Status of an answer whose solver produced non-finite numbers.
+pub const NUMERICAL_FAILURE: &str = "numerical-failure";
+
 /// Plans a request with the planner it names.
 ///
 /// # Errors
@@ -264,7 +267,19 @@ pub fn plan_scene(kind: PlannerKind, scene: &Scene) -> Result<PlanResponse, Vali
 }
 
 /// Assembles the answer: metrics from the trajectory against the true obstacles.
-pub fn respond(kind: PlannerKind, scene: &Scene, outcome: PlanOutcome) -> PlanResponse {
+/// A trajectory that contains a non-finite number (a solver's numerical failure on
+/// extreme input) is cut before it, keeps at least the start state, and the status
+/// becomes [`NUMERICAL_FAILURE`]: answers never carry NaN or infinities.
+pub fn respond(kind: PlannerKind, scene: &Scene, mut outcome: PlanOutcome) -> PlanResponse {
+    if let Some(k) = outcome.trajectory.iter().position(|p| !p.is_finite()) {
+        outcome.trajectory.truncate(k);
+        if outcome.trajectory.is_empty() {
+            outcome
+                .trajectory
+                .push(TrajectoryPoint::from_state(0.0, &scene.pursuer));
+        }
+        outcome.status = NUMERICAL_FAILURE.to_string();
+    }
     let mut metrics = evaluate(
         &outcome.trajectory,
         &scene.aim,
@@ -286,5 +301,43 @@ pub fn respond(kind: PlannerKind, scene: &Scene, outcome: PlanOutcome) -> PlanRe
         trajectory: outcome.trajectory,
         metrics,
         solver: outcome.solver,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn non_finite_trajectories_are_cut_and_reported() {
+        let req: PlanRequest = serde_json::from_str(
+            r#"{"pursuer":{"x":0,"y":0,"theta":0},"limits":{"v_max":1,"omega_max":1},
+                "goal":{"x":3,"y":0},"planner":"ppn"}"#,
+        )
+        .unwrap();
+        let scene = Scene::from_request(&req).unwrap();
+        let start = TrajectoryPoint::from_state(0.0, &scene.pursuer);
+        let mut bad = start;
+        bad.t = 0.1;
+        bad.x = f64::NAN;
+        let outcome = |trajectory| PlanOutcome {
+            status: "converged".into(),
+            trajectory,
+            iterations: 1,
+            solver: Value::Null,
+            extra_metrics: Map::new(),
+        };
+        let r = respond(PlannerKind::Ppn, &scene, outcome(vec![start, bad]));
+        assert_eq!(r.status, NUMERICAL_FAILURE);
+        assert_eq!(r.trajectory, vec![start]);
+        assert!(r.metrics.final_error.is_finite());
+        let r = respond(PlannerKind::Ppn, &scene, outcome(vec![bad]));
+        assert_eq!(
+            (r.status.as_str(), r.trajectory.len()),
+            (NUMERICAL_FAILURE, 1)
+        );
+        assert!(r.trajectory[0].is_finite());
+        let r = respond(PlannerKind::Ppn, &scene, outcome(vec![start]));
+        assert_eq!(r.status, "converged");
     }
 }

@@ -66,6 +66,7 @@ pub fn run() -> anyhow::Result<StudyOutput> {
             .with_context(|| format!("scenario {name} has no target"))?;
         let weights = Weights::from_msg(base.weights.as_ref())?;
         let mut series = Vec::new();
+        let mut intercepts = Vec::new();
         let mut t_max: f64 = 0.0;
         for (i, (label, planner)) in METHODS.iter().enumerate() {
             let mut req = base.clone();
@@ -89,17 +90,24 @@ pub fn run() -> anyhow::Result<StudyOutput> {
                 resp.trajectory.iter().map(|p| (p.x, p.y)).collect(),
                 i,
             ));
+            if let Some(ti) = m.t_intercept {
+                let p = target.position(ti);
+                intercepts.push(Series::marker(format!("{label} intercept"), (p.x, p.y), i));
+            }
         }
         let n = 80;
-        series.push(Series::faint(
+        series.push(Series::line(
+            "target",
             (0..=n)
                 .map(|k| {
                     let p = target.position(t_max * k as f64 / n as f64);
                     (p.x, p.y)
                 })
                 .collect(),
+            7,
         ));
-        let title = format!("Guidance comparison: {name} target (grey: target path)");
+        series.append(&mut intercepts);
+        let title = format!("Guidance comparison: {name} target");
         out.plots.push((
             format!("guidance-{name}.svg"),
             xy_plot(&Figure::map(&title), &series, &[]),

@@ -83,6 +83,7 @@ pub fn run() -> anyhow::Result<StudyOutput> {
     ] {
         let mut table = Table::new(title, &columns);
         let mut series = Vec::new();
+        let mut intercepts = Vec::new();
         for (i, &x) in SWEEP.iter().enumerate() {
             let w = if sweep == "wd" {
                 Weights {
@@ -115,6 +116,13 @@ pub fn run() -> anyhow::Result<StudyOutput> {
                 s.trajectory.iter().map(|p| (p.x, p.y)).collect(),
                 i,
             ));
+            if let Some(p) = s.intercept_point {
+                intercepts.push(Series::marker(
+                    format!("{sweep} = {x} intercept"),
+                    (p.x, p.y),
+                    i,
+                ));
+            }
         }
         let t_end = table
             .rows
@@ -122,14 +130,17 @@ pub fn run() -> anyhow::Result<StudyOutput> {
             .filter_map(|r| r.get("t_intercept").and_then(|v| v.as_f64()))
             .fold(0.0_f64, f64::max);
         let n = 60;
-        series.push(Series::faint(
+        series.push(Series::line(
+            "target",
             (0..=n)
                 .map(|k| {
                     let p = req.target.position(t_end * k as f64 / n as f64);
                     (p.x, p.y)
                 })
                 .collect(),
+            7,
         ));
+        series.append(&mut intercepts);
         table.notes = vec![
             format!(
                 "scenario: {}",
@@ -144,7 +155,7 @@ pub fn run() -> anyhow::Result<StudyOutput> {
                 "expected: T and the total cost increase with wv".into()
             },
         ];
-        let title = format!("Optimal intercept paths, {sweep} sweep (grey: target)");
+        let title = format!("Optimal intercept paths, {sweep} sweep");
         out.plots.push((
             format!("intercept-weights-{sweep}.svg"),
             xy_plot(&Figure::map(&title), &series, &[]),

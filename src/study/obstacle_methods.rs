@@ -162,6 +162,12 @@ pub fn run_plots(
         });
     }
     series.extend(outline_series(&scene.obstacles));
+    for (i, (name, tr)) in runs.iter().enumerate() {
+        let m = crate::evaluate::evaluate(tr, &scene.aim, &scene.obstacles, scene.capture_radius);
+        if let Some(p) = m.t_intercept.and_then(|t| scene.aim.position(t)) {
+            series.push(Series::marker(format!("{name} intercept"), (p.x, p.y), i));
+        }
+    }
     let discs = obstacle_discs(&scene.obstacles, t_end);
     let map_title = format!("{title}: paths (moving obstacles swept, 1 s apart)");
     let mut plots = vec![(

@@ -2,6 +2,10 @@
 //!
 //! One helper, [`xy_plot`], covers every study: polylines (paths, level curves,
 //! profiles), point markers and discs (obstacles, swept moving obstacles).
+//!
+//! The axes span every line, marker and disc that is not a faint helper (so a target's
+//! path and an intercept point are always in view), and the legend is drawn in its own
+//! column to the right of the plotting area, where it cannot cover data.
 
 use plotters::prelude::*;
 
@@ -18,6 +22,22 @@ pub struct Series {
     pub markers: bool,
 }
 
+/// Radius (px) of the ring drawn for a named marker series (intercept points).
+pub const MARKER_RADIUS: i32 = 7;
+
+/// Width (px) of the legend column right of the plotting area.
+fn legend_width(series: &[Series]) -> u32 {
+    let longest = legend_entries(series).map(|s| s.name.chars().count()).max();
+    match longest {
+        None => 0,
+        Some(n) => (44 + 8 * n as u32).clamp(110, 320),
+    }
+}
+
+fn legend_entries(series: &[Series]) -> impl Iterator<Item = &Series> {
+    series.iter().filter(|s| !s.name.is_empty() && !s.faint)
+}
+
 impl Series {
     /// A named coloured line.
     pub fn line(name: impl Into<String>, points: Vec<(f64, f64)>, color: usize) -> Self {
@@ -25,6 +45,18 @@ impl Series {
             name: name.into(),
             points,
             color,
+            ..Default::default()
+        }
+    }
+
+    /// A named marker at one point (e.g. the intercept point), drawn as a ring with a
+    /// dot so that it stays visible on top of the paths.
+    pub fn marker(name: impl Into<String>, point: (f64, f64), color: usize) -> Self {
+        Self {
+            name: name.into(),
+            points: vec![point],
+            color,
+            markers: true,
             ..Default::default()
         }
     }
@@ -93,7 +125,9 @@ const PALETTE: [RGBColor; 8] = [
     RGBColor(23, 190, 207),
 ];
 
-/// Renders series and discs into an SVG document.
+/// Renders series and discs into an SVG document: the plotting area is
+/// `fig.width` × `fig.height`, the legend (if any series is named) adds a column on the
+/// right.
 pub fn xy_plot(fig: &Figure, series: &[Series], discs: &[Disc]) -> String {
     let mut svg = String::new();
     // Errors inside plotters only arise from the backend; a String backend cannot fail
@@ -154,9 +188,11 @@ fn draw(
     discs: &[Disc],
 ) -> Result<(), Box<dyn std::error::Error>> {
     let (x0, x1, y0, y1) = bounds(fig, series, discs);
-    let root = SVGBackend::with_string(svg, (fig.width, fig.height)).into_drawing_area();
+    let legend_w = legend_width(series);
+    let root = SVGBackend::with_string(svg, (fig.width + legend_w, fig.height)).into_drawing_area();
     root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
+    let (plot_area, legend_area) = root.split_horizontally(fig.width);
+    let mut chart = ChartBuilder::on(&plot_area)
         .caption(fig.title, ("sans-serif", 18))
         .margin(12)
         .x_label_area_size(40)
@@ -183,35 +219,50 @@ fn draw(
         };
         chart.draw_series(std::iter::once(Polygon::new(pts, fill.filled())))?;
     }
-    for s in series {
+    // Lines first, then markers on top of them (an intercept point sits on two paths).
+    for s in series.iter().filter(|s| !s.markers) {
         let color = PALETTE[s.color % PALETTE.len()];
-        if s.faint {
-            chart.draw_series(LineSeries::new(
-                s.points.iter().copied(),
-                RGBColor(170, 170, 170).stroke_width(1),
-            ))?;
-            continue;
-        }
-        let drawn = if s.markers {
-            chart.draw_series(s.points.iter().map(|&p| Circle::new(p, 3, color.filled())))?
+        let style = if s.faint {
+            RGBColor(170, 170, 170).stroke_width(1)
         } else {
-            chart.draw_series(LineSeries::new(
-                s.points.iter().copied(),
-                color.stroke_width(2),
-            ))?
+            color.stroke_width(2)
         };
-        if !s.name.is_empty() {
-            drawn.label(s.name.clone()).legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
-            });
+        chart.draw_series(LineSeries::new(s.points.iter().copied(), style))?;
+    }
+    for s in series.iter().filter(|s| s.markers) {
+        let color = PALETTE[s.color % PALETTE.len()];
+        if s.name.is_empty() {
+            chart.draw_series(s.points.iter().map(|&p| Circle::new(p, 3, color.filled())))?;
+        } else {
+            chart.draw_series(s.points.iter().map(|&p| {
+                EmptyElement::at(p)
+                    + Circle::new((0, 0), MARKER_RADIUS, WHITE.filled())
+                    + Circle::new((0, 0), MARKER_RADIUS, color.stroke_width(2))
+                    + Circle::new((0, 0), 2, BLACK.filled())
+            }))?;
         }
     }
-    if series.iter().any(|s| !s.name.is_empty() && !s.faint) {
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()?;
+    let mut y = 44;
+    for s in legend_entries(series) {
+        let color = PALETTE[s.color % PALETTE.len()];
+        if s.markers {
+            legend_area.draw(&Circle::new(
+                (18, y),
+                MARKER_RADIUS - 2,
+                color.stroke_width(2),
+            ))?;
+        } else {
+            legend_area.draw(&PathElement::new(
+                vec![(6, y), (30, y)],
+                color.stroke_width(2),
+            ))?;
+        }
+        legend_area.draw(&Text::new(
+            s.name.clone(),
+            (38, y - 7),
+            ("sans-serif", 13).into_font(),
+        ))?;
+        y += 20;
     }
     root.present()?;
     Ok(())
@@ -236,5 +287,65 @@ mod tests {
         assert!(s.starts_with("<svg"));
         assert!(s.contains("path"));
         assert!(s.contains("<text"));
+    }
+
+    /// The `x` attribute of the `<text>` element whose content is `label`.
+    fn text_x(svg: &str, label: &str) -> f64 {
+        let end = svg
+            .find(&format!("{label}\n</text>"))
+            .unwrap_or_else(|| panic!("no text {label}"));
+        let start = svg[..end].rfind("<text").unwrap();
+        let attrs = &svg[start..end];
+        let x = attrs
+            .split(" x=\"")
+            .nth(1)
+            .unwrap()
+            .split('"')
+            .next()
+            .unwrap();
+        x.parse().unwrap()
+    }
+
+    #[test]
+    fn axes_cover_target_path_and_intercept_marker() {
+        let series = [
+            Series::line("pursuer", vec![(0.0, 0.0), (1.0, 0.5)], 0),
+            Series::line("target", vec![(4.0, -3.0), (2.0, 0.5)], 7),
+            Series::marker("intercept", (2.0, 0.5), 2),
+            Series::faint(vec![(-50.0, -50.0), (50.0, 50.0)]),
+        ];
+        let (x0, x1, y0, y1) = bounds(&Figure::map("t"), &series, &[]);
+        assert!(x0 < 0.0 && x1 > 4.0 && y0 < -3.0 && y1 > 0.5);
+        // Faint helpers (level curves) do not stretch the axes.
+        assert!(x0 > -10.0 && x1 < 10.0);
+    }
+
+    #[test]
+    fn legend_sits_right_of_the_plotting_area_and_marker_is_drawn() {
+        let fig = Figure::map("legend");
+        let series = [
+            Series::line("pursuer path", vec![(0.0, 0.0), (1.0, 1.0)], 0),
+            Series::line("target", vec![(2.0, 0.0), (1.0, 1.0)], 1),
+            Series::marker("intercept", (1.0, 1.0), 2),
+        ];
+        let svg = xy_plot(&fig, &series, &[]);
+        let width = fig.width + legend_width(&series);
+        assert!(
+            svg.contains(&format!("width=\"{width}\"")),
+            "{}",
+            &svg[..200]
+        );
+        for label in ["pursuer path", "target", "intercept"] {
+            assert!(
+                text_x(&svg, label) >= fig.width as f64,
+                "{label} inside the plot"
+            );
+        }
+        // The intercept ring: white-filled and stroked circles of MARKER_RADIUS.
+        let ring = format!("r=\"{MARKER_RADIUS}\"");
+        assert!(svg.matches(&ring).count() >= 2, "no intercept marker");
+        // No named series: no legend column.
+        let plain = xy_plot(&fig, &[Series::faint(vec![(0.0, 0.0), (1.0, 1.0)])], &[]);
+        assert!(plain.contains(&format!("width=\"{}\"", fig.width)));
     }
 }

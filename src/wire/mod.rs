@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 use utoipa::ToSchema;
 
+pub mod map_only;
 pub mod schema;
 
 /// The contract's `Target`.
@@ -20,15 +21,18 @@ pub type Target = TargetMotion;
 
 /// A point in the plane (m).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(remote = "Self")]
 pub struct Point {
     pub x: f64,
     pub y: f64,
 }
+map_only::map_only!(Point, "a Point object");
 
 /// Weights of the costs, all optional on the wire (defaults in
 /// [`crate::plan::Weights`]): `wt` time, `wd` tracking, `wv` control effort / speed
 /// barrier, `wb` obstacle / steering barrier.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(remote = "Self")]
 pub struct WeightsMsg {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(minimum = 0.0)]
@@ -43,9 +47,11 @@ pub struct WeightsMsg {
     #[schema(minimum = 0.0)]
     pub wb: Option<f64>,
 }
+map_only::map_only!(WeightsMsg, "a Weights object");
 
 /// Body of `POST /v1/plan`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(remote = "Self")]
 pub struct PlanRequest {
     pub pursuer: State,
     pub limits: Limits,
@@ -64,6 +70,7 @@ pub struct PlanRequest {
     #[schema(value_type = Option<Object>)]
     pub options: Option<Map<String, Value>>,
 }
+map_only::map_only!(PlanRequest, "a PlanRequest object");
 
 /// Metrics of a plan, computed from the returned trajectory
 /// ([`crate::evaluate::evaluate`]); planners may add more under `extra`.
@@ -115,6 +122,7 @@ pub struct PlanResponse {
 
 /// Body of `POST /v1/intercept-time`; `horizon` given means fixed terminal time.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(remote = "Self")]
 pub struct InterceptRequest {
     pub pursuer: State,
     pub limits: Limits,
@@ -129,6 +137,7 @@ pub struct InterceptRequest {
     #[schema(value_type = Option<Object>)]
     pub options: Option<Map<String, Value>>,
 }
+map_only::map_only!(InterceptRequest, "an InterceptRequest object");
 
 /// The four parts of the intercept cost.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default, ToSchema)]
@@ -163,28 +172,35 @@ pub struct InterceptResponse {
 
 /// Wheel angular speeds (rad/s).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(remote = "Self")]
 pub struct Wheels {
     pub left: f64,
     pub right: f64,
 }
+map_only::map_only!(Wheels, "a Wheels object");
 
 /// Body-frame odometry (m/s, rad/s).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(remote = "Self")]
 pub struct Odometry {
     pub v: f64,
     pub omega: f64,
 }
+map_only::map_only!(Odometry, "an Odometry object");
 
 /// IMU: body-frame accelerations (m/s², `ax` forward, `ay` left) and yaw rate (rad/s).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(remote = "Self")]
 pub struct Imu {
     pub ax: f64,
     pub ay: f64,
     pub wz: f64,
 }
+map_only::map_only!(Imu, "an Imu object");
 
 /// Camera pose fix; `t` is the capture time when it arrives late.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(remote = "Self")]
 pub struct PoseFix {
     pub x: f64,
     pub y: f64,
@@ -192,9 +208,11 @@ pub struct PoseFix {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub t: Option<f64>,
 }
+map_only::map_only!(PoseFix, "a PoseFix object");
 
 /// A vehicle's observation at time `t` (s, vehicle clock).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, ToSchema)]
+#[serde(remote = "Self")]
 pub struct Observation {
     pub t: f64,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -211,6 +229,7 @@ pub struct Observation {
     #[schema(max_items = 256)]
     pub obstacles: Option<Vec<Obstacle>>,
 }
+map_only::map_only!(Observation, "an Observation object");
 
 /// The observer's estimate. `covariance` is the row-major covariance of
 /// `[x, y, θ, v, ω, slip_ratio, slip_angle]` (7×7, 49 numbers).
@@ -282,9 +301,9 @@ impl Problem {
     }
 }
 
-/// Parses a JSON body into `T`, mapping serde's errors to a 400 problem (not JSON) or a
-/// 422 problem naming the field (wrong type, missing field, or a bare `NaN` /
-/// `Infinity` token, which JSON cannot carry but some clients emit).
+/// Parses a JSON object body into `T`, mapping serde's errors to a 400 problem (not
+/// JSON) or a 422 problem naming the field (not an object, wrong type, missing field, or
+/// a bare `NaN` / `Infinity` token, which JSON cannot carry but some clients emit).
 ///
 /// # Errors
 /// The [`Problem`] to answer with.
@@ -306,6 +325,18 @@ pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, Prob
             return Err(Problem::malformed(e.to_string()));
         }
     };
+    // Every body of the contract is a JSON object (struct fields are objects too: see
+    // [`map_only`]).
+    if !value.is_object() {
+        let mut p = Problem::new(
+            422,
+            "invalid-field",
+            "Invalid field",
+            "body: expected a JSON object",
+        );
+        p.field = Some("body".into());
+        return Err(p);
+    }
     serde_path_to_error::deserialize::<_, T>(value).map_err(|e| {
         let path = e.path().to_string();
         let msg = e.inner().to_string();

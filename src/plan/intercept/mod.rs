@@ -1235,7 +1235,29 @@ pub fn intercept_time(req: &InterceptRequest) -> Result<InterceptResponse, Valid
         horizon: req.horizon,
         settings,
     };
-    let s = solve(&problem)?;
+    let mut s = solve(&problem)?;
+    let finite = s.trajectory.iter().all(TrajectoryPoint::is_finite)
+        && [s.cost.total, s.cost.time, s.cost.tracking, s.cost.effort]
+            .iter()
+            .chain(s.t_intercept.iter())
+            .chain(s.lower_bound.iter())
+            .all(|c| c.is_finite())
+        && s.intercept_point
+            .is_none_or(|p| p.x.is_finite() && p.y.is_finite());
+    if !finite {
+        // Answers never carry NaN or infinities: a numerical failure is reported as
+        // infeasible with its reason.
+        s.feasible = false;
+        s.reason = Some(format!(
+            "{}: the solver produced non-finite numbers",
+            crate::plan::NUMERICAL_FAILURE
+        ));
+        s.t_intercept = None;
+        s.intercept_point = None;
+        s.lower_bound = s.lower_bound.filter(|b| b.is_finite());
+        s.cost = Cost::default();
+        s.trajectory = vec![TrajectoryPoint::from_state(0.0, &req.pursuer)];
+    }
     let mut solver = s.solver;
     if let Value::Object(m) = &mut solver {
         m.insert("status".into(), json!(s.status.as_str()));
