@@ -474,7 +474,7 @@ async fn auth_on_guards_v1_and_leaves_probes_open() {
         .await
         .unwrap();
     assert_eq!(resp.status(), StatusCode::OK);
-    for open in ["/livez", "/readyz", "/metrics", "/openapi.json"] {
+    for open in ["/livez", "/readyz", "/metrics", "/openapi.json", "/ui"] {
         let resp = s.client.get(s.url(open)).send().await.unwrap();
         assert_eq!(resp.status(), StatusCode::OK, "{open}");
     }

@@ -8,7 +8,7 @@
 //! `415 unsupported-media-type`, an unknown path `404 not-found`, a wrong method
 //! `405 method-not-allowed`. `503` answers carry `Retry-After`; `401` answers carry
 //! `WWW-Authenticate: Bearer`. With auth on, every `/v1` route needs
-//! `Authorization: Bearer <token>`; `/livez`, `/readyz`, `/metrics` and `/openapi.json`
+//! `Authorization: Bearer <token>`; `/livez`, `/readyz`, `/metrics`, `/openapi.json` and `/ui`
 //! stay open.
 //!
 //! Layers: a tracing span per request (tower-http `TraceLayer`), request counts and
@@ -417,7 +417,8 @@ fn route_sets() -> (OpenApiRouter<Service>, OpenApiRouter<Service>) {
         .routes(routes!(livez))
         .routes(routes!(readyz))
         .routes(routes!(metrics))
-        .routes(routes!(openapi));
+        .routes(routes!(openapi))
+        .routes(routes!(super::ui::page));
     (v1, open)
 }
 

@@ -2,7 +2,7 @@
 //! actors ([`fleet`] over the pure state machine of [`vehicle_state`]), persistence of
 //! registrations and missions ([`store`], redb), metrics ([`telemetry`]), and thin
 //! transports over it: HTTP ([`http`], axum) and Zenoh ([`zenoh`]). [`config`] holds
-//! the `pursuit serve` flags and [`config::run`].
+//! the `pursuit serve` flags and [`config::run`]; [`ui`] the live map page.
 
 pub mod config;
 pub mod events;
@@ -13,6 +13,7 @@ pub mod openapi;
 pub mod sse;
 pub mod store;
 pub mod telemetry;
+pub mod ui;
 pub mod vehicle_state;
 pub mod zenoh;
 

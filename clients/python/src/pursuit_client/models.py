@@ -9,7 +9,7 @@ world frame with ``theta`` counter-clockwise from +x.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Dict, List, Optional, Type, TypeVar
 
 T = TypeVar("T")
@@ -26,8 +26,19 @@ def _drop_none(d: JSON) -> JSON:
     return {k: v for k, v in d.items() if v is not None}
 
 
+class _Flat:
+    """A model whose JSON is its fields (unset optional ones left out)."""
+
+    def to_dict(self) -> JSON:
+        return _drop_none(asdict(self))  # type: ignore[call-overload]
+
+    @classmethod
+    def from_dict(cls: Type[T], d: JSON) -> T:
+        return cls(**_pick(cls, d))
+
+
 @dataclass
-class State:
+class State(_Flat):
     """Unicycle state: position (m), heading (rad), speed (m/s), turn rate (rad/s)."""
 
     x: float
@@ -36,16 +47,9 @@ class State:
     v: float = 0.0
     omega: float = 0.0
 
-    def to_dict(self) -> JSON:
-        return {"x": self.x, "y": self.y, "theta": self.theta, "v": self.v, "omega": self.omega}
-
-    @classmethod
-    def from_dict(cls, d: JSON) -> "State":
-        return cls(**_pick(cls, d))
-
 
 @dataclass
-class Limits:
+class Limits(_Flat):
     """Actuation limits: ``v_max`` (m/s), ``omega_max`` (rad/s), optional rate limits."""
 
     v_max: float
@@ -53,18 +57,9 @@ class Limits:
     a_max: Optional[float] = None
     alpha_max: Optional[float] = None
 
-    def to_dict(self) -> JSON:
-        return _drop_none(
-            {"v_max": self.v_max, "omega_max": self.omega_max, "a_max": self.a_max, "alpha_max": self.alpha_max}
-        )
-
-    @classmethod
-    def from_dict(cls, d: JSON) -> "Limits":
-        return cls(**_pick(cls, d))
-
 
 @dataclass
-class Target:
+class Target(_Flat):
     """A target at ``(x, y)`` (m) moving at ``(vx, vy)`` (m/s), turning at ``turn_rate``."""
 
     x: float
@@ -72,13 +67,6 @@ class Target:
     vx: float = 0.0
     vy: float = 0.0
     turn_rate: float = 0.0
-
-    def to_dict(self) -> JSON:
-        return {"x": self.x, "y": self.y, "vx": self.vx, "vy": self.vy, "turn_rate": self.turn_rate}
-
-    @classmethod
-    def from_dict(cls, d: JSON) -> "Target":
-        return cls(**_pick(cls, d))
 
     def advanced(self, dt: float) -> "Target":
         """The same motion seen ``dt`` seconds later (position and rotated velocity)."""
@@ -99,20 +87,13 @@ class Target:
 
 
 @dataclass
-class Point:
+class Point(_Flat):
     x: float
     y: float
 
-    def to_dict(self) -> JSON:
-        return {"x": self.x, "y": self.y}
-
-    @classmethod
-    def from_dict(cls, d: JSON) -> "Point":
-        return cls(**_pick(cls, d))
-
 
 @dataclass
-class Obstacle:
+class Obstacle(_Flat):
     """A circle (``x``, ``y``, ``radius``) or polygon (``vertices``), optionally moving."""
 
     shape: str = "circle"
@@ -141,13 +122,9 @@ class Obstacle:
             d["vertices"] = self.vertices
         return _drop_none({**d, "buffer": self.buffer, "id": self.id})
 
-    @classmethod
-    def from_dict(cls, d: JSON) -> "Obstacle":
-        return cls(**_pick(cls, d))
-
 
 @dataclass
-class Weights:
+class Weights(_Flat):
     """Cost weights (absent: the planner's defaults)."""
 
     wt: Optional[float] = None
@@ -155,16 +132,9 @@ class Weights:
     wv: Optional[float] = None
     wb: Optional[float] = None
 
-    def to_dict(self) -> JSON:
-        return _drop_none({"wt": self.wt, "wd": self.wd, "wv": self.wv, "wb": self.wb})
-
-    @classmethod
-    def from_dict(cls, d: JSON) -> "Weights":
-        return cls(**_pick(cls, d))
-
 
 @dataclass
-class TrajectoryPoint:
+class TrajectoryPoint(_Flat):
     """State at ``t`` (s from the plan's start) and the control held until the next point."""
 
     t: float
@@ -173,10 +143,6 @@ class TrajectoryPoint:
     theta: float
     v: float
     omega: float
-
-    @classmethod
-    def from_dict(cls, d: JSON) -> "TrajectoryPoint":
-        return cls(**_pick(cls, d))
 
 
 @dataclass
@@ -205,7 +171,7 @@ class Plan:
 
 
 @dataclass
-class Estimate:
+class Estimate(_Flat):
     t: float
     x: float
     y: float
@@ -216,16 +182,12 @@ class Estimate:
     slip_angle: float = 0.0
     covariance: List[float] = field(default_factory=list, repr=False)
 
-    @classmethod
-    def from_dict(cls, d: JSON) -> "Estimate":
-        return cls(**_pick(cls, d))
-
 
 @dataclass
 class Mission:
     """A target to intercept and track (or a fixed goal) and the known obstacles.
 
-    ``status`` and ``eta`` (the current plan's intercept time, s) are filled by servers
+    ``status`` and ``eta`` (vehicle-clock time, s, of the planned intercept) are filled by servers
     that report them (absent: ``None``); ``etag`` is the ``ETag`` the mission came with.
     """
 
