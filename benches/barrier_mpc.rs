@@ -1,64 +1,462 @@
-//! Benchmark `barrier_mpc`: time of the shrinking-horizon log-barrier MPC step (SQP
-//! with clarabel) in closed loop, on the barrier-weights scene (one static, one moving
-//! obstacle), 20 steps of 0.1 s per iteration (divide by 20 for one step):
+//! Bench `barrier_mpc` (a bench command printing tables): pursuit's real-time barrier
+//! MPC step side by side with the Optimization Engine (OpEn, PANOC), and the barrier
+//! planner's closed-loop intercept time against an open-loop reference.
 //!
-//! - `warm`: seeded with the shifted previous solution, clarabel workspace reused
-//!   (the planner's default);
-//! - `cold-seeds`: guidance seeds only (no shifted solution), workspace reused;
-//! - `cold`: guidance seeds only and a new clarabel solver for every QP.
+//! Scenes: 20 random scenes (seeded): 3–8 discs along the line of sight, about half
+//! moving, targets at 4–7 m, some turning; `v_max` 1 m/s, `ω_max` 2 rad/s.
+//!
+//! **Steps** (N = 24 and N = 50): the closed loop of pursuit's MPC (one step per 0.1 s,
+//! exact arcs). At every step, from the same state and world, OpEn solves the same
+//! horizon (the same stage lengths as pursuit's step) with the penalty formulation of
+//! OpEn's navigation examples — single shooting in the controls, box constraints on the
+//! controls (PANOC's projection), obstacles as the penalty `c·max(0, r² − ‖p − c‖²)²`
+//! at the knots, `c = 1000` — and the same tracking, effort and terminal terms,
+//! warm-started by shifting its own previous solution (each stage takes the control in
+//! force at its midpoint, as pursuit's shift does). Both are timed around the solve
+//! only; knots inside an obstacle are counted against the true discs (no buffer).
+//!
+//! **Optimality**: the planner's closed loop (`plan`, the one a request runs) against an
+//! open-loop reference: the same intercept problem among the same representative
+//! circles solved on 100 stages by the same SQP (`sqp_iterations` until converged, the
+//! obstacle barrier weight lowered to 1e-3 so that the obstacles act as constraints),
+//! from the cold start's seeds (five heading offsets, stop).
+//!
+//! Run: `cargo bench --bench barrier_mpc` (release).
 
-use criterion::{black_box, criterion_group, criterion_main, Criterion};
+// index loops over stages, states and controls read as the formulas they implement
+#![allow(clippy::needless_range_loop)]
+
+use optimization_engine::constraints::Rectangle;
+use optimization_engine::panoc::{PANOCCache, PANOCOptimizer};
+use optimization_engine::{Problem, SolverError};
 use pursuit::model::unicycle::exact_step;
-use pursuit::model::{Limits, Obstacle, State, TargetMotion};
+use pursuit::model::{Limits, Obstacle, State, TargetMotion, Vec2};
+use pursuit::plan::barrier::mpc::arc_terms;
 use pursuit::plan::barrier::{BarrierMpc, MpcConfig};
-use pursuit::plan::Weights;
+use pursuit::plan::{plan, Weights};
+use pursuit::wire::PlanRequest;
 
-fn run(cfg: MpcConfig, steps: usize) -> f64 {
-    let limits = Limits {
+#[path = "../tests/barrier_scenes/mod.rs"]
+mod barrier_scenes;
+use std::time::Instant;
+
+const DT: f64 = 0.1;
+const CAPTURE: f64 = 0.05;
+const PENALTY: f64 = 1000.0;
+
+#[derive(Clone)]
+struct Case {
+    start: State,
+    target: TargetMotion,
+    obstacles: Vec<Obstacle>,
+}
+
+fn limits() -> Limits {
+    Limits {
         v_max: 1.0,
         omega_max: 2.0,
         a_max: None,
         alpha_max: None,
-    };
-    let target = TargetMotion::constant_velocity(-2.0, 4.0, 0.2, 0.05);
-    let obstacles = vec![
-        Obstacle::circle(-0.5, 2.0, 0.3).with_buffer(0.1),
-        Obstacle::circle(1.5, 3.2, 0.25)
-            .moving(-0.5, 0.0)
-            .with_buffer(0.1),
-    ];
-    let mut mpc = BarrierMpc::new(cfg, limits, Weights::default(), target, obstacles);
-    let mut s = State::at_rest(0.0, 0.0, std::f64::consts::FRAC_PI_2);
-    let mut u = (0.0, 0.0);
-    let mut cost = 0.0;
-    for i in 0..steps {
-        let t = i as f64 * cfg.update_period;
-        let r = mpc.step(&s, t, u, 5.5);
-        cost += r.cost;
-        u = (r.v, r.omega);
-        s = exact_step(&s, r.v, r.omega, cfg.update_period);
     }
-    cost
 }
 
-fn bench(c: &mut Criterion) {
-    let mut g = c.benchmark_group("barrier_mpc_20_steps");
-    g.sample_size(10);
-    let warm = MpcConfig::default();
-    let cold_seeds = MpcConfig {
-        warm_start: false,
-        ..warm
-    };
-    let cold = MpcConfig {
-        warm_start: false,
-        reuse_workspace: false,
-        ..warm
-    };
-    for (name, cfg) in [("warm", warm), ("cold-seeds", cold_seeds), ("cold", cold)] {
-        g.bench_function(name, |b| b.iter(|| black_box(run(cfg, 20))));
-    }
-    g.finish();
+/// The shared random scenes as cases.
+fn scenes(count: usize, seed: u64) -> Vec<(Case, PlanRequest)> {
+    barrier_scenes::random_scenes(count, seed, "")
+        .into_iter()
+        .map(|req| {
+            let case = Case {
+                start: req.pursuer,
+                target: req.target.expect("scene target"),
+                obstacles: req.obstacles.clone(),
+            };
+            (case, req)
+        })
+        .collect()
 }
 
-criterion_group!(benches, bench);
-criterion_main!(benches);
+/// Knots of a plan (states at the stage ends) inside a true disc; the deepest (m).
+fn knots_inside(xs: &[State], h: &[f64], obstacles: &[Obstacle]) -> (usize, f64) {
+    let mut t = 0.0;
+    let (mut n, mut deep) = (0, 0.0f64);
+    for k in 0..h.len() {
+        t += h[k];
+        let p = xs[k + 1].position();
+        let d = obstacles
+            .iter()
+            .map(|o| o.boundary_distance(p, t))
+            .fold(f64::INFINITY, f64::min);
+        if d < 0.0 {
+            n += 1;
+            deep = deep.max(-d);
+        }
+    }
+    (n, deep)
+}
+
+/// The OpEn MPC: PANOC on the single-shooting problem, its cache and warm start.
+struct OpenMpc {
+    n: usize,
+    cache: PANOCCache,
+    u: Vec<f64>,
+    h: Vec<f64>,
+    prev: Option<(Vec<f64>, Vec<f64>)>,
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+    xs: Vec<State>,
+}
+
+/// Data of one OpEn solve.
+struct OpenData<'a> {
+    x0: State,
+    h: &'a [f64],
+    tgt: Vec<Vec2>,
+    centers: Vec<Vec2>,
+    radii: Vec<f64>,
+    w: Weights,
+}
+
+impl OpenData<'_> {
+    fn node_weight(&self, k: usize) -> f64 {
+        0.5 * (self.h[k] + self.h.get(k + 1).copied().unwrap_or(0.0))
+    }
+
+    /// Cost and, when `grad` is given, its gradient (adjoint of the exact arcs).
+    fn eval(&self, u: &[f64], grad: Option<&mut [f64]>) -> f64 {
+        let n = self.h.len();
+        let m = self.radii.len();
+        let mut xs = Vec::with_capacity(n + 1);
+        xs.push(self.x0);
+        for k in 0..n {
+            xs.push(exact_step(&xs[k], u[2 * k], u[2 * k + 1], self.h[k]));
+        }
+        let (wd, wv) = (self.w.wd, self.w.wv);
+        let w_term = 20.0 * wd;
+        let delta = CAPTURE;
+        let mut j = 0.0;
+        // node gradients ∂J/∂p_k
+        let mut gp = vec![Vec2::zeros(); n + 1];
+        for k in 0..n {
+            let (v, w) = (u[2 * k], u[2 * k + 1]);
+            j += self.h[k] * wv * (v * v + w * w);
+            let p = xs[k + 1].position();
+            let e = p - self.tgt[k];
+            let wk = self.node_weight(k);
+            j += wk * wd * e.norm_squared();
+            gp[k + 1] += 2.0 * wk * wd * e;
+            if k + 1 == n {
+                let rho = (e.norm_squared() + delta * delta).sqrt();
+                j += w_term * (rho - delta);
+                gp[k + 1] += w_term * e / rho;
+            }
+            for o in 0..m {
+                let r = p - self.centers[k * m + o];
+                let hinge = (self.radii[o] * self.radii[o] - r.norm_squared()).max(0.0);
+                j += PENALTY * hinge * hinge;
+                gp[k + 1] += -4.0 * PENALTY * hinge * r;
+            }
+        }
+        if let Some(g) = grad {
+            let (mut lx, mut ly, mut lt) = (0.0, 0.0, 0.0);
+            for k in (0..n).rev() {
+                lx += gp[k + 1].x;
+                ly += gp[k + 1].y;
+                let (v, w) = (u[2 * k], u[2 * k + 1]);
+                let (gx, gy, dgx, dgy) = arc_terms(xs[k].theta, w, self.h[k]);
+                g[2 * k] = 2.0 * self.h[k] * wv * v + lx * gx + ly * gy;
+                g[2 * k + 1] =
+                    2.0 * self.h[k] * wv * w + lx * v * dgx + ly * v * dgy + lt * self.h[k];
+                lt += lx * (-v * gy) + ly * (v * gx);
+            }
+        }
+        j
+    }
+}
+
+impl OpenMpc {
+    fn new(n: usize) -> Self {
+        let l = limits();
+        Self {
+            n,
+            cache: PANOCCache::new(2 * n, 1e-4, 10),
+            u: vec![0.0; 2 * n],
+            h: vec![0.0; n],
+            prev: None,
+            lo: (0..2 * n)
+                .map(|i| if i % 2 == 0 { 0.0 } else { -l.omega_max })
+                .collect(),
+            hi: (0..2 * n)
+                .map(|i| if i % 2 == 0 { l.v_max } else { l.omega_max })
+                .collect(),
+            xs: vec![State::default(); n + 1],
+        }
+    }
+
+    /// One solve from `x0` with stages `h`, the world re-based to now; the previous
+    /// solution shifted by `shift` seconds seeds it.
+    fn solve(
+        &mut self,
+        x0: State,
+        h: &[f64],
+        target: &TargetMotion,
+        obstacles: &[Obstacle],
+        shift: f64,
+    ) -> Result<(), SolverError> {
+        let n = self.n;
+        self.h.copy_from_slice(h);
+        // warm start by shifting
+        match &self.prev {
+            Some((pu, ph)) => {
+                let mut tk = 0.0;
+                for k in 0..n {
+                    let mid = tk + 0.5 * h[k] + shift;
+                    let mut start = 0.0;
+                    let mut i = 0;
+                    while i + 1 < n && mid >= start + ph[i] {
+                        start += ph[i];
+                        i += 1;
+                    }
+                    self.u[2 * k] = pu[2 * i];
+                    self.u[2 * k + 1] = pu[2 * i + 1];
+                    tk += h[k];
+                }
+            }
+            None => {
+                for k in 0..n {
+                    self.u[2 * k] = 0.5;
+                    self.u[2 * k + 1] = 0.0;
+                }
+            }
+        }
+        let m = obstacles.len();
+        let mut tgt = Vec::with_capacity(n);
+        let mut centers = Vec::with_capacity(n * m);
+        let mut t = 0.0;
+        for &hk in h {
+            t += hk;
+            tgt.push(target.position(t));
+            for o in obstacles {
+                centers.push(o.center(t));
+            }
+        }
+        let data = OpenData {
+            x0,
+            h,
+            tgt,
+            centers,
+            radii: obstacles.iter().map(|o| o.body_radius()).collect(),
+            w: Weights::default(),
+        };
+        let cost = |u: &[f64], c: &mut f64| -> Result<(), SolverError> {
+            *c = data.eval(u, None);
+            Ok(())
+        };
+        let grad = |u: &[f64], g: &mut [f64]| -> Result<(), SolverError> {
+            data.eval(u, Some(g));
+            Ok(())
+        };
+        let bounds = Rectangle::new(Some(&self.lo), Some(&self.hi));
+        let problem = Problem::new(&bounds, grad, cost);
+        let mut opt = PANOCOptimizer::new(problem, &mut self.cache).with_max_iter(500);
+        opt.solve(&mut self.u)?;
+        self.xs[0] = x0;
+        for k in 0..n {
+            self.xs[k + 1] = exact_step(&self.xs[k], self.u[2 * k], self.u[2 * k + 1], h[k]);
+        }
+        self.prev = Some((self.u.clone(), h.to_vec()));
+        Ok(())
+    }
+}
+
+fn quantile(xs: &mut [f64], q: f64) -> f64 {
+    xs.sort_by(|a, b| a.total_cmp(b));
+    if xs.is_empty() {
+        return f64::NAN;
+    }
+    xs[((xs.len() - 1) as f64 * q).round() as usize]
+}
+
+#[derive(Default)]
+struct Tally {
+    ms: Vec<f64>,
+    knots: usize,
+    plans_inside: usize,
+    deepest: f64,
+    solves: usize,
+}
+
+impl Tally {
+    fn add(&mut self, ms: f64, (k, d): (usize, f64)) {
+        self.ms.push(ms);
+        self.knots += k;
+        self.plans_inside += usize::from(k > 0);
+        self.deepest = self.deepest.max(d);
+        self.solves += 1;
+    }
+}
+
+/// Closed loop of pursuit's MPC with OpEn solved beside it at every step.
+fn side_by_side(cases: &[Case], n: usize) -> (Tally, Tally, usize) {
+    let (mut ours, mut open) = (Tally::default(), Tally::default());
+    let mut braking = 0;
+    let cfg = MpcConfig {
+        horizon_steps: n,
+        update_period: DT,
+        min_stage: 0.01 * DT,
+        max_horizon: 60.0,
+        terminal_width: CAPTURE,
+        ..MpcConfig::default()
+    };
+    for c in cases {
+        let mut mpc = BarrierMpc::new(
+            cfg,
+            limits(),
+            Weights::default(),
+            c.target,
+            c.obstacles.clone(),
+        );
+        let mut om = OpenMpc::new(n);
+        let mut s = c.start;
+        let guess = (c.target.position(0.0) - s.position()).norm() / 0.8;
+        for i in 0..300 {
+            let t0 = i as f64 * DT;
+            let target = c.target.shifted(t0);
+            let obstacles: Vec<Obstacle> = c.obstacles.iter().map(|o| o.shifted(t0)).collect();
+            if (target.position(0.0) - s.position()).norm() <= CAPTURE {
+                break;
+            }
+            let clock = Instant::now();
+            mpc.set_world(&target, &obstacles);
+            let rep = mpc.step(&s, t0, (s.v, s.omega), guess);
+            let ms = clock.elapsed().as_secs_f64() * 1e3;
+            if rep.feasible {
+                ours.add(ms, knots_inside(mpc.states(), mpc.stages(), &obstacles));
+            } else {
+                ours.add(ms, (0, 0.0));
+                braking += 1;
+            }
+            let h = mpc.stages().to_vec();
+            let clock = Instant::now();
+            let ok = om.solve(s, &h, &target, &obstacles, DT).is_ok();
+            let ms = clock.elapsed().as_secs_f64() * 1e3;
+            if ok {
+                open.add(ms, knots_inside(&om.xs, &h, &obstacles));
+            }
+            let (v, w) = if rep.feasible {
+                (rep.v, rep.omega)
+            } else {
+                (0.0, 0.0)
+            };
+            s.v = v;
+            s.omega = w;
+            s = exact_step(&s, v, w, DT);
+        }
+    }
+    (ours, open, braking)
+}
+
+/// Open-loop reference intercept time (s) of `c` among its representative circles.
+fn reference_time(c: &Case) -> Option<f64> {
+    let cfg = MpcConfig {
+        horizon_steps: 100,
+        update_period: DT,
+        min_stage: 1e-3,
+        max_horizon: 60.0,
+        terminal_width: CAPTURE,
+        terminal_weight: 200.0,
+        sqp_iterations: 1,
+        ..MpcConfig::default()
+    };
+    let w = Weights {
+        wb: 1e-3,
+        ..Weights::default()
+    };
+    let mut mpc = BarrierMpc::new(cfg, limits(), w, c.target, c.obstacles.clone());
+    let guess = (c.target.position(0.0) - c.start.position()).norm() / 0.8;
+    let mut last = None;
+    for _ in 0..150 {
+        let r = mpc.step(&c.start, 0.0, (0.0, 0.0), guess);
+        last = Some(r);
+    }
+    let r = last?;
+    (r.feasible && r.terminal_error <= 2.0 * CAPTURE).then_some(r.horizon)
+}
+
+fn main() {
+    let scenes = scenes(20, 0x5eed_2026);
+    let cases: Vec<Case> = scenes.iter().map(|s| s.0.clone()).collect();
+    println!("# barrier_mpc: 20 random scenes (3–8 discs, half moving, 30 % turning targets)\n");
+    println!("| N | solver | solves | p50 ms | p90 ms | p99 ms | max ms | plans with knots inside | knots inside | deepest m |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    let mut ratios = Vec::new();
+    for n in [24, 50] {
+        let (mut ours, mut open, braking) = side_by_side(&cases, n);
+        for (name, t) in [("pursuit", &mut ours), ("OpEn PANOC", &mut open)] {
+            let (p50, p90, p99, max) = (
+                quantile(&mut t.ms, 0.5),
+                quantile(&mut t.ms, 0.9),
+                quantile(&mut t.ms, 0.99),
+                quantile(&mut t.ms, 1.0),
+            );
+            println!(
+                "| {n} | {name} | {} | {p50:.3} | {p90:.3} | {p99:.3} | {max:.3} | {} | {} | {:.3} |",
+                t.solves, t.plans_inside, t.knots, t.deepest
+            );
+        }
+        let p99 = |t: &mut Tally| quantile(&mut t.ms, 0.99);
+        let p50 = |t: &mut Tally| quantile(&mut t.ms, 0.5);
+        ratios.push((
+            n,
+            p50(&mut open) / p50(&mut ours),
+            p99(&mut open) / p99(&mut ours),
+            braking,
+        ));
+    }
+    println!();
+    for (n, r50, r99, braking) in ratios {
+        println!(
+            "N = {n}: OpEn/pursuit p50 {r50:.2}, p99 {r99:.2}; pursuit braking steps {braking}"
+        );
+    }
+    println!("\n# closed loop (plan, default options) vs open-loop reference (100 stages)\n");
+    println!("| scene | discs | moving | turning | status | T closed loop | T reference | ratio | min clearance |");
+    println!("|---|---|---|---|---|---|---|---|---|");
+    let mut rs = Vec::new();
+    let mut ok = 0;
+    for (i, (c, req)) in scenes.iter().enumerate() {
+        let resp = plan(req).expect("bench plan");
+        let tc = resp.metrics.t_intercept;
+        let tr = reference_time(c);
+        let ratio = tc.zip(tr).map(|(a, b)| a / b);
+        if let Some(r) = ratio {
+            rs.push(r);
+        }
+        if resp.status == "intercepted" {
+            ok += 1;
+        }
+        println!(
+            "| {i} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            c.obstacles.len(),
+            c.obstacles
+                .iter()
+                .filter(|o| o.vx != 0.0 || o.vy != 0.0)
+                .count(),
+            c.target.turn_rate != 0.0,
+            resp.status,
+            tc.map_or("—".into(), |t| format!("{t:.3}")),
+            tr.map_or("—".into(), |t| format!("{t:.3}")),
+            ratio.map_or("—".into(), |r| format!("{r:.3}")),
+            resp.metrics
+                .min_clearance
+                .map_or("—".into(), |m| format!("{m:.3}")),
+        );
+    }
+    let worst = rs.iter().copied().fold(f64::NAN, f64::max);
+    println!(
+        "\nintercepted {ok}/{}; ratio closed loop / reference: median {:.3}, worst {:.3} ({} scenes with both)",
+        cases.len(),
+        quantile(&mut rs, 0.5),
+        worst,
+        rs.len()
+    );
+}

@@ -62,6 +62,7 @@ pub fn run() -> anyhow::Result<StudyOutput> {
         scene.weights.wd = wd;
         scene.weights.wb = wb;
         scene.weights.wv = wv;
+        scene.options.0.insert("speed_barrier".into(), json!("log"));
         let resp = plan_scene(PlannerKind::Barrier, &scene)
             .map_err(|e| anyhow::anyhow!("config {name}: {e}"))?;
         let m = &resp.metrics;

@@ -1,52 +1,62 @@
-//! One shrinking-horizon step of the integrated log-barrier controller (chapter 5).
+//! One real-time step of the integrated barrier MPC (chapter 5).
 //!
-//! **Cost over the horizon** (stages `k = 0..N−1` of length `h_k`, node `k+1` at time
-//! `t_{k+1}`, controls `(v_k, ω_k)` held over stage `k`):
+//! **Cost over the horizon** (stages `k = 0..N−1` of length `h_k`, node `k` at time
+//! `τ_k = h_0 + … + h_{k−1}` from the step's start, controls `(v_k, ω_k)` held over
+//! stage `k`, node weights `w_k = (h_{k−1} + h_k)/2`, `h_N = 0`, i.e. the trapezoidal
+//! rule on the node terms):
 //!
 //! ```text
-//! J = Σ_k h_k [ wd‖p_{k+1} − p_tgt(t_{k+1})‖²
-//!             + wb ( −ln(1 − (ω_k/ω_max)²) + Σ_j φ(s_j,k+1) )
-//!             + wv ( −ln(1 − (v_k/v_max)²) ) ]
-//!     + w_T (√(‖p_N − p_tgt(t_N)‖² + δ²) − δ),   w_T = terminal_weight · wd
+//! intercept objective (default, DESIGN.md's intercept problem):
+//! J = wt·T + Σ_k h_k wv(v_k² + ω_k²)
+//!          + Σ_{k≥1} w_k [ wd‖p_k − p_tgt(τ_k)‖² + wb Σ_j φ(s_jk) ] + Φ(p_N − p_tgt(T))
+//! thesis objective (`speed_barrier: "log"`, chapter 5):
+//! J = Σ_k h_k [ wv ψ(v_k/v_max) + wb ψ(ω_k/ω_max) ]
+//!          + Σ_{k≥1} w_k [ wd‖p_k − p_tgt(τ_k)‖² + wb Σ_j φ(s_jk) ] + Φ(p_N − p_tgt(T))
 //! ```
 //!
-//! The terminal term stands for the intercept condition `p(T) = p_tgt(T)` at the
-//! predicted intercept: a pseudo-Huber penalty of width `δ` (the capture radius), i.e.
-//! quadratic with curvature `w_T/δ` near the target (a firm pull into the capture
-//! radius, no creeping) and linear (slope `w_T`) far from it, so that while the target
-//! is far the terminal pull does not swamp the obstacle barrier.
+//! with `T = Σ h_k` the horizon end, the obstacle margin `s = (d − r_rep)/d_inf`
+//! (distance `d` to the moving representative centre, `r_rep` its radius with buffer,
+//! `d_inf` the influence distance), `φ(s) = −ln s + s − 1` for `s < 1` and `0` beyond
+//! (a C¹ log barrier that vanishes at the edge of the influence zone), the control
+//! barrier `ψ(r) = −ln(1 − r²)`, and the terminal penalty standing for the intercept
+//! condition `p(T) = p_tgt(T)`, `w_T = terminal_weight · wd`, `δ` the capture radius:
+//! the pseudo-Huber `Φ(e) = w_T(√(‖e‖² + δ²) − δ)` (quadratic near the target, linear far
+//! from it, so that a far target's pull does not swamp the obstacle barrier), plus, with
+//! free `T`, `κ‖e‖²` with `κ = max(wd·T, w_T/(8δ))` (`T` at the step's start): a
+//! terminal penalty that grew slower than the tracking integral (`≈ wd‖e‖²T/3`) and the
+//! barriers would let a far target be given up by shrinking `T`. In the intercept
+//! objective the limits `0 ≤ v ≤ v_max`, `|ω| ≤ ω_max` (and the slew limits) are hard
+//! box rows of the QP and the only log barriers are the obstacles'.
 //!
-//! with the obstacle margin `s = (d − r_rep)/d_inf` (distance `d` to the moving
-//! representative centre predicted at its velocity, `r_rep` its radius with buffer,
-//! `d_inf` the influence distance) and `φ(s) = −ln s + s − 1` for `s < 1`, `0` beyond:
-//! the `−ln s` barrier plus a linear term that makes it vanish with zero slope at the edge
-//! of the influence zone (C¹). Every barrier grows without bound as its normalised margin
-//! closes. The speed margin is `1 − (v/v_max)²` rather than `1 − v/v_max`: its barrier is
-//! ≈ `(v/v_max)²` at low speed (the classical quadratic control energy, so no dead band
-//! around the target) and unbounded at `v_max`; it mirrors the steering barrier.
+//! **Free terminal time.** The first stage lasts one update period (what a closed loop
+//! applies before the next step); the later stages follow a geometric profile `ĥ_k`
+//! ending at the previous step's horizon end and are scaled by one decision variable
+//! `σ`: `h_k = σ ĥ_k`. The QP linearises the dynamics, the node times (moving target
+//! and obstacles) and the time term in `σ`, so `T` is optimised with the controls
+//! (intercept objective). In the thesis objective `σ = 1` and `T` is the caller's
+//! predicted intercept.
 //!
-//! **Horizon.** The first stage lasts exactly one update period (it is what the closed
-//! loop applies); the others grow geometrically so that the horizon ends at the
-//! predicted intercept `t_end`; when `t_end − t` is short the stages shrink to a floor.
+//! **Real-time iteration.** A step starts from the previous solution shifted in time
+//! (intercept objective: exactly — the elapsed stages dropped, the longest split back to
+//! `N`, the same trajectory; thesis objective: re-gridded onto the caller's horizon, each
+//! new stage taking the old control in force at its midpoint) and runs `sqp_iterations` (default 1) SQP iterations on the exact (arc)
+//! dynamics: linearise around the rollout, model the cost by a convex quadratic
+//! (Gauss–Newton on tracking, the barriers' second-order models linearised in the
+//! distance, exact Hessians of the control terms), solve the QP with clarabel under box,
+//! slew-rate, trust-region and linearised obstacle rows (`d̄ + n̂·δp ≥ r + τ(d̄ − r)`, a
+//! fraction-to-the-boundary rule on the K nearest obstacles of each node; conservative
+//! since the distance is convex), and line-search on the *true* cost, in which a knot
+//! inside a representative circle, or a sub-sample of the applied first period inside
+//! one, costs `+∞`. When the shifted solution is not strictly feasible the step also
+//! scores guidance rollouts toward the predicted meeting point and runs twice the
+//! iterations; a cold start (no previous solution: the one-off initial solve) four
+//! times. When no
+//! strictly feasible iterate is found (a moving obstacle
+//! has already entered the buffer) the step is solved on a relaxed barrier (quadratic
+//! extension below `s = δ`) and reported as not feasible; callers brake.
 //!
-//! **Solver.** Sequential quadratic programming on the exact (arc) dynamics: roll out
-//! the controls, linearise the dynamics around the rollout, model the cost by a convex
-//! quadratic (Gauss–Newton on tracking, second-order barrier models linearised in the
-//! distance — each a PSD rank-one term — and the exact Hessians of the control barriers),
-//! and solve the QP with clarabel under box, slew-rate, trust-region and linearised
-//! obstacle constraints (`d̄ + n̂·δp ≥ r + τ(d̄ − r)`, a fraction-to-the-boundary rule on
-//! the K nearest obstacles of each node; the norm is convex so the linearisation is
-//! conservative). A backtracking line search on the *true* nonlinear cost keeps strict
-//! margin feasibility (an iterate that enters any representative circle at a node, or on
-//! fine sub-samples of the applied first stage, has infinite cost). When no candidate is
-//! strictly feasible (e.g. a moving obstacle has already entered the buffer) the step is
-//! solved on a relaxed barrier (quadratic extension below `s = δ`) until a feasible
-//! iterate appears. The QP workspace is built once and its data overwritten afterwards.
-//!
-//! **Warm start.** The previous solution shifted in time (each new stage takes the old
-//! control in force at its midpoint) competes with a few guidance rollouts (heading for
-//! the predicted meeting point, with heading offsets that break the symmetry in front of
-//! an obstacle); the cheapest strictly feasible one seeds the SQP.
+//! **Allocation.** The QP pattern and the clarabel solver are built once
+//! ([`BarrierMpc::new`]); a step only overwrites numbers in preallocated buffers.
 
 use super::predict::earliest_meeting;
 use super::qp::{status_name, Pattern, QpWorkspace};
@@ -60,8 +70,24 @@ const RELAX_DELTA: f64 = 1e-3;
 const LIMIT_SHRINK: f64 = 1e-4;
 /// Fraction of the current obstacle margin the QP may not consume in one iteration.
 const FRACTION_TO_BOUNDARY: f64 = 0.1;
-/// Largest relative motion between two checks of the applied stage (m).
+/// Largest relative motion between two checks of the applied period (m).
 const FINE_CHECK_STEP: f64 = 0.01;
+/// Largest change of the stage scale `σ` per iteration, times the trust radius.
+const SIGMA_STEP: f64 = 0.5;
+/// Floor of the free-time quadratic terminal weight `κ`, as a share of the terminal
+/// curvature `w_T/δ` (module doc).
+const KAPPA_SHARE: f64 = 0.125;
+/// Line-search step lengths.
+const ALPHAS: [f64; 5] = [1.0, 0.5, 0.25, 0.1, 0.03];
+
+/// Which objective the MPC minimises (module doc).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Objective {
+    /// DESIGN.md's intercept problem: time + tracking + quadratic effort, free `T`.
+    Intercept,
+    /// The thesis' chapter-5 cost: tracking + log speed / steering barriers, `T` given.
+    LogSpeed,
+}
 
 /// Settings of the MPC (SI units).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -70,15 +96,18 @@ pub struct MpcConfig {
     pub horizon_steps: usize,
     /// Length of the first stage = closed-loop update period (s).
     pub update_period: f64,
-    /// Shortest later stage (s).
+    /// Shortest stage (s).
     pub min_stage: f64,
+    /// Longest horizon (s).
+    pub max_horizon: f64,
     /// Influence distance `d_inf` of the obstacle barrier beyond the buffer (m).
     pub influence_distance: f64,
-    /// Terminal weight factor: `w_T = terminal_weight · wd` (1/m·… see module doc).
+    /// Terminal weight factor: `w_T = terminal_weight · wd`.
     pub terminal_weight: f64,
     /// Width `δ` of the pseudo-Huber terminal penalty (m), the capture radius.
     pub terminal_width: f64,
-    /// Most SQP iterations per step.
+    /// SQP iterations of a warm step (twice as many when the shifted solution is not
+    /// strictly feasible, four times on a cold start).
     pub sqp_iterations: usize,
     /// Obstacle constraint slots per node (the K nearest obstacles).
     pub obstacle_slots: usize,
@@ -86,6 +115,8 @@ pub struct MpcConfig {
     pub warm_start: bool,
     /// Reuse the clarabel workspace between solves.
     pub reuse_workspace: bool,
+    /// The objective.
+    pub objective: Objective,
 }
 
 impl Default for MpcConfig {
@@ -94,19 +125,22 @@ impl Default for MpcConfig {
             horizon_steps: 24,
             update_period: 0.1,
             min_stage: 0.001,
+            max_horizon: 600.0,
             influence_distance: 1.0,
             terminal_weight: 20.0,
             terminal_width: 0.05,
-            sqp_iterations: 4,
+            sqp_iterations: 1,
             obstacle_slots: 8,
             warm_start: true,
             reuse_workspace: true,
+            objective: Objective::Intercept,
         }
     }
 }
 
-/// What one MPC step produced.
-#[derive(Debug, Clone, PartialEq)]
+/// What one MPC step produced (the plan itself: [`BarrierMpc::controls`],
+/// [`BarrierMpc::states`], [`BarrierMpc::stages`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepReport {
     /// First control of the solution (m/s, rad/s).
     pub v: f64,
@@ -122,11 +156,11 @@ pub struct StepReport {
     /// Whether the solution is strictly feasible for every barrier.
     pub feasible: bool,
     /// Which seed started the SQP (`warm`, `guide+0.5`, `stop`, …).
-    pub seed: String,
-    /// Horizon length (s).
+    pub seed: &'static str,
+    /// Horizon length `T` from the step's start (s).
     pub horizon: f64,
-    /// Predicted positions of the solution's nodes (m).
-    pub predicted: Vec<Vec2>,
+    /// Distance from the last node to the target at `T` (m).
+    pub terminal_error: f64,
 }
 
 /// Margin barrier of the obstacles: `φ(s) = −ln s + s − 1` on `(0, 1)`, 0 for `s ≥ 1`,
@@ -164,8 +198,9 @@ pub fn control_barrier(r: f64) -> (f64, f64, f64) {
     }
 }
 
-/// `∫₀ʰ (cos, sin)(θ + ωτ) dτ` and its derivative in `ω`.
-fn arc_terms(theta: f64, omega: f64, h: f64) -> (f64, f64, f64, f64) {
+/// `∫₀ʰ (cos, sin)(θ + ωτ) dτ` and its derivative in `ω`: the exact arc of a unicycle
+/// is `p(h) = p(0) + v·(gx, gy)`.
+pub fn arc_terms(theta: f64, omega: f64, h: f64) -> (f64, f64, f64, f64) {
     let (s, c) = theta.sin_cos();
     let wh = omega * h;
     if wh.abs() < 1e-3 {
@@ -200,26 +235,6 @@ struct SqpOutcome {
     status: &'static str,
 }
 
-impl Default for SqpOutcome {
-    fn default() -> Self {
-        Self {
-            cost: f64::INFINITY,
-            merit: Merit::Relaxed,
-            iterations: 0,
-            qp_iterations: 0,
-            status: "not_run",
-        }
-    }
-}
-
-impl SqpOutcome {
-    fn add(&mut self, o: &SqpOutcome) {
-        self.iterations += o.iterations;
-        self.qp_iterations += o.qp_iterations;
-        self.status = o.status;
-    }
-}
-
 /// Entry ids of the QP pattern.
 struct Layout {
     n: usize,
@@ -230,11 +245,15 @@ struct Layout {
     p_xy: Vec<usize>,
     p_yy: Vec<usize>,
     p_tt: Vec<usize>,
+    p_ss: usize,
     /// Dynamics entries per stage: [x1, x0, th0→x, v→x, w→x, y1, y0, th0→y, v→y, w→y,
-    /// t1, t0, w→t]; `usize::MAX` where absent (stage 0 has no previous state).
-    dyn_ids: Vec<[usize; 13]>,
+    /// t1, t0, w→t, σ→x, σ→y, σ→t]; `usize::MAX` where absent (stage 0 has no previous
+    /// state and a fixed length).
+    dyn_ids: Vec<[usize; 16]>,
     box_ids: Vec<[usize; 4]>,
     box_row: usize,
+    sigma_ids: [usize; 2],
+    sigma_row: usize,
     rate_v: Option<(usize, Vec<[usize; 4]>)>,
     rate_w: Option<(usize, Vec<[usize; 4]>)>,
     obs_row: usize,
@@ -251,6 +270,9 @@ fn col_w(k: usize) -> usize {
 }
 fn col_x(n: usize, k: usize, i: usize) -> usize {
     2 * n + 3 * k + i
+}
+fn col_s(n: usize) -> usize {
+    5 * n
 }
 
 impl Layout {
@@ -271,9 +293,12 @@ impl Layout {
             p_xy: vec![],
             p_yy: vec![],
             p_tt: vec![],
+            p_ss: 0,
             dyn_ids: vec![],
             box_ids: vec![],
             box_row: 3 * n,
+            sigma_ids: [0; 2],
+            sigma_row: 0,
             rate_v: None,
             rate_w: None,
             obs_row: 0,
@@ -288,9 +313,10 @@ impl Layout {
             l.p_yy.push(pp.add(cy, cy));
             l.p_tt.push(pp.add(ct, ct));
         }
+        l.p_ss = pp.add(col_s(n), col_s(n));
         for k in 0..n {
             let r = 3 * k;
-            let mut ids = [NONE; 13];
+            let mut ids = [NONE; 16];
             ids[0] = ap.add(r, col_x(n, k, 0));
             if k > 0 {
                 ids[1] = ap.add(r, col_x(n, k - 1, 0));
@@ -310,6 +336,11 @@ impl Layout {
                 ids[11] = ap.add(r + 2, col_x(n, k - 1, 2));
             }
             ids[12] = ap.add(r + 2, col_w(k));
+            if k > 0 {
+                ids[13] = ap.add(r, col_s(n));
+                ids[14] = ap.add(r + 1, col_s(n));
+                ids[15] = ap.add(r + 2, col_s(n));
+            }
             l.dyn_ids.push(ids);
         }
         let mut row = 3 * n;
@@ -323,6 +354,9 @@ impl Layout {
             l.box_ids.push(ids);
             row += 4;
         }
+        l.sigma_row = row;
+        l.sigma_ids = [ap.add(row, col_s(n)), ap.add(row + 1, col_s(n))];
+        row += 2;
         let mut rate = |row: &mut usize, col: fn(usize) -> usize| {
             let base = *row;
             let mut v = Vec::with_capacity(n);
@@ -359,26 +393,32 @@ impl Layout {
     }
 }
 
-/// The previous solution: controls, absolute stage start times, stage lengths.
-type PreviousSolution = (Vec<(f64, f64)>, Vec<f64>, Vec<f64>);
+/// A representative circle: centre at the step's start (m), velocity (m/s), radius with
+/// buffer (m).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Disc {
+    c0: Vec2,
+    vel: Vec2,
+    r: f64,
+}
 
-/// The MPC of one planning run: configuration, scene, buffers and the QP workspace.
+impl Disc {
+    fn center(&self, t: f64) -> Vec2 {
+        self.c0 + self.vel * t
+    }
+}
+
+/// The MPC of one vehicle: configuration, world, buffers and the QP workspace.
 pub struct BarrierMpc {
     cfg: MpcConfig,
     limits: Limits,
-    wd: f64,
-    wb: f64,
-    wv: f64,
+    w: Weights,
     target: TargetMotion,
-    obstacles: Vec<Obstacle>,
-    radii: Vec<f64>,
+    discs: Vec<Disc>,
     obstacle_speed: f64,
-    // per-step data
+    // per-step data (times from the step's start)
     h: Vec<f64>,
-    t_node: Vec<f64>,
-    tgt: Vec<Vec2>,
-    centers: Vec<Vec2>,
-    t0: f64,
+    h_try: Vec<f64>,
     x0: State,
     u_prev: (f64, f64),
     // iterates
@@ -386,14 +426,26 @@ pub struct BarrierMpc {
     xs: Vec<State>,
     u_try: Vec<(f64, f64)>,
     xs_try: Vec<State>,
-    prev: Option<PreviousSolution>,
+    u_seed: Vec<(f64, f64)>,
+    z: Vec<f64>,
+    near: Vec<(f64, Vec2)>,
+    // previous solution: controls, stage lengths, caller time of its start
+    prev_u: Vec<(f64, f64)>,
+    prev_h: Vec<f64>,
+    prev_t0: Option<f64>,
+    /// How long the control in force before the step has been held (s): the slew
+    /// budget of the first stage.
+    rate0: f64,
+    /// Quadratic terminal weight of the free-time objective (module doc).
+    kappa: f64,
     trust: f64,
     layout: Layout,
     ws: QpWorkspace,
 }
 
 impl BarrierMpc {
-    /// An MPC for one run.
+    /// An MPC over `obstacles.len()` obstacles (the QP structure is sized for that
+    /// count; [`Self::set_world`] updates the world in place).
     pub fn new(
         cfg: MpcConfig,
         limits: Limits,
@@ -409,49 +461,79 @@ impl BarrierMpc {
             limits.a_max.is_some(),
             limits.alpha_max.is_some(),
         );
-        let ws = QpWorkspace::new(5 * n, m_eq, m_ineq, &pp, &ap, cfg.reuse_workspace);
-        let radii = obstacles
-            .iter()
-            .map(|o| o.representative_radius())
-            .collect();
-        let obstacle_speed = obstacles
-            .iter()
-            .map(|o| o.velocity().norm())
-            .fold(0.0, f64::max);
-        Self {
+        let ws = QpWorkspace::new(5 * n + 1, m_eq, m_ineq, &pp, &ap, cfg.reuse_workspace);
+        let mut mpc = Self {
             cfg: MpcConfig {
                 horizon_steps: n,
                 ..cfg
             },
             limits,
-            wd: weights.wd,
-            wb: weights.wb,
-            wv: weights.wv,
+            w: weights,
             target,
-            radii,
-            obstacle_speed,
+            discs: Vec::with_capacity(obstacles.len()),
+            obstacle_speed: 0.0,
             h: vec![0.0; n],
-            t_node: vec![0.0; n],
-            tgt: vec![Vec2::zeros(); n],
-            centers: vec![Vec2::zeros(); n * obstacles.len()],
-            obstacles,
-            t0: 0.0,
+            h_try: vec![0.0; n],
             x0: State::default(),
             u_prev: (0.0, 0.0),
             u: vec![(0.0, 0.0); n],
             xs: vec![State::default(); n + 1],
             u_try: vec![(0.0, 0.0); n],
             xs_try: vec![State::default(); n + 1],
-            prev: None,
+            u_seed: vec![(0.0, 0.0); n],
+            z: vec![0.0; 5 * n + 1],
+            near: Vec::with_capacity(obstacles.len()),
+            prev_u: vec![(0.0, 0.0); n],
+            prev_h: vec![0.0; n],
+            prev_t0: None,
+            rate0: cfg.update_period,
+            kappa: 0.0,
             trust: 0.5,
             layout,
             ws,
+        };
+        mpc.set_world(&target, &obstacles);
+        mpc
+    }
+
+    /// Number of obstacles the QP structure is sized for.
+    pub fn obstacle_count(&self) -> usize {
+        self.discs.len()
+    }
+
+    /// The configuration in force.
+    pub fn config(&self) -> &MpcConfig {
+        &self.cfg
+    }
+
+    /// Sets the world as it is at the next step's start: the target and the obstacles
+    /// re-based to that instant (their `t = 0`).
+    ///
+    /// # Panics
+    /// When `obstacles.len()` differs from [`Self::obstacle_count`] after the first
+    /// call (the QP structure is sized for it; build a new MPC instead).
+    pub fn set_world(&mut self, target: &TargetMotion, obstacles: &[Obstacle]) {
+        assert!(
+            self.discs.is_empty() || self.discs.len() == obstacles.len(),
+            "BarrierMpc::set_world: {} obstacles for a structure of {}",
+            obstacles.len(),
+            self.discs.len()
+        );
+        self.target = *target;
+        self.discs.clear();
+        for o in obstacles {
+            self.discs.push(Disc {
+                c0: o.center0(),
+                vel: o.velocity(),
+                r: o.representative_radius(),
+            });
         }
+        self.obstacle_speed = self.discs.iter().map(|d| d.vel.norm()).fold(0.0, f64::max);
     }
 
     /// Forgets the previous solution (the next step is a cold start).
     pub fn reset(&mut self) {
-        self.prev = None;
+        self.prev_t0 = None;
         self.trust = 0.5;
     }
 
@@ -460,17 +542,41 @@ impl BarrierMpc {
         self.ws.builds
     }
 
+    /// Controls of the last solution, one per stage (m/s, rad/s).
+    pub fn controls(&self) -> &[(f64, f64)] {
+        &self.u
+    }
+
+    /// Predicted states of the last solution at the nodes `0..=N`.
+    pub fn states(&self) -> &[State] {
+        &self.xs
+    }
+
+    /// Stage lengths of the last solution (s).
+    pub fn stages(&self) -> &[f64] {
+        &self.h
+    }
+
+    /// Whether the first update period of the last solution stays outside every
+    /// representative circle (fine sub-samples).
+    pub fn applied_period_clear(&self) -> bool {
+        self.applied_clear(&self.u, &self.h)
+    }
+
+    fn free_time(&self) -> bool {
+        self.cfg.objective == Objective::Intercept
+    }
     fn v_hi(&self) -> f64 {
         self.limits.v_max * (1.0 - LIMIT_SHRINK)
     }
     fn w_hi(&self) -> f64 {
         self.limits.omega_max * (1.0 - LIMIT_SHRINK)
     }
-    fn rate_dt(&self, k: usize) -> f64 {
+    fn rate_dt(h: &[f64], k: usize, period: f64) -> f64 {
         if k == 0 {
-            self.cfg.update_period
+            period
         } else {
-            self.h[k - 1]
+            h[k - 1]
         }
     }
 
@@ -479,7 +585,7 @@ impl BarrierMpc {
         let (vh, wh) = (self.v_hi(), self.w_hi());
         let mut prev = self.u_prev;
         for (k, c) in u.iter_mut().enumerate() {
-            let dt = self.rate_dt(k);
+            let dt = Self::rate_dt(&self.h, k, self.rate0);
             let (mut v, mut w) = self.limits.clamp_with_rates(c.0, c.1, prev.0, prev.1, dt);
             v = v.clamp(0.0, vh);
             w = w.clamp(-wh, wh);
@@ -488,26 +594,39 @@ impl BarrierMpc {
         }
     }
 
-    fn set_horizon(&mut self, t: f64, t_end: f64) {
+    /// Stage profile for a horizon of `t_rem` seconds: the first stage one update period
+    /// (half the horizon when shorter), the others geometric (or uniform) so that the
+    /// stages add up to `t_rem`.
+    fn set_horizon(&mut self, t_rem: f64) {
         let n = self.cfg.horizon_steps;
-        let h0 = self.cfg.update_period;
-        let floor = self.cfg.min_stage.min(h0);
-        let t_rem = (t_end - t).max(h0 + (n - 1) as f64 * floor);
+        let floor = self.cfg.min_stage.min(self.cfg.update_period);
+        let t_rem = t_rem
+            .clamp(n as f64 * floor, self.cfg.max_horizon)
+            .max(n as f64 * floor);
+        let h0 = self.cfg.update_period.min(0.5 * t_rem).max(floor);
         self.h[0] = h0;
-        let rest = t_rem - h0;
+        let rest = (t_rem - h0).max((n - 1) as f64 * floor);
         if rest <= (n - 1) as f64 * h0 {
-            let hk = (rest / (n - 1) as f64).max(floor);
+            let hk = rest / (n - 1) as f64;
             for k in 1..n {
                 self.h[k] = hk;
             }
         } else {
-            // h_k = h0·g^k, Σ_{k=1}^{n-1} = rest  → bisection on g > 1.
-            let sum = |g: f64| (1..n).map(|k| h0 * g.powi(k as i32)).sum::<f64>();
+            // h_k = h0·g^k, Σ_{k=1}^{n-1} = rest → bisection on g > 1.
+            let sum = |g: f64| {
+                let mut s = 0.0;
+                let mut p = h0;
+                for _ in 1..n {
+                    p *= g;
+                    s += p;
+                }
+                s
+            };
             let (mut lo, mut hi) = (1.0, 2.0);
             while sum(hi) < rest && hi < 1e3 {
                 hi *= 2.0;
             }
-            for _ in 0..80 {
+            for _ in 0..48 {
                 let mid = 0.5 * (lo + hi);
                 if sum(mid) < rest {
                     lo = mid;
@@ -516,18 +635,11 @@ impl BarrierMpc {
                 }
             }
             let g = 0.5 * (lo + hi);
+            let scale = rest / sum(g);
+            let mut p = h0;
             for k in 1..n {
-                self.h[k] = h0 * g.powi(k as i32);
-            }
-        }
-        let m = self.obstacles.len();
-        let mut tk = t;
-        for k in 0..n {
-            tk += self.h[k];
-            self.t_node[k] = tk;
-            self.tgt[k] = self.target.position(tk);
-            for j in 0..m {
-                self.centers[k * m + j] = self.obstacles[j].center(tk);
+                p *= g;
+                self.h[k] = p * scale;
             }
         }
     }
@@ -539,87 +651,180 @@ impl BarrierMpc {
         }
     }
 
-    /// True cost of the controls `u` with states `xs`.
-    fn cost(&self, u: &[(f64, f64)], xs: &[State], merit: Merit) -> f64 {
+    /// True cost of the controls `u` with stages `h` and states `xs`.
+    fn cost(&self, u: &[(f64, f64)], h: &[f64], xs: &[State], merit: Merit) -> f64 {
         let n = self.cfg.horizon_steps;
-        let m = self.obstacles.len();
         let (vm, wm) = (self.limits.v_max, self.limits.omega_max);
         let d_inf = self.cfg.influence_distance;
-        let w_term = self.cfg.terminal_weight * self.wd;
+        let w_term = self.cfg.terminal_weight * self.w.wd;
         let delta = self.cfg.terminal_width.max(1e-6);
         let mut j = 0.0;
+        let mut tau = 0.0;
         for k in 0..n {
-            let h = self.h[k];
-            let (bv, _, _) = control_barrier(u[k].0 / vm);
-            let (bw, _, _) = control_barrier(u[k].1 / wm);
-            j += h * (self.wv * bv + self.wb * bw);
+            let hk = h[k];
+            j += match self.cfg.objective {
+                Objective::Intercept => {
+                    hk * (self.w.wt + self.w.wv * (u[k].0 * u[k].0 + u[k].1 * u[k].1))
+                }
+                Objective::LogSpeed => {
+                    let (bv, _, _) = control_barrier(u[k].0 / vm);
+                    let (bw, _, _) = control_barrier(u[k].1 / wm);
+                    hk * (self.w.wv * bv + self.w.wb * bw)
+                }
+            };
+            tau += hk;
+            let wk = 0.5 * (hk + if k + 1 < n { h[k + 1] } else { 0.0 });
             let p = xs[k + 1].position();
-            let e2 = (p - self.tgt[k]).norm_squared();
-            j += h * self.wd * e2;
+            let e2 = (p - self.target.position(tau)).norm_squared();
+            j += wk * self.w.wd * e2;
             if k + 1 == n {
-                j += w_term * ((e2 + delta * delta).sqrt() - delta);
+                j += w_term * ((e2 + delta * delta).sqrt() - delta) + self.kappa * e2;
             }
-            for o in 0..m {
-                let d = (p - self.centers[k * m + o]).norm();
-                let s = (d - self.radii[o]) / d_inf;
+            for d in &self.discs {
+                let s = ((p - d.center(tau)).norm() - d.r) / d_inf;
                 let (phi, _, _) = match merit {
                     Merit::Strict => obstacle_barrier(s),
                     Merit::Relaxed => obstacle_barrier_relaxed(s),
                 };
-                j += h * self.wb * phi;
+                j += wk * self.w.wb * phi;
             }
             if !j.is_finite() {
                 return f64::INFINITY;
             }
         }
-        if merit == Merit::Strict && m > 0 && !self.first_stage_clear(u[0]) {
+        if merit == Merit::Strict && !self.discs.is_empty() && !self.applied_clear(u, h) {
             return f64::INFINITY;
         }
         j
     }
 
-    /// Whether the applied first stage stays outside every representative circle on
-    /// fine sub-samples.
-    fn first_stage_clear(&self, u0: (f64, f64)) -> bool {
-        let h0 = self.h[0];
-        let reach = (u0.0.abs() + self.obstacle_speed) * h0;
-        let n = ((reach / FINE_CHECK_STEP).ceil() as usize).clamp(1, 1000);
-        let p0 = self.x0.position();
-        for ob in &self.obstacles {
-            if ob.representative_distance(p0, self.t0) > reach + 1e-9 {
-                continue;
+    /// Whether the first update period of the plan (`u`, `h`) stays outside every
+    /// representative circle on fine sub-samples.
+    fn applied_clear(&self, u: &[(f64, f64)], h: &[f64]) -> bool {
+        let mut s = self.x0;
+        let mut t = 0.0;
+        for k in 0..u.len() {
+            if t >= self.cfg.update_period - 1e-12 {
+                break;
             }
-            for i in 1..=n {
-                let tau = h0 * i as f64 / n as f64;
-                let p = exact_step(&self.x0, u0.0, u0.1, tau).position();
-                if ob.representative_distance(p, self.t0 + tau) <= 0.0 {
-                    return false;
+            let hk = h[k].min(self.cfg.update_period - t);
+            let reach = (u[k].0.abs() + self.obstacle_speed) * hk;
+            let m = ((reach / FINE_CHECK_STEP).ceil() as usize).clamp(1, 1000);
+            let p0 = s.position();
+            for d in &self.discs {
+                if (p0 - d.center(t)).norm() - d.r > reach + 1e-9 {
+                    continue;
+                }
+                for i in 1..=m {
+                    let dt = hk * i as f64 / m as f64;
+                    let p = exact_step(&s, u[k].0, u[k].1, dt).position();
+                    if (p - d.center(t + dt)).norm() - d.r <= 0.0 {
+                        return false;
+                    }
                 }
             }
+            s = exact_step(&s, u[k].0, u[k].1, h[k]);
+            t += h[k];
         }
         true
     }
 
-    fn shifted_previous(&self, t: f64) -> Option<Vec<(f64, f64)>> {
-        let (pu, pstart, ph) = self.prev.as_ref()?;
-        let mut out = Vec::with_capacity(self.cfg.horizon_steps);
-        let mut tk = t;
-        for k in 0..self.cfg.horizon_steps {
+    /// Shifts the previous solution (started at caller time `prev_t0`) to a step
+    /// starting at `t0` into `u_seed`, on a new stage profile ending at the previous
+    /// horizon end (or at `fixed_end`, s from `t0`). False when there is none to shift.
+    fn shift_previous(&mut self, t0: f64, fixed_end: Option<f64>) -> bool {
+        let Some(pt0) = self.prev_t0 else {
+            return false;
+        };
+        let shift = t0 - pt0;
+        if !(shift >= 0.0 && shift.is_finite()) {
+            return false;
+        }
+        let n = self.cfg.horizon_steps;
+        if shift == 0.0 && fixed_end.is_none() {
+            // the same instant again: the previous solution as it is
+            self.h.copy_from_slice(&self.prev_h);
+            self.u_seed.copy_from_slice(&self.prev_u);
+            return true;
+        }
+        if fixed_end.is_none() {
+            return self.shift_exactly(shift);
+        }
+        let t_end = fixed_end.unwrap_or_else(|| self.prev_h.iter().sum::<f64>() - shift);
+        self.set_horizon(t_end);
+        let mut tk = 0.0;
+        let mut i = 0;
+        let mut start_i = -shift;
+        for k in 0..n {
             let mid = tk + 0.5 * self.h[k];
-            let i = pstart
-                .iter()
-                .zip(ph)
-                .position(|(s, h)| mid >= *s && mid < s + h)
-                .unwrap_or(pu.len() - 1);
-            out.push(pu[i]);
+            while i + 1 < n && mid >= start_i + self.prev_h[i] {
+                start_i += self.prev_h[i];
+                i += 1;
+            }
+            self.u_seed[k] = self.prev_u[i];
             tk += self.h[k];
         }
-        Some(out)
+        true
     }
 
-    fn guidance_seed(&self, offset: f64, aim: Vec2, speed: f64) -> Vec<(f64, f64)> {
+    /// The free-time shift: the previous plan from `shift` seconds on, on its own stages
+    /// (the elapsed ones dropped, the one in progress shortened), the longest stages
+    /// split in halves back to `N` — the same trajectory, so the real-time iteration
+    /// keeps converging across steps. False when the plan ends within `shift`.
+    fn shift_exactly(&mut self, shift: f64) -> bool {
         let n = self.cfg.horizon_steps;
-        let mut u = Vec::with_capacity(n);
+        let floor = self.cfg.min_stage.min(self.cfg.update_period);
+        let mut rest = shift;
+        let mut m = 0;
+        for i in 0..n {
+            let hi = self.prev_h[i];
+            if rest >= hi - 1e-12 {
+                rest -= hi;
+                self.rate0 = hi;
+                continue;
+            }
+            if m == 0 && rest > 1e-12 {
+                self.rate0 = rest;
+            }
+            self.h[m] = hi - rest;
+            self.u_seed[m] = self.prev_u[i];
+            rest = 0.0;
+            m += 1;
+        }
+        if m == 0 || self.h[..m].iter().sum::<f64>() < n as f64 * floor {
+            return false;
+        }
+        // a tiny first stage is merged into the next (same plan up to its control)
+        if m > 1 && self.h[0] < floor {
+            self.h[1] += self.h[0];
+            for k in 0..m - 1 {
+                self.h[k] = self.h[k + 1];
+                self.u_seed[k] = self.u_seed[k + 1];
+            }
+            m -= 1;
+        }
+        while m < n {
+            // split the longest stage
+            let mut j = 0;
+            for k in 1..m {
+                if self.h[k] > self.h[j] {
+                    j = k;
+                }
+            }
+            for k in (j + 1..m).rev() {
+                self.h[k + 1] = self.h[k];
+                self.u_seed[k + 1] = self.u_seed[k];
+            }
+            self.h[j] *= 0.5;
+            self.h[j + 1] = self.h[j];
+            self.u_seed[j + 1] = self.u_seed[j];
+            m += 1;
+        }
+        true
+    }
+
+    fn guidance_seed(&mut self, offset: f64, aim: Vec2, speed: f64) {
+        let n = self.cfg.horizon_steps;
         let mut s = self.x0;
         let mut prev = self.u_prev;
         for k in 0..n {
@@ -633,123 +838,140 @@ impl BarrierMpc {
                 w.clamp(-0.95 * self.limits.omega_max, 0.95 * self.limits.omega_max),
                 prev.0,
                 prev.1,
-                self.rate_dt(k),
+                Self::rate_dt(&self.h, k, self.rate0),
             );
-            u.push((v, w));
+            self.u_seed[k] = (v, w);
             prev = (v, w);
             s = exact_step(&s, v, w, self.h[k]);
         }
-        u
     }
 
-    /// Solves one MPC step from `state` at time `t` (s), the control in force being
-    /// `u_prev`, with the horizon ending at `t_end` (s, clamped below by the minimum
-    /// horizon).
-    pub fn step(&mut self, state: &State, t: f64, u_prev: (f64, f64), t_end: f64) -> StepReport {
+    /// Scores `u_seed` (projected); keeps it in `u` when it beats `best` under the
+    /// strict merit, or under the relaxed one while no strict seed is known.
+    fn try_seed(&mut self, name: &'static str, best: &mut Option<(Merit, f64, &'static str)>) {
+        let mut u = std::mem::take(&mut self.u_seed);
+        self.project(&mut u);
+        Self::rollout(&self.x0, &self.h, &u, &mut self.xs_try);
+        let strict = self.cost(&u, &self.h, &self.xs_try, Merit::Strict);
+        let cand = if strict.is_finite() {
+            Some((Merit::Strict, strict))
+        } else {
+            let r = self.cost(&u, &self.h, &self.xs_try, Merit::Relaxed);
+            r.is_finite().then_some((Merit::Relaxed, r))
+        };
+        if let Some((m, c)) = cand {
+            let better = match best {
+                None => true,
+                Some((bm, bc, _)) => {
+                    (m == Merit::Strict && *bm == Merit::Relaxed) || (m == *bm && c < *bc)
+                }
+            };
+            if better {
+                *best = Some((m, c, name));
+                self.u.copy_from_slice(&u);
+            }
+        }
+        self.u_seed = u;
+    }
+
+    /// Solves one MPC step from `state` at caller time `t0` (s; only differences of
+    /// successive `t0` are used, to shift the previous solution), the control in force
+    /// being `u_prev`, in the world of the last [`Self::set_world`] (re-based to `t0`).
+    /// `t_end` (s from `t0`) is the horizon end of the thesis objective, and the cold
+    /// start's guess of the intercept objective (which then optimises it).
+    pub fn step(&mut self, state: &State, t0: f64, u_prev: (f64, f64), t_end: f64) -> StepReport {
         let n = self.cfg.horizon_steps;
-        self.t0 = t;
         self.x0 = *state;
         self.u_prev = self.limits.clamp(u_prev.0, u_prev.1);
-        self.set_horizon(t, t_end);
-
-        // Seeds.
-        let vm = self.limits.v_max;
-        let meet = earliest_meeting(state.position(), 0.8 * vm, &self.target, t, 1e4);
-        let aim = match meet {
-            Some(tm) => self.target.position(t + tm),
-            None => self.tgt[n - 1],
+        self.rate0 = self.cfg.update_period;
+        let mut best: Option<(Merit, f64, &'static str)> = None;
+        let fixed_end = (!self.free_time()).then_some(t_end);
+        let warm = self.cfg.warm_start && self.shift_previous(t0, fixed_end);
+        if !warm {
+            self.set_horizon(t_end);
+        }
+        self.kappa = if self.free_time() {
+            (self.w.wd * self.h.iter().sum::<f64>()).max(
+                KAPPA_SHARE * self.cfg.terminal_weight * self.w.wd
+                    / self.cfg.terminal_width.max(1e-6),
+            )
+        } else {
+            0.0
         };
-        let mut seeds: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
-        if self.cfg.warm_start {
-            if let Some(u) = self.shifted_previous(t) {
-                seeds.push(("warm".into(), u));
+        if warm {
+            self.try_seed("warm", &mut best);
+        }
+        let warm_ok = matches!(best, Some((Merit::Strict, _, _)));
+        if !warm_ok {
+            let vm = self.limits.v_max;
+            let meet = earliest_meeting(state.position(), 0.8 * vm, &self.target, 0.0, 1e4);
+            let t_n: f64 = self.h.iter().sum();
+            let aim = match meet {
+                Some(tm) => self.target.position(tm),
+                None => self.target.position(t_n),
+            };
+            const OFFSETS: [(f64, &str); 5] = [
+                (0.0, "guide+0.0"),
+                (0.5, "guide+0.5"),
+                (-0.5, "guide-0.5"),
+                (1.0, "guide+1.0"),
+                (-1.0, "guide-1.0"),
+            ];
+            for (off, name) in OFFSETS {
+                self.guidance_seed(off, aim, 0.8 * vm);
+                self.try_seed(name, &mut best);
             }
+            self.u_seed.iter_mut().for_each(|c| *c = (0.0, 0.0));
+            self.try_seed("stop", &mut best);
         }
-        for &off in &[0.0, 0.5, -0.5, 1.0, -1.0] {
-            seeds.push((
-                format!("guide{off:+.1}"),
-                self.guidance_seed(off, aim, 0.8 * vm),
-            ));
-        }
-        seeds.push(("stop".into(), vec![(0.0, 0.0); n]));
-        let mut strict: Option<(f64, usize)> = None;
-        let mut relaxed: Option<(f64, usize)> = None;
-        for (i, (_, u)) in seeds.iter_mut().enumerate() {
-            self.project(u);
-            Self::rollout(&self.x0, &self.h, u, &mut self.xs_try);
-            let c = self.cost(u, &self.xs_try, Merit::Strict);
-            if c.is_finite() {
-                if strict.is_none_or(|(b, _)| c < b) {
-                    strict = Some((c, i));
-                }
-            } else {
-                let c = self.cost(u, &self.xs_try, Merit::Relaxed);
-                if c.is_finite() && relaxed.is_none_or(|(b, _)| c < b) {
-                    relaxed = Some((c, i));
-                }
-            }
-        }
-        let mut out = SqpOutcome::default();
-        let mut chosen: Option<usize> = None;
-        // A strictly infeasible seed that is cheaper on the relaxed barrier (typically
-        // the shifted previous solution grazing a buffer) is repaired first.
-        if let Some((rc, ri)) = relaxed {
-            if strict.is_none_or(|(sc, _)| rc < sc) {
-                self.u.copy_from_slice(&seeds[ri].1);
+        let iters = if warm_ok {
+            self.cfg.sqp_iterations
+        } else if warm {
+            2 * self.cfg.sqp_iterations
+        } else {
+            4 * self.cfg.sqp_iterations
+        };
+        let (seed, out) = match best {
+            Some((m, c, name)) => {
                 Self::rollout(&self.x0, &self.h, &self.u, &mut self.xs);
-                let r = self.sqp(Merit::Relaxed, rc, self.cfg.sqp_iterations);
-                out.add(&r);
-                let better = r.merit == Merit::Strict && strict.is_none_or(|(sc, _)| r.cost <= sc);
-                if better || strict.is_none() {
-                    out.cost = r.cost;
-                    out.merit = r.merit;
-                    chosen = Some(ri);
-                }
+                (name, self.sqp(m, c, iters))
             }
-        }
-        if chosen.is_none() {
-            if let Some((sc, si)) = strict {
-                self.u.copy_from_slice(&seeds[si].1);
+            None => {
+                // nothing finite even on the relaxed barrier: stop
+                self.u.iter_mut().for_each(|c| *c = (0.0, 0.0));
+                let mut u = std::mem::take(&mut self.u);
+                self.project(&mut u);
+                self.u = u;
                 Self::rollout(&self.x0, &self.h, &self.u, &mut self.xs);
-                let r = self.sqp(Merit::Strict, sc, self.cfg.sqp_iterations);
-                out.add(&r);
-                out.cost = r.cost;
-                out.merit = r.merit;
-                chosen = Some(si);
+                (
+                    "stop",
+                    SqpOutcome {
+                        cost: f64::INFINITY,
+                        merit: Merit::Relaxed,
+                        iterations: 0,
+                        qp_iterations: 0,
+                        status: "not_run",
+                    },
+                )
             }
-        }
-        let ci = chosen.unwrap_or(seeds.len() - 1);
-        if chosen.is_none() {
-            self.u.copy_from_slice(&seeds[ci].1);
-            Self::rollout(&self.x0, &self.h, &self.u, &mut self.xs);
-            out.cost = f64::INFINITY;
-            out.merit = Merit::Relaxed;
-        }
-        let seed = seeds[ci].0.clone();
-        let j = out.cost;
-        let merit = out.merit;
-        let iterations = out.iterations;
-        let qp_iterations = out.qp_iterations;
-        let last_status = out.status;
-        let feasible = merit == Merit::Strict && j.is_finite();
-        let mut starts = Vec::with_capacity(n);
-        let mut tk = t;
-        for k in 0..n {
-            starts.push(tk);
-            tk += self.h[k];
-        }
-        self.prev = Some((self.u.clone(), starts, self.h.clone()));
+        };
+        let feasible = out.merit == Merit::Strict && out.cost.is_finite();
+        self.prev_u.copy_from_slice(&self.u);
+        self.prev_h.copy_from_slice(&self.h);
+        self.prev_t0 = Some(t0);
+        let horizon: f64 = self.h.iter().sum();
+        let terminal_error = (self.xs[n].position() - self.target.position(horizon)).norm();
         StepReport {
             v: self.u[0].0,
             omega: self.u[0].1,
-            iterations,
-            qp_iterations,
-            qp_status: last_status,
-            cost: j,
+            iterations: out.iterations,
+            qp_iterations: out.qp_iterations,
+            qp_status: out.status,
+            cost: out.cost,
             feasible,
             seed,
-            horizon: self.h.iter().sum(),
-            predicted: self.xs.iter().map(|s| s.position()).collect(),
+            horizon,
+            terminal_error,
         }
     }
 
@@ -773,23 +995,29 @@ impl BarrierMpc {
                 self.trust = (self.trust * 0.25).max(0.02);
                 break;
             }
-            let z = self.ws.x.clone();
-            let quad = self.ws_quad(&z);
-            let lin: f64 = self.ws.q.iter().zip(&z).map(|(a, b)| a * b).sum();
+            self.z.copy_from_slice(&self.ws.x);
+            let quad = self.ws_quad();
+            let lin: f64 = self.ws.q.iter().zip(&self.z).map(|(a, b)| a * b).sum();
             let model_decrease = -(lin + quad);
             if model_decrease <= 1e-9 * (1.0 + j.abs()) {
                 break;
             }
             let mut accepted = None;
-            for &alpha in &[1.0, 0.5, 0.25, 0.1, 0.03] {
+            let ds = self.z[col_s(n)];
+            for &alpha in &ALPHAS {
+                let sigma = 1.0 + alpha * ds;
+                self.h_try[0] = self.h[0];
+                for k in 1..n {
+                    self.h_try[k] = self.h[k] * sigma;
+                }
                 for k in 0..n {
                     self.u_try[k] = (
-                        (self.u[k].0 + alpha * z[col_v(k)]).clamp(0.0, self.v_hi()),
-                        (self.u[k].1 + alpha * z[col_w(k)]).clamp(-self.w_hi(), self.w_hi()),
+                        (self.u[k].0 + alpha * self.z[col_v(k)]).clamp(0.0, self.v_hi()),
+                        (self.u[k].1 + alpha * self.z[col_w(k)]).clamp(-self.w_hi(), self.w_hi()),
                     );
                 }
-                Self::rollout(&self.x0, &self.h, &self.u_try, &mut self.xs_try);
-                let jt = self.cost(&self.u_try, &self.xs_try, merit);
+                Self::rollout(&self.x0, &self.h_try, &self.u_try, &mut self.xs_try);
+                let jt = self.cost(&self.u_try, &self.h_try, &self.xs_try, merit);
                 if jt.is_finite() && jt <= j - 1e-4 * alpha * model_decrease {
                     accepted = Some((alpha, jt));
                     break;
@@ -804,9 +1032,10 @@ impl BarrierMpc {
                     }
                     std::mem::swap(&mut self.u, &mut self.u_try);
                     std::mem::swap(&mut self.xs, &mut self.xs_try);
+                    std::mem::swap(&mut self.h, &mut self.h_try);
                     j = jt;
                     if merit == Merit::Relaxed {
-                        let js = self.cost(&self.u, &self.xs, Merit::Strict);
+                        let js = self.cost(&self.u, &self.h, &self.xs, Merit::Strict);
                         if js.is_finite() {
                             merit = Merit::Strict;
                             j = js;
@@ -830,9 +1059,10 @@ impl BarrierMpc {
         }
     }
 
-    fn ws_quad(&self, z: &[f64]) -> f64 {
+    fn ws_quad(&self) -> f64 {
         let l = &self.layout;
         let p = &self.ws.p_vals;
+        let z = &self.z;
         let n = l.n;
         let mut s = 0.0;
         for k in 0..n {
@@ -842,77 +1072,112 @@ impl BarrierMpc {
             s += 0.5 * (p[l.p_xx[k]] * zx * zx + p[l.p_yy[k]] * zy * zy + p[l.p_tt[k]] * zt * zt);
             s += p[l.p_xy[k]] * zx * zy;
         }
-        s
+        let zs = z[col_s(n)];
+        s + 0.5 * p[l.p_ss] * zs * zs
     }
 
-    /// Fills the QP data around the current iterate.
+    /// Fills the QP data around the current iterate (`u`, `h`, `xs`; `σ = 1`).
     fn assemble(&mut self, merit: Merit) {
         let n = self.cfg.horizon_steps;
-        let m = self.obstacles.len();
         let (vm, wm) = (self.limits.v_max, self.limits.omega_max);
         let d_inf = self.cfg.influence_distance;
-        let w_term = self.cfg.terminal_weight * self.wd;
+        let w_term = self.cfg.terminal_weight * self.w.wd;
         let delta = self.cfg.terminal_width.max(1e-6);
         let (vh, wh) = (self.v_hi(), self.w_hi());
         let tr = self.trust;
+        let free = self.free_time();
+        let kappa = self.kappa;
+        let (wt, wd, wv, wb) = (self.w.wt, self.w.wd, self.w.wv, self.w.wb);
         let mu = 1e-6;
         let l = &self.layout;
         let ws = &mut self.ws;
         ws.q.iter_mut().for_each(|x| *x = 0.0);
         ws.b.iter_mut().for_each(|x| *x = 0.0);
-        let mut near: Vec<(f64, usize, Vec2, f64)> = Vec::with_capacity(m);
+        // σ: ∂h_k/∂σ = h_k for k ≥ 1 (σ = 1 at the iterate)
+        let scaled: f64 = self.h[1..].iter().sum();
+        let mut q_s = if free { wt * scaled } else { 0.0 };
+        let mut p_s = 1e-6;
+        let mut tau = 0.0;
+        // ∂τ_k/∂σ for the node k+1 in the loop
+        let mut dtau = 0.0;
         for k in 0..n {
             let h = self.h[k];
+            let dh = if k > 0 { h } else { 0.0 };
             let (v, w) = self.u[k];
-            // control barriers
-            let (_, gv, hv) = control_barrier(v / vm);
-            let (_, gw, hw) = control_barrier(w / wm);
-            ws.p_vals[l.p_v[k]] = h * self.wv * hv / (vm * vm) + mu;
-            ws.p_vals[l.p_w[k]] = h * self.wb * hw / (wm * wm) + mu;
-            ws.q[col_v(k)] = h * self.wv * gv / vm;
-            ws.q[col_w(k)] = h * self.wb * gw / wm;
+            match self.cfg.objective {
+                Objective::Intercept => {
+                    ws.p_vals[l.p_v[k]] = 2.0 * h * wv + mu;
+                    ws.p_vals[l.p_w[k]] = 2.0 * h * wv + mu;
+                    ws.q[col_v(k)] = 2.0 * h * wv * v;
+                    ws.q[col_w(k)] = 2.0 * h * wv * w;
+                    q_s += dh * wv * (v * v + w * w);
+                }
+                Objective::LogSpeed => {
+                    let (_, gv, hv) = control_barrier(v / vm);
+                    let (_, gw, hw) = control_barrier(w / wm);
+                    ws.p_vals[l.p_v[k]] = h * wv * hv / (vm * vm) + mu;
+                    ws.p_vals[l.p_w[k]] = h * wb * hw / (wm * wm) + mu;
+                    ws.q[col_v(k)] = h * wv * gv / vm;
+                    ws.q[col_w(k)] = h * wb * gw / wm;
+                }
+            }
+            tau += h;
+            dtau += dh;
+            let next = if k + 1 < n { self.h[k + 1] } else { 0.0 };
+            let wk = 0.5 * (h + next);
+            let dwk = 0.5 * (dh + next);
             // tracking (Gauss–Newton, exact for a quadratic in p)
             let p = self.xs[k + 1].position();
-            let e = p - self.tgt[k];
-            let wk = h * self.wd;
-            let (mut hxx, mut hxy, mut hyy) = (2.0 * wk, 0.0, 2.0 * wk);
-            let mut g = 2.0 * wk * e;
+            let e = p - self.target.position(tau);
+            let vt = self.target.velocity(tau);
+            let mut l_k = wd * e.norm_squared();
+            let (mut hxx, mut hxy, mut hyy) = (2.0 * wk * wd, 0.0, 2.0 * wk * wd);
+            let mut g = 2.0 * wk * wd * e;
+            let mut dl_dt = -2.0 * wd * e.dot(&vt);
+            p_s += 2.0 * wk * wd * vt.norm_squared() * dtau * dtau;
             if k + 1 == n {
                 // pseudo-Huber terminal penalty: exact (PSD) Hessian
                 let rho = (e.norm_squared() + delta * delta).sqrt();
-                g += w_term * e / rho;
                 let c = w_term / rho;
                 let c3 = w_term / (rho * rho * rho);
-                hxx += c - c3 * e.x * e.x;
+                hxx += c - c3 * e.x * e.x + 2.0 * kappa;
                 hxy += -c3 * e.x * e.y;
-                hyy += c - c3 * e.y * e.y;
+                hyy += c - c3 * e.y * e.y + 2.0 * kappa;
+                let gt = w_term * e / rho + 2.0 * kappa * e;
+                let c = c + 2.0 * kappa;
+                g += gt;
+                q_s += -gt.dot(&vt) * dtau;
+                p_s += c * vt.norm_squared() * dtau * dtau;
             }
-            near.clear();
-            for o in 0..m {
-                let r = p - self.centers[k * m + o];
-                let d = r.norm();
-                let nrm = if d > 1e-12 {
-                    r / d
+            self.near.clear();
+            for d in &self.discs {
+                let r = p - d.center(tau);
+                let dist = r.norm();
+                let nrm = if dist > 1e-12 {
+                    r / dist
                 } else {
                     Vec2::new(1.0, 0.0)
                 };
-                let s = (d - self.radii[o]) / d_inf;
-                let (_, g1, h2) = match merit {
+                let s = (dist - d.r) / d_inf;
+                let (phi, g1, h2) = match merit {
                     Merit::Strict => obstacle_barrier(s),
                     Merit::Relaxed => obstacle_barrier_relaxed(s),
                 };
-                if s < 1.0 && g1.is_finite() && h2.is_finite() {
-                    let c1 = h * self.wb * g1 / d_inf;
-                    let c2 = h * self.wb * h2 / (d_inf * d_inf);
+                if s < 1.0 && phi.is_finite() && g1.is_finite() && h2.is_finite() {
+                    let c1 = wk * wb * g1 / d_inf;
+                    let c2 = wk * wb * h2 / (d_inf * d_inf);
                     g += c1 * nrm;
                     hxx += c2 * nrm.x * nrm.x;
                     hxy += c2 * nrm.x * nrm.y;
                     hyy += c2 * nrm.y * nrm.y;
+                    l_k += wb * phi;
+                    dl_dt += -wb * g1 / d_inf * nrm.dot(&d.vel);
                 }
-                if d > self.radii[o] {
-                    near.push((d - self.radii[o], o, nrm, d));
+                if dist > d.r {
+                    self.near.push((dist - d.r, nrm));
                 }
             }
+            q_s += dwk * l_k + wk * dl_dt * dtau;
             ws.p_vals[l.p_xx[k]] = hxx + 1e-9;
             ws.p_vals[l.p_xy[k]] = hxy;
             ws.p_vals[l.p_yy[k]] = hyy + 1e-9;
@@ -920,23 +1185,30 @@ impl BarrierMpc {
             ws.q[col_x(n, k, 0)] = g.x;
             ws.q[col_x(n, k, 1)] = g.y;
             // obstacle rows: K nearest strictly feasible obstacles
-            near.sort_by(|a, b| a.0.total_cmp(&b.0));
-            for slot in 0..l.k_slots {
-                let idx = k * l.k_slots + slot;
-                let ids = l.obs_ids[idx];
-                let row = l.obs_row + idx;
-                if let Some(&(margin, _, nrm, _)) = near.get(slot) {
-                    ws.a_vals[ids[0]] = -nrm.x;
-                    ws.a_vals[ids[1]] = -nrm.y;
-                    ws.b[row] = (1.0 - FRACTION_TO_BOUNDARY) * margin;
-                } else {
-                    ws.a_vals[ids[0]] = 0.0;
-                    ws.a_vals[ids[1]] = 0.0;
-                    ws.b[row] = 1.0;
+            if l.k_slots > 0 {
+                let kk = l.k_slots.min(self.near.len());
+                if kk > 0 && kk < self.near.len() {
+                    self.near
+                        .select_nth_unstable_by(kk - 1, |a, b| a.0.total_cmp(&b.0));
+                }
+                for slot in 0..l.k_slots {
+                    let idx = k * l.k_slots + slot;
+                    let ids = l.obs_ids[idx];
+                    let row = l.obs_row + idx;
+                    if let Some(&(margin, nrm)) = self.near.get(slot).filter(|_| slot < kk) {
+                        ws.a_vals[ids[0]] = -nrm.x;
+                        ws.a_vals[ids[1]] = -nrm.y;
+                        ws.b[row] = (1.0 - FRACTION_TO_BOUNDARY) * margin;
+                    } else {
+                        ws.a_vals[ids[0]] = 0.0;
+                        ws.a_vals[ids[1]] = 0.0;
+                        ws.b[row] = 1.0;
+                    }
                 }
             }
             // dynamics
             let xk = &self.xs[k];
+            let th1 = self.xs[k + 1].theta;
             let (gx, gy, dgx, dgy) = arc_terms(xk.theta, w, h);
             let ids = l.dyn_ids[k];
             let set = |vals: &mut Vec<f64>, id: usize, val: f64| {
@@ -957,6 +1229,9 @@ impl BarrierMpc {
             set(&mut ws.a_vals, ids[10], 1.0);
             set(&mut ws.a_vals, ids[11], -1.0);
             set(&mut ws.a_vals, ids[12], -h);
+            set(&mut ws.a_vals, ids[13], -dh * v * th1.cos());
+            set(&mut ws.a_vals, ids[14], -dh * v * th1.sin());
+            set(&mut ws.a_vals, ids[15], -dh * w);
             // box ∩ trust region
             let (vlo, vhi) = ((v - tr * vm).max(0.0), (v + tr * vm).min(vh));
             let (wlo, whi) = ((w - tr * wm).max(-wh), (w + tr * wm).min(wh));
@@ -971,20 +1246,37 @@ impl BarrierMpc {
             ws.b[row + 2] = (whi - w).max(0.0);
             ws.b[row + 3] = (w - wlo).max(0.0);
         }
+        // σ rows: trust region, shortest stage, longest horizon
+        ws.p_vals[l.p_ss] = p_s;
+        ws.q[col_s(n)] = q_s;
+        ws.a_vals[l.sigma_ids[0]] = 1.0;
+        ws.a_vals[l.sigma_ids[1]] = -1.0;
+        let (s_lo, s_hi) = if free && scaled > 0.0 {
+            let floor = self.cfg.min_stage.min(self.cfg.update_period);
+            let shortest = self.h[1..].iter().copied().fold(f64::INFINITY, f64::min);
+            let lo = (floor / shortest - 1.0).max(-SIGMA_STEP * tr).min(0.0);
+            let hi = ((self.cfg.max_horizon - self.h[0]) / scaled - 1.0)
+                .min(SIGMA_STEP * tr)
+                .max(0.0);
+            (lo, hi)
+        } else {
+            (0.0, 0.0)
+        };
+        ws.b[l.sigma_row] = s_hi;
+        ws.b[l.sigma_row + 1] = -s_lo;
         // slew-rate rows
-        let rate_dt: Vec<f64> = (0..n).map(|k| self.rate_dt(k)).collect();
+        let period = self.rate0;
         let fill_rate = |ws: &mut QpWorkspace,
                          rl: &(usize, Vec<[usize; 4]>),
                          lim: f64,
                          get: &dyn Fn(usize) -> f64,
                          prev0: f64| {
             let (base, ids) = rl;
-            for k in 0..n {
+            for (k, &id) in ids.iter().enumerate().take(n) {
                 let cur = get(k);
                 let before = if k == 0 { prev0 } else { get(k - 1) };
                 let diff = cur - before;
-                let cap = lim * rate_dt[k];
-                let id = ids[k];
+                let cap = lim * Self::rate_dt(&self.h, k, period);
                 ws.a_vals[id[0]] = 1.0;
                 ws.a_vals[id[2]] = -1.0;
                 if id[1] != NONE {
@@ -995,12 +1287,12 @@ impl BarrierMpc {
                 ws.b[base + 2 * k + 1] = (cap + diff).max(0.0);
             }
         };
-        let u = self.u.clone();
-        if let (Some(rl), Some(a)) = (self.layout.rate_v.as_ref(), self.limits.a_max) {
-            fill_rate(&mut self.ws, rl, a, &|k| u[k].0, self.u_prev.0);
+        let u = &self.u;
+        if let (Some(rl), Some(a)) = (l.rate_v.as_ref(), self.limits.a_max) {
+            fill_rate(ws, rl, a, &|k| u[k].0, self.u_prev.0);
         }
-        if let (Some(rl), Some(a)) = (self.layout.rate_w.as_ref(), self.limits.alpha_max) {
-            fill_rate(&mut self.ws, rl, a, &|k| u[k].1, self.u_prev.1);
+        if let (Some(rl), Some(a)) = (l.rate_w.as_ref(), self.limits.alpha_max) {
+            fill_rate(ws, rl, a, &|k| u[k].1, self.u_prev.1);
         }
     }
 }
@@ -1073,13 +1365,14 @@ mod tests {
     #[test]
     fn horizon_ends_at_t_end() {
         let mut mpc = default_mpc(TargetMotion::stationary(5.0, 0.0));
-        mpc.set_horizon(1.0, 9.0);
+        mpc.set_horizon(8.0);
         let total: f64 = mpc.h.iter().sum();
         assert!((total - 8.0).abs() < 1e-9);
         assert!((mpc.h[0] - 0.1).abs() < 1e-12);
         assert!(mpc.h.windows(2).all(|w| w[1] >= w[0] - 1e-12));
-        mpc.set_horizon(1.0, 1.05);
-        assert!((mpc.h[0] - 0.1).abs() < 1e-12 && mpc.h[1] >= 0.001 - 1e-12);
+        mpc.set_horizon(0.05);
+        let total: f64 = mpc.h.iter().sum();
+        assert!((total - 0.05).abs() < 1e-9 && mpc.h[1] >= 0.001 - 1e-12);
     }
 
     #[test]
@@ -1089,7 +1382,16 @@ mod tests {
         let r = mpc.step(&s, 0.0, (0.0, 0.0), 5.0);
         assert!(r.feasible && r.iterations >= 1);
         assert!(r.omega > 0.1, "turns left toward +y: {r:?}");
-        let last = r.predicted.last().unwrap();
-        assert!((last - Vec2::new(0.0, 4.0)).norm() < 0.3, "{last:?}");
+        // a few real-time steps converge onto the target
+        let mut st = s;
+        for i in 1..6 {
+            let (v, w) = mpc.controls()[0];
+            st = exact_step(&st, v, w, 0.1);
+            st.v = v;
+            st.omega = w;
+            mpc.step(&st, 0.1 * i as f64, (v, w), 5.0);
+        }
+        let last = mpc.states().last().unwrap().position();
+        assert!((last - Vec2::new(0.0, 4.0)).norm() < 0.1, "{last:?}");
     }
 }

@@ -84,6 +84,7 @@ pub fn replanner(kind: PlannerKind, scene: &Scene) -> Result<Box<dyn Replanner>,
     Ok(match kind {
         PlannerKind::Intercept => Box::new(intercept::InterceptReplanner::new(scene)?),
         PlannerKind::Decoupled => Box::new(decoupled::DecoupledReplanner::new(scene)?),
+        PlannerKind::Barrier => Box::new(super::barrier::BarrierReplanner::new(scene)?),
         _ => Box::new(OneShot::new(kind, scene)),
     })
 }
