@@ -318,6 +318,7 @@ fn side_by_side(cases: &[Case], n: usize) -> (Tally, Tally, usize) {
         let mut om = OpenMpc::new(n);
         let mut s = c.start;
         let guess = (c.target.position(0.0) - s.position()).norm() / 0.8;
+        let mut held = DT;
         for i in 0..300 {
             let t0 = i as f64 * DT;
             let target = c.target.shifted(t0);
@@ -327,7 +328,7 @@ fn side_by_side(cases: &[Case], n: usize) -> (Tally, Tally, usize) {
             }
             let clock = Instant::now();
             mpc.set_world(&target, &obstacles);
-            let rep = mpc.step(&s, t0, (s.v, s.omega), guess);
+            let rep = mpc.step(&s, t0, (s.v, s.omega), held, guess);
             let ms = clock.elapsed().as_secs_f64() * 1e3;
             if rep.feasible {
                 ours.add(ms, knots_inside(mpc.states(), mpc.stages(), &obstacles));
@@ -342,14 +343,25 @@ fn side_by_side(cases: &[Case], n: usize) -> (Tally, Tally, usize) {
             if ok {
                 open.add(ms, knots_inside(&om.xs, &h, &obstacles));
             }
-            let (v, w) = if rep.feasible {
-                (rep.v, rep.omega)
+            if rep.feasible {
+                // fly the plan's first period (it may hold more than one stage)
+                let (mut t, mut k) = (0.0, 0);
+                while t < DT - 1e-12 && k < n {
+                    let (v, w) = mpc.controls()[k];
+                    let dt = mpc.stages()[k].min(DT - t);
+                    held = dt;
+                    s.v = v;
+                    s.omega = w;
+                    s = exact_step(&s, v, w, dt);
+                    t += dt;
+                    k += 1;
+                }
             } else {
-                (0.0, 0.0)
-            };
-            s.v = v;
-            s.omega = w;
-            s = exact_step(&s, v, w, DT);
+                s.v = 0.0;
+                s.omega = 0.0;
+                s = exact_step(&s, 0.0, 0.0, DT);
+                held = DT;
+            }
         }
     }
     (ours, open, braking)
@@ -375,7 +387,7 @@ fn reference_time(c: &Case) -> Option<f64> {
     let guess = (c.target.position(0.0) - c.start.position()).norm() / 0.8;
     let mut last = None;
     for _ in 0..150 {
-        let r = mpc.step(&c.start, 0.0, (0.0, 0.0), guess);
+        let r = mpc.step(&c.start, 0.0, (0.0, 0.0), DT, guess);
         last = Some(r);
     }
     let r = last?;

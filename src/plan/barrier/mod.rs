@@ -45,7 +45,7 @@ pub mod predict;
 mod qp;
 pub mod replan;
 
-pub use mpc::{BarrierMpc, MpcConfig, Objective, StepReport};
+pub use mpc::{BarrierMpc, MpcConfig, Objective, QpSettings, StepReport};
 pub use predict::earliest_meeting;
 pub use replan::BarrierReplanner;
 
@@ -104,6 +104,7 @@ impl BarrierSettings {
             obstacle_slots: o.usize_in("obstacle_slots", 8, 0, 16)?,
             warm_start: o.bool_or("warm_start", true)?,
             reuse_workspace: true,
+            qp: QpSettings::default(),
             objective,
         };
         Ok(Self {

@@ -59,6 +59,7 @@
 //! ([`BarrierMpc::new`]); a step only overwrites numbers in preallocated buffers.
 
 use super::predict::earliest_meeting;
+pub use super::qp::QpSettings;
 use super::qp::{status_name, Pattern, QpWorkspace};
 use crate::model::unicycle::exact_step;
 use crate::model::{wrap_angle, Limits, Obstacle, State, TargetMotion, Vec2};
@@ -115,6 +116,8 @@ pub struct MpcConfig {
     pub warm_start: bool,
     /// Reuse the clarabel workspace between solves.
     pub reuse_workspace: bool,
+    /// Interior-point settings of the QPs.
+    pub qp: QpSettings,
     /// The objective.
     pub objective: Objective,
 }
@@ -133,6 +136,7 @@ impl Default for MpcConfig {
             obstacle_slots: 8,
             warm_start: true,
             reuse_workspace: true,
+            qp: QpSettings::default(),
             objective: Objective::Intercept,
         }
     }
@@ -245,6 +249,9 @@ struct Layout {
     p_xy: Vec<usize>,
     p_yy: Vec<usize>,
     p_tt: Vec<usize>,
+    /// Cross terms of node `k+1`'s position with `σ` (x, y).
+    p_xs: Vec<usize>,
+    p_ys: Vec<usize>,
     p_ss: usize,
     /// Dynamics entries per stage: [x1, x0, th0→x, v→x, w→x, y1, y0, th0→y, v→y, w→y,
     /// t1, t0, w→t, σ→x, σ→y, σ→t]; `usize::MAX` where absent (stage 0 has no previous
@@ -293,6 +300,8 @@ impl Layout {
             p_xy: vec![],
             p_yy: vec![],
             p_tt: vec![],
+            p_xs: vec![],
+            p_ys: vec![],
             p_ss: 0,
             dyn_ids: vec![],
             box_ids: vec![],
@@ -312,6 +321,8 @@ impl Layout {
             l.p_xy.push(pp.add(cx, cy));
             l.p_yy.push(pp.add(cy, cy));
             l.p_tt.push(pp.add(ct, ct));
+            l.p_xs.push(pp.add(cx, col_s(n)));
+            l.p_ys.push(pp.add(cy, col_s(n)));
         }
         l.p_ss = pp.add(col_s(n), col_s(n));
         for k in 0..n {
@@ -461,7 +472,15 @@ impl BarrierMpc {
             limits.a_max.is_some(),
             limits.alpha_max.is_some(),
         );
-        let ws = QpWorkspace::new(5 * n + 1, m_eq, m_ineq, &pp, &ap, cfg.reuse_workspace);
+        let ws = QpWorkspace::new(
+            5 * n + 1,
+            m_eq,
+            m_ineq,
+            &pp,
+            &ap,
+            cfg.reuse_workspace,
+            cfg.qp,
+        );
         let mut mpc = Self {
             cfg: MpcConfig {
                 horizon_steps: n,
@@ -582,10 +601,16 @@ impl BarrierMpc {
 
     /// Clamps a control sequence to the box and slew limits, in order.
     fn project(&self, u: &mut [(f64, f64)]) {
+        self.project_on(&self.h, u);
+    }
+
+    /// [`Self::project`] on the stages `h` (the slew budget of stage `k ≥ 1` is
+    /// `h[k−1]`, so scaling the stages changes it).
+    fn project_on(&self, h: &[f64], u: &mut [(f64, f64)]) {
         let (vh, wh) = (self.v_hi(), self.w_hi());
         let mut prev = self.u_prev;
         for (k, c) in u.iter_mut().enumerate() {
-            let dt = Self::rate_dt(&self.h, k, self.rate0);
+            let dt = Self::rate_dt(h, k, self.rate0);
             let (mut v, mut w) = self.limits.clamp_with_rates(c.0, c.1, prev.0, prev.1, dt);
             v = v.clamp(0.0, vh);
             w = w.clamp(-wh, wh);
@@ -780,11 +805,7 @@ impl BarrierMpc {
             let hi = self.prev_h[i];
             if rest >= hi - 1e-12 {
                 rest -= hi;
-                self.rate0 = hi;
                 continue;
-            }
-            if m == 0 && rest > 1e-12 {
-                self.rate0 = rest;
             }
             self.h[m] = hi - rest;
             self.u_seed[m] = self.prev_u[i];
@@ -877,13 +898,21 @@ impl BarrierMpc {
     /// Solves one MPC step from `state` at caller time `t0` (s; only differences of
     /// successive `t0` are used, to shift the previous solution), the control in force
     /// being `u_prev`, in the world of the last [`Self::set_world`] (re-based to `t0`).
-    /// `t_end` (s from `t0`) is the horizon end of the thesis objective, and the cold
-    /// start's guess of the intercept objective (which then optimises it).
-    pub fn step(&mut self, state: &State, t0: f64, u_prev: (f64, f64), t_end: f64) -> StepReport {
+    /// `held` (s) is how long `u_prev` has been held at `t0`: the slew budget of the
+    /// first stage. `t_end` (s from `t0`) is the horizon end of the thesis objective,
+    /// and the cold start's guess of the intercept objective (which then optimises it).
+    pub fn step(
+        &mut self,
+        state: &State,
+        t0: f64,
+        u_prev: (f64, f64),
+        held: f64,
+        t_end: f64,
+    ) -> StepReport {
         let n = self.cfg.horizon_steps;
         self.x0 = *state;
         self.u_prev = self.limits.clamp(u_prev.0, u_prev.1);
-        self.rate0 = self.cfg.update_period;
+        self.rate0 = if held.is_finite() { held.max(1e-9) } else { self.cfg.update_period };
         let mut best: Option<(Merit, f64, &'static str)> = None;
         let fixed_end = (!self.free_time()).then_some(t_end);
         let warm = self.cfg.warm_start && self.shift_previous(t0, fixed_end);
@@ -1012,10 +1041,14 @@ impl BarrierMpc {
                 }
                 for k in 0..n {
                     self.u_try[k] = (
-                        (self.u[k].0 + alpha * self.z[col_v(k)]).clamp(0.0, self.v_hi()),
-                        (self.u[k].1 + alpha * self.z[col_w(k)]).clamp(-self.w_hi(), self.w_hi()),
+                        self.u[k].0 + alpha * self.z[col_v(k)],
+                        self.u[k].1 + alpha * self.z[col_w(k)],
                     );
                 }
+                // box and slew limits on the trial stages (σ scales the slew budgets)
+                let mut u = std::mem::take(&mut self.u_try);
+                self.project_on(&self.h_try, &mut u);
+                self.u_try = u;
                 Self::rollout(&self.x0, &self.h_try, &self.u_try, &mut self.xs_try);
                 let jt = self.cost(&self.u_try, &self.h_try, &self.xs_try, merit);
                 if jt.is_finite() && jt <= j - 1e-4 * alpha * model_decrease {
@@ -1071,6 +1104,7 @@ impl BarrierMpc {
             s += 0.5 * (p[l.p_v[k]] * zv * zv + p[l.p_w[k]] * zw * zw);
             s += 0.5 * (p[l.p_xx[k]] * zx * zx + p[l.p_yy[k]] * zy * zy + p[l.p_tt[k]] * zt * zt);
             s += p[l.p_xy[k]] * zx * zy;
+            s += (p[l.p_xs[k]] * zx + p[l.p_ys[k]] * zy) * z[col_s(n)];
         }
         let zs = z[col_s(n)];
         s + 0.5 * p[l.p_ss] * zs * zs
@@ -1134,7 +1168,6 @@ impl BarrierMpc {
             let (mut hxx, mut hxy, mut hyy) = (2.0 * wk * wd, 0.0, 2.0 * wk * wd);
             let mut g = 2.0 * wk * wd * e;
             let mut dl_dt = -2.0 * wd * e.dot(&vt);
-            p_s += 2.0 * wk * wd * vt.norm_squared() * dtau * dtau;
             if k + 1 == n {
                 // pseudo-Huber terminal penalty: exact (PSD) Hessian
                 let rho = (e.norm_squared() + delta * delta).sqrt();
@@ -1144,11 +1177,15 @@ impl BarrierMpc {
                 hxy += -c3 * e.x * e.y;
                 hyy += c - c3 * e.y * e.y + 2.0 * kappa;
                 let gt = w_term * e / rho + 2.0 * kappa * e;
-                let c = c + 2.0 * kappa;
                 g += gt;
                 q_s += -gt.dot(&vt) * dtau;
-                p_s += c * vt.norm_squared() * dtau * dtau;
             }
+            // Gauss–Newton in σ: the terms depend on p − p_tgt(τ(σ)), so their
+            // (p, σ) and (σ, σ) blocks follow from the p-Hessian and the target's
+            // velocity: −H·v_tgt·dτ and dτ²·v_tgtᵀ H v_tgt (likewise per obstacle)
+            let hv = Vec2::new(hxx * vt.x + hxy * vt.y, hxy * vt.x + hyy * vt.y);
+            let mut cross = -dtau * hv;
+            p_s += dtau * dtau * vt.dot(&hv);
             self.near.clear();
             for d in &self.discs {
                 let r = p - d.center(tau);
@@ -1170,6 +1207,9 @@ impl BarrierMpc {
                     hxx += c2 * nrm.x * nrm.x;
                     hxy += c2 * nrm.x * nrm.y;
                     hyy += c2 * nrm.y * nrm.y;
+                    let nv = nrm.dot(&d.vel);
+                    cross += -dtau * c2 * nv * nrm;
+                    p_s += dtau * dtau * c2 * nv * nv;
                     l_k += wb * phi;
                     dl_dt += -wb * g1 / d_inf * nrm.dot(&d.vel);
                 }
@@ -1182,6 +1222,8 @@ impl BarrierMpc {
             ws.p_vals[l.p_xy[k]] = hxy;
             ws.p_vals[l.p_yy[k]] = hyy + 1e-9;
             ws.p_vals[l.p_tt[k]] = 1e-9;
+            ws.p_vals[l.p_xs[k]] = cross.x;
+            ws.p_vals[l.p_ys[k]] = cross.y;
             ws.q[col_x(n, k, 0)] = g.x;
             ws.q[col_x(n, k, 1)] = g.y;
             // obstacle rows: K nearest strictly feasible obstacles
@@ -1379,7 +1421,7 @@ mod tests {
     fn one_step_heads_for_a_stationary_target() {
         let mut mpc = default_mpc(TargetMotion::stationary(0.0, 4.0));
         let s = State::at_rest(0.0, 0.0, 0.0);
-        let r = mpc.step(&s, 0.0, (0.0, 0.0), 5.0);
+        let r = mpc.step(&s, 0.0, (0.0, 0.0), 0.1, 5.0);
         assert!(r.feasible && r.iterations >= 1);
         assert!(r.omega > 0.1, "turns left toward +y: {r:?}");
         // a few real-time steps converge onto the target
@@ -1389,7 +1431,7 @@ mod tests {
             st = exact_step(&st, v, w, 0.1);
             st.v = v;
             st.omega = w;
-            mpc.step(&st, 0.1 * i as f64, (v, w), 5.0);
+            mpc.step(&st, 0.1 * i as f64, (v, w), 0.1, 5.0);
         }
         let last = mpc.states().last().unwrap().position();
         assert!((last - Vec2::new(0.0, 4.0)).norm() < 0.1, "{last:?}");

@@ -88,21 +88,47 @@ pub(crate) struct QpWorkspace {
     pub x: Vec<f64>,
     solver: Option<DefaultSolver<f64>>,
     reuse: bool,
+    settings: QpSettings,
     /// Solvers built so far (1 when the workspace is reused).
     pub builds: usize,
 }
 
-fn settings() -> DefaultSettings<f64> {
+/// Interior-point settings of the MPC's QPs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct QpSettings {
+    /// Gap and feasibility tolerance (absolute and relative).
+    pub tolerance: f64,
+    /// Most interior-point iterations.
+    pub max_iter: u32,
+    /// Ruiz equilibration of the first QP's data (kept for the updates).
+    pub equilibrate: bool,
+}
+
+impl Default for QpSettings {
+    fn default() -> Self {
+        Self {
+            tolerance: 1e-8,
+            max_iter: 100,
+            equilibrate: true,
+        }
+    }
+}
+
+fn settings(q: &QpSettings) -> DefaultSettings<f64> {
     DefaultSettingsBuilder::default()
         .verbose(false)
         .presolve_enable(false)
         .input_sparse_dropzeros(false)
-        .max_iter(100)
+        .max_iter(q.max_iter)
+        .tol_gap_abs(q.tolerance)
+        .tol_gap_rel(q.tolerance)
+        .tol_feas(q.tolerance)
+        .equilibrate_enable(q.equilibrate)
         .build()
         .unwrap_or_else(|_| DefaultSettings {
             verbose: false,
             presolve_enable: false,
-            max_iter: 100,
+            max_iter: q.max_iter,
             ..DefaultSettings::default()
         })
 }
@@ -117,6 +143,7 @@ impl QpWorkspace {
         p_pattern: &Pattern,
         a_pattern: &Pattern,
         reuse: bool,
+        settings: QpSettings,
     ) -> Self {
         let m = m_eq + m_ineq;
         let (p, p_map) = p_pattern.compile(n, n);
@@ -143,6 +170,7 @@ impl QpWorkspace {
             x: vec![0.0; n],
             solver: None,
             reuse,
+            settings,
             builds: 0,
         }
     }
@@ -181,7 +209,14 @@ impl QpWorkspace {
             }
         }
         if !updated {
-            match DefaultSolver::new(&self.p, &self.q, &self.a, &self.b, &self.cones, settings()) {
+            match DefaultSolver::new(
+                &self.p,
+                &self.q,
+                &self.a,
+                &self.b,
+                &self.cones,
+                settings(&self.settings),
+            ) {
                 Ok(s) => {
                     self.solver = Some(s);
                     self.builds += 1;
@@ -262,7 +297,7 @@ mod tests {
         let a0 = ap.add(0, 0);
         let a1 = ap.add(0, 1);
         let a2 = ap.add(1, 0);
-        let mut ws = QpWorkspace::new(2, 1, 1, &pp, &ap, true);
+        let mut ws = QpWorkspace::new(2, 1, 1, &pp, &ap, true, QpSettings::default());
         ws.p_vals[p0] = 1.0;
         ws.p_vals[p1] = 1.0;
         ws.q.copy_from_slice(&[-1.0, -1.0]);

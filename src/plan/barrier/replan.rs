@@ -60,6 +60,20 @@ fn knots_clear(xs: &[State], h: &[f64], obstacles: &[crate::model::Obstacle]) ->
     })
 }
 
+/// How long the control in force `shift` seconds into `plan` (a returned plan, `t`
+/// from its start) has been held: since the start of its piece, or `shift` in the
+/// first piece (the control may have changed at the plan's start), or since the
+/// plan's end past it (the vehicle stops there). `None` for an empty plan.
+fn held_in(plan: &[TrajectoryPoint], shift: f64) -> Option<f64> {
+    // the piece flown just before `shift` (a piece starting at `shift` is not yet held)
+    let i = plan.partition_point(|p| p.t < shift - 1e-9);
+    match i {
+        0 => None,
+        1 => Some(shift),
+        _ => Some((shift - plan[i - 1].t).max(1e-9)),
+    }
+}
+
 /// The barrier planner's replanner (see the module doc).
 pub struct BarrierReplanner {
     settings: BarrierSettings,
@@ -69,6 +83,8 @@ pub struct BarrierReplanner {
     intercept_settings: Option<InterceptSettings>,
     mpc: Option<BarrierMpc>,
     prev_t0: Option<f64>,
+    /// The last returned plan (`t` from `prev_t0`).
+    last_plan: Vec<TrajectoryPoint>,
     /// Predicted horizon end on the caller's clock (s).
     t_end: f64,
     initial_prediction: Option<(f64, &'static str)>,
@@ -100,6 +116,7 @@ impl BarrierReplanner {
             intercept_settings,
             mpc: None,
             prev_t0: None,
+            last_plan: Vec::new(),
             t_end: 0.0,
             initial_prediction: None,
             record: false,
@@ -180,14 +197,18 @@ impl BarrierReplanner {
         rem
     }
 
-    /// A plan that brakes from `s` to a stop within the slew limits.
-    fn braking_plan(&self, s: &State) -> Vec<TrajectoryPoint> {
+    /// A plan that brakes from `s` to a stop within the slew limits, the control in
+    /// force having been held `held` seconds.
+    fn braking_plan(&self, s: &State, held: f64) -> Vec<TrajectoryPoint> {
         let dt = self.settings.mpc.update_period;
         let mut st = *s;
         let mut out = Vec::new();
         let mut t = 0.0;
-        for _ in 0..1000 {
-            let (v, w) = self.limits.clamp_with_rates(0.0, 0.0, st.v, st.omega, dt);
+        for i in 0..1000 {
+            let budget = if i == 0 { held } else { dt };
+            let (v, w) = self
+                .limits
+                .clamp_with_rates(0.0, 0.0, st.v, st.omega, budget);
             st.v = v;
             st.omega = w;
             out.push(TrajectoryPoint::from_state(t, &st));
@@ -237,6 +258,14 @@ impl Replanner for BarrierReplanner {
             cold = true;
         }
         let s = input.state;
+        // slew budget of the first stage: how long the state's control has been held
+        // (the last plan's piece in force; one period on a cold start)
+        let period = self.settings.mpc.update_period;
+        let held = self
+            .prev_t0
+            .filter(|_| !cold)
+            .and_then(|p| held_in(&self.last_plan, input.t0 - p))
+            .unwrap_or(period);
         let t_end = self.horizon_end(cold, input.t0, &s, &target);
         let Some(mpc) = self.mpc.as_mut() else {
             unreachable!("built above");
@@ -245,7 +274,7 @@ impl Replanner for BarrierReplanner {
             mpc.reset();
         }
         mpc.set_world(&target, input.obstacles);
-        let rep = mpc.step(&s, input.t0, (s.v, s.omega), t_end);
+        let rep = mpc.step(&s, input.t0, (s.v, s.omega), held, t_end);
         self.prev_t0 = Some(input.t0);
         if self.settings.mpc.objective == Objective::Intercept {
             self.t_end = input.t0 + rep.horizon;
@@ -272,13 +301,14 @@ impl Replanner for BarrierReplanner {
             }
             out
         } else {
-            self.braking_plan(&s)
+            self.braking_plan(&s, held)
         };
         let t_intercept =
             (rep.feasible && rep.terminal_error <= self.capture_radius).then_some(rep.horizon);
         if self.record {
             self.history.push((input.t0, rep));
         }
+        self.last_plan.clone_from(&trajectory);
         Ok(Replan {
             status: if rep.feasible {
                 "solved"
