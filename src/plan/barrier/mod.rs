@@ -36,7 +36,7 @@
 //! Options (all optional): `speed_barrier` (`"box"`), `update_period` (s, 0.1),
 //! `horizon_steps` (24), `sqp_iterations` (1 per warm step), `influence_distance` (m,
 //! default `2·v_max/ω_max` clamped to [0.3, 3]), `terminal_weight` (20),
-//! `obstacle_slots` (8: linearised obstacle constraints on the nearest obstacles of each
+//! `obstacle_slots` (3: linearised obstacle constraints on the nearest obstacles of each
 //! node), `warm_start` (true), `cruise_speed_fraction` (0.8), `time_limit` (s, 60),
 //! `capture_radius`.
 
@@ -101,7 +101,7 @@ impl BarrierSettings {
             terminal_weight: o.f64_in("terminal_weight", 20.0, 0.0, 1e6)?,
             terminal_width: scene.capture_radius,
             sqp_iterations: o.usize_in("sqp_iterations", 1, 1, 50)?,
-            obstacle_slots: o.usize_in("obstacle_slots", 8, 0, 16)?,
+            obstacle_slots: o.usize_in("obstacle_slots", 3, 0, 16)?,
             warm_start: o.bool_or("warm_start", true)?,
             reuse_workspace: true,
             qp: QpSettings::default(),

@@ -133,7 +133,7 @@ impl Default for MpcConfig {
             terminal_weight: 20.0,
             terminal_width: 0.05,
             sqp_iterations: 1,
-            obstacle_slots: 8,
+            obstacle_slots: 3,
             warm_start: true,
             reuse_workspace: true,
             qp: QpSettings::default(),
@@ -449,6 +449,10 @@ pub struct BarrierMpc {
     rate0: f64,
     /// Quadratic terminal weight of the free-time objective (module doc).
     kappa: f64,
+    /// Lower bound on the free horizon end (s from the step's start): the earliest
+    /// meeting of a point at `v_max`, less the capture width. Keeps the step from the
+    /// degenerate "give up" optimum of a soft terminal penalty (stop, shrink `T`).
+    t_lb: f64,
     trust: f64,
     layout: Layout,
     ws: QpWorkspace,
@@ -507,6 +511,7 @@ impl BarrierMpc {
             prev_t0: None,
             rate0: cfg.update_period,
             kappa: 0.0,
+            t_lb: 0.0,
             trust: 0.5,
             layout,
             ws,
@@ -844,7 +849,11 @@ impl BarrierMpc {
         true
     }
 
-    fn guidance_seed(&mut self, offset: f64, aim: Vec2, speed: f64) {
+    /// A guidance rollout toward `aim` at `speed`, heading `offset` (rad) off the line of
+    /// sight over the first half; with `turn_first`, turning in place while the heading
+    /// error exceeds 0.3 rad (a target behind: from rest the linearised dynamics
+    /// cannot turn the path).
+    fn guidance_seed(&mut self, offset: f64, aim: Vec2, speed: f64, turn_first: bool) {
         let n = self.cfg.horizon_steps;
         let mut s = self.x0;
         let mut prev = self.u_prev;
@@ -854,8 +863,13 @@ impl BarrierMpc {
             let bearing = d.y.atan2(d.x);
             let err = wrap_angle(bearing + off - s.theta);
             let w = err / self.h[k].max(0.3);
+            let run = if turn_first && err.abs() > 0.3 {
+                0.0
+            } else {
+                speed
+            };
             let (v, w) = self.limits.clamp_with_rates(
-                speed,
+                run,
                 w.clamp(-0.95 * self.limits.omega_max, 0.95 * self.limits.omega_max),
                 prev.0,
                 prev.1,
@@ -919,6 +933,13 @@ impl BarrierMpc {
         if !warm {
             self.set_horizon(t_end);
         }
+        self.t_lb = if self.free_time() {
+            let vm = self.limits.v_max;
+            earliest_meeting(state.position(), vm, &self.target, 0.0, self.cfg.max_horizon)
+                .map_or(0.0, |t| (0.98 * t - self.cfg.terminal_width / vm).max(0.0))
+        } else {
+            0.0
+        };
         self.kappa = if self.free_time() {
             (self.w.wd * self.h.iter().sum::<f64>()).max(
                 KAPPA_SHARE * self.cfg.terminal_weight * self.w.wd
@@ -939,16 +960,18 @@ impl BarrierMpc {
                 Some(tm) => self.target.position(tm),
                 None => self.target.position(t_n),
             };
-            const OFFSETS: [(f64, &str); 5] = [
-                (0.0, "guide+0.0"),
-                (0.5, "guide+0.5"),
-                (-0.5, "guide-0.5"),
-                (1.0, "guide+1.0"),
-                (-1.0, "guide-1.0"),
+            const OFFSETS: [(f64, &str, &str); 5] = [
+                (0.0, "guide+0.0", "turn+0.0"),
+                (0.5, "guide+0.5", "turn+0.5"),
+                (-0.5, "guide-0.5", "turn-0.5"),
+                (1.0, "guide+1.0", "turn+1.0"),
+                (-1.0, "guide-1.0", "turn-1.0"),
             ];
-            for (off, name) in OFFSETS {
-                self.guidance_seed(off, aim, 0.8 * vm);
+            for (off, name, turn_name) in OFFSETS {
+                self.guidance_seed(off, aim, 0.8 * vm, false);
                 self.try_seed(name, &mut best);
+                self.guidance_seed(off, aim, 0.8 * vm, true);
+                self.try_seed(turn_name, &mut best);
             }
             self.u_seed.iter_mut().for_each(|c| *c = (0.0, 0.0));
             self.try_seed("stop", &mut best);
@@ -1296,7 +1319,10 @@ impl BarrierMpc {
         let (s_lo, s_hi) = if free && scaled > 0.0 {
             let floor = self.cfg.min_stage.min(self.cfg.update_period);
             let shortest = self.h[1..].iter().copied().fold(f64::INFINITY, f64::min);
-            let lo = (floor / shortest - 1.0).max(-SIGMA_STEP * tr).min(0.0);
+            let lo = (floor / shortest - 1.0)
+                .max((self.t_lb - self.h[0]) / scaled - 1.0)
+                .max(-SIGMA_STEP * tr)
+                .min(0.0);
             let hi = ((self.cfg.max_horizon - self.h[0]) / scaled - 1.0)
                 .min(SIGMA_STEP * tr)
                 .max(0.0);

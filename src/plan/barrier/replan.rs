@@ -60,6 +60,40 @@ fn knots_clear(xs: &[State], h: &[f64], obstacles: &[crate::model::Obstacle]) ->
     })
 }
 
+/// Whether the first `period` seconds of the plan (`u`, stages `h`, from `x0`) stay
+/// outside every true obstacle boundary, on sub-samples at most 1 cm of relative motion
+/// apart.
+fn period_clear(
+    x0: &State,
+    u: &[(f64, f64)],
+    h: &[f64],
+    period: f64,
+    obstacles: &[crate::model::Obstacle],
+) -> bool {
+    let speed = obstacles
+        .iter()
+        .map(|o| o.velocity().norm())
+        .fold(0.0, f64::max);
+    let (mut s, mut t) = (*x0, 0.0);
+    for (&(v, w), &hk) in u.iter().zip(h) {
+        if t >= period - 1e-12 {
+            break;
+        }
+        let span = hk.min(period - t);
+        let m = (((v.abs() + speed) * span / 0.01).ceil() as usize).clamp(1, 1000);
+        for i in 1..=m {
+            let dt = span * i as f64 / m as f64;
+            let p = exact_step(&s, v, w, dt).position();
+            if obstacles.iter().any(|o| o.boundary_distance(p, t + dt) <= 0.0) {
+                return false;
+            }
+        }
+        s = exact_step(&s, v, w, hk);
+        t += hk;
+    }
+    true
+}
+
 /// How long the control in force `shift` seconds into `plan` (a returned plan, `t`
 /// from its start) has been held: since the start of its piece, or `shift` in the
 /// first piece (the control may have changed at the plan's start), or since the
@@ -279,11 +313,13 @@ impl Replanner for BarrierReplanner {
         if self.settings.mpc.objective == Objective::Intercept {
             self.t_end = input.t0 + rep.horizon;
         }
-        // Not strictly feasible (a knot in a buffer): the plan is still flown when its
-        // first period is clear of the buffered circles and no knot is inside a true
-        // boundary; otherwise the step brakes.
+        // Not strictly feasible (a knot in a buffer, e.g. a moving obstacle came
+        // close): the relaxed plan, which pushes out of the buffers, is still flown when
+        // its first period stays outside the true boundaries and no knot is inside one
+        // (braking in front of a moving obstacle would not avoid it); otherwise the step
+        // brakes.
         let usable = rep.feasible
-            || (mpc.applied_period_clear()
+            || (period_clear(&s, mpc.controls(), mpc.stages(), period, input.obstacles)
                 && knots_clear(mpc.states(), mpc.stages(), input.obstacles));
         let trajectory = if usable {
             let (u, xs, h) = (mpc.controls(), mpc.states(), mpc.stages());
