@@ -188,21 +188,28 @@ fn bad_options_are_rejected_with_the_field_named() {
     assert_eq!(plan(&nan).unwrap_err().field, "obstacles[0].y");
 }
 
-/// Random scenes of 3–8 discs (about half moving, some turning targets): the closed
-/// loop intercepts without a collision on at least 8 of 12 (measured: 9 of 12), every
-/// run passes the independent check, and no step's plan ends inside a disc unreported.
+/// Random scenes of 3–8 discs (about half moving, some turning targets): no run
+/// collides, at least 11 of 12 intercept (measured: 11; the twelfth, a target behind a
+/// cluster of seven discs, times out without collision), and every run passes the
+/// independent check.
 #[test]
 fn random_scenes_are_intercepted_without_collision() {
     let reqs = barrier_scenes::random_scenes(12, 0x0ba5_5e12, r#""time_limit": 30"#);
-    let mut ok = 0;
+    let (mut ok, mut collided_runs) = (0, 0);
     for (i, req) in reqs.iter().enumerate() {
         let r = plan(req).unwrap();
         let collided = r.status == "collided";
+        eprintln!(
+            "scene {i}: {} T {:?} clearance {:?} braking steps {}",
+            r.status, r.metrics.t_intercept, r.metrics.min_clearance, r.solver["braking_steps"]
+        );
         independent_check(req, &r, collided).unwrap_or_else(|e| panic!("scene {i}: {e}"));
+        collided_runs += usize::from(collided || r.metrics.collisions > 0);
         if r.status == "intercepted" && r.metrics.collisions == 0 {
             ok += 1;
         }
     }
+    assert_eq!(collided_runs, 0, "runs with a collision");
     assert!(
         ok >= 11,
         "{ok} of {} intercepted collision-free",
@@ -269,4 +276,31 @@ proptest! {
         }
         prop_assert!(["intercepted", "timeout", "collided"].contains(&r.status.as_str()));
     }
+}
+
+
+/// The success rate on the randomised scenes of [`case`] (drawn by the same seeded
+/// runner): no run collides and at least 38 of 40 intercept (measured: 39; one
+/// timeout).
+#[test]
+fn randomised_scenes_success_rate() {
+    use proptest::strategy::ValueTree;
+    use proptest::test_runner::TestRunner;
+    let mut runner = TestRunner::new(Config {
+        rng_seed: RngSeed::Fixed(0x0ba5_5e13),
+        failure_persistence: None,
+        ..Config::default()
+    });
+    let (mut intercepted, mut collided) = (0, 0);
+    let total = 40;
+    for i in 0..total {
+        let req = case().new_tree(&mut runner).unwrap().current();
+        let r = plan(&req).unwrap();
+        eprintln!("case {i}: {} T {:?}", r.status, r.metrics.t_intercept);
+        collided += usize::from(r.status == "collided" || r.metrics.collisions > 0);
+        intercepted += usize::from(r.status == "intercepted");
+    }
+    eprintln!("intercepted {intercepted} of {total}, collided {collided}");
+    assert_eq!(collided, 0, "runs with a collision");
+    assert!(intercepted >= 38, "{intercepted} of {total} intercepted");
 }

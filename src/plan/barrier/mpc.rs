@@ -33,8 +33,13 @@
 //! ending at the previous step's horizon end and are scaled by one decision variable
 //! `σ`: `h_k = σ ĥ_k`. The QP linearises the dynamics, the node times (moving target
 //! and obstacles) and the time term in `σ`, so `T` is optimised with the controls
-//! (intercept objective). In the thesis objective `σ = 1` and `T` is the caller's
-//! predicted intercept.
+//! (intercept objective); the Gauss–Newton model keeps the coupling of every node's
+//! position with `σ` (through the moving target and obstacles) — without it the model
+//! is flat along the valley "arrive later, drive slower" and one iteration per step
+//! stalls short of the optimal `T`. `T` is bounded below by the earliest meeting of a
+//! point at `v_max` (less the capture width), which rules out the degenerate optimum
+//! of a soft terminal penalty (stand still and shrink `T`). In the thesis objective
+//! `σ = 1` and `T` is the caller's predicted intercept.
 //!
 //! **Real-time iteration.** A step starts from the previous solution shifted in time
 //! (intercept objective: exactly — the elapsed stages dropped, the longest split back to
@@ -48,7 +53,8 @@
 //! since the distance is convex), and line-search on the *true* cost, in which a knot
 //! inside a representative circle, or a sub-sample of the applied first period inside
 //! one, costs `+∞`. When the shifted solution is not strictly feasible the step also
-//! scores guidance rollouts toward the predicted meeting point and runs twice the
+//! scores guidance rollouts toward the predicted meeting point (driving off at once,
+//! or first turning in place, at five heading offsets) and runs twice the
 //! iterations; a cold start (no previous solution: the one-off initial solve) four
 //! times. When no
 //! strictly feasible iterate is found (a moving obstacle
