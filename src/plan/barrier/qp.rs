@@ -304,7 +304,11 @@ mod tests {
         let a0 = ap.add(0, 0);
         let a1 = ap.add(0, 1);
         let a2 = ap.add(1, 0);
-        let mut ws = QpWorkspace::new(2, 1, 1, &pp, &ap, true, QpSettings::default());
+        let tight = QpSettings {
+            tolerance: 1e-9,
+            ..QpSettings::default()
+        };
+        let mut ws = QpWorkspace::new(2, 1, 1, &pp, &ap, true, tight);
         ws.p_vals[p0] = 1.0;
         ws.p_vals[p1] = 1.0;
         ws.q.copy_from_slice(&[-1.0, -1.0]);
