@@ -278,7 +278,6 @@ proptest! {
     }
 }
 
-
 /// The success rate on the randomised scenes of [`case`] (drawn by the same seeded
 /// runner): no run collides and at least 38 of 40 intercept (measured: 39; one
 /// timeout).

@@ -932,7 +932,11 @@ impl BarrierMpc {
         let n = self.cfg.horizon_steps;
         self.x0 = *state;
         self.u_prev = self.limits.clamp(u_prev.0, u_prev.1);
-        self.rate0 = if held.is_finite() { held.max(1e-9) } else { self.cfg.update_period };
+        self.rate0 = if held.is_finite() {
+            held.max(1e-9)
+        } else {
+            self.cfg.update_period
+        };
         let mut best: Option<(Merit, f64, &'static str)> = None;
         let fixed_end = (!self.free_time()).then_some(t_end);
         let warm = self.cfg.warm_start && self.shift_previous(t0, fixed_end);
@@ -941,8 +945,14 @@ impl BarrierMpc {
         }
         self.t_lb = if self.free_time() {
             let vm = self.limits.v_max;
-            earliest_meeting(state.position(), vm, &self.target, 0.0, self.cfg.max_horizon)
-                .map_or(0.0, |t| (0.98 * t - self.cfg.terminal_width / vm).max(0.0))
+            earliest_meeting(
+                state.position(),
+                vm,
+                &self.target,
+                0.0,
+                self.cfg.max_horizon,
+            )
+            .map_or(0.0, |t| (0.98 * t - self.cfg.terminal_width / vm).max(0.0))
         } else {
             0.0
         };

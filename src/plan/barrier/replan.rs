@@ -84,7 +84,10 @@ fn period_clear(
         for i in 1..=m {
             let dt = span * i as f64 / m as f64;
             let p = exact_step(&s, v, w, dt).position();
-            if obstacles.iter().any(|o| o.boundary_distance(p, t + dt) <= 0.0) {
+            if obstacles
+                .iter()
+                .any(|o| o.boundary_distance(p, t + dt) <= 0.0)
+            {
                 return false;
             }
         }
