@@ -93,6 +93,7 @@ pub fn replanner(kind: PlannerKind, scene: &Scene) -> Result<Box<dyn Replanner>,
     let inner: Box<dyn Replanner> = match kind {
         PlannerKind::Intercept => Box::new(intercept::InterceptReplanner::new(scene)?),
         PlannerKind::Decoupled => Box::new(decoupled::DecoupledReplanner::new(scene)?),
+        PlannerKind::Barrier => Box::new(super::barrier::BarrierReplanner::new(scene)?),
         _ => Box::new(OneShot::new(kind, scene)),
     };
     Ok(match budget {
