@@ -683,7 +683,8 @@ async fn a_subscriber_that_stops_reading_does_not_stall_the_fleet() {
         .open()
         .await
         .unwrap();
-    let log: Arc<Mutex<HashMap<String, Vec<(u64, String, std::time::Instant)>>>> = Arc::default();
+    type PlanLog = HashMap<String, Vec<(u64, String, std::time::Instant)>>;
+    let log: Arc<Mutex<PlanLog>> = Arc::default();
     let l = log.clone();
     let _plans = fleet
         .declare_subscriber("pursuit/vehicles/*/plan")

@@ -457,6 +457,7 @@ fn spawn_vehicle_worker(
 }
 
 /// The query's payload, refused `413 payload-too-large` beyond `max` bytes.
+#[allow(clippy::result_large_err)] // the contract's problem type, by value as elsewhere
 fn query_body(query: &::zenoh::query::Query, max: usize) -> Result<Vec<u8>, Problem> {
     let Some(p) = query.payload() else {
         return Ok(Vec::new());
