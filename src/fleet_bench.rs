@@ -25,6 +25,7 @@
 //!   total (observation received → plan put), as means over the window, and the replan
 //!   outcomes (`ok`, `expired` in the queue, `deadline-exceeded`, `overloaded`).
 
+use crate::demo::tempfile_dir;
 use crate::model::{Obstacle, State, TargetMotion};
 use crate::service::zenoh::{free_loopback_port, Keys, ZenohSettings, DEFAULT_PREFIX};
 use crate::sim::SimParams;
@@ -640,28 +641,6 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
 
 fn vehicle_id(k: usize) -> String {
     format!("fleet-{k:05}")
-}
-
-/// A temporary directory, removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn path(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-fn tempfile_dir() -> anyhow::Result<TempDir> {
-    let nonce: u64 = rand::random();
-    let dir = std::env::temp_dir().join(format!("pursuit-fleet-{}-{nonce:x}", std::process::id()));
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    Ok(TempDir(dir))
 }
 
 /// `pursuit bench fleet`: runs the bench and prints its table (or JSON).

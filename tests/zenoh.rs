@@ -35,9 +35,14 @@ struct Harness {
 
 impl Harness {
     async fn start() -> Self {
-        let service = Service::open(ServiceConfig::default()).await.unwrap();
         let port = free_loopback_port().unwrap();
-        let service_session = ZenohSettings::loopback_listener(port).open().await.unwrap();
+        Self::start_on(port, ZenohSettings::loopback_listener(port)).await
+    }
+
+    /// The service on a session opened from `settings`, which listen on `port`.
+    async fn start_on(port: u16, settings: ZenohSettings) -> Self {
+        let service = Service::open(ServiceConfig::default()).await.unwrap();
+        let service_session = settings.open().await.unwrap();
         let (stop, mut rx) = tokio::sync::watch::channel(false);
         let task = {
             let (s, svc) = (service_session.clone(), service.clone());
@@ -633,22 +638,12 @@ async fn stallable_relay(
 async fn a_subscriber_that_stops_reading_does_not_stall_the_fleet() {
     use std::collections::HashMap;
     use std::sync::{Arc, Mutex};
-    let service = Service::open(ServiceConfig::default()).await.unwrap();
     let port = free_loopback_port().unwrap();
     let mut settings = ZenohSettings::loopback_listener(port);
     // A small send buffer: a link that stops reading backs up within moments.
     settings.listen = vec![format!("tcp/127.0.0.1:{port}#so_sndbuf=8192")];
-    let service_session = settings.open().await.unwrap();
-    let (stop, mut rx) = tokio::sync::watch::channel(false);
-    let task = {
-        let (s, svc) = (service_session.clone(), service.clone());
-        tokio::spawn(async move {
-            serve(&s, "pursuit", svc, async move {
-                let _ = rx.wait_for(|v| *v).await;
-            })
-            .await
-        })
-    };
+    let h = Harness::start_on(port, settings).await;
+    let service = h.service.clone();
     let ids = ["slow-a", "slow-b", "slow-c"];
     for id in ids {
         let body = json!({"limits": {"v_max": 1.0, "omega_max": 2.0}, "planner": "potential",
@@ -778,10 +773,7 @@ async fn a_subscriber_that_stops_reading_does_not_stall_the_fleet() {
     for t in tasks {
         t.abort();
     }
-    service.shutdown().await;
-    let _ = stop.send(true);
-    task.await.unwrap().unwrap();
     let _ = fleet.close().await;
     let _ = slow.close().await;
-    service_session.close().await.unwrap();
+    h.stop().await;
 }
