@@ -18,6 +18,7 @@ fn bridge(robot: std::net::SocketAddr, params: &SimParams) -> UdpRobot {
         geometry: params.geometry,
         timeout_ms: 150,
         camera: None,
+        camera_source: None,
     })
     .unwrap()
 }
