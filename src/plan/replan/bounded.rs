@@ -211,7 +211,7 @@ fn rebase(traj: &[TrajectoryPoint], shift: f64) -> Option<Vec<TrajectoryPoint>> 
     head.mode = seg.mode;
     let mut out = vec![head];
     out.extend(traj.iter().filter(|p| p.t > shift + 1e-9).map(|p| {
-        let mut q = p.clone();
+        let mut q = *p;
         q.t -= shift;
         q
     }));
@@ -274,15 +274,17 @@ impl Replanner for Bounded {
             obstacles: input.obstacles.to_vec(),
         });
         loop {
-            let carry = self.carried(input);
-            let wait = if carry.is_some() {
-                match self.budget.checked_sub(started.elapsed()) {
-                    Some(w) => w,
-                    None => return Ok(carry.expect("checked")),
-                }
-            } else {
+            let mut carry = self.carried(input);
+            let wait = match carry.take() {
+                Some(c) => match self.budget.checked_sub(started.elapsed()) {
+                    Some(w) => {
+                        carry = Some(c);
+                        w
+                    }
+                    None => return Ok(c),
+                },
                 // nothing to carry: wait for the solve, as the wrapped replanner would
-                Duration::from_secs(3600)
+                None => Duration::from_secs(3600),
             };
             match self.answers.recv_timeout(wait) {
                 Ok(a) => {
