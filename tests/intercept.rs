@@ -479,6 +479,19 @@ fn tight(p: &InterceptProblem) -> InterceptSolution {
     solve(&q).unwrap()
 }
 
+/// Asserts that `s` is within 0.1 % of the tight solve `t` in T and cost; returns s's T.
+fn assert_matches_tight(name: &str, s: &InterceptSolution, t: &InterceptSolution) -> f64 {
+    let (ts, tt) = (s.t_intercept.unwrap(), t.t_intercept.unwrap());
+    assert!(rel(ts, tt) < 1e-3, "{name}: T {ts} vs tight {tt}");
+    assert!(
+        rel(s.cost.total, t.cost.total) < 1e-3,
+        "{name}: cost {} vs tight {}",
+        s.cost.total,
+        t.cost.total
+    );
+    ts
+}
+
 fn rel(a: f64, b: f64) -> f64 {
     (a - b).abs() / b.abs().max(1e-12)
 }
@@ -501,14 +514,7 @@ fn warm_replans_match_a_tight_cold_solve() {
             warm_accepted += 1;
         }
         let t = tight(&w.problem);
-        let (ts, tt) = (s.t_intercept.unwrap(), t.t_intercept.unwrap());
-        assert!(rel(ts, tt) < 1e-3, "{name}: T {ts} vs tight {tt}");
-        assert!(
-            rel(s.cost.total, t.cost.total) < 1e-3,
-            "{name}: cost {} vs tight {}",
-            s.cost.total,
-            t.cost.total
-        );
+        let ts = assert_matches_tight(name, &s, &t);
         // A fixed horizon shrinks with the time since the first replan.
         if let Some(h) = p.horizon {
             assert!((ts - (h - 0.1)).abs() < 1e-9, "{name}: T {ts}, horizon {h}");
@@ -539,14 +545,7 @@ fn random_cases_polish_and_match_a_tight_cold_solve() {
         }
         polished += 1;
         let t = tight(p);
-        let (ts, tt) = (s.t_intercept.unwrap(), t.t_intercept.unwrap());
-        assert!(rel(ts, tt) < 1e-3, "{name}: T {ts} vs tight {tt}");
-        assert!(
-            rel(s.cost.total, t.cost.total) < 1e-3,
-            "{name}: cost {} vs tight {}",
-            s.cost.total,
-            t.cost.total
-        );
+        assert_matches_tight(name, &s, &t);
     }
     eprintln!("polished {polished}/{}", cases.len());
     assert!(
