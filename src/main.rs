@@ -1,5 +1,5 @@
 //! The `pursuit` command line: `plan`, `intercept`, `study`, `serve`, `demo`,
-//! `healthcheck`.
+//! `bench fleet`, `healthcheck`.
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
@@ -50,6 +50,9 @@ enum Command {
     /// End-to-end demo: in-process service and Zenoh peer, a simulated vehicle
     /// intercepting a target in closed loop.
     Demo(pursuit::demo::DemoArgs),
+    /// Benchmarks of the running system.
+    #[command(subcommand)]
+    Bench(BenchCommand),
     /// Exit 0 when the local service answers `GET /livez` with 200 (the container
     /// image's healthcheck; needs no curl). An unspecified address (0.0.0.0, ::)
     /// means the loopback address of its family.
@@ -61,6 +64,14 @@ enum Command {
         #[arg(long, value_name = "SECONDS", default_value_t = 2.0)]
         timeout: f64,
     },
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// N simulated vehicles in closed loop over real Zenoh against `pursuit serve` in
+    /// its own process; prints plans per vehicle per second, latencies, CPU, memory and
+    /// where the replan time goes.
+    Fleet(pursuit::fleet_bench::FleetBenchArgs),
 }
 
 fn read_request(path: &Path) -> anyhow::Result<Vec<u8>> {
@@ -158,8 +169,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 }
             }
         }
-        Command::Serve(args) => pursuit::service::config::run(*args)?,
+        Command::Serve(args) => pursuit::service::server::run(*args)?,
         Command::Demo(args) => pursuit::demo::run(args)?,
+        Command::Bench(BenchCommand::Fleet(args)) => pursuit::fleet_bench::run(args)?,
         Command::Healthcheck { http, timeout } => {
             let timeout = Duration::try_from_secs_f64(timeout)
                 .ok()
