@@ -115,6 +115,20 @@ fn healthcheck(mut addr: SocketAddr, timeout: Duration) -> anyhow::Result<()> {
     }
 }
 
+/// Writes `text` and a newline to stdout. A closed stdout (`pursuit plan … | head`)
+/// ends the output quietly instead of panicking as `println!` does.
+///
+/// # Errors
+/// Any write error other than a broken pipe.
+fn print_out(text: &str) -> anyhow::Result<()> {
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    match writeln!(out, "{text}").and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+        _ => Ok(()),
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(cli) {
@@ -135,7 +149,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 Err(p) => return Ok(fail(&p)),
             };
             match pursuit::plan::plan(&req) {
-                Ok(resp) => println!("{}", serde_json::to_string_pretty(&resp)?),
+                Ok(resp) => print_out(&serde_json::to_string_pretty(&resp)?)?,
                 Err(e) => return Ok(fail(&Problem::from_validation(&e))),
             }
         }
@@ -146,17 +160,17 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 Err(p) => return Ok(fail(&p)),
             };
             match pursuit::plan::intercept::intercept_time(&req) {
-                Ok(resp) => println!("{}", serde_json::to_string_pretty(&resp)?),
+                Ok(resp) => print_out(&serde_json::to_string_pretty(&resp)?)?,
                 Err(e) => return Ok(fail(&Problem::from_validation(&e))),
             }
         }
         Command::Study { name, json, out } => {
             let output = pursuit::study::run(&name)?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&output.json_rows())?);
+                print_out(&serde_json::to_string_pretty(&output.json_rows())?)?;
             } else {
                 for t in &output.tables {
-                    println!("{}", t.render());
+                    print_out(&t.render())?;
                 }
             }
             if let Some(dir) = out {

@@ -127,18 +127,21 @@ pub fn solve_problem(f: &SolveFailure, deadline: Duration) -> Problem {
     }
 }
 
-/// Nice value (Linux thread priority, higher = lower priority) of the replan workers:
-/// observation intake, link liveness and publishing (the async runtime, nice 0) come
-/// first when every core solves.
+/// Nice increment (Linux thread priority, higher = lower priority) of the replan
+/// workers over the process's own nice value: observation intake, link liveness and
+/// publishing (the async runtime) come first when every core solves.
 pub const REPLAN_NICE: i32 = 5;
-/// Nice value of one-shot solves (`POST /v1/plan`, `intercept-time`): below replans.
+/// Nice increment of one-shot solves (`POST /v1/plan`, `intercept-time`): below
+/// replans.
 pub const ONE_SHOT_NICE: i32 = 10;
-/// Nice value a replan solve is demoted to once past its deadline (its slot has gone
-/// to a fresh worker; it runs on only until the planner returns).
+/// Nice increment a replan solve is demoted to once past its deadline (its slot has
+/// gone to a fresh worker; it runs on only until the planner returns).
 pub const OVERDUE_NICE: i32 = 19;
 
-/// Sets the calling thread's nice value (Linux: per thread). Best effort: ignored
-/// where unsupported or refused.
+/// Sets the calling thread's nice value to the process's nice value (that of its main
+/// thread, read once) plus `nice`, capped at 19 (Linux: per thread). Relative, so a
+/// service started under `nice` keeps the same order among its threads. Best effort:
+/// ignored where unsupported or refused.
 pub fn set_thread_nice(nice: i32) {
     #[cfg(target_os = "linux")]
     set_nice_of(current_tid(), nice);
@@ -152,14 +155,26 @@ fn current_tid() -> i32 {
     unsafe { libc::gettid() }
 }
 
+/// The process's nice value (its main thread's), read on first use.
+#[cfg(target_os = "linux")]
+fn process_nice() -> i32 {
+    static BASE: std::sync::OnceLock<i32> = std::sync::OnceLock::new();
+    *BASE.get_or_init(|| {
+        // SAFETY: getpid and getpriority have no preconditions; -1 is also a valid
+        // nice value, so errno is not consulted (a failure reads as -1, harmless).
+        unsafe { libc::getpriority(libc::PRIO_PROCESS, libc::getpid() as libc::id_t) }
+    })
+}
+
 #[cfg(target_os = "linux")]
 fn set_nice_of(tid: i32, nice: i32) {
     if tid <= 0 {
         return;
     }
+    let value = (process_nice() + nice).min(19);
     // SAFETY: setpriority on a thread id of this process; errors are ignored.
     unsafe {
-        libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, nice);
+        libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, value);
     }
 }
 

@@ -153,7 +153,15 @@ where
     let session = settings.open().await?;
     tracing::info!(zid = %session.zid(), prefix = %settings.prefix, epoch = signer.epoch(), signed = signer.signs(), "Zenoh session open");
     let publishers = settings.publishers.unwrap_or(DEFAULT_PUBLISHERS);
-    let result = serve_with(&session, &settings.prefix, service, signer, shutdown, publishers).await;
+    let result = serve_with(
+        &session,
+        &settings.prefix,
+        service,
+        signer,
+        shutdown,
+        publishers,
+    )
+    .await;
     if let Err(e) = session.close().await {
         tracing::warn!("closing the Zenoh session: {e}");
     }
@@ -196,7 +204,15 @@ pub async fn serve_signed<F>(
 where
     F: Future<Output = ()> + Send,
 {
-    serve_with(session, prefix, service, signer, shutdown, DEFAULT_PUBLISHERS).await
+    serve_with(
+        session,
+        prefix,
+        service,
+        signer,
+        shutdown,
+        DEFAULT_PUBLISHERS,
+    )
+    .await
 }
 
 /// [`serve_signed`] with `publisher_threads` Zenoh publisher threads.
