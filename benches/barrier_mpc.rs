@@ -21,7 +21,9 @@
 //! obstacle barrier weight lowered to 1e-3 so that the obstacles act as constraints),
 //! from the cold start's seeds (five heading offsets, stop).
 //!
-//! Run: `cargo bench --bench barrier_mpc` (release).
+//! Run: `cargo bench --bench barrier_mpc` (release). `-- profile` runs only pursuit's
+//! steps at N = 24 on the first 5 scenes (no OpEn, no reference): the workload for
+//! `valgrind --tool=callgrind`.
 
 // index loops over stages, states and controls read as the formulas they implement
 #![allow(clippy::needless_range_loop)]
@@ -32,7 +34,7 @@ use optimization_engine::{Problem, SolverError};
 use pursuit::model::unicycle::exact_step;
 use pursuit::model::{Limits, Obstacle, State, TargetMotion, Vec2};
 use pursuit::plan::barrier::mpc::arc_terms;
-use pursuit::plan::barrier::{BarrierMpc, MpcConfig};
+use pursuit::plan::barrier::{BarrierMpc, MpcConfig, QpSettings};
 use pursuit::plan::{plan, Weights};
 use pursuit::wire::PlanRequest;
 
@@ -268,6 +270,47 @@ impl OpenMpc {
     }
 }
 
+/// CPU time of the calling thread (s): with the machine loaded, wall-clock tails
+/// measure the scheduler, this measures the solver.
+#[cfg(target_os = "linux")]
+fn thread_cpu_time() -> f64 {
+    #[repr(C)]
+    struct Timespec {
+        tv_sec: i64,
+        tv_nsec: i64,
+    }
+    extern "C" {
+        fn clock_gettime(clock: i32, tp: *mut Timespec) -> i32;
+    }
+    const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+    let mut ts = Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec (64-bit Linux layout).
+    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc == 0 {
+        ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+    } else {
+        f64::NAN
+    }
+}
+
+/// Without a thread CPU clock: NaN (the CPU columns then read NaN).
+#[cfg(not(target_os = "linux"))]
+fn thread_cpu_time() -> f64 {
+    f64::NAN
+}
+
+/// Wall-clock and thread-CPU milliseconds of `f`.
+fn timed<R>(f: impl FnOnce() -> R) -> (R, f64, f64) {
+    let cpu = thread_cpu_time();
+    let clock = Instant::now();
+    let r = f();
+    let ms = clock.elapsed().as_secs_f64() * 1e3;
+    (r, ms, (thread_cpu_time() - cpu) * 1e3)
+}
+
 fn quantile(xs: &mut [f64], q: f64) -> f64 {
     xs.sort_by(|a, b| a.total_cmp(b));
     if xs.is_empty() {
@@ -279,6 +322,7 @@ fn quantile(xs: &mut [f64], q: f64) -> f64 {
 #[derive(Default)]
 struct Tally {
     ms: Vec<f64>,
+    cpu_ms: Vec<f64>,
     knots: usize,
     plans_inside: usize,
     deepest: f64,
@@ -286,8 +330,9 @@ struct Tally {
 }
 
 impl Tally {
-    fn add(&mut self, ms: f64, (k, d): (usize, f64)) {
+    fn add(&mut self, (ms, cpu_ms): (f64, f64), (k, d): (usize, f64)) {
         self.ms.push(ms);
+        self.cpu_ms.push(cpu_ms);
         self.knots += k;
         self.plans_inside += usize::from(k > 0);
         self.deepest = self.deepest.max(d);
@@ -295,16 +340,36 @@ impl Tally {
     }
 }
 
-/// Closed loop of pursuit's MPC with OpEn solved beside it at every step.
-fn side_by_side(cases: &[Case], n: usize) -> (Tally, Tally, usize) {
+/// What a closed loop of pursuit's steps did besides its timings.
+#[derive(Default)]
+struct LoopStats {
+    /// Steps without a strictly feasible iterate (the bench brakes).
+    braking: usize,
+    /// Scenes whose loop reached the capture radius.
+    captured: usize,
+    /// Closed-loop times of the captured scenes (s).
+    t_capture: Vec<f64>,
+    /// Interior-point iterations, summed.
+    qp_iterations: usize,
+}
+
+/// Closed loop of pursuit's MPC (QP settings `qp`) with OpEn solved beside it at every
+/// step when `with_open`.
+fn side_by_side(
+    cases: &[Case],
+    n: usize,
+    qp: QpSettings,
+    with_open: bool,
+) -> (Tally, Tally, LoopStats) {
     let (mut ours, mut open) = (Tally::default(), Tally::default());
-    let mut braking = 0;
+    let mut stats = LoopStats::default();
     let cfg = MpcConfig {
         horizon_steps: n,
         update_period: DT,
         min_stage: 0.01 * DT,
         max_horizon: 60.0,
         terminal_width: CAPTURE,
+        qp,
         ..MpcConfig::default()
     };
     for c in cases {
@@ -324,24 +389,30 @@ fn side_by_side(cases: &[Case], n: usize) -> (Tally, Tally, usize) {
             let target = c.target.shifted(t0);
             let obstacles: Vec<Obstacle> = c.obstacles.iter().map(|o| o.shifted(t0)).collect();
             if (target.position(0.0) - s.position()).norm() <= CAPTURE {
+                stats.captured += 1;
+                stats.t_capture.push(t0);
                 break;
             }
-            let clock = Instant::now();
-            mpc.set_world(&target, &obstacles);
-            let rep = mpc.step(&s, t0, (s.v, s.omega), held, guess);
-            let ms = clock.elapsed().as_secs_f64() * 1e3;
+            let (rep, ms, cpu) = timed(|| {
+                mpc.set_world(&target, &obstacles);
+                mpc.step(&s, t0, (s.v, s.omega), held, guess)
+            });
+            stats.qp_iterations += rep.qp_iterations;
             if rep.feasible {
-                ours.add(ms, knots_inside(mpc.states(), mpc.stages(), &obstacles));
+                ours.add(
+                    (ms, cpu),
+                    knots_inside(mpc.states(), mpc.stages(), &obstacles),
+                );
             } else {
-                ours.add(ms, (0, 0.0));
-                braking += 1;
+                ours.add((ms, cpu), (0, 0.0));
+                stats.braking += 1;
             }
-            let h = mpc.stages().to_vec();
-            let clock = Instant::now();
-            let ok = om.solve(s, &h, &target, &obstacles, DT).is_ok();
-            let ms = clock.elapsed().as_secs_f64() * 1e3;
-            if ok {
-                open.add(ms, knots_inside(&om.xs, &h, &obstacles));
+            if with_open {
+                let h = mpc.stages().to_vec();
+                let (ok, ms, cpu) = timed(|| om.solve(s, &h, &target, &obstacles, DT).is_ok());
+                if ok {
+                    open.add((ms, cpu), knots_inside(&om.xs, &h, &obstacles));
+                }
             }
             if rep.feasible {
                 // fly the plan's first period (it may hold more than one stage)
@@ -364,7 +435,66 @@ fn side_by_side(cases: &[Case], n: usize) -> (Tally, Tally, usize) {
             }
         }
     }
-    (ours, open, braking)
+    (ours, open, stats)
+}
+
+/// Pursuit's steps alone at N = 24 under clarabel settings other than the defaults:
+/// timings beside the loop's outcome (captures, braking steps, knots inside, mean
+/// capture time), each variant one closed loop over the same scenes.
+fn qp_sweep(cases: &[Case]) {
+    let d = QpSettings::default();
+    let variants = [
+        ("default", d),
+        (
+            "tolerance 1e-4",
+            QpSettings {
+                tolerance: 1e-4,
+                ..d
+            },
+        ),
+        (
+            "tolerance 1e-8",
+            QpSettings {
+                tolerance: 1e-8,
+                ..d
+            },
+        ),
+        (
+            "refinement off",
+            QpSettings {
+                refinement_passes: 0,
+                ..d
+            },
+        ),
+        (
+            "equilibration on",
+            QpSettings {
+                equilibrate: true,
+                ..d
+            },
+        ),
+        ("max_iter 15", QpSettings { max_iter: 15, ..d }),
+    ];
+    println!("\n# QP settings (pursuit alone, N = 24, same scenes)\n");
+    println!("| variant | steps | QP iterations / step | p50 ms | p99 ms | CPU p50 ms | CPU p99 ms | captured | mean capture time s | braking steps | knots inside |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    for (name, qp) in variants {
+        let (mut t, _, st) = side_by_side(cases, 24, qp, false);
+        let mean_t = st.t_capture.iter().sum::<f64>() / st.t_capture.len().max(1) as f64;
+        println!(
+            "| {name} | {} | {:.2} | {:.3} | {:.3} | {:.3} | {:.3} | {}/{} | {mean_t:.3} | {} | {} |",
+            t.solves,
+            st.qp_iterations as f64 / t.solves.max(1) as f64,
+            quantile(&mut t.ms, 0.5),
+            quantile(&mut t.ms, 0.99),
+            quantile(&mut t.cpu_ms, 0.5),
+            quantile(&mut t.cpu_ms, 0.99),
+            st.captured,
+            cases.len(),
+            st.braking,
+            t.knots
+        );
+    }
 }
 
 /// Open-loop reference intercept time (s) of `c` among its representative circles.
@@ -394,15 +524,66 @@ fn reference_time(c: &Case) -> Option<f64> {
     (r.feasible && r.terminal_error <= 2.0 * CAPTURE).then_some(r.horizon)
 }
 
+/// Pursuit's steps only (N = 24, first 5 scenes): the callgrind workload.
+fn profile(cases: &[Case]) {
+    let cfg = MpcConfig {
+        horizon_steps: 24,
+        update_period: DT,
+        min_stage: 0.01 * DT,
+        max_horizon: 60.0,
+        terminal_width: CAPTURE,
+        ..MpcConfig::default()
+    };
+    let (mut steps, mut qp) = (0, 0);
+    for c in cases.iter().take(5) {
+        let mut mpc = BarrierMpc::new(
+            cfg,
+            limits(),
+            Weights::default(),
+            c.target,
+            c.obstacles.clone(),
+        );
+        let mut s = c.start;
+        let guess = (c.target.position(0.0) - s.position()).norm() / 0.8;
+        for i in 0..300 {
+            let t0 = i as f64 * DT;
+            let target = c.target.shifted(t0);
+            let obstacles: Vec<Obstacle> = c.obstacles.iter().map(|o| o.shifted(t0)).collect();
+            if (target.position(0.0) - s.position()).norm() <= CAPTURE {
+                break;
+            }
+            mpc.set_world(&target, &obstacles);
+            let rep = mpc.step(&s, t0, (s.v, s.omega), DT, guess);
+            steps += 1;
+            qp += rep.qp_iterations;
+            let (v, w) = if rep.feasible {
+                mpc.controls()[0]
+            } else {
+                (0.0, 0.0)
+            };
+            s.v = v;
+            s.omega = w;
+            s = exact_step(&s, v, w, DT);
+        }
+    }
+    println!("profile: {steps} steps, {qp} QP iterations");
+}
+
 fn main() {
     let scenes = scenes(20, 0x5eed_2026);
+    if std::env::args().any(|a| a == "profile") {
+        let cases: Vec<Case> = scenes.iter().map(|s| s.0.clone()).collect();
+        profile(&cases);
+        return;
+    }
     let cases: Vec<Case> = scenes.iter().map(|s| s.0.clone()).collect();
     println!("# barrier_mpc: 20 random scenes (3–8 discs, half moving, 30 % turning targets)\n");
-    println!("| N | solver | solves | p50 ms | p90 ms | p99 ms | max ms | plans with knots inside | knots inside | deepest m |");
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!("| N | solver | solves | p50 ms | p90 ms | p99 ms | max ms | CPU p50 ms | CPU p99 ms | plans with knots inside | knots inside | deepest m |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     let mut ratios = Vec::new();
     for n in [24, 50] {
-        let (mut ours, mut open, braking) = side_by_side(&cases, n);
+        let (mut ours, mut open, stats) = side_by_side(&cases, n, QpSettings::default(), true);
+        let mut q = Vec::new();
         for (name, t) in [("pursuit", &mut ours), ("OpEn PANOC", &mut open)] {
             let (p50, p90, p99, max) = (
                 quantile(&mut t.ms, 0.5),
@@ -410,26 +591,25 @@ fn main() {
                 quantile(&mut t.ms, 0.99),
                 quantile(&mut t.ms, 1.0),
             );
+            let (c50, c99) = (quantile(&mut t.cpu_ms, 0.5), quantile(&mut t.cpu_ms, 0.99));
             println!(
-                "| {n} | {name} | {} | {p50:.3} | {p90:.3} | {p99:.3} | {max:.3} | {} | {} | {:.3} |",
+                "| {n} | {name} | {} | {p50:.3} | {p90:.3} | {p99:.3} | {max:.3} | {c50:.3} | {c99:.3} | {} | {} | {:.3} |",
                 t.solves, t.plans_inside, t.knots, t.deepest
             );
+            q.push((p50, p99, c50, c99));
         }
-        let p99 = |t: &mut Tally| quantile(&mut t.ms, 0.99);
-        let p50 = |t: &mut Tally| quantile(&mut t.ms, 0.5);
-        ratios.push((
-            n,
-            p50(&mut open) / p50(&mut ours),
-            p99(&mut open) / p99(&mut ours),
-            braking,
-        ));
+        ratios.push((n, q[1].0 / q[0].0, q[1].1 / q[0].1, q[1].3 / q[0].3, stats));
     }
     println!();
-    for (n, r50, r99, braking) in ratios {
+    for (n, r50, r99, c99, stats) in ratios {
         println!(
-            "N = {n}: OpEn/pursuit p50 {r50:.2}, p99 {r99:.2}; pursuit braking steps {braking}"
+            "N = {n}: OpEn/pursuit p50 {r50:.2}, p99 {r99:.2}, CPU p99 {c99:.2}; pursuit braking steps {}, scenes captured {}/{}",
+            stats.braking,
+            stats.captured,
+            cases.len()
         );
     }
+    qp_sweep(&cases);
     println!("\n# closed loop (plan, default options) vs open-loop reference (100 stages)\n");
     println!("| scene | discs | moving | turning | status | T closed loop | T reference | ratio | min clearance |");
     println!("|---|---|---|---|---|---|---|---|---|");

@@ -1,8 +1,8 @@
 //! Integration tests of the barrier MPC (`"planner":"barrier"`): reduction to the
 //! intercept solution without obstacles (2 % on `T*`), avoidance of a moving obstacle on
 //! a collision course, a success rate on random scenes, randomised scenes checked
-//! independently, the thesis objective still selectable, and bad options rejected with
-//! the field named.
+//! independently, the thesis objective still selectable, bad options rejected with
+//! the field named, and no heap allocation in a real-time step after the first.
 
 #[path = "barrier_scenes/mod.rs"]
 mod barrier_scenes;
@@ -20,6 +20,43 @@ use pursuit::model::{Obstacle, TrajectoryPoint};
 use pursuit::plan::intercept::{self, InterceptProblem};
 use pursuit::plan::{plan, Weights};
 use pursuit::wire::PlanRequest;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+thread_local! {
+    /// Heap allocations made by the current thread (see [`CountingAlloc`]).
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+/// The system allocator, counting the allocations of each thread (tests run on
+/// several threads; each counts only its own).
+struct CountingAlloc;
+
+// SAFETY: every call is forwarded unchanged to the system allocator.
+unsafe impl GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        System.alloc(layout)
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        System.dealloc(ptr, layout)
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        System.alloc_zeroed(layout)
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        System.realloc(ptr, layout, new_size)
+    }
+}
+
+#[global_allocator]
+static GLOBAL: CountingAlloc = CountingAlloc;
+
+fn allocations() -> usize {
+    ALLOCATIONS.with(Cell::get)
+}
 
 /// Largest distance from any point of `a` (finely sampled) to the polyline of `b`.
 fn path_distance(a: &[TrajectoryPoint], b: &[TrajectoryPoint]) -> f64 {
@@ -302,4 +339,81 @@ fn randomised_scenes_success_rate() {
     eprintln!("intercepted {intercepted} of {total}, collided {collided}");
     assert_eq!(collided, 0, "runs with a collision");
     assert!(intercepted >= 38, "{intercepted} of {total} intercepted");
+}
+
+/// Heap allocations of one clarabel re-solve after a data update (clarabel 0.11's
+/// `solve` rebuilds its sub-timer maps: one small allocation per call).
+fn clarabel_resolve_allocations() -> usize {
+    use clarabel::algebra::CscMatrix;
+    use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
+    let p = CscMatrix::new(2, 2, vec![0, 1, 2], vec![0, 1], vec![1.0, 1.0]);
+    let a = CscMatrix::new(1, 2, vec![0, 1, 2], vec![0, 0], vec![1.0, 1.0]);
+    let settings = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .presolve_enable(false)
+        .build()
+        .unwrap();
+    let cones = [SupportedConeT::NonnegativeConeT(1)];
+    let mut s = DefaultSolver::new(&p, &[-1.0, -1.0], &a, &[0.5], &cones, settings).unwrap();
+    s.solve();
+    let b = vec![0.3];
+    let before = allocations();
+    s.update_b(&b).unwrap();
+    s.solve();
+    allocations() - before
+}
+
+/// The real-time step allocates nothing of its own after the first (which builds the
+/// clarabel solver): closed loops of `BarrierMpc::step` on random scenes (warm, guided
+/// and braking steps alike), counting this thread's heap allocations around
+/// `set_world` + `step`; a step may make only the allocations of its clarabel solves
+/// (measured: one per solve, in clarabel's timers).
+#[test]
+fn steps_after_the_first_allocate_only_inside_clarabel() {
+    use pursuit::model::unicycle::exact_step;
+    use pursuit::plan::barrier::{BarrierMpc, MpcConfig};
+    let per_solve = clarabel_resolve_allocations();
+    assert!(per_solve <= 1, "clarabel re-solve: {per_solve} allocations");
+    let reqs = barrier_scenes::random_scenes(4, 0x0a11_0c, "");
+    let (mut steps, mut over) = (0, 0);
+    for req in &reqs {
+        let target = req.target.unwrap();
+        let mut mpc = BarrierMpc::new(
+            MpcConfig::default(),
+            req.limits,
+            Weights::default(),
+            target,
+            req.obstacles.clone(),
+        );
+        let mut s = req.pursuer;
+        let mut obstacles = req.obstacles.clone();
+        for i in 0..120 {
+            let t0 = 0.1 * i as f64;
+            let tgt = target.shifted(t0);
+            for (o, o0) in obstacles.iter_mut().zip(&req.obstacles) {
+                *o = o0.shifted(t0);
+            }
+            let before = allocations();
+            mpc.set_world(&tgt, &obstacles);
+            let rep = mpc.step(&s, t0, (s.v, s.omega), 0.1, 8.0);
+            let made = allocations() - before;
+            if i > 0 {
+                steps += 1;
+                over += usize::from(made > rep.iterations * per_solve);
+            }
+            let (v, w) = if rep.feasible {
+                mpc.controls()[0]
+            } else {
+                (0.0, 0.0)
+            };
+            s = exact_step(&s, v, w, 0.1);
+            s.v = v;
+            s.omega = w;
+        }
+    }
+    assert!(steps >= 400);
+    assert_eq!(
+        over, 0,
+        "{over} of {steps} steps allocated outside clarabel"
+    );
 }

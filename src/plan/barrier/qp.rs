@@ -109,6 +109,9 @@ pub struct QpSettings {
     pub max_iter: u32,
     /// Ruiz equilibration of the first QP's data (kept for the updates).
     pub equilibrate: bool,
+    /// Most iterative-refinement passes per KKT solve (clarabel's default is 10; 0
+    /// turns refinement off).
+    pub refinement_passes: u32,
 }
 
 impl Default for QpSettings {
@@ -117,6 +120,7 @@ impl Default for QpSettings {
             tolerance: 1e-6,
             max_iter: 50,
             equilibrate: false,
+            refinement_passes: 10,
         }
     }
 }
@@ -131,6 +135,8 @@ fn settings(q: &QpSettings) -> DefaultSettings<f64> {
         .tol_gap_rel(q.tolerance)
         .tol_feas(q.tolerance)
         .equilibrate_enable(q.equilibrate)
+        .iterative_refinement_enable(q.refinement_passes > 0)
+        .iterative_refinement_max_iter(q.refinement_passes.max(1))
         .build()
         .unwrap_or_else(|_| DefaultSettings {
             verbose: false,
