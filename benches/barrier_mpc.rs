@@ -23,7 +23,7 @@
 //!
 //! Run: `cargo bench --bench barrier_mpc` (release). `-- profile` runs only pursuit's
 //! steps at N = 24 on the first 5 scenes (no OpEn, no reference): the workload for
-//! `valgrind --tool=callgrind`.
+//! `valgrind --tool=callgrind`; `-- sweep` only the QP-settings table.
 
 // index loops over stages, states and controls read as the formulas they implement
 #![allow(clippy::needless_range_loop)]
@@ -460,9 +460,24 @@ fn qp_sweep(cases: &[Case]) {
             },
         ),
         (
-            "refinement off",
+            "refinement 10 passes (clarabel's default)",
             QpSettings {
-                refinement_passes: 0,
+                refinement_passes: 10,
+                ..d
+            },
+        ),
+        (
+            "refinement 1 pass",
+            QpSettings {
+                refinement_passes: 1,
+                ..d
+            },
+        ),
+        (
+            "tolerance 1e-4, refinement 10 passes",
+            QpSettings {
+                tolerance: 1e-4,
+                refinement_passes: 10,
                 ..d
             },
         ),
@@ -474,6 +489,7 @@ fn qp_sweep(cases: &[Case]) {
             },
         ),
         ("max_iter 15", QpSettings { max_iter: 15, ..d }),
+        ("default, again (order effects)", d),
     ];
     println!("\n# QP settings (pursuit alone, N = 24, same scenes)\n");
     println!("| variant | steps | QP iterations / step | p50 ms | p99 ms | CPU p50 ms | CPU p99 ms | captured | mean capture time s | braking steps | knots inside |");
@@ -574,6 +590,11 @@ fn main() {
     if std::env::args().any(|a| a == "profile") {
         let cases: Vec<Case> = scenes.iter().map(|s| s.0.clone()).collect();
         profile(&cases);
+        return;
+    }
+    if std::env::args().any(|a| a == "sweep") {
+        let cases: Vec<Case> = scenes.iter().map(|s| s.0.clone()).collect();
+        qp_sweep(&cases);
         return;
     }
     let cases: Vec<Case> = scenes.iter().map(|s| s.0.clone()).collect();

@@ -100,7 +100,12 @@ pub(crate) struct QpWorkspace {
 /// random scenes of `tests/barrier.rs` it cuts the interior-point iterations by about a
 /// third with the intercept times unchanged to 1e-4 s) and no equilibration (clarabel
 /// keeps the first QP's scaling for every update, and the obstacle rows of that QP may
-/// be empty placeholders).
+/// be empty placeholders), and no iterative refinement of the KKT solves: in a
+/// callgrind profile of the step, refinement (its residual products and extra
+/// triangular solves) was about 40 % of clarabel's time, and switching it off left every
+/// closed loop of the bench's QP-settings table unchanged (same steps, braking steps
+/// and capture times) — the regularised LDLᵀ solves are accurate enough for a step that
+/// is line-searched on the true cost.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct QpSettings {
     /// Gap and feasibility tolerance (absolute and relative).
@@ -120,7 +125,7 @@ impl Default for QpSettings {
             tolerance: 1e-6,
             max_iter: 50,
             equilibrate: false,
-            refinement_passes: 10,
+            refinement_passes: 0,
         }
     }
 }
