@@ -95,17 +95,19 @@ pub(crate) struct QpWorkspace {
 
 /// Interior-point settings of the MPC's QPs.
 ///
-/// The defaults are tuned for the real-time step: a `1e-6` tolerance (the step is
-/// line-searched on the true cost, so a looser QP only costs model accuracy; on the
-/// random scenes of `tests/barrier.rs` it cuts the interior-point iterations by about a
-/// third with the intercept times unchanged to 1e-4 s) and no equilibration (clarabel
-/// keeps the first QP's scaling for every update, and the obstacle rows of that QP may
-/// be empty placeholders), and no iterative refinement of the KKT solves: in a
-/// callgrind profile of the step, refinement (its residual products and extra
-/// triangular solves) was about 40 % of clarabel's time, and switching it off left every
-/// closed loop of the bench's QP-settings table unchanged (same steps, braking steps
-/// and capture times) — the regularised LDLᵀ solves are accurate enough for a step that
-/// is line-searched on the true cost.
+/// The defaults are tuned for the real-time step (the QP-settings table of
+/// `benches/barrier_mpc.rs` measures each):
+/// - a `1e-4` tolerance: the step is line-searched on the true cost, so a looser QP only
+///   costs model accuracy; against `1e-6` it took 7.5 instead of 9.0 interior-point
+///   iterations per step on the bench scenes, with as many captures, a shorter mean
+///   capture time and fewer braking steps, and `tests/barrier.rs` gives the same
+///   success counts and obstacle-free ratios (to 1e-3);
+/// - no iterative refinement of the KKT solves: in a callgrind profile of the step,
+///   refinement (its residual products and extra triangular solves) was about 40 % of
+///   clarabel's time, and switching it off left every closed loop of the bench scenes
+///   unchanged (same steps, braking steps and capture times);
+/// - no equilibration: clarabel keeps the first QP's scaling for every update, and the
+///   obstacle rows of that QP may be empty placeholders (on, it took 11.3 iterations).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct QpSettings {
     /// Gap and feasibility tolerance (absolute and relative).
@@ -122,7 +124,7 @@ pub struct QpSettings {
 impl Default for QpSettings {
     fn default() -> Self {
         Self {
-            tolerance: 1e-6,
+            tolerance: 1e-4,
             max_iter: 50,
             equilibrate: false,
             refinement_passes: 0,
