@@ -15,6 +15,15 @@
 //! force at its midpoint, as pursuit's shift does). Both are timed around the solve
 //! only; knots inside an obstacle are counted against the true discs (no buffer).
 //!
+//! Every solve is timed on the wall clock and on the thread's CPU clock
+//! (`CLOCK_THREAD_CPUTIME_ID`): on a loaded machine the wall-clock tail is the
+//! scheduler's, the CPU time is the solver's.
+//!
+//! **QP settings**: pursuit's steps alone at N = 24 under clarabel settings other than
+//! the defaults (tolerance, iterative refinement, equilibration, `max_iter`), each with
+//! the loop's outcome beside the timings (captures, mean capture time, braking steps,
+//! knots inside), so a faster setting that flies a different loop shows it.
+//!
 //! **Optimality**: the planner's closed loop (`plan`, the one a request runs) against an
 //! open-loop reference: the same intercept problem among the same representative
 //! circles solved on 100 stages by the same SQP (`sqp_iterations` until converged, the
@@ -23,7 +32,8 @@
 //!
 //! Run: `cargo bench --bench barrier_mpc` (release). `-- profile` runs only pursuit's
 //! steps at N = 24 on the first 5 scenes (no OpEn, no reference): the workload for
-//! `valgrind --tool=callgrind`; `-- sweep` only the QP-settings table.
+//! `valgrind --tool=callgrind`; `-- sweep` only the QP-settings table; `-- steps` the
+//! step tables without the closed-loop reference.
 
 // index loops over stages, states and controls read as the formulas they implement
 #![allow(clippy::needless_range_loop)]
@@ -446,9 +456,9 @@ fn qp_sweep(cases: &[Case]) {
     let variants = [
         ("default", d),
         (
-            "tolerance 1e-4",
+            "tolerance 1e-6",
             QpSettings {
-                tolerance: 1e-4,
+                tolerance: 1e-6,
                 ..d
             },
         ),
@@ -474,9 +484,9 @@ fn qp_sweep(cases: &[Case]) {
             },
         ),
         (
-            "tolerance 1e-4, refinement 10 passes",
+            "tolerance 1e-6, refinement 10 passes (the previous default)",
             QpSettings {
-                tolerance: 1e-4,
+                tolerance: 1e-6,
                 refinement_passes: 10,
                 ..d
             },
@@ -631,6 +641,9 @@ fn main() {
         );
     }
     qp_sweep(&cases);
+    if std::env::args().any(|a| a == "steps") {
+        return;
+    }
     println!("\n# closed loop (plan, default options) vs open-loop reference (100 stages)\n");
     println!("| scene | discs | moving | turning | status | T closed loop | T reference | ratio | min clearance |");
     println!("|---|---|---|---|---|---|---|---|---|");
