@@ -97,15 +97,15 @@ pub(crate) struct QpWorkspace {
 ///
 /// The defaults are tuned for the real-time step (the QP-settings table of
 /// `benches/barrier_mpc.rs` measures each):
-/// - a `1e-4` tolerance: the step is line-searched on the true cost, so a looser QP only
-///   costs model accuracy; against `1e-6` it took 7.5 instead of 9.0 interior-point
-///   iterations per step on the bench scenes, with as many captures, a shorter mean
-///   capture time and fewer braking steps, and `tests/barrier.rs` gives the same
-///   success counts and obstacle-free ratios (to 1e-3);
+/// - a `1e-6` tolerance: the step is line-searched on the true cost, so a looser QP only
+///   costs model accuracy; `1e-4` took 7.5 instead of 9.0 interior-point iterations per
+///   step on the bench scenes with as many captures, but flew the `populated` scene of
+///   the obstacle-methods study 12 % slower with 2.4× the rms acceleration, so it is
+///   not the default;
 /// - no iterative refinement of the KKT solves: in a callgrind profile of the step,
 ///   refinement (its residual products and extra triangular solves) was about 40 % of
-///   clarabel's time, and switching it off left every closed loop of the bench scenes
-///   unchanged (same steps, braking steps and capture times);
+///   clarabel's time; switching it off halves the step's CPU time and left every closed
+///   loop of the bench scenes unchanged (same steps, braking steps and capture times);
 /// - no equilibration: clarabel keeps the first QP's scaling for every update, and the
 ///   obstacle rows of that QP may be empty placeholders (on, it took 11.3 iterations).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -124,7 +124,7 @@ pub struct QpSettings {
 impl Default for QpSettings {
     fn default() -> Self {
         Self {
-            tolerance: 1e-4,
+            tolerance: 1e-6,
             max_iter: 50,
             equilibrate: false,
             refinement_passes: 0,
