@@ -456,9 +456,9 @@ fn qp_sweep(cases: &[Case]) {
     let variants = [
         ("default", d),
         (
-            "tolerance 1e-6",
+            "tolerance 1e-4",
             QpSettings {
-                tolerance: 1e-6,
+                tolerance: 1e-4,
                 ..d
             },
         ),
@@ -470,7 +470,7 @@ fn qp_sweep(cases: &[Case]) {
             },
         ),
         (
-            "refinement 10 passes (clarabel's default)",
+            "refinement 10 passes (clarabel's default, the previous default)",
             QpSettings {
                 refinement_passes: 10,
                 ..d
@@ -480,14 +480,6 @@ fn qp_sweep(cases: &[Case]) {
             "refinement 1 pass",
             QpSettings {
                 refinement_passes: 1,
-                ..d
-            },
-        ),
-        (
-            "tolerance 1e-6, refinement 10 passes (the previous default)",
-            QpSettings {
-                tolerance: 1e-6,
-                refinement_passes: 10,
                 ..d
             },
         ),
