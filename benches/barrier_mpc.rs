@@ -542,49 +542,18 @@ fn reference_time(c: &Case) -> Option<f64> {
     (r.feasible && r.terminal_error <= 2.0 * CAPTURE).then_some(r.horizon)
 }
 
-/// Pursuit's steps only (N = 24, first 5 scenes): the callgrind workload.
+/// Pursuit's steps only (N = 24, first 5 scenes, no OpEn): the callgrind workload.
 fn profile(cases: &[Case]) {
-    let cfg = MpcConfig {
-        horizon_steps: 24,
-        update_period: DT,
-        min_stage: 0.01 * DT,
-        max_horizon: 60.0,
-        terminal_width: CAPTURE,
-        ..MpcConfig::default()
-    };
-    let (mut steps, mut qp) = (0, 0);
-    for c in cases.iter().take(5) {
-        let mut mpc = BarrierMpc::new(
-            cfg,
-            limits(),
-            Weights::default(),
-            c.target,
-            c.obstacles.clone(),
-        );
-        let mut s = c.start;
-        let guess = (c.target.position(0.0) - s.position()).norm() / 0.8;
-        for i in 0..300 {
-            let t0 = i as f64 * DT;
-            let target = c.target.shifted(t0);
-            let obstacles: Vec<Obstacle> = c.obstacles.iter().map(|o| o.shifted(t0)).collect();
-            if (target.position(0.0) - s.position()).norm() <= CAPTURE {
-                break;
-            }
-            mpc.set_world(&target, &obstacles);
-            let rep = mpc.step(&s, t0, (s.v, s.omega), DT, guess);
-            steps += 1;
-            qp += rep.qp_iterations;
-            let (v, w) = if rep.feasible {
-                mpc.controls()[0]
-            } else {
-                (0.0, 0.0)
-            };
-            s.v = v;
-            s.omega = w;
-            s = exact_step(&s, v, w, DT);
-        }
-    }
-    println!("profile: {steps} steps, {qp} QP iterations");
+    let (t, _, st) = side_by_side(
+        &cases[..5.min(cases.len())],
+        24,
+        QpSettings::default(),
+        false,
+    );
+    println!(
+        "profile: {} steps, {} QP iterations",
+        t.solves, st.qp_iterations
+    );
 }
 
 fn main() {
