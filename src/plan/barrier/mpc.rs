@@ -62,7 +62,9 @@
 //! extension below `s = δ`) and reported as not feasible; callers brake.
 //!
 //! **Allocation.** The QP pattern and the clarabel solver are built once
-//! ([`BarrierMpc::new`]); a step only overwrites numbers in preallocated buffers.
+//! ([`BarrierMpc::new`]); a step only overwrites numbers in preallocated buffers. The
+//! only heap allocation of a later step is clarabel's own, one small block per QP solve
+//! (its `solve` rebuilds a timer map); `tests/barrier.rs` counts them.
 
 use super::predict::earliest_meeting;
 pub use super::qp::QpSettings;
