@@ -95,12 +95,19 @@ pub(crate) struct QpWorkspace {
 
 /// Interior-point settings of the MPC's QPs.
 ///
-/// The defaults are tuned for the real-time step: a `1e-6` tolerance (the step is
-/// line-searched on the true cost, so a looser QP only costs model accuracy; on the
-/// random scenes of `tests/barrier.rs` it cuts the interior-point iterations by about a
-/// third with the intercept times unchanged to 1e-4 s) and no equilibration (clarabel
-/// keeps the first QP's scaling for every update, and the obstacle rows of that QP may
-/// be empty placeholders).
+/// The defaults are tuned for the real-time step (the QP-settings table of
+/// `benches/barrier_mpc.rs` measures each):
+/// - a `1e-6` tolerance: the step is line-searched on the true cost, so a looser QP only
+///   costs model accuracy; `1e-4` took 7.5 instead of 9.0 interior-point iterations per
+///   step on the bench scenes with as many captures, but flew the `populated` scene of
+///   the obstacle-methods study 12 % slower with 2.4× the rms acceleration, so it is
+///   not the default;
+/// - no iterative refinement of the KKT solves: in a callgrind profile of the step,
+///   refinement (its residual products and extra triangular solves) was about 40 % of
+///   clarabel's time; switching it off halves the step's CPU time and left every closed
+///   loop of the bench scenes unchanged (same steps, braking steps and capture times);
+/// - no equilibration: clarabel keeps the first QP's scaling for every update, and the
+///   obstacle rows of that QP may be empty placeholders (on, it took 11.3 iterations).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct QpSettings {
     /// Gap and feasibility tolerance (absolute and relative).
@@ -109,6 +116,9 @@ pub struct QpSettings {
     pub max_iter: u32,
     /// Ruiz equilibration of the first QP's data (kept for the updates).
     pub equilibrate: bool,
+    /// Most iterative-refinement passes per KKT solve (clarabel's default is 10; 0
+    /// turns refinement off).
+    pub refinement_passes: u32,
 }
 
 impl Default for QpSettings {
@@ -117,6 +127,7 @@ impl Default for QpSettings {
             tolerance: 1e-6,
             max_iter: 50,
             equilibrate: false,
+            refinement_passes: 0,
         }
     }
 }
@@ -131,6 +142,8 @@ fn settings(q: &QpSettings) -> DefaultSettings<f64> {
         .tol_gap_rel(q.tolerance)
         .tol_feas(q.tolerance)
         .equilibrate_enable(q.equilibrate)
+        .iterative_refinement_enable(q.refinement_passes > 0)
+        .iterative_refinement_max_iter(q.refinement_passes.max(1))
         .build()
         .unwrap_or_else(|_| DefaultSettings {
             verbose: false,
