@@ -2,7 +2,9 @@
 //! `render-frame`, and loading the calibration / marker map files for
 //! `vehicle-bridge --camera …`.
 
-use crate::vision::detector::{Detector, DetectorConfig, Family, TagDetection};
+use crate::vision::detector::{
+    min_side_px, view_fraction, ApparentSize, Detector, DetectorConfig, Family, TagDetection,
+};
 use crate::vision::lens::{Calibration, CameraModel};
 use crate::vision::markers::{carrier_pose, fixes, Role, Scene, TagMap};
 use crate::vision::render::{render, tag_sheet, Patch, RenderOptions};
@@ -47,6 +49,51 @@ pub fn load_markers(path: &Path) -> anyhow::Result<TagMap> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| input_error(format!("marker map {}: {e}", path.display())))?;
     TagMap::parse(&text).map_err(|e| input_error(format!("marker map {}: {e}", path.display())))
+}
+
+/// How well the quad search at `decimate` sees the markers of `map` through `model`
+/// (the rule of `api/camera.md`: the apparent black square must be at least
+/// [`min_side_px`] px): one line per family, size and height, naming the ids, the
+/// apparent side at the centre and at worst, and the fraction of the view where they
+/// are found at this decimation and at 1. The flag is `true` when that fraction is
+/// under 90 %.
+pub fn marker_size_report(
+    model: &CameraModel,
+    map: &TagMap,
+    decimate: usize,
+) -> Vec<(bool, String)> {
+    let mut groups: Vec<(Family, f64, f64, Vec<u32>)> = Vec::new();
+    for m in map.markers() {
+        match groups
+            .iter_mut()
+            .find(|g| (g.0, g.1, g.2) == (m.family, m.size, m.height))
+        {
+            Some(g) => g.3.push(m.id),
+            None => groups.push((m.family, m.size, m.height, vec![m.id])),
+        }
+    }
+    let mut out = Vec::new();
+    for (family, size, height, ids) in groups {
+        let Some(seen) = ApparentSize::over_view(model, size, height) else {
+            continue;
+        };
+        let need = min_side_px(family, decimate);
+        let here = view_fraction(model, size, height, need);
+        let full = view_fraction(model, size, height, min_side_px(family, 1));
+        out.push((
+            here < 0.9,
+            format!(
+                "{family} ids {ids:?} ({size} m at height {height} m) look {:.1} px at the \
+                 image centre, {:.1} px at worst; decimation {decimate} finds tags from \
+                 {need:.0} px: over {:.0} % of the view (decimation 1: {:.0} %)",
+                seen.centre,
+                seen.smallest,
+                here * 100.0,
+                full * 100.0
+            ),
+        ));
+    }
+    out
 }
 
 /// Flags of `vehicle-bridge detect`.
@@ -134,6 +181,13 @@ pub fn detect(args: &DetectArgs) -> anyhow::Result<()> {
         ..DetectorConfig::default()
     })
     .map_err(|e| input_error(format!("detector: {e}")))?;
+    if let Some(m) = &map {
+        for (warn, line) in marker_size_report(&model, m, args.decimate) {
+            if warn {
+                eprintln!("warning: {line}");
+            }
+        }
+    }
     let start = std::time::Instant::now();
     let dets = detector.detect(&image).map_err(input_error)?;
     let detect_ms = start.elapsed().as_secs_f64() * 1e3;
@@ -312,4 +366,37 @@ pub fn render_frame(args: &RenderFrameArgs) -> anyhow::Result<()> {
     std::fs::write(&args.out, img.to_png()?)
         .with_context(|| format!("writing {}", args.out.display()))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn marker_sizes_against_the_decimation_rule() {
+        let model = Calibration::parse(DEFAULT_CALIBRATION).unwrap().model;
+        // 10 cm tags on the floor, 3 m below the shipped 720p camera (f = 640 px):
+        // f·s/Z = 21.3 px at the centre, less towards the corners.
+        let s = ApparentSize::over_view(&model, 0.1, 0.0).unwrap();
+        assert!((s.centre - 640.0 * 0.1 / 3.0).abs() < 0.1, "{s:?}");
+        assert!(s.smallest < s.centre);
+        // Decimation 2 (30 px) finds them nowhere, decimation 1 (20 px) about the centre.
+        assert_eq!(
+            view_fraction(&model, 0.1, 0.0, min_side_px(Family::Tag36h11, 2)),
+            0.0
+        );
+        assert!(view_fraction(&model, 0.1, 0.0, min_side_px(Family::Tag36h11, 1)) > 0.0);
+        let map = TagMap::parse("size: 0.1\npursuer: [{id: 0}]").unwrap();
+        let r = marker_size_report(&model, &map, 2);
+        assert!(r.len() == 1 && r[0].0, "{r:?}");
+        // The shipped 16 cm markers: 35.6 px at the centre at 0.12 m.
+        let shipped = TagMap::parse(DEFAULT_MARKERS).unwrap();
+        for (warn, line) in marker_size_report(&model, &shipped, 2) {
+            println!("{warn} {line}");
+        }
+        let s = ApparentSize::over_view(&model, 0.16, 0.12).unwrap();
+        assert!((s.centre - 640.0 * 0.16 / 2.88).abs() < 0.1, "{s:?}");
+        assert_eq!(min_side_px(Family::Tag36h11, 1), 20.0);
+        assert_eq!(min_side_px(Family::Tag36h11, 2), 30.0);
+    }
 }

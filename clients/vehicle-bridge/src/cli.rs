@@ -17,13 +17,14 @@ use crate::camera_tools::{
 };
 use crate::fake_robot::{FakeRobot, FakeRobotConfig};
 use crate::udp_robot::{UdpRobot, UdpRobotConfig};
-use crate::vision::detector::{Detector, DetectorConfig};
+use crate::vision::detector::DetectorConfig;
 use crate::vision::lens::{Calibration, CameraModel};
 use crate::vision::markers::{Scene, TagMap};
 use crate::vision::render::RenderOptions;
 use crate::vision::source::{
     CameraRobot, CameraStats, CameraThread, FileSource, FrameSource, RenderSource, TruthCell,
 };
+use crate::vision::track::{Tracker, TrackerConfig};
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use pursuit::control::TrackingGains;
@@ -134,9 +135,14 @@ pub struct BridgeArgs {
     /// With `--camera v4l`: the pixel format (MJPG, YUYV or GREY).
     #[arg(long, value_name = "FOURCC", default_value = "MJPG")]
     pub video_format: String,
-    /// AprilTag quad search decimation (1 = full resolution, slower).
+    /// AprilTag quad search decimation (1 = full resolution, slower; see api/camera.md
+    /// for the smallest tag each finds).
     #[arg(long, default_value_t = 2)]
     pub decimate: usize,
+    /// Search the whole frame every N frames and, between, only windows around the
+    /// last detections (region-of-interest tracking; 1 = every frame whole).
+    #[arg(long, value_name = "N", default_value_t = 10)]
+    pub full_search_every: u32,
     /// Command timeout the robot applies, ms.
     #[arg(long, default_value_t = 200)]
     pub command_timeout_ms: u16,
@@ -516,7 +522,7 @@ struct Vision {
     kind: CameraKind,
     model: CameraModel,
     map: TagMap,
-    detector: Detector,
+    detector: Tracker,
     frames: Vec<PathBuf>,
     loop_frames: bool,
     frame_rate: f64,
@@ -552,11 +558,27 @@ impl Vision {
             }
             None => anyhow::bail!("--camera needs --markers (the marker map)"),
         };
-        let detector = Detector::new(DetectorConfig {
-            families: map.families(),
-            decimate: args.decimate,
-            ..DetectorConfig::default()
-        })
+        for (warn, line) in camera_tools::marker_size_report(&model, &map, args.decimate) {
+            if warn {
+                tracing::warn!("{line}");
+            } else {
+                tracing::info!("{line}");
+            }
+        }
+        if args.full_search_every == 0 {
+            anyhow::bail!("--full-search-every: at least 1");
+        }
+        let detector = Tracker::new(
+            DetectorConfig {
+                families: map.families(),
+                decimate: args.decimate,
+                ..DetectorConfig::default()
+            },
+            TrackerConfig {
+                full_every: args.full_search_every,
+                ..TrackerConfig::default()
+            },
+        )
         .map_err(|e| anyhow::anyhow!("detector: {e}"))?;
         Ok(Self {
             kind,

@@ -279,3 +279,90 @@ fn simulated_robot_through_rendered_frames() {
     );
     assert!(s.latency_max > 0.0 && s.error.is_none(), "{s:?}");
 }
+
+/// Region-of-interest tracking between whole-frame searches: on a sequence of moving
+/// markers the tracker reports every marker in every frame, with the whole-frame
+/// detector's corners and a pose as accurate; a marker that enters the view is found
+/// by the next whole-frame search; the frames between do not search it.
+#[test]
+fn tracking_follows_moving_markers_like_whole_frame_search() {
+    use vehicle_bridge::vision::track::{Tracker, TrackerConfig};
+    let cam = model(1280, 720);
+    let full_every = 4;
+    let mut tracker = Tracker::new(
+        DetectorConfig::default(),
+        TrackerConfig {
+            full_every,
+            ..TrackerConfig::default()
+        },
+    )
+    .unwrap();
+    let mut whole = Detector::new(DetectorConfig::default()).unwrap();
+    // Three markers moving 6–9 px per frame; a fourth appears at frame 5.
+    let start = [
+        (300.0, 200.0, 6.0, 3.0),
+        (900.0, 500.0, -7.0, 2.0),
+        (640.0, 360.0, 4.0, -8.0),
+    ];
+    let mut entered_seen_at = None;
+    for k in 0..12 {
+        let mut truth: Vec<(u32, f64, f64, f64)> = start
+            .iter()
+            .enumerate()
+            .map(|(i, &(u, v, du, dv))| {
+                let (x, y) = cam
+                    .to_ground(u + du * k as f64, v + dv * k as f64, 0.0)
+                    .unwrap();
+                (i as u32 * 4 + 2, x, y, 0.5 * i as f64 + 0.03 * k as f64)
+            })
+            .collect();
+        if k >= 5 {
+            let (x, y) = cam.to_ground(1000.0, 150.0, 0.0).unwrap();
+            truth.push((30, x, y, -1.0));
+        }
+        let patches: Vec<Patch> = truth
+            .iter()
+            .map(|&(id, x, y, th)| Patch::tag(Family::Tag36h11, id, 0.1, x, y, 0.0, th).unwrap())
+            .collect();
+        let img = render(&cam, &patches, &hard_light(100 + k));
+        let tracked = tracker.detect(&img).unwrap();
+        let reference = whole.detect(&img).unwrap();
+        assert_eq!(reference.len(), truth.len(), "frame {k}: {reference:?}");
+        for r in &reference {
+            let d = tracked.iter().find(|d| d.id == r.id);
+            if r.id == 30 && d.is_none() {
+                // Not tracked yet: found at the next whole-frame search.
+                assert!(
+                    entered_seen_at.is_none(),
+                    "frame {k}: lost after it was found"
+                );
+                continue;
+            }
+            let d = d.unwrap_or_else(|| panic!("frame {k}: id {} not tracked", r.id));
+            if r.id == 30 && entered_seen_at.is_none() {
+                entered_seen_at = Some(k);
+            }
+            for (a, b) in d.corners.iter().zip(&r.corners) {
+                assert!(
+                    (a[0] - b[0]).hypot(a[1] - b[1]) < 0.25,
+                    "frame {k} id {}: tracked corner {a:?}, whole-frame {b:?}",
+                    r.id
+                );
+            }
+            let &(_, x, y, th) = truth.iter().find(|t| t.0 == d.id).unwrap();
+            let p = vehicle_bridge::vision::detector::ground_pose(&cam, &d.corners, 0.0).unwrap();
+            assert!(
+                (p.x - x).hypot(p.y - y) <= 0.01,
+                "frame {k} id {}: {p:?}",
+                d.id
+            );
+            assert!(wrap_angle(p.theta - th).abs().to_degrees() <= 0.5);
+        }
+        assert_eq!(
+            tracked.len(),
+            reference.len() - usize::from(k >= 5 && entered_seen_at.is_none())
+        );
+    }
+    // Whole-frame searches at frames 0, 4, 8: the newcomer (frame 5) is found at 8.
+    assert_eq!(entered_seen_at, Some(8));
+}

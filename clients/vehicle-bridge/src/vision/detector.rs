@@ -301,10 +301,18 @@ pub struct TagDetection {
     pub hamming: u8,
 }
 
-/// The AprilTag detector, reusing its buffers across frames of one size.
+/// The AprilTag detector, reusing its buffers across frames of one size (the
+/// decoder's working images and the copy of the frame it reads).
 pub struct Detector {
     config: DetectorConfig,
-    decoder: Option<((u32, u32), AprilTagDecoder)>,
+    decoder: Option<Decoder>,
+}
+
+/// The detector crate's decoder for one frame size and the frame buffer it reads.
+struct Decoder {
+    size: (u32, u32),
+    decoder: AprilTagDecoder,
+    frame: Image<u8, 1>,
 }
 
 impl fmt::Debug for Detector {
@@ -347,10 +355,20 @@ impl Detector {
     /// Detects the tags in `img`.
     ///
     /// # Errors
-    /// When the detector rejects the image (empty, or wider than 131 070 px).
+    /// When `img.data` does not hold `width × height` bytes, or the detector rejects
+    /// the image (empty, or wider than 131 070 px).
     pub fn detect(&mut self, img: &GrayImage) -> Result<Vec<TagDetection>, String> {
         let size = (img.width, img.height);
-        if self.decoder.as_ref().map(|(s, _)| *s) != Some(size) {
+        if img.data.len() != img.width as usize * img.height as usize {
+            return Err(format!(
+                "a {}×{} frame needs {} bytes, got {}",
+                img.width,
+                img.height,
+                img.width as usize * img.height as usize,
+                img.data.len()
+            ));
+        }
+        if self.decoder.as_ref().map(|d| d.size) != Some(size) {
             let kinds = self.config.families.iter().map(|f| f.kind()).collect();
             let mut cfg = DecodeTagsConfig::new(kinds).map_err(|e| e.to_string())?;
             cfg.downscale_factor = self.config.decimate;
@@ -367,22 +385,21 @@ impl Detector {
                 width: img.width as usize,
                 height: img.height as usize,
             };
-            let dec = AprilTagDecoder::new(cfg, isize).map_err(|e| e.to_string())?;
-            self.decoder = Some((size, dec));
+            let decoder = AprilTagDecoder::new(cfg, isize).map_err(|e| e.to_string())?;
+            let frame = Image::from_size_val(isize, 0).map_err(|e| e.to_string())?;
+            self.decoder = Some(Decoder {
+                size,
+                decoder,
+                frame,
+            });
         }
-        let Some((_, decoder)) = self.decoder.as_mut() else {
+        let Some(Decoder { decoder, frame, .. }) = self.decoder.as_mut() else {
             unreachable!("built above")
         };
-        let kimg = Image::<u8, 1>::new(
-            ImageSize {
-                width: img.width as usize,
-                height: img.height as usize,
-            },
-            img.data.clone(),
-        )
-        .map_err(|e| e.to_string())?;
+        // The decoder reads an image it owns: copy into the kept buffer (no allocation).
+        frame.as_slice_mut().copy_from_slice(&img.data);
         decoder.clear();
-        let raw = decoder.decode(&kimg).map_err(|e| e.to_string())?;
+        let raw = decoder.decode(frame).map_err(|e| e.to_string())?;
         let (w, h) = (img.width as f64, img.height as f64);
         let b = self.config.border_margin;
         let mut out = Vec::with_capacity(raw.len());
@@ -427,6 +444,107 @@ impl Detector {
         out.sort_by_key(|d| (d.family.name(), d.id));
         Ok(out)
     }
+}
+
+/// Something that finds the tags in each frame of a sequence: the [`Detector`] (every
+/// frame searched whole) or the region-of-interest [`super::track::Tracker`].
+pub trait FrameDetector: Send {
+    /// Detects the tags in the next frame.
+    ///
+    /// # Errors
+    /// When the frame is inconsistent or the detector rejects it.
+    fn detect_frame(&mut self, img: &GrayImage) -> Result<Vec<TagDetection>, String>;
+}
+
+impl FrameDetector for Detector {
+    fn detect_frame(&mut self, img: &GrayImage) -> Result<Vec<TagDetection>, String> {
+        self.detect(img)
+    }
+}
+
+/// The smallest cell of a tag the quad search finds reliably at decimation `decimate`,
+/// px of the raw frame: `1.25 × (decimate + 1)`, so a tag36h11 black square (8 cells)
+/// of 20 / 30 / 40 / 50 px at decimation 1 / 2 / 3 / 4. Measured by
+/// `benches/detect.rs` (its last table: recall against the side in px, rendered tags
+/// with 0.8 px blur and noise): every tag was found from 20 px at decimation 1, 28 px
+/// at 2 and 40 px at 3. See `api/camera.md`.
+pub fn min_cell_px(decimate: usize) -> f64 {
+    1.25 * (decimate as f64 + 1.0)
+}
+
+/// The smallest black-square side (px) of a `family` tag found reliably at decimation
+/// `decimate`: its cells across times [`min_cell_px`].
+pub fn min_side_px(family: Family, decimate: usize) -> f64 {
+    family.table().width_at_border as f64 * min_cell_px(decimate)
+}
+
+/// The apparent side (px) of a square marker of side `size` (m) lying on the plane
+/// `z = height` with its centre seen at raw pixel `(u, v)`, whatever its heading: the
+/// least singular value of the ground-to-pixel map there times `size` (lens distortion
+/// and an oblique view shrink markers towards the edges). `None` when the pixel does
+/// not see the plane.
+pub fn apparent_side(model: &CameraModel, u: f64, v: f64, size: f64, height: f64) -> Option<f64> {
+    let (x, y) = model.to_ground(u, v, height)?;
+    let d = size / 2.0;
+    let p = |dx: f64, dy: f64| model.to_pixel(x + dx, y + dy, height);
+    let (a0, a1, b0, b1) = (p(-d, 0.0)?, p(d, 0.0)?, p(0.0, -d)?, p(0.0, d)?);
+    // Columns: the pixel images of the marker's two ground axes.
+    let (a, b) = ((a1.0 - a0.0, a1.1 - a0.1), (b1.0 - b0.0, b1.1 - b0.1));
+    let (p2, q2, pq) = (
+        a.0 * a.0 + a.1 * a.1,
+        b.0 * b.0 + b.1 * b.1,
+        a.0 * b.0 + a.1 * b.1,
+    );
+    let dev = (((p2 - q2) / 2.0).powi(2) + pq * pq).sqrt();
+    Some(((p2 + q2) / 2.0 - dev).max(0.0).sqrt())
+}
+
+/// How large a marker of side `size` (m) on the plane `z = height` looks over the view.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ApparentSize {
+    /// At the principal point, px.
+    pub centre: f64,
+    /// Smallest over the view (marker centres from 4 % to 96 % of the frame), px.
+    pub smallest: f64,
+}
+
+impl ApparentSize {
+    /// Over a 25 × 15 grid of marker centres from 4 % to 96 % of the frame; `None`
+    /// when the principal point does not see the plane.
+    pub fn over_view(model: &CameraModel, size: f64, height: f64) -> Option<Self> {
+        let l = &model.lens;
+        let centre = apparent_side(model, l.cx, l.cy, size, height)?;
+        let smallest = view_grid(model)
+            .filter_map(|(u, v)| apparent_side(model, u, v, size, height))
+            .fold(centre, f64::min);
+        Some(Self { centre, smallest })
+    }
+}
+
+/// The fraction of the view (the grid of [`ApparentSize::over_view`]) where a marker of
+/// side `size` (m) on the plane `z = height` looks at least `min_px` px.
+pub fn view_fraction(model: &CameraModel, size: f64, height: f64, min_px: f64) -> f64 {
+    let (mut n, mut ok) = (0usize, 0usize);
+    for (u, v) in view_grid(model) {
+        n += 1;
+        if apparent_side(model, u, v, size, height).is_some_and(|s| s >= min_px) {
+            ok += 1;
+        }
+    }
+    ok as f64 / n as f64
+}
+
+fn view_grid(model: &CameraModel) -> impl Iterator<Item = (f64, f64)> {
+    let (w, h) = (model.width as f64, model.height as f64);
+    let (nu, nv) = (24, 14);
+    (0..=nv).flat_map(move |j| {
+        (0..=nu).map(move |i| {
+            (
+                w * (0.04 + 0.92 * i as f64 / nu as f64),
+                h * (0.04 + 0.92 * j as f64 / nv as f64),
+            )
+        })
+    })
 }
 
 /// A marker's pose on its plane, from its four corners.

@@ -8,6 +8,8 @@
 //!   obstacles as observations).
 //! - [`render`]: synthetic frames through the camera model (tests, bench, simulator,
 //!   tag sheets).
+//! - [`track`]: region-of-interest tracking: the detector on windows around the last
+//!   detections between periodic whole-frame searches.
 //! - [`source`]: frame sources (image files, the simulator, V4L2 cameras) and the camera
 //!   thread that detects on them, stamping capture times on the bridge's clock.
 //!
@@ -18,3 +20,4 @@ pub mod lens;
 pub mod markers;
 pub mod render;
 pub mod source;
+pub mod track;

@@ -13,7 +13,7 @@
 //! capture-to-detection latency is measured per frame and reported in
 //! [`CameraStats`].
 
-use super::detector::{Detector, GrayImage};
+use super::detector::{FrameDetector, GrayImage};
 use super::lens::CameraModel;
 use super::markers::{fixes, MarkerFix, Role, Scene, TagMap};
 use super::render::{render, Patch, RenderOptions};
@@ -271,7 +271,7 @@ impl CameraThread {
     /// errors (and end the thread).
     pub fn spawn(
         mut source: Box<dyn FrameSource>,
-        mut detector: Detector,
+        mut detector: impl FrameDetector + 'static,
         model: CameraModel,
         map: TagMap,
     ) -> Self {
@@ -304,7 +304,7 @@ impl CameraThread {
 }
 
 fn process(
-    detector: &mut Detector,
+    detector: &mut impl FrameDetector,
     model: &CameraModel,
     map: &TagMap,
     f: Frame,
@@ -318,7 +318,9 @@ fn process(
             model.height
         );
     }
-    let dets = detector.detect(&f.image).map_err(anyhow::Error::msg)?;
+    let dets = detector
+        .detect_frame(&f.image)
+        .map_err(anyhow::Error::msg)?;
     Ok(DetectedFrame {
         captured: f.captured,
         done: Instant::now(),
