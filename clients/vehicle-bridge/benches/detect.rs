@@ -83,6 +83,16 @@ fn light(seed: u64) -> RenderOptions {
 /// Ground truth of one marker: id, x, y, heading.
 type Truth = (u32, f64, f64, f64);
 
+/// The tag36h11 markers of `truth` with a black square of `size` (m), on the floor.
+fn tags(truth: &[Truth], size: f64) -> Vec<Patch> {
+    truth
+        .iter()
+        .map(|&(id, x, y, th)| {
+            Patch::tag(Family::Tag36h11, id, size, x, y, 0.0, th).expect("a tag")
+        })
+        .collect()
+}
+
 /// A sequence of frames of markers drifting over the view (so that tracking has
 /// something to follow): each marker starts at a random place and heading and moves
 /// `step` px per frame in a random direction, bouncing off the image's inner 84 %.
@@ -118,13 +128,8 @@ fn sequence(cam: &CameraModel, frames: usize, seed: u64) -> Vec<(GrayImage, Vec<
                 (i as u32 * 5, x, y, s.4)
             })
             .collect();
-        let patches: Vec<Patch> = truth
-            .iter()
-            .map(|&(id, x, y, th)| {
-                Patch::tag(Family::Tag36h11, id, SIZE, x, y, 0.0, th).expect("a tag")
-            })
-            .collect();
-        out.push((render(cam, &patches, &light(seed * 1000 + k as u64)), truth));
+        let img = render(cam, &tags(&truth, SIZE), &light(seed * 1000 + k as u64));
+        out.push((img, truth));
         for s in &mut state {
             s.0 += s.2;
             s.1 += s.3;
@@ -404,13 +409,7 @@ fn smallest_tag() {
                     (i as u32 + 1, x, y, rng.random_range(-PI..PI))
                 })
                 .collect();
-            let patches: Vec<Patch> = truth
-                .iter()
-                .map(|&(id, x, y, th)| {
-                    Patch::tag(Family::Tag36h11, id, size, x, y, 0.0, th).expect("a tag")
-                })
-                .collect();
-            let img = render(&cam, &patches, &light(t as u64 + 7));
+            let img = render(&cam, &tags(&truth, size), &light(t as u64 + 7));
             for (k, d) in dets.iter_mut().enumerate() {
                 let mut acc = Accuracy::default();
                 acc.add(&cam, &d.detect(&img).expect("a frame"), &truth);

@@ -386,7 +386,10 @@ mod tests {
             0.0
         );
         let d1 = view_fraction(&model, 0.1, 0.0, min_side_px(Family::Tag36h11, 1));
-        println!("10 cm on the floor, decimation 1: {:.0} % of the view", d1 * 100.0);
+        println!(
+            "10 cm on the floor, decimation 1: {:.0} % of the view",
+            d1 * 100.0
+        );
         assert!(d1 > 0.0 && d1 < 0.5);
         let map = TagMap::parse("size: 0.1\npursuer: [{id: 0}]").unwrap();
         let r = marker_size_report(&model, &map, 2);
