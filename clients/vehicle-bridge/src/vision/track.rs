@@ -144,7 +144,7 @@ impl Tracker {
     pub fn detect(&mut self, img: &GrayImage) -> Result<Vec<TagDetection>, String> {
         let whole = self.search_next
             || self.tracks.is_empty()
-            || self.frame % u64::from(self.config.full_every) == 0
+            || self.frame.is_multiple_of(u64::from(self.config.full_every))
             || self.size != (img.width, img.height);
         self.frame += 1;
         self.size = (img.width, img.height);
@@ -307,9 +307,9 @@ mod tests {
         assert_eq!(wins.len(), 2, "{wins:?}");
         for w in &wins {
             assert!(w.x1 <= 1280 && w.y1 <= 720 && w.x0 < w.x1 && w.y0 < w.y1);
-            assert!(w.x0 % WINDOW_STEP == 0 && w.y0 % WINDOW_STEP == 0);
-            assert!(w.x1 % WINDOW_STEP == 0 || w.x1 == 1280);
-            assert!(w.y1 % WINDOW_STEP == 0 || w.y1 == 720);
+            assert!(w.x0.is_multiple_of(WINDOW_STEP) && w.y0.is_multiple_of(WINDOW_STEP));
+            assert!(w.x1.is_multiple_of(WINDOW_STEP) || w.x1 == 1280);
+            assert!(w.y1.is_multiple_of(WINDOW_STEP) || w.y1 == 720);
         }
         // The one at the frame's corner is clipped there.
         assert!(wins.iter().any(|w| (w.x1, w.y1) == (1280, 720)));
