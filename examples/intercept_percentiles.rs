@@ -1,12 +1,13 @@
 //! Cold-solve and warm-replan latency percentiles of the intercept solver over the
 //! varied case set (named geometries + random ones,
 //! [`pursuit::plan::intercept::cases`]), with each answer checked against a tight cold
-//! solve (80 nodes, every start, 3000 RK4 steps, tolerance 1e-10): relative
+//! solve (80 nodes, every start, no geometric seed, 3000 RK4 steps, tolerance 1e-10): relative
 //! differences of `T` and of the cost, polish acceptance.
 //!
 //! Run: `cargo run --release --example intercept_percentiles [RANDOM_CASES] [SEED]
-//! [--no-check]`; `--no-check` skips the tight reference solves (e.g. to profile the
-//! solver alone under callgrind).
+//! [--no-check] [--verbose] [--only=NAME,NAME]`; `--no-check` skips the tight reference
+//! solves (e.g. to profile the solver alone under callgrind), `--verbose` prints each
+//! cold solve's polish and direct reports to stderr, `--only` keeps the named cases.
 
 use pursuit::plan::intercept::cases::{varied, warm_case};
 use pursuit::plan::intercept::{solve, InterceptProblem, InterceptSolution};
@@ -30,6 +31,8 @@ fn tight(p: &InterceptProblem) -> Option<InterceptSolution> {
     q.settings.starts = 6;
     q.settings.shooting_steps = 3000;
     q.settings.tolerance = 1e-10;
+    // The direct route from every start: independent of the geometric seed.
+    q.settings.seed = false;
     solve(&q).ok()
 }
 
@@ -46,10 +49,18 @@ fn pct(v: &mut [f64], q: f64) -> f64 {
 fn main() {
     let mut args: Vec<String> = std::env::args().collect();
     let check = !args.iter().any(|a| a == "--no-check");
-    args.retain(|a| a != "--no-check");
+    let verbose = args.iter().any(|a| a == "--verbose");
+    let only: Option<Vec<String>> = args
+        .iter()
+        .find_map(|a| a.strip_prefix("--only="))
+        .map(|l| l.split(',').map(str::to_string).collect());
+    args.retain(|a| a != "--no-check" && a != "--verbose" && !a.starts_with("--only="));
     let count = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(24);
     let seed = args.get(2).and_then(|a| a.parse().ok()).unwrap_or(11);
-    let cases = varied(count, seed);
+    let mut cases = varied(count, seed);
+    if let Some(only) = &only {
+        cases.retain(|(name, _)| only.contains(name));
+    }
     let (mut cold_t, mut warm_t) = (Vec::new(), Vec::new());
     let (mut polished, mut warm_ok, mut n_warm) = (0, 0, 0);
     let (mut worst_cold, mut worst_warm) = (0.0_f64, 0.0_f64);
@@ -60,6 +71,12 @@ fn main() {
     for (name, p) in &cases {
         let (tc, cold) = timed(3, || solve(p).ok());
         let Some(cold) = cold else { continue };
+        if verbose {
+            eprintln!(
+                "{name}: polish {}\n  direct {}",
+                cold.solver["polish"], cold.solver["direct"]
+            );
+        }
         cold_t.push(tc);
         if cold.solver["polished"] == true {
             polished += 1;

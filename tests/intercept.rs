@@ -130,9 +130,23 @@ fn crossing_and_behind_targets_converge_with_small_residuals() {
         ),
     ];
     for p in cases {
+        // The default cold solve (shooting from the geometric seed when it is
+        // accepted) and the direct-then-polish route reach the same extremal.
+        let seeded = solve(&p).unwrap();
+        check_answer(&p, &seeded);
+        assert_eq!(seeded.status, InterceptStatus::Solved);
+        assert!(
+            seeded.solver["polished"] == true,
+            "{}",
+            seeded.solver["polish"]
+        );
+        let mut p = p;
+        p.settings.seed = false;
         let s = solve(&p).unwrap();
         check_answer(&p, &s);
         assert_eq!(s.status, InterceptStatus::Solved);
+        assert!(rel(seeded.t_intercept.unwrap(), s.t_intercept.unwrap()) < 1e-6);
+        assert!(rel(seeded.cost.total, s.cost.total) < 1e-6);
         // The direct transcription converges on its own from the cold-start guesses;
         // the indirect polish then refines it.
         assert!(
@@ -476,6 +490,8 @@ fn tight(p: &InterceptProblem) -> InterceptSolution {
     q.settings.starts = 6;
     q.settings.shooting_steps = 2400;
     q.settings.tolerance = 1e-10;
+    // The direct route from every start: independent of the geometric seed.
+    q.settings.seed = false;
     solve(&q).unwrap()
 }
 

@@ -22,6 +22,7 @@
 //! that the Hamiltonian's consistency can be reported (for a stationary target `H` is
 //! constant, and 0 for free time).
 
+use super::band::{self, BandLu};
 use super::scaling::Scaled;
 use crate::model::unicycle::rk4_step;
 use crate::model::Vec2;
@@ -404,6 +405,8 @@ pub struct ShootResult {
     pub continuity: f64,
     /// Segment start points.
     pub nodes: Vec<[f64; 6]>,
+    /// RK4 steps over the horizon (all segments).
+    pub steps: usize,
     /// The concatenated path on a fine uniform grid (accumulators chained).
     pub samples: Vec<(f64, Aug)>,
     /// Largest `|H(τ) − H(0) − ∫₀^τ ∂H/∂s ds|` along the samples.
@@ -511,6 +514,30 @@ impl Ms<'_> {
         r
     }
 
+    /// Lower and upper bandwidths of the Jacobian's pattern outside its last row and
+    /// column (see [`super::band`]): segment `j`'s rows touch the columns of nodes `j`
+    /// and `j + 1` (the last segment's terminal rows those of node `M − 1`).
+    fn bandwidths(&self) -> (usize, usize) {
+        let last = self.nu() - 1;
+        let (mut kl, mut ku) = (0, 0);
+        for j in 0..self.m {
+            let mut cols = self.cols_of(j);
+            if j + 1 < self.m {
+                cols.end = self.cols_of(j + 1).end;
+            }
+            for r in self.rows_of(j).filter(|&r| r < last) {
+                for c in cols.clone().filter(|&c| c < last) {
+                    if r > c {
+                        kl = kl.max(r - c);
+                    } else {
+                        ku = ku.max(c - r);
+                    }
+                }
+            }
+        }
+        (kl, ku)
+    }
+
     /// Columns of the unknowns of node `j` (its free components).
     fn cols_of(&self, j: usize) -> std::ops::Range<usize> {
         if j == 0 {
@@ -608,6 +635,107 @@ impl Ms<'_> {
     }
 }
 
+/// Above this many unknowns the Newton and Levenberg–Marquardt systems are solved by
+/// banded LU ([`super::band`]) rather than dense LU / QR.
+const BAND_MIN_UNKNOWNS: usize = 48;
+
+/// The Newton step `J d = −r`: dense LU, or banded LU with bandwidths `band`.
+fn newton_step(
+    jac: &nalgebra::DMatrix<f64>,
+    band: Option<(usize, usize)>,
+    rv: &nalgebra::DVector<f64>,
+) -> Option<nalgebra::DVector<f64>> {
+    match band {
+        None => jac.clone().lu().solve(&(-rv)),
+        Some((kl, ku)) => {
+            let lu = BandLu::new(jac.clone(), kl, ku)?;
+            let mut d: Vec<f64> = rv.iter().map(|x| -x).collect();
+            lu.solve_mut(&mut d);
+            Some(nalgebra::DVector::from_vec(d))
+        }
+    }
+}
+
+/// A Levenberg–Marquardt step `min ‖J d + r‖² + μ‖D d‖²` (`D = diag(dcol)`): by QR of
+/// the stacked `[J; √μ D]` for small systems; for banded ones by banded LU of the
+/// normal equations `(JᵀJ + μD²) d = −Jᵀr`, whose pattern is the band widened to
+/// `kl + ku` with the dense border (the damping keeps them well conditioned, and this
+/// is only the fallback when the Newton step does not descend).
+fn lm_step(
+    jac: &nalgebra::DMatrix<f64>,
+    band: Option<(usize, usize)>,
+    rv: &nalgebra::DVector<f64>,
+    dcol: &[f64],
+    mu: f64,
+) -> Option<nalgebra::DVector<f64>> {
+    let nu = jac.ncols();
+    match band {
+        None => {
+            let mut a = nalgebra::DMatrix::<f64>::zeros(2 * nu, nu);
+            a.view_mut((0, 0), (nu, nu)).copy_from(jac);
+            for c in 0..nu {
+                a[(nu + c, c)] = mu.sqrt() * dcol[c];
+            }
+            let mut b = nalgebra::DVector::<f64>::zeros(2 * nu);
+            b.rows_mut(0, nu).copy_from(&(-rv));
+            let (qm, rm) = a.qr().unpack();
+            rm.solve_upper_triangular(&(qm.transpose() * b))
+        }
+        Some((kl, ku)) => {
+            // Row r's pattern: the band and the dense last column; the last row's
+            // entries lie in the band of the last column (the terminal rows touch only
+            // node M − 1 and T).
+            let last = nu - 1;
+            let mut n = nalgebra::DMatrix::<f64>::zeros(nu, nu);
+            let mut g = vec![0.0; nu];
+            let mut cols: Vec<usize> = Vec::with_capacity(kl + ku + 2);
+            for r in 0..nu {
+                cols.clear();
+                if r == last {
+                    cols.extend(last.saturating_sub(kl)..nu);
+                } else {
+                    cols.extend(r.saturating_sub(kl)..(r + ku + 1).min(last));
+                    cols.push(last);
+                }
+                for &i in &cols {
+                    let ji = jac[(r, i)];
+                    if ji == 0.0 {
+                        continue;
+                    }
+                    g[i] -= ji * rv[r];
+                    for &j in &cols {
+                        n[(i, j)] += ji * jac[(r, j)];
+                    }
+                }
+            }
+            for i in 0..nu {
+                n[(i, i)] += mu * dcol[i] * dcol[i];
+            }
+            let lu = BandLu::new(n, kl + ku, kl + ku)?;
+            lu.solve_mut(&mut g);
+            Some(nalgebra::DVector::from_vec(g))
+        }
+    }
+}
+
+/// Smallest and largest singular values of the shooting Jacobian: exact (SVD) for small
+/// systems, power / inverse-iteration estimates for banded ones.
+fn singular_range(jac: &nalgebra::DMatrix<f64>, band: Option<(usize, usize)>) -> (f64, f64) {
+    match band {
+        None => {
+            let sv = jac.clone().singular_values();
+            (
+                sv.iter().cloned().fold(f64::INFINITY, f64::min),
+                sv.iter().cloned().fold(0.0_f64, f64::max),
+            )
+        }
+        Some((kl, ku)) => {
+            let smin = BandLu::new(jac.clone(), kl, ku).map_or(0.0, |lu| lu.min_singular_value(40));
+            (smin, band::max_singular_value(jac, 40))
+        }
+    }
+}
+
 fn norm(r: &[f64]) -> f64 {
     r.iter().map(|x| x * x).sum::<f64>().sqrt()
 }
@@ -659,6 +787,10 @@ pub fn solve(
     let mut r = vec![0.0; nu];
     let mut jac = nalgebra::DMatrix::<f64>::zeros(nu, nu);
     ms.residual_and_jacobian(&q, &mut r, &mut jac);
+    // Large systems (many segments) are solved by banded LU: the pattern (continuity
+    // blocks of consecutive nodes, the dense `T` column) is fixed, so its bandwidths
+    // are read once (from the pattern, not from values that may vanish).
+    let band = (nu > BAND_MIN_UNKNOWNS).then(|| ms.bandwidths());
     let mut rn = norm(&r);
     let mut iterations = 0;
     // Stagnation guard: give up when 6 iterations gain less than a factor 2.
@@ -677,12 +809,7 @@ pub fn solve(
         let rv = nalgebra::DVector::from_column_slice(&r);
         let mut accepted: Option<(Vec<f64>, Vec<f64>, f64)> = None;
         // Newton step (LU), backtracking on ‖r‖ (Armijo).
-        if let Some(d) = jac
-            .clone()
-            .lu()
-            .solve(&(-&rv))
-            .filter(|d| d.iter().all(|x| x.is_finite()))
-        {
+        if let Some(d) = newton_step(&jac, band, &rv).filter(|d| d.iter().all(|x| x.is_finite())) {
             let mut alpha = 1.0;
             for _ in 0..12 {
                 let mut qn: Vec<f64> = q.iter().zip(d.iter()).map(|(a, b)| a + alpha * b).collect();
@@ -701,15 +828,7 @@ pub fn solve(
         if accepted.is_none() {
             let dcol: Vec<f64> = (0..nu).map(|c| jac.column(c).norm().max(1e-12)).collect();
             for mu in [1e-6_f64, 1e-4, 1e-2, 1.0, 1e2, 1e4] {
-                let mut a = nalgebra::DMatrix::<f64>::zeros(2 * nu, nu);
-                a.view_mut((0, 0), (nu, nu)).copy_from(&jac);
-                for c in 0..nu {
-                    a[(nu + c, c)] = mu.sqrt() * dcol[c];
-                }
-                let mut b = nalgebra::DVector::<f64>::zeros(2 * nu);
-                b.rows_mut(0, nu).copy_from(&(-&rv));
-                let (qm, rm) = a.qr().unpack();
-                let Some(d) = rm.solve_upper_triangular(&(qm.transpose() * b)) else {
+                let Some(d) = lm_step(&jac, band, &rv, &dcol, mu) else {
                     continue;
                 };
                 let mut qn: Vec<f64> = q.iter().zip(d.iter()).map(|(a, b)| a + b).collect();
@@ -732,9 +851,7 @@ pub fn solve(
     // Conditioning from the Jacobian of the last Newton linearisation (one step, of
     // the converged size, from the solution): re-integrating the variational system
     // at the solution only for this report would cost a Newton iteration.
-    let sv = jac.clone().singular_values();
-    let smin = sv.iter().cloned().fold(f64::INFINITY, f64::min);
-    let smax = sv.iter().cloned().fold(0.0_f64, f64::max);
+    let (smin, smax) = singular_range(&jac, band);
     let t_end = ms.t_of(&q);
     let nodes: Vec<[f64; 6]> = (0..m).map(|j| ms.node(&q, j)).collect();
     // Fine concatenated path with chained accumulators.
@@ -787,6 +904,7 @@ pub fn solve(
         transversality,
         continuity,
         nodes,
+        steps: m * ms.sps,
         samples,
         h_variation,
         cost: sc.c_t * t_end + last[7] + last[8],

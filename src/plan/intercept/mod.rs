@@ -10,18 +10,26 @@
 //! Method ([`solve`]):
 //! 1. [`bounds`]: the lower bound on `T` (a point at `v_max`), infeasibility
 //!    (no meeting time; a horizon shorter than the bound) and the unboundedness rule.
-//! 2. [`direct`]: multiple shooting on exact arcs with zero-order-hold controls, solved
+//! 2. **Geometric seed** (tried first, on the coarse mesh): the cheapest turn-then-run
+//!    guess (and the other turning direction's when competitive) with its adjoint
+//!    costates, integrated backward from the terminal conditions, seeds the indirect
+//!    shooting of step 4 directly; accepted when the shooting converges to an extremal
+//!    no costlier than the guess (`solver.direct.seed`). Otherwise:
+//! 3. [`direct`]: multiple shooting on exact arcs with zero-order-hold controls, solved
 //!    by a trust-region Sℓ1QP SQP with clarabel, from several cold-start guesses ("turn
 //!    in place toward the meeting point, then run", the short and the long way, at the
 //!    earliest such time and at the time minimising the guess's own cost); the best
 //!    feasible result wins. It runs first on a coarse mesh (`min(nodes, 12)`
 //!    intervals), whose solution only seeds the polish; the full `nodes` mesh (and its
 //!    refinement) runs only when that polish is not accepted (`solver.direct.coarse`).
-//! 3. [`indirect`]: polish by shooting on the Pontryagin conditions, started from the
-//!    transcription's multipliers (`λ_k ≈ −y_{k−1}`); accepted only if it converges and
-//!    agrees with the direct solution (T within 5 %, cost not worse by more than 2 %),
-//!    otherwise the direct solution is returned and `solver.polish` says why.
-//! 4. The answer's trajectory is a zero-order-hold rollout (exact arcs, `output_dt`
+//! 4. [`indirect`]: polish by multiple shooting on the Pontryagin conditions, started
+//!    from the transcription's multipliers (`λ_k ≈ −y_{k−1}`); accepted only if it
+//!    converges and agrees with the direct solution (T within 5 %, cost not worse by
+//!    more than 2 %) or costs less than it, otherwise the direct solution is returned
+//!    and `solver.polish` says why. Stiff cases (heading stiffness κT large) get about
+//!    κT/4 segments (node guesses interpolated along the direct solution, at most 128)
+//!    and a finer RK4 grid; their Newton systems are solved by banded LU ([`band`]).
+//! 5. The answer's trajectory is a zero-order-hold rollout (exact arcs, `output_dt`
 //!    steps) from `t = 0` to the intercept at `T`; its final error, the cost split and
 //!    every residual are recomputed from it.
 //!
@@ -35,6 +43,7 @@
 //! `t_max` (the cost still decreases there). With `wt > 0`, `T* ≤ J(feasible guess)/wt`
 //! bounds the search.
 
+mod band;
 pub mod bounds;
 pub mod cases;
 pub mod direct;
@@ -46,6 +55,18 @@ pub use replan::InterceptReplanner;
 
 /// Intervals of the coarse direct mesh that seeds the polish first (see [`solve`]).
 const COARSE_NODES: usize = 12;
+
+/// Heading stiffness κT per shooting segment aimed at in stiff cases (the costate
+/// amplification of one segment stays near `e^STIFF_GROWTH`).
+const STIFF_GROWTH: f64 = 4.0;
+
+/// Most shooting segments of a stiff polish.
+const MAX_SEGMENTS: usize = 128;
+
+/// RK4 steps per unit of κT in a stiff polish (κ·step ≤ 1/3), at most
+/// `MAX_STIFF_STEPS` over the horizon.
+const STIFF_STEPS_PER_KAPPA_T: f64 = 3.0;
+const MAX_STIFF_STEPS: usize = 4000;
 
 /// A second start (the other turning direction) is run after a converged one only when
 /// its guess's cost is below this multiple of the converged cost.
@@ -93,6 +114,9 @@ pub struct InterceptSettings {
     /// is not accepted (re-solved on `refine × nodes` intervals, at most 200), in
     /// `[1, 4]`; 1 disables it (default 3).
     pub refine: usize,
+    /// Whether a cold solve first tries the shooting polish from the geometric
+    /// (turn-then-run) seed, skipping the direct SQP when it is accepted (default true).
+    pub seed: bool,
 }
 
 impl Default for InterceptSettings {
@@ -109,6 +133,7 @@ impl Default for InterceptSettings {
             polish: true,
             starts: 4,
             refine: 3,
+            seed: true,
         }
     }
 }
@@ -170,6 +195,7 @@ impl InterceptSettings {
             polish: o.bool_or("polish", d.polish)?,
             starts: o.usize_in("starts", d.starts, 1, 6)?,
             refine: o.usize_in("refine", d.refine, 1, 4)?,
+            seed: o.bool_or("seed", d.seed)?,
         };
         s.validate()?;
         Ok(s)
@@ -422,6 +448,8 @@ pub(crate) struct Extremal {
     pub t: f64,
     /// Shooting segments it was solved with.
     pub segments: usize,
+    /// RK4 steps over the horizon it was solved with.
+    pub steps: usize,
     /// `(t, [x, y, θ, λx, λy, λθ])` on the integration grid: position (m), heading
     /// (rad), `λ_p` (cost per metre), `λθ` (cost per radian).
     pub samples: Vec<(f64, [f64; 6])>,
@@ -433,6 +461,7 @@ impl Extremal {
         Self {
             t: sr.t * sc.t0,
             segments: sr.nodes.len(),
+            steps: sr.steps,
             samples: sr
                 .samples
                 .iter()
@@ -484,7 +513,7 @@ pub(crate) struct WarmStart<'a> {
 fn polish_report(sc: &Scaled, sr: &indirect::ShootResult, extra: Value) -> Value {
     let l0 = sr.nodes[0];
     let mut v = json!({
-        "attempted": true, "iterations": sr.iterations, "segments": sr.nodes.len(),
+        "attempted": true, "iterations": sr.iterations, "segments": sr.nodes.len(), "steps": sr.steps,
         "t": sr.t * sc.t0, "cost": sr.cost * sc.j0, "residual_norm_scaled": sr.residual_norm,
         "continuity": sr.continuity * sc.l0,
         "jacobian_min_singular_value": sr.jacobian_min_singular, "jacobian_condition": sr.jacobian_condition,
@@ -675,7 +704,7 @@ fn solve_inner(
                 })
                 .collect();
             let sset = indirect::ShootSettings {
-                steps: set.shooting_steps,
+                steps: set.shooting_steps.max(ex.steps),
                 segments: m,
                 max_iterations: set.max_shooting_iterations,
                 tolerance: 1e-9,
@@ -737,15 +766,17 @@ fn solve_inner(
     let mut coarse_json = Value::Null;
     let mut iterations_before = 0;
     let mut accepted_level = None;
+    let mut seed_tried = false;
     if coarse_n < n && set.polish && w.wv > 0.0 && set.max_shooting_iterations > 0 {
-        let l = cold_level(&cc, coarse_n);
+        let l = cold_level(&cc, coarse_n, true);
+        seed_tried = true;
         if l.polished.is_some() {
             accepted_level = Some(l);
         } else {
             iterations_before = l.iterations;
             coarse_json = json!({
                 "nodes": coarse_n, "iterations": l.iterations, "accepted": false,
-                "starts": l.starts_json, "polish": l.polish_json,
+                "starts": l.starts_json, "polish": l.polish_json, "seed": l.seed_json,
             });
         }
     }
@@ -758,9 +789,33 @@ fn solve_inner(
         iterations,
         polished,
         polish_json,
-    } = accepted_level.unwrap_or_else(|| cold_level(&cc, n));
+        seed_json,
+    } = accepted_level.unwrap_or_else(|| cold_level(&cc, n, !seed_tried));
     let iterations_direct = iterations_before + iterations;
     let feas_tol = 1e-6_f64.max(set.tolerance * 10.0);
+    if best.is_none() && polished.is_some() {
+        // The geometric seed's extremal was accepted: no direct solve ran.
+        let ctx = Ctx {
+            problem,
+            sc,
+            start,
+            lb,
+            w,
+            all_zero,
+            notes,
+        };
+        let (sol, ext) = finish(
+            ctx,
+            None,
+            json!({"skipped": "geometric seed accepted", "seed": seed_json, "iterations": 0}),
+            polished,
+            polish_json,
+            Value::Null,
+            warm_json,
+        );
+        *extremal_out = ext;
+        return Ok(sol);
+    }
     let Some((mut best, best_label)) = best else {
         let reason = match problem.horizon {
             Some(h) => format!(
@@ -819,7 +874,7 @@ fn solve_inner(
         "best_start": best_label, "t": best.t * sc.t0, "cost": best.cost * sc.j0,
         "violation": best.violation * sc.l0, "iterations": iterations_direct,
         "converged": best.converged, "starts": starts_json, "skipped_starts": skipped,
-        "nodes": n, "coarse": coarse_json,
+        "nodes": n, "coarse": coarse_json, "seed": seed_json,
     });
     let ctx = Ctx {
         problem,
@@ -872,13 +927,15 @@ struct Level {
     /// The accepted indirect solution.
     polished: Option<indirect::ShootResult>,
     polish_json: Value,
+    /// The geometric seed's attempt (`null` when not tried).
+    seed_json: Value,
 }
 
 /// Runs one mesh level (see [`Level`]): turn-then-run guesses on `n` intervals (the
 /// cheapest first, the other turning direction only when competitive), the direct
 /// SQP from them, then the polish of the best feasible result. Not polished when no
 /// start is feasible or the free `T` with `wt = 0` ends on its cap (unbounded).
-fn cold_level(c: &ColdCtx<'_>, n: usize) -> Level {
+fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
     let ColdCtx {
         problem,
         sc,
@@ -1003,9 +1060,55 @@ fn cold_level(c: &ColdCtx<'_>, n: usize) -> Level {
         .collect();
     cands.sort_by(|a, b| a.3.total_cmp(&b.3));
     cands.truncate(set.starts);
-    // One start when it converges; another only for the other turning direction when
-    // its guess is competitive (the SQP rarely lowers a turn-then-run guess's cost by
-    // a factor OTHER_WAY_RATIO), or when no start has converged yet.
+    // The geometric seed first: shooting from the cheapest guess with its adjoint
+    // costates, and from the other turning direction's cheapest guess when that is
+    // competitive (as for the SQP starts below); the SQP runs only when a needed seed
+    // is not accepted.
+    let mut seed_json = Value::Null;
+    if try_seed && set.seed && !(free && w.wt == 0.0) {
+        let mut tried: Vec<Value> = Vec::new();
+        let mut best_seed: Option<(indirect::ShootResult, Value)> = None;
+        let mut all_ok = true;
+        for (i, (g, lw, label, gcost)) in cands.iter().enumerate() {
+            let first_of_way = cands[..i].iter().all(|c| c.1 != *lw);
+            if !first_of_way || !gcost.is_finite() {
+                continue;
+            }
+            if let Some((sr, _)) = &best_seed {
+                if *gcost >= OTHER_WAY_RATIO * sr.cost {
+                    continue;
+                }
+            }
+            let seed = geometric_seed(&sc, g, !free);
+            let (polished, pj) = polish(c, &seed, &tb, Some(*gcost));
+            tried.push(json!({"guess": label, "guess_cost": gcost * sc.j0, "accepted": polished.is_some(), "polish": pj}));
+            match polished {
+                Some(sr) => {
+                    if best_seed.as_ref().is_none_or(|(b, _)| sr.cost < b.cost) {
+                        best_seed = Some((sr, pj));
+                    }
+                }
+                None => {
+                    all_ok = false;
+                    break;
+                }
+            }
+        }
+        if let (true, Some((sr, pj))) = (all_ok, best_seed) {
+            return Level {
+                n,
+                tb,
+                starts_json: Vec::new(),
+                skipped: Vec::new(),
+                best: None,
+                iterations: 0,
+                polished: Some(sr),
+                polish_json: pj,
+                seed_json: json!({"accepted": true, "tried": tried}),
+            };
+        }
+        seed_json = json!({"accepted": false, "tried": tried});
+    }
     let mut runs: Vec<(direct::DirectResult, &'static str)> = Vec::new();
     let mut run_ways: Vec<bool> = Vec::new();
     let mut skipped: Vec<Value> = Vec::new();
@@ -1049,6 +1152,7 @@ fn cold_level(c: &ColdCtx<'_>, n: usize) -> Level {
         iterations,
         polished: None,
         polish_json: json!({"attempted": false}),
+        seed_json,
     };
     let Some((best, _)) = &level.best else {
         return level;
@@ -1056,9 +1160,88 @@ fn cold_level(c: &ColdCtx<'_>, n: usize) -> Level {
     if free && w.wt == 0.0 && best.t_at_upper {
         return level;
     }
+    let (polished, polish_json) = polish(c, best, &tb, None);
+    level.polished = polished;
+    level.polish_json = polish_json;
+    level
+}
 
+/// A turn-then-run guess as a seed for the shooting polish (scaled units): its states
+/// and controls, with the adjoint costates of the guess, integrated backward on its
+/// mesh (trapezoidal rule) from `λθ(T) = 0` and `λ_p(T) = −μ e_θ(T)` (the terminal
+/// multiplier along the final heading). `μ` makes the final speed the optimal law's,
+/// `v = μ/(2c_v)`; with free time it also meets the transversality condition
+/// `H(T) = λ_p·ṗ_tgt(T)` (`c_t − c_v v² = −2c_v v (e_θ·ṗ_tgt)`, its positive root,
+/// or `μ = (c_t + c_v)/(1 − e_θ·ṗ_tgt)` when that speed exceeds `v_max`).
+fn geometric_seed(sc: &Scaled, g: &direct::Guess, fixed: bool) -> direct::DirectResult {
+    let n = g.controls.len();
+    let h = g.t / n as f64;
+    let xn = g.states[n];
+    let e = Vec2::new(xn[2].cos(), xn[2].sin());
+    let v_end = g.controls.last().map_or(1.0, |c| c[0]);
+    let mu = if fixed || sc.c_v <= 0.0 {
+        2.0 * sc.c_v.max(1e-12) * v_end.clamp(1e-3, 1.0)
+    } else {
+        let ev = e.dot(&sc.tgt_vel(g.t));
+        let v = ev + (ev * ev + sc.c_t / sc.c_v).sqrt();
+        if v <= 1.0 {
+            2.0 * sc.c_v * v.max(1e-3)
+        } else {
+            (sc.c_t + sc.c_v) / (1.0 - ev).max(1e-6)
+        }
+    };
+    let mut costates = vec![[0.0; 3]; n + 1];
+    costates[n] = [-mu * e.x, -mu * e.y, 0.0];
+    let err = |k: usize| {
+        let x = g.states[k];
+        Vec2::new(x[0], x[1]) - sc.tgt(k as f64 * h)
+    };
+    for k in (0..n).rev() {
+        let (ea, eb) = (err(k), err(k + 1));
+        let l1 = costates[k + 1];
+        let lx = l1[0] + h * sc.c_d * (ea.x + eb.x);
+        let ly = l1[1] + h * sc.c_d * (ea.y + eb.y);
+        let v = g.controls[k][0];
+        let rate = |l: [f64; 2], th: f64| v * (l[0] * th.sin() - l[1] * th.cos());
+        let lt = l1[2]
+            - 0.5 * h * (rate([lx, ly], g.states[k][2]) + rate([l1[0], l1[1]], g.states[k + 1][2]));
+        costates[k] = [lx, ly, lt];
+    }
+    direct::DirectResult {
+        states: g.states.clone(),
+        controls: g.controls.clone(),
+        t: g.t,
+        cost: direct::guess_cost(sc, g),
+        violation: 0.0,
+        iterations: 0,
+        converged: false,
+        t_at_upper: false,
+        costates,
+        qp_failures: 0,
+        final_radius: 0.0,
+    }
+}
+
+/// The indirect polish of `best` (a direct solution, or a geometric seed whose cost is
+/// `seed_cost`): multiple shooting on the Pontryagin conditions from its states and
+/// multipliers. Returns the accepted extremal and the `solver.polish` report. A direct
+/// solution's polish is accepted when it converges within the time bounds and agrees
+/// with it (T within 5 %, cost not worse by more than 2 %) or costs less than it; a
+/// seed's when it converges
+/// within the bounds to a cost not above the seed's own (the seed is feasible, so an
+/// extremal costing more is not the optimum).
+fn polish(
+    c: &ColdCtx<'_>,
+    best: &direct::DirectResult,
+    tb: &direct::TimeBounds,
+    seed_cost: Option<f64>,
+) -> (Option<indirect::ShootResult>, Value) {
+    let ColdCtx { problem, sc, w, .. } = *c;
+    let set = problem.settings;
+    let free = problem.horizon.is_none();
+    let n = best.controls.len();
+    let mut polish_json = json!({"attempted": false});
     // Indirect polish.
-    let mut polish_json = level.polish_json.clone();
     let mut polished: Option<indirect::ShootResult> = None;
     // Stiffness of the heading subsystem: with a small turn-effort weight c_w the
     // linearised λθ–θ dynamics grow like exp(κτ), κ = √(‖λ_p‖/(2c_w)); shooting is
@@ -1072,31 +1255,57 @@ fn cold_level(c: &ColdCtx<'_>, n: usize) -> Level {
     } else {
         f64::INFINITY
     };
-    let segments = shooting_segments(n, kappa_t);
+    // Stiff cases: more segments than the mesh has intervals (nodes interpolated
+    // along the direct solution), about κT/STIFF_GROWTH of them, and an RK4 grid
+    // fine enough for the growth rate κ.
+    let mut segments = shooting_segments(n, kappa_t);
+    let mut steps = set.shooting_steps;
+    let interpolated = kappa_t.is_finite() && kappa_t / segments as f64 > 8.0;
+    if interpolated {
+        segments = ((kappa_t / STIFF_GROWTH).ceil() as usize).clamp(segments, MAX_SEGMENTS);
+        steps =
+            steps.max(((STIFF_STEPS_PER_KAPPA_T * kappa_t).ceil() as usize).min(MAX_STIFF_STEPS));
+    }
     let stiff = kappa_t / segments as f64 > 10.0;
     if stiff && w.wv > 0.0 && set.polish {
         polish_json = json!({"attempted": false, "why": "ill-conditioned: turning is cheap relative to tracking (stiff singular arc), growth exp(κT/M) too large for shooting", "kappa_t": kappa_t, "segments": segments});
     }
     if set.polish && w.wv > 0.0 && set.max_shooting_iterations > 0 && !stiff {
         let sset = indirect::ShootSettings {
-            steps: set.shooting_steps,
+            steps,
             segments,
             max_iterations: set.max_shooting_iterations,
             tolerance: 1e-9,
         };
-        let stride = n / segments;
+        let h = best.t / n as f64;
         // Node guesses: the transcription's states and multipliers (λ_k ≈ −y_{k−1}); a
         // second variant takes λθ from the turn rate (λθ = −2c_w ω where unsaturated),
-        // far more accurate when turning is cheap relative to tracking.
+        // far more accurate when turning is cheap relative to tracking. Segment
+        // starts between mesh nodes continue the node's exact arc, with multipliers
+        // interpolated linearly.
         let node_guess = |from_controls: bool| -> Vec<[f64; 6]> {
             (0..segments)
                 .map(|j| {
-                    let k = j * stride;
-                    let x = best.states[k];
-                    let l = best.costates[k];
+                    let (k, a) = if interpolated {
+                        let tau = j as f64 * best.t / segments as f64;
+                        let k = ((tau / h).floor() as usize).min(n - 1);
+                        (k, ((tau - k as f64 * h) / h).clamp(0.0, 1.0))
+                    } else {
+                        (j * (n / segments), 0.0)
+                    };
+                    let (x, l) = if a > 0.0 {
+                        let c = best.controls[k];
+                        let x = direct::arc(&best.states[k], c[0], c[1], a * h).next;
+                        let (l0, l1) = (best.costates[k], best.costates[k + 1]);
+                        (x, [0, 1, 2].map(|i| l0[i] * (1.0 - a) + l1[i] * a))
+                    } else {
+                        (best.states[k], best.costates[k])
+                    };
                     let mut lt = l[2];
                     if from_controls && sc.c_w > 0.0 {
-                        let w_here = if k == 0 {
+                        let w_here = if a > 0.0 {
+                            best.controls[k][1]
+                        } else if k == 0 {
                             if n >= 2 {
                                 1.5 * best.controls[0][1] - 0.5 * best.controls[1][1]
                             } else {
@@ -1124,13 +1333,23 @@ fn cold_level(c: &ColdCtx<'_>, n: usize) -> Level {
         }
         let dt_rel = (sr.t - best.t).abs() / best.t.max(1e-12);
         let dc_rel = (sr.cost - best.cost) / sr.cost.abs().max(1e-12);
-        let agree = dt_rel <= 0.05 && dc_rel <= 0.02;
+        // A converged extremal (feasible: it meets the target under admissible
+        // controls) cheaper than the direct solution is a better answer even when its
+        // T differs (the coarse transcription stalled near another extremal).
+        let agree = match seed_cost {
+            None => (dt_rel <= 0.05 && dc_rel <= 0.02) || sr.cost < best.cost,
+            Some(cost) => sr.cost <= cost * (1.0 + 1e-9),
+        };
         let in_bounds = sr.t >= tb.lo && (sr.t <= tb.hi || !free);
         let accepted = sr.converged && agree && in_bounds;
         let why = if !sr.converged {
             "shooting did not converge"
         } else if !agree {
-            "shooting converged to a different extremal (T or cost disagree with the direct solution)"
+            if seed_cost.is_some() {
+                "shooting converged to an extremal costing more than the seed"
+            } else {
+                "shooting converged to a different extremal (T or cost disagree with the direct solution)"
+            }
         } else if !in_bounds {
             "shooting left the admissible T range"
         } else {
@@ -1139,7 +1358,8 @@ fn cold_level(c: &ColdCtx<'_>, n: usize) -> Level {
         polish_json = polish_report(
             &sc,
             &sr,
-            json!({"accepted": accepted, "why": why, "initial_costates": variant, "kappa_t": kappa_t}),
+            json!({"accepted": accepted, "why": why, "initial_costates": variant, "kappa_t": kappa_t,
+                   "from": if seed_cost.is_some() { "geometric seed" } else { "direct solution" }}),
         );
         if accepted {
             polished = Some(sr);
@@ -1147,9 +1367,7 @@ fn cold_level(c: &ColdCtx<'_>, n: usize) -> Level {
     } else if w.wv == 0.0 {
         polish_json = json!({"attempted": false, "why": "wv = 0: bang-bang / singular controls, the direct solution is returned"});
     }
-    level.polished = polished;
-    level.polish_json = polish_json;
-    level
+    (polished, polish_json)
 }
 
 /// What [`finish`] needs of a solve besides its results.
