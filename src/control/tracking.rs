@@ -30,6 +30,12 @@
 //! uncontrollable to first order, or `|ω_r| > a`) `k₂` is bounded instead and
 //! [`TrackingController::placed`] reports it. The command is clamped to the limits
 //! (including the rate limits `a_max`, `α_max` when given).
+//!
+//! **Slip feed-forward.** On a slipping floor the ground moves at `v(1 − s)` in the
+//! direction `θ + β` and yaws at `ω(1 − s)`, so the plain law leaves a steady lag
+//! `≈ s·v_r / k₁`. [`TrackingController::command_with_slip`] takes the observer's slip
+//! estimate ([`SlipFeedForward`]): the error is taken on the course `θ + β`, and the
+//! law's ground-referenced `(v, ω)` are divided by `1 − s` before clamping.
 
 use crate::error::{in_range, positive, ValidationError};
 use crate::model::trajectory::sample;
@@ -220,16 +226,37 @@ impl TrackingController {
     /// state, tracking `plan`. Clamped to the limits (and their rates from the previous
     /// command). An empty plan, or a non-finite estimate, commands a stop.
     pub fn command(&mut self, t: f64, estimate: &State, plan: &[TrajectoryPoint]) -> (f64, f64) {
+        self.command_with_slip(t, estimate, SlipFeedForward::default(), plan)
+    }
+
+    /// [`command`](Self::command) corrected for the estimated wheel slip (see
+    /// [`SlipFeedForward`]): the law runs on the course `θ + β` the ground velocity
+    /// actually has, and its ground-referenced `(v, ω)` are divided by `1 − s` to give the
+    /// wheel-referenced command. With zero slip it is exactly [`command`](Self::command).
+    /// A non-finite slip is taken as zero.
+    pub fn command_with_slip(
+        &mut self,
+        t: f64,
+        estimate: &State,
+        slip: SlipFeedForward,
+        plan: &[TrajectoryPoint],
+    ) -> (f64, f64) {
         let finite_estimate = estimate.validate().is_ok();
+        let slip = slip.bounded();
         let (v, w) = match Self::reference(plan, t) {
             Some(r) if finite_estimate => {
-                let e = TrackingError::between(&r, estimate);
+                let course = State {
+                    theta: estimate.theta + slip.slip_angle,
+                    ..*estimate
+                };
+                let e = TrackingError::between(&r, &course);
                 self.last_error = e;
                 let (k, placed) = self.gains.gain_matrix(r.v, r.omega);
                 self.last_placed = placed;
+                let scale = 1.0 / (1.0 - slip.slip_ratio);
                 (
-                    r.v * e.e_theta.cos() + k[0][0] * e.e_x,
-                    r.omega + k[1][1] * e.e_y + k[1][2] * e.e_theta,
+                    scale * (r.v * e.e_theta.cos() + k[0][0] * e.e_x),
+                    scale * (r.omega + k[1][1] * e.e_y + k[1][2] * e.e_theta),
                 )
             }
             _ => (0.0, 0.0),
@@ -245,6 +272,42 @@ impl TrackingController {
             self.last = Some((t, v, w));
         }
         (v, w)
+    }
+}
+
+/// The estimated slip a slip-aware command is corrected for (feed-forward): the ground
+/// moves at `v(1 − s)` in the direction `θ + β` and yaws at `ω(1 − s)` for the
+/// wheel-referenced `(v, ω)` (the conventions of [`crate::estimate::slip`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct SlipFeedForward {
+    /// Slip ratio `s` (dimensionless); used within [`MAX_COMPENSATED_SLIP`].
+    pub slip_ratio: f64,
+    /// Slip angle `β`, rad; used within ±[`MAX_COMPENSATED_ANGLE`].
+    pub slip_angle: f64,
+}
+
+/// Largest slip ratio compensated (beyond it the wheels would be asked for 5× the speed).
+pub const MAX_COMPENSATED_SLIP: f64 = 0.8;
+/// Largest slip angle compensated, rad.
+pub const MAX_COMPENSATED_ANGLE: f64 = 0.5;
+
+impl SlipFeedForward {
+    /// The slip of an observer estimate.
+    pub fn of(estimate: &crate::wire::Estimate) -> Self {
+        Self {
+            slip_ratio: estimate.slip_ratio,
+            slip_angle: estimate.slip_angle,
+        }
+    }
+
+    /// Non-finite values as zero, then clamped to `[−0.5, MAX_COMPENSATED_SLIP]` and
+    /// `±MAX_COMPENSATED_ANGLE`.
+    fn bounded(self) -> Self {
+        let f = |v: f64| if v.is_finite() { v } else { 0.0 };
+        Self {
+            slip_ratio: f(self.slip_ratio).clamp(-0.5, MAX_COMPENSATED_SLIP),
+            slip_angle: f(self.slip_angle).clamp(-MAX_COMPENSATED_ANGLE, MAX_COMPENSATED_ANGLE),
+        }
     }
 }
 
@@ -313,5 +376,54 @@ mod tests {
         assert_eq!(c.command(0.1, &bad, &plan), (0.0, 0.0));
         let (v, w) = c.command(0.2, &State::default(), &plan);
         assert!(Limits::default().admits(v, w, 1e-12));
+    }
+
+    #[test]
+    fn slip_feed_forward_scales_the_command_and_is_neutral_without_slip() {
+        let plan = vec![
+            TrajectoryPoint::from_state(
+                0.0,
+                &State {
+                    v: 0.5,
+                    omega: 0.2,
+                    ..State::default()
+                },
+            ),
+            TrajectoryPoint::from_state(
+                10.0,
+                &State {
+                    x: 5.0,
+                    v: 0.5,
+                    omega: 0.2,
+                    ..State::default()
+                },
+            ),
+        ];
+        let lim = Limits {
+            v_max: 10.0,
+            omega_max: 10.0,
+            a_max: None,
+            alpha_max: None,
+        };
+        let at = State::at_rest(0.0, 0.0, 0.0);
+        let mut a = TrackingController::new(TrackingGains::default(), lim);
+        let mut b = TrackingController::new(TrackingGains::default(), lim);
+        assert_eq!(
+            a.command(0.0, &at, &plan),
+            b.command_with_slip(0.0, &at, SlipFeedForward::default(), &plan)
+        );
+        let slip = SlipFeedForward {
+            slip_ratio: 0.2,
+            slip_angle: 0.0,
+        };
+        let (v0, w0) = a.command(0.1, &at, &plan);
+        let (v1, w1) = b.command_with_slip(0.1, &at, slip, &plan);
+        assert!((v1 - v0 / 0.8).abs() < 1e-12 && (w1 - w0 / 0.8).abs() < 1e-12);
+        let wild = SlipFeedForward {
+            slip_ratio: f64::NAN,
+            slip_angle: 9.0,
+        };
+        let (v2, w2) = b.command_with_slip(0.2, &at, wild, &plan);
+        assert!(v2.is_finite() && w2.is_finite());
     }
 }

@@ -1,22 +1,34 @@
 //! The extended Kalman filter on the slip-augmented state.
 //!
-//! State `q = [x, y, θ, v, ω, s, β, a, b_g, e]`: pose (m, rad), wheel-referenced speed
-//! and turn rate (m/s, rad/s), slip ratio and slip angle, wheel acceleration `a = v̇`
-//! (m/s²), the gyro bias `b_g` (rad/s) and the yaw-slip excess `e` (how much more the
-//! yaw rate slips than the ground speed). Process model (continuous time, see
-//! [`crate::estimate::slip`]):
+//! State `q = [x, y, θ, v, ω, s, β, a, b_g, e, ṡ]`: pose (m, rad), wheel-referenced
+//! speed and turn rate (m/s, rad/s), slip ratio and slip angle, wheel acceleration
+//! `a = v̇` (m/s²), the gyro bias `b_g` (rad/s), the yaw slip `e` (the yaw rate's own
+//! slip ratio, `Adaptive` only: there `θ̇ = ω(1 − e)`) and the slip ratio's rate `ṡ`
+//! (1/s).
+//! Process model (continuous time, see [`crate::estimate::slip`]):
 //!
 //! ```text
-//! ẋ = v(1−s)cos(θ+β)   ẏ = v(1−s)sin(θ+β)   θ̇ = ω(1−s−e)   v̇ = a   ω̇ = 0
-//! ṡ, β̇ from the slip propagation model      ȧ = 0   ḃ_g = 0   ė = 0
+//! ẋ = v(1−s)cos(θ+β)   ẏ = v(1−s)sin(θ+β)   θ̇ = ω(1−s)   v̇ = a   ω̇ = 0
+//! ṡ, β̇ from the slip propagation model      ȧ = 0   ḃ_g = 0   ė = 0   s̈ = −ṡ/τ_ṡ
 //! ```
 //!
 //! plus white process noise on every component ([`ProcessNoise`], spectral densities).
 //! Without the slip model ([`SlipEstimation::RandomWalk`]) `s` and `β` are random walks;
-//! [`SlipEstimation::Adaptive`] adds the yaw-slip excess `e` as a random walk and scales
-//! the slip states' process noise by [`Adaptation::slip_noise_scale`] (set from the camera
-//! innovations by the observer); with [`SlipEstimation::Off`] the slip states are pinned
-//! at zero (the plain unicycle EKF). `e` is pinned at zero except in `Adaptive`.
+//! [`SlipEstimation::Adaptive`] gives the yaw rate its own slip ratio `e` (a random walk:
+//! `θ̇ = ω(1 − e)` instead of `ω(1 − s)`, so the gyro does not pull the longitudinal slip
+//! in turns, where a robot's yaw slips unlike its drive), makes `s`
+//! the integral of its rate (the state `ṡ`, a first-order Gauss–Markov process with
+//! correlation time `τ_ṡ` = [`ProcessNoise::slip_rate_correlation_s`], when
+//! [`ProcessNoise::slip_ratio_rate`] is positive; the decay keeps `s` from wandering
+//! while the robot stands and slip is unobservable) and scales the slip states' process
+//! noise by [`Adaptation::slip_noise_scale`] (set from the camera innovations by the
+//! observer); with [`SlipEstimation::Off`] the slip states are pinned at zero (the plain
+//! unicycle EKF). `e` and `ṡ` are pinned at zero except in `Adaptive`.
+//!
+//! The slip rate is what lets the accelerometer see a slip change: the ground's forward
+//! acceleration is `v̇(1 − s) − v ṡ`, so a wheel speed held by its speed loop while the
+//! ground decelerates (a slippery patch) is a slip rate the IMU measures at once, long
+//! before the camera's position fixes show it.
 //!
 //! The prediction integrates the model with RK4 (sub-steps of at most `max_substep`)
 //! and propagates the covariance with the transition matrix of the linearisation,
@@ -33,7 +45,7 @@ use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
 /// Dimension of the filter state.
-pub const N: usize = 10;
+pub const N: usize = 11;
 /// The filter state vector.
 pub type StateVec = SVector<f64, N>;
 /// Its covariance.
@@ -51,6 +63,7 @@ pub mod idx {
     pub const ACCEL: usize = 7;
     pub const GYRO_BIAS: usize = 8;
     pub const YAW_SLIP: usize = 9;
+    pub const SLIP_RATE: usize = 10;
 }
 use idx::*;
 
@@ -116,15 +129,21 @@ pub enum SlipEstimation {
     RandomWalk,
     /// No slip states: the plain unicycle EKF.
     Off,
-    /// `s`, `β` and the yaw-slip excess `e` are random walks whose process noise is
+    /// `s`, `β` and the yaw slip `e` are random walks whose process noise is
     /// scaled up while the camera innovations are larger than the filter expects
     /// (innovation-based adaptive estimation): for robots the slip model does not fit.
     Adaptive,
 }
 
 impl SlipEstimation {
-    /// Whether the yaw-slip excess `e` is estimated.
+    /// Whether the yaw slip `e` is estimated (`θ̇ = ω(1 − e)`).
     pub fn yaw_slip(self) -> bool {
+        self == Self::Adaptive
+    }
+
+    /// Whether the slip rate `ṡ` can be estimated (it is when the process noise
+    /// [`ProcessNoise::slip_ratio_rate`] is positive too).
+    pub fn slip_rate(self) -> bool {
         self == Self::Adaptive
     }
 }
@@ -148,10 +167,18 @@ impl ProcessModel {
         let pr = pose_rate(th, v, w, s, b);
         let (ds, db) = match self.mode {
             SlipEstimation::Model => self.slip.slip_rate(v, a, w, s, b),
+            SlipEstimation::Adaptive => (q[SLIP_RATE], 0.0),
             _ => (0.0, 0.0),
         };
-        let yaw = pr[2] - w * q[YAW_SLIP];
-        StateVec::from([pr[0], pr[1], yaw, a, 0.0, ds, db, 0.0, 0.0, 0.0])
+        // adaptive: the yaw rate slips by its own ratio `e`, not by `s + e` (a robot's
+        // turn slips differently from its drive: inner and outer wheels, side forces)
+        let yaw = if self.mode.yaw_slip() {
+            w * (1.0 - q[YAW_SLIP])
+        } else {
+            pr[2]
+        };
+        let rate_decay = -q[SLIP_RATE] / self.noise.slip_rate_correlation_s.max(1e-3);
+        StateVec::from([pr[0], pr[1], yaw, a, 0.0, ds, db, 0.0, 0.0, 0.0, rate_decay])
     }
 
     /// The state after `dt` seconds (RK4 sub-steps).
@@ -212,6 +239,11 @@ impl ProcessModel {
         } else {
             0.0
         };
+        let rate = if self.mode.slip_rate() {
+            n.slip_ratio_rate * k
+        } else {
+            0.0
+        };
         Cov::from_diagonal(&StateVec::from([
             n.position,
             n.position,
@@ -223,6 +255,7 @@ impl ProcessModel {
             n.accel,
             n.gyro_bias,
             e,
+            rate,
         ])) * dt
     }
 
@@ -240,9 +273,9 @@ impl ProcessModel {
     /// Predicted IMU reading `(a_x, a_y, w_z)`.
     pub fn h_imu(&self, q: &StateVec) -> SVector<f64, 3> {
         let d = self.rhs(q);
-        let (v, w, s, b, a) = (q[V], q[OMEGA], q[SLIP_RATIO], q[SLIP_ANGLE], q[ACCEL]);
-        // the turn rate whose `ω(1 − s)` is the model's yaw rate `ω(1 − s − e)`
-        let w_eff = w * (1.0 - s - q[YAW_SLIP]) / (1.0 - s).max(0.05);
+        let (v, s, b, a) = (q[V], q[SLIP_RATIO], q[SLIP_ANGLE], q[ACCEL]);
+        // the turn rate whose `ω(1 − s)` is the model's yaw rate
+        let w_eff = d[THETA] / (1.0 - s).max(0.05);
         let (ax, ay) = body_acceleration(v, a, w_eff, s, b, d[SLIP_RATIO], d[SLIP_ANGLE]);
         SVector::<f64, 3>::new(ax, ay, d[THETA] + q[GYRO_BIAS])
     }
@@ -487,7 +520,7 @@ mod tests {
     #[test]
     fn transition_matrix_matches_the_discrete_jacobian() {
         let m = model(SlipEstimation::Model);
-        let q = StateVec::from([0.3, -0.2, 0.7, 0.8, 1.1, 0.05, -0.03, 0.4, 0.01, 0.0]);
+        let q = StateVec::from([0.3, -0.2, 0.7, 0.8, 1.1, 0.05, -0.03, 0.4, 0.01, 0.0, 0.0]);
         for dt in [0.01, 0.05] {
             let (y, phi) = m.step_with_jacobian(&q, dt);
             assert!((y - m.step(&q, dt)).norm() < 1e-14);

@@ -56,7 +56,9 @@ pub struct NoiseConfig {
     pub odometry_v: f64,
     /// Odometry turn rate, rad/s.
     pub odometry_omega: f64,
-    /// Accelerometer, m/s² (includes its unmodelled bias).
+    /// Accelerometer, m/s² (default 0.3: includes its unmodelled bias and the body's
+    /// vibration — motor speed loops and tyre forces shake a real chassis: the dynamic
+    /// robot's ideal accelerometer reads 0.076 m/s² RMS, peaks 0.73, while cruising).
     pub accel: f64,
     /// Gyro, rad/s.
     pub gyro: f64,
@@ -72,7 +74,7 @@ impl Default for NoiseConfig {
             wheel_speed: 0.08,
             odometry_v: 0.01,
             odometry_omega: 0.05,
-            accel: 0.1,
+            accel: 0.3,
             gyro: 0.01,
             pose_position: 0.01,
             pose_heading: 0.02,
@@ -131,8 +133,15 @@ pub struct ProcessNoise {
     pub accel: f64,
     /// Gyro bias drift, (rad/s)²/s.
     pub gyro_bias: f64,
-    /// Yaw-slip excess `e` (only with `adaptive` slip estimation), 1/s.
+    /// Yaw slip `e` (only with `adaptive` slip estimation; default 4e-3, the slip
+    /// ratio's), 1/s.
     pub yaw_slip: f64,
+    /// Slip ratio rate `ṡ` (only with `adaptive` slip estimation; the default 0 keeps `ṡ`
+    /// pinned at zero, `s` a plain random walk: on the dynamic robot the rate state did
+    /// not lower the position error, see the README's observer diagnosis), 1/s³.
+    pub slip_ratio_rate: f64,
+    /// Correlation time `τ_ṡ` of the slip ratio rate, s (default 0.3).
+    pub slip_rate_correlation_s: f64,
 }
 
 impl Default for ProcessNoise {
@@ -146,7 +155,9 @@ impl Default for ProcessNoise {
             slip_angle: 4e-3,
             accel: 25.0,
             gyro_bias: 1e-5,
-            yaw_slip: 1e-3,
+            yaw_slip: 4e-3,
+            slip_ratio_rate: 0.0,
+            slip_rate_correlation_s: 0.3,
         }
     }
 }
@@ -167,6 +178,13 @@ impl ProcessNoise {
         non_negative("accel", self.accel)?;
         non_negative("gyro_bias", self.gyro_bias)?;
         non_negative("yaw_slip", self.yaw_slip)?;
+        non_negative("slip_ratio_rate", self.slip_ratio_rate)?;
+        crate::error::in_range(
+            "slip_rate_correlation_s",
+            self.slip_rate_correlation_s,
+            1e-3,
+            100.0,
+        )?;
         Ok(())
     }
 }
@@ -184,6 +202,8 @@ pub struct InitialUncertainty {
     pub accel: f64,
     pub gyro_bias: f64,
     pub yaw_slip: f64,
+    /// Slip ratio rate, 1/s.
+    pub slip_rate: f64,
 }
 
 impl Default for InitialUncertainty {
@@ -198,6 +218,7 @@ impl Default for InitialUncertainty {
             accel: 1.0,
             gyro_bias: 0.05,
             yaw_slip: 0.05,
+            slip_rate: 0.1,
         }
     }
 }
@@ -358,6 +379,7 @@ impl ObserverConfig {
             ("initial.accel", i.accel),
             ("initial.gyro_bias", i.gyro_bias),
             ("initial.yaw_slip", i.yaw_slip),
+            ("initial.slip_rate", i.slip_rate),
         ] {
             positive(f, v)?;
         }
@@ -440,7 +462,7 @@ pub struct ObserverDiagnostics {
     pub imu_gated: u64,
     /// Current factor on the slip process noise (`adaptive` mode; 1 otherwise).
     pub slip_noise_scale: f64,
-    /// Estimated yaw-slip excess `e` (`adaptive` mode; 0 otherwise).
+    /// Estimated yaw slip `e` (`adaptive` mode; 0 otherwise).
     pub yaw_slip: f64,
 }
 
@@ -489,6 +511,8 @@ pub struct VehicleObserver {
 const SLIP_RATIO_RANGE: f64 = 0.95;
 /// Physical range kept for the slip angle, rad.
 const SLIP_ANGLE_RANGE: f64 = 1.5;
+/// Range kept for the slip ratio's rate, 1/s.
+const SLIP_RATE_RANGE: f64 = 20.0;
 
 impl VehicleObserver {
     /// An unlocalised observer (see the module docs). An invalid `config` is replaced by
@@ -553,6 +577,7 @@ impl VehicleObserver {
             i.accel,
             i.gyro_bias,
             i.yaw_slip,
+            i.slip_rate,
         ]);
         let mut p = Cov::from_diagonal(&diag.component_mul(&diag));
         o.pin_slip(&mut x, &mut p);
@@ -674,6 +699,9 @@ impl VehicleObserver {
         if !mode.yaw_slip() {
             pinned.push(idx::YAW_SLIP);
         }
+        if !mode.slip_rate() || self.config.process.slip_ratio_rate <= 0.0 {
+            pinned.push(idx::SLIP_RATE);
+        }
         for i in pinned {
             x[i] = 0.0;
             for j in 0..ekf::N {
@@ -700,6 +728,7 @@ impl VehicleObserver {
             i.accel,
             i.gyro_bias,
             i.yaw_slip,
+            i.slip_rate,
         ]);
         let mut x = StateVec::zeros();
         let mut p = Cov::from_diagonal(&diag.component_mul(&diag));
@@ -863,6 +892,7 @@ impl VehicleObserver {
                 i.accel,
                 keep.p[(idx::GYRO_BIAS, idx::GYRO_BIAS)].sqrt() + i.gyro_bias,
                 i.yaw_slip,
+                i.slip_rate,
             ]);
             let mut p = Cov::from_diagonal(&diag.component_mul(&diag));
             self.pin_slip(&mut x, &mut p);
@@ -1034,6 +1064,7 @@ fn clamp_slip(f: &mut Ekf) {
     f.x[idx::SLIP_RATIO] = f.x[idx::SLIP_RATIO].clamp(-SLIP_RATIO_RANGE, SLIP_RATIO_RANGE);
     f.x[idx::YAW_SLIP] = f.x[idx::YAW_SLIP].clamp(-SLIP_RATIO_RANGE, SLIP_RATIO_RANGE);
     f.x[idx::SLIP_ANGLE] = f.x[idx::SLIP_ANGLE].clamp(-SLIP_ANGLE_RANGE, SLIP_ANGLE_RANGE);
+    f.x[idx::SLIP_RATE] = f.x[idx::SLIP_RATE].clamp(-SLIP_RATE_RANGE, SLIP_RATE_RANGE);
 }
 
 /// The contract's estimate of a filter state.

@@ -30,7 +30,10 @@ use crate::estimate::{
     RobotGeometry, SlipEstimation, SlipModel, VehicleObserver,
 };
 use crate::model::{wrap_angle, State};
-use crate::sim::{DynamicParams, DynamicRobot, Floor, Plant, SimParams, SimRobot, TruthState};
+use crate::sim::{
+    DynamicParams, DynamicRobot, Floor, Plant, SensorFrame, SensorParams, SimParams, SimRobot,
+    TruthState,
+};
 use crate::wire::{Estimate, Observation};
 use nalgebra::{Matrix3, Vector3};
 use serde_json::json;
@@ -94,6 +97,18 @@ pub(crate) fn run_open_loop(
     command: &dyn Fn(f64) -> (f64, f64),
     observers: &mut [AnyObserver],
 ) -> Run {
+    run_open_loop_with(robot, duration, command, observers, &|o| o)
+}
+
+/// [`run_open_loop`] with every observation passed through `transform` first (the
+/// diagnosis removes a sensor that way).
+pub(crate) fn run_open_loop_with(
+    robot: &mut dyn Plant,
+    duration: f64,
+    command: &dyn Fn(f64) -> (f64, f64),
+    observers: &mut [AnyObserver],
+    transform: &dyn Fn(Observation) -> Observation,
+) -> Run {
     let steps = (duration / SIM_DT).round() as usize;
     let mut run = Run {
         truth: Vec::with_capacity(steps),
@@ -102,7 +117,7 @@ pub(crate) fn run_open_loop(
     for _ in 0..steps {
         let (v, w) = command(robot.time());
         let frame = robot.step(v, w, SIM_DT);
-        let obs = frame.to_observation();
+        let obs = transform(frame.to_observation());
         for (o, est) in observers.iter_mut().zip(run.estimates.iter_mut()) {
             if let Some(e) = o.update(&obs) {
                 est.push(e);
@@ -478,10 +493,22 @@ impl RobotKind {
 
     /// The robot at `start`, sensors seeded by `seed` (default sensors).
     pub fn build(self, surface: SlipModel, start: State, seed: u64) -> Box<dyn Plant> {
+        self.build_with(surface, start, seed, SensorParams::default())
+    }
+
+    /// The robot at `start` with `sensors`, seeded by `seed`.
+    pub fn build_with(
+        self,
+        surface: SlipModel,
+        start: State,
+        seed: u64,
+        sensors: SensorParams,
+    ) -> Box<dyn Plant> {
         match self {
             Self::Kinematic => Box::new(SimRobot::new(
                 SimParams {
                     slip: surface,
+                    sensors,
                     ..SimParams::default()
                 },
                 start,
@@ -490,6 +517,7 @@ impl RobotKind {
             Self::Dynamic => Box::new(DynamicRobot::new(
                 DynamicParams {
                     floor: Floor::patchy(),
+                    sensors,
                     ..DynamicParams::default()
                 },
                 start,
@@ -623,6 +651,95 @@ pub fn score_case(name: &str, robot: RobotKind) -> Option<(Vec<Scored>, Run)> {
         &case.command,
         contenders_for(&case, &start),
     ))
+}
+
+/// One variant of the diagnosis: what the sensors deliver and how the filter is set up.
+#[derive(Debug, Clone)]
+pub struct Variant {
+    /// Row label.
+    pub name: &'static str,
+    /// The robot's sensors.
+    pub sensors: SensorParams,
+    /// The filter's configuration.
+    pub config: ObserverConfig,
+    /// Whether the IMU readings are withheld from the filter.
+    pub without_imu: bool,
+}
+
+/// The filter's, re-anchored odometry's and hold-last-fix's scores for `case` on
+/// `robot` under `variant`, the sensors seeded by `seed` (`None` for an unknown case).
+pub fn score_variant(
+    case: &str,
+    robot: RobotKind,
+    variant: &Variant,
+    seed: u64,
+) -> Option<[ErrorStats; 3]> {
+    let case = cases().into_iter().find(|c| c.name == case)?;
+    Some(score_variant_on(
+        robot,
+        case.surface,
+        State::default(),
+        case.duration,
+        &case.command,
+        variant,
+        seed,
+    ))
+}
+
+/// [`score_variant`] on any drive: `robot` (kinematic: with `surface`) started at
+/// `start`, driven by `command(t)` for `duration` seconds; the filter starts at
+/// [`offset_start`] of it.
+pub fn score_variant_on(
+    robot: RobotKind,
+    surface: SlipModel,
+    start: State,
+    duration: f64,
+    command: &dyn Fn(f64) -> (f64, f64),
+    variant: &Variant,
+    seed: u64,
+) -> [ErrorStats; 3] {
+    let mut plant = robot.build_with(surface, start, seed, variant.sensors);
+    let [reanchored, hold] = baselines();
+    let mut observers = vec![
+        AnyObserver::Ekf(Box::new(VehicleObserver::with_initial(
+            variant.config,
+            &offset_start(&start),
+            0.0,
+        ))),
+        reanchored.observer,
+        hold.observer,
+    ];
+    let without_imu = variant.without_imu;
+    let strip = move |mut o: Observation| {
+        if without_imu {
+            o.imu = None;
+        }
+        o
+    };
+    let run = run_open_loop_with(plant.as_mut(), duration, command, &mut observers, &strip);
+    let s = |i: usize| error_stats(&run.truth, &run.estimates[i]);
+    [s(0), s(1), s(2)]
+}
+
+/// The truth and the sensor frames of `case` driven open loop on `robot` with
+/// `sensors` seeded by `seed`, one per [`SIM_DT`] step (`None` for an unknown case): the
+/// raw material for feeding the same observations through other paths (the service).
+pub fn case_frames(
+    case: &str,
+    robot: RobotKind,
+    sensors: SensorParams,
+    seed: u64,
+) -> Option<(Vec<TruthState>, Vec<SensorFrame>)> {
+    let case = cases().into_iter().find(|c| c.name == case)?;
+    let mut plant = robot.build_with(case.surface, State::default(), seed, sensors);
+    let steps = (case.duration / SIM_DT).round() as usize;
+    let (mut truth, mut frames) = (Vec::with_capacity(steps), Vec::with_capacity(steps));
+    for _ in 0..steps {
+        let (v, w) = (case.command)(plant.time());
+        frames.push(plant.step(v, w, SIM_DT));
+        truth.push(plant.truth());
+    }
+    Some((truth, frames))
 }
 
 fn plots_for(case: &str, labels: &[String], run: &Run, out: &mut Vec<(String, String)>) {

@@ -2,11 +2,16 @@
 //! frequency `a` of the placed poles of `A − BK`) against convergence time and peak
 //! control, on a plan of straight segments and arcs started 0.5 m and 0.3 rad off.
 //!
-//! Two feedback settings per gain:
+//! Feedback settings per gain:
 //! - `truth`: the true state of a slip-free robot with ideal sensors — the controller
 //!   alone;
 //! - `ekf`: the EKF estimate ([`crate::estimate::VehicleObserver`], slip model) on the
-//!   slippery floor with noisy sensors and late camera fixes — the whole chapter-6 loop.
+//!   slippery floor with noisy sensors and late camera fixes — the whole chapter-6 loop;
+//! - `ekf-dynamic` / `ekf-dynamic-slip-aware`: the independent rigid-body robot
+//!   ([`crate::sim::DynamicRobot`]) on a uniformly slippery floor ([`slippery_floor`]),
+//!   the adaptive EKF's estimate fed back, without and with the slip feed-forward
+//!   ([`crate::control::SlipFeedForward`]) — the third table, with the steady part of
+//!   the error (`rmse_after_s`, `mean_lag` after [`TRANSIENT_S`]).
 //!
 //! Rows (`--json`): `gain, settle_s, peak_v, peak_omega, rmse_tracking` for the `truth`
 //! feedback; the `ekf` runs are printed as a second table under the first.
@@ -16,17 +21,23 @@
 use super::observer::SIM_DT;
 use super::plot::{xy_plot, Figure, Series};
 use super::{StudyOutput, Table};
-use crate::control::{TrackingController, TrackingGains};
-use crate::estimate::{observer::estimate_state, ObserverConfig, SlipModel, VehicleObserver};
+use crate::control::{SlipFeedForward, TrackingController, TrackingGains};
+use crate::estimate::{
+    observer::estimate_state, ObserverConfig, SlipEstimation, SlipModel, VehicleObserver,
+};
 use crate::model::trajectory::rollout;
 use crate::model::{Limits, State, TrajectoryPoint};
-use crate::sim::{SensorParams, SimParams, SimRobot};
+use crate::sim::{DynamicParams, DynamicRobot, Floor, Plant, SensorParams, SimParams, SimRobot};
 use serde_json::json;
 
 /// Position error below which the robot counts as settled on the plan, m.
 pub const SETTLE_M: f64 = 0.03;
 /// The gains swept (natural frequency, rad/s).
 pub const GAINS: [f64; 5] = [0.5, 1.0, 2.0, 4.0, 8.0];
+/// The gains of the slip-aware comparison (natural frequency, rad/s).
+pub const SLIP_GAINS: [f64; 3] = [1.0, 2.0, 4.0];
+/// The steady part of a run starts here, s (`rmse_after_s`, `mean_lag`).
+pub const TRANSIENT_S: f64 = 5.0;
 
 /// How the controller sees the robot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -35,14 +46,31 @@ pub enum Feedback {
     Truth,
     /// EKF estimate, slippery floor, noisy sensors.
     Ekf,
+    /// Adaptive-EKF estimate, dynamic robot on [`slippery_floor`], plain law.
+    EkfDynamic,
+    /// As [`Feedback::EkfDynamic`] with the slip feed-forward.
+    EkfDynamicSlipAware,
 }
 
 impl Feedback {
-    fn name(self) -> &'static str {
+    /// The label of the setting.
+    pub fn name(self) -> &'static str {
         match self {
             Self::Truth => "truth",
             Self::Ekf => "ekf",
+            Self::EkfDynamic => "ekf-dynamic",
+            Self::EkfDynamicSlipAware => "ekf-dynamic-slip-aware",
         }
+    }
+}
+
+/// A uniformly slippery floor for the dynamic robot: μ 0.25, rolling resistance 0.06
+/// everywhere (the values of the slippery band of [`Floor::patchy`]).
+pub fn slippery_floor() -> Floor {
+    Floor {
+        mu: 0.25,
+        rolling_resistance: 0.06,
+        zones: Vec::new(),
     }
 }
 
@@ -55,6 +83,11 @@ pub struct TrackingRun {
     pub peak_v: f64,
     pub peak_omega: f64,
     pub rmse_tracking: f64,
+    /// RMS true position error to the reference from [`TRANSIENT_S`] on, m.
+    pub rmse_after_s: f64,
+    /// Mean along-track lag (reference ahead of the robot, along the reference heading)
+    /// from [`TRANSIENT_S`] on, m.
+    pub mean_lag: f64,
     pub final_error: f64,
 }
 
@@ -89,45 +122,71 @@ pub fn simulate(gain: f64, feedback: Feedback, seed: u64) -> TrackingRun {
     let plan = reference_plan();
     let duration = plan.last().map_or(0.0, |p| p.t);
     let start = offset_start();
-    let params = match feedback {
-        Feedback::Truth => SimParams {
-            slip: SlipModel {
-                ratio_per_accel: 0.0,
-                ratio_per_speed: 0.0,
-                angle_per_lateral_accel: 0.0,
-                ..SlipModel::default()
-            },
-            sensors: SensorParams::ideal(),
-            ..SimParams::default()
-        },
-        Feedback::Ekf => SimParams {
-            slip: SlipModel::slippery(),
-            ..SimParams::default()
-        },
+    let slippery = SimParams {
+        slip: SlipModel::slippery(),
+        ..SimParams::default()
     };
-    let mut robot = SimRobot::new(params, start, seed);
-    let mut observer = VehicleObserver::with_initial(
-        ObserverConfig {
-            slip: params.slip,
-            ..ObserverConfig::default()
-        },
-        &start,
-        0.0,
-    );
+    let (mut robot, observer_config): (Box<dyn Plant>, ObserverConfig) = match feedback {
+        Feedback::Truth => {
+            let params = SimParams {
+                slip: SlipModel {
+                    ratio_per_accel: 0.0,
+                    ratio_per_speed: 0.0,
+                    angle_per_lateral_accel: 0.0,
+                    ..SlipModel::default()
+                },
+                sensors: SensorParams::ideal(),
+                ..SimParams::default()
+            };
+            (
+                Box::new(SimRobot::new(params, start, seed)),
+                ObserverConfig {
+                    slip: params.slip,
+                    ..ObserverConfig::default()
+                },
+            )
+        }
+        Feedback::Ekf => (
+            Box::new(SimRobot::new(slippery, start, seed)),
+            ObserverConfig {
+                slip: slippery.slip,
+                ..ObserverConfig::default()
+            },
+        ),
+        Feedback::EkfDynamic | Feedback::EkfDynamicSlipAware => (
+            Box::new(DynamicRobot::new(
+                DynamicParams {
+                    floor: slippery_floor(),
+                    ..DynamicParams::default()
+                },
+                start,
+                seed,
+            )),
+            ObserverConfig {
+                slip_estimation: SlipEstimation::Adaptive,
+                ..ObserverConfig::default()
+            },
+        ),
+    };
+    let mut observer = VehicleObserver::with_initial(observer_config, &start, 0.0);
     let mut ctrl = TrackingController::new(TrackingGains::with_natural_frequency(gain), limits());
     let steps = (duration / SIM_DT).round() as usize;
     let mut run = TrackingRun::default();
     let mut sum_sq = 0.0;
+    let (mut steady_sq, mut lag, mut steady_n) = (0.0, 0.0, 0usize);
     for _ in 0..steps {
         let t = robot.time();
+        let estimate = observer.estimate();
         let seen = match feedback {
             Feedback::Truth => robot.truth().state(),
-            Feedback::Ekf => observer
-                .estimate()
-                .map(|e| estimate_state(&e))
-                .unwrap_or(start),
+            _ => estimate.as_ref().map(estimate_state).unwrap_or(start),
         };
-        let (v, w) = ctrl.command(t, &seen, &plan);
+        let (v, w) = match (feedback, &estimate) {
+            (Feedback::EkfDynamicSlipAware, Some(e)) => {
+                ctrl.command_with_slip(t, &seen, SlipFeedForward::of(e), &plan)
+            }
+            _ => ctrl.command(t, &seen, &plan),
+        };
         let frame = robot.step(v, w, SIM_DT);
         // a rejected observation would only leave the estimate as it was
         let _ = observer.update(&frame.to_observation());
@@ -135,6 +194,11 @@ pub fn simulate(gain: f64, feedback: Feedback, seed: u64) -> TrackingRun {
         let r = TrackingController::reference(&plan, truth.t).unwrap_or_default();
         let err = (truth.x - r.x).hypot(truth.y - r.y);
         sum_sq += err * err;
+        if truth.t >= TRANSIENT_S {
+            steady_sq += err * err;
+            lag += (r.x - truth.x) * r.theta.cos() + (r.y - truth.y) * r.theta.sin();
+            steady_n += 1;
+        }
         run.peak_v = run.peak_v.max(v.abs());
         run.peak_omega = run.peak_omega.max(w.abs());
         if err < SETTLE_M {
@@ -147,6 +211,8 @@ pub fn simulate(gain: f64, feedback: Feedback, seed: u64) -> TrackingRun {
             .push([truth.t, truth.x, truth.y, r.x, r.y, err, v, w]);
     }
     run.rmse_tracking = (sum_sq / steps.max(1) as f64).sqrt();
+    run.rmse_after_s = (steady_sq / steady_n.max(1) as f64).sqrt();
+    run.mean_lag = lag / steady_n.max(1) as f64;
     run
 }
 
@@ -210,7 +276,7 @@ pub fn run() -> anyhow::Result<StudyOutput> {
             let r = simulate(gain, feedback, 11);
             match feedback {
                 Feedback::Truth => table.push(row(gain, &r)),
-                Feedback::Ekf => ekf_table.push(row(gain, &r)),
+                _ => ekf_table.push(row(gain, &r)),
             }
             if !reference_drawn {
                 paths.push(Series::line(
@@ -254,6 +320,51 @@ pub fn run() -> anyhow::Result<StudyOutput> {
             xy_plot(&Figure::new(&title, "t (s)", "ω (rad/s)"), &omegas, &[]),
         ));
     }
+    let slip_columns = [
+        "gain",
+        "feedback",
+        "settle_s",
+        "rmse_tracking",
+        "rmse_after_s",
+        "mean_lag",
+    ];
+    let mut slip_table = Table::new(
+        "Slip-aware control (text only, not in --json): dynamic robot on a uniformly slippery floor (μ 0.25, c_rr 0.06), adaptive-EKF estimate fed back, without and with the slip feed-forward",
+        &slip_columns,
+    );
+    let mut lags = Vec::new();
+    for gain in SLIP_GAINS {
+        for feedback in [Feedback::EkfDynamic, Feedback::EkfDynamicSlipAware] {
+            let r = simulate(gain, feedback, 11);
+            lags.push((gain, feedback, r.rmse_after_s, r.mean_lag));
+            slip_table.push(json!({
+                "gain": gain,
+                "feedback": feedback.name(),
+                "settle_s": r.settle_s,
+                "rmse_tracking": r.rmse_tracking,
+                "rmse_after_s": r.rmse_after_s,
+                "mean_lag": r.mean_lag,
+            }));
+        }
+    }
+    let ratios: Vec<String> = lags
+        .chunks(2)
+        .map(|p| {
+            format!(
+                "a = {}: rmse_after_s {:.1} → {:.1} mm ({:.2}×), mean lag {:.1} → {:.1} mm",
+                p[0].0,
+                1e3 * p[0].2,
+                1e3 * p[1].2,
+                p[1].2 / p[0].2.max(1e-12),
+                1e3 * p[0].3,
+                1e3 * p[1].3
+            )
+        })
+        .collect();
+    slip_table.notes = vec![
+        format!("rmse_after_s, mean_lag: RMS position error and mean along-track lag (reference ahead of the robot) from t = {TRANSIENT_S} s on; the slip-aware law divides the ground-referenced command by 1 − ŝ and steers the course θ + β̂."),
+        format!("Without → with the feed-forward: {}.", ratios.join("; ")),
+    ];
     table.notes = vec![
         format!("Plan: 0.5 m/s, straight / left arc / straight / right arc (13 s); start 0.5 m and 0.3 rad off; limits v ≤ 1 m/s, |ω| ≤ 3 rad/s; control at 100 Hz."),
         "Poles of A − BK at −2ζa and −ζa ± i a√(1−ζ²), ζ = 0.7: higher a settles sooner but commands more (peaks saturate at the limits).".into(),
@@ -262,6 +373,7 @@ pub fn run() -> anyhow::Result<StudyOutput> {
         initial_demand_note(),
         "ekf loop: the law commands wheel-referenced (v, ω) with no slip compensation or integral action, so on the slippery floor low gains keep a steady lag ≈ s·v_r/(2ζa) (s ≈ 0.075 at 0.5 m/s: 5.4 cm at a = 0.5, 2.7 cm at a = 1; the final errors measured are 5.3 and 3.0 cm) and settle late or never.".into(),
         ekf_table.render().trim_end().to_string(),
+        slip_table.render().trim_end().to_string(),
     ];
     Ok(StudyOutput {
         tables: vec![table],
