@@ -149,7 +149,28 @@ fn accelerometer_during_cruise() {
     let st = |x: &[f64]| {
         let m = x.iter().sum::<f64>() / x.len() as f64;
         let v = x.iter().map(|a| (a - m).powi(2)).sum::<f64>() / x.len() as f64;
-        (m, v.sqrt(), x.iter().cloned().fold(0.0f64, |a, b| a.max(b.abs())))
+        (
+            m,
+            v.sqrt(),
+            x.iter().cloned().fold(0.0f64, |a, b| a.max(b.abs())),
+        )
     };
-    println!("cruise ax (mean, std, max|.|) {:?}, ay {:?}", st(&ax), st(&ay));
+    println!(
+        "cruise ax (mean, std, max|.|) {:?}, ay {:?}",
+        st(&ax),
+        st(&ay)
+    );
+}
+
+/// Prints the `observer` and `tracking` study tables as `pursuit study` does (for the
+/// README without building the binary).
+#[test]
+#[ignore = "prints the study tables"]
+fn print_studies() {
+    for name in ["observer", "tracking"] {
+        let out = pursuit::study::run(name).unwrap();
+        for t in &out.tables {
+            println!("{}", t.render());
+        }
+    }
 }

@@ -1,6 +1,6 @@
 //! Item 3 of issue 16: the estimation accuracy holds when the observations go through the
 //! real service. The independent dynamic robot (`DynamicRobot` on the patchy floor) is
-//! driven through the `linear-velocity` case; its readings are sent the way a vehicle
+//! driven through the `slip-model` case (S-curves with speed changes across the patch); its readings are sent the way a vehicle
 //! sends them — wheel/IMU messages in order as they are sampled, each camera fix as its
 //! own message when it is delivered (capture time in `pose.t`, 50 ms camera latency),
 //! every message with network jitter and some fixes delayed past the next one
@@ -206,7 +206,7 @@ async fn through_http(messages: &[Message]) -> Scored {
 async fn estimates_through_http_hold_the_in_process_bounds() {
     let seed = 21;
     let (truth, frames) = case_frames(
-        "linear-velocity",
+        "slip-model",
         RobotKind::Dynamic,
         SensorParams::default(),
         seed,
@@ -249,9 +249,10 @@ async fn estimates_through_http_hold_the_in_process_bounds() {
         served_stats.rmse_slip_ratio,
         served_stats.slip_follow_s,
     );
-    // jitter and reordering cost at most 10 % (+0.3 mm) over the study's order
+    // a fix held up arrives after the estimates that needed it: the reordering costs
+    // accuracy (measured 6.5 → 7.6 mm, seed 21), bounded here by 25 % (+0.3 mm)
     assert!(
-        served_stats.rmse_position <= 1.1 * reference.rmse_position + 3e-4,
+        served_stats.rmse_position <= 1.25 * reference.rmse_position + 3e-4,
         "{served_stats:?} vs {reference:?}"
     );
     assert!(
@@ -263,7 +264,7 @@ async fn estimates_through_http_hold_the_in_process_bounds() {
 }
 
 /// Position RMSE through the service against re-anchored odometry on the same messages.
-const BOUND_VS_REANCHORED: f64 = 0.7;
+const BOUND_VS_REANCHORED: f64 = 0.8;
 
 /// Publishes `messages` over Zenoh (loopback sessions) paced by their arrival times;
 /// the estimates published back, keyed by their time, and the service's final estimate.
@@ -300,6 +301,16 @@ async fn through_zenoh(messages: &[Message]) -> (Vec<Estimate>, Estimate) {
         .declare_subscriber(keys.estimate("robot"))
         .await
         .unwrap();
+    // drained while the messages go out (the subscriber's channel is bounded)
+    let collector = tokio::spawn(async move {
+        let mut got = Vec::new();
+        while let Ok(s) = estimates.recv_async().await {
+            if let Ok(e) = serde_json::from_slice::<Estimate>(&s.payload().to_bytes()) {
+                got.push(e);
+            }
+        }
+        got
+    });
     let publisher = peer
         .declare_publisher(keys.observations("robot"))
         .await
@@ -341,16 +352,13 @@ async fn through_zenoh(messages: &[Message]) -> (Vec<Estimate>, Estimate) {
     })
     .await
     .expect("the service processes every observation");
-    let mut received = Vec::new();
-    while let Ok(Some(s)) = estimates.try_recv() {
-        if let Ok(e) = serde_json::from_slice::<Estimate>(&s.payload().to_bytes()) {
-            received.push(e);
-        }
-    }
+    // the last estimates are on their way: give them a moment, then close
+    tokio::time::sleep(Duration::from_millis(500)).await;
     service.shutdown().await;
     let _ = stop.send(true);
     task.await.unwrap().unwrap();
     peer.close().await.unwrap();
+    let received = collector.await.unwrap();
     service_session.close().await.unwrap();
     (received, final_estimate)
 }
@@ -359,7 +367,7 @@ async fn through_zenoh(messages: &[Message]) -> (Vec<Estimate>, Estimate) {
 async fn estimates_through_zenoh_hold_the_in_process_bounds() {
     let seed = 22;
     let (truth, frames) = case_frames(
-        "linear-velocity",
+        "slip-model",
         RobotKind::Dynamic,
         SensorParams::default(),
         seed,

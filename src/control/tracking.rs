@@ -34,8 +34,10 @@
 //! **Slip feed-forward.** On a slipping floor the ground moves at `v(1 − s)` in the
 //! direction `θ + β` and yaws at `ω(1 − s)`, so the plain law leaves a steady lag
 //! `≈ s·v_r / k₁`. [`TrackingController::command_with_slip`] takes the observer's slip
-//! estimate ([`SlipFeedForward`]): the error is taken on the course `θ + β`, and the
-//! law's ground-referenced `(v, ω)` are divided by `1 − s` before clamping.
+//! estimate ([`SlipFeedForward`]): the reference's feed-forward speeds are divided by
+//! `1 − s` (only the feed-forward: scaling the feedback too raised the loop gain and, at
+//! `a = 4` on the slippery floor, made the wheels spin up — measured in the `tracking`
+//! study).
 
 use crate::error::{in_range, positive, ValidationError};
 use crate::model::trajectory::sample;
@@ -230,10 +232,10 @@ impl TrackingController {
     }
 
     /// [`command`](Self::command) corrected for the estimated wheel slip (see
-    /// [`SlipFeedForward`]): the law runs on the course `θ + β` the ground velocity
-    /// actually has, and its ground-referenced `(v, ω)` are divided by `1 − s` to give the
-    /// wheel-referenced command. With zero slip it is exactly [`command`](Self::command).
-    /// A non-finite slip is taken as zero.
+    /// [`SlipFeedForward`]): the reference's feed-forward speeds `(v_r cos e_θ, ω_r)` are
+    /// divided by `1 − s`, so the ground moves at the planned speeds; the feedback terms
+    /// are unchanged. With zero slip it is exactly [`command`](Self::command). A
+    /// non-finite slip is taken as zero; the slip angle is not used.
     pub fn command_with_slip(
         &mut self,
         t: f64,
@@ -245,18 +247,18 @@ impl TrackingController {
         let slip = slip.bounded();
         let (v, w) = match Self::reference(plan, t) {
             Some(r) if finite_estimate => {
-                let course = State {
-                    theta: estimate.theta + slip.slip_angle,
-                    ..*estimate
-                };
-                let e = TrackingError::between(&r, &course);
+                let e = TrackingError::between(&r, estimate);
                 self.last_error = e;
                 let (k, placed) = self.gains.gain_matrix(r.v, r.omega);
                 self.last_placed = placed;
+                // feed-forward only: the reference's own speeds are raised to make good
+                // the slip, the feedback terms keep their gains (scaling them too would
+                // raise the loop gain by 1/(1 − s) and, once the wheels spin, feed the
+                // spin back into the command)
                 let scale = 1.0 / (1.0 - slip.slip_ratio);
                 (
-                    scale * (r.v * e.e_theta.cos() + k[0][0] * e.e_x),
-                    scale * (r.omega + k[1][1] * e.e_y + k[1][2] * e.e_theta),
+                    scale * r.v * e.e_theta.cos() + k[0][0] * e.e_x,
+                    scale * r.omega + k[1][1] * e.e_y + k[1][2] * e.e_theta,
                 )
             }
             _ => (0.0, 0.0),
@@ -286,8 +288,11 @@ pub struct SlipFeedForward {
     pub slip_angle: f64,
 }
 
-/// Largest slip ratio compensated (beyond it the wheels would be asked for 5× the speed).
-pub const MAX_COMPENSATED_SLIP: f64 = 0.8;
+/// Largest slip ratio compensated. Raising the wheel speed makes good the slip only on
+/// the rising side of the tyre's force curve (rubber peaks at a slip of about 0.1–0.2);
+/// past it more wheel speed gives *less* force, the slip estimate grows and the
+/// compensation would spin the wheels up (measured at `a = 4` in the `tracking` study).
+pub const MAX_COMPENSATED_SLIP: f64 = 0.1;
 /// Largest slip angle compensated, rad.
 pub const MAX_COMPENSATED_ANGLE: f64 = 0.5;
 
@@ -300,12 +305,12 @@ impl SlipFeedForward {
         }
     }
 
-    /// Non-finite values as zero, then clamped to `[−0.5, MAX_COMPENSATED_SLIP]` and
+    /// Non-finite values as zero, then clamped to `±MAX_COMPENSATED_SLIP` and
     /// `±MAX_COMPENSATED_ANGLE`.
     fn bounded(self) -> Self {
         let f = |v: f64| if v.is_finite() { v } else { 0.0 };
         Self {
-            slip_ratio: f(self.slip_ratio).clamp(-0.5, MAX_COMPENSATED_SLIP),
+            slip_ratio: f(self.slip_ratio).clamp(-MAX_COMPENSATED_SLIP, MAX_COMPENSATED_SLIP),
             slip_angle: f(self.slip_angle).clamp(-MAX_COMPENSATED_ANGLE, MAX_COMPENSATED_ANGLE),
         }
     }
@@ -413,12 +418,18 @@ mod tests {
             b.command_with_slip(0.0, &at, SlipFeedForward::default(), &plan)
         );
         let slip = SlipFeedForward {
-            slip_ratio: 0.2,
+            slip_ratio: 0.05,
             slip_angle: 0.0,
         };
         let (v0, w0) = a.command(0.1, &at, &plan);
         let (v1, w1) = b.command_with_slip(0.1, &at, slip, &plan);
-        assert!((v1 - v0 / 0.8).abs() < 1e-12 && (w1 - w0 / 0.8).abs() < 1e-12);
+        // on the plan (no error): exactly the reference speeds over 1 − s
+        let r = TrackingController::reference(&plan, 0.1).unwrap();
+        assert!(
+            (v0 - r.v).abs() < 1e-9 && (w0 - r.omega).abs() < 1e-9,
+            "{v0} {w0}"
+        );
+        assert!((v1 - v0 / 0.95).abs() < 1e-9 && (w1 - w0 / 0.95).abs() < 1e-9);
         let wild = SlipFeedForward {
             slip_ratio: f64::NAN,
             slip_angle: 9.0,

@@ -362,7 +362,7 @@ pub fn run() -> anyhow::Result<StudyOutput> {
         })
         .collect();
     slip_table.notes = vec![
-        format!("rmse_after_s, mean_lag: RMS position error and mean along-track lag (reference ahead of the robot) from t = {TRANSIENT_S} s on; the slip-aware law divides the ground-referenced command by 1 − ŝ and steers the course θ + β̂."),
+        format!("rmse_after_s, mean_lag: RMS position error and mean along-track lag (reference ahead of the robot) from t = {TRANSIENT_S} s on; the slip-aware law divides the reference's feed-forward speeds by 1 − ŝ (the feedback terms unchanged)."),
         format!("Without → with the feed-forward: {}.", ratios.join("; ")),
     ];
     table.notes = vec![
