@@ -101,6 +101,22 @@ fn out_of_order_fixes(messages: &[Message]) -> usize {
     n
 }
 
+/// The S-curve case on the dynamic robot seeded by `seed`: truth, frames and the
+/// vehicle's messages (at least 10 fixes out of order).
+fn scene(seed: u64) -> (Vec<TruthState>, Vec<SensorFrame>, Vec<Message>) {
+    let (truth, frames) = case_frames(
+        "slip-model",
+        RobotKind::Dynamic,
+        SensorParams::default(),
+        seed,
+    )
+    .unwrap();
+    let messages = vehicle_messages(&frames, seed);
+    let late = out_of_order_fixes(&messages);
+    assert!(late >= 10, "only {late} fixes out of order");
+    (truth, frames, messages)
+}
+
 fn observer_config() -> ObserverConfig {
     ObserverConfig {
         slip_estimation: SlipEstimation::Adaptive,
@@ -204,17 +220,8 @@ async fn through_http(messages: &[Message]) -> Scored {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn estimates_through_http_hold_the_in_process_bounds() {
-    let seed = 21;
-    let (truth, frames) = case_frames(
-        "slip-model",
-        RobotKind::Dynamic,
-        SensorParams::default(),
-        seed,
-    )
-    .unwrap();
-    let messages = vehicle_messages(&frames, seed);
+    let (truth, frames, messages) = scene(21);
     let late = out_of_order_fixes(&messages);
-    assert!(late >= 10, "only {late} fixes out of order");
 
     // the study's path: every frame as one observation, fixes at their delivery
     let study_order: Vec<Message> = frames
@@ -365,16 +372,7 @@ async fn through_zenoh(messages: &[Message]) -> (Vec<Estimate>, Estimate) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn estimates_through_zenoh_hold_the_in_process_bounds() {
-    let seed = 22;
-    let (truth, frames) = case_frames(
-        "slip-model",
-        RobotKind::Dynamic,
-        SensorParams::default(),
-        seed,
-    )
-    .unwrap();
-    let messages = vehicle_messages(&frames, seed);
-    assert!(out_of_order_fixes(&messages) >= 10);
+    let (truth, _, messages) = scene(22);
     let local = in_process(&messages);
     let (received, last) = through_zenoh(&messages).await;
     let (_, want) = local.last().unwrap();

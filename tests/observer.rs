@@ -724,25 +724,30 @@ fn simulated_camera_outliers_are_gated_and_the_track_holds() {
     assert!(worst < 0.05, "an outlier got through: {worst} m");
 }
 
+/// The scores of study case `case` on the dynamic robot, by contender label.
+fn dynamic_case(case: &str) -> impl Fn(&str) -> pursuit::study::observer::ErrorStats {
+    use pursuit::study::observer::{score_case, RobotKind};
+    let (scored, _) = score_case(case, RobotKind::Dynamic).unwrap();
+    move |label: &str| {
+        scored
+            .iter()
+            .find(|s| s.label == label)
+            .map(|s| s.stats)
+            .unwrap()
+    }
+}
+
 /// On the independent dynamic robot (patch at 3–5 m, ramp at 7–10 m) the adaptive EKF
 /// beats wheel odometry re-anchored at each fix, holds the heading and follows the slip
 /// after its abrupt changes; the slip-model EKF, scored on a robot it was not modelled
 /// on, does not.
 #[test]
 fn adaptive_ekf_holds_on_the_dynamic_robot() {
-    use pursuit::study::observer::{score_case, RobotKind};
-    let (scored, _) = score_case("linear-velocity", RobotKind::Dynamic).unwrap();
-    let get = |label: &str| {
-        scored
-            .iter()
-            .find(|s| s.label == label)
-            .map(|s| s.stats)
-            .unwrap()
-    };
+    let get = dynamic_case("linear-velocity");
     let (adaptive, model) = (get("ekf-adaptive"), get("ekf-slip-model"));
     let (reanchored, hold) = (get("odometry-reanchored"), get("hold-last-fix"));
     assert!(
-        adaptive.rmse_position < 0.85 * reanchored.rmse_position,
+        adaptive.rmse_position < 0.75 * reanchored.rmse_position,
         "{adaptive:?} vs {reanchored:?}"
     );
     assert!(adaptive.rmse_position < 0.2 * hold.rmse_position);
@@ -759,4 +764,22 @@ fn adaptive_ekf_holds_on_the_dynamic_robot() {
     assert!(adaptive.rmse_slip_ratio < 0.03, "{adaptive:?}");
     let nees = adaptive.nees_pose.unwrap();
     assert!(nees > 0.3 && nees < 10.0, "NEES {nees}");
+}
+
+/// In turns too (the yaw slips unlike the drive on the dynamic robot): the adaptive EKF
+/// stays below 0.75× re-anchored odometry and 0.01 rad heading error on the turning and
+/// S-curve cases (the stop-9 filter, whose gyro pulled the drive slip, was at 0.88× and
+/// 1.38×).
+#[test]
+fn adaptive_ekf_holds_in_turns_on_the_dynamic_robot() {
+    for case in ["turning", "slip-model"] {
+        let get = dynamic_case(case);
+        let (adaptive, reanchored) = (get("ekf-adaptive"), get("odometry-reanchored"));
+        assert!(
+            adaptive.rmse_position < 0.75 * reanchored.rmse_position,
+            "{case}: {adaptive:?} vs {reanchored:?}"
+        );
+        assert!(adaptive.rmse_heading < 0.01, "{case}: {adaptive:?}");
+        assert!(adaptive.rmse_slip_ratio < 0.03, "{case}: {adaptive:?}");
+    }
 }
