@@ -421,10 +421,10 @@ mod tests {
             slip_ratio: 0.05,
             slip_angle: 0.0,
         };
-        let (v0, w0) = a.command(0.1, &at, &plan);
-        let (v1, w1) = b.command_with_slip(0.1, &at, slip, &plan);
-        // on the plan (no error): exactly the reference speeds over 1 − s
+        // on the plan (no error): exactly the reference speeds, over 1 − s with slip
         let r = TrackingController::reference(&plan, 0.1).unwrap();
+        let (v0, w0) = a.command(0.1, &r, &plan);
+        let (v1, w1) = b.command_with_slip(0.1, &r, slip, &plan);
         assert!(
             (v0 - r.v).abs() < 1e-9 && (w0 - r.omega).abs() < 1e-9,
             "{v0} {w0}"
