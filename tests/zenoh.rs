@@ -738,7 +738,17 @@ async fn a_subscriber_that_stops_reading_does_not_stall_the_fleet() {
     // A stopped plan still gets through to its vehicle.
     let cancelled = std::time::Instant::now();
     service.cancel_mission("slow-c").await.unwrap();
-    tokio::time::sleep(Duration::from_secs(1)).await;
+    // Wait for the stopped plan (an event), at most 3 s; then the rest of a second.
+    let stopped_seen = || {
+        log.lock()
+            .unwrap()
+            .get("slow-c")
+            .is_some_and(|v| v.iter().any(|(_, m, t)| m == "stopped" && *t >= cancelled))
+    };
+    while !stopped_seen() && cancelled.elapsed() < Duration::from_secs(3) {
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    tokio::time::sleep(Duration::from_secs(1).saturating_sub(cancelled.elapsed())).await;
     let b1 = std::time::Instant::now();
     let during = count(b0, b1);
     let unread = tokio::time::timeout(WAIT, backlog).await.unwrap().unwrap();

@@ -55,11 +55,14 @@ impl SolvePool {
         let spawned = std::thread::Builder::new()
             .name("pursuit-solve".into())
             .spawn(move || {
-                let _permit = permit;
                 set_thread_nice(ONE_SHOT_NICE);
                 let start = Instant::now();
                 let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
-                let _ = tx.send(r.map(|r| (r, start.elapsed())).map_err(panic_message));
+                let elapsed = start.elapsed();
+                // The slot is free before the caller hears the answer: a client that
+                // sends its next request at once must find it free.
+                drop(permit);
+                let _ = tx.send(r.map(|r| (r, elapsed)).map_err(panic_message));
             });
         if let Err(e) = spawned {
             tel.solve(planner, source, "internal", None);
