@@ -20,7 +20,7 @@
 //!
 //! Heartbeats are SSE comments every [`HEARTBEAT`].
 
-use super::outputs::Output;
+use super::handler::Output;
 use crate::wire::{Estimate, Plan};
 use serde::Serialize;
 use serde_json::Value;
