@@ -374,7 +374,7 @@ fn steps_after_the_first_allocate_only_inside_clarabel() {
     use pursuit::plan::barrier::{BarrierMpc, MpcConfig};
     let per_solve = clarabel_resolve_allocations();
     assert!(per_solve <= 1, "clarabel re-solve: {per_solve} allocations");
-    let reqs = barrier_scenes::random_scenes(4, 0x0a11_0c, "");
+    let reqs = barrier_scenes::random_scenes(4, 0x000a_110c, "");
     let (mut steps, mut over) = (0, 0);
     for req in &reqs {
         let target = req.target.unwrap();
