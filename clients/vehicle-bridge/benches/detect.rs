@@ -20,18 +20,21 @@
 //!
 //! The pass/fail accuracy checks of the same pipeline are in `tests/vision.rs`.
 
+#[path = "../tests/common/mod.rs"]
+mod common;
+
 use kornia_apriltag::family::TagFamilyKind;
 use kornia_apriltag::{AprilTagDecoder, DecodeTagsConfig};
 use kornia_image::{Image, ImageSize};
 use pursuit::model::wrap_angle;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use std::f64::consts::{FRAC_PI_2, PI};
+use std::f64::consts::PI;
 use std::time::Instant;
 use vehicle_bridge::vision::detector::{
     ground_pose, Detector, DetectorConfig, Family, FrameDetector, GrayImage, TagDetection,
 };
-use vehicle_bridge::vision::lens::{CameraModel, Distortion, Lens, Mount};
+use vehicle_bridge::vision::lens::CameraModel;
 use vehicle_bridge::vision::render::{clutter, render, Patch, RenderOptions};
 use vehicle_bridge::vision::track::{Tracker, TrackerConfig};
 
@@ -39,33 +42,6 @@ use vehicle_bridge::vision::track::{Tracker, TrackerConfig};
 const SIZE: f64 = 0.1;
 /// Markers per frame.
 const MARKERS: u32 = 4;
-
-/// A camera 2.5 m up looking straight down, about 70° across (the tests' camera).
-fn camera(w: u32, h: u32) -> CameraModel {
-    let f = w as f64 * 0.72;
-    let lens = Lens {
-        fx: f,
-        fy: f * 1.002,
-        cx: w as f64 / 2.0 + 3.5,
-        cy: h as f64 / 2.0 - 2.0,
-        skew: 0.0,
-        distortion: Distortion {
-            k1: -0.24,
-            k2: 0.07,
-            p1: 0.0009,
-            p2: -0.0006,
-            k3: -0.008,
-        },
-    };
-    let mount = Mount {
-        x: 1.0,
-        y: 0.5,
-        height: 2.5,
-        tilt: FRAC_PI_2,
-        pan: 0.4,
-    };
-    CameraModel::new(w, h, lens, &mount).expect("a valid camera")
-}
 
 fn light(seed: u64) -> RenderOptions {
     RenderOptions {
@@ -228,7 +204,7 @@ fn main() {
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     let mut stage_rows = Vec::new();
     for (w, h) in [(1280u32, 720u32), (1920, 1080)] {
-        let cam = camera(w, h);
+        let cam = common::overhead_camera(w, h);
         let seq = sequence(&cam, frames, w as u64);
         let decoys: Vec<GrayImage> = (0..2)
             .map(|k| render(&cam, &clutter(&cam, 60, 10 + k), &light(k)))
@@ -360,7 +336,7 @@ fn stages(seq: &[(GrayImage, Vec<Truth>)], decimate: usize) -> [f64; 6] {
 /// Recall against the apparent side of the black square (px) per decimation: tags
 /// near the centre of a 1280×720 frame whose metric size gives the wanted side.
 fn smallest_tag() {
-    let cam = camera(1280, 720);
+    let cam = common::overhead_camera(1280, 720);
     let mount_h = 2.5;
     let f = cam.lens.fx;
     let sides = [

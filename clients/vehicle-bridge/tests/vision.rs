@@ -2,45 +2,18 @@
 //! markers rendered through a calibrated, distorting camera (blur, noise, uneven
 //! light), detected by the real detector and mapped to the ground.
 
+mod common;
+
 use pursuit::model::{wrap_angle, State};
 use pursuit::sim::{SensorParams, SimParams};
 use pursuit::vehicle::{Robot, SimulatedRobot};
-use std::f64::consts::FRAC_PI_2;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use vehicle_bridge::vision::detector::{Detector, DetectorConfig, Family};
-use vehicle_bridge::vision::lens::{Calibration, CameraModel, Distortion, Lens, Mount};
+use vehicle_bridge::vision::lens::Calibration;
 use vehicle_bridge::vision::markers::{fixes, Scene, TagMap};
 use vehicle_bridge::vision::render::{clutter, render, Patch, RenderOptions};
 use vehicle_bridge::vision::source::{CameraRobot, CameraThread, RenderSource, TruthCell};
-
-/// A camera 2.5 m above `(1, 0.5)` looking straight down, image top facing `pan`.
-fn model(width: u32, height: u32) -> CameraModel {
-    // About 70° across, like a common USB camera.
-    let f = width as f64 * 0.72;
-    let lens = Lens {
-        fx: f,
-        fy: f * 1.002,
-        cx: width as f64 / 2.0 + 3.5,
-        cy: height as f64 / 2.0 - 2.0,
-        skew: 0.0,
-        distortion: Distortion {
-            k1: -0.24,
-            k2: 0.07,
-            p1: 0.0009,
-            p2: -0.0006,
-            k3: -0.008,
-        },
-    };
-    let mount = Mount {
-        x: 1.0,
-        y: 0.5,
-        height: 2.5,
-        tilt: FRAC_PI_2,
-        pan: 0.4,
-    };
-    CameraModel::new(width, height, lens, &mount).unwrap()
-}
 
 fn hard_light(seed: u64) -> RenderOptions {
     RenderOptions {
@@ -69,7 +42,7 @@ fn pose_within_a_centimetre_and_half_a_degree() {
     let map = TagMap::parse(MAP).unwrap();
     let mut det = Detector::new(DetectorConfig::default()).unwrap();
     for (w, h) in [(1280, 720), (1920, 1080)] {
-        let cam = model(w, h);
+        let cam = common::overhead_camera(w, h);
         // Markers spread over the view: near the centre, towards a corner (strongest
         // distortion) and an edge, at assorted headings.
         let corner = cam.to_ground(w as f64 * 0.1, h as f64 * 0.12, 0.0).unwrap();
@@ -118,7 +91,7 @@ fn pose_within_a_centimetre_and_half_a_degree() {
 #[test]
 fn corners_have_no_half_pixel_bias() {
     let mut det = Detector::new(DetectorConfig::default()).unwrap();
-    let cam = model(1280, 720);
+    let cam = common::overhead_camera(1280, 720);
     // Twelve markers over the view at assorted headings.
     let mut truth = Vec::new();
     for k in 0..12u32 {
@@ -169,7 +142,7 @@ fn corners_have_no_half_pixel_bias() {
 fn no_detections_in_marker_free_clutter() {
     let mut det = Detector::new(DetectorConfig::default()).unwrap();
     for (k, (w, h)) in [(1280, 720), (1920, 1080)].into_iter().enumerate() {
-        let cam = model(w, h);
+        let cam = common::overhead_camera(w, h);
         // Tag-like decoys: black squares in a white ring with random interior bits.
         let img = render(
             &cam,
@@ -185,7 +158,7 @@ fn no_detections_in_marker_free_clutter() {
 fn a_marker_half_out_of_frame_is_not_reported_wrong() {
     let map = TagMap::parse(MAP).unwrap();
     let mut det = Detector::new(DetectorConfig::default()).unwrap();
-    let cam = model(1280, 720);
+    let cam = common::overhead_camera(1280, 720);
     // Centres on the left, right, top and bottom borders, plus one in full view.
     let inside = (1.0, 0.5, 0.3);
     let mut placed = vec![(3, inside.0, inside.1, inside.2)];
@@ -222,7 +195,7 @@ fn a_marker_half_out_of_frame_is_not_reported_wrong() {
 
 #[test]
 fn calibration_file_round_trip_drives_the_same_model() {
-    let cam = model(1280, 720);
+    let cam = common::overhead_camera(1280, 720);
     let cal = Calibration {
         name: Some("test".into()),
         model: cam,
@@ -287,7 +260,7 @@ fn simulated_robot_through_rendered_frames() {
 #[test]
 fn tracking_follows_moving_markers_like_whole_frame_search() {
     use vehicle_bridge::vision::track::{Tracker, TrackerConfig};
-    let cam = model(1280, 720);
+    let cam = common::overhead_camera(1280, 720);
     let full_every = 4;
     let mut tracker = Tracker::new(
         DetectorConfig::default(),
