@@ -871,11 +871,11 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// A temporary directory removed on drop (the demo's database).
-struct TempDir(PathBuf);
+/// A temporary directory removed on drop (the demo's database; the fleet bench's).
+pub(crate) struct TempDir(PathBuf);
 
 impl TempDir {
-    fn path(&self) -> &Path {
+    pub(crate) fn path(&self) -> &Path {
         &self.0
     }
 }
@@ -886,7 +886,7 @@ impl Drop for TempDir {
     }
 }
 
-fn tempfile_dir() -> anyhow::Result<TempDir> {
+pub(crate) fn tempfile_dir() -> anyhow::Result<TempDir> {
     let base = std::env::temp_dir();
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)

@@ -13,6 +13,7 @@
 //! - [`vehicle`]: the vehicle side: tracking the latest plan on a (simulated) robot,
 //!   publishing observations over Zenoh, watchdog stop.
 //! - [`demo`]: the end-to-end demo behind `pursuit demo`.
+//! - [`fleet_bench`]: `pursuit bench fleet`, N simulated vehicles against a real service.
 //! - [`wire`]: JSON types of the wire contract.
 //! - [`service`]: request handling, per-vehicle actors, HTTP and Zenoh transports.
 //! - [`error`]: validation errors that name the offending field.
@@ -22,6 +23,7 @@ pub mod demo;
 pub mod error;
 pub mod estimate;
 pub mod evaluate;
+pub mod fleet_bench;
 pub mod model;
 pub mod plan;
 pub mod service;

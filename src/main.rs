@@ -1,5 +1,5 @@
 //! The `pursuit` command line: `plan`, `intercept`, `study`, `serve`, `demo`,
-//! `healthcheck`.
+//! `bench fleet`, `healthcheck`.
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
@@ -50,6 +50,9 @@ enum Command {
     /// End-to-end demo: in-process service and Zenoh peer, a simulated vehicle
     /// intercepting a target in closed loop.
     Demo(pursuit::demo::DemoArgs),
+    /// Benchmarks of the running system.
+    #[command(subcommand)]
+    Bench(BenchCommand),
     /// Exit 0 when the local service answers `GET /livez` with 200 (the container
     /// image's healthcheck; needs no curl). An unspecified address (0.0.0.0, ::)
     /// means the loopback address of its family.
@@ -61,6 +64,14 @@ enum Command {
         #[arg(long, value_name = "SECONDS", default_value_t = 2.0)]
         timeout: f64,
     },
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// N simulated vehicles in closed loop over real Zenoh against `pursuit serve` in
+    /// its own process; prints plans per vehicle per second, latencies, CPU, memory and
+    /// where the replan time goes.
+    Fleet(pursuit::fleet_bench::FleetBenchArgs),
 }
 
 fn read_request(path: &Path) -> anyhow::Result<Vec<u8>> {
@@ -104,6 +115,20 @@ fn healthcheck(mut addr: SocketAddr, timeout: Duration) -> anyhow::Result<()> {
     }
 }
 
+/// Writes `text` and a newline to stdout. A closed stdout (`pursuit plan … | head`)
+/// ends the output quietly instead of panicking as `println!` does.
+///
+/// # Errors
+/// Any write error other than a broken pipe.
+fn print_out(text: &str) -> anyhow::Result<()> {
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    match writeln!(out, "{text}").and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+        _ => Ok(()),
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(cli) {
@@ -124,7 +149,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 Err(p) => return Ok(fail(&p)),
             };
             match pursuit::plan::plan(&req) {
-                Ok(resp) => println!("{}", serde_json::to_string_pretty(&resp)?),
+                Ok(resp) => print_out(&serde_json::to_string_pretty(&resp)?)?,
                 Err(e) => return Ok(fail(&Problem::from_validation(&e))),
             }
         }
@@ -135,17 +160,17 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 Err(p) => return Ok(fail(&p)),
             };
             match pursuit::plan::intercept::intercept_time(&req) {
-                Ok(resp) => println!("{}", serde_json::to_string_pretty(&resp)?),
+                Ok(resp) => print_out(&serde_json::to_string_pretty(&resp)?)?,
                 Err(e) => return Ok(fail(&Problem::from_validation(&e))),
             }
         }
         Command::Study { name, json, out } => {
             let output = pursuit::study::run(&name)?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&output.json_rows())?);
+                print_out(&serde_json::to_string_pretty(&output.json_rows())?)?;
             } else {
                 for t in &output.tables {
-                    println!("{}", t.render());
+                    print_out(&t.render())?;
                 }
             }
             if let Some(dir) = out {
@@ -158,8 +183,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 }
             }
         }
-        Command::Serve(args) => pursuit::service::config::run(*args)?,
+        Command::Serve(args) => pursuit::service::server::run(*args)?,
         Command::Demo(args) => pursuit::demo::run(args)?,
+        Command::Bench(BenchCommand::Fleet(args)) => pursuit::fleet_bench::run(args)?,
         Command::Healthcheck { http, timeout } => {
             let timeout = Duration::try_from_secs_f64(timeout)
                 .ok()

@@ -1,9 +1,10 @@
-//! Live events over real HTTP (`pursuit::service::config::serve_on` on 127.0.0.1 with
+//! Live events over real HTTP (`pursuit::service::server::serve_on` on 127.0.0.1 with
 //! auth on): typed SSE messages for a vehicle's mission, link, estimate, mode and plan;
 //! `Last-Event-ID` resume; the per-vehicle stream; bad resume points and unknown
 //! vehicles as problems; and an open stream does not hold up the graceful shutdown.
 
-use pursuit::service::config::{serve_on, Settings};
+use pursuit::service::config::Settings;
+use pursuit::service::server::serve_on;
 use pursuit::service::zenoh::ZenohSettings;
 use pursuit::service::ServiceConfig;
 use serde_json::{json, Value};

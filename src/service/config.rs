@@ -1,18 +1,19 @@
 //! `pursuit serve` configuration: the command-line flags ([`ServeArgs`]), each also
 //! settable from the environment (`PURSUIT_*`) and a TOML file (`--config FILE`), merged
-//! into the service's runtime configuration ([`ServiceConfig`], [`ZenohSettings`]);
-//! and [`run`], which starts the service, its HTTP server and its Zenoh transport and
-//! shuts them down gracefully on SIGINT / SIGTERM.
+//! into the service's runtime configuration ([`ServiceConfig`], [`ZenohSettings`]).
+//! Plain data: configuration knows no transport (`super::server` starts them).
 //!
 //! Precedence: flag > environment variable > config file > built-in default.
 
-use super::zenoh::{ZenohArgs, ZenohSettings};
+pub mod zenoh_settings;
+
 use crate::model::Limits;
 use anyhow::Context;
 use serde::Deserialize;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
+use zenoh_settings::{ZenohArgs, ZenohSettings};
 
 /// Default HTTP listen address.
 pub const DEFAULT_HTTP: &str = "127.0.0.1:8080";
@@ -32,6 +33,10 @@ pub const DEFAULT_PLANNER: &str = "decoupled";
 pub const DEFAULT_LINK_TIMEOUT: f64 = 0.5;
 /// Replan period used until a vehicle's camera period has been measured (s).
 pub const DEFAULT_FALLBACK_UPDATE_PERIOD: f64 = 0.1;
+/// Default most vehicles one instance serves (registered, restored or self-registered).
+pub const DEFAULT_MAX_VEHICLES: usize = 4096;
+/// Largest `--max-vehicles`.
+pub const MAX_VEHICLES: usize = 100_000;
 
 /// Flags of `pursuit serve`. Every flag can also come from the environment variable
 /// shown, or from the TOML file given with `--config` (keys in [`FileConfig`]).
@@ -73,9 +78,21 @@ pub struct ServeArgs {
     /// Per-request solve deadline, s [default: 10].
     #[arg(long, value_name = "SECONDS", env = "PURSUIT_SOLVE_DEADLINE")]
     pub solve_deadline: Option<f64>,
-    /// Most solves running at once; more are shed with 503 [default: CPU count].
+    /// Most one-shot solves (`/v1/plan`, `/v1/intercept-time`) running at once; more
+    /// are shed with 503 [default: CPU count].
     #[arg(long, value_name = "N", env = "PURSUIT_MAX_CONCURRENT_SOLVES")]
     pub max_concurrent_solves: Option<usize>,
+    /// Zenoh publisher threads (plans and estimates go out on them, never on the
+    /// intake path) [default: 2].
+    #[arg(long, value_name = "N", env = "PURSUIT_ZENOH_PUBLISHERS")]
+    pub zenoh_publishers: Option<usize>,
+    /// Replan worker threads, apart from the one-shot solves [default: CPU count].
+    #[arg(long, value_name = "N", env = "PURSUIT_REPLAN_WORKERS")]
+    pub replan_workers: Option<usize>,
+    /// Most vehicles this instance serves; more are refused 503 `vehicle-limit`
+    /// [default: 4096].
+    #[arg(long, value_name = "N", env = "PURSUIT_MAX_VEHICLES")]
+    pub max_vehicles: Option<usize>,
     /// `Retry-After` of 503 answers, s [default: 1].
     #[arg(long, value_name = "SECONDS", env = "PURSUIT_RETRY_AFTER")]
     pub retry_after: Option<u64>,
@@ -102,6 +119,8 @@ pub struct ServeArgs {
 /// max_horizon = 600.0          # s
 /// solve_deadline = 10.0        # s
 /// max_concurrent_solves = 2
+/// replan_workers = 2
+/// max_vehicles = 4096
 /// retry_after = 1              # s
 /// [vehicles]
 /// planner = "decoupled"
@@ -117,6 +136,7 @@ pub struct ServeArgs {
 /// config_file = "zenoh.json5"
 /// multicast_scouting = true
 /// prefix = "pursuit"
+/// publishers = 2
 /// ```
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -144,6 +164,8 @@ pub struct FileLimits {
     pub max_horizon: Option<f64>,
     pub solve_deadline: Option<f64>,
     pub max_concurrent_solves: Option<usize>,
+    pub replan_workers: Option<usize>,
+    pub max_vehicles: Option<usize>,
     pub retry_after: Option<u64>,
 }
 
@@ -169,8 +191,12 @@ pub struct RequestLimits {
     pub max_horizon: f64,
     /// Deadline of one solve; later → 504 `deadline-exceeded`.
     pub solve_deadline: Duration,
-    /// Solves running at once; more → 503 `overloaded` with `Retry-After`.
+    /// One-shot solves running at once; more → 503 `overloaded` with `Retry-After`.
     pub max_concurrent_solves: usize,
+    /// Replan worker threads (their own, never shared with one-shot solves).
+    pub replan_workers: usize,
+    /// Most vehicles; more → 503 `vehicle-limit`.
+    pub max_vehicles: usize,
     /// `Retry-After` of 503 answers (s).
     pub retry_after: u64,
 }
@@ -183,6 +209,8 @@ impl Default for RequestLimits {
             max_horizon: DEFAULT_MAX_HORIZON,
             solve_deadline: Duration::from_secs_f64(DEFAULT_SOLVE_DEADLINE),
             max_concurrent_solves: default_concurrency(),
+            replan_workers: default_concurrency(),
+            max_vehicles: DEFAULT_MAX_VEHICLES,
             retry_after: DEFAULT_RETRY_AFTER,
         }
     }
@@ -337,12 +365,28 @@ impl ServeArgs {
         if max_concurrent_solves == 0 {
             anyhow::bail!("max_concurrent_solves must be at least 1");
         }
+        let replan_workers = self
+            .replan_workers
+            .or(fl.replan_workers)
+            .unwrap_or(d.replan_workers);
+        if !(1..=256).contains(&replan_workers) {
+            anyhow::bail!("replan_workers must lie in [1, 256], got {replan_workers}");
+        }
+        let max_vehicles = self
+            .max_vehicles
+            .or(fl.max_vehicles)
+            .unwrap_or(d.max_vehicles);
+        if !(1..=MAX_VEHICLES).contains(&max_vehicles) {
+            anyhow::bail!("max_vehicles must lie in [1, {MAX_VEHICLES}], got {max_vehicles}");
+        }
         let limits = RequestLimits {
             max_body_bytes,
             max_obstacles,
             max_horizon,
             solve_deadline: Duration::from_secs_f64(deadline),
             max_concurrent_solves,
+            replan_workers,
+            max_vehicles,
             retry_after: self.retry_after.or(fl.retry_after).unwrap_or(d.retry_after),
         };
 
@@ -393,6 +437,9 @@ impl ServeArgs {
 
         let mut zenoh = file.zenoh.clone();
         self.zenoh.apply(&mut zenoh);
+        if let Some(n) = self.zenoh_publishers {
+            zenoh.publishers = Some(n);
+        }
         zenoh.validate()?;
 
         Ok(Settings {
@@ -414,116 +461,6 @@ impl ServeArgs {
             zenoh,
         })
     }
-}
-
-/// Runs `pursuit serve` until SIGINT / SIGTERM.
-///
-/// # Errors
-/// Bad configuration, a database that cannot be opened, an address in use, or a Zenoh
-/// session that cannot start.
-pub fn run(args: ServeArgs) -> anyhow::Result<()> {
-    let settings = args.resolve()?;
-    // Logs go to stderr (stdout stays free for data, as in the other subcommands).
-    let _ = tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .try_init();
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .thread_name("pursuit")
-        .build()
-        .context("starting the tokio runtime")?;
-    let result = runtime.block_on(serve(settings, shutdown_signal()));
-    // A solve still running on the blocking pool has no one left to answer: do not
-    // let it hold the exit for longer than this.
-    runtime.shutdown_timeout(EXIT_GRACE);
-    result
-}
-
-/// Longest wait at exit for solves still running on the blocking pool.
-const EXIT_GRACE: Duration = Duration::from_secs(2);
-
-/// Serves until `shutdown` resolves, then shuts down gracefully: stops accepting HTTP
-/// connections and finishes in-flight requests, stops the vehicle actors (each vehicle
-/// whose link is up gets a last `stopped` plan, published over Zenoh), closes the
-/// Zenoh session and the database.
-///
-/// # Errors
-/// As [`run`].
-pub async fn serve(
-    settings: Settings,
-    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
-) -> anyhow::Result<()> {
-    let listener = tokio::net::TcpListener::bind(settings.http)
-        .await
-        .with_context(|| format!("binding {}", settings.http))?;
-    serve_on(listener, settings, shutdown).await
-}
-
-/// [`serve`] on an already bound HTTP listener (`settings.http` is ignored): tests bind
-/// `127.0.0.1:0` and read the port before the service starts.
-///
-/// # Errors
-/// As [`run`].
-pub async fn serve_on(
-    listener: tokio::net::TcpListener,
-    settings: Settings,
-    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
-) -> anyhow::Result<()> {
-    if let Some(db) = &settings.service.db {
-        if let Some(dir) = db.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        }
-    }
-    let service = super::Service::open(settings.service.clone()).await?;
-    tracing::info!(addr = %listener.local_addr()?, "HTTP listening");
-    let wait = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
-        let _ = rx.wait_for(|stop| *stop).await;
-    };
-    // `stop`: the signal (or a failed Zenoh transport) ends HTTP. `zenoh_stop`: sent
-    // only after the service has shut down, so its farewell plans still go out.
-    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-    let (zenoh_stop_tx, zenoh_stop_rx) = tokio::sync::watch::channel(false);
-    let signal_tx = stop_tx.clone();
-    tokio::spawn(async move {
-        shutdown.await;
-        let _ = signal_tx.send(true);
-    });
-    let zenoh = {
-        let (zs, svc) = (settings.zenoh.clone(), service.clone());
-        let stop = wait(zenoh_stop_rx);
-        tokio::spawn(async move {
-            let r = super::zenoh::run(&zs, svc, stop).await;
-            if r.is_err() {
-                // Without its Zenoh transport the service is not what was asked for.
-                let _ = stop_tx.send(true);
-            }
-            r
-        })
-    };
-    let app = super::http::router(service.clone());
-    let events = service.events().clone();
-    let http_result = axum::serve(listener, app)
-        .with_graceful_shutdown(async move {
-            wait(stop_rx).await;
-            // Open event streams end, so that the graceful shutdown is not held up.
-            events.close();
-        })
-        .await
-        .context("HTTP server");
-    tracing::info!("shutting down");
-    service.shutdown().await;
-    let _ = zenoh_stop_tx.send(true);
-    let zenoh_result = match zenoh.await {
-        Ok(r) => r,
-        Err(e) => Err(anyhow::anyhow!("Zenoh transport task: {e}")),
-    };
-    tracing::info!("stopped");
-    zenoh_result.context("Zenoh transport")?;
-    http_result
 }
 
 /// Resolves on SIGINT (Ctrl-C) or SIGTERM.

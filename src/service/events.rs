@@ -20,7 +20,7 @@
 //!
 //! Heartbeats are SSE comments every [`HEARTBEAT`].
 
-use super::handler::Output;
+use super::outputs::Output;
 use crate::wire::{Estimate, Plan};
 use serde::Serialize;
 use serde_json::Value;

@@ -1,7 +1,8 @@
 //! Per-vehicle actors: one tokio task per vehicle owning its [`VehicleState`], fed by a
 //! bounded command channel and a bounded, latest-wins observation queue, running its
-//! solves off the async reactor (through the shared [`SolvePool`]) and publishing plans
-//! and estimates on the service's output channel. Each actor keeps one
+//! solves off the async reactor (on the shared [`ReplanPool`], each replan bounded by
+//! the remaining validity of the vehicle's current plan) and publishing plans and
+//! estimates to the service's [`Outbox`] (latest value per vehicle) and output channel. Each actor keeps one
 //! [`Replanner`] for its vehicle (built by [`replanner`] for the configured planner):
 //! every replan is answered by it from its warm state; a cold start of the state machine
 //! (link loss, new mission, new configuration) resets it or, for another planner or
@@ -17,7 +18,8 @@
 // Problems are returned by value across the transports (the contract type).
 #![allow(clippy::result_large_err)]
 
-use super::handler::{Output, SolvePool};
+use super::outputs::{Outbox, Output};
+use super::scheduler::ReplanPool;
 use super::telemetry::Telemetry;
 use super::vehicle_state::{
     Action, LinkLossCause, Mission, PlanJob, SolveFailure, VehicleConfig, VehicleState,
@@ -29,6 +31,7 @@ use crate::wire::{Estimate, Observation, Plan, Problem};
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 use tokio::sync::{broadcast, mpsc, oneshot, watch, Notify};
 use tokio::task::JoinHandle;
 use tracing::Instrument;
@@ -238,9 +241,15 @@ enum Command {
 
 /// Shared by every actor of one service.
 pub struct ActorContext {
+    /// Every output, for in-process observers (lossy).
     pub outputs: broadcast::Sender<Output>,
+    /// What the transports must deliver (latest value per vehicle).
+    pub outbox: Arc<Outbox>,
     pub telemetry: Arc<Telemetry>,
-    pub solver: SolvePool,
+    /// Where replans run.
+    pub replans: ReplanPool,
+    /// Longest deadline of one replan (the configured solve deadline).
+    pub solve_deadline: Duration,
     pub clock: Clock,
 }
 
@@ -355,6 +364,16 @@ impl Fleet {
         self.lock().get(id).map(|(h, _)| h.clone())
     }
 
+    /// Number of vehicles.
+    pub fn len(&self) -> usize {
+        self.lock().len()
+    }
+
+    /// Whether there is none.
+    pub fn is_empty(&self) -> bool {
+        self.lock().is_empty()
+    }
+
     /// Every vehicle's view, sorted by id.
     pub fn views(&self) -> Vec<VehicleView> {
         let mut v: Vec<VehicleView> = self.lock().values().map(|(h, _)| h.view()).collect();
@@ -393,6 +412,8 @@ impl Fleet {
                 waiters: Vec::new(),
                 observations: observations.clone(),
                 replanner: Arc::default(),
+                observed: None,
+                solve_observed: None,
             }
             .run(cmd_rx)
             .instrument(span),
@@ -441,6 +462,10 @@ struct Actor {
     /// The vehicle's replanner, its warm state between replans; locked by the (single)
     /// solve in flight, so a solve that missed its deadline still hands it on.
     replanner: Arc<Mutex<Option<WarmReplanner>>>,
+    /// When the latest accepted observation arrived.
+    observed: Option<Instant>,
+    /// When the observation the solve in flight answers arrived.
+    solve_observed: Option<Instant>,
 }
 
 /// A replanner and the cold-start epoch and planner it serves.
@@ -451,20 +476,25 @@ struct WarmReplanner {
 }
 
 /// One replan of `job` on the vehicle's replanner: a new replanner for a new epoch or
-/// planner (cold start), a reset one for a cold job.
+/// planner (cold start), a reset one for a cold job. `Ok(None)` when the replanner is
+/// still held by an earlier solve that went past its deadline (never wait for it).
 ///
 /// # Errors
 /// What the planner rejects.
 fn replan_job(
     warm: &Mutex<Option<WarmReplanner>>,
     job: &PlanJob,
-) -> Result<Replan, ValidationError> {
+) -> Result<Option<Replan>, ValidationError> {
     // A solve that panicked leaves its replanner behind: start cold.
-    let mut guard = warm.lock().unwrap_or_else(|poisoned| {
-        let mut g = poisoned.into_inner();
-        *g = None;
-        g
-    });
+    let mut guard = match warm.try_lock() {
+        Ok(g) => g,
+        Err(std::sync::TryLockError::Poisoned(poisoned)) => {
+            let mut g = poisoned.into_inner();
+            *g = None;
+            g
+        }
+        Err(std::sync::TryLockError::WouldBlock) => return Ok(None),
+    };
     let reusable = guard
         .as_ref()
         .is_some_and(|w| w.epoch == job.epoch && w.kind == job.kind);
@@ -480,12 +510,14 @@ fn replan_job(
         w.replanner.reset();
     }
     let scene = &job.scene;
-    w.replanner.replan(&ReplanInput {
-        t0: job.t0,
-        state: scene.pursuer,
-        aim: scene.aim,
-        obstacles: &scene.obstacles,
-    })
+    w.replanner
+        .replan(&ReplanInput {
+            t0: job.t0,
+            state: scene.pursuer,
+            aim: scene.aim,
+            obstacles: &scene.obstacles,
+        })
+        .map(Some)
 }
 
 impl Drop for Actor {
@@ -597,7 +629,9 @@ impl Actor {
             }
             Ok(estimate) => {
                 self.ctx.telemetry.observation("accepted");
+                self.observed = Some(Instant::now());
                 self.refresh_view();
+                self.ctx.outbox.estimate(self.state.id(), estimate.clone());
                 let _ = self.ctx.outputs.send(Output::Estimate {
                     vehicle: self.state.id().to_string(),
                     estimate: estimate.clone(),
@@ -634,9 +668,11 @@ impl Actor {
                 None => return,
                 Some(Action::Publish(plan)) => self.publish(plan),
                 Some(Action::Solve(job)) => {
-                    let pool = self.ctx.solver.clone();
+                    let pool = self.ctx.replans.clone();
                     let tx = solved_tx.clone();
                     let warm = self.replanner.clone();
+                    let deadline = Instant::now() + self.replan_budget(&job);
+                    self.solve_observed = self.observed;
                     let span = tracing::info_span!("replan",
                         vehicle = %self.state.id(), planner = job.kind.as_str(),
                         t0 = job.t0, cold = job.cold);
@@ -645,10 +681,11 @@ impl Actor {
                             let kind = job.kind;
                             let solve_job = job.clone();
                             let result = pool
-                                .solve(kind.as_str(), "replan", move || {
+                                .solve(kind.as_str(), deadline, move || {
                                     replan_job(&warm, &solve_job)
                                 })
-                                .await;
+                                .await
+                                .and_then(|(r, _)| r.ok_or(SolveFailure::Overloaded));
                             match &result {
                                 Ok(r) => tracing::debug!(status = %r.status, "replan solved"),
                                 Err(f) => tracing::warn!(failure = ?f, "replan failed"),
@@ -663,11 +700,34 @@ impl Actor {
         }
     }
 
+    /// The time a replan of `job` may take: the remaining validity of the vehicle's
+    /// current plan (its `valid_until` past the job's `t0`, both vehicle time), at
+    /// least one update period, at most the solve deadline; the solve deadline when no
+    /// plan is running (cold start, stopped).
+    fn replan_budget(&self, job: &PlanJob) -> Duration {
+        let max = self.ctx.solve_deadline;
+        let plan = self.state.plan();
+        if job.cold || plan.seq == 0 || matches!(plan.mode.as_str(), "stopped" | "infeasible") {
+            return max;
+        }
+        let remaining = plan.valid_until - job.t0;
+        let floor = self.state.update_period();
+        let secs = remaining.max(floor);
+        if secs.is_finite() && secs > 0.0 {
+            Duration::from_secs_f64(secs).min(max)
+        } else {
+            max
+        }
+    }
+
     fn publish(&mut self, plan: Plan) {
         self.ctx.telemetry.replan(&plan.mode);
         tracing::debug!(seq = plan.seq, mode = %plan.mode, "plan");
         // Whoever sees the output sees the vehicle in the same state.
         self.refresh_view();
+        self.ctx
+            .outbox
+            .plan(plan.clone(), self.solve_observed.take());
         let _ = self.ctx.outputs.send(Output::Plan(plan));
         self.answer_waiters();
     }

@@ -34,122 +34,12 @@ use crate::wire::{self, InterceptRequest, Observation, PlanRequest, Problem};
 use serde_json::Value;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, RwLock};
-use std::time::{Duration, Instant};
-use tokio::sync::{broadcast, Semaphore};
+use std::time::Duration;
+use tokio::sync::broadcast;
 
+pub use super::outputs::{Outbox, Output, OUTPUT_CHANNEL};
+pub use super::scheduler::{solve_problem, ReplanPool, SolvePool};
 pub use super::vehicle_state::SolveFailure;
-
-/// Capacity of the output broadcast channel (slow subscribers lag and skip).
-pub const OUTPUT_CHANNEL: usize = 1024;
-
-/// Something the service publishes: a vehicle's new plan or estimate.
-#[derive(Debug, Clone)]
-pub enum Output {
-    /// A new plan (`pursuit/vehicles/{id}/plan`).
-    Plan(wire::Plan),
-    /// A new estimate (`pursuit/vehicles/{id}/estimate`).
-    Estimate {
-        vehicle: String,
-        estimate: wire::Estimate,
-    },
-}
-
-/// Runs CPU-bound solves on the blocking pool: bounded concurrency (load shedding) and
-/// a deadline per solve.
-#[derive(Clone)]
-pub struct SolvePool {
-    permits: Arc<Semaphore>,
-    deadline: Duration,
-    telemetry: Arc<Telemetry>,
-}
-
-impl SolvePool {
-    /// A pool of `max_concurrent` slots, each solve bounded by `deadline`.
-    pub fn new(max_concurrent: usize, deadline: Duration, telemetry: Arc<Telemetry>) -> Self {
-        Self {
-            permits: Arc::new(Semaphore::new(max_concurrent)),
-            deadline,
-            telemetry,
-        }
-    }
-
-    /// Runs `f` on the blocking pool. A solve that misses the deadline keeps its slot
-    /// until it really ends (so overload stays visible), but its caller is answered at
-    /// the deadline.
-    ///
-    /// # Errors
-    /// [`SolveFailure`]: no free slot, deadline missed, the planner's validation error,
-    /// or a planner panic.
-    pub async fn solve<T, F>(&self, planner: &str, source: &str, f: F) -> Result<T, SolveFailure>
-    where
-        F: FnOnce() -> Result<T, ValidationError> + Send + 'static,
-        T: Send + 'static,
-    {
-        let tel = &self.telemetry;
-        let Ok(permit) = self.permits.clone().try_acquire_owned() else {
-            tel.solve(planner, source, "overloaded", None);
-            return Err(SolveFailure::Overloaded);
-        };
-        let submitted = Instant::now();
-        let handle = tokio::task::spawn_blocking(move || {
-            let _permit = permit;
-            let start = Instant::now();
-            let r = f();
-            (r, start.elapsed())
-        });
-        let outcome = tokio::time::timeout(self.deadline, handle).await;
-        // The timer has millisecond granularity: a solve that finished late but before
-        // the timer fired missed its deadline all the same.
-        let late = submitted.elapsed() > self.deadline;
-        match outcome {
-            Ok(Ok((Ok(_), _))) if late => {
-                tel.solve(planner, source, "deadline-exceeded", None);
-                Err(SolveFailure::DeadlineExceeded)
-            }
-            Err(_) => {
-                tel.solve(planner, source, "deadline-exceeded", None);
-                Err(SolveFailure::DeadlineExceeded)
-            }
-            Ok(Err(join)) => {
-                tel.solve(planner, source, "internal", None);
-                tracing::error!(planner, "solver task failed: {join}");
-                Err(SolveFailure::Internal(format!("solver failed: {join}")))
-            }
-            Ok(Ok((Err(e), elapsed))) => {
-                tel.solve(planner, source, "invalid", Some(elapsed));
-                Err(SolveFailure::Invalid(e))
-            }
-            Ok(Ok((Ok(v), elapsed))) => {
-                tel.solve(planner, source, "ok", Some(elapsed));
-                Ok(v)
-            }
-        }
-    }
-}
-
-/// The problem answering a failed solve.
-pub fn solve_problem(f: &SolveFailure, deadline: Duration) -> Problem {
-    match f {
-        SolveFailure::Invalid(e) => Problem::from_validation(e),
-        SolveFailure::Overloaded => Problem::new(
-            503,
-            "overloaded",
-            "Overloaded",
-            "every solver slot is busy; retry later",
-        ),
-        SolveFailure::DeadlineExceeded => Problem::new(
-            504,
-            "deadline-exceeded",
-            "Deadline exceeded",
-            format!(
-                "the solve did not finish within {:.3} s",
-                deadline.as_secs_f64()
-            ),
-        ),
-        // A planner panic (caught at the solve boundary): a 503, never a 500.
-        SolveFailure::Internal(m) => Problem::new(503, "solver-failed", "Solver failed", m.clone()),
-    }
-}
 
 fn not_found(id: &str) -> Problem {
     Problem::new(
@@ -179,6 +69,15 @@ fn storage_problem(e: &StoreError) -> Problem {
     )
 }
 
+fn vehicle_limit(max: usize) -> Problem {
+    Problem::new(
+        503,
+        "vehicle-limit",
+        "Vehicle limit reached",
+        format!("this instance serves at most {max} vehicles (--max-vehicles)"),
+    )
+}
+
 fn shutting_down() -> Problem {
     Problem::new(
         503,
@@ -202,12 +101,21 @@ struct Inner {
     store: RwLock<Option<Arc<Store>>>,
     fleet: Arc<Fleet>,
     solver: SolvePool,
+    replans: ReplanPool,
     telemetry: Arc<Telemetry>,
     outputs: broadcast::Sender<Output>,
+    outbox: Arc<Outbox>,
     events: EventBus,
     registry: tokio::sync::Mutex<()>,
     shutting_down: AtomicBool,
     skipped_entries: usize,
+}
+
+impl Drop for Inner {
+    /// The replan workers end with the last handle on the service.
+    fn drop(&mut self) {
+        self.replans.close();
+    }
 }
 
 /// The planning service: one-shot solves, vehicles, missions, observations.
@@ -251,14 +159,26 @@ impl Service {
             telemetry.clone(),
         );
         let (outputs, _) = broadcast::channel(OUTPUT_CHANNEL);
+        let outbox = Arc::new(Outbox::new());
+        let replans = ReplanPool::new(
+            config.limits.replan_workers,
+            config.limits.max_vehicles,
+            telemetry.clone(),
+        );
         let fleet = Fleet::new(ActorContext {
             outputs: outputs.clone(),
+            outbox: outbox.clone(),
             telemetry: telemetry.clone(),
-            solver: solver.clone(),
+            replans: replans.clone(),
+            solve_deadline: config.limits.solve_deadline,
             clock: Clock::default(),
         });
         let mut restored_count = 0;
         for (id, vc, mission) in restored.vehicles {
+            if fleet.len() >= config.limits.max_vehicles {
+                tracing::warn!(id = %id, max = config.limits.max_vehicles, "vehicle not restored: vehicle limit");
+                continue;
+            }
             match VehicleState::new(&id, vc, mission, &config.vehicles, &config.limits) {
                 Ok(state) => {
                     fleet.spawn(state);
@@ -288,8 +208,10 @@ impl Service {
                 store: RwLock::new(Some(Arc::new(store))),
                 fleet,
                 solver,
+                replans,
                 telemetry,
                 outputs,
+                outbox,
                 events,
                 registry: tokio::sync::Mutex::new(()),
                 shutting_down: AtomicBool::new(false),
@@ -470,6 +392,14 @@ impl Service {
         }
     }
 
+    fn check_vehicle_limit(&self) -> Result<(), Problem> {
+        let max = self.inner.config.limits.max_vehicles;
+        if self.inner.fleet.len() >= max {
+            return Err(vehicle_limit(max));
+        }
+        Ok(())
+    }
+
     fn handle(&self, id: &str) -> Result<VehicleHandle, Problem> {
         self.inner.fleet.get(id).ok_or_else(|| not_found(id))
     }
@@ -494,6 +424,7 @@ impl Service {
                 false
             }
             None => {
+                self.check_vehicle_limit()?;
                 let state = VehicleState::new(
                     id,
                     config,
@@ -667,6 +598,7 @@ impl Service {
         if let Some(h) = self.inner.fleet.get(id) {
             return Ok(h);
         }
+        self.check_vehicle_limit()?;
         let config = VehicleConfig::default_for(&self.inner.config.vehicles);
         let (sid, sc) = (id.to_string(), config.clone());
         self.with_store(move |s| s.put_vehicle(&sid, &sc)).await?;
@@ -698,9 +630,22 @@ impl Service {
         }
     }
 
-    /// Plans and estimates to publish (a new receiver sees what is sent from now on).
+    /// Every plan and estimate, for in-process observers (a new receiver sees what is
+    /// sent from now on; lossy: a slow receiver skips). A transport delivers
+    /// [`Self::outbox`] instead.
     pub fn outputs(&self) -> broadcast::Receiver<Output> {
         self.inner.outputs.subscribe()
+    }
+
+    /// What a transport must publish: the latest plan and estimate of each vehicle
+    /// (see [`Outbox`]). One transport takes from it.
+    pub fn outbox(&self) -> &Arc<Outbox> {
+        &self.inner.outbox
+    }
+
+    /// The replan scheduler.
+    pub fn replan_pool(&self) -> &ReplanPool {
+        &self.inner.replans
     }
 
     /// The live event bus (`/v1/events`).
@@ -725,6 +670,7 @@ impl Service {
         }
         self.inner.events.close();
         self.inner.fleet.stop_all(true).await;
+        self.inner.replans.close();
         let store = self.inner.store.write().ok().and_then(|mut s| s.take());
         if let Some(mut store) = store {
             for _ in 0..500 {

@@ -1,8 +1,19 @@
-//! The planning service: one request-handling layer ([`handler`]) with per-vehicle
-//! actors ([`fleet`] over the pure state machine of [`vehicle_state`]), persistence of
-//! registrations and missions ([`store`], redb), metrics ([`telemetry`]), and thin
-//! transports over it: HTTP ([`http`], axum) and Zenoh ([`zenoh`]). [`config`] holds
-//! the `pursuit serve` flags and [`config::run`]; [`ui`] the live map page.
+//! The planning service. The flow is one-way, top to bottom:
+//!
+//! - [`server`]: `pursuit serve` ([`server::run`]) opens the service and starts its
+//!   transports;
+//! - transports, thin over the handler: HTTP ([`http`], axum, with [`sse`] and
+//!   [`openapi`]) and Zenoh ([`zenoh`]);
+//! - [`handler`]: the one request-handling layer ([`Service`]), persistence of
+//!   registrations and missions ([`store`], redb), the live event bus ([`events`]);
+//! - [`fleet`]: the per-vehicle actors, solving through the [`scheduler`] and
+//!   publishing [`outputs`];
+//! - [`vehicle_state`]: the pure per-vehicle state machine.
+//!
+//! Also here: [`ui`], the live map page served at `GET /ui`.
+//!
+//! Beside the flow: [`config`] (flags, file and defaults; plain data, no transport) and
+//! [`telemetry`] (metrics).
 
 pub mod config;
 pub mod events;
@@ -10,6 +21,9 @@ pub mod fleet;
 pub mod handler;
 pub mod http;
 pub mod openapi;
+pub mod outputs;
+pub mod scheduler;
+pub mod server;
 pub mod sse;
 pub mod store;
 pub mod telemetry;

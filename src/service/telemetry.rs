@@ -16,6 +16,7 @@
 //! | `pursuit_link_losses_total` | counter | `cause` (`liveliness`, `timeout`) |
 //! | `pursuit_observations_total` | counter | `outcome` (`accepted`, `rejected`, `dropped`) |
 //! | `pursuit_store_skipped_entries` | gauge | |
+//! | `pursuit_replan_stage_seconds` | histogram | `stage`: where a replan's time goes — `queue` (waiting for a replan worker: scheduling), `solve` (the planner), `serialize` (plan → JSON), `publish` (waiting for and doing the Zenoh put), `total` (observation received → plan put) |
 //!
 //! Label values are bounded: `method` is one of [`HTTP_METHODS`] or `other`, `route`
 //! the matched route template or `unmatched`. [`Telemetry::spawn_upkeep`] drains the
@@ -165,6 +166,14 @@ impl Telemetry {
             metrics::counter!("pursuit_solves_total",
                 "planner" => planner, "source" => source, "outcome" => outcome)
             .increment(1);
+        });
+    }
+
+    /// A replan spent `elapsed` in `stage` (see the module table).
+    pub fn stage(&self, stage: &'static str, elapsed: Duration) {
+        self.with(|| {
+            metrics::histogram!("pursuit_replan_stage_seconds", "stage" => stage)
+                .record(elapsed.as_secs_f64());
         });
     }
 

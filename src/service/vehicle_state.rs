@@ -37,8 +37,13 @@ const CAMERA_PERIOD_EMA: f64 = 0.2;
 /// A replan is due once this fraction of the update period has elapsed (absorbs
 /// jitter in the observation times).
 const PERIOD_TOLERANCE: f64 = 0.9;
+
 // The one vehicle-id rule, shared with the vehicle bridge.
 pub use crate::wire::{validate_vehicle_id as validate_id, MAX_VEHICLE_ID_LEN as MAX_ID_LEN};
+
+/// A replan that failed without a plan is retried this fraction of an update period
+/// later.
+const RETRY_FRACTION: f64 = 0.5;
 
 /// Body of `PUT /v1/vehicles/{id}`: everything but `limits` optional.
 #[derive(Debug, Clone, PartialEq, Deserialize, utoipa::ToSchema)]
@@ -329,7 +334,7 @@ pub struct VehicleState {
     warm_replans: u64,
     last_replan_t: Option<f64>,
     /// Vehicle time of a replan that failed without a plan (deadline, overload): the
-    /// next one is due with the next newer estimate.
+    /// next one is due [`RETRY_FRACTION`] of an update period later.
     retry_after: Option<f64>,
     solving: bool,
     epoch: u64,
@@ -587,7 +592,10 @@ impl VehicleState {
 
     fn replan_due(&self, t: f64) -> bool {
         if let Some(failed) = self.retry_after {
-            return t > failed;
+            // Half an update period later, not with every observation at the control
+            // rate: under overload a vehicle whose replan failed does not flood the
+            // replan queue.
+            return t < failed || t - failed >= RETRY_FRACTION * self.update_period();
         }
         match self.last_replan_t {
             None => true,
@@ -1178,10 +1186,13 @@ mod tests {
             .solved(&job, Err(SolveFailure::DeadlineExceeded))
             .is_none());
         assert_eq!(v.last_failure(), Some("deadline exceeded"));
-        // Not retried on the same estimate (no busy loop under overload) ...
+        // Not retried on the same estimate (no busy loop under overload), nor on the
+        // next one at the control rate ...
         assert!(v.poll().is_none());
-        // ... but at once on the next observation.
         v.observe(&obs(0.01, 0.0), 0.01).unwrap();
+        assert!(v.poll().is_none());
+        // ... but half an update period later.
+        v.observe(&obs(0.06, 0.0), 0.06).unwrap();
         let job = expect_job(&mut v);
         let p = v
             .solved(&job, Ok(answer(Vec::new(), "infeasible", None)))

@@ -1,12 +1,8 @@
 //! The Zenoh transport of the service: a thin layer over [`Service`].
 //!
-//! **Entry points for `pursuit serve`** (`super::config`):
-//! - flatten [`ZenohArgs`] into `ServeArgs` (`#[command(flatten)] zenoh: ZenohArgs`);
-//!   it carries `--zenoh-mode`, `--zenoh-listen`, `--zenoh-connect` (both repeatable),
-//!   `--zenoh-config FILE`, `--no-multicast-scouting`, `--zenoh-prefix`, `--no-zenoh`,
-//!   each also read from a `PURSUIT_ZENOH_*` environment variable;
-//! - keep a [`ZenohSettings`] in the service's config file (serde, all fields
-//!   optional) and let the flags override it with [`ZenohArgs::apply`];
+//! **Entry points for `pursuit serve`** (`super::server`):
+//! - its settings ([`ZenohSettings`], [`ZenohArgs`]) are plain configuration, defined in
+//!   [`super::config::zenoh_settings`] and re-exported here;
 //! - run it next to HTTP with [`run`]`(&settings, service.clone(), shutdown_future)`,
 //!   which opens the session, serves until `shutdown_future` completes, publishes the
 //!   outputs still pending (the farewell `stopped` plans of [`Service::shutdown`], so
@@ -31,313 +27,25 @@
 //!   bad mission) is published on `P/vehicles/{id}/problem` (there is no reply channel
 //!   for a put).
 
-use super::handler::{Output, Service};
+use super::config::zenoh_settings::validate_prefix;
+pub use super::config::zenoh_settings::{ZenohArgs, ZenohMode, ZenohSettings, DEFAULT_PREFIX};
+use super::handler::Service;
 use crate::wire::signing::{PlanKey, Seal};
 use crate::wire::Problem;
 use ::zenoh::bytes::Encoding;
 use ::zenoh::qos::{CongestionControl, Priority};
 use ::zenoh::sample::SampleKind;
 use ::zenoh::Session;
-use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::collections::VecDeque;
 use std::future::Future;
-use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use tokio::sync::Notify;
-
-/// Default key prefix.
-pub const DEFAULT_PREFIX: &str = "pursuit";
-
-/// `connect.timeout_ms` unless the config file sets one: -1 (retry until connected)
-/// in every mode; Zenoh's own default is 0 (one attempt) for clients.
-const CONNECT_TIMEOUT_MS: &str = "{ router: -1, peer: -1, client: -1 }";
 
 /// Observations queued per vehicle before the oldest is dropped (latest wins).
 const OBSERVATION_QUEUE: usize = 256;
 /// Missions queued per vehicle before the oldest is dropped (latest wins).
 const MISSION_QUEUE: usize = 16;
-
-/// The Zenoh node's role.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "lowercase")]
-pub enum ZenohMode {
-    /// Peer-to-peer: no router needed (the default).
-    #[default]
-    Peer,
-    /// Connects to one router (`--zenoh-connect`).
-    Client,
-    /// A router itself (meshes sites, serves clients).
-    Router,
-}
-
-impl ZenohMode {
-    /// The name Zenoh's configuration uses.
-    pub fn as_str(&self) -> &'static str {
-        match self {
-            ZenohMode::Peer => "peer",
-            ZenohMode::Client => "client",
-            ZenohMode::Router => "router",
-        }
-    }
-}
-
-fn default_true() -> bool {
-    true
-}
-
-fn default_prefix() -> String {
-    DEFAULT_PREFIX.to_string()
-}
-
-/// How to open the service's (or a vehicle's) Zenoh session.
-///
-/// Order of precedence when building the [`::zenoh::Config`]: the Zenoh JSON5
-/// `config_file` (routers, TLS, user/password auth, anything Zenoh supports) is the
-/// base; `mode`, `listen`, `connect` and `multicast_scouting` override it when set.
-/// Without a file the base is Zenoh's default (peer, multicast scouting on).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
-pub struct ZenohSettings {
-    /// Whether the service runs a Zenoh transport at all.
-    #[serde(default = "default_true")]
-    pub enabled: bool,
-    /// `peer` (default), `client` or `router`; `None` keeps the config file's.
-    pub mode: Option<ZenohMode>,
-    /// Endpoints to listen on, e.g. `tcp/0.0.0.0:7447`.
-    pub listen: Vec<String>,
-    /// Endpoints to connect to (routers or peers), e.g. `tcp/10.0.0.2:7447`.
-    pub connect: Vec<String>,
-    /// A Zenoh JSON5 configuration file.
-    pub config_file: Option<PathBuf>,
-    /// UDP multicast scouting; `None` keeps the file's (or Zenoh's default, on).
-    pub multicast_scouting: Option<bool>,
-    /// Key prefix (no wildcards), default `pursuit`.
-    #[serde(default = "default_prefix")]
-    pub prefix: String,
-    /// The service's master plan-signing key file (hex, `crate::wire::signing`):
-    /// every published plan is signed with the vehicle's key derived from it. `None`:
-    /// plans carry the epoch only (open development profile).
-    pub plan_signing_key: Option<PathBuf>,
-}
-
-impl Default for ZenohSettings {
-    fn default() -> Self {
-        Self {
-            enabled: true,
-            mode: None,
-            listen: Vec::new(),
-            connect: Vec::new(),
-            config_file: None,
-            multicast_scouting: None,
-            prefix: default_prefix(),
-            plan_signing_key: None,
-        }
-    }
-}
-
-impl ZenohSettings {
-    /// A peer with multicast scouting off that only listens on `tcp/127.0.0.1:{port}`
-    /// (tests, the demo).
-    pub fn loopback_listener(port: u16) -> Self {
-        Self {
-            mode: Some(ZenohMode::Peer),
-            listen: vec![format!("tcp/127.0.0.1:{port}")],
-            multicast_scouting: Some(false),
-            ..Self::default()
-        }
-    }
-
-    /// A peer with multicast scouting off that connects to `tcp/127.0.0.1:{port}` and
-    /// listens nowhere (tests, the demo).
-    pub fn loopback_connector(port: u16) -> Self {
-        Self {
-            mode: Some(ZenohMode::Peer),
-            connect: vec![format!("tcp/127.0.0.1:{port}")],
-            multicast_scouting: Some(false),
-            ..Self::default()
-        }
-    }
-
-    /// Checks the prefix is a usable key expression without wildcards.
-    ///
-    /// # Errors
-    /// When it is empty, has wildcards or is not a valid key expression.
-    pub fn validate(&self) -> anyhow::Result<()> {
-        validate_prefix(&self.prefix)
-    }
-
-    /// Builds the Zenoh configuration.
-    ///
-    /// # Errors
-    /// When the config file cannot be read or parsed, or a value is rejected by Zenoh
-    /// (bad endpoint syntax).
-    pub fn to_config(&self) -> anyhow::Result<::zenoh::Config> {
-        self.validate()?;
-        let mut config = match &self.config_file {
-            Some(path) => ::zenoh::Config::from_file(path).map_err(|e| {
-                anyhow::anyhow!("reading Zenoh config file {}: {e}", path.display())
-            })?,
-            None => ::zenoh::Config::default(),
-        };
-        let file_sets_timeout = matches!(
-            config.get_json("connect/timeout_ms").as_deref(),
-            Ok(v) if v != "null"
-        );
-        let mut set = |key: &str, value: String| -> anyhow::Result<()> {
-            config
-                .insert_json5(key, &value)
-                .map_err(|e| anyhow::anyhow!("Zenoh config `{key}` = {value}: {e}"))
-        };
-        if let Some(mode) = self.mode {
-            set("mode", json_string(mode.as_str()))?;
-        }
-        if !self.listen.is_empty() {
-            set("listen/endpoints", json_list(&self.listen))?;
-        }
-        if !self.connect.is_empty() {
-            set("connect/endpoints", json_list(&self.connect))?;
-        }
-        if let Some(on) = self.multicast_scouting {
-            set("scouting/multicast/enabled", on.to_string())?;
-        }
-        // A client keeps retrying its routers (back-off 1 s → 4 s) until one answers,
-        // as peers and routers do, instead of Zenoh's default of giving up at once: a
-        // service or vehicle started before its router (compose, systemd) just waits.
-        // A `connect.timeout_ms` of the config file wins.
-        if !file_sets_timeout {
-            set("connect/timeout_ms", CONNECT_TIMEOUT_MS.to_string())?;
-        }
-        Ok(config)
-    }
-
-    /// Opens a session with [`Self::to_config`]. A client waits (retrying) until it
-    /// reaches one of its routers, unless its config file sets `connect.timeout_ms`.
-    ///
-    /// # Errors
-    /// When the configuration is invalid or Zenoh cannot start (e.g. the listen port
-    /// is taken, or a client with a finite `connect.timeout_ms` finds no router).
-    pub async fn open(&self) -> anyhow::Result<Session> {
-        let config = self.to_config()?;
-        ::zenoh::open(config)
-            .await
-            .map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))
-    }
-}
-
-fn json_string(s: &str) -> String {
-    serde_json::Value::String(s.to_string()).to_string()
-}
-
-fn json_list(items: &[String]) -> String {
-    serde_json::Value::from(items.to_vec()).to_string()
-}
-
-fn validate_prefix(prefix: &str) -> anyhow::Result<()> {
-    if prefix.is_empty() {
-        anyhow::bail!("Zenoh key prefix must not be empty");
-    }
-    if prefix.contains(['*', '$', '?', '#']) {
-        anyhow::bail!("Zenoh key prefix `{prefix}` must not contain wildcards or `?#$`");
-    }
-    ::zenoh::key_expr::KeyExpr::try_from(prefix.to_string())
-        .map_err(|e| anyhow::anyhow!("Zenoh key prefix `{prefix}`: {e}"))?;
-    Ok(())
-}
-
-/// The Zenoh flags of `pursuit serve` (and of `vehicle-bridge`): flatten into a clap
-/// command and [`apply`](Self::apply) them over the config file's [`ZenohSettings`].
-#[derive(Debug, Clone, Default, PartialEq, clap::Args)]
-pub struct ZenohArgs {
-    /// Zenoh mode: peer (default, no router needed), client or router.
-    #[arg(long = "zenoh-mode", env = "PURSUIT_ZENOH_MODE", value_enum)]
-    pub zenoh_mode: Option<ZenohMode>,
-    /// Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).
-    #[arg(
-        long = "zenoh-listen",
-        env = "PURSUIT_ZENOH_LISTEN",
-        value_name = "ENDPOINT",
-        value_delimiter = ','
-    )]
-    pub zenoh_listen: Vec<String>,
-    /// Zenoh endpoint (router or peer) to connect to, e.g. tcp/10.0.0.2:7447
-    /// (repeatable).
-    #[arg(
-        long = "zenoh-connect",
-        env = "PURSUIT_ZENOH_CONNECT",
-        value_name = "ENDPOINT",
-        value_delimiter = ','
-    )]
-    pub zenoh_connect: Vec<String>,
-    /// Zenoh JSON5 configuration file (routers, TLS, user/password auth); the flags
-    /// above override it.
-    #[arg(
-        long = "zenoh-config",
-        env = "PURSUIT_ZENOH_CONFIG",
-        value_name = "FILE"
-    )]
-    pub zenoh_config: Option<PathBuf>,
-    /// Turn UDP multicast scouting off (then peers only meet through explicit
-    /// endpoints).
-    #[arg(long = "no-multicast-scouting", env = "PURSUIT_NO_MULTICAST_SCOUTING")]
-    pub no_multicast_scouting: bool,
-    /// Key prefix of every Zenoh key (default `pursuit`).
-    #[arg(
-        long = "zenoh-prefix",
-        env = "PURSUIT_ZENOH_PREFIX",
-        value_name = "PREFIX"
-    )]
-    pub zenoh_prefix: Option<String>,
-    /// Do not start the Zenoh transport (HTTP only).
-    #[arg(long = "no-zenoh", env = "PURSUIT_NO_ZENOH")]
-    pub no_zenoh: bool,
-    /// Service only: master plan-signing key file (64 hex digits, written by
-    /// `scripts/gen-zenoh-certs`); plans are signed with each vehicle's derived key.
-    #[arg(
-        long = "plan-signing-key",
-        env = "PURSUIT_PLAN_SIGNING_KEY",
-        value_name = "FILE"
-    )]
-    pub plan_signing_key: Option<PathBuf>,
-}
-
-impl ZenohArgs {
-    /// Overrides `settings` with every flag that was given (repeatable flags replace
-    /// the file's list when given at least once).
-    pub fn apply(&self, settings: &mut ZenohSettings) {
-        if let Some(m) = self.zenoh_mode {
-            settings.mode = Some(m);
-        }
-        if !self.zenoh_listen.is_empty() {
-            settings.listen = self.zenoh_listen.clone();
-        }
-        if !self.zenoh_connect.is_empty() {
-            settings.connect = self.zenoh_connect.clone();
-        }
-        if let Some(f) = &self.zenoh_config {
-            settings.config_file = Some(f.clone());
-        }
-        if self.no_multicast_scouting {
-            settings.multicast_scouting = Some(false);
-        }
-        if let Some(p) = &self.zenoh_prefix {
-            settings.prefix = p.clone();
-        }
-        if self.no_zenoh {
-            settings.enabled = false;
-        }
-        if let Some(k) = &self.plan_signing_key {
-            settings.plan_signing_key = Some(k.clone());
-        }
-    }
-
-    /// [`ZenohSettings::default`] with these flags applied.
-    pub fn to_settings(&self) -> ZenohSettings {
-        let mut s = ZenohSettings::default();
-        self.apply(&mut s);
-        s
-    }
-}
 
 /// The key expressions of the contract under one prefix.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -444,7 +152,16 @@ where
     let signer = PlanSigner::new(settings.read_plan_signing_key()?);
     let session = settings.open().await?;
     tracing::info!(zid = %session.zid(), prefix = %settings.prefix, epoch = signer.epoch(), signed = signer.signs(), "Zenoh session open");
-    let result = serve_signed(&session, &settings.prefix, service, signer, shutdown).await;
+    let publishers = settings.publishers.unwrap_or(DEFAULT_PUBLISHERS);
+    let result = serve_with(
+        &session,
+        &settings.prefix,
+        service,
+        signer,
+        shutdown,
+        publishers,
+    )
+    .await;
     if let Err(e) = session.close().await {
         tracing::warn!("closing the Zenoh session: {e}");
     }
@@ -487,6 +204,32 @@ pub async fn serve_signed<F>(
 where
     F: Future<Output = ()> + Send,
 {
+    serve_with(
+        session,
+        prefix,
+        service,
+        signer,
+        shutdown,
+        DEFAULT_PUBLISHERS,
+    )
+    .await
+}
+
+/// [`serve_signed`] with `publisher_threads` Zenoh publisher threads.
+///
+/// # Errors
+/// As [`serve`].
+pub async fn serve_with<F>(
+    session: &Session,
+    prefix: &str,
+    service: Service,
+    signer: PlanSigner,
+    shutdown: F,
+    publisher_threads: usize,
+) -> anyhow::Result<()>
+where
+    F: Future<Output = ()> + Send,
+{
     validate_prefix(prefix)?;
     let keys = Keys::new(prefix);
     let zerr = |what: &str, e: ::zenoh::Error| anyhow::anyhow!("declaring {what}: {e}");
@@ -513,22 +256,38 @@ where
         .declare_queryable(keys.intercept_query())
         .await
         .map_err(|e| zerr("the intercept-time queryable", e))?;
-    let mut outputs = service.outputs();
+    let publishers = Publishers::start(session, &keys, &service, &signer, publisher_threads);
 
     let mut workers: HashMap<String, Arc<EventQueue>> = HashMap::new();
     let mut dropped: u64 = 0;
+    let max_workers = service.config().limits.max_vehicles;
+    let max_payload = service.config().limits.max_body_bytes;
+    let refused = std::sync::atomic::AtomicU64::new(0);
+    // One intake worker per vehicle id seen, at most `max_vehicles` of them: events of
+    // further ids are refused (a `vehicle-limit` problem on their problem key).
     let worker = |workers: &mut HashMap<String, Arc<EventQueue>>, id: &str| {
-        workers
-            .entry(id.to_string())
-            .or_insert_with(|| {
-                spawn_vehicle_worker(
-                    session.clone(),
-                    keys.clone(),
-                    service.clone(),
-                    id.to_string(),
-                )
-            })
-            .clone()
+        if let Some(w) = workers.get(id) {
+            return Some(w.clone());
+        }
+        if workers.len() >= max_workers {
+            let n = refused.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            if n.is_power_of_two() {
+                tracing::warn!(
+                    vehicle = id,
+                    refused = n,
+                    "vehicle limit reached: Zenoh events refused"
+                );
+            }
+            return None;
+        }
+        let w = spawn_vehicle_worker(
+            session.clone(),
+            keys.clone(),
+            service.clone(),
+            id.to_string(),
+        );
+        workers.insert(id.to_string(), w.clone());
+        Some(w)
     };
     let mut shutdown = std::pin::pin!(shutdown);
     loop {
@@ -549,20 +308,19 @@ where
                 };
                 // Through the vehicle's queue, so it is handled after the observations
                 // that arrived before it. Link events are never dropped.
-                worker(&mut workers, id).push(event);
-            }
-            out = outputs.recv() => match out {
-                Ok(o) => publish_output(session, &keys, &signer, o).await,
-                Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
-                    tracing::warn!(skipped = n, "Zenoh publisher lagged behind the service outputs");
+                if let Some(w) = worker(&mut workers, id) {
+                    w.push(event);
                 }
-                Err(tokio::sync::broadcast::error::RecvError::Closed) => break,
-            },
+            }
             s = observations.recv_async() => {
                 let Ok(sample) = s else { break };
                 let Some(id) = keys.vehicle_id(sample.key_expr().as_str()) else { continue };
-                let body = sample.payload().to_bytes().into_owned();
-                if worker(&mut workers, id).push(VehicleEvent::Observation(body)) {
+                let Some(body) = bounded_payload(session, &keys, id, &sample, max_payload).await else { continue };
+                let Some(w) = worker(&mut workers, id) else {
+                    refuse(session, &keys, id, max_workers, refused.load(std::sync::atomic::Ordering::Relaxed)).await;
+                    continue;
+                };
+                if w.push(VehicleEvent::Observation(body)) {
                     dropped += 1;
                     if dropped.is_power_of_two() {
                         tracing::warn!(vehicle = id, dropped, "observation queue full, dropping the oldest");
@@ -572,16 +330,23 @@ where
             s = missions.recv_async() => {
                 let Ok(sample) = s else { break };
                 let Some(id) = keys.vehicle_id(sample.key_expr().as_str()) else { continue };
-                let body = sample.payload().to_bytes().into_owned();
+                let Some(body) = bounded_payload(session, &keys, id, &sample, max_payload).await else { continue };
                 // In order with the vehicle's observations; latest wins.
-                worker(&mut workers, id).push(VehicleEvent::Mission(body));
+                match worker(&mut workers, id) {
+                    Some(w) => {
+                        w.push(VehicleEvent::Mission(body));
+                    }
+                    None => refuse(session, &keys, id, max_workers, refused.load(std::sync::atomic::Ordering::Relaxed)).await,
+                }
             }
             q = plan_q.recv_async() => {
                 let Ok(query) = q else { break };
                 let service = service.clone();
                 tokio::spawn(async move {
-                    let body = query_body(&query);
-                    let answer = service.plan(&body).await;
+                    let answer = match query_body(&query, max_payload) {
+                        Ok(body) => service.plan(&body).await,
+                        Err(p) => Err(p),
+                    };
                     reply(&query, answer).await;
                 });
             }
@@ -589,8 +354,10 @@ where
                 let Ok(query) = q else { break };
                 let service = service.clone();
                 tokio::spawn(async move {
-                    let body = query_body(&query);
-                    let answer = service.intercept_time(&body).await;
+                    let answer = match query_body(&query, max_payload) {
+                        Ok(body) => service.intercept_time(&body).await,
+                        Err(p) => Err(p),
+                    };
                     reply(&query, answer).await;
                 });
             }
@@ -603,13 +370,7 @@ where
     drop(workers);
     // Whatever the service sent before `shutdown` completed (above all the farewell
     // `stopped` plans of `Service::shutdown`) still goes out on this session.
-    loop {
-        match outputs.try_recv() {
-            Ok(o) => publish_output(session, &keys, &signer, o).await,
-            Err(tokio::sync::broadcast::error::TryRecvError::Lagged(_)) => {}
-            Err(_) => break,
-        }
-    }
+    publishers.stop(FLUSH_TIMEOUT).await;
     let undeclare = |what: &str, r: ::zenoh::Result<()>| {
         if let Err(e) = r {
             tracing::debug!("undeclaring {what}: {e}");
@@ -733,11 +494,55 @@ fn spawn_vehicle_worker(
     queue
 }
 
-fn query_body(query: &::zenoh::query::Query) -> Vec<u8> {
-    query
-        .payload()
-        .map(|p| p.to_bytes().into_owned())
-        .unwrap_or_default()
+/// The query's payload, refused `413 payload-too-large` beyond `max` bytes.
+#[allow(clippy::result_large_err)] // the contract's problem type, by value as elsewhere
+fn query_body(query: &::zenoh::query::Query, max: usize) -> Result<Vec<u8>, Problem> {
+    let Some(p) = query.payload() else {
+        return Ok(Vec::new());
+    };
+    if p.len() > max {
+        return Err(payload_too_large(p.len(), max));
+    }
+    Ok(p.to_bytes().into_owned())
+}
+
+fn payload_too_large(len: usize, max: usize) -> Problem {
+    Problem::new(
+        413,
+        "payload-too-large",
+        "Payload too large",
+        format!("the payload has {len} bytes; at most {max} are accepted (--max-body-bytes)"),
+    )
+}
+
+/// A put's payload, or `None` (its problem published) beyond `max` bytes.
+async fn bounded_payload(
+    session: &Session,
+    keys: &Keys,
+    id: &str,
+    sample: &::zenoh::sample::Sample,
+    max: usize,
+) -> Option<Vec<u8>> {
+    let len = sample.payload().len();
+    if len > max {
+        publish_problem(session, keys, id, &payload_too_large(len, max)).await;
+        return None;
+    }
+    Some(sample.payload().to_bytes().into_owned())
+}
+
+/// Tells a vehicle beyond the vehicle limit why it is not served (at most once per
+/// power of two of refusals, so a flood does not become one).
+async fn refuse(session: &Session, keys: &Keys, id: &str, max: usize, refused: u64) {
+    if refused.is_power_of_two() {
+        let p = Problem::new(
+            503,
+            "vehicle-limit",
+            "Vehicle limit reached",
+            format!("this instance serves at most {max} vehicles (--max-vehicles)"),
+        );
+        publish_problem(session, keys, id, &p).await;
+    }
 }
 
 async fn reply(query: &::zenoh::query::Query, answer: Result<serde_json::Value, Problem>) {
@@ -770,34 +575,138 @@ async fn publish_problem(session: &Session, keys: &Keys, id: &str, p: &Problem) 
     }
 }
 
-async fn publish_output(session: &Session, keys: &Keys, signer: &PlanSigner, output: Output) {
-    let (key, body, vehicle) = match &output {
-        Output::Plan(plan) => (
-            keys.plan(&plan.vehicle),
-            serde_json::to_vec(plan),
-            Some(&plan.vehicle),
-        ),
-        Output::Estimate { vehicle, estimate } => {
-            (keys.estimate(vehicle), serde_json::to_vec(estimate), None)
+/// Longest wait at shutdown for the outbox to empty.
+const FLUSH_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// Default number of Zenoh publisher threads.
+pub const DEFAULT_PUBLISHERS: usize = 2;
+
+/// The publisher threads: each takes the next vehicle's pending outputs from the
+/// service's [`Outbox`](super::outputs::Outbox) and puts them (blocking Zenoh puts, off
+/// the async runtime, so publishing never holds up intake). Plans go at priority
+/// `InteractiveHigh`, express, congestion `Drop`: a link that stops reading loses its
+/// copies (after Zenoh's `wait_before_drop`) instead of stalling the publishers and
+/// with them every other vehicle; the outbox makes good a lost terminal plan by handing
+/// it out again while current. Estimates: priority `Data`, congestion `Drop`.
+struct Publishers {
+    outbox: Arc<super::outputs::Outbox>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Publishers {
+    fn start(
+        session: &Session,
+        keys: &Keys,
+        service: &Service,
+        signer: &PlanSigner,
+        n: usize,
+    ) -> Self {
+        let outbox = service.outbox().clone();
+        outbox.reopen();
+        let threads = (0..n.max(1))
+            .filter_map(|k| {
+                let (session, keys, outbox) = (session.clone(), keys.clone(), outbox.clone());
+                let (service, signer) = (service.clone(), signer.clone());
+                std::thread::Builder::new()
+                    .name(format!("pursuit-zenoh-pub-{k}"))
+                    .spawn(move || {
+                        while let Some((vehicle, pending)) =
+                            outbox.take(std::time::Duration::from_secs(1))
+                        {
+                            publish_pending(&session, &keys, &service, &signer, &vehicle, pending);
+                        }
+                    })
+                    .map_err(|e| tracing::error!("starting a Zenoh publisher thread: {e}"))
+                    .ok()
+            })
+            .collect();
+        Self { outbox, threads }
+    }
+
+    /// Publishes what is pending (up to `timeout`), then ends the threads.
+    async fn stop(self, timeout: std::time::Duration) {
+        let outbox = self.outbox.clone();
+        let flushed = tokio::task::spawn_blocking(move || outbox.flush(timeout))
+            .await
+            .unwrap_or(false);
+        if !flushed {
+            tracing::warn!("Zenoh outputs still pending at shutdown");
         }
-    };
-    let Ok(body) = body else { return };
-    // The plan's seal (epoch, signature over the exact bytes) rides as the attachment.
-    let seal = vehicle.map(|v| signer.seal(v, &body));
-    // Plans (and "stopped" plans above all) must arrive: block on congestion, highest
-    // data priority, no batching. Estimates are informative: dropped on congestion.
-    let put = session.put(&key, body).encoding(json_encoding());
-    let put = if let Some(seal) = seal {
-        put.attachment(seal)
-            .congestion_control(CongestionControl::Block)
-            .priority(Priority::InteractiveHigh)
-            .express(true)
-    } else {
-        put.congestion_control(CongestionControl::Drop)
-            .priority(Priority::Data)
-    };
-    if let Err(e) = put.await {
-        tracing::warn!(key = %key, "publishing: {e}");
+        self.outbox.close();
+        let threads = self.threads;
+        let _ = tokio::task::spawn_blocking(move || {
+            for t in threads {
+                let _ = t.join();
+            }
+        })
+        .await;
+    }
+}
+
+/// The one place a plan is encoded for publication over Zenoh.
+///
+/// # Errors
+/// When the plan cannot be serialised (not expected).
+pub fn encode_plan(plan: &crate::wire::Plan) -> serde_json::Result<Vec<u8>> {
+    serde_json::to_vec(plan)
+}
+
+fn publish_pending(
+    session: &Session,
+    keys: &Keys,
+    service: &Service,
+    signer: &PlanSigner,
+    vehicle: &str,
+    pending: super::outputs::Pending,
+) {
+    use ::zenoh::Wait as _;
+    let tel = service.telemetry();
+    if let Some(out) = pending.plan {
+        let start = std::time::Instant::now();
+        match encode_plan(&out.plan) {
+            Ok(body) => {
+                // The plan's seal (epoch, signature over the exact bytes) rides as
+                // the attachment.
+                let seal = signer.seal(vehicle, &body);
+                let encoded = std::time::Instant::now();
+                let r = session
+                    .put(keys.plan(vehicle), body)
+                    .attachment(seal)
+                    .encoding(json_encoding())
+                    .congestion_control(CongestionControl::Drop)
+                    .priority(Priority::InteractiveHigh)
+                    .express(true)
+                    .wait();
+                if let Err(e) = r {
+                    tracing::warn!(vehicle, "publishing a plan: {e}");
+                }
+                if !out.resend {
+                    let done = std::time::Instant::now();
+                    tel.stage("serialize", encoded - start);
+                    tel.stage(
+                        "publish",
+                        done.saturating_duration_since(out.queued) - (encoded - start),
+                    );
+                    if let Some(obs) = out.observed {
+                        tel.stage("total", done.saturating_duration_since(obs));
+                    }
+                }
+            }
+            Err(e) => tracing::error!(vehicle, "encoding a plan: {e}"),
+        }
+    }
+    if let Some(estimate) = pending.estimate {
+        if let Ok(body) = serde_json::to_vec(&estimate) {
+            let r = session
+                .put(keys.estimate(vehicle), body)
+                .encoding(json_encoding())
+                .congestion_control(CongestionControl::Drop)
+                .priority(Priority::Data)
+                .wait();
+            if let Err(e) = r {
+                tracing::debug!(vehicle, "publishing an estimate: {e}");
+            }
+        }
     }
 }
 

@@ -1,0 +1,709 @@
+//! `pursuit bench fleet`: N simulated vehicles in closed loop over real Zenoh against the
+//! real service in its own process.
+//!
+//! It starts `pursuit serve` as a child process (the binary given with `--service-bin`,
+//! by default this executable) on loopback with free ports, multicast scouting off and a
+//! temporary database; opens one Zenoh session for the fleet; and runs N vehicles as the
+//! bridge and the demo do ([`crate::vehicle::link::run`] in real time: the simulated
+//! robot with noisy sensors, dead reckoning, the tracking controller and the watchdog).
+//! Each vehicle registers itself with its first observation (the service's default
+//! configuration, planner `--planner`) and gets a mission over Zenoh (a crossing target
+//! and one obstacle). After `--warmup` seconds it measures for `--seconds`:
+//!
+//! - plans per vehicle per second (median, worst) — distinct `seq`s arriving;
+//! - observation → plan latency p50 / p99: a plan's arrival (wall clock, on a plan
+//!   subscriber of the fleet's session) minus the wall-clock time of the observation it
+//!   was made from (its `t0` on the vehicle's clock);
+//! - late replans (latency above the update period) and missed ones (update periods
+//!   without a plan), stale-plan braking ticks (the watchdog braking because the plan
+//!   ran out), `stopped` plans received while measuring (a vehicle declared lost);
+//! - the service's CPU (cores, from `/proc/<pid>/stat`), its memory per vehicle (RSS
+//!   growth from before the fleet connected, divided by N), and this process's CPU (the
+//!   simulated fleet competes for the same cores);
+//! - where a replan's time goes, from the service's `pursuit_replan_stage_seconds`
+//!   histograms (`GET /metrics`): queue (scheduling), solve, serialize, publish (Zenoh),
+//!   total (observation received → plan put), as means over the window, and the replan
+//!   outcomes (`ok`, `expired` in the queue, `deadline-exceeded`, `overloaded`).
+
+use crate::demo::tempfile_dir;
+use crate::model::{Obstacle, State, TargetMotion};
+use crate::service::zenoh::{free_loopback_port, Keys, ZenohSettings, DEFAULT_PREFIX};
+use crate::sim::SimParams;
+use crate::vehicle::{
+    link, Autopilot, AutopilotConfig, BrakeReason, DeadReckoning, DeadReckoningConfig, LinkOptions,
+    Pacing, SimulatedRobot, Vehicle,
+};
+use crate::wire::Plan;
+use anyhow::Context;
+use serde::Serialize;
+use std::collections::{BTreeMap, HashMap};
+use std::io::{Read, Write};
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// Flags of `pursuit bench fleet`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct FleetBenchArgs {
+    /// Simulated vehicles.
+    #[arg(long, default_value_t = 10)]
+    pub vehicles: usize,
+    /// Planner of every vehicle (`intercept`, `decoupled`, `barrier`, …).
+    #[arg(long, default_value = "intercept")]
+    pub planner: String,
+    /// Measured seconds (after the warm-up).
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// Seconds before measuring (connect, register, first plans).
+    #[arg(long, default_value_t = 4.0)]
+    pub warmup: f64,
+    /// The service's replan period, s.
+    #[arg(long, default_value_t = 0.1)]
+    pub update_period: f64,
+    /// The vehicles' control period (and observation period), s.
+    #[arg(long, default_value_t = 0.02)]
+    pub control_period: f64,
+    /// The `pursuit` binary to run `serve` from (default: this executable).
+    #[arg(long, value_name = "PATH")]
+    pub service_bin: Option<PathBuf>,
+    /// Extra argument for `pursuit serve` (repeatable), e.g. `--serve-arg=--replan-workers=2`.
+    #[arg(long, value_name = "ARG", allow_hyphen_values = true)]
+    pub serve_arg: Vec<String>,
+    /// Print the result as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Where the service's replan time went, over the measured window (means, s).
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct Stages {
+    /// Stage → (count, mean seconds).
+    pub stages: BTreeMap<String, (u64, f64)>,
+    /// Replan outcome → count.
+    pub outcomes: BTreeMap<String, u64>,
+    /// Observations dropped by the service (per-vehicle queue overflow).
+    pub observations_dropped: u64,
+    /// Link losses declared (timeout, liveliness).
+    pub link_losses: u64,
+}
+
+/// The result of one run.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct FleetReport {
+    pub planner: String,
+    pub vehicles: usize,
+    pub seconds: f64,
+    pub update_period: f64,
+    /// Plans per vehicle per second: median over vehicles, and the worst vehicle's.
+    pub plans_per_s_median: f64,
+    pub plans_per_s_worst: f64,
+    /// Observation → plan latency over every plan of every vehicle (s).
+    pub latency_p50: Option<f64>,
+    pub latency_p99: Option<f64>,
+    pub latency_max: Option<f64>,
+    /// Plans later than one update period after their observation.
+    pub late_replans: u64,
+    /// Update periods without a plan (summed over vehicles).
+    pub missed_replans: u64,
+    /// Control ticks braking on a stale plan (summed over vehicles).
+    pub stale_braking_ticks: u64,
+    /// Control ticks in the window (summed over vehicles).
+    pub ticks: u64,
+    /// `stopped` plans received in the window.
+    pub stopped_plans: u64,
+    /// Plans by mode in the window.
+    pub modes: BTreeMap<String, u64>,
+    /// Service CPU, cores (1.0 = one core busy).
+    pub service_cpu: f64,
+    /// This process's CPU (the simulated fleet), cores.
+    pub fleet_cpu: f64,
+    /// Service RSS growth per vehicle, KiB.
+    pub memory_per_vehicle_kib: f64,
+    /// Service RSS at the end, MiB.
+    pub service_rss_mib: f64,
+    /// The service's replan stages.
+    pub stages: Stages,
+}
+
+impl FleetReport {
+    /// The report as a table (one row per figure).
+    pub fn table(&self) -> crate::study::Table {
+        let ms = |v: Option<f64>| v.map_or("—".into(), |s| format!("{:.1} ms", s * 1e3));
+        let mut rows: Vec<Vec<String>> = vec![
+            vec![
+                "plans / vehicle / s (median, worst)".into(),
+                format!(
+                    "{:.1}, {:.1}",
+                    self.plans_per_s_median, self.plans_per_s_worst
+                ),
+            ],
+            vec![
+                "observation → plan p50 / p99 / max".into(),
+                format!(
+                    "{} / {} / {}",
+                    ms(self.latency_p50),
+                    ms(self.latency_p99),
+                    ms(self.latency_max)
+                ),
+            ],
+            vec![
+                "late / missed replans".into(),
+                format!("{} / {}", self.late_replans, self.missed_replans),
+            ],
+            vec![
+                "stale-plan braking ticks".into(),
+                format!("{} of {}", self.stale_braking_ticks, self.ticks),
+            ],
+            vec!["stopped plans".into(), self.stopped_plans.to_string()],
+            vec![
+                "service CPU / fleet sim CPU (cores)".into(),
+                format!("{:.2} / {:.2}", self.service_cpu, self.fleet_cpu),
+            ],
+            vec![
+                "service memory per vehicle / RSS".into(),
+                format!(
+                    "{:.0} KiB / {:.0} MiB",
+                    self.memory_per_vehicle_kib, self.service_rss_mib
+                ),
+            ],
+        ];
+        for (stage, (n, mean)) in &self.stages.stages {
+            rows.push(vec![
+                format!("stage `{stage}` mean (n)"),
+                format!("{:.2} ms ({n})", mean * 1e3),
+            ]);
+        }
+        let outcomes: Vec<String> = self
+            .stages
+            .outcomes
+            .iter()
+            .map(|(k, v)| format!("{k} {v}"))
+            .collect();
+        rows.push(vec!["replan outcomes".into(), outcomes.join(", ")]);
+        rows.push(vec![
+            "observations dropped / link losses".into(),
+            format!(
+                "{} / {}",
+                self.stages.observations_dropped, self.stages.link_losses
+            ),
+        ]);
+        let modes: Vec<String> = self.modes.iter().map(|(k, v)| format!("{k} {v}")).collect();
+        rows.push(vec!["plans by mode".into(), modes.join(", ")]);
+        let mut table = crate::study::Table::new(
+            &format!(
+                "fleet bench: {} × {} for {:.0} s (update period {:.2} s)",
+                self.vehicles, self.planner, self.seconds, self.update_period
+            ),
+            &["figure", "value"],
+        );
+        for r in rows {
+            table.push(serde_json::json!({"figure": r[0], "value": r[1]}));
+        }
+        table
+    }
+}
+
+/// Per-vehicle records, written by its control loop and the plan subscriber.
+#[derive(Default)]
+struct VehicleRecord {
+    /// Wall instant of vehicle time 0 (from its first tick).
+    epoch: Option<Instant>,
+    /// (seq, arrival, t0, mode) of every distinct plan.
+    plans: Vec<(u64, Instant, f64, String)>,
+    last_seq: Option<u64>,
+    stale_ticks: u64,
+    ticks: u64,
+    mission_sent: bool,
+}
+
+/// A `pursuit serve` child, terminated (SIGTERM, then kill) on drop.
+struct ServiceProcess {
+    child: std::process::Child,
+}
+
+impl ServiceProcess {
+    fn pid(&self) -> u32 {
+        self.child.id()
+    }
+}
+
+impl Drop for ServiceProcess {
+    fn drop(&mut self) {
+        #[cfg(unix)]
+        // SAFETY: signalling our own child by its pid.
+        unsafe {
+            libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM);
+        }
+        for _ in 0..50 {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// `GET path` on `addr` over HTTP/1.0: (status, body).
+fn http_get(addr: &str, path: &str) -> anyhow::Result<(u16, String)> {
+    let mut s =
+        std::net::TcpStream::connect(addr).with_context(|| format!("connecting to {addr}"))?;
+    s.set_read_timeout(Some(Duration::from_secs(5)))?;
+    write!(s, "GET {path} HTTP/1.0\r\nHost: {addr}\r\n\r\n")?;
+    let mut text = String::new();
+    s.read_to_string(&mut text)?;
+    let status = text
+        .lines()
+        .next()
+        .and_then(|l| l.split_whitespace().nth(1))
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    let body = text
+        .split_once("\r\n\r\n")
+        .map_or("", |(_, b)| b)
+        .to_string();
+    Ok((status, body))
+}
+
+/// CPU ticks (utime + stime) of a process, from `/proc/<pid>/stat`.
+fn cpu_ticks(pid: &str) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the parenthesised command name.
+    let rest = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let utime: u64 = f.get(11)?.parse().ok()?;
+    let stime: u64 = f.get(12)?.parse().ok()?;
+    Some(utime + stime)
+}
+
+/// Resident set size of a process, KiB, from `/proc/<pid>/status`.
+fn rss_kib(pid: &str) -> Option<f64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+fn clock_ticks_per_s() -> f64 {
+    #[cfg(unix)]
+    {
+        // SAFETY: sysconf has no preconditions.
+        let t = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+        if t > 0 {
+            return t as f64;
+        }
+    }
+    100.0
+}
+
+/// Sums of the Prometheus series of interest: `name{labels}` → value.
+fn scrape(addr: &str) -> BTreeMap<String, f64> {
+    let Ok((200, text)) = http_get(addr, "/metrics") else {
+        return BTreeMap::new();
+    };
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .filter(|l| {
+            l.starts_with("pursuit_replan_stage_seconds_sum")
+                || l.starts_with("pursuit_replan_stage_seconds_count")
+                || l.starts_with("pursuit_solves_total")
+                || l.starts_with("pursuit_observations_total")
+                || l.starts_with("pursuit_link_losses_total")
+        })
+        .filter_map(|l| {
+            let (k, v) = l.rsplit_once(' ')?;
+            Some((k.to_string(), v.parse().ok()?))
+        })
+        .collect()
+}
+
+fn label<'a>(key: &'a str, name: &str) -> Option<&'a str> {
+    let start = key.find(&format!("{name}=\""))? + name.len() + 2;
+    let end = key[start..].find('"')? + start;
+    Some(&key[start..end])
+}
+
+fn stages(before: &BTreeMap<String, f64>, after: &BTreeMap<String, f64>) -> Stages {
+    let delta =
+        |k: &str| after.get(k).copied().unwrap_or(0.0) - before.get(k).copied().unwrap_or(0.0);
+    let mut out = Stages::default();
+    for k in after.keys() {
+        if k.starts_with("pursuit_replan_stage_seconds_count") {
+            let Some(stage) = label(k, "stage") else {
+                continue;
+            };
+            let n = delta(k);
+            let sum = delta(&k.replace("_count", "_sum"));
+            if n > 0.0 {
+                out.stages.insert(stage.to_string(), (n as u64, sum / n));
+            }
+        } else if k.starts_with("pursuit_solves_total") && label(k, "source") == Some("replan") {
+            if let Some(o) = label(k, "outcome") {
+                let n = delta(k);
+                if n > 0.0 {
+                    *out.outcomes.entry(o.to_string()).or_insert(0) += n as u64;
+                }
+            }
+        } else if k.starts_with("pursuit_observations_total")
+            && label(k, "outcome") == Some("dropped")
+        {
+            out.observations_dropped += delta(k).max(0.0) as u64;
+        } else if k.starts_with("pursuit_link_losses_total") {
+            out.link_losses += delta(k).max(0.0) as u64;
+        }
+    }
+    out
+}
+
+fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
+    if sorted.is_empty() {
+        return None;
+    }
+    let i = ((sorted.len() as f64 - 1.0) * q).round() as usize;
+    sorted.get(i.min(sorted.len() - 1)).copied()
+}
+
+/// The mission of every vehicle: a target crossing ahead and one obstacle between.
+fn mission(k: usize) -> serde_json::Value {
+    // Slightly different scenes per vehicle, so no two solves are the same.
+    let dy = (k % 10) as f64 * 0.05;
+    serde_json::json!({
+        "target": TargetMotion::constant_velocity(10.0, 4.0 + dy, 0.0, -0.35),
+        "obstacles": [Obstacle::circle(4.0, 1.2 + dy, 0.4)],
+    })
+}
+
+fn free_port() -> anyhow::Result<u16> {
+    free_loopback_port().context("finding a free loopback port")
+}
+
+fn spawn_service(
+    args: &FleetBenchArgs,
+    dir: &Path,
+) -> anyhow::Result<(ServiceProcess, String, u16)> {
+    let bin = match &args.service_bin {
+        Some(b) => b.clone(),
+        None => std::env::current_exe().context("locating this executable")?,
+    };
+    let (http_port, zenoh_port) = (free_port()?, free_port()?);
+    let http = format!("127.0.0.1:{http_port}");
+    let log = std::fs::File::create(dir.join("serve.log"))?;
+    let mut cmd = std::process::Command::new(&bin);
+    cmd.arg("serve")
+        .args(["--http", &http])
+        .arg("--db")
+        .arg(dir.join("fleet.redb"))
+        .args(["--zenoh-mode", "peer"])
+        .args(["--zenoh-listen", &format!("tcp/127.0.0.1:{zenoh_port}")])
+        .arg("--no-multicast-scouting")
+        .args(["--default-planner", &args.planner])
+        .args(["--update-period", &args.update_period.to_string()])
+        .args(["--max-vehicles", &args.vehicles.max(1).to_string()])
+        .args(&args.serve_arg)
+        .env("RUST_LOG", "warn")
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(log);
+    let child = cmd
+        .spawn()
+        .with_context(|| format!("starting {} serve", bin.display()))?;
+    let mut proc = ServiceProcess { child };
+    let until = Instant::now() + Duration::from_secs(60);
+    loop {
+        if let Ok((200, _)) = http_get(&http, "/readyz") {
+            break;
+        }
+        if let Ok(Some(st)) = proc.child.try_wait() {
+            let log = std::fs::read_to_string(dir.join("serve.log")).unwrap_or_default();
+            anyhow::bail!("pursuit serve exited ({st}):\n{log}");
+        }
+        if Instant::now() > until {
+            anyhow::bail!("pursuit serve did not become ready within 60 s");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Ok((proc, http, zenoh_port))
+}
+
+/// Runs the bench.
+///
+/// # Errors
+/// Bad flags, a service that does not start, a Zenoh session that cannot open.
+pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
+    if args.vehicles == 0 || args.vehicles > 100_000 {
+        anyhow::bail!("--vehicles must lie in [1, 100000]");
+    }
+    for (name, v, lo, hi) in [
+        ("--seconds", args.seconds, 0.5, 3600.0),
+        ("--warmup", args.warmup, 0.0, 600.0),
+        ("--update-period", args.update_period, 0.01, 5.0),
+        ("--control-period", args.control_period, 0.005, 0.2),
+    ] {
+        if !(v.is_finite() && (lo..=hi).contains(&v)) {
+            anyhow::bail!("{name} must lie in [{lo}, {hi}], got {v}");
+        }
+    }
+    args.planner
+        .parse::<crate::plan::PlannerKind>()
+        .map_err(|e| anyhow::anyhow!("--planner: {e}"))?;
+    let dir = tempfile_dir()?;
+    let (service, http, zenoh_port) = spawn_service(args, dir.path())?;
+    let pid = service.pid().to_string();
+    let rss_before = rss_kib(&pid).unwrap_or(0.0);
+
+    let session = ZenohSettings::loopback_connector(zenoh_port).open().await?;
+    let keys = Keys::new(DEFAULT_PREFIX);
+    let n = args.vehicles;
+    let records: Arc<Vec<Mutex<VehicleRecord>>> = Arc::new(
+        (0..n)
+            .map(|_| Mutex::new(VehicleRecord::default()))
+            .collect(),
+    );
+    let index: Arc<HashMap<String, usize>> = Arc::new((0..n).map(|k| (vehicle_id(k), k)).collect());
+    let (mission_tx, mut mission_rx) = tokio::sync::mpsc::unbounded_channel::<usize>();
+    let plan_sub = {
+        let (records, index, keys2) = (records.clone(), index.clone(), keys.clone());
+        session
+            .declare_subscriber(keys.all_vehicles("plan"))
+            .callback(move |sample| {
+                let arrival = Instant::now();
+                let Some(id) = keys2.vehicle_id(sample.key_expr().as_str()) else {
+                    return;
+                };
+                let Some(&k) = index.get(id) else { return };
+                let Ok(plan) = serde_json::from_slice::<Plan>(&sample.payload().to_bytes()) else {
+                    return;
+                };
+                let mut r = records[k].lock().unwrap_or_else(|e| e.into_inner());
+                if r.last_seq.is_some_and(|s| s >= plan.seq) {
+                    return;
+                }
+                r.last_seq = Some(plan.seq);
+                if !r.mission_sent {
+                    r.mission_sent = true;
+                    let _ = mission_tx.send(k);
+                }
+                r.plans.push((plan.seq, arrival, plan.t0, plan.mode));
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("subscribing to plans: {e}"))?
+    };
+    // Missions go out once a vehicle is registered (its first plan, `stopped`, came).
+    let missions = {
+        let (session, keys) = (session.clone(), keys.clone());
+        tokio::spawn(async move {
+            while let Some(k) = mission_rx.recv().await {
+                let body = mission(k).to_string();
+                if let Err(e) = session.put(keys.mission(&vehicle_id(k)), body).await {
+                    tracing::warn!("putting a mission: {e}");
+                }
+            }
+        })
+    };
+
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let start = Instant::now();
+    let window_start = start + Duration::from_secs_f64(args.warmup);
+    let window_end = window_start + Duration::from_secs_f64(args.seconds);
+    let mut tasks = Vec::new();
+    for k in 0..n {
+        let (session, records, args) = (session.clone(), records.clone(), args.clone());
+        let mut stop = stop_rx.clone();
+        // Spread the starts over the first second.
+        let delay = Duration::from_secs_f64(k as f64 / n as f64);
+        tasks.push(tokio::spawn(async move {
+            tokio::time::sleep(delay).await;
+            let params = SimParams::default();
+            let start_state = State::at_rest(0.0, (k % 10) as f64 * 0.05, 0.0);
+            let robot = SimulatedRobot::new(params, start_state, 1000 + k as u64, 0.0);
+            let estimator = DeadReckoning::new(DeadReckoningConfig {
+                geometry: params.geometry,
+                ..DeadReckoningConfig::default()
+            });
+            let autopilot = Autopilot::new(AutopilotConfig::default());
+            let mut vehicle = Vehicle::new(robot, Box::new(estimator), autopilot);
+            let options = LinkOptions {
+                id: vehicle_id(k),
+                prefix: DEFAULT_PREFIX.into(),
+                control_period: args.control_period,
+                t_start: 0.0,
+                pacing: Pacing::RealTime { time_scale: 1.0 },
+                wait_for_service: Some(Duration::from_secs(20)),
+                // The benchmarked service runs the open profile (epoch-only seals).
+                plan_key: None,
+            };
+            let shutdown = async move {
+                let _ = stop.wait_for(|s| *s).await;
+            };
+            link::run(&session, &options, &mut vehicle, shutdown, |tick| {
+                let now = Instant::now();
+                let mut r = records[k].lock().unwrap_or_else(|e| e.into_inner());
+                if r.epoch.is_none() {
+                    r.epoch = now.checked_sub(Duration::from_secs_f64(tick.t.max(0.0)));
+                }
+                if now >= window_start && now < window_end {
+                    r.ticks += 1;
+                    if tick.command.brake == Some(BrakeReason::Stale) {
+                        r.stale_ticks += 1;
+                    }
+                }
+                ControlFlow::Continue(())
+            })
+            .await
+        }));
+    }
+
+    tokio::time::sleep_until(window_start.into()).await;
+    let metrics_before = scrape(&http);
+    let cpu_before = (cpu_ticks(&pid), cpu_ticks("self"), Instant::now());
+    tokio::time::sleep_until(window_end.into()).await;
+    let cpu_after = (cpu_ticks(&pid), cpu_ticks("self"), Instant::now());
+    let metrics_after = scrape(&http);
+    let rss_after = rss_kib(&pid).unwrap_or(0.0);
+    let _ = stop_tx.send(true);
+    for t in tasks {
+        match t.await {
+            Ok(Ok(_)) => {}
+            Ok(Err(e)) => tracing::warn!("vehicle loop: {e:#}"),
+            Err(e) => tracing::warn!("vehicle task: {e}"),
+        }
+    }
+    missions.abort();
+    let _ = plan_sub.undeclare().await;
+    let _ = session.close().await;
+    drop(service);
+
+    let wall = cpu_after
+        .2
+        .duration_since(cpu_before.2)
+        .as_secs_f64()
+        .max(1e-9);
+    let hz = clock_ticks_per_s();
+    let cores = |a: Option<u64>, b: Option<u64>| match (a, b) {
+        (Some(a), Some(b)) => b.saturating_sub(a) as f64 / hz / wall,
+        _ => f64::NAN,
+    };
+    let mut rates = Vec::with_capacity(n);
+    let mut latencies = Vec::new();
+    let (mut late, mut missed, mut stale, mut ticks, mut stopped) = (0, 0, 0, 0, 0);
+    let mut modes = BTreeMap::new();
+    let due = (args.seconds / args.update_period).floor() as u64;
+    for r in records.iter() {
+        let r = r.lock().unwrap_or_else(|e| e.into_inner());
+        let mut count = 0u64;
+        for (_, arrival, t0, mode) in &r.plans {
+            if *arrival < window_start || *arrival >= window_end {
+                continue;
+            }
+            count += 1;
+            *modes.entry(mode.clone()).or_insert(0) += 1;
+            if mode == "stopped" {
+                stopped += 1;
+            }
+            if let Some(epoch) = r.epoch {
+                let observed = epoch + Duration::from_secs_f64(t0.max(0.0));
+                let latency = arrival.saturating_duration_since(observed).as_secs_f64();
+                if latency > args.update_period + 1e-9 {
+                    late += 1;
+                }
+                latencies.push(latency);
+            }
+        }
+        missed += due.saturating_sub(count);
+        stale += r.stale_ticks;
+        ticks += r.ticks;
+        rates.push(count as f64 / args.seconds);
+    }
+    rates.sort_by(f64::total_cmp);
+    latencies.sort_by(f64::total_cmp);
+    Ok(FleetReport {
+        planner: args.planner.clone(),
+        vehicles: n,
+        seconds: args.seconds,
+        update_period: args.update_period,
+        plans_per_s_median: percentile(&rates, 0.5).unwrap_or(0.0),
+        plans_per_s_worst: rates.first().copied().unwrap_or(0.0),
+        latency_p50: percentile(&latencies, 0.5),
+        latency_p99: percentile(&latencies, 0.99),
+        latency_max: latencies.last().copied(),
+        late_replans: late,
+        missed_replans: missed,
+        stale_braking_ticks: stale,
+        ticks,
+        stopped_plans: stopped,
+        modes,
+        service_cpu: cores(cpu_before.0, cpu_after.0),
+        fleet_cpu: cores(cpu_before.1, cpu_after.1),
+        memory_per_vehicle_kib: (rss_after - rss_before).max(0.0) / n as f64,
+        service_rss_mib: rss_after / 1024.0,
+        stages: stages(&metrics_before, &metrics_after),
+    })
+}
+
+fn vehicle_id(k: usize) -> String {
+    format!("fleet-{k:05}")
+}
+
+/// `pursuit bench fleet`: runs the bench and prints its table (or JSON).
+///
+/// # Errors
+/// As [`run_bench`].
+pub fn run(args: FleetBenchArgs) -> anyhow::Result<()> {
+    let _ = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .try_init();
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")?;
+    let report = runtime.block_on(run_bench(&args))?;
+    runtime.shutdown_timeout(Duration::from_secs(2));
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!("{}", report.table().render());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stage_means_and_outcomes_from_two_scrapes() {
+        let parse = |t: &str| -> BTreeMap<String, f64> {
+            t.lines()
+                .filter_map(|l| {
+                    let (k, v) = l.rsplit_once(' ')?;
+                    Some((k.to_string(), v.parse().ok()?))
+                })
+                .collect()
+        };
+        let before = parse(
+            "pursuit_replan_stage_seconds_sum{stage=\"solve\"} 1\n\
+             pursuit_replan_stage_seconds_count{stage=\"solve\"} 10\n\
+             pursuit_solves_total{planner=\"intercept\",source=\"replan\",outcome=\"ok\"} 10",
+        );
+        let after = parse(
+            "pursuit_replan_stage_seconds_sum{stage=\"solve\"} 3\n\
+             pursuit_replan_stage_seconds_count{stage=\"solve\"} 30\n\
+             pursuit_solves_total{planner=\"intercept\",source=\"replan\",outcome=\"ok\"} 30\n\
+             pursuit_solves_total{planner=\"intercept\",source=\"request\",outcome=\"ok\"} 5\n\
+             pursuit_observations_total{outcome=\"dropped\"} 4",
+        );
+        let s = stages(&before, &after);
+        let (n, mean) = s.stages["solve"];
+        assert_eq!(n, 20);
+        assert!((mean - 0.1).abs() < 1e-12);
+        assert_eq!(s.outcomes.get("ok"), Some(&20));
+        assert_eq!(s.observations_dropped, 4);
+        assert_eq!(percentile(&[1.0, 2.0, 3.0], 0.5), Some(2.0));
+        assert_eq!(percentile(&[], 0.5), None);
+    }
+}

@@ -1,0 +1,293 @@
+//! What the service publishes: each vehicle's new plans and estimates ([`Output`]), sent
+//! by the vehicle actors ([`super::fleet`]) and read by the transports.
+//!
+//! Two ways out:
+//! - [`Outbox`]: what a transport must deliver (the Zenoh publishers read it). **Latest
+//!   value per vehicle**: a vehicle's newer plan replaces its older one not yet sent
+//!   (and likewise its estimate), so the outbox holds at most one plan and one estimate
+//!   per vehicle, never lags, never drops a vehicle's latest plan — its `stopped` plan
+//!   included — and a publisher that falls behind only coalesces. Vehicles are served
+//!   in the order their outputs became pending (one slow vehicle cannot starve the
+//!   others). Terminal plans (`stopped`, `infeasible`) are handed out again after
+//!   [`TERMINAL_RESENDS`] while still current, so a copy lost on a congested link is
+//!   made good (the vehicle ignores a repeated `seq`).
+//! - a broadcast channel of every [`Output`] ([`OUTPUT_CHANNEL`] deep) for in-process
+//!   observers (the live event bus, tests): lossy, a slow receiver skips.
+
+use crate::wire;
+use std::collections::{HashMap, VecDeque};
+use std::sync::{Condvar, Mutex};
+use std::time::{Duration, Instant};
+
+/// Capacity of the output broadcast channel (slow subscribers lag and skip).
+pub const OUTPUT_CHANNEL: usize = 1024;
+
+/// Delays (from the first hand-out) after which a terminal plan still current is
+/// handed out again.
+pub const TERMINAL_RESENDS: [Duration; 2] =
+    [Duration::from_millis(100), Duration::from_millis(500)];
+
+/// Something the service publishes: a vehicle's new plan or estimate.
+#[derive(Debug, Clone)]
+pub enum Output {
+    /// A new plan (`pursuit/vehicles/{id}/plan`).
+    Plan(wire::Plan),
+    /// A new estimate (`pursuit/vehicles/{id}/estimate`).
+    Estimate {
+        vehicle: String,
+        estimate: wire::Estimate,
+    },
+}
+
+/// A plan waiting in the [`Outbox`], with when the observation it answers arrived.
+#[derive(Debug, Clone)]
+pub struct OutgoingPlan {
+    /// The plan.
+    pub plan: wire::Plan,
+    /// When the observation that led to it was received (for the latency metrics).
+    pub observed: Option<Instant>,
+    /// When it entered the outbox.
+    pub queued: Instant,
+    /// A repeated hand-out of a terminal plan.
+    pub resend: bool,
+}
+
+/// What is pending for one vehicle.
+#[derive(Debug, Clone, Default)]
+pub struct Pending {
+    /// Its latest plan not yet handed out.
+    pub plan: Option<OutgoingPlan>,
+    /// Its latest estimate not yet handed out.
+    pub estimate: Option<wire::Estimate>,
+}
+
+#[derive(Default)]
+struct OutboxState {
+    pending: HashMap<String, Pending>,
+    /// Vehicles with something pending, each once, in the order it became pending.
+    order: VecDeque<String>,
+    /// Terminal plans to hand out again: (due, index into TERMINAL_RESENDS, plan).
+    resends: VecDeque<(Instant, usize, wire::Plan)>,
+    /// Latest plan `seq` per vehicle (a resend only while still current).
+    latest_seq: HashMap<String, u64>,
+    closed: bool,
+}
+
+/// The latest-value-per-vehicle outbox (see the module doc). Shared by the actors (who
+/// put) and one transport's publishers (who take).
+#[derive(Default)]
+pub struct Outbox {
+    state: Mutex<OutboxState>,
+    ready: Condvar,
+    idle: Condvar,
+}
+
+impl std::fmt::Debug for Outbox {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Outbox").finish_non_exhaustive()
+    }
+}
+
+fn is_terminal(mode: &str) -> bool {
+    matches!(mode, "stopped" | "infeasible")
+}
+
+impl Outbox {
+    /// An empty outbox.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, OutboxState> {
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn mark<'a>(s: &'a mut OutboxState, vehicle: &str) -> &'a mut Pending {
+        if !s.pending.contains_key(vehicle) {
+            s.order.push_back(vehicle.to_string());
+        }
+        s.pending.entry(vehicle.to_string()).or_default()
+    }
+
+    /// A vehicle's new plan (replacing its pending one).
+    pub fn plan(&self, plan: wire::Plan, observed: Option<Instant>) {
+        let mut s = self.lock();
+        s.latest_seq.insert(plan.vehicle.clone(), plan.seq);
+        let vehicle = plan.vehicle.clone();
+        Self::mark(&mut s, &vehicle).plan = Some(OutgoingPlan {
+            plan,
+            observed,
+            queued: Instant::now(),
+            resend: false,
+        });
+        drop(s);
+        self.ready.notify_one();
+    }
+
+    /// A vehicle's new estimate (replacing its pending one).
+    pub fn estimate(&self, vehicle: &str, estimate: wire::Estimate) {
+        let mut s = self.lock();
+        Self::mark(&mut s, vehicle).estimate = Some(estimate);
+        drop(s);
+        self.ready.notify_one();
+    }
+
+    /// A vehicle is gone: its bookkeeping (not its pending outputs) is dropped.
+    pub fn forget(&self, vehicle: &str) {
+        self.lock().latest_seq.remove(vehicle);
+    }
+
+    /// Resends now due, re-queued as pending (unless a newer plan superseded them).
+    fn due_resends(s: &mut OutboxState, now: Instant) {
+        while s.resends.front().is_some_and(|(due, _, _)| *due <= now) {
+            let Some((_, k, plan)) = s.resends.pop_front() else {
+                break;
+            };
+            if s.latest_seq.get(&plan.vehicle) != Some(&plan.seq) {
+                continue;
+            }
+            let vehicle = plan.vehicle.clone();
+            let p = Self::mark(s, &vehicle);
+            if p.plan.is_none() {
+                p.plan = Some(OutgoingPlan {
+                    plan: plan.clone(),
+                    observed: None,
+                    queued: now,
+                    resend: true,
+                });
+                if let Some(d) = TERMINAL_RESENDS.get(k + 1) {
+                    let wait = *d - TERMINAL_RESENDS[k];
+                    let pos = s.resends.partition_point(|(due, _, _)| *due <= now + wait);
+                    s.resends.insert(pos, (now + wait, k + 1, plan));
+                }
+            }
+        }
+    }
+
+    /// The next vehicle's pending outputs, waiting up to `timeout`; `None` on timeout,
+    /// or once closed and empty.
+    pub fn take(&self, timeout: Duration) -> Option<(String, Pending)> {
+        let until = Instant::now() + timeout;
+        let mut s = self.lock();
+        loop {
+            let now = Instant::now();
+            Self::due_resends(&mut s, now);
+            if let Some(vehicle) = s.order.pop_front() {
+                let pending = s.pending.remove(&vehicle).unwrap_or_default();
+                if let Some(p) = pending.plan.as_ref().filter(|p| !p.resend) {
+                    if is_terminal(&p.plan.mode) {
+                        let pos = s
+                            .resends
+                            .partition_point(|(due, _, _)| *due <= now + TERMINAL_RESENDS[0]);
+                        s.resends
+                            .insert(pos, (now + TERMINAL_RESENDS[0], 0, p.plan.clone()));
+                    }
+                }
+                if s.order.is_empty() {
+                    self.idle.notify_all();
+                }
+                return Some((vehicle, pending));
+            }
+            if s.closed || now >= until {
+                return None;
+            }
+            let next = s
+                .resends
+                .front()
+                .map_or(until, |(due, _, _)| (*due).min(until));
+            let wait = next
+                .saturating_duration_since(now)
+                .max(Duration::from_micros(100));
+            s = self
+                .ready
+                .wait_timeout(s, wait)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
+        }
+    }
+
+    /// Vehicles with outputs pending now.
+    pub fn backlog(&self) -> usize {
+        self.lock().order.len()
+    }
+
+    /// Waits up to `timeout` until nothing is pending (resends aside); whether it
+    /// emptied.
+    pub fn flush(&self, timeout: Duration) -> bool {
+        let until = Instant::now() + timeout;
+        let mut s = self.lock();
+        while !s.order.is_empty() {
+            let now = Instant::now();
+            if now >= until {
+                return false;
+            }
+            s = self
+                .idle
+                .wait_timeout(s, until - now)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
+        }
+        true
+    }
+
+    /// Wakes every taker; [`Self::take`] answers `None` once empty.
+    pub fn close(&self) {
+        self.lock().closed = true;
+        self.ready.notify_all();
+    }
+
+    /// Opens it again for a new transport (after [`Self::close`]).
+    pub fn reopen(&self) {
+        self.lock().closed = false;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plan(id: &str, seq: u64, mode: &str) -> wire::Plan {
+        wire::Plan {
+            vehicle: id.into(),
+            seq,
+            t0: seq as f64,
+            valid_until: seq as f64 + 1.0,
+            mode: mode.into(),
+            trajectory: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn latest_value_per_vehicle_in_arrival_order_and_terminal_plans_come_again() {
+        let o = Outbox::new();
+        for seq in 1..=100 {
+            o.plan(plan("a", seq, "tracking"), None);
+        }
+        o.plan(plan("b", 1, "tracking"), None);
+        o.plan(plan("a", 101, "stopped"), None);
+        let (v, p) = o.take(Duration::ZERO).unwrap();
+        // Only the latest of a's plans, its stopped plan, nothing lost to lag.
+        assert_eq!((v.as_str(), p.plan.unwrap().plan.seq), ("a", 101));
+        let (v, p) = o.take(Duration::ZERO).unwrap();
+        assert_eq!((v.as_str(), p.plan.unwrap().plan.seq), ("b", 1));
+        assert!(o.take(Duration::ZERO).is_none());
+        // The stopped plan comes again while current…
+        let (v, p) = o.take(Duration::from_secs(2)).unwrap();
+        let p = p.plan.unwrap();
+        assert_eq!((v.as_str(), p.plan.seq, p.resend), ("a", 101, true));
+        let (_, p) = o.take(Duration::from_secs(2)).unwrap();
+        assert!(p.plan.unwrap().resend);
+        assert!(
+            o.take(Duration::from_millis(700)).is_none(),
+            "two resends only"
+        );
+        // …but not once superseded.
+        o.plan(plan("b", 2, "stopped"), None);
+        let _ = o.take(Duration::ZERO).unwrap();
+        o.plan(plan("b", 3, "tracking"), None);
+        let (_, p) = o.take(Duration::ZERO).unwrap();
+        assert_eq!(p.plan.unwrap().plan.seq, 3);
+        assert!(o.take(Duration::from_millis(300)).is_none());
+        assert!(o.flush(Duration::ZERO));
+    }
+}

@@ -1,0 +1,649 @@
+//! Where CPU-bound solves run: [`SolvePool`] (bounded concurrency, a deadline per solve)
+//! and the problem that answers a failed solve ([`solve_problem`]).
+
+// Problems are returned by value across the transports (the contract type).
+#![allow(clippy::result_large_err)]
+
+use super::telemetry::Telemetry;
+use super::vehicle_state::SolveFailure;
+use crate::error::ValidationError;
+use crate::wire::Problem;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::sync::Semaphore;
+
+/// Runs CPU-bound solves on the blocking pool: bounded concurrency (load shedding) and
+/// a deadline per solve.
+#[derive(Clone)]
+pub struct SolvePool {
+    permits: Arc<Semaphore>,
+    deadline: Duration,
+    telemetry: Arc<Telemetry>,
+}
+
+impl SolvePool {
+    /// A pool of `max_concurrent` slots, each solve bounded by `deadline`.
+    pub fn new(max_concurrent: usize, deadline: Duration, telemetry: Arc<Telemetry>) -> Self {
+        Self {
+            permits: Arc::new(Semaphore::new(max_concurrent)),
+            deadline,
+            telemetry,
+        }
+    }
+
+    /// Runs `f` on the blocking pool. A solve that misses the deadline keeps its slot
+    /// until it really ends (so overload stays visible), but its caller is answered at
+    /// the deadline.
+    ///
+    /// # Errors
+    /// [`SolveFailure`]: no free slot, deadline missed, the planner's validation error,
+    /// or a planner panic.
+    pub async fn solve<T, F>(&self, planner: &str, source: &str, f: F) -> Result<T, SolveFailure>
+    where
+        F: FnOnce() -> Result<T, ValidationError> + Send + 'static,
+        T: Send + 'static,
+    {
+        let tel = &self.telemetry;
+        let Ok(permit) = self.permits.clone().try_acquire_owned() else {
+            tel.solve(planner, source, "overloaded", None);
+            return Err(SolveFailure::Overloaded);
+        };
+        let submitted = Instant::now();
+        let (tx, handle) = tokio::sync::oneshot::channel();
+        // A thread of its own (not the shared blocking pool: its lowered priority must
+        // not leak to other work), below the replans.
+        let spawned = std::thread::Builder::new()
+            .name("pursuit-solve".into())
+            .spawn(move || {
+                set_thread_nice(ONE_SHOT_NICE);
+                let start = Instant::now();
+                let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
+                let elapsed = start.elapsed();
+                // The slot is free before the caller hears the answer: a client that
+                // sends its next request at once must find it free.
+                drop(permit);
+                let _ = tx.send(r.map(|r| (r, elapsed)).map_err(panic_message));
+            });
+        if let Err(e) = spawned {
+            tel.solve(planner, source, "internal", None);
+            return Err(SolveFailure::Internal(format!(
+                "starting a solver thread: {e}"
+            )));
+        }
+        let outcome = tokio::time::timeout(self.deadline, handle)
+            .await
+            .map(|r| match r {
+                Ok(Ok(v)) => Ok(v),
+                Ok(Err(panic)) => Err(panic),
+                Err(_) => Err("the solver thread went away".to_string()),
+            });
+        // The timer has millisecond granularity: a solve that finished late but before
+        // the timer fired missed its deadline all the same.
+        let late = submitted.elapsed() > self.deadline;
+        match outcome {
+            Ok(Ok((Ok(_), _))) if late => {
+                tel.solve(planner, source, "deadline-exceeded", None);
+                Err(SolveFailure::DeadlineExceeded)
+            }
+            Err(_) => {
+                tel.solve(planner, source, "deadline-exceeded", None);
+                Err(SolveFailure::DeadlineExceeded)
+            }
+            Ok(Err(join)) => {
+                tel.solve(planner, source, "internal", None);
+                tracing::error!(planner, "solver task failed: {join}");
+                Err(SolveFailure::Internal(format!("solver failed: {join}")))
+            }
+            Ok(Ok((Err(e), elapsed))) => {
+                tel.solve(planner, source, "invalid", Some(elapsed));
+                Err(SolveFailure::Invalid(e))
+            }
+            Ok(Ok((Ok(v), elapsed))) => {
+                tel.solve(planner, source, "ok", Some(elapsed));
+                Ok(v)
+            }
+        }
+    }
+}
+
+/// The problem answering a failed solve.
+pub fn solve_problem(f: &SolveFailure, deadline: Duration) -> Problem {
+    match f {
+        SolveFailure::Invalid(e) => Problem::from_validation(e),
+        SolveFailure::Overloaded => Problem::new(
+            503,
+            "overloaded",
+            "Overloaded",
+            "every solver slot is busy; retry later",
+        ),
+        SolveFailure::DeadlineExceeded => Problem::new(
+            504,
+            "deadline-exceeded",
+            "Deadline exceeded",
+            format!(
+                "the solve did not finish within {:.3} s",
+                deadline.as_secs_f64()
+            ),
+        ),
+        // A planner panic (caught at the solve boundary): a 503, never a 500.
+        SolveFailure::Internal(m) => Problem::new(503, "solver-failed", "Solver failed", m.clone()),
+    }
+}
+
+/// Nice increment (Linux thread priority, higher = lower priority) of the replan
+/// workers over the process's own nice value: observation intake, link liveness and
+/// publishing (the async runtime) come first when every core solves.
+pub const REPLAN_NICE: i32 = 5;
+/// Nice increment of one-shot solves (`POST /v1/plan`, `intercept-time`): below
+/// replans.
+pub const ONE_SHOT_NICE: i32 = 10;
+/// Nice increment a replan solve is demoted to once past its deadline (its slot has
+/// gone to a fresh worker; it runs on only until the planner returns).
+pub const OVERDUE_NICE: i32 = 19;
+
+/// Sets the calling thread's nice value to the process's nice value (that of its main
+/// thread, read once) plus `nice`, capped at 19 (Linux: per thread). Relative, so a
+/// service started under `nice` keeps the same order among its threads. Best effort:
+/// ignored where unsupported or refused.
+pub fn set_thread_nice(nice: i32) {
+    #[cfg(target_os = "linux")]
+    set_nice_of(current_tid(), nice);
+    #[cfg(not(target_os = "linux"))]
+    let _ = nice;
+}
+
+#[cfg(target_os = "linux")]
+fn current_tid() -> i32 {
+    // SAFETY: gettid has no preconditions.
+    unsafe { libc::gettid() }
+}
+
+/// The process's nice value (its main thread's), read on first use.
+#[cfg(target_os = "linux")]
+fn process_nice() -> i32 {
+    static BASE: std::sync::OnceLock<i32> = std::sync::OnceLock::new();
+    *BASE.get_or_init(|| {
+        // SAFETY: getpid and getpriority have no preconditions; -1 is also a valid
+        // nice value, so errno is not consulted (a failure reads as -1, harmless).
+        unsafe { libc::getpriority(libc::PRIO_PROCESS, libc::getpid() as libc::id_t) }
+    })
+}
+
+#[cfg(target_os = "linux")]
+fn set_nice_of(tid: i32, nice: i32) {
+    if tid <= 0 {
+        return;
+    }
+    let value = (process_nice() + nice).min(19);
+    // SAFETY: setpriority on a thread id of this process; errors are ignored.
+    unsafe {
+        libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, value);
+    }
+}
+
+/// How long one replan spent where (for the per-stage metrics).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SolveTimes {
+    /// Waiting in the replan queue for a worker (scheduling).
+    pub queued: Duration,
+    /// In the planner.
+    pub solve: Duration,
+}
+
+type Task = Box<dyn FnOnce(Duration) + Send>;
+
+struct QueuedTask {
+    enqueued: Instant,
+    deadline: Instant,
+    run: Task,
+    expire: Box<dyn FnOnce(Duration) + Send>,
+}
+
+#[derive(Default)]
+struct ReplanQueue {
+    tasks: std::collections::VecDeque<QueuedTask>,
+    /// Workers alive (the configured number plus the spares standing in for solves
+    /// past their deadline).
+    live: usize,
+    /// Solves past their deadline still running.
+    overdue: usize,
+    closed: bool,
+}
+
+struct ReplanShared {
+    queue: std::sync::Mutex<ReplanQueue>,
+    ready: std::sync::Condvar,
+    workers: usize,
+    capacity: usize,
+}
+
+impl ReplanShared {
+    fn lock(&self) -> std::sync::MutexGuard<'_, ReplanQueue> {
+        self.queue.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+/// The replan scheduler: a fixed set of worker threads of their own (never shared with
+/// one-shot solves, so a replan never waits behind `POST /v1/plan`), at nice
+/// [`REPLAN_NICE`], serving one queue **oldest estimate first** (FIFO: each vehicle has
+/// at most one replan queued or running, so under overload every vehicle is served once
+/// per round — fair share). Every replan carries a deadline (the remaining validity of
+/// the vehicle's current plan): one still queued at its deadline is dropped without
+/// running; one still running at its deadline is answered `DeadlineExceeded` at once,
+/// demoted to nice [`OVERDUE_NICE`], and its worker slot handed to a spare thread, so
+/// the others are not held up by it. The queue holds at most `capacity` replans (the
+/// vehicle limit): more are refused `Overloaded`.
+#[derive(Clone)]
+pub struct ReplanPool {
+    shared: Arc<ReplanShared>,
+    telemetry: Arc<Telemetry>,
+}
+
+impl std::fmt::Debug for ReplanPool {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ReplanPool")
+            .field("workers", &self.shared.workers)
+            .finish_non_exhaustive()
+    }
+}
+
+impl ReplanPool {
+    /// Starts `workers` (≥ 1) worker threads serving a queue of at most `capacity`
+    /// replans.
+    ///
+    /// # Panics
+    /// When the OS refuses to start a thread.
+    pub fn new(workers: usize, capacity: usize, telemetry: Arc<Telemetry>) -> Self {
+        let shared = Arc::new(ReplanShared {
+            queue: std::sync::Mutex::new(ReplanQueue::default()),
+            ready: std::sync::Condvar::new(),
+            workers: workers.max(1),
+            capacity: capacity.max(1),
+        });
+        for _ in 0..shared.workers {
+            spawn_worker(&shared);
+        }
+        Self { shared, telemetry }
+    }
+
+    /// Worker threads (without spares).
+    pub fn workers(&self) -> usize {
+        self.shared.workers
+    }
+
+    /// Replans queued now (waiting for a worker).
+    pub fn queued(&self) -> usize {
+        self.shared.lock().tasks.len()
+    }
+
+    /// Runs `f` on a replan worker, answering by `deadline`.
+    ///
+    /// # Errors
+    /// [`SolveFailure::DeadlineExceeded`] (still queued, or still running, at the
+    /// deadline), [`SolveFailure::Overloaded`] (queue full or pool closed), the
+    /// planner's [`SolveFailure::Invalid`], [`SolveFailure::Internal`] on a panic.
+    pub async fn solve<T, F>(
+        &self,
+        planner: &str,
+        deadline: Instant,
+        f: F,
+    ) -> Result<(T, SolveTimes), SolveFailure>
+    where
+        F: FnOnce() -> Result<T, ValidationError> + Send + 'static,
+        T: Send + 'static,
+    {
+        let tel = &self.telemetry;
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let tx = Arc::new(std::sync::Mutex::new(Some(tx)));
+        let overdue = Arc::new(OverdueFlag::default());
+        let (run_tx, run_overdue) = (tx.clone(), overdue.clone());
+        let run: Task = Box::new(move |queued| {
+            run_overdue.started();
+            let start = Instant::now();
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
+            let times = SolveTimes {
+                queued,
+                solve: start.elapsed(),
+            };
+            run_overdue.finished();
+            if let Some(tx) = run_tx.lock().unwrap_or_else(|e| e.into_inner()).take() {
+                let _ = tx.send(Outcome::Ran(r.map_err(panic_message), times));
+            }
+        });
+        let expire = Box::new(move |queued| {
+            if let Some(tx) = tx.lock().unwrap_or_else(|e| e.into_inner()).take() {
+                let _ = tx.send(Outcome::Expired(queued));
+            }
+        });
+        {
+            let mut q = self.shared.lock();
+            if q.closed || q.tasks.len() >= self.shared.capacity {
+                drop(q);
+                tel.solve(planner, "replan", "overloaded", None);
+                return Err(SolveFailure::Overloaded);
+            }
+            q.tasks.push_back(QueuedTask {
+                enqueued: Instant::now(),
+                deadline,
+                run,
+                expire,
+            });
+        }
+        self.shared.ready.notify_one();
+        let deadline_at = tokio::time::Instant::from_std(deadline);
+        match tokio::time::timeout_at(deadline_at, rx).await {
+            Ok(Ok(Outcome::Ran(Ok(Ok(v)), times))) => {
+                tel.solve(planner, "replan", "ok", Some(times.solve));
+                tel.stage("queue", times.queued);
+                tel.stage("solve", times.solve);
+                Ok((v, times))
+            }
+            Ok(Ok(Outcome::Ran(Ok(Err(e)), times))) => {
+                tel.solve(planner, "replan", "invalid", Some(times.solve));
+                Err(SolveFailure::Invalid(e))
+            }
+            Ok(Ok(Outcome::Ran(Err(panic), _))) => {
+                tel.solve(planner, "replan", "internal", None);
+                tracing::error!(planner, "replan panicked: {panic}");
+                Err(SolveFailure::Internal(format!("solver failed: {panic}")))
+            }
+            Ok(Ok(Outcome::Expired(queued))) => {
+                tel.solve(planner, "replan", "expired", None);
+                tel.stage("queue", queued);
+                Err(SolveFailure::DeadlineExceeded)
+            }
+            Ok(Err(_)) => {
+                tel.solve(planner, "replan", "internal", None);
+                Err(SolveFailure::Internal("the replan worker went away".into()))
+            }
+            Err(_) => {
+                tel.solve(planner, "replan", "deadline-exceeded", None);
+                // Still queued: it will expire when popped. Running: hand its slot on.
+                if overdue.mark_overdue(&self.shared) {
+                    spawn_worker_thread(&self.shared);
+                }
+                Err(SolveFailure::DeadlineExceeded)
+            }
+        }
+    }
+
+    /// Stops the workers once the queue is empty (queued replans still run or expire).
+    pub fn close(&self) {
+        self.shared.lock().closed = true;
+        self.shared.ready.notify_all();
+    }
+}
+
+enum Outcome<T> {
+    Ran(Result<Result<T, ValidationError>, String>, SolveTimes),
+    Expired(Duration),
+}
+
+fn panic_message(p: Box<dyn std::any::Any + Send>) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "panic".into())
+}
+
+/// Whether a running replan went past its deadline, and the thread running it.
+#[derive(Default)]
+struct OverdueFlag {
+    state: std::sync::Mutex<OverdueState>,
+}
+
+#[derive(Default)]
+struct OverdueState {
+    tid: Option<i32>,
+    running: bool,
+    done: bool,
+    overdue: bool,
+    /// A spare worker took this solve's slot: its own worker retires after it.
+    spare: bool,
+}
+
+/// What a worker does after a solve that went past its deadline: its thread was
+/// demoted (and a process may not raise its own priority back), so it ends.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Retire {
+    /// The solve was on time: go on.
+    No,
+    /// A spare took its slot: end (one fewer overdue, one fewer live).
+    Spared,
+    /// No spare was free: start a fresh worker in its place, then end.
+    Replace,
+}
+
+thread_local! {
+    static RETIRE: std::cell::Cell<Retire> = const { std::cell::Cell::new(Retire::No) };
+}
+
+impl OverdueFlag {
+    fn lock(&self) -> std::sync::MutexGuard<'_, OverdueState> {
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn started(&self) {
+        let mut s = self.lock();
+        s.running = true;
+        #[cfg(target_os = "linux")]
+        {
+            s.tid = Some(current_tid());
+        }
+    }
+
+    fn finished(&self) {
+        let mut s = self.lock();
+        s.running = false;
+        s.done = true;
+        if s.overdue {
+            let retire = if s.spare {
+                Retire::Spared
+            } else {
+                Retire::Replace
+            };
+            RETIRE.with(|r| r.set(retire));
+        }
+    }
+
+    /// Marks it overdue (demoting its thread); `true` when it is running now and a
+    /// spare worker is to take its slot (counted in `shared` already).
+    fn mark_overdue(&self, shared: &ReplanShared) -> bool {
+        let mut s = self.lock();
+        if !s.running || s.done {
+            return false;
+        }
+        s.overdue = true;
+        #[cfg(target_os = "linux")]
+        if let Some(tid) = s.tid {
+            set_nice_of(tid, OVERDUE_NICE);
+        }
+        let mut q = shared.lock();
+        // At most as many spares as workers: beyond that, overdue solves hold their
+        // slot.
+        if q.overdue < shared.workers && !q.closed {
+            q.overdue += 1;
+            q.live += 1;
+            s.spare = true;
+        }
+        s.spare
+    }
+}
+
+fn spawn_worker(shared: &Arc<ReplanShared>) {
+    shared.lock().live += 1;
+    spawn_worker_thread(shared);
+}
+
+fn spawn_worker_thread(shared: &Arc<ReplanShared>) {
+    let shared = shared.clone();
+    std::thread::Builder::new()
+        .name("pursuit-replan".into())
+        .spawn(move || worker(&shared))
+        .expect("starting a replan worker thread");
+}
+
+fn worker(shared: &Arc<ReplanShared>) {
+    set_thread_nice(REPLAN_NICE);
+    loop {
+        let task = {
+            let mut q = shared.lock();
+            loop {
+                if let Some(t) = q.tasks.pop_front() {
+                    break t;
+                }
+                if q.closed {
+                    q.live -= 1;
+                    return;
+                }
+                q = shared.ready.wait(q).unwrap_or_else(|e| e.into_inner());
+            }
+        };
+        let now = Instant::now();
+        let queued = now.saturating_duration_since(task.enqueued);
+        if now >= task.deadline {
+            (task.expire)(queued);
+        } else {
+            (task.run)(queued);
+        }
+        match RETIRE.with(|r| r.replace(Retire::No)) {
+            Retire::No => {}
+            Retire::Spared => {
+                let mut q = shared.lock();
+                q.overdue = q.overdue.saturating_sub(1);
+                q.live = q.live.saturating_sub(1);
+                return;
+            }
+            Retire::Replace => {
+                spawn_worker_thread(shared);
+                return;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Mutex;
+
+    fn pool(workers: usize, capacity: usize) -> ReplanPool {
+        ReplanPool::new(workers, capacity, Arc::new(Telemetry::new()))
+    }
+
+    fn after(ms: u64) -> Instant {
+        Instant::now() + Duration::from_millis(ms)
+    }
+
+    /// Holds the pool's (single) worker until the returned sender is dropped or sent to.
+    async fn hold(
+        p: &ReplanPool,
+        deadline: Instant,
+    ) -> (
+        std::sync::mpsc::Sender<()>,
+        tokio::task::JoinHandle<Result<((), SolveTimes), SolveFailure>>,
+    ) {
+        let (tx, rx) = std::sync::mpsc::channel::<()>();
+        let (started_tx, started) = tokio::sync::oneshot::channel();
+        let pool = p.clone();
+        let task = tokio::spawn(async move {
+            pool.solve("busy", deadline, move || {
+                let _ = started_tx.send(());
+                let _ = rx.recv();
+                Ok(())
+            })
+            .await
+        });
+        started.await.unwrap();
+        (tx, task)
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_replan_still_queued_at_its_deadline_never_runs() {
+        let p = pool(1, 16);
+        let (release, busy) = hold(&p, after(10_000)).await;
+        let ran = Arc::new(AtomicBool::new(false));
+        let r = ran.clone();
+        let t = Instant::now();
+        let out = p
+            .solve("late", after(50), move || {
+                r.store(true, Ordering::SeqCst);
+                Ok(())
+            })
+            .await;
+        assert!(
+            matches!(out, Err(SolveFailure::DeadlineExceeded)),
+            "{out:?}"
+        );
+        assert!(
+            t.elapsed() < Duration::from_secs(2),
+            "answered at its deadline"
+        );
+        release.send(()).unwrap();
+        busy.await.unwrap().unwrap();
+        // The worker pops it after its deadline: dropped, not run.
+        let ok = p.solve("next", after(5_000), || Ok(7)).await.unwrap();
+        assert_eq!(ok.0, 7);
+        assert!(!ran.load(Ordering::SeqCst));
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_solve_past_its_deadline_hands_its_slot_on() {
+        let p = pool(1, 16);
+        let t = Instant::now();
+        let (release, stuck) = hold(&p, after(100)).await;
+        let out = stuck.await.unwrap();
+        assert!(
+            matches!(out, Err(SolveFailure::DeadlineExceeded)),
+            "{out:?}"
+        );
+        // The stuck solve still runs, yet the next replan gets a worker at once.
+        let (v, times) = p.solve("next", after(5_000), || Ok(1)).await.unwrap();
+        assert_eq!(v, 1);
+        assert!(times.queued < Duration::from_secs(1), "{times:?}");
+        assert!(t.elapsed() < Duration::from_secs(3));
+        release.send(()).unwrap();
+        // Back to one worker once the stuck solve ended.
+        for _ in 0..100 {
+            if p.shared.lock().live == 1 {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        let q = p.shared.lock();
+        assert_eq!((q.live, q.overdue), (1, 0));
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn oldest_first_every_vehicle_in_turn_and_a_bounded_queue() {
+        let p = pool(1, 8);
+        let (release, busy) = hold(&p, after(10_000)).await;
+        // Eight vehicles queue one replan each while the worker is busy.
+        let order = Arc::new(Mutex::new(Vec::new()));
+        let mut waiting = Vec::new();
+        for k in 0..8 {
+            let (p2, order) = (p.clone(), order.clone());
+            waiting.push(tokio::spawn(async move {
+                p2.solve("v", after(10_000), move || {
+                    order.lock().unwrap().push(k);
+                    Ok(())
+                })
+                .await
+            }));
+            // Queued in this order.
+            while p.queued() < k + 1 {
+                tokio::task::yield_now().await;
+            }
+        }
+        // A ninth is refused: the queue holds at most `capacity`.
+        let full = p.solve("v", after(10_000), || Ok(())).await;
+        assert!(matches!(full, Err(SolveFailure::Overloaded)), "{full:?}");
+        release.send(()).unwrap();
+        busy.await.unwrap().unwrap();
+        for w in waiting {
+            w.await.unwrap().unwrap();
+        }
+        assert_eq!(*order.lock().unwrap(), (0..8).collect::<Vec<_>>());
+    }
+}
