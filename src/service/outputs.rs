@@ -70,6 +70,10 @@ struct OutboxState {
     resends: VecDeque<(Instant, usize, wire::Plan)>,
     /// Latest plan `seq` per vehicle (a resend only while still current).
     latest_seq: HashMap<String, u64>,
+    /// Vehicles whose outputs a publisher holds now (taken, not yet [`Outbox::done`]):
+    /// their newer outputs wait, so one vehicle's plans go out in `seq` order even with
+    /// several publishers.
+    in_flight: std::collections::HashSet<String>,
     closed: bool,
 }
 
@@ -172,7 +176,9 @@ impl Outbox {
         loop {
             let now = Instant::now();
             Self::due_resends(&mut s, now);
-            if let Some(vehicle) = s.order.pop_front() {
+            let next = s.order.iter().position(|v| !s.in_flight.contains(v));
+            if let Some(vehicle) = next.and_then(|i| s.order.remove(i)) {
+                s.in_flight.insert(vehicle.clone());
                 let pending = s.pending.remove(&vehicle).unwrap_or_default();
                 if let Some(p) = pending.plan.as_ref().filter(|p| !p.resend) {
                     if is_terminal(&p.plan.mode) {
@@ -182,9 +188,6 @@ impl Outbox {
                         s.resends
                             .insert(pos, (now + TERMINAL_RESENDS[0], 0, p.plan.clone()));
                     }
-                }
-                if s.order.is_empty() {
-                    self.idle.notify_all();
                 }
                 return Some((vehicle, pending));
             }
@@ -216,7 +219,7 @@ impl Outbox {
     pub fn flush(&self, timeout: Duration) -> bool {
         let until = Instant::now() + timeout;
         let mut s = self.lock();
-        while !s.order.is_empty() {
+        while !s.order.is_empty() || !s.in_flight.is_empty() {
             let now = Instant::now();
             if now >= until {
                 return false;
@@ -240,6 +243,28 @@ impl Outbox {
     pub fn reopen(&self) {
         self.lock().closed = false;
     }
+
+    /// The publisher that took `vehicle`'s outputs ([`Self::take`]) is done with them:
+    /// the vehicle's newer outputs may go now. Every `take` that returns a vehicle must
+    /// be followed by one `done` for it.
+    pub fn done(&self, vehicle: &str) {
+        let mut s = self.lock();
+        s.in_flight.remove(vehicle);
+        let waiting = s.order.iter().any(|v| v == vehicle);
+        let idle = s.order.is_empty() && s.in_flight.is_empty();
+        drop(s);
+        if waiting {
+            self.ready.notify_one();
+        }
+        if idle {
+            self.idle.notify_all();
+        }
+    }
+
+    /// Whether [`Self::close`] was called (and not undone by [`Self::reopen`]).
+    pub fn is_closed(&self) -> bool {
+        self.lock().closed
+    }
 }
 
 #[cfg(test)]
@@ -260,34 +285,63 @@ mod tests {
     #[test]
     fn latest_value_per_vehicle_in_arrival_order_and_terminal_plans_come_again() {
         let o = Outbox::new();
+        // As a publisher does: every take is followed by `done`.
+        let take = |timeout| {
+            let r = o.take(timeout);
+            if let Some((v, _)) = &r {
+                o.done(v);
+            }
+            r
+        };
         for seq in 1..=100 {
             o.plan(plan("a", seq, "tracking"), None);
         }
         o.plan(plan("b", 1, "tracking"), None);
         o.plan(plan("a", 101, "stopped"), None);
-        let (v, p) = o.take(Duration::ZERO).unwrap();
+        let (v, p) = take(Duration::ZERO).unwrap();
         // Only the latest of a's plans, its stopped plan, nothing lost to lag.
         assert_eq!((v.as_str(), p.plan.unwrap().plan.seq), ("a", 101));
-        let (v, p) = o.take(Duration::ZERO).unwrap();
+        let (v, p) = take(Duration::ZERO).unwrap();
         assert_eq!((v.as_str(), p.plan.unwrap().plan.seq), ("b", 1));
-        assert!(o.take(Duration::ZERO).is_none());
+        assert!(take(Duration::ZERO).is_none());
         // The stopped plan comes again while current…
-        let (v, p) = o.take(Duration::from_secs(2)).unwrap();
+        let (v, p) = take(Duration::from_secs(2)).unwrap();
         let p = p.plan.unwrap();
         assert_eq!((v.as_str(), p.plan.seq, p.resend), ("a", 101, true));
-        let (_, p) = o.take(Duration::from_secs(2)).unwrap();
+        let (_, p) = take(Duration::from_secs(2)).unwrap();
         assert!(p.plan.unwrap().resend);
         assert!(
-            o.take(Duration::from_millis(700)).is_none(),
+            take(Duration::from_millis(700)).is_none(),
             "two resends only"
         );
         // …but not once superseded.
         o.plan(plan("b", 2, "stopped"), None);
-        let _ = o.take(Duration::ZERO).unwrap();
+        let _ = take(Duration::ZERO).unwrap();
         o.plan(plan("b", 3, "tracking"), None);
-        let (_, p) = o.take(Duration::ZERO).unwrap();
+        let (_, p) = take(Duration::ZERO).unwrap();
         assert_eq!(p.plan.unwrap().plan.seq, 3);
-        assert!(o.take(Duration::from_millis(300)).is_none());
+        assert!(take(Duration::from_millis(300)).is_none());
+        assert!(o.flush(Duration::ZERO));
+    }
+
+    #[test]
+    fn a_vehicle_held_by_one_publisher_waits_while_others_go() {
+        let o = Outbox::new();
+        o.plan(plan("a", 1, "tracking"), None);
+        o.plan(plan("b", 1, "tracking"), None);
+        let (v, _) = o.take(Duration::ZERO).unwrap();
+        assert_eq!(v, "a");
+        // a's next plan comes while a publisher still puts a's first: it waits, b goes.
+        o.plan(plan("a", 2, "stopped"), None);
+        let (v, _) = o.take(Duration::ZERO).unwrap();
+        assert_eq!(v, "b");
+        o.done("b");
+        assert!(o.take(Duration::ZERO).is_none(), "a is still in flight");
+        assert!(!o.flush(Duration::ZERO));
+        o.done("a");
+        let (v, p) = o.take(Duration::ZERO).unwrap();
+        assert_eq!((v.as_str(), p.plan.unwrap().plan.seq), ("a", 2));
+        o.done("a");
         assert!(o.flush(Duration::ZERO));
     }
 }

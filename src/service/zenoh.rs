@@ -578,13 +578,18 @@ async fn publish_problem(session: &Session, keys: &Keys, id: &str, p: &Problem) 
 /// Longest wait at shutdown for the outbox to empty.
 const FLUSH_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(2);
 
+/// How long a publisher thread waits for pending outputs before it looks again whether
+/// the outbox was closed (a quiet period is not the end).
+pub const PUBLISHER_IDLE_WAIT: std::time::Duration = std::time::Duration::from_secs(1);
+
 /// Default number of Zenoh publisher threads.
 pub const DEFAULT_PUBLISHERS: usize = 2;
 
 /// The publisher threads: each takes the next vehicle's pending outputs from the
 /// service's [`Outbox`](super::outputs::Outbox) and puts them (blocking Zenoh puts, off
 /// the async runtime, so publishing never holds up intake). Plans go at priority
-/// `InteractiveHigh`, express, congestion `Drop`: a link that stops reading loses its
+/// `DataHigh` (ahead of estimates; its queue is deepened by
+/// [`ZenohSettings::to_config`]), express, congestion `Drop`: a link that stops reading loses its
 /// copies (after Zenoh's `wait_before_drop`) instead of stalling the publishers and
 /// with them every other vehicle; the outbox makes good a lost terminal plan by handing
 /// it out again while current. Estimates: priority `Data`, congestion `Drop`.
@@ -609,11 +614,19 @@ impl Publishers {
                 let (service, signer) = (service.clone(), signer.clone());
                 std::thread::Builder::new()
                     .name(format!("pursuit-zenoh-pub-{k}"))
-                    .spawn(move || {
-                        while let Some((vehicle, pending)) =
-                            outbox.take(std::time::Duration::from_secs(1))
-                        {
-                            publish_pending(&session, &keys, &service, &signer, &vehicle, pending);
+                    .spawn(move || loop {
+                        // `None` is an idle wait that ran out, or the end: a quiet
+                        // fleet (nothing pending for a while) must not end the
+                        // publishers.
+                        match outbox.take(PUBLISHER_IDLE_WAIT) {
+                            Some((vehicle, pending)) => {
+                                publish_pending(
+                                    &session, &keys, &service, &signer, &vehicle, pending,
+                                );
+                                outbox.done(&vehicle);
+                            }
+                            None if outbox.is_closed() => break,
+                            None => {}
                         }
                     })
                     .map_err(|e| tracing::error!("starting a Zenoh publisher thread: {e}"))
@@ -674,7 +687,7 @@ fn publish_pending(
                     .attachment(seal)
                     .encoding(json_encoding())
                     .congestion_control(CongestionControl::Drop)
-                    .priority(Priority::InteractiveHigh)
+                    .priority(Priority::DataHigh)
                     .express(true)
                     .wait();
                 if let Err(e) = r {
@@ -849,6 +862,11 @@ mod tests {
         let connect = c.get_json("connect/endpoints").unwrap();
         assert!(connect.contains("tcp/10.0.0.1:7447"), "{connect}");
         assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
+        assert_eq!(
+            c.get_json("transport/link/tx/queue/size/data_high")
+                .unwrap(),
+            crate::service::config::zenoh_settings::PLAN_QUEUE_BATCHES.to_string()
+        );
         let timeout = c.get_json("connect/timeout_ms").unwrap();
         assert!(timeout.contains("\"client\":-1"), "{timeout}");
     }

@@ -68,6 +68,10 @@ pub struct ZenohSettings {
     pub config_file: Option<PathBuf>,
     /// UDP multicast scouting; `None` keeps the file's (or Zenoh's default, on).
     pub multicast_scouting: Option<bool>,
+    /// Gossip scouting (peers learning of each other through the peers they are
+    /// connected to, then connecting directly); `None` keeps the file's (or Zenoh's
+    /// default, on).
+    pub gossip: Option<bool>,
     /// Key prefix (no wildcards), default `pursuit`.
     #[serde(default = "default_prefix")]
     pub prefix: String,
@@ -79,6 +83,11 @@ pub struct ZenohSettings {
     pub plan_signing_key: Option<PathBuf>,
 }
 
+/// Batches in each link's transmit queue of priority `DataHigh` (plans) when no Zenoh
+/// config file is given (Zenoh's default: 2; at most 16 batches of 64 KiB, allocated
+/// as needed).
+pub const PLAN_QUEUE_BATCHES: usize = 16;
+
 impl Default for ZenohSettings {
     fn default() -> Self {
         Self {
@@ -88,6 +97,7 @@ impl Default for ZenohSettings {
             connect: Vec::new(),
             config_file: None,
             multicast_scouting: None,
+            gossip: None,
             prefix: default_prefix(),
             publishers: None,
             plan_signing_key: None,
@@ -107,13 +117,16 @@ impl ZenohSettings {
         }
     }
 
-    /// A peer with multicast scouting off that connects to `tcp/127.0.0.1:{port}` and
-    /// listens nowhere (tests, the demo).
+    /// A peer with multicast and gossip scouting off that connects to
+    /// `tcp/127.0.0.1:{port}` only (tests, the demo): it talks to the listener and to
+    /// no other peer of it (with gossip on, peers of one listener find each other and
+    /// connect directly, so one peer's stalled link could carry another's samples).
     pub fn loopback_connector(port: u16) -> Self {
         Self {
             mode: Some(ZenohMode::Peer),
             connect: vec![format!("tcp/127.0.0.1:{port}")],
             multicast_scouting: Some(false),
+            gossip: Some(false),
             ..Self::default()
         }
     }
@@ -164,6 +177,19 @@ impl ZenohSettings {
         }
         if let Some(on) = self.multicast_scouting {
             set("scouting/multicast/enabled", on.to_string())?;
+        }
+        // Plans travel at priority `DataHigh` (see the service's publishers), whose
+        // transmit queue holds 2 batches in Zenoh's default: on a busy host (every core
+        // solving) a healthy link's queue is often still full when the next plan comes,
+        // and a congestion-`Drop` plan is then lost. A config file's queue sizes win.
+        if self.config_file.is_none() {
+            set(
+                "transport/link/tx/queue/size/data_high",
+                PLAN_QUEUE_BATCHES.to_string(),
+            )?;
+        }
+        if let Some(on) = self.gossip {
+            set("scouting/gossip/enabled", on.to_string())?;
         }
         // A client keeps retrying its routers (back-off 1 s → 4 s) until one answers,
         // as peers and routers do, instead of Zenoh's default of giving up at once: a
