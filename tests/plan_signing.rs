@@ -144,7 +144,16 @@ async fn forged_plans_change_nothing_and_the_service_stays_obeyed() {
     let target = (4.0, 1.0);
     let (held_tx, mut held) = tokio::sync::watch::channel(Held::default());
     let (vstop, mut vstop_rx) = tokio::sync::watch::channel(false);
-    let vehicle_session: Session = peer().await;
+    // The vehicle's session also listens (on its own loopback port), so that another
+    // peer — the attacker below — can reach it as on an open network.
+    let vehicle_port = free_loopback_port().unwrap();
+    let vehicle_session: Session = ZenohSettings {
+        listen: vec![format!("tcp/127.0.0.1:{vehicle_port}")],
+        ..ZenohSettings::loopback_connector(port)
+    }
+    .open()
+    .await
+    .unwrap();
     let vehicle_task = {
         let s = vehicle_session.clone();
         let options = LinkOptions {
@@ -194,8 +203,18 @@ async fn forged_plans_change_nothing_and_the_service_stays_obeyed() {
         .unwrap();
     let tracking = wait_for(&mut held, "a tracking plan", |h| h.mode == "tracking").await;
 
-    // A real signed plan captured off the wire, for the replay.
-    let attacker = peer().await;
+    // A real signed plan captured off the wire, for the replay. The attacker is a peer
+    // of the service and of the vehicle (the service, a peer, forwards nobody's puts).
+    let attacker = ZenohSettings {
+        connect: vec![
+            format!("tcp/127.0.0.1:{port}"),
+            format!("tcp/127.0.0.1:{vehicle_port}"),
+        ],
+        ..ZenohSettings::loopback_connector(port)
+    }
+    .open()
+    .await
+    .unwrap();
     let spy = attacker.declare_subscriber(keys.plan("r1")).await.unwrap();
     let captured = tokio::time::timeout(WAIT, spy.recv_async())
         .await
