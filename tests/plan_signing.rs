@@ -132,12 +132,6 @@ async fn forged_plans_change_nothing_and_the_service_stays_obeyed() {
     let master = PlanKey::from_hex(&"5a".repeat(32)).unwrap();
     let site = Site::start(PlanSigner::with_epoch(Some(master.clone()), EPOCH)).await;
     let (service, port) = (site.service.clone(), site.port);
-    let peer = || async {
-        ZenohSettings::loopback_connector(port)
-            .open()
-            .await
-            .unwrap()
-    };
     let keys = Keys::new("pursuit");
 
     // The vehicle, holding r1's derived key, reports what it holds at each tick.
