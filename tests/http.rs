@@ -103,6 +103,23 @@ fn mission_body() -> Value {
            "t": 0.0})
 }
 
+/// A mission as answered, without its live state (`status`, `eta`, `revision`,
+/// `etag`, `history`): the mission as written.
+fn as_written(m: &Value) -> Value {
+    let mut m = m.clone();
+    for k in [
+        "status",
+        "eta",
+        "revision",
+        "etag",
+        "history",
+        "history_dropped",
+    ] {
+        m.as_object_mut().expect("a mission object").remove(k);
+    }
+    m
+}
+
 fn observation(t: f64, x: f64) -> Value {
     json!({"t": t, "odometry": {"v": 0.0, "omega": 0.0}, "pose": {"x": x, "y": 0.0, "theta": 0.0}})
 }
@@ -525,7 +542,8 @@ async fn vehicles_crud_and_restart_keeps_vehicles_and_missions() {
         )
         .await;
     assert_eq!(st, StatusCode::OK);
-    assert_eq!(m, mission_body());
+    assert_eq!(as_written(&m), mission_body());
+    assert_eq!(m["status"], "pending");
     let (st, v) = s.call(Method::DELETE, "/v1/vehicles/gone", None).await;
     assert_eq!((st, v["id"].as_str()), (StatusCode::OK, Some("gone")));
     let (st, _) = s.call(Method::GET, "/v1/vehicles/gone", None).await;
@@ -571,13 +589,13 @@ async fn vehicles_crud_and_restart_keeps_vehicles_and_missions() {
     assert_eq!(st, StatusCode::OK);
     assert_eq!(v["config"]["planner"], "pure-pursuit");
     assert_eq!(v["config"]["update_period"], 0.1);
-    assert_eq!(v["mission"], mission_body());
+    assert_eq!(as_written(&v["mission"]), mission_body());
     assert!(
         v.get("estimate").is_none() && v.get("plan").is_none(),
         "rebuilt from observations"
     );
     let (_, m) = s.call(Method::GET, "/v1/vehicles/r1/mission", None).await;
-    assert_eq!(m, mission_body());
+    assert_eq!(as_written(&m), mission_body());
     let (_, r2) = s.call(Method::GET, "/v1/vehicles/r2", None).await;
     assert_eq!(r2["config"]["limits"]["v_max"], 0.5);
     assert!(r2.get("mission").is_none());

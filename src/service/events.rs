@@ -15,7 +15,7 @@
 //!   vehicle (`{vehicle, estimate}`).
 //! - `link`: the link state changed (`{vehicle, link, previous}`).
 //! - `mission`: a mission was set, cancelled or its status changed
-//!   (`{vehicle, status, eta?, mission?}`).
+//!   (`{vehicle, status, eta?, etag?, mission?}`, published by the vehicle actors).
 //! - `gap`: the resume point is no longer buffered (`{requested, oldest}`).
 //!
 //! Heartbeats are SSE comments every [`HEARTBEAT`].
@@ -84,15 +84,24 @@ pub struct LinkEvent {
     pub previous: Option<String>,
 }
 
-/// `mission` event data: the mission was set (`status` `pending`) or cancelled
-/// (`cancelled`, no `mission`).
+/// `mission` event data: the mission was set (`status` `pending`), its status changed
+/// (`intercepting`, `tracking`, `done`, `infeasible`, `pending` again after a link
+/// loss), or it was cancelled (`cancelled`). `mission` is the mission as `GET
+/// /v1/vehicles/{id}/mission` answers it (for a cancel: as the cancel answered it).
 #[derive(Debug, Clone, Serialize, ToSchema)]
 pub struct MissionEvent {
     pub vehicle: String,
-    /// `pending` or `cancelled`.
+    /// The mission's new status.
+    #[schema(value_type = super::mission::MissionStatus)]
     pub status: String,
+    /// The current plan's predicted intercept (vehicle clock, s), when there is one.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub mission: Option<super::vehicle_state::Mission>,
+    pub eta: Option<f64>,
+    /// The mission's `ETag`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub etag: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mission: Option<super::mission::MissionView>,
 }
 
 /// `gap` event data: events after `requested` up to `oldest` (exclusive) are lost.

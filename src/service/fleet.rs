@@ -14,10 +14,16 @@
 //! `503 overloaded`); at most one solve per vehicle is in flight, replans that come due
 //! meanwhile coalesce into one solve from the latest estimate; callers waiting for a
 //! plan are capped at [`MAX_PLAN_WAITERS`].
+//!
+//! Each actor also keeps its mission's status history ([`MissionHistory`]): whenever
+//! the state machine's mission status changes, the transition is recorded (with the
+//! wall-clock time) and a `mission` event is published on the event bus.
 
 // Problems are returned by value across the transports (the contract type).
 #![allow(clippy::result_large_err)]
 
+use super::events::{EventBus, MissionEvent};
+use super::mission::{etag_of, MissionHistory, MissionStatus, MissionTransition, MissionView};
 use super::outputs::{Outbox, Output};
 use super::scheduler::ReplanPool;
 use super::telemetry::Telemetry;
@@ -79,8 +85,10 @@ impl Clock {
 pub struct VehicleView {
     pub id: String,
     pub config: VehicleConfig,
+    /// The current mission with its status, `eta`, revision and history (absent
+    /// without a mission, also after a cancel).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub mission: Option<Mission>,
+    pub mission: Option<MissionView>,
     /// The current plan's mode.
     #[schema(value_type = crate::wire::schema::ModeName)]
     pub mode: String,
@@ -102,11 +110,27 @@ pub struct VehicleView {
     pub warm_replans: u64,
 }
 
-fn view_of(s: &VehicleState) -> VehicleView {
+/// The mission of `s` as shown (status from the state machine, transitions from
+/// `history`).
+fn mission_view_of(s: &VehicleState, history: &MissionHistory) -> Option<MissionView> {
+    let (mission, p) = (s.mission()?, s.mission_progress()?);
+    let (entries, dropped) = history.of(p.revision);
+    Some(MissionView {
+        mission: mission.clone(),
+        status: p.status,
+        eta: p.eta,
+        revision: p.revision,
+        etag: etag_of(p.revision),
+        history: entries,
+        history_dropped: dropped,
+    })
+}
+
+fn view_of(s: &VehicleState, history: &MissionHistory) -> VehicleView {
     VehicleView {
         id: s.id().to_string(),
         config: s.config().clone(),
-        mission: s.mission().cloned(),
+        mission: mission_view_of(s, history),
         mode: s.mode().to_string(),
         link: s.link().as_str().to_string(),
         update_period: s.update_period(),
@@ -228,9 +252,11 @@ enum Command {
         Box<VehicleConfig>,
         oneshot::Sender<Result<(), ValidationError>>,
     ),
-    SetMission(Mission, oneshot::Sender<()>),
-    /// Cancel the mission; answers whether there was one.
-    CancelMission(oneshot::Sender<bool>),
+    /// Set the mission (with its revision); answers it as shown.
+    SetMission(Mission, u64, oneshot::Sender<Option<MissionView>>),
+    /// Cancel the mission (the cancel's revision); answers it as it was cancelled, when
+    /// there was one.
+    CancelMission(u64, oneshot::Sender<Option<MissionView>>),
     LinkUp,
     LinkLost,
     /// Stop the actor; with `farewell`, publish a `stopped` plan first.
@@ -251,6 +277,8 @@ pub struct ActorContext {
     /// Longest deadline of one replan (the configured solve deadline).
     pub solve_deadline: Duration,
     pub clock: Clock,
+    /// Where `mission` events go.
+    pub events: EventBus,
 }
 
 /// A handle on one vehicle's actor.
@@ -303,27 +331,32 @@ impl VehicleHandle {
         }
     }
 
-    /// Replaces the mission.
+    /// Replaces the mission (store `revision`); the mission as shown now (`pending`).
     ///
     /// # Errors
     /// 503 when the actor stopped.
-    pub async fn set_mission(&self, mission: Mission) -> Result<(), Problem> {
+    pub async fn set_mission(
+        &self,
+        mission: Mission,
+        revision: u64,
+    ) -> Result<Option<MissionView>, Problem> {
         let (tx, rx) = oneshot::channel();
         self.commands
-            .send(Command::SetMission(mission, tx))
+            .send(Command::SetMission(mission, revision, tx))
             .await
             .map_err(|_| unavailable())?;
         rx.await.map_err(|_| unavailable())
     }
 
-    /// Cancels the mission (publishing a `stopped` plan); whether there was one.
+    /// Cancels the mission (publishing a `stopped` plan; `revision` is the cancel's);
+    /// the mission as cancelled (status `cancelled`), `None` when there was none.
     ///
     /// # Errors
     /// 503 when the actor stopped.
-    pub async fn cancel_mission(&self) -> Result<bool, Problem> {
+    pub async fn cancel_mission(&self, revision: u64) -> Result<Option<MissionView>, Problem> {
         let (tx, rx) = oneshot::channel();
         self.commands
-            .send(Command::CancelMission(tx))
+            .send(Command::CancelMission(revision, tx))
             .await
             .map_err(|_| unavailable())?;
         rx.await.map_err(|_| unavailable())
@@ -376,9 +409,23 @@ impl Fleet {
 
     /// Every vehicle's view, sorted by id.
     pub fn views(&self) -> Vec<VehicleView> {
-        let mut v: Vec<VehicleView> = self.lock().values().map(|(h, _)| h.view()).collect();
-        v.sort_by(|a, b| a.id.cmp(&b.id));
-        v
+        self.page(None, usize::MAX).0
+    }
+
+    /// At most `limit` views of the vehicles whose id sorts after `after`, by id, and
+    /// whether more follow (keyset paging: a vehicle present for the whole walk is seen
+    /// exactly once, whatever is added or removed meanwhile).
+    pub fn page(&self, after: Option<&str>, limit: usize) -> (Vec<VehicleView>, bool) {
+        let mut handles: Vec<(String, VehicleHandle)> = self
+            .lock()
+            .iter()
+            .filter(|(id, _)| after.is_none_or(|a| id.as_str() > a))
+            .map(|(id, (h, _))| (id.clone(), h.clone()))
+            .collect();
+        handles.sort_by(|a, b| a.0.cmp(&b.0));
+        let more = handles.len() > limit;
+        let views = handles.iter().take(limit).map(|(_, h)| h.view()).collect();
+        (views, more)
     }
 
     /// Number of vehicles by plan mode.
@@ -394,7 +441,12 @@ impl Fleet {
     pub fn spawn(&self, state: VehicleState) -> VehicleHandle {
         let id = state.id().to_string();
         let (cmd_tx, cmd_rx) = mpsc::channel(COMMAND_QUEUE);
-        let (view_tx, view_rx) = watch::channel(view_of(&state));
+        let mut history = MissionHistory::default();
+        if let Some(p) = state.mission_progress() {
+            // A restored mission starts again from `pending`.
+            history.record(p.revision, transition(&state, p.status, p.since));
+        }
+        let (view_tx, view_rx) = watch::channel(view_of(&state, &history));
         let observations = Arc::new(ObservationQueue::new());
         let handle = VehicleHandle {
             commands: cmd_tx,
@@ -414,6 +466,7 @@ impl Fleet {
                 replanner: Arc::default(),
                 observed: None,
                 solve_observed: None,
+                history,
             }
             .run(cmd_rx)
             .instrument(span),
@@ -466,6 +519,25 @@ struct Actor {
     observed: Option<Instant>,
     /// When the observation the solve in flight answers arrived.
     solve_observed: Option<Instant>,
+    /// The current mission's status transitions.
+    history: MissionHistory,
+}
+
+/// Service wall-clock time, UNIX seconds.
+fn unix_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// A transition of `state`'s mission to `status` (vehicle time `t`), stamped now.
+fn transition(state: &VehicleState, status: MissionStatus, t: Option<f64>) -> MissionTransition {
+    MissionTransition {
+        status,
+        t: t.or_else(|| state.estimate().map(|e| e.t)),
+        at: unix_now(),
+        seq: state.plan().seq,
+    }
 }
 
 /// A replanner and the cold-start epoch and planner it serves.
@@ -589,17 +661,33 @@ impl Actor {
             Command::SetConfig(config, reply) => {
                 let _ = reply.send(self.state.set_config(*config));
             }
-            Command::SetMission(m, reply) => {
-                self.state.set_mission(m);
-                let _ = reply.send(());
+            Command::SetMission(m, revision, reply) => {
+                self.state.set_mission(m, revision);
+                self.refresh_view();
+                let _ = reply.send(mission_view_of(&self.state, &self.history));
             }
-            Command::CancelMission(reply) => {
+            Command::CancelMission(revision, reply) => {
+                let before = mission_view_of(&self.state, &self.history);
                 let plan = self.state.cancel_mission();
-                let had = plan.is_some();
+                let cancelled = before.map(|mut m| {
+                    self.history.record(
+                        m.revision,
+                        transition(&self.state, MissionStatus::Cancelled, None),
+                    );
+                    // The cancel is a write of its own (its revision names it).
+                    (m.history, m.history_dropped) = self.history.of(m.revision);
+                    (m.status, m.eta) = (MissionStatus::Cancelled, None);
+                    m.revision = revision;
+                    m.etag = etag_of(revision);
+                    m
+                });
+                if let Some(m) = &cancelled {
+                    self.publish_mission(m);
+                }
                 if let Some(p) = plan {
                     self.publish(p);
                 }
-                let _ = reply.send(had);
+                let _ = reply.send(cancelled);
             }
             Command::LinkUp => self.state.link_up(self.ctx.clock.now()),
             Command::LinkLost => {
@@ -732,8 +820,33 @@ impl Actor {
         self.answer_waiters();
     }
 
-    fn refresh_view(&self) {
-        self.view.send_replace(view_of(&self.state));
+    /// Publishes the view; records and announces a change of the mission's status.
+    fn refresh_view(&mut self) {
+        if let Some(p) = self.state.mission_progress() {
+            let t = transition(&self.state, p.status, p.since);
+            if self.history.record(p.revision, t) {
+                if let Some(m) = mission_view_of(&self.state, &self.history) {
+                    self.publish_mission(&m);
+                }
+            }
+        }
+        self.view.send_replace(view_of(&self.state, &self.history));
+    }
+
+    /// A `mission` event for `m`.
+    fn publish_mission(&self, m: &MissionView) {
+        let e = MissionEvent {
+            vehicle: self.state.id().to_string(),
+            status: m.status.as_str().to_string(),
+            eta: m.eta,
+            etag: Some(m.etag.clone()),
+            mission: Some(m.clone()),
+        };
+        self.ctx.events.publish(
+            "mission",
+            self.state.id(),
+            serde_json::to_value(&e).unwrap_or(serde_json::Value::Null),
+        );
     }
 
     fn answer_waiters(&mut self) {

@@ -23,7 +23,8 @@
 use super::config::ServiceConfig;
 use super::events::EventBus;
 use super::fleet::{ActorContext, Clock, Fleet, VehicleHandle, VehicleView};
-use super::store::{Store, StoreError};
+use super::mission::IfMatch;
+use super::store::{MissionWrite, Store, StoreError};
 use super::telemetry::Telemetry;
 use super::vehicle_state::{
     validate_id, validate_obstacles, Mission, VehicleConfig, VehicleConfigMsg, VehicleState,
@@ -165,6 +166,7 @@ impl Service {
             config.limits.max_vehicles,
             telemetry.clone(),
         );
+        let events = EventBus::new();
         let fleet = Fleet::new(ActorContext {
             outputs: outputs.clone(),
             outbox: outbox.clone(),
@@ -172,6 +174,7 @@ impl Service {
             replans: replans.clone(),
             solve_deadline: config.limits.solve_deadline,
             clock: Clock::default(),
+            events: events.clone(),
         });
         let mut restored_count = 0;
         for (id, vc, mission) in restored.vehicles {
@@ -179,15 +182,17 @@ impl Service {
                 tracing::warn!(id = %id, max = config.limits.max_vehicles, "vehicle not restored: vehicle limit");
                 continue;
             }
+            let revision = mission.as_ref().map_or(0, |m| m.revision);
+            let mission = mission.map(|m| m.mission);
             match VehicleState::new(&id, vc, mission, &config.vehicles, &config.limits) {
                 Ok(state) => {
+                    let state = state.with_mission_revision(revision);
                     fleet.spawn(state);
                     restored_count += 1;
                 }
                 Err(e) => tracing::warn!(id = %id, "vehicle not restored: {e}"),
             }
         }
-        let events = EventBus::new();
         let fleet = Arc::new(fleet);
         {
             let fleet = Arc::downgrade(&fleet);
@@ -441,12 +446,31 @@ impl Service {
         Ok((created, to_json(&view)?))
     }
 
-    /// `GET /v1/vehicles`: every vehicle, sorted by id.
+    /// `GET /v1/vehicles` without paging parameters (the contract's form): every
+    /// vehicle, sorted by id, with its plan and trajectory.
     ///
     /// # Errors
     /// Not expected (serialisation).
     pub fn list_vehicles(&self) -> Result<Value, Problem> {
         to_json(&self.inner.fleet.views())
+    }
+
+    /// One page of `GET /v1/vehicles`: at most `limit` vehicles whose id sorts after
+    /// `after`, by id, and whether more follow. Without `trajectories` the vehicles'
+    /// `plan`s (and their trajectories) are left out.
+    pub fn vehicle_page(
+        &self,
+        after: Option<&str>,
+        limit: usize,
+        trajectories: bool,
+    ) -> (Vec<VehicleView>, bool) {
+        let (mut views, more) = self.inner.fleet.page(after, limit);
+        if !trajectories {
+            for v in &mut views {
+                v.plan = None;
+            }
+        }
+        (views, more)
     }
 
     /// `GET /v1/vehicles/{id}`.
@@ -485,55 +509,99 @@ impl Service {
     }
 
     /// `PUT /v1/vehicles/{id}/mission` and `pursuit/vehicles/{id}/mission`: replaces
-    /// the mission (database first); the next plan is a cold start. Answers the mission.
+    /// the mission unconditionally (see [`Self::put_mission_if`]).
     ///
     /// # Errors
     /// 400 / 422 (`target`, `obstacles`, `obstacles[i].radius`, …), 404, 503.
     pub async fn put_mission(&self, id: &str, body: &[u8]) -> Result<Value, Problem> {
+        self.put_mission_if(id, body, None).await
+    }
+
+    /// `PUT /v1/vehicles/{id}/mission` with an optional `If-Match` precondition:
+    /// replaces the mission (database first, with its next revision); the next plan is a
+    /// cold start. Answers the mission as shown (`MissionState`: status `pending`,
+    /// `etag`), and a `mission` event follows.
+    ///
+    /// # Errors
+    /// 400 / 422 (`target`, `obstacles`, `obstacles[i].radius`, `track_for`, …), 404,
+    /// 412 when `if_match` refuses the current revision (nothing changed), 503.
+    pub async fn put_mission_if(
+        &self,
+        id: &str,
+        body: &[u8],
+        if_match: Option<&IfMatch>,
+    ) -> Result<Value, Problem> {
         let mission: Mission = wire::parse_json(body)?;
         mission
             .validate(&self.inner.config.limits)
             .map_err(validation)?;
         let _guard = self.inner.registry.lock().await;
         let h = self.handle(id)?;
-        let (sid, sm) = (id.to_string(), mission.clone());
-        self.with_store(move |s| s.put_mission(&sid, &sm)).await?;
-        h.set_mission(mission.clone()).await?;
-        self.publish_mission(id, "pending", Some(&mission));
-        to_json(&mission)
+        let (sid, sm, cond) = (id.to_string(), mission.clone(), if_match.cloned());
+        let written = self
+            .with_store(move |s| {
+                s.put_mission_if(&sid, &sm, |cur| cond.is_none_or(|c| c.admits(cur)))
+            })
+            .await?;
+        let revision = match (written, if_match) {
+            (MissionWrite::Written(r), _) => r,
+            (MissionWrite::Refused(cur), Some(c)) => return Err(c.failed(cur)),
+            (other, _) => {
+                return Err(Problem::new(
+                    500,
+                    "internal",
+                    "Internal error",
+                    format!("mission write refused: {other:?}"),
+                ))
+            }
+        };
+        let view = h.set_mission(mission, revision).await?;
+        to_json(&view)
     }
 
     /// `DELETE /v1/vehicles/{id}/mission` and a `null` mission over Zenoh: cancels the
-    /// mission (database first). The vehicle stays registered and gets a `stopped` plan
-    /// at once; its observations do not bring the mission back. Answers the cancelled
-    /// mission.
+    /// mission unconditionally (see [`Self::cancel_mission_if`]).
     ///
     /// # Errors
     /// 404 for an unknown vehicle or one without a mission, 503.
     pub async fn cancel_mission(&self, id: &str) -> Result<Value, Problem> {
-        let _guard = self.inner.registry.lock().await;
-        let h = self.handle(id)?;
-        let Some(mission) = h.view().mission else {
-            return Err(no_mission(id));
-        };
-        let sid = id.to_string();
-        self.with_store(move |s| s.delete_mission(&sid)).await?;
-        h.cancel_mission().await?;
-        self.publish_mission(id, "cancelled", None);
-        to_json(&mission)
+        self.cancel_mission_if(id, None).await
     }
 
-    fn publish_mission(&self, id: &str, status: &str, mission: Option<&Mission>) {
-        let e = super::events::MissionEvent {
-            vehicle: id.to_string(),
-            status: status.to_string(),
-            mission: mission.cloned(),
+    /// `DELETE /v1/vehicles/{id}/mission` with an optional `If-Match` precondition:
+    /// cancels the mission (database first; the cancel takes the next revision). The
+    /// vehicle stays registered and gets a `stopped` plan at once; its observations do
+    /// not bring the mission back. Answers the cancelled mission (status `cancelled`,
+    /// the cancel's `etag`); a `mission` event follows.
+    ///
+    /// # Errors
+    /// 404 for an unknown vehicle or one without a mission, 412 when `if_match`
+    /// refuses the current revision (nothing changed), 503.
+    pub async fn cancel_mission_if(
+        &self,
+        id: &str,
+        if_match: Option<&IfMatch>,
+    ) -> Result<Value, Problem> {
+        let _guard = self.inner.registry.lock().await;
+        let h = self.handle(id)?;
+        if h.view().mission.is_none() {
+            return Err(no_mission(id));
+        }
+        let (sid, cond) = (id.to_string(), if_match.cloned());
+        let written = self
+            .with_store(move |s| {
+                s.delete_mission_if(&sid, |cur| cond.is_none_or(|c| c.admits(cur)))
+            })
+            .await?;
+        let revision = match (written, if_match) {
+            (MissionWrite::Written(r), _) => r,
+            (MissionWrite::Refused(cur), Some(c)) => return Err(c.failed(cur)),
+            _ => return Err(no_mission(id)),
         };
-        self.inner.events.publish(
-            "mission",
-            id,
-            serde_json::to_value(&e).unwrap_or(Value::Null),
-        );
+        match h.cancel_mission(revision).await? {
+            Some(m) => to_json(&m),
+            None => Err(no_mission(id)),
+        }
     }
 
     /// `GET /v1/vehicles/{id}/mission`.

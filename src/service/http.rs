@@ -13,27 +13,36 @@
 //!
 //! Layers: a tracing span per request (tower-http `TraceLayer`), request counts and
 //! latencies per route into the service's metrics, the body limit.
+//!
+//! Mission control ([`super::mission`]): mission answers carry `ETag` (the mission's
+//! revision); `PUT` / `DELETE /v1/vehicles/{id}/mission` take `If-Match` (`412
+//! precondition-failed` on a mismatch; `*` or no header: unconditional).
+//! `GET /v1/vehicles` pages with `limit` / `cursor` / `include` ([`ListQuery`]); without
+//! any of them it answers the contract's array of every vehicle.
 
 // Problems are returned by value across the transports (the contract type).
 #![allow(clippy::result_large_err)]
 
 use super::fleet::{ObserveReply, VehicleView};
 use super::handler::Service;
+use super::mission::{IfMatch, MissionView};
 use super::openapi::{
-    ApiDoc, DeleteProblems, ListProblems, MissionWriteProblems, NotReady, ReadProblems,
-    RegisterProblems, SolveProblems, Status, VehicleId, WriteProblems,
+    ApiDoc, DeleteProblems, ListProblems, MissionDeleteProblems, MissionIfMatch,
+    MissionWriteProblems, NotReady, ReadProblems, RegisterProblems, SolveProblems, Status,
+    VehicleId, WriteProblems,
 };
 use super::vehicle_state::{Mission, VehicleConfigMsg};
 use crate::wire::{
     InterceptRequest, InterceptResponse, Observation, Plan, PlanRequest, PlanResponse, Problem,
 };
 use axum::body::Bytes;
-use axum::extract::rejection::BytesRejection;
-use axum::extract::{DefaultBodyLimit, MatchedPath, Path, Request, State};
+use axum::extract::rejection::{BytesRejection, QueryRejection};
+use axum::extract::{DefaultBodyLimit, MatchedPath, Path, Query, Request, State};
 use axum::http::{header, HeaderMap, HeaderValue, Method, StatusCode};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::Router;
+use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use std::sync::OnceLock;
 use std::time::Instant;
@@ -180,11 +189,153 @@ async fn plan(
     ok(&s, r)
 }
 
+/// Default page size of `GET /v1/vehicles` (when paging).
+pub const DEFAULT_PAGE: usize = 100;
+/// Largest `limit` of `GET /v1/vehicles`.
+pub const MAX_PAGE: usize = 1000;
+const CURSOR_PREFIX: &str = "v1.";
+
+/// Query of `GET /v1/vehicles`. With none of these the answer is the contract's array
+/// of every vehicle (with plans and trajectories); with any of them, one page.
+#[derive(Debug, Default, Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct ListQuery {
+    /// Page size, 1–1000 (default 100).
+    #[param(value_type = Option<u32>, minimum = 1, maximum = 1000)]
+    pub limit: Option<String>,
+    /// Where to go on: the `next_cursor` of the previous page (opaque).
+    #[param(pattern = r"^v1\.([0-9a-f]{2}){1,64}$")]
+    pub cursor: Option<String>,
+    /// `trajectory`: include each vehicle's current `plan` (with its trajectory);
+    /// without it a page leaves plans out.
+    #[param(pattern = r"^trajectory$")]
+    pub include: Option<String>,
+}
+
+/// One page of `GET /v1/vehicles`.
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+pub struct VehiclePage {
+    /// Vehicles sorted by id (without `plan` unless `include=trajectory`).
+    pub items: Vec<VehicleView>,
+    /// Pass as `cursor` for the next page; `null` on the last page.
+    pub next_cursor: Option<String>,
+}
+
+/// The answer of `GET /v1/vehicles`: the contract's array (no paging parameter), or a
+/// page.
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+#[serde(untagged)]
+#[allow(dead_code)]
+enum VehicleListing {
+    /// Every vehicle, with plans and trajectories (no `limit`, `cursor` or `include`).
+    All(Vec<VehicleView>),
+    /// One page.
+    Page(VehiclePage),
+}
+
+fn bad_parameter(field: &str, detail: impl Into<String>) -> Problem {
+    let mut p = Problem::new(400, "invalid-parameter", "Invalid parameter", detail);
+    p.field = Some(field.into());
+    p
+}
+
+/// The opaque cursor that continues after vehicle `id`.
+fn cursor_after(id: &str) -> String {
+    let mut c = String::from(CURSOR_PREFIX);
+    for b in id.bytes() {
+        c.push_str(&format!("{b:02x}"));
+    }
+    c
+}
+
+/// The vehicle id a cursor continues after.
+fn parse_cursor(c: &str) -> Result<String, Problem> {
+    let bad = || {
+        bad_parameter(
+            "cursor",
+            "not a cursor of this service (pass `next_cursor` back as is)",
+        )
+    };
+    let hex = c.strip_prefix(CURSOR_PREFIX).ok_or_else(bad)?;
+    if hex.is_empty() || hex.len() % 2 != 0 {
+        return Err(bad());
+    }
+    let bytes = (0..hex.len())
+        .step_by(2)
+        .map(|i| {
+            hex.get(i..i + 2)
+                .and_then(|h| u8::from_str_radix(h, 16).ok())
+        })
+        .collect::<Option<Vec<u8>>>()
+        .ok_or_else(bad)?;
+    let id = String::from_utf8(bytes).map_err(|_| bad())?;
+    crate::wire::validate_vehicle_id(&id).map_err(|_| bad())?;
+    Ok(id)
+}
+
+/// Parses the listing query: `None` for the contract's unpaged form, else (after,
+/// limit, trajectories).
+fn parse_listing(
+    q: Result<Query<ListQuery>, QueryRejection>,
+) -> Result<Option<(Option<String>, usize, bool)>, Problem> {
+    let Query(q) = q.map_err(|e| bad_parameter("query", e.body_text()))?;
+    if q.limit.is_none() && q.cursor.is_none() && q.include.is_none() {
+        return Ok(None);
+    }
+    let limit = match &q.limit {
+        None => DEFAULT_PAGE,
+        Some(l) => l
+            .trim()
+            .parse::<usize>()
+            .ok()
+            .filter(|n| (1..=MAX_PAGE).contains(n))
+            .ok_or_else(|| {
+                bad_parameter(
+                    "limit",
+                    format!("an integer from 1 to {MAX_PAGE}, got `{l}`"),
+                )
+            })?,
+    };
+    let after = q.cursor.as_deref().map(parse_cursor).transpose()?;
+    let mut trajectories = false;
+    if let Some(inc) = &q.include {
+        for part in inc.split(',') {
+            match part.trim() {
+                "trajectory" => trajectories = true,
+                other => {
+                    return Err(bad_parameter(
+                        "include",
+                        format!("unknown `{other}` (known: `trajectory`)"),
+                    ))
+                }
+            }
+        }
+    }
+    Ok(Some((after, limit, trajectories)))
+}
+
 #[utoipa::path(get, path = "/v1/vehicles", tag = "vehicles", operation_id = "listVehicles",
-    summary = "Every registered vehicle, sorted by id", security((), ("bearerAuth" = [])),
-    responses((status = 200, description = "The vehicles.", body = Vec<VehicleView>), ListProblems))]
-async fn list_vehicles(State(s): State<Service>) -> Answer {
-    let r = s.list_vehicles();
+    summary = "The registered vehicles, sorted by id; paged with `limit` / `cursor`",
+    description = "Without `limit`, `cursor` or `include`: the contract's array of every vehicle, each with its plan and trajectory. With any of them: one page `{items, next_cursor}` of at most `limit` vehicles (default 100, at most 1000) whose `plan` is left out unless `include=trajectory`; follow `next_cursor` until it is `null`. Paging is by id (keyset): a vehicle registered for the whole walk is seen exactly once, whatever is added or removed meanwhile.",
+    params(ListQuery), security((), ("bearerAuth" = [])),
+    responses((status = 200, description = "The vehicles (array), or one page.", body = VehicleListing), ListProblems))]
+async fn list_vehicles(
+    State(s): State<Service>,
+    query: Result<Query<ListQuery>, QueryRejection>,
+) -> Answer {
+    let r = parse_listing(query).and_then(|paging| match paging {
+        None => s.list_vehicles(),
+        Some((after, limit, trajectories)) => {
+            let (items, more) = s.vehicle_page(after.as_deref(), limit, trajectories);
+            let next_cursor = if more {
+                items.last().map(|v| cursor_after(&v.id))
+            } else {
+                None
+            };
+            serde_json::to_value(VehiclePage { items, next_cursor })
+                .map_err(|e| Problem::new(500, "internal", "Internal error", e.to_string()))
+        }
+    });
     ok(&s, r)
 }
 
@@ -238,44 +389,95 @@ async fn delete_vehicle(State(s): State<Service>, id: IdPath) -> Answer {
     ok(&s, r)
 }
 
+/// The `If-Match` precondition of a request (`None`: no header).
+fn if_match(headers: &HeaderMap) -> Result<Option<IfMatch>, Problem> {
+    let mut values = Vec::new();
+    for v in headers.get_all(header::IF_MATCH) {
+        values.push(v.to_str().map_err(|_| {
+            let mut p = Problem::new(
+                400,
+                "invalid-parameter",
+                "Invalid parameter",
+                "If-Match is not visible ASCII",
+            );
+            p.field = Some("If-Match".into());
+            p
+        })?);
+    }
+    if values.is_empty() {
+        return Ok(None);
+    }
+    IfMatch::parse(&values.join(",")).map(Some)
+}
+
+/// A mission answer: the JSON with its `ETag` header (from its `etag`).
+struct MissionAnswer(Result<Value, Problem>, u64);
+
+impl IntoResponse for MissionAnswer {
+    fn into_response(self) -> Response {
+        let etag = self
+            .0
+            .as_ref()
+            .ok()
+            .and_then(|v| v.get("etag"))
+            .and_then(Value::as_str)
+            .and_then(|e| HeaderValue::from_str(e).ok());
+        let mut r = Answer(self.0.map(|v| (StatusCode::OK, v)), self.1).into_response();
+        if let Some(e) = etag {
+            r.headers_mut().insert(header::ETAG, e);
+        }
+        r
+    }
+}
+
 #[utoipa::path(put, path = "/v1/vehicles/{id}/mission", tag = "vehicles", operation_id = "putMission",
     summary = "Set the vehicle's mission (persisted before the answer); the next plan is a cold start",
-    params(VehicleId), request_body = Mission, security((), ("bearerAuth" = [])),
-    responses((status = 200, description = "The mission.", body = Mission), MissionWriteProblems))]
+    description = "Answers the mission with its status (`pending`), revision and `ETag`. With `If-Match` the write happens only when the mission's current `ETag` is one of those given (`412 precondition-failed` otherwise, nothing changed); the `ETag` of a cancelled mission (the cancel's answer) also matches, until the next write.",
+    params(VehicleId, MissionIfMatch), request_body = Mission, security((), ("bearerAuth" = [])),
+    responses((status = 200, description = "The mission.", body = MissionView,
+        headers(("ETag" = String, description = "The mission's revision as a strong entity tag (`\"m12\"`)."))),
+        MissionWriteProblems))]
 async fn put_mission(
     State(s): State<Service>,
     id: IdPath,
     headers: HeaderMap,
     body: Result<Bytes, BytesRejection>,
-) -> Answer {
+) -> MissionAnswer {
     let r = async {
         let id = id_of(id)?;
+        let cond = if_match(&headers)?;
         let b = json_body(&headers, body)?;
-        s.put_mission(&id, &b).await
+        s.put_mission_if(&id, &b, cond.as_ref()).await
     }
     .await;
-    ok(&s, r)
+    MissionAnswer(r, s.config().limits.retry_after)
 }
 
 #[utoipa::path(delete, path = "/v1/vehicles/{id}/mission", tag = "vehicles", operation_id = "cancelMission",
     summary = "Cancel the mission: the vehicle stops (a `stopped` plan at once) and stays registered",
-    description = "Removed from the database first; a `mission` event with status `cancelled` follows. Until a new mission is set every plan is `stopped`; targets in the vehicle's observations do not bring the mission back. Answers the cancelled mission.",
-    params(VehicleId), security((), ("bearerAuth" = [])),
-    responses((status = 200, description = "The cancelled mission.", body = Mission), DeleteProblems))]
-async fn cancel_mission(State(s): State<Service>, id: IdPath) -> Answer {
-    let r = match id_of(id) {
-        Ok(id) => s.cancel_mission(&id).await,
-        Err(p) => Err(p),
-    };
-    ok(&s, r)
+    description = "Removed from the database first; a `mission` event with status `cancelled` follows. Until a new mission is set every plan is `stopped`; targets in the vehicle's observations do not bring the mission back. Answers the cancelled mission (status `cancelled`; its `ETag` is the cancel's revision). With `If-Match`: only when the mission's current `ETag` is one of those given (`412` otherwise).",
+    params(VehicleId, MissionIfMatch), security((), ("bearerAuth" = [])),
+    responses((status = 200, description = "The cancelled mission.", body = MissionView,
+        headers(("ETag" = String, description = "The cancel's revision as a strong entity tag."))),
+        MissionDeleteProblems))]
+async fn cancel_mission(State(s): State<Service>, id: IdPath, headers: HeaderMap) -> MissionAnswer {
+    let r = async {
+        let id = id_of(id)?;
+        let cond = if_match(&headers)?;
+        s.cancel_mission_if(&id, cond.as_ref()).await
+    }
+    .await;
+    MissionAnswer(r, s.config().limits.retry_after)
 }
 
 #[utoipa::path(get, path = "/v1/vehicles/{id}/mission", tag = "vehicles", operation_id = "getMission",
-    summary = "The vehicle's mission", params(VehicleId), security((), ("bearerAuth" = [])),
-    responses((status = 200, description = "The mission.", body = Mission), ReadProblems))]
-async fn get_mission(State(s): State<Service>, id: IdPath) -> Answer {
+    summary = "The vehicle's mission, with its status, `eta` and history", params(VehicleId), security((), ("bearerAuth" = [])),
+    responses((status = 200, description = "The mission.", body = MissionView,
+        headers(("ETag" = String, description = "The mission's revision as a strong entity tag (`\"m12\"`): send it as `If-Match` to write conditionally."))),
+        ReadProblems))]
+async fn get_mission(State(s): State<Service>, id: IdPath) -> MissionAnswer {
     let r = id_of(id).and_then(|id| s.get_mission(&id));
-    ok(&s, r)
+    MissionAnswer(r, s.config().limits.retry_after)
 }
 
 #[utoipa::path(post, path = "/v1/vehicles/{id}/observations", tag = "vehicles", operation_id = "observe",

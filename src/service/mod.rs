@@ -8,7 +8,8 @@
 //!   registrations and missions ([`store`], redb), the live event bus ([`events`]);
 //! - [`fleet`]: the per-vehicle actors, solving through the [`scheduler`] and
 //!   publishing [`outputs`];
-//! - [`vehicle_state`]: the pure per-vehicle state machine.
+//! - [`vehicle_state`]: the pure per-vehicle state machine, with [`mission`] (mission
+//!   status, history and revisions: `ETag` / `If-Match`).
 //!
 //! Also here: [`ui`], the live map page served at `GET /ui`.
 //!
@@ -20,6 +21,7 @@ pub mod events;
 pub mod fleet;
 pub mod handler;
 pub mod http;
+pub mod mission;
 pub mod openapi;
 pub mod outputs;
 pub mod scheduler;

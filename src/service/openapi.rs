@@ -16,6 +16,17 @@ use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
 use utoipa::openapi::{ContentBuilder, OpenApi, RefOr};
 use utoipa::{IntoParams, Modify};
 
+/// The `If-Match` header of a mission write.
+#[derive(Debug, IntoParams)]
+#[into_params(parameter_in = Header)]
+pub struct MissionIfMatch {
+    /// Conditional write: the mission's `ETag` as last read (`"m12"`; several
+    /// comma-separated). A mission written meanwhile answers `412 precondition-failed`
+    /// and nothing changes. `*` or no header: unconditional (as without ETags).
+    #[param(rename = "If-Match")]
+    pub if_match: Option<String>,
+}
+
 /// The vehicle id path parameter.
 #[derive(Debug, IntoParams)]
 #[into_params(parameter_in = Path)]
@@ -37,7 +48,7 @@ const PROBLEM_ANSWERS: &[ProblemAnswer] = &[
     ProblemAnswer {
         status: 400,
         name: "BadRequest",
-        description: "`malformed-json` (or `bad-request`).",
+        description: "`malformed-json` (or `bad-request`); `invalid-parameter` with `field` naming the query parameter or header (`limit`, `cursor`, `include`, `If-Match`).",
         header: None,
     },
     ProblemAnswer {
@@ -60,7 +71,7 @@ const PROBLEM_ANSWERS: &[ProblemAnswer] = &[
         status: 412,
         name: "PreconditionFailed",
         description:
-            "`precondition-failed`: `If-Match` does not match the mission's current `ETag`.",
+            "`precondition-failed` (`field` `If-Match`): `If-Match` does not match the mission's current `ETag` (it was written meanwhile); nothing was changed.",
         header: None,
     },
     ProblemAnswer {
@@ -173,13 +184,18 @@ problem_set!(
 );
 problem_set!(
     DeleteProblems,
-    [401, 404, 412, 422, 503],
+    [401, 404, 422, 503],
     "The problems of a delete."
 );
 problem_set!(
+    MissionDeleteProblems,
+    [400, 401, 404, 412, 422, 503],
+    "The problems of a mission cancel (with `If-Match`)."
+);
+problem_set!(
     ListProblems,
-    [401, 422],
-    "The problems of a listing (`limit`, `cursor`)."
+    [400, 401, 422],
+    "The problems of a listing or stream (`limit`, `cursor`, `include`; `types`, `Last-Event-ID`)."
 );
 problem_set!(NotReady, [503], "Not ready (shutting down).");
 

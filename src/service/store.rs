@@ -6,6 +6,15 @@
 //! caused it is answered. Estimates and plans are not stored: they are rebuilt from new
 //! observations after a restart.
 //!
+//! Mission revisions (the `ETag`s of [`super::mission`]): `meta` key `mission_revision`
+//! holds the last revision handed out (one counter for every vehicle, so a revision is
+//! never reused, also after a vehicle is deleted), and table `mission_revisions`
+//! (vehicle id → revision) the revision of each vehicle's latest mission write — a
+//! cancel included, which removes the mission but keeps its revision. A conditional
+//! write checks and bumps it in the same transaction as the write. Missions written
+//! before revisions existed have revision 0. Older versions of the service ignore the
+//! new table (a cancelled mission stays deleted for them too).
+//!
 //! On [`Store::load`], an entry that cannot be decoded or fails validation (a corrupt
 //! value, a config written by an incompatible version) is skipped with a warning and
 //! reported in [`Restored::skipped`]; it is left in the file untouched, never deleted
@@ -19,6 +28,8 @@ use std::path::Path;
 const VEHICLES: TableDefinition<&str, &[u8]> = TableDefinition::new("vehicles");
 const MISSIONS: TableDefinition<&str, &[u8]> = TableDefinition::new("missions");
 const META: TableDefinition<&str, u64> = TableDefinition::new("meta");
+const MISSION_REVISIONS: TableDefinition<&str, u64> = TableDefinition::new("mission_revisions");
+const REVISION_KEY: &str = "mission_revision";
 /// Schema version written in `meta`.
 pub const SCHEMA: u64 = 1;
 
@@ -42,11 +53,29 @@ pub struct Skipped {
     pub reason: String,
 }
 
+/// A restored mission and its revision.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredMission {
+    pub mission: Mission,
+    pub revision: u64,
+}
+
+/// The outcome of a conditional mission write.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MissionWrite {
+    /// Written with this new revision.
+    Written(u64),
+    /// The precondition refused the current revision (`None`: never a mission).
+    Refused(Option<u64>),
+    /// Nothing to cancel (no mission stored).
+    NoMission,
+}
+
 /// What [`Store::load`] found.
 #[derive(Debug, Clone, Default)]
 pub struct Restored {
     /// Vehicles with their missions, sorted by id.
-    pub vehicles: Vec<(String, VehicleConfig, Option<Mission>)>,
+    pub vehicles: Vec<(String, VehicleConfig, Option<StoredMission>)>,
     /// Entries that could not be restored (kept in the file).
     pub skipped: Vec<Skipped>,
 }
@@ -89,6 +118,7 @@ impl Store {
         {
             tx.open_table(VEHICLES).map_err(err)?;
             tx.open_table(MISSIONS).map_err(err)?;
+            tx.open_table(MISSION_REVISIONS).map_err(err)?;
             let mut meta = tx.open_table(META).map_err(err)?;
             let schema = meta.get("schema").map_err(err)?.map(|v| v.value());
             match schema {
@@ -131,28 +161,101 @@ impl Store {
         self.put(VEHICLES, id, &bytes)
     }
 
-    /// Writes (replaces) a vehicle's mission.
+    /// Writes (replaces) a vehicle's mission unconditionally; its new revision.
     ///
     /// # Errors
     /// [`StoreError`].
-    pub fn put_mission(&self, id: &str, mission: &Mission) -> Result<(), StoreError> {
-        let bytes = serde_json::to_vec(mission).map_err(err)?;
-        self.put(MISSIONS, id, &bytes)
+    pub fn put_mission(&self, id: &str, mission: &Mission) -> Result<u64, StoreError> {
+        match self.put_mission_if(id, mission, |_| true)? {
+            MissionWrite::Written(r) => Ok(r),
+            other => Err(err(format!(
+                "unconditional mission write refused: {other:?}"
+            ))),
+        }
     }
 
-    /// Removes a vehicle's mission (the vehicle stays); whether there was one.
+    /// One mission write in one transaction: `admits(current revision)` decides,
+    /// then the next revision is taken, and `write` changes the `missions` table.
+    fn revise(
+        &self,
+        id: &str,
+        admits: impl FnOnce(Option<u64>) -> bool,
+        write: impl FnOnce(
+            &mut redb::Table<'_, &'static str, &'static [u8]>,
+        ) -> Result<bool, StoreError>,
+    ) -> Result<MissionWrite, StoreError> {
+        let tx = self.db.begin_write().map_err(err)?;
+        let outcome = {
+            let mut revisions = tx.open_table(MISSION_REVISIONS).map_err(err)?;
+            let current = revisions.get(id).map_err(err)?.map(|v| v.value());
+            if !admits(current) {
+                MissionWrite::Refused(current)
+            } else {
+                let mut missions = tx.open_table(MISSIONS).map_err(err)?;
+                if write(&mut missions)? {
+                    let mut meta = tx.open_table(META).map_err(err)?;
+                    let last = meta
+                        .get(REVISION_KEY)
+                        .map_err(err)?
+                        .map_or(0, |v| v.value());
+                    let next = last.max(current.unwrap_or(0)) + 1;
+                    meta.insert(REVISION_KEY, next).map_err(err)?;
+                    revisions.insert(id, next).map_err(err)?;
+                    MissionWrite::Written(next)
+                } else {
+                    MissionWrite::NoMission
+                }
+            }
+        };
+        if matches!(outcome, MissionWrite::Written(_)) {
+            tx.commit().map_err(err)?;
+        } else {
+            tx.abort().map_err(err)?;
+        }
+        Ok(outcome)
+    }
+
+    /// Writes (replaces) a vehicle's mission when `admits` accepts its current revision
+    /// (`None`: it never had one), taking the next revision.
     ///
     /// # Errors
     /// [`StoreError`].
-    pub fn delete_mission(&self, id: &str) -> Result<bool, StoreError> {
-        let tx = self.db.begin_write().map_err(err)?;
-        let existed = {
-            let mut m = tx.open_table(MISSIONS).map_err(err)?;
-            let existed = m.remove(id).map_err(err)?.is_some();
-            existed
-        };
-        tx.commit().map_err(err)?;
-        Ok(existed)
+    pub fn put_mission_if(
+        &self,
+        id: &str,
+        mission: &Mission,
+        admits: impl FnOnce(Option<u64>) -> bool,
+    ) -> Result<MissionWrite, StoreError> {
+        let bytes = serde_json::to_vec(mission).map_err(err)?;
+        self.revise(id, admits, |m| {
+            m.insert(id, bytes.as_slice()).map_err(err)?;
+            Ok(true)
+        })
+    }
+
+    /// Removes a vehicle's mission (the vehicle stays) when `admits` accepts its current
+    /// revision; the cancel takes the next revision (kept: a later conditional write
+    /// names it). [`MissionWrite::NoMission`] when there was none.
+    ///
+    /// # Errors
+    /// [`StoreError`].
+    pub fn delete_mission_if(
+        &self,
+        id: &str,
+        admits: impl FnOnce(Option<u64>) -> bool,
+    ) -> Result<MissionWrite, StoreError> {
+        self.revise(id, admits, |m| Ok(m.remove(id).map_err(err)?.is_some()))
+    }
+
+    /// The revision of the vehicle's latest mission write (`None`: never one).
+    ///
+    /// # Errors
+    /// [`StoreError`].
+    pub fn mission_revision(&self, id: &str) -> Result<Option<u64>, StoreError> {
+        let tx = self.db.begin_read().map_err(err)?;
+        let t = tx.open_table(MISSION_REVISIONS).map_err(err)?;
+        let r = t.get(id).map_err(err)?.map(|v| v.value());
+        Ok(r)
     }
 
     /// Removes a vehicle and its mission; whether the vehicle was there.
@@ -167,6 +270,8 @@ impl Store {
             existed = v.remove(id).map_err(err)?.is_some();
             let mut m = tx.open_table(MISSIONS).map_err(err)?;
             m.remove(id).map_err(err)?;
+            let mut r = tx.open_table(MISSION_REVISIONS).map_err(err)?;
+            r.remove(id).map_err(err)?;
         }
         tx.commit().map_err(err)?;
         Ok(existed)
@@ -180,6 +285,7 @@ impl Store {
         let tx = self.db.begin_read().map_err(err)?;
         let vehicles = tx.open_table(VEHICLES).map_err(err)?;
         let missions = tx.open_table(MISSIONS).map_err(err)?;
+        let revisions = tx.open_table(MISSION_REVISIONS).map_err(err)?;
         let mut out = Restored::default();
         let mut mission_of = std::collections::BTreeMap::new();
         for item in missions.iter().map_err(err)? {
@@ -189,8 +295,12 @@ impl Store {
                 .map_err(|e| e.to_string())
                 .and_then(|m| m.validate(limits).map(|()| m).map_err(|e| e.to_string()))
             {
-                Ok(m) => {
-                    mission_of.insert(id, m);
+                Ok(mission) => {
+                    let revision = revisions
+                        .get(id.as_str())
+                        .map_err(err)?
+                        .map_or(0, |v| v.value());
+                    mission_of.insert(id, StoredMission { mission, revision });
                 }
                 Err(reason) => out.skipped.push(Skipped {
                     table: "missions",
@@ -275,13 +385,64 @@ mod tests {
         assert_eq!(r.vehicles.len(), 1);
         assert_eq!(r.vehicles[0].0, "a");
         assert_eq!(r.vehicles[0].1, config);
-        assert_eq!(r.vehicles[0].2.as_ref(), Some(&mission));
+        assert_eq!(r.vehicles[0].2.as_ref().map(|m| &m.mission), Some(&mission));
         let mut skipped: Vec<_> = r.skipped.iter().map(|s| (s.table, s.id.as_str())).collect();
         skipped.sort();
         assert_eq!(skipped, vec![("missions", "ghost"), ("vehicles", "c")]);
         // Skipped entries are still in the file.
         let again = s.load(&limits).unwrap();
         assert_eq!(again.skipped.len(), 2);
+    }
+
+    #[test]
+    fn mission_revisions_are_checked_bumped_and_survive_a_reopen() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.redb");
+        let config = VehicleConfig::default_for(&VehicleDefaults::default());
+        let mission: Mission =
+            serde_json::from_str(r#"{"target":{"x":1,"y":2,"vx":0,"vy":0.1}}"#).unwrap();
+        {
+            let s = Store::open(&path).unwrap();
+            s.put_vehicle("a", &config).unwrap();
+            s.put_vehicle("b", &config).unwrap();
+            assert_eq!(s.mission_revision("a").unwrap(), None);
+            assert_eq!(
+                s.put_mission_if("a", &mission, |cur| cur.is_none())
+                    .unwrap(),
+                MissionWrite::Written(1)
+            );
+            // A refused write changes nothing.
+            assert_eq!(
+                s.put_mission_if("a", &mission, |cur| cur == Some(7))
+                    .unwrap(),
+                MissionWrite::Refused(Some(1))
+            );
+            assert_eq!(s.put_mission("b", &mission).unwrap(), 2, "one counter");
+            assert_eq!(
+                s.delete_mission_if("a", |cur| cur == Some(1)).unwrap(),
+                MissionWrite::Written(3)
+            );
+            assert_eq!(
+                s.delete_mission_if("a", |_| true).unwrap(),
+                MissionWrite::NoMission
+            );
+            assert_eq!(s.mission_revision("a").unwrap(), Some(3), "the cancel's");
+        }
+        let s = Store::open(&path).unwrap();
+        let r = s.load(&RequestLimits::default()).unwrap();
+        let by_id: std::collections::BTreeMap<_, _> = r
+            .vehicles
+            .iter()
+            .map(|(id, _, m)| (id.as_str(), m))
+            .collect();
+        assert_eq!(by_id["a"], &None, "cancelled stays cancelled");
+        assert_eq!(by_id["b"].as_ref().map(|m| m.revision), Some(2));
+        assert_eq!(s.mission_revision("a").unwrap(), Some(3));
+        // Never reused, also after the vehicle is deleted and registered again.
+        assert!(s.delete_vehicle("b").unwrap());
+        assert_eq!(s.mission_revision("b").unwrap(), None);
+        s.put_vehicle("b", &config).unwrap();
+        assert_eq!(s.put_mission("b", &mission).unwrap(), 4);
     }
 
     #[test]

@@ -21,6 +21,7 @@
 //! comes back starts from a cold start.
 
 use super::config::{RequestLimits, VehicleDefaults};
+use super::mission::MissionStatus;
 use crate::error::{finite, in_range, ValidationError};
 use crate::estimate::{ObserverConfig, VehicleObserver};
 use crate::model::{Limits, Obstacle, SegmentMode, State, TrajectoryPoint};
@@ -174,6 +175,12 @@ pub struct Mission {
     /// absent: the time of the vehicle's latest observation when the mission arrives.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub t: Option<f64>,
+    /// With a `target`: the mission is `done` once the vehicle has tracked the target
+    /// for this long (s, vehicle clock) after capturing it; the vehicle then stops.
+    /// Absent: it tracks until the mission is replaced or cancelled.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0.0, maximum = 86400.0)]
+    pub track_for: Option<f64>,
 }
 
 impl Mission {
@@ -205,6 +212,15 @@ impl Mission {
         validate_obstacles(&self.obstacles, limits.max_obstacles, "obstacles")?;
         if let Some(t) = self.t {
             finite("t", t)?;
+        }
+        if let Some(d) = self.track_for {
+            if self.target.is_none() {
+                return Err(ValidationError::new(
+                    "track_for",
+                    "`track_for` needs a `target` (a goal mission ends at the goal)",
+                ));
+            }
+            in_range("track_for", d, 0.0, 86_400.0)?;
         }
         Ok(())
     }
@@ -313,12 +329,44 @@ pub enum Action {
     Publish(Plan),
 }
 
+/// The progress of a vehicle's current mission (see [`super::mission`] for the
+/// statuses), updated with every plan the state machine makes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MissionProgress {
+    /// The mission's revision (the store's; its `ETag`).
+    pub revision: u64,
+    /// Its status.
+    pub status: MissionStatus,
+    /// The current plan's predicted intercept, vehicle-clock time (s).
+    pub eta: Option<f64>,
+    /// Vehicle-clock time (s) the status refers to: the `t0` of the plan that set it,
+    /// or the latest estimate's time when the mission was set.
+    pub since: Option<f64>,
+    /// Vehicle-clock time (s) of the first plan that found the vehicle within the
+    /// capture radius of the target (since the mission was set or the link came back).
+    pub captured_at: Option<f64>,
+}
+
+impl MissionProgress {
+    fn new(revision: u64, since: Option<f64>) -> Self {
+        Self {
+            revision,
+            status: MissionStatus::Pending,
+            eta: None,
+            since,
+            captured_at: None,
+        }
+    }
+}
+
 /// The per-vehicle state machine (see the module doc).
 #[derive(Debug, Clone)]
 pub struct VehicleState {
     id: String,
     config: VehicleConfig,
     mission: Option<Mission>,
+    /// Meaningful while `mission` is set.
+    progress: MissionProgress,
     mission_t: Option<f64>,
     observer: VehicleObserver,
     estimate: Option<Estimate>,
@@ -366,6 +414,7 @@ impl VehicleState {
             config,
             mission,
             mission_t,
+            progress: MissionProgress::new(0, None),
             observer,
             estimate: None,
             sensed_target: None,
@@ -395,9 +444,20 @@ impl VehicleState {
         })
     }
 
+    /// Sets the revision of the mission given to [`Self::new`] (a restored one).
+    #[must_use]
+    pub fn with_mission_revision(mut self, revision: u64) -> Self {
+        self.progress.revision = revision;
+        self
+    }
+
     /// The vehicle id.
     pub fn id(&self) -> &str {
         &self.id
+    }
+    /// The current mission's progress (status, `eta`, revision), if there is a mission.
+    pub fn mission_progress(&self) -> Option<MissionProgress> {
+        self.mission.as_ref().map(|_| self.progress)
     }
     /// The configuration.
     pub fn config(&self) -> &VehicleConfig {
@@ -473,10 +533,13 @@ impl VehicleState {
         Ok(())
     }
 
-    /// Replaces the mission; the next plan is a cold start, due at once.
-    pub fn set_mission(&mut self, mission: Mission) {
-        self.mission_t = mission.t.or(self.estimate.as_ref().map(|e| e.t));
+    /// Replaces the mission (its store `revision`; status `pending`); the next plan is
+    /// a cold start, due at once.
+    pub fn set_mission(&mut self, mission: Mission, revision: u64) {
+        let latest = self.estimate.as_ref().map(|e| e.t);
+        self.mission_t = mission.t.or(latest);
         self.mission = Some(mission);
+        self.progress = MissionProgress::new(revision, latest);
         // A mission changes what the sensed target means only when it carries its own.
         self.sensed_target = None;
         self.cold_start();
@@ -556,6 +619,8 @@ impl VehicleState {
         let was_up = self.link == Link::Up;
         self.link = Link::Lost;
         self.cold_start();
+        // A capture must be made again once the vehicle is back.
+        self.progress.captured_at = None;
         let plan = was_up.then(|| self.stopped_plan("stopped"));
         self.observer.reset();
         self.estimate = None;
@@ -615,7 +680,7 @@ impl VehicleState {
         }
         self.last_replan_t = Some(t);
         self.retry_after = None;
-        if self.mission.is_none() {
+        if self.mission.is_none() || self.progress.status == MissionStatus::Done {
             if self.plan.seq > 0 && self.plan.mode == "stopped" {
                 return None;
             }
@@ -695,6 +760,7 @@ impl VehicleState {
                 self.replans += 1;
                 self.warm_replans += u64::from(resp.warm);
                 let mode = classify(&resp, &job.scene, self.update_period());
+                let eta = resp.t_intercept.map(|ti| job.t0 + ti);
                 if mode == "infeasible" {
                     self.warm = false;
                     self.last_failure = Some(format!("planner status `{}`", resp.status));
@@ -720,7 +786,13 @@ impl VehicleState {
                         duration = trajectory.last().map_or(0.0, |p| p.t);
                     }
                 }
-                Some(self.make_plan(mode, job.t0, job.t0 + duration.min(validity), trajectory))
+                Some(self.make_plan(
+                    mode,
+                    job.t0,
+                    job.t0 + duration.min(validity),
+                    trajectory,
+                    eta,
+                ))
             }
             Err(SolveFailure::Invalid(e)) => {
                 self.warm = false;
@@ -741,12 +813,15 @@ impl VehicleState {
         }
     }
 
+    /// Makes a plan current (the next `seq`); `eta` is its predicted intercept
+    /// (vehicle clock), which with its mode moves the mission's status on.
     fn make_plan(
         &mut self,
         mode: &str,
         t0: f64,
         valid_until: f64,
         trajectory: Vec<TrajectoryPoint>,
+        eta: Option<f64>,
     ) -> Plan {
         self.plan = Plan {
             vehicle: self.id.clone(),
@@ -756,7 +831,50 @@ impl VehicleState {
             mode: mode.to_string(),
             trajectory,
         };
+        self.note_plan(mode, t0, eta);
         self.plan.clone()
+    }
+
+    /// The mission status after a plan in `mode` starting at `t0` (see
+    /// [`super::mission`]): `infeasible` plans make it `infeasible`, `stopped` ones
+    /// (link lost) `pending`; a plan starting within the capture radius makes a goal
+    /// mission `done` and a target mission `tracking` (then `done` after `track_for`);
+    /// other plans are `intercepting` until the first capture, `tracking` after it.
+    /// `done` stays.
+    fn note_plan(&mut self, mode: &str, t0: f64, eta: Option<f64>) {
+        let Some(mission) = &self.mission else { return };
+        let p = &mut self.progress;
+        if p.status == MissionStatus::Done {
+            p.eta = None;
+            return;
+        }
+        let (status, eta) = match mode {
+            "infeasible" => (MissionStatus::Infeasible, None),
+            "stopped" => (MissionStatus::Pending, None),
+            "intercepted" => {
+                p.captured_at.get_or_insert(t0);
+                if mission.goal.is_some() {
+                    (MissionStatus::Done, None)
+                } else {
+                    (MissionStatus::Tracking, eta.or(Some(t0)))
+                }
+            }
+            _ if p.captured_at.is_some() => (MissionStatus::Tracking, eta),
+            _ => (MissionStatus::Intercepting, eta),
+        };
+        let status = match (status, mission.track_for, p.captured_at) {
+            (MissionStatus::Tracking, Some(d), Some(c)) if t0 - c >= d => MissionStatus::Done,
+            (s, ..) => s,
+        };
+        if status != p.status {
+            p.since = Some(t0);
+        }
+        p.status = status;
+        p.eta = if status == MissionStatus::Done {
+            None
+        } else {
+            eta
+        };
     }
 
     /// Makes a braking plan from the latest estimate current, in `mode`.
@@ -778,7 +896,7 @@ impl VehicleState {
             None => (self.plan.t0, Vec::new()),
         };
         let end = trajectory.last().map_or(t0, |p| t0 + p.t);
-        self.make_plan(mode, t0, end, trajectory)
+        self.make_plan(mode, t0, end, trajectory, None)
     }
 }
 
@@ -910,6 +1028,7 @@ mod tests {
             goal: None,
             obstacles: vec![Obstacle::circle(2.0, 2.0, 0.3).moving(0.1, 0.0)],
             t: Some(0.0),
+            track_for: None,
         }
     }
 
@@ -1173,7 +1292,7 @@ mod tests {
         }
         v.observe(&obs(0.2, 0.0), 0.2).unwrap();
         assert!(v.poll().is_none());
-        v.set_mission(mission());
+        v.set_mission(mission(), 1);
         assert!(matches!(v.poll(), Some(Action::Solve(_))));
     }
 
@@ -1205,18 +1324,117 @@ mod tests {
         let p = v.solved(&job, Ok(answer(tr, "converged", None))).unwrap();
         assert_eq!(p.mode, "avoiding");
         // Already within the capture radius of the goal.
-        v.set_mission(Mission {
-            target: None,
-            goal: Some(Point { x: 0.01, y: 0.0 }),
-            obstacles: Vec::new(),
-            t: None,
-        });
+        v.set_mission(
+            Mission {
+                target: None,
+                goal: Some(Point { x: 0.01, y: 0.0 }),
+                obstacles: Vec::new(),
+                t: None,
+                track_for: None,
+            },
+            2,
+        );
         v.observe(&obs(0.3, 0.0), 0.3).unwrap();
         let job = expect_job(&mut v);
         let p = v
             .solved(&job, Ok(answer(straight(2), "intercepted", Some(0.0))))
             .unwrap();
         assert_eq!(p.mode, "intercepted");
+        // A goal reached is a mission done: the vehicle then stops, once.
+        let m = v.mission_progress().unwrap();
+        assert_eq!(
+            (m.status, m.eta, m.revision),
+            (MissionStatus::Done, None, 2)
+        );
+        v.observe(&obs(0.4, 0.0), 0.4).unwrap();
+        match v.poll() {
+            Some(Action::Publish(p)) => assert_eq!(p.mode, "stopped"),
+            other => panic!("{other:?}"),
+        }
+        v.observe(&obs(0.5, 0.0), 0.5).unwrap();
+        assert!(v.poll().is_none());
+        assert_eq!(v.mission_progress().unwrap().status, MissionStatus::Done);
+    }
+
+    #[test]
+    fn mission_status_and_eta_follow_the_plans() {
+        let mut v = vehicle(Some(0.1), true);
+        let p = v.mission_progress().unwrap();
+        assert_eq!(
+            (p.status, p.eta, p.since),
+            (MissionStatus::Pending, None, None)
+        );
+        v.observe(&obs(0.0, 0.0), 0.0).unwrap();
+        let job = expect_job(&mut v);
+        v.solved(&job, Ok(answer(straight(40), "converged", Some(3.0))))
+            .unwrap();
+        let p = v.mission_progress().unwrap();
+        assert_eq!((p.status, p.eta), (MissionStatus::Intercepting, Some(3.0)));
+        // The eta is absolute (vehicle clock): t0 + t_intercept.
+        v.observe(&obs(0.1, 0.05), 0.1).unwrap();
+        let job = expect_job(&mut v);
+        v.solved(&job, Ok(answer(straight(20), "converged", Some(2.8))))
+            .unwrap();
+        let p = v.mission_progress().unwrap();
+        assert!((p.eta.unwrap() - 2.9).abs() < 1e-12, "{p:?}");
+        assert_eq!(p.since, Some(0.0), "intercepting since the first plan");
+        v.observe(&obs(0.2, 0.1), 0.2).unwrap();
+        let job = expect_job(&mut v);
+        v.solved(&job, Ok(answer(Vec::new(), "infeasible", None)))
+            .unwrap();
+        let p = v.mission_progress().unwrap();
+        assert_eq!(
+            (p.status, p.eta, p.since),
+            (MissionStatus::Infeasible, None, Some(0.2))
+        );
+        v.observe(&obs(0.3, 0.1), 0.3).unwrap();
+        let job = expect_job(&mut v);
+        v.solved(&job, Ok(answer(straight(20), "converged", Some(2.5))))
+            .unwrap();
+        assert_eq!(
+            v.mission_progress().unwrap().status,
+            MissionStatus::Intercepting
+        );
+        // Link lost: braking, waiting for the vehicle.
+        v.link_lost().unwrap();
+        assert_eq!(v.mission_progress().unwrap().status, MissionStatus::Pending);
+        // A new mission is a new revision, pending.
+        v.set_mission(mission(), 9);
+        let p = v.mission_progress().unwrap();
+        assert_eq!((p.status, p.revision), (MissionStatus::Pending, 9));
+        assert_eq!(v.cancel_mission().unwrap().mode, "stopped");
+        assert!(v.mission_progress().is_none());
+    }
+
+    #[test]
+    fn a_captured_target_is_tracked_then_done_after_track_for() {
+        let mut v = vehicle(Some(0.1), false);
+        v.set_mission(
+            Mission {
+                target: Some(Target::constant_velocity(0.0, 0.0, 0.0, 0.0)),
+                goal: None,
+                obstacles: Vec::new(),
+                t: Some(0.0),
+                track_for: Some(0.25),
+            },
+            4,
+        );
+        let mut statuses = Vec::new();
+        for k in 0..4 {
+            let t = 0.1 * k as f64;
+            v.observe(&obs(t, 0.0), t).unwrap();
+            let job = expect_job(&mut v);
+            let p = v
+                .solved(&job, Ok(answer(straight(3), "intercepted", Some(0.0))))
+                .unwrap();
+            assert_eq!(p.mode, "intercepted", "within the capture radius");
+            statuses.push(v.mission_progress().unwrap().status);
+        }
+        use MissionStatus::{Done, Tracking};
+        assert_eq!(statuses, [Tracking, Tracking, Tracking, Done]);
+        assert_eq!(v.mission_progress().unwrap().since, Some(0.1 * 3.0));
+        v.observe(&obs(0.4, 0.0), 0.4).unwrap();
+        assert!(matches!(v.poll(), Some(Action::Publish(p)) if p.mode == "stopped"));
     }
 
     #[test]
@@ -1255,6 +1473,7 @@ mod tests {
             goal: None,
             obstacles: Vec::new(),
             t: None,
+            track_for: None,
         };
         assert_eq!(m.validate(&l).unwrap_err().field, "target");
         let m = Mission {

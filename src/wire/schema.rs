@@ -16,7 +16,7 @@ pub const MODES: [&str; 5] = [
 ];
 
 /// Every stable problem `code` the service answers with.
-pub const PROBLEM_CODES: [&str; 18] = [
+pub const PROBLEM_CODES: [&str; 19] = [
     "malformed-json",
     "bad-request",
     "unauthorized",
@@ -25,6 +25,7 @@ pub const PROBLEM_CODES: [&str; 18] = [
     "payload-too-large",
     "unsupported-media-type",
     "invalid-field",
+    "invalid-parameter",
     "precondition-failed",
     "overloaded",
     "shutting-down",

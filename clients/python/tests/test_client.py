@@ -14,6 +14,7 @@ from pursuit_client import (
     Mission,
     Obstacle,
     Point,
+    PreconditionFailed,
     PursuitClient,
     PursuitError,
     State,
@@ -134,6 +135,60 @@ def test_mission_events_eta_and_cancel(client: PursuitClient):
     assert ("mission", "pending") in kinds and ("plan", "tracking") in kinds, kinds
     assert [s.id for s in seen] == sorted(s.id for s in seen)
     assert all(s.vehicle == car for s in seen)
+
+
+def test_mission_status_etag_and_if_match(client: PursuitClient):
+    car = vid("py-etag")
+    client.register(car, VehicleConfig(limits=Limits(1.0, 2.0), planner="intercept"))
+    sim = UnicycleSim(0, 0, 0, 1.0, 2.0)
+    drive_over_http(client, car, sim, 0.0, 3)
+    m1 = client.set_mission(car, Mission(target=Target(3.0, 0.5, 0.0, 0.0)))
+    assert m1.status == "pending" and m1.eta is None, m1
+    assert m1.etag and m1.etag == m1.raw["etag"] and m1.revision is not None
+    assert [h.status for h in m1.history] == ["pending"]
+    plan, t = drive_over_http(client, car, sim, 0.15, 6)
+    got = client.mission(car)
+    assert got.status == "intercepting", got
+    # eta: the planned intercept on the vehicle's clock, ~3 m ahead at 1 m/s.
+    assert got.eta is not None and t + 1.5 < got.eta < t + 8.0, (got.eta, t)
+    assert got.etag == m1.etag, "status changes keep the revision"
+    assert [h.status for h in got.history] == ["pending", "intercepting"]
+    assert client.vehicle(car).mission.status == "intercepting"
+    # Manager B writes with the tag it read; manager A's older tag is refused.
+    m2 = client.set_mission(car, Mission(target=Target(2.0, -0.5, 0.0, 0.0)), if_match=got.etag)
+    assert m2.etag != m1.etag and m2.revision > m1.revision
+    with pytest.raises(PreconditionFailed) as e:
+        client.set_mission(car, Mission(goal=Point(5.0, 5.0)), if_match=m1.etag)
+    assert (e.value.status, e.value.code, e.value.field) == (412, "precondition-failed", "If-Match")
+    now = client.mission(car)
+    assert now.target is not None and now.target.x == 2.0 and now.etag == m2.etag
+    with pytest.raises(PreconditionFailed):
+        client.cancel(car, if_match=m1.etag)
+    assert client.mission(car).etag == m2.etag
+    c = client.cancel(car, if_match=m2.etag)
+    assert c.status == "cancelled" and c.history[-1].status == "cancelled"
+    assert c.etag != m2.etag
+    assert client.plan_of(car).mode == "stopped"
+
+
+def test_paging_iterator_sees_every_vehicle_once(client: PursuitClient):
+    prefix = vid("py-page")
+    ids = [f"{prefix}-{k:02d}" for k in range(25)]
+    for i in ids:
+        client.register(i, Limits(1.0, 2.0))
+    seen = [v.id for v in client.iter_vehicles(page_size=10) if v.id.startswith(prefix)]
+    assert seen == ids
+    page = client.vehicle_page(limit=10)
+    assert len(page.items) == 10 and page.next_cursor
+    assert all(v.plan is None for v in page.items)
+    # The unpaged form (the contract's array) still lists them all.
+    assert [v.id for v in client.vehicles() if v.id.startswith(prefix)] == ids
+    with pytest.raises(PursuitError) as e:
+        client.vehicle_page(limit=0)
+    assert (e.value.status, e.value.field) == (400, "limit")
+    with pytest.raises(PursuitError) as e:
+        client.vehicle_page(cursor="nope")
+    assert (e.value.status, e.value.field) == (400, "cursor")
 
 
 def test_live_events_arrive_while_streaming(client: PursuitClient, server):

@@ -1,7 +1,8 @@
 """Python client of the pursuit planning service.
 
-- :class:`PursuitClient`: HTTP (register / mission / cancel / ETA / intercept-time /
-  plan, and an iterator over the server-sent event streams);
+- :class:`PursuitClient`: HTTP (register / mission with ``If-Match`` / cancel / ETA /
+  intercept-time / plan, a paging iterator over the vehicles, and an iterator over the
+  server-sent event streams);
 - :mod:`pursuit_client.models`: typed dataclasses of the wire contract;
 - :class:`pursuit_client.zenoh_vehicle.ZenohVehicle`: a vehicle's side over Zenoh
   (needs the ``zenoh`` extra, ``eclipse-zenoh``);
@@ -9,13 +10,15 @@
   style adapter (position, navigate, stop, remaining duration).
 """
 
-from .client import PursuitClient, PursuitError
+from .client import PreconditionFailed, PursuitClient, PursuitError
 from .models import (
+    MISSION_STATUSES,
     Estimate,
     Event,
     InterceptResult,
     Limits,
     Mission,
+    MissionTransition,
     Obstacle,
     Plan,
     PlanResult,
@@ -25,17 +28,21 @@ from .models import (
     TrajectoryPoint,
     Vehicle,
     VehicleConfig,
+    VehiclePage,
     Weights,
 )
 
 __all__ = [
     "PursuitClient",
     "PursuitError",
+    "PreconditionFailed",
+    "MISSION_STATUSES",
     "Estimate",
     "Event",
     "InterceptResult",
     "Limits",
     "Mission",
+    "MissionTransition",
     "Obstacle",
     "Plan",
     "PlanResult",
@@ -45,5 +52,6 @@ __all__ = [
     "TrajectoryPoint",
     "Vehicle",
     "VehicleConfig",
+    "VehiclePage",
     "Weights",
 ]

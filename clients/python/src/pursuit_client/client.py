@@ -29,6 +29,7 @@ from .models import (
     Target,
     Vehicle,
     VehicleConfig,
+    VehiclePage,
     Weights,
 )
 from .sse import iter_events
@@ -45,6 +46,11 @@ class PursuitError(Exception):
         self.code: Optional[str] = problem.get("code")
         self.field: Optional[str] = problem.get("field")
         super().__init__(f"{status} {self.code}: {problem.get('detail', problem)}")
+
+
+class PreconditionFailed(PursuitError):
+    """412 ``precondition-failed``: a conditional mission write (``if_match``) found the
+    mission changed by someone else meanwhile; nothing was written. Read it again."""
 
 
 class PursuitClient:
@@ -73,6 +79,8 @@ class PursuitClient:
                 problem = r.json()
             except ValueError:
                 problem = {"detail": r.text}
+            if r.status_code == 412:
+                raise PreconditionFailed(r.status_code, problem)
             raise PursuitError(r.status_code, problem)
         return r
 
@@ -92,7 +100,9 @@ class PursuitClient:
         return Vehicle.from_dict(self._request("GET", f"/v1/vehicles/{vehicle_id}").json())
 
     def vehicles(self, **params: Any) -> List[Vehicle]:
-        """``GET /v1/vehicles``; every page when the server paginates (``next_cursor``)."""
+        """``GET /v1/vehicles``: every vehicle. Without parameters the server's single
+        array (with plans); with paging parameters (``limit``, ``include``) every page,
+        following ``next_cursor``."""
         out: List[Vehicle] = []
         params = {k: v for k, v in params.items() if v is not None}
         while True:
@@ -103,6 +113,29 @@ class PursuitClient:
             if not cursor:
                 return out
             params["cursor"] = cursor
+
+    def vehicle_page(
+        self, limit: Optional[int] = None, cursor: Optional[str] = None, trajectories: bool = False
+    ) -> VehiclePage:
+        """One page of ``GET /v1/vehicles`` (``limit`` 1–1000, default 100 on the server);
+        ``trajectories`` adds each vehicle's current plan (``include=trajectory``)."""
+        params: JSON = {"limit": limit if limit is not None else 100}
+        if cursor is not None:
+            params["cursor"] = cursor
+        if trajectories:
+            params["include"] = "trajectory"
+        return VehiclePage.from_dict(self._request("GET", "/v1/vehicles", params=params).json())
+
+    def iter_vehicles(self, page_size: int = 100, trajectories: bool = False) -> Iterator[Vehicle]:
+        """Every vehicle, page by page (``limit`` = ``page_size``, following
+        ``next_cursor``): a vehicle registered for the whole walk comes exactly once."""
+        cursor: Optional[str] = None
+        while True:
+            page = self.vehicle_page(page_size, cursor, trajectories)
+            yield from page.items
+            if not page.next_cursor:
+                return
+            cursor = page.next_cursor
 
     def unregister(self, vehicle_id: str) -> None:
         self._request("DELETE", f"/v1/vehicles/{vehicle_id}")
@@ -117,19 +150,24 @@ class PursuitClient:
 
     # --- missions -------------------------------------------------------------
     def set_mission(self, vehicle_id: str, mission: Mission, if_match: Optional[str] = None) -> Mission:
-        """``PUT /v1/vehicles/{id}/mission``; ``if_match`` (an ``ETag``) makes the write
-        conditional: a mission changed meanwhile by someone else raises 412."""
+        """``PUT /v1/vehicles/{id}/mission``; answers the mission with its ``status``
+        (``pending``) and ``etag``. ``if_match`` (an ``ETag``, e.g. ``mission.etag`` of a
+        previous answer) makes the write conditional: a mission changed meanwhile by
+        someone else raises :class:`PreconditionFailed` (412) and nothing is written."""
         headers = {"If-Match": if_match} if if_match else {}
         r = self._request("PUT", f"/v1/vehicles/{vehicle_id}/mission", mission.to_dict(), headers=headers)
         return Mission.from_dict(r.json(), etag=r.headers.get("etag"))
 
     def mission(self, vehicle_id: str) -> Mission:
+        """``GET /v1/vehicles/{id}/mission``: the mission with ``status``, ``eta``,
+        ``history`` and ``etag``; 404 (:class:`PursuitError`) without one."""
         r = self._request("GET", f"/v1/vehicles/{vehicle_id}/mission")
         return Mission.from_dict(r.json(), etag=r.headers.get("etag"))
 
     def cancel(self, vehicle_id: str, if_match: Optional[str] = None) -> Mission:
         """Cancels the mission (``DELETE /v1/vehicles/{id}/mission``): the vehicle gets a
-        ``stopped`` plan and stays registered."""
+        ``stopped`` plan and stays registered. Answers the mission with status
+        ``cancelled``; ``if_match`` as in :meth:`set_mission`."""
         headers = {"If-Match": if_match} if if_match else {}
         r = self._request("DELETE", f"/v1/vehicles/{vehicle_id}/mission", headers=headers)
         return Mission.from_dict(r.json(), etag=r.headers.get("etag"))
@@ -139,15 +177,19 @@ class PursuitClient:
         target (or reaches its goal); ``None`` when it cannot (no mission, no estimate,
         infeasible).
 
-        The mission's ``eta`` when the server reports one; otherwise the service's own
-        optimal intercept time from the latest estimate (``POST /v1/intercept-time``),
-        with the target propagated to the estimate's time.
+        From the mission's ``status``: ``0.0`` once ``tracking`` or ``done``, ``None``
+        when ``infeasible``; else its ``eta`` when the server reports one; otherwise
+        (``pending``, or a planner that predicts no intercept) the service's own optimal
+        intercept time from the latest estimate (``POST /v1/intercept-time``), with the
+        target propagated to the estimate's time.
         """
         v = self.vehicle(vehicle_id)
         m = v.mission
         if m is None:
             return None
-        if v.estimate is None:
+        if m.status in ("tracking", "done"):
+            return 0.0
+        if m.status == "infeasible" or v.estimate is None:
             return None
         if m.eta is not None:
             # The mission's `eta` is the vehicle-clock time of the planned intercept.
@@ -251,4 +293,4 @@ class PursuitClient:
                 return
 
 
-__all__ = ["PursuitClient", "PursuitError"]
+__all__ = ["PursuitClient", "PursuitError", "PreconditionFailed"]

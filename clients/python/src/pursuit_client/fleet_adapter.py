@@ -100,12 +100,13 @@ class RobotAPI:
         return math.inf if eta is None else eta
 
     def navigation_completed(self, robot_name: str) -> bool:
-        """Whether the robot's current plan says it has arrived (``intercepted``)."""
+        """Whether the robot has arrived: its mission is ``done`` (a goal reached; the
+        service then stops the robot), or its current plan says ``intercepted``."""
         try:
             v = self.client.vehicle(robot_name)
         except Exception:
             return False
-        return v.mission is not None and v.mode in DONE_MODES
+        return v.mission is not None and (v.mission.status == "done" or v.mode in DONE_MODES)
 
     def battery_soc(self, robot_name: str) -> Optional[float]:
         """State of charge in [0, 1]; the service does not know it (``None``)."""

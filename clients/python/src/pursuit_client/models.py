@@ -183,21 +183,43 @@ class Estimate(_Flat):
     covariance: List[float] = field(default_factory=list, repr=False)
 
 
+MISSION_STATUSES = ("pending", "intercepting", "tracking", "done", "infeasible", "cancelled")
+
+
+@dataclass
+class MissionTransition(_Flat):
+    """One entry of a mission's ``history``: the ``status`` entered, the vehicle-clock
+    time ``t`` it refers to (``None`` when the vehicle was never heard), the service's
+    wall-clock time ``at`` (UNIX s) and the plan ``seq`` current then."""
+
+    status: str
+    at: float
+    seq: int = 0
+    t: Optional[float] = None
+
+
 @dataclass
 class Mission:
-    """A target to intercept and track (or a fixed goal) and the known obstacles.
+    """A target to intercept and track (or a fixed goal) and the known obstacles;
+    ``track_for`` (s, with a target) ends the mission that long after the capture.
 
-    ``status`` and ``eta`` (vehicle-clock time, s, of the planned intercept) are filled by servers
-    that report them (absent: ``None``); ``etag`` is the ``ETag`` the mission came with.
+    As the service answers it (``MissionState``): ``status`` (one of
+    :data:`MISSION_STATUSES`), ``eta`` (vehicle-clock time, s, of the current plan's
+    predicted intercept; ``None`` when it predicts none), ``revision``, ``history``
+    (:class:`MissionTransition`, oldest first) and ``etag`` (the strong ``ETag``, pass it
+    as ``if_match`` to write conditionally).
     """
 
     target: Optional[Target] = None
     goal: Optional[Point] = None
     obstacles: List[Obstacle] = field(default_factory=list)
     t: Optional[float] = None
+    track_for: Optional[float] = None
     status: Optional[str] = None
     eta: Optional[float] = None
     etag: Optional[str] = None
+    revision: Optional[int] = None
+    history: List[MissionTransition] = field(default_factory=list)
     raw: JSON = field(default_factory=dict, repr=False)
 
     def to_dict(self) -> JSON:
@@ -208,6 +230,8 @@ class Mission:
             d["goal"] = self.goal.to_dict()
         if self.t is not None:
             d["t"] = self.t
+        if self.track_for is not None:
+            d["track_for"] = self.track_for
         return d
 
     @classmethod
@@ -217,9 +241,12 @@ class Mission:
             goal=Point.from_dict(d["goal"]) if d.get("goal") else None,
             obstacles=[Obstacle.from_dict(o) for o in d.get("obstacles") or []],
             t=d.get("t"),
+            track_for=d.get("track_for"),
             status=d.get("status"),
             eta=d.get("eta"),
-            etag=etag,
+            etag=etag or d.get("etag"),
+            revision=d.get("revision"),
+            history=[MissionTransition.from_dict(h) for h in d.get("history") or []],
             raw=d,
         )
 
@@ -276,6 +303,19 @@ class Vehicle:
             mission=Mission.from_dict(d["mission"]) if d.get("mission") else None,
             raw=d,
         )
+
+
+@dataclass
+class VehiclePage:
+    """One page of ``GET /v1/vehicles`` (``limit`` / ``cursor``): its vehicles (without
+    ``plan`` unless asked for) and the cursor of the next page (``None`` on the last)."""
+
+    items: List[Vehicle]
+    next_cursor: Optional[str]
+
+    @classmethod
+    def from_dict(cls, d: JSON) -> "VehiclePage":
+        return cls(items=[Vehicle.from_dict(v) for v in d.get("items", [])], next_cursor=d.get("next_cursor"))
 
 
 @dataclass
