@@ -226,7 +226,7 @@ impl IfMatch {
             IfMatch::Any => true,
             IfMatch::Tags(tags) => current.is_some_and(|r| {
                 let want = etag_of(r);
-                tags.iter().any(|t| *t == want)
+                tags.contains(&want)
             }),
         }
     }
