@@ -251,7 +251,24 @@ pub struct ActorContext {
     /// Longest deadline of one replan (the configured solve deadline).
     pub solve_deadline: Duration,
     pub clock: Clock,
+    /// Rebuilds a vehicle's state from the store when its actor panicked (`None`: no
+    /// longer registered, or the store is closed; the actor then ends). Without it a
+    /// panicked actor ends.
+    pub restore: Option<Restore>,
 }
+
+/// Rebuilds vehicle `id`'s state from the store (a blocking read: called on the
+/// blocking pool).
+pub type Restore = Arc<dyn Fn(&str) -> Option<VehicleState> + Send + Sync>;
+
+/// Longest pause before restarting an actor that keeps panicking (the pause doubles
+/// with each restart that follows a short run, from [`RESTART_PAUSE`]).
+pub const MAX_RESTART_PAUSE: Duration = Duration::from_secs(5);
+/// Pause before the first restart of a panicked actor.
+pub const RESTART_PAUSE: Duration = Duration::from_millis(20);
+/// An actor that ran this long before panicking counts as healthy: its next restart
+/// pauses [`RESTART_PAUSE`] again.
+const HEALTHY_RUN: Duration = Duration::from_secs(10);
 
 /// A handle on one vehicle's actor.
 #[derive(Clone)]
@@ -390,7 +407,9 @@ impl Fleet {
         m
     }
 
-    /// Starts the actor of a new vehicle (replacing nothing: the caller checked).
+    /// Starts the actor of a new vehicle (replacing nothing: the caller checked). The
+    /// actor runs under a supervisor: should it panic, the vehicle keeps being served by
+    /// a fresh actor on the same handle (see [`supervise`]).
     pub fn spawn(&self, state: VehicleState) -> VehicleHandle {
         let id = state.id().to_string();
         let (cmd_tx, cmd_rx) = mpsc::channel(COMMAND_QUEUE);
@@ -405,17 +424,13 @@ impl Fleet {
         // A root span: the actor outlives the request that created it.
         let span = tracing::info_span!(parent: None, "vehicle", id = %id);
         let task = tokio::spawn(
-            Actor {
+            supervise(
                 state,
-                ctx: self.ctx.clone(),
-                view: view_tx,
-                waiters: Vec::new(),
-                observations: observations.clone(),
-                replanner: Arc::default(),
-                observed: None,
-                solve_observed: None,
-            }
-            .run(cmd_rx)
+                self.ctx.clone(),
+                Arc::new(view_tx),
+                observations,
+                cmd_rx,
+            )
             .instrument(span),
         );
         if let Some((old, old_task)) = self.lock().insert(id, (handle.clone(), task)) {
@@ -456,7 +471,7 @@ struct Waiter {
 struct Actor {
     state: VehicleState,
     ctx: Arc<ActorContext>,
-    view: watch::Sender<VehicleView>,
+    view: Arc<watch::Sender<VehicleView>>,
     waiters: Vec<Waiter>,
     observations: Arc<ObservationQueue>,
     /// The vehicle's replanner, its warm state between replans; locked by the (single)
@@ -506,6 +521,8 @@ fn replan_job(
         });
     }
     let w = guard.as_mut().expect("just set");
+    #[cfg(test)]
+    super::scheduler::test_hooks::planner(job.scene.limits.v_max);
     if job.cold {
         w.replanner.reset();
     }
@@ -520,15 +537,109 @@ fn replan_job(
         .map(Some)
 }
 
-impl Drop for Actor {
-    /// However the actor ends (stopped, or a bug), nobody waits on it forever.
+/// Closes the observation queue however the supervisor ends (stopped, or its task
+/// dropped at shutdown): nobody waits on the vehicle forever.
+struct CloseOnDrop(Arc<ObservationQueue>);
+
+impl Drop for CloseOnDrop {
     fn drop(&mut self) {
-        self.observations.close();
+        self.0.close();
+    }
+}
+
+/// A future that turns a panic while polling `F` into `Err(message)` (the inner future
+/// is then dropped, never polled again).
+struct CatchUnwind<F>(Option<std::pin::Pin<Box<F>>>);
+
+impl<F: std::future::Future> std::future::Future for CatchUnwind<F> {
+    type Output = Result<F::Output, String>;
+
+    fn poll(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Self::Output> {
+        let Some(inner) = self.0.as_mut() else {
+            return std::task::Poll::Ready(Err("polled after a panic".into()));
+        };
+        match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| inner.as_mut().poll(cx))) {
+            Ok(std::task::Poll::Pending) => std::task::Poll::Pending,
+            Ok(std::task::Poll::Ready(v)) => std::task::Poll::Ready(Ok(v)),
+            Err(panic) => {
+                self.0 = None;
+                std::task::Poll::Ready(Err(super::scheduler::panic_message(panic)))
+            }
+        }
+    }
+}
+
+/// Runs a vehicle's actor until it is stopped. When the actor panics (a bug in the
+/// estimator, the state machine or the actor itself), the vehicle keeps being served:
+/// its state is rebuilt from the store ([`ActorContext::restore`]: configuration and
+/// mission), its last plan stays current (plan numbering continues after it, so the
+/// vehicle accepts the next one), its link stays up when it was (the link timeout
+/// runs from the restart), and a fresh actor takes over the same handle and queues.
+/// Restarts are counted in `pursuit_actor_restarts_total`. A vehicle whose actor keeps
+/// panicking is restarted after a pause that doubles up to [`MAX_RESTART_PAUSE`].
+/// The observation (or command) being handled when the actor panicked is answered
+/// `503 unavailable`; the waiting callers likewise.
+async fn supervise(
+    mut state: VehicleState,
+    ctx: Arc<ActorContext>,
+    view: Arc<watch::Sender<VehicleView>>,
+    observations: Arc<ObservationQueue>,
+    mut commands: mpsc::Receiver<Command>,
+) {
+    let _close = CloseOnDrop(observations.clone());
+    let mut pause = RESTART_PAUSE;
+    loop {
+        let started = Instant::now();
+        let actor = Actor {
+            state,
+            ctx: ctx.clone(),
+            view: view.clone(),
+            waiters: Vec::new(),
+            observations: observations.clone(),
+            replanner: Arc::default(),
+            observed: None,
+            solve_observed: None,
+        };
+        let panic = match CatchUnwind(Some(Box::pin(actor.run(&mut commands)))).await {
+            Ok(()) => return,
+            Err(panic) => panic,
+        };
+        let last = view.borrow().clone();
+        ctx.telemetry.actor_restart();
+        tracing::error!(panic = %panic, "vehicle actor panicked; restarting it from the store");
+        if started.elapsed() >= HEALTHY_RUN {
+            pause = RESTART_PAUSE;
+        }
+        tokio::time::sleep(pause).await;
+        pause = (pause * 2).min(MAX_RESTART_PAUSE);
+        let Some(restore) = ctx.restore.clone() else {
+            return;
+        };
+        let id = last.id.clone();
+        let restored = tokio::task::spawn_blocking(move || restore(&id))
+            .await
+            .ok()
+            .flatten();
+        let Some(mut fresh) = restored else {
+            tracing::warn!("vehicle not restarted: no longer in the store");
+            return;
+        };
+        if let Some(plan) = last.plan {
+            fresh.resume_plan(plan);
+        }
+        if last.link == super::vehicle_state::Link::Up.as_str() {
+            fresh.link_up(ctx.clock.now());
+        }
+        view.send_replace(view_of(&fresh));
+        state = fresh;
     }
 }
 
 impl Actor {
-    async fn run(mut self, mut commands: mpsc::Receiver<Command>) {
+    async fn run(mut self, commands: &mut mpsc::Receiver<Command>) {
         let obs = self.observations.clone();
         let (solved_tx, mut solved_rx) =
             mpsc::channel::<(Box<PlanJob>, Result<Replan, SolveFailure>)>(2);
@@ -620,6 +731,8 @@ impl Actor {
         p: PendingObservation,
         solved_tx: &mpsc::Sender<(Box<PlanJob>, Result<Replan, SolveFailure>)>,
     ) {
+        #[cfg(test)]
+        super::scheduler::test_hooks::actor(p.obs.t);
         match self.state.observe(&p.obs, self.ctx.clock.now()) {
             Err(e) => {
                 self.ctx.telemetry.observation("rejected");

@@ -165,6 +165,7 @@ impl Service {
             config.limits.max_vehicles,
             telemetry.clone(),
         );
+        let store = Arc::new(store);
         let fleet = Fleet::new(ActorContext {
             outputs: outputs.clone(),
             outbox: outbox.clone(),
@@ -172,6 +173,7 @@ impl Service {
             replans: replans.clone(),
             solve_deadline: config.limits.solve_deadline,
             clock: Clock::default(),
+            restore: Some(restore_from(&store, &config)),
         });
         let mut restored_count = 0;
         for (id, vc, mission) in restored.vehicles {
@@ -205,7 +207,7 @@ impl Service {
         );
         Ok(Service {
             inner: Arc::new(Inner {
-                store: RwLock::new(Some(Arc::new(store))),
+                store: RwLock::new(Some(store)),
                 fleet,
                 solver,
                 replans,
@@ -327,6 +329,8 @@ impl Service {
             .inner
             .solver
             .solve(kind.as_str(), "request", move || {
+                #[cfg(test)]
+                super::scheduler::test_hooks::planner(scene.limits.v_max);
                 crate::plan::plan_scene(kind, &scene)
             })
             .await
@@ -359,6 +363,8 @@ impl Service {
             .inner
             .solver
             .solve("intercept-time", "request", move || {
+                #[cfg(test)]
+                super::scheduler::test_hooks::planner(req.limits.v_max);
                 crate::plan::intercept::intercept_time(&req)
             })
             .await
@@ -689,6 +695,18 @@ impl Service {
             tracing::warn!("database still in use at shutdown");
         }
     }
+}
+
+/// How a panicked vehicle actor gets its state back: the vehicle's configuration and
+/// mission as stored (a weak reference: the store still closes at shutdown).
+fn restore_from(store: &Arc<Store>, config: &ServiceConfig) -> super::fleet::Restore {
+    let store = Arc::downgrade(store);
+    let (defaults, limits) = (config.vehicles.clone(), config.limits.clone());
+    Arc::new(move |id: &str| {
+        let restored = store.upgrade()?.load(&limits).ok()?;
+        let (_, vc, mission) = restored.vehicles.into_iter().find(|(v, _, _)| v == id)?;
+        VehicleState::new(id, vc, mission, &defaults, &limits).ok()
+    })
 }
 
 /// Compares the SHA-256 digests of `a` and `b` in constant time (`subtle`): neither the

@@ -17,6 +17,8 @@
 
 pub mod config;
 pub mod events;
+#[cfg(test)]
+mod fault_tests;
 pub mod fleet;
 pub mod handler;
 pub mod http;

@@ -379,7 +379,8 @@ enum Outcome<T> {
     Expired(Duration),
 }
 
-fn panic_message(p: Box<dyn std::any::Any + Send>) -> String {
+/// The message of a caught panic.
+pub(crate) fn panic_message(p: Box<dyn std::any::Any + Send>) -> String {
     p.downcast_ref::<&str>()
         .map(|s| s.to_string())
         .or_else(|| p.downcast_ref::<String>().cloned())
@@ -518,6 +519,32 @@ fn worker(shared: &Arc<ReplanShared>) {
                 spawn_worker_thread(shared);
                 return;
             }
+        }
+    }
+}
+
+/// Fault injection for the service's own tests, compiled only under `cfg(test)` (never
+/// in the product): inputs no real request uses make a planner or a vehicle actor
+/// panic, so the recovery paths are tested with real panics through the real
+/// transports.
+#[cfg(test)]
+pub(crate) mod test_hooks {
+    /// A solve whose `limits.v_max` is exactly this (m/s) panics in the planner.
+    pub const PANIC_V_MAX: f64 = 3.125_098_7;
+    /// An observation with exactly this `t` (s) makes the vehicle's actor panic.
+    pub const PANIC_T: f64 = 31_337.062_5;
+
+    /// Panics for [`PANIC_V_MAX`].
+    pub fn planner(v_max: f64) {
+        if v_max == PANIC_V_MAX {
+            panic!("injected planner panic (test hook)");
+        }
+    }
+
+    /// Panics for [`PANIC_T`].
+    pub fn actor(t: f64) {
+        if t == PANIC_T {
+            panic!("injected actor panic (test hook)");
         }
     }
 }

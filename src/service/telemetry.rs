@@ -16,6 +16,7 @@
 //! | `pursuit_link_losses_total` | counter | `cause` (`liveliness`, `timeout`) |
 //! | `pursuit_observations_total` | counter | `outcome` (`accepted`, `rejected`, `dropped`) |
 //! | `pursuit_store_skipped_entries` | gauge | |
+//! | `pursuit_actor_restarts_total` | counter | none (vehicle actors restarted after a panic) |
 //! | `pursuit_replan_stage_seconds` | histogram | `stage`: where a replan's time goes — `queue` (waiting for a replan worker: scheduling), `solve` (the planner), `serialize` (plan → JSON), `publish` (waiting for and doing the Zenoh put), `total` (observation received → plan put) |
 //!
 //! Label values are bounded: `method` is one of [`HTTP_METHODS`] or `other`, `route`
@@ -101,6 +102,11 @@ impl Telemetry {
 
     fn with<T>(&self, f: impl FnOnce() -> T) -> T {
         metrics::with_local_recorder(&self.recorder, f)
+    }
+
+    /// A vehicle actor panicked and was restarted.
+    pub fn actor_restart(&self) {
+        self.with(|| metrics::counter!("pursuit_actor_restarts_total").increment(1));
     }
 
     /// Drains the histograms into their buckets (the recorder's upkeep).

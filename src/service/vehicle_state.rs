@@ -449,6 +449,16 @@ impl VehicleState {
             .unwrap_or(self.fallback_period)
     }
 
+    /// Makes `plan` (this vehicle's last published plan) current again, for a state
+    /// rebuilt after its actor failed: the vehicle goes on executing it, and the next
+    /// plan is numbered after it (the vehicle ignores a `seq` it has seen). Ignored for
+    /// another vehicle's plan or one older than the current one.
+    pub fn resume_plan(&mut self, plan: Plan) {
+        if plan.vehicle == self.id && plan.seq > self.plan.seq {
+            self.plan = plan;
+        }
+    }
+
     /// Drops the warm start and any in-flight result: the next plan is a cold start.
     fn cold_start(&mut self) {
         self.warm = false;

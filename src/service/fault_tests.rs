@@ -1,0 +1,377 @@
+//! Recovery from real panics, through the whole of `pursuit serve` (HTTP, Zenoh on
+//! loopback, a database): a planner panic is a `503 solver-failed` problem on HTTP and
+//! on the queryables, a panicking replan leaves the vehicle served, and a vehicle actor
+//! that panics is restarted from the store with its plan numbering continued. The
+//! panics come from the `cfg(test)`-only hooks of [`super::scheduler::test_hooks`].
+
+use super::config::Settings;
+use super::scheduler::test_hooks::{PANIC_T, PANIC_V_MAX};
+use super::server::serve_on;
+use super::zenoh::{free_loopback_port, Keys, ZenohSettings};
+use super::ServiceConfig;
+use crate::wire::Plan;
+use serde_json::{json, Value};
+use std::time::Duration;
+
+const WAIT: Duration = Duration::from_secs(30);
+
+struct Serve {
+    base: String,
+    client: reqwest::Client,
+    site: zenoh::Session,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    task: tokio::task::JoinHandle<anyhow::Result<()>>,
+    _dir: tempfile::TempDir,
+}
+
+impl Serve {
+    /// `pursuit serve` on a fresh database, connected to a Zenoh session of the test
+    /// (listening on a free loopback port).
+    async fn start() -> Self {
+        let dir = tempfile::tempdir().unwrap();
+        let port = free_loopback_port().unwrap();
+        let site = ZenohSettings::loopback_listener(port).open().await.unwrap();
+        let settings = Settings {
+            http: "127.0.0.1:0".parse().unwrap(),
+            service: ServiceConfig::with_db(dir.path().join("faults.redb")),
+            zenoh: ZenohSettings::loopback_connector(port),
+        };
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let base = format!("http://{}", listener.local_addr().unwrap());
+        let (stop, rx) = tokio::sync::oneshot::channel::<()>();
+        let task = tokio::spawn(serve_on(listener, settings, async move {
+            let _ = rx.await;
+        }));
+        let serve = Self {
+            base,
+            client: reqwest::Client::new(),
+            site,
+            stop: Some(stop),
+            task,
+            _dir: dir,
+        };
+        // Until the service's queryables are reachable over the site session.
+        let key = Keys::new("pursuit").plan_query();
+        let started = tokio::time::Instant::now();
+        loop {
+            let replies = serve.site.get(&key).payload("{}").await.unwrap();
+            if tokio::time::timeout(WAIT, replies.recv_async())
+                .await
+                .is_ok_and(|r| r.is_ok())
+            {
+                break;
+            }
+            assert!(
+                started.elapsed() < WAIT,
+                "the service's queryables never came up"
+            );
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        serve
+    }
+
+    async fn send(
+        &self,
+        method: reqwest::Method,
+        path: &str,
+        body: Option<&Value>,
+    ) -> (u16, Value) {
+        let mut req = self.client.request(method, format!("{}{path}", self.base));
+        if let Some(b) = body {
+            req = req.json(b);
+        }
+        let resp = req.send().await.unwrap();
+        let status = resp.status().as_u16();
+        let ct = resp
+            .headers()
+            .get("content-type")
+            .map(|v| v.to_str().unwrap().to_string());
+        let text = resp.text().await.unwrap();
+        if status >= 400 {
+            assert_eq!(ct.as_deref(), Some("application/problem+json"), "{text}");
+        }
+        (status, serde_json::from_str(&text).unwrap_or(Value::Null))
+    }
+
+    async fn metrics(&self) -> String {
+        self.client
+            .get(format!("{}/metrics", self.base))
+            .send()
+            .await
+            .unwrap()
+            .text()
+            .await
+            .unwrap()
+    }
+
+    async fn stop(mut self) {
+        let _ = self.stop.take().unwrap().send(());
+        self.task.await.unwrap().expect("serve ends cleanly");
+        self.site.close().await.unwrap();
+    }
+}
+
+fn observation(t: f64, x: f64) -> Value {
+    json!({"t": t, "odometry": {"v": 0.0, "omega": 0.0},
+           "pose": {"x": x, "y": 0.0, "theta": 0.0}})
+}
+
+fn vehicle(v_max: f64) -> Value {
+    json!({"limits": {"v_max": v_max, "omega_max": 2}, "planner": "pure-pursuit",
+           "update_period": 0.1, "link_timeout": 5.0})
+}
+
+/// A target running away: no intercept while the test runs.
+fn mission() -> Value {
+    json!({"target": {"x": 6, "y": 1, "vx": 0.8, "vy": 0}, "obstacles": []})
+}
+
+/// Answers of a Zenoh query: the reply JSON or the error reply's problem JSON.
+async fn query(session: &zenoh::Session, key: &str, body: &Value) -> Result<Value, Value> {
+    let replies = session
+        .get(key)
+        .payload(body.to_string())
+        .timeout(WAIT)
+        .await
+        .unwrap();
+    let reply = tokio::time::timeout(WAIT, replies.recv_async())
+        .await
+        .expect("query timed out")
+        .expect("no reply");
+    match reply.result() {
+        Ok(s) => Ok(serde_json::from_slice(&s.payload().to_bytes()).unwrap()),
+        Err(e) => Err(serde_json::from_slice(&e.payload().to_bytes()).unwrap()),
+    }
+}
+
+fn counter(metrics: &str, name: &str) -> f64 {
+    metrics
+        .lines()
+        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
+        .unwrap_or(0.0)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn planner_panics_are_503_solver_failed_on_http_and_zenoh() {
+    let s = Serve::start().await;
+    let keys = Keys::new("pursuit");
+    let plan = json!({"pursuer": {"x": 0, "y": 0, "theta": 0},
+        "limits": {"v_max": PANIC_V_MAX, "omega_max": 2},
+        "target": {"x": 3, "y": 1, "vx": 0, "vy": 0.2}, "planner": "pure-pursuit"});
+    let intercept = json!({"pursuer": {"x": 0, "y": 0, "theta": 0},
+        "limits": {"v_max": PANIC_V_MAX, "omega_max": 2},
+        "target": {"x": 2, "y": 0, "vx": 0, "vy": 0}});
+    for (path, key, body) in [
+        ("/v1/plan", keys.plan_query(), &plan),
+        ("/v1/intercept-time", keys.intercept_query(), &intercept),
+    ] {
+        let (status, problem) = s.send(reqwest::Method::POST, path, Some(body)).await;
+        assert_eq!(status, 503, "{path}: {problem}");
+        assert_eq!(problem["code"], "solver-failed", "{problem}");
+        assert!(problem["detail"]
+            .as_str()
+            .unwrap()
+            .contains("injected planner panic"));
+        let over_zenoh = query(&s.site, &key, body).await.unwrap_err();
+        assert_eq!(over_zenoh["status"], 503, "{over_zenoh}");
+        assert_eq!(over_zenoh["code"], "solver-failed");
+        // The service goes on solving: the same request without the panic.
+        let mut fine = body.clone();
+        fine["limits"]["v_max"] = json!(1.0);
+        let (status, answer) = s.send(reqwest::Method::POST, path, Some(&fine)).await;
+        assert_eq!(status, 200, "{answer}");
+        query(&s.site, &key, &fine)
+            .await
+            .expect("an answer over Zenoh");
+    }
+    s.stop().await;
+}
+
+/// Posts observations of a vehicle at rest from `t` on, one per 0.1 s of vehicle time
+/// (and of wall time), until `done` holds for the answer's plan; the last `t` and plan.
+async fn observe_until(
+    s: &Serve,
+    id: &str,
+    mut t: f64,
+    done: impl Fn(&Value) -> bool,
+) -> (f64, Value) {
+    let path = format!("/v1/vehicles/{id}/observations");
+    let started = tokio::time::Instant::now();
+    loop {
+        assert!(started.elapsed() < WAIT, "timed out waiting at t = {t}");
+        let (status, reply) = s
+            .send(reqwest::Method::POST, &path, Some(&observation(t, 0.0)))
+            .await;
+        assert_eq!(status, 200, "{reply}");
+        if done(&reply["plan"]) {
+            return (t, reply["plan"].clone());
+        }
+        t += 0.1;
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_panicking_replan_or_actor_leaves_the_vehicle_served_over_http() {
+    let s = Serve::start().await;
+    use reqwest::Method;
+    // Replans panic for this vehicle: it is still answered, its failure shown, and a
+    // working configuration brings plans.
+    assert_eq!(
+        s.send(Method::PUT, "/v1/vehicles/r2", Some(&vehicle(PANIC_V_MAX)))
+            .await
+            .0,
+        201
+    );
+    assert_eq!(
+        s.send(Method::PUT, "/v1/vehicles/r2/mission", Some(&mission()))
+            .await
+            .0,
+        200
+    );
+    let mut t = 0.0;
+    for _ in 0..5 {
+        let (status, _) = s
+            .send(
+                Method::POST,
+                "/v1/vehicles/r2/observations",
+                Some(&observation(t, 0.0)),
+            )
+            .await;
+        assert_eq!(status, 200);
+        t += 0.1;
+    }
+    let (_, view) = s.send(Method::GET, "/v1/vehicles/r2", None).await;
+    let failure = view["last_failure"].as_str().unwrap_or_default();
+    assert!(failure.contains("injected planner panic"), "{view}");
+    assert!(view.get("plan").is_none(), "{view}");
+    assert!(s.metrics().await.contains("outcome=\"internal\""));
+    assert_eq!(
+        s.send(Method::PUT, "/v1/vehicles/r2", Some(&vehicle(1.0)))
+            .await
+            .0,
+        200
+    );
+    let (_, plan) = observe_until(&s, "r2", t, |p| p["mode"] == "tracking").await;
+    assert!(plan["seq"].as_u64().unwrap() >= 1);
+
+    // The actor of r1 panics on one observation: that one is answered 503, the next
+    // ones are served by a restarted actor, with its mission from the store and a plan
+    // numbered after the last one.
+    assert_eq!(
+        s.send(Method::PUT, "/v1/vehicles/r1", Some(&vehicle(1.0)))
+            .await
+            .0,
+        201
+    );
+    assert_eq!(
+        s.send(Method::PUT, "/v1/vehicles/r1/mission", Some(&mission()))
+            .await
+            .0,
+        200
+    );
+    let (t, before) = observe_until(&s, "r1", 0.0, |p| p["mode"] == "tracking").await;
+    let seq = before["seq"].as_u64().unwrap();
+    let (status, problem) = s
+        .send(
+            Method::POST,
+            "/v1/vehicles/r1/observations",
+            Some(&observation(PANIC_T, 0.0)),
+        )
+        .await;
+    assert_eq!(
+        (status, problem["code"].as_str()),
+        (503, Some("unavailable"))
+    );
+    let (_, after) = observe_until(&s, "r1", t + 0.1, |p| {
+        p["seq"].as_u64().is_some_and(|k| k > seq) && p["mode"] == "tracking"
+    })
+    .await;
+    assert!(after["t0"].as_f64().unwrap() > before["t0"].as_f64().unwrap());
+    let (status, view) = s.send(Method::GET, "/v1/vehicles/r1", None).await;
+    assert_eq!(status, 200);
+    assert_eq!(view["mission"]["target"]["vx"], 0.8, "{view}");
+    assert_eq!(view["link"], "up");
+    let metrics = s.metrics().await;
+    assert_eq!(
+        counter(&metrics, "pursuit_actor_restarts_total"),
+        1.0,
+        "{metrics}"
+    );
+    // The other vehicle was not touched.
+    let (_, r2) = s.send(Method::GET, "/v1/vehicles/r2", None).await;
+    assert_eq!(r2["mode"], "tracking");
+    s.stop().await;
+}
+
+/// Puts observations at 10 Hz (vehicle time from `t`) until a plan satisfying `done`
+/// arrives on `plans`.
+async fn zenoh_until(
+    publisher: &zenoh::pubsub::Publisher<'_>,
+    plans: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    t: &mut f64,
+    done: impl Fn(&Plan) -> bool,
+) -> Plan {
+    let started = tokio::time::Instant::now();
+    loop {
+        assert!(started.elapsed() < WAIT, "timed out at t = {t}");
+        publisher
+            .put(observation(*t, 0.0).to_string())
+            .await
+            .unwrap();
+        *t += 0.1;
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        while let Ok(Some(sample)) = plans.try_recv() {
+            let p: Plan = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+            if done(&p) {
+                return p;
+            }
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_panicking_actor_is_restarted_for_a_vehicle_on_zenoh() {
+    let s = Serve::start().await;
+    let keys = Keys::new("pursuit");
+    let plans = s.site.declare_subscriber(keys.plan("z1")).await.unwrap();
+    assert_eq!(
+        s.send(reqwest::Method::PUT, "/v1/vehicles/z1", Some(&vehicle(1.0)))
+            .await
+            .0,
+        201
+    );
+    assert_eq!(
+        s.send(
+            reqwest::Method::PUT,
+            "/v1/vehicles/z1/mission",
+            Some(&mission())
+        )
+        .await
+        .0,
+        200
+    );
+    let publisher = s
+        .site
+        .declare_publisher(keys.observations("z1"))
+        .await
+        .unwrap();
+    let mut t = 0.0;
+    let before = zenoh_until(&publisher, &plans, &mut t, |p| p.mode == "tracking").await;
+    publisher
+        .put(observation(PANIC_T, 0.0).to_string())
+        .await
+        .unwrap();
+    let after = zenoh_until(&publisher, &plans, &mut t, |p| {
+        p.seq > before.seq && p.mode == "tracking"
+    })
+    .await;
+    assert!(after.t0 > before.t0);
+    let metrics = s.metrics().await;
+    assert_eq!(
+        counter(&metrics, "pursuit_actor_restarts_total"),
+        1.0,
+        "{metrics}"
+    );
+    s.stop().await;
+}
