@@ -255,13 +255,9 @@ pub fn plan(scene: &Scene, law: Law) -> Result<PlanOutcome, ValidationError> {
     let time_limit = scene
         .options
         .f64_in("time_limit", DEFAULT_TIME_LIMIT, 1e-6, 3600.0)?;
-    scene.options.steps_within(
-        "dt",
-        dt,
-        "time_limit",
-        time_limit,
-        crate::plan::options::MAX_TRAJECTORY_POINTS,
-    )?;
+    scene
+        .options
+        .steps_within("dt", dt, "time_limit", time_limit, scene.budget.max_points)?;
     let run = simulate(
         law,
         n,

@@ -14,6 +14,7 @@
 //!   closed loop ([`replan::closed_loop`]) that drives them.
 
 pub mod barrier;
+pub mod budget;
 pub mod decoupled;
 pub mod guidance;
 pub mod intercept;
@@ -21,6 +22,7 @@ pub mod options;
 pub mod potential;
 pub mod replan;
 
+pub use budget::{Budget, Cancel};
 pub use options::Options;
 
 use crate::error::{non_negative, ValidationError};
@@ -146,6 +148,9 @@ pub struct Scene {
     pub options: Options,
     /// Interception radius (m), `options.capture_radius`.
     pub capture_radius: f64,
+    /// The work limits of the solve (most points, cancellation); the default from
+    /// [`Scene::from_request`]: [`options::MAX_TRAJECTORY_POINTS`], never cancelled.
+    pub budget: Budget,
 }
 
 impl Scene {
@@ -201,6 +206,7 @@ impl Scene {
             weights,
             options,
             capture_radius,
+            budget: Budget::default(),
         })
     }
 

@@ -35,6 +35,10 @@ pub const DEFAULT_LINK_TIMEOUT: f64 = 0.5;
 pub const DEFAULT_FALLBACK_UPDATE_PERIOD: f64 = 0.1;
 /// Default most vehicles one instance serves (registered, restored or self-registered).
 pub const DEFAULT_MAX_VEHICLES: usize = 4096;
+/// Smallest `--max-points`.
+pub const MIN_MAX_POINTS: usize = 100;
+/// Largest `--max-points` (the planners' own bound).
+pub use crate::plan::options::MAX_TRAJECTORY_POINTS;
 /// Largest `--max-vehicles`.
 pub const MAX_VEHICLES: usize = 100_000;
 
@@ -75,7 +79,13 @@ pub struct ServeArgs {
     /// Longest `horizon` (and `options.horizon`) a request may ask for, s [default: 600].
     #[arg(long, value_name = "SECONDS", env = "PURSUIT_MAX_HORIZON")]
     pub max_horizon: Option<f64>,
-    /// Per-request solve deadline, s [default: 10].
+    /// Most simulation steps / trajectory points one solve may ask for
+    /// (`options.time_limit / options.dt` and the like, every planner); more are
+    /// refused 422 naming the option [default: 50000, also the maximum; at least 100].
+    #[arg(long, value_name = "N", env = "PURSUIT_MAX_POINTS")]
+    pub max_points: Option<usize>,
+    /// Per-request solve deadline, s [default: 10]. A one-shot solve still running
+    /// then is answered 504 and told to stop (the planners check between iterations).
     #[arg(long, value_name = "SECONDS", env = "PURSUIT_SOLVE_DEADLINE")]
     pub solve_deadline: Option<f64>,
     /// Most one-shot solves (`/v1/plan`, `/v1/intercept-time`) running at once; more
@@ -117,6 +127,7 @@ pub struct ServeArgs {
 /// max_body_bytes = 1048576
 /// max_obstacles = 256
 /// max_horizon = 600.0          # s
+/// max_points = 50000           # steps / trajectory points per solve
 /// solve_deadline = 10.0        # s
 /// max_concurrent_solves = 2
 /// replan_workers = 2
@@ -162,6 +173,7 @@ pub struct FileLimits {
     pub max_body_bytes: Option<usize>,
     pub max_obstacles: Option<usize>,
     pub max_horizon: Option<f64>,
+    pub max_points: Option<usize>,
     pub solve_deadline: Option<f64>,
     pub max_concurrent_solves: Option<usize>,
     pub replan_workers: Option<usize>,
@@ -189,6 +201,10 @@ pub struct RequestLimits {
     pub max_obstacles: usize,
     /// Longest `horizon` / `options.horizon` (s); longer → 422 `invalid-field`.
     pub max_horizon: f64,
+    /// Most simulation steps / trajectory points of one solve (`time_limit / dt` and
+    /// the like, every planner), at most [`MAX_TRAJECTORY_POINTS`]; more → 422
+    /// `invalid-field` naming the option.
+    pub max_points: usize,
     /// Deadline of one solve; later → 504 `deadline-exceeded`.
     pub solve_deadline: Duration,
     /// One-shot solves running at once; more → 503 `overloaded` with `Retry-After`.
@@ -207,6 +223,7 @@ impl Default for RequestLimits {
             max_body_bytes: DEFAULT_MAX_BODY_BYTES,
             max_obstacles: crate::plan::MAX_OBSTACLES,
             max_horizon: DEFAULT_MAX_HORIZON,
+            max_points: MAX_TRAJECTORY_POINTS,
             solve_deadline: Duration::from_secs_f64(DEFAULT_SOLVE_DEADLINE),
             max_concurrent_solves: default_concurrency(),
             replan_workers: default_concurrency(),
@@ -350,6 +367,12 @@ impl ServeArgs {
             0.1,
             1e6,
         )?;
+        let max_points = self.max_points.or(fl.max_points).unwrap_or(d.max_points);
+        if !(MIN_MAX_POINTS..=MAX_TRAJECTORY_POINTS).contains(&max_points) {
+            anyhow::bail!(
+                "max_points must lie in [{MIN_MAX_POINTS}, {MAX_TRAJECTORY_POINTS}], got {max_points}"
+            );
+        }
         let deadline = check_seconds(
             "solve_deadline",
             self.solve_deadline
@@ -383,6 +406,7 @@ impl ServeArgs {
             max_body_bytes,
             max_obstacles,
             max_horizon,
+            max_points,
             solve_deadline: Duration::from_secs_f64(deadline),
             max_concurrent_solves,
             replan_workers,
@@ -576,5 +600,32 @@ mod tests {
         };
         assert!(bad.merge(FileConfig::default()).is_err());
         assert!(toml::from_str::<FileConfig>("htp = 1").is_err());
+    }
+
+    #[test]
+    fn max_points_from_flag_or_file_within_its_range() {
+        let d = ServeArgs::default().merge(FileConfig::default()).unwrap();
+        assert_eq!(d.service.limits.max_points, MAX_TRAJECTORY_POINTS);
+        let cli = Cli::try_parse_from(["x", "--max-points", "2000"]).unwrap();
+        let file: FileConfig = toml::from_str("[limits]\nmax_points = 900").unwrap();
+        assert_eq!(
+            cli.serve
+                .merge(file.clone())
+                .unwrap()
+                .service
+                .limits
+                .max_points,
+            2000
+        );
+        let s = ServeArgs::default().merge(file).unwrap();
+        assert_eq!(s.service.limits.max_points, 900);
+        for bad in [0, MIN_MAX_POINTS - 1, MAX_TRAJECTORY_POINTS + 1] {
+            let args = ServeArgs {
+                max_points: Some(bad),
+                ..ServeArgs::default()
+            };
+            let e = args.merge(FileConfig::default()).unwrap_err();
+            assert!(e.to_string().contains("max_points"), "{e}");
+        }
     }
 }

@@ -184,6 +184,16 @@ async fn planner_panics_are_503_solver_failed_on_http_and_zenoh() {
             .await
             .expect("an answer over Zenoh");
     }
+    // The request (a 164–280 MB answer before the step limit): refused alike on
+    // both transports, naming the option.
+    let huge = json!({"pursuer": {"x": 0, "y": 0, "theta": 0},
+        "limits": {"v_max": 1, "omega_max": 2}, "target": {"x": 5, "y": 0, "vx": 3, "vy": 0},
+        "planner": "pure-pursuit", "options": {"dt": 0.0001, "time_limit": 3600}});
+    let (status, over_http) = s.send(reqwest::Method::POST, "/v1/plan", Some(&huge)).await;
+    assert_eq!(status, 422);
+    assert_eq!(over_http["field"], "options.time_limit", "{over_http}");
+    let over_zenoh = query(&s.site, &keys.plan_query(), &huge).await.unwrap_err();
+    assert_eq!(over_zenoh, over_http);
     s.stop().await;
 }
 

@@ -29,7 +29,7 @@ use super::vehicle_state::{
     validate_id, validate_obstacles, Mission, VehicleConfig, VehicleConfigMsg, VehicleState,
 };
 use crate::error::ValidationError;
-use crate::plan::{PlannerKind, Scene};
+use crate::plan::{Budget, PlannerKind, Scene};
 use crate::wire::{self, InterceptRequest, Observation, PlanRequest, Problem};
 use serde_json::Value;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -325,12 +325,17 @@ impl Service {
         )?;
         let kind: PlannerKind = req.planner.parse().map_err(validation)?;
         let scene = Scene::from_request(&req).map_err(validation)?;
+        let max_points = limits.max_points;
         let answer = self
             .inner
             .solver
-            .solve(kind.as_str(), "request", move || {
+            .solve_cancellable(kind.as_str(), "request", move |cancel| {
                 #[cfg(test)]
                 super::scheduler::test_hooks::planner(scene.limits.v_max);
+                let scene = Scene {
+                    budget: Budget::new(max_points, cancel),
+                    ..scene
+                };
                 crate::plan::plan_scene(kind, &scene)
             })
             .await
@@ -359,13 +364,15 @@ impl Service {
         req.target
             .validate()
             .map_err(|e| validation(e.within("target")))?;
+        let max_points = limits.max_points;
         let answer = self
             .inner
             .solver
-            .solve("intercept-time", "request", move || {
+            .solve_cancellable("intercept-time", "request", move |cancel| {
                 #[cfg(test)]
                 super::scheduler::test_hooks::planner(req.limits.v_max);
-                crate::plan::intercept::intercept_time(&req)
+                let budget = Budget::new(max_points, cancel);
+                crate::plan::intercept::intercept_time_within(&req, &budget)
             })
             .await
             .map_err(|f| solve_problem(&f, limits.solve_deadline))?;

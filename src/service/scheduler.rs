@@ -7,6 +7,7 @@
 use super::telemetry::Telemetry;
 use super::vehicle_state::SolveFailure;
 use crate::error::ValidationError;
+use crate::plan::Cancel;
 use crate::wire::Problem;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -43,6 +44,28 @@ impl SolvePool {
         F: FnOnce() -> Result<T, ValidationError> + Send + 'static,
         T: Send + 'static,
     {
+        self.solve_cancellable(planner, source, move |_| f()).await
+    }
+
+    /// [`Self::solve`] of a solve that stops early when its [`Cancel`] flag is raised:
+    /// the pool raises it at the deadline, so the solve does not compute on (holding
+    /// its slot and a core) after its caller was answered `504`.
+    ///
+    /// # Errors
+    /// As [`Self::solve`].
+    pub async fn solve_cancellable<T, F>(
+        &self,
+        planner: &str,
+        source: &str,
+        f: F,
+    ) -> Result<T, SolveFailure>
+    where
+        F: FnOnce(Cancel) -> Result<T, ValidationError> + Send + 'static,
+        T: Send + 'static,
+    {
+        let cancel = Cancel::new();
+        let solve_cancel = cancel.clone();
+        let f = move || f(solve_cancel);
         let tel = &self.telemetry;
         let Ok(permit) = self.permits.clone().try_acquire_owned() else {
             tel.solve(planner, source, "overloaded", None);
@@ -86,6 +109,7 @@ impl SolvePool {
                 Err(SolveFailure::DeadlineExceeded)
             }
             Err(_) => {
+                cancel.cancel();
                 tel.solve(planner, source, "deadline-exceeded", None);
                 Err(SolveFailure::DeadlineExceeded)
             }

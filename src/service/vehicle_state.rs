@@ -342,6 +342,8 @@ pub struct VehicleState {
     camera_period: Option<f64>,
     fallback_period: f64,
     max_obstacles: usize,
+    /// Most trajectory points of one replan (`RequestLimits::max_points`).
+    max_points: usize,
     last_failure: Option<String>,
 }
 
@@ -391,6 +393,7 @@ impl VehicleState {
             camera_period: None,
             fallback_period: defaults.fallback_update_period,
             max_obstacles: limits.max_obstacles,
+            max_points: limits.max_points,
             last_failure: None,
         })
     }
@@ -681,7 +684,8 @@ impl VehicleState {
             options: Some(options),
         };
         let kind: PlannerKind = req.planner.parse()?;
-        let scene = Scene::from_request(&req)?;
+        let mut scene = Scene::from_request(&req)?;
+        scene.budget.max_points = self.max_points;
         Ok(PlanJob {
             epoch: self.epoch,
             t0,

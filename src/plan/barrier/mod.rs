@@ -95,7 +95,7 @@ impl BarrierSettings {
             update_period,
             "time_limit",
             time_limit,
-            MAX_STEPS,
+            MAX_STEPS.min(scene.budget.max_points),
         )?;
         let objective = match o.choice("speed_barrier", "box", &["box", "log"])? {
             "log" => Objective::LogSpeed,

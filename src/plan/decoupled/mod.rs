@@ -125,7 +125,8 @@ impl DecoupledSettings {
         let o = &scene.options;
         let dt = o.f64_in("step", 0.02, 1e-3, 0.5)?;
         let time_limit = o.f64_in("time_limit", 60.0, 0.01, 3600.0)?;
-        o.steps_within("step", dt, "time_limit", time_limit, MAX_STEPS)?;
+        let max_steps = MAX_STEPS.min(scene.budget.max_points / 4).max(1);
+        o.steps_within("step", dt, "time_limit", time_limit, max_steps)?;
         let n = scene.obstacles.len();
         Ok(Self {
             dt,

@@ -79,7 +79,7 @@ pub fn arc(x: &[f64; 3], v: f64, w: f64, dt: f64) -> Arc {
 }
 
 /// Settings of the direct solver.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct DirectSettings {
     pub max_iterations: usize,
     /// Constraint tolerance (scaled units).
@@ -87,6 +87,8 @@ pub struct DirectSettings {
     /// Initial trust radius (scaled units); `None`: 0.5 cold, 0.05 with warm
     /// multipliers.
     pub initial_radius: Option<f64>,
+    /// Raised past the caller's deadline: the SQP stops after its current iteration.
+    pub cancel: crate::plan::Cancel,
 }
 
 /// The SQP's stopping rule, once the iterate is feasible and the QP step is tiny
@@ -897,7 +899,7 @@ pub fn solve(
     let mut ws_step = QpWorkspace::default();
     let mut ws_soc = QpWorkspace::default();
 
-    while iterations < set.max_iterations {
+    while iterations < set.max_iterations && !set.cancel.is_cancelled() {
         iterations += 1;
         if need_model {
             prob.gradient(&z, &mut g);
@@ -1113,6 +1115,7 @@ mod tests {
             max_iterations: 4,
             tolerance: 1e-8,
             initial_radius: Some(1e-13),
+            cancel: Default::default(),
         };
         let r = solve(&sc, &g, tb, &stalled, None);
         assert!(!r.converged, "stalled iterate reported converged");
@@ -1121,6 +1124,7 @@ mod tests {
             max_iterations: 80,
             tolerance: 1e-8,
             initial_radius: None,
+            cancel: Default::default(),
         };
         let ok = solve(&sc, &g, tb, &normal, None);
         assert!(ok.converged && ok.cost < r.cost);

@@ -378,7 +378,7 @@ pub fn integrate_segment(
 }
 
 /// Settings of the shooting solver.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct ShootSettings {
     /// RK4 steps over the whole horizon.
     pub steps: usize,
@@ -387,6 +387,8 @@ pub struct ShootSettings {
     pub max_iterations: usize,
     /// Tolerance on the scaled residual norm.
     pub tolerance: f64,
+    /// Raised past the caller's deadline: the Newton iteration stops.
+    pub cancel: crate::plan::Cancel,
 }
 
 /// Result of [`solve`].
@@ -795,7 +797,7 @@ pub fn solve(
     let mut iterations = 0;
     // Stagnation guard: give up when 6 iterations gain less than a factor 2.
     let mut history: Vec<f64> = Vec::new();
-    while iterations < set.max_iterations && rn > set.tolerance {
+    while iterations < set.max_iterations && rn > set.tolerance && !set.cancel.is_cancelled() {
         history.push(rn);
         if history.len() > 6 && rn > 0.5 * history[history.len() - 7] {
             break;

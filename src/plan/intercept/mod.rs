@@ -74,7 +74,7 @@ const OTHER_WAY_RATIO: f64 = 1.5;
 
 pub use bounds::{lower_bound, meeting_window, well_posed, WellPosedInput};
 
-use super::{PlanOutcome, Scene, Weights};
+use super::{Budget, PlanOutcome, Scene, Weights};
 use crate::error::{finite, in_range, positive, ValidationError};
 use crate::evaluate::{truncate_at_capture, Aim};
 use crate::model::trajectory::rollout;
@@ -536,7 +536,20 @@ fn polish_report(sc: &Scaled, sr: &indirect::ShootResult, extra: Value) -> Value
 /// [`ValidationError`] for non-finite input or out-of-range settings; infeasible and
 /// unbounded problems are answers ([`InterceptStatus`]), not errors.
 pub fn solve(problem: &InterceptProblem) -> Result<InterceptSolution, ValidationError> {
-    solve_warm(problem, None).map(|(s, _)| s)
+    solve_within(problem, &Budget::default())
+}
+
+/// [`solve`] within `budget`: at most `budget.max_points` trajectory points, and the
+/// solve stops early (answering what it has) once `budget.cancel` is raised.
+///
+/// # Errors
+/// As [`solve`].
+pub fn solve_within(
+    problem: &InterceptProblem,
+    budget: &Budget,
+) -> Result<InterceptSolution, ValidationError> {
+    let mut extremal = None;
+    solve_inner(problem, None, &mut extremal, budget)
 }
 
 /// [`solve`], warm-started from `warm` when given: the previous extremal shifted in
@@ -552,7 +565,7 @@ pub(crate) fn solve_warm(
     warm: Option<WarmStart<'_>>,
 ) -> Result<(InterceptSolution, Option<Extremal>), ValidationError> {
     let mut extremal = None;
-    let s = solve_inner(problem, warm, &mut extremal)?;
+    let s = solve_inner(problem, warm, &mut extremal, &Budget::default())?;
     Ok((s, extremal))
 }
 
@@ -560,6 +573,7 @@ fn solve_inner(
     problem: &InterceptProblem,
     warm: Option<WarmStart<'_>>,
     extremal_out: &mut Option<Extremal>,
+    budget: &Budget,
 ) -> Result<InterceptSolution, ValidationError> {
     problem.validate()?;
     let set = problem.settings;
@@ -663,6 +677,7 @@ fn solve_inner(
         max_iterations: set.max_iterations,
         tolerance: set.tolerance,
         initial_radius: None,
+        cancel: budget.cancel.clone(),
     };
     let to_s = |t: f64| t / sc.t0;
     let lb_s = to_s(lbv);
@@ -708,6 +723,7 @@ fn solve_inner(
                 segments: m,
                 max_iterations: set.max_shooting_iterations,
                 tolerance: 1e-9,
+                cancel: budget.cancel.clone(),
             };
             let sr = indirect::solve(&sc, &nodes, t_s, !free, lb_s * (1.0 - 1e-9), &sset);
             let in_bounds = sr.t >= lb_s * (1.0 - 1e-9) && (!free || sr.t <= hi_s);
@@ -731,6 +747,7 @@ fn solve_inner(
                     w,
                     all_zero,
                     notes,
+                    max_points: budget.max_points,
                 };
                 let (sol, ext) = finish(
                     ctx,
@@ -758,6 +775,7 @@ fn solve_inner(
         hi_s,
         w,
         dset,
+        budget,
     };
     // A coarse mesh first: its direct solution only seeds the polish (the answer is
     // then the continuous extremal); the full mesh runs when that polish is not
@@ -803,6 +821,7 @@ fn solve_inner(
             w,
             all_zero,
             notes,
+            max_points: budget.max_points,
         };
         let (sol, ext) = finish(
             ctx,
@@ -859,7 +878,7 @@ fn solve_inner(
                     [0, 1, 2].map(|i| c0[i] * (1.0 - a) + c1[i] * a)
                 })
                 .collect();
-            let r = direct::solve(&sc, &g, tb, &dset, Some(&warm));
+            let r = direct::solve(&sc, &g, tb, &cc.dset, Some(&warm));
             let accepted = r.violation <= feas_tol && r.cost <= best.cost + 1e-9 * best.cost.abs();
             refine_json = json!({
                 "nodes": n * factor, "iterations": r.iterations, "converged": r.converged,
@@ -884,6 +903,7 @@ fn solve_inner(
         w,
         all_zero,
         notes,
+        max_points: budget.max_points,
     };
     let (sol, ext) = finish(
         ctx,
@@ -912,6 +932,7 @@ struct ColdCtx<'a> {
     /// The weights solved for.
     w: Weights,
     dset: direct::DirectSettings,
+    budget: &'a Budget,
 }
 
 /// One mesh level of a cold solve: the direct starts on `n` intervals and the indirect
@@ -943,9 +964,9 @@ fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
         lbv,
         lb_s,
         w,
-        dset,
         ..
     } = *c;
+    let dset = &c.dset;
     let mut hi_s = c.hi_s;
     let set = problem.settings;
     let lim = problem.limits;
@@ -1123,8 +1144,8 @@ fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
             None => true,
             Some((cost, way)) => way != *lw && *gcost < OTHER_WAY_RATIO * cost,
         };
-        if run {
-            runs.push((direct::solve(&sc, g, tb, &dset, None), label));
+        if run && !c.budget.cancelled() {
+            runs.push((direct::solve(&sc, g, tb, dset, None), label));
             run_ways.push(*lw);
         } else {
             skipped.push(json!({"guess": label, "guess_cost": gcost * sc.j0}));
@@ -1262,7 +1283,11 @@ fn polish(
     let mut steps = set.shooting_steps;
     let interpolated = kappa_t.is_finite() && kappa_t / segments as f64 > 8.0;
     if interpolated {
-        segments = ((kappa_t / STIFF_GROWTH).ceil() as usize).clamp(segments, MAX_SEGMENTS);
+        // Never fewer than the mesh gives (which may already exceed MAX_SEGMENTS at
+        // `nodes` > 128: `clamp` would panic there).
+        segments = ((kappa_t / STIFF_GROWTH).ceil() as usize)
+            .min(MAX_SEGMENTS)
+            .max(segments);
         steps =
             steps.max(((STIFF_STEPS_PER_KAPPA_T * kappa_t).ceil() as usize).min(MAX_STIFF_STEPS));
     }
@@ -1276,6 +1301,7 @@ fn polish(
             segments,
             max_iterations: set.max_shooting_iterations,
             tolerance: 1e-9,
+            cancel: c.budget.cancel.clone(),
         };
         let h = best.t / n as f64;
         // Node guesses: the transcription's states and multipliers (λ_k ≈ −y_{k−1}); a
@@ -1380,6 +1406,8 @@ struct Ctx<'a> {
     w: Weights,
     all_zero: bool,
     notes: Vec<String>,
+    /// Most trajectory points of the answer.
+    max_points: usize,
 }
 
 /// The answer from the direct solution `best` (absent for a warm start that went
@@ -1402,6 +1430,7 @@ fn finish(
         lb,
         w,
         all_zero,
+        max_points,
         mut notes,
     } = ctx;
     let set = problem.settings;
@@ -1424,8 +1453,7 @@ fn finish(
     let (traj, t_end, boundary) = match &polished {
         Some(sr) => {
             let t_end = sr.t * sc.t0;
-            let n_out = ((t_end / set.output_dt).ceil() as usize)
-                .clamp(1, crate::plan::options::MAX_TRAJECTORY_POINTS);
+            let n_out = ((t_end / set.output_dt).ceil() as usize).clamp(1, max_points);
             let controls = zoh_from_samples(&sc, &sr.samples, n_out, &lim);
             let traj = rollout(&start, 0.0, &controls, t_end / n_out as f64);
             residuals.lambda_theta_t = Some(sr.lambda_theta_t * sc.j0);
@@ -1456,10 +1484,7 @@ fn finish(
             };
             let t_phys_direct = best.t * sc.t0;
             let h = t_phys_direct / n as f64;
-            let m = ((h / set.output_dt).ceil() as usize).clamp(
-                1,
-                (crate::plan::options::MAX_TRAJECTORY_POINTS / n.max(1)).max(1),
-            );
+            let m = ((h / set.output_dt).ceil() as usize).clamp(1, (max_points / n.max(1)).max(1));
             let mut controls = Vec::with_capacity(n * m);
             for c in &best.controls {
                 let (v, om) = lim.clamp(c[0] * lim.v_max, c[1] / sc.t0);
@@ -1566,6 +1591,17 @@ fn finish(
 /// # Errors
 /// [`ValidationError`] naming the offending field.
 pub fn intercept_time(req: &InterceptRequest) -> Result<InterceptResponse, ValidationError> {
+    intercept_time_within(req, &Budget::default())
+}
+
+/// [`intercept_time`] within `budget` ([`solve_within`]).
+///
+/// # Errors
+/// As [`intercept_time`].
+pub fn intercept_time_within(
+    req: &InterceptRequest,
+    budget: &Budget,
+) -> Result<InterceptResponse, ValidationError> {
     let weights = Weights::from_msg(req.weights.as_ref())?;
     if let Some(h) = req.horizon {
         finite("horizon", h)?;
@@ -1580,7 +1616,7 @@ pub fn intercept_time(req: &InterceptRequest) -> Result<InterceptResponse, Valid
         horizon: req.horizon,
         settings,
     };
-    let mut s = solve(&problem)?;
+    let mut s = solve_within(&problem, budget)?;
     let finite = s.trajectory.iter().all(TrajectoryPoint::is_finite)
         && [s.cost.total, s.cost.time, s.cost.tracking, s.cost.effort]
             .iter()
@@ -1641,7 +1677,7 @@ pub fn plan(scene: &Scene) -> Result<PlanOutcome, ValidationError> {
         horizon,
         settings,
     };
-    let s = solve(&problem)?;
+    let s = solve_within(&problem, &scene.budget)?;
     let mut traj = s.trajectory;
     let aim = Aim::Target(target);
     let captured = truncate_at_capture(&mut traj, &aim, scene.capture_radius);

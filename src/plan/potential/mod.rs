@@ -150,13 +150,7 @@ impl Params {
         let dt = o.f64_in("dt", follow::DEFAULT_DT, 1e-3, 1.0)?;
         let time_limit = o.opt_f64_in("time_limit", 0.1, 3600.0)?;
         if let Some(t) = time_limit {
-            o.steps_within(
-                "dt",
-                dt,
-                "time_limit",
-                t,
-                crate::plan::options::MAX_TRAJECTORY_POINTS,
-            )?;
+            o.steps_within("dt", dt, "time_limit", t, scene.budget.max_points)?;
         }
         let brake_default = scene.limits.a_max.unwrap_or(follow::DEFAULT_BRAKE_DECEL);
         let follow = FollowParams {

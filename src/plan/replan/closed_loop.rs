@@ -128,7 +128,8 @@ pub fn run(
     let mut done = captured(s.position(), 0.0);
     let n = ((settings.time_limit / period) - 1e-9).ceil().max(1.0) as usize;
     for k in 0..n {
-        if done {
+        // Done, or past the caller's deadline (the answer is dropped then).
+        if done || scene.budget.cancelled() {
             break;
         }
         let t0 = k as f64 * period;
