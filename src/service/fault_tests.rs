@@ -3,6 +3,8 @@
 //! on the queryables, a panicking replan leaves the vehicle served, and a vehicle actor
 //! that panics is restarted from the store with its plan numbering continued. The
 //! panics come from the `cfg(test)`-only hooks of [`super::scheduler::test_hooks`].
+//! And one time base: a mission's moving target is where it should be after the
+//! vehicle's bridge (its clock) restarts and after the service restarts.
 
 use super::config::Settings;
 use super::scheduler::test_hooks::{PANIC_T, PANIC_V_MAX};
@@ -19,6 +21,8 @@ struct Serve {
     base: String,
     client: reqwest::Client,
     site: zenoh::Session,
+    port: u16,
+    settings: Settings,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     task: tokio::task::JoinHandle<anyhow::Result<()>>,
     _dir: tempfile::TempDir,
@@ -36,25 +40,43 @@ impl Serve {
             service: ServiceConfig::with_db(dir.path().join("faults.redb")),
             zenoh: ZenohSettings::loopback_connector(port),
         };
+        let (base, stop, task) = Self::spawn(settings.clone()).await;
+        let serve = Self {
+            base,
+            client: reqwest::Client::new(),
+            site,
+            port,
+            settings,
+            stop: Some(stop),
+            task,
+            _dir: dir,
+        };
+        serve.until_queryable().await;
+        serve
+    }
+
+    async fn spawn(
+        settings: Settings,
+    ) -> (
+        String,
+        tokio::sync::oneshot::Sender<()>,
+        tokio::task::JoinHandle<anyhow::Result<()>>,
+    ) {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let base = format!("http://{}", listener.local_addr().unwrap());
         let (stop, rx) = tokio::sync::oneshot::channel::<()>();
         let task = tokio::spawn(serve_on(listener, settings, async move {
             let _ = rx.await;
         }));
-        let serve = Self {
-            base,
-            client: reqwest::Client::new(),
-            site,
-            stop: Some(stop),
-            task,
-            _dir: dir,
-        };
-        // Until the service's queryables are reachable over the site session.
+        (base, stop, task)
+    }
+
+    /// Until the service's queryables are reachable over the site session.
+    async fn until_queryable(&self) {
         let key = Keys::new("pursuit").plan_query();
         let started = tokio::time::Instant::now();
         loop {
-            let replies = serve.site.get(&key).payload("{}").await.unwrap();
+            let replies = self.site.get(&key).payload("{}").await.unwrap();
             if tokio::time::timeout(WAIT, replies.recv_async())
                 .await
                 .is_ok_and(|r| r.is_ok())
@@ -67,7 +89,16 @@ impl Serve {
             );
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
-        serve
+    }
+
+    /// Stops the service (gracefully, as on SIGTERM) and starts it again on the same
+    /// database and site.
+    async fn restart(&mut self) {
+        let _ = self.stop.take().unwrap().send(());
+        (&mut self.task).await.unwrap().expect("serve ends cleanly");
+        let (base, stop, task) = Self::spawn(self.settings.clone()).await;
+        (self.base, self.stop, self.task) = (base, Some(stop), task);
+        self.until_queryable().await;
     }
 
     async fn send(
@@ -383,5 +414,201 @@ async fn a_panicking_actor_is_restarted_for_a_vehicle_on_zenoh() {
         1.0,
         "{metrics}"
     );
+    s.stop().await;
+}
+
+/// Unix time now (s).
+fn unix_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64()
+}
+
+/// A real-time simulated vehicle (its clock from 0, as a freshly started bridge) on a
+/// session of its own connected to the site; stop it by aborting the task and closing
+/// the session (its liveliness token goes).
+async fn start_vehicle(
+    s: &Serve,
+    id: &str,
+) -> (
+    zenoh::Session,
+    tokio::task::JoinHandle<anyhow::Result<crate::vehicle::link::LinkStats>>,
+) {
+    use crate::vehicle::{
+        link, Autopilot, AutopilotConfig, DeadReckoning, DeadReckoningConfig, LinkOptions,
+        SimulatedRobot, Vehicle,
+    };
+    let session = ZenohSettings::loopback_connector(s.port)
+        .open()
+        .await
+        .unwrap();
+    let params = crate::sim::SimParams {
+        sensors: crate::sim::SensorParams::ideal(),
+        ..crate::sim::SimParams::default()
+    };
+    let options = LinkOptions::new(id);
+    let sess = session.clone();
+    let task = tokio::spawn(async move {
+        let mut v = Vehicle::new(
+            SimulatedRobot::new(params, crate::model::State::at_rest(0.0, 0.0, 0.0), 3, 0.0),
+            Box::new(DeadReckoning::new(DeadReckoningConfig {
+                geometry: params.geometry,
+                ..DeadReckoningConfig::default()
+            })),
+            Autopilot::new(AutopilotConfig::default()),
+        );
+        link::run(
+            &sess,
+            &options,
+            &mut v,
+            std::future::pending::<()>(),
+            |_| std::ops::ControlFlow::Continue(()),
+        )
+        .await
+    });
+    (session, task)
+}
+
+/// The mission target of the tests: from (3, 2) at 0.4 m/s along x.
+const TARGET: (f64, f64, f64) = (3.0, 2.0, 0.4);
+
+/// Polls the vehicle until `ready` holds for its view; how far the service's placement
+/// of the mission target is from where it truly is now (accepted at Unix time
+/// `accepted`), with the view.
+async fn target_error(
+    s: &Serve,
+    id: &str,
+    accepted: f64,
+    ready: impl Fn(&Value) -> bool,
+) -> (f64, Value) {
+    let started = tokio::time::Instant::now();
+    let mut last = Value::Null;
+    loop {
+        assert!(
+            started.elapsed() < WAIT,
+            "timed out waiting for {id}: {last}"
+        );
+        let (status, view) = s
+            .send(reqwest::Method::GET, &format!("/v1/vehicles/{id}"), None)
+            .await;
+        assert_eq!(status, 200, "{view}");
+        let now = unix_now();
+        if ready(&view) && view["target"]["x"].is_number() {
+            let x = view["target"]["x"].as_f64().unwrap();
+            let y = view["target"]["y"].as_f64().unwrap();
+            let truth = TARGET.0 + TARGET.2 * (now - accepted);
+            return ((x - truth).hypot(y - TARGET.1), view);
+        }
+        last = view;
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+/// Largest error (m) of the target's placement: the age of the latest estimate (one
+/// control period, 0.02 s) and the loopback latencies, at 0.4 m/s, with margin for a
+/// loaded machine. Without the absolute time base the error after a restart is the
+/// target's travel since its mission was accepted (over 1 m here).
+const TARGET_TOLERANCE: f64 = 0.15;
+
+fn target_mission() -> Value {
+    json!({"target": {"x": TARGET.0, "y": TARGET.1, "vx": TARGET.2, "vy": 0}})
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_moving_target_is_where_it_should_be_after_a_bridge_restart() {
+    use reqwest::Method;
+    let s = Serve::start().await;
+    let (status, _) = s
+        .send(Method::PUT, "/v1/vehicles/b1", Some(&vehicle(1.0)))
+        .await;
+    assert_eq!(status, 201);
+    let accepted = unix_now();
+    let (status, stored) = s
+        .send(
+            Method::PUT,
+            "/v1/vehicles/b1/mission",
+            Some(&target_mission()),
+        )
+        .await;
+    assert_eq!(status, 200);
+    let t_unix = stored["t_unix"].as_f64().expect("stamped at acceptance");
+    assert!((t_unix - accepted).abs() < 0.5, "{stored}");
+    let (session, task) = start_vehicle(&s, "b1").await;
+    let (before, view) = target_error(&s, "b1", accepted, |v| v["plan"]["seq"].is_u64()).await;
+    assert!(
+        before < TARGET_TOLERANCE,
+        "before the restart: {before} m off; {view}"
+    );
+    // Two seconds on: the new bridge's clock (from 0) is told apart by its `t`.
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let (_, view) = s.send(Method::GET, "/v1/vehicles/b1", None).await;
+    let seq = view["plan"]["seq"].as_u64().unwrap();
+    let old_t = view["estimate"]["t"].as_f64().unwrap();
+    assert!(old_t > 1.5, "{view}");
+    // The bridge dies; a new one starts 1.5 s later with its clock at 0 again.
+    task.abort();
+    let _ = task.await;
+    session.close().await.unwrap();
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let (session, task) = start_vehicle(&s, "b1").await;
+    let (after, view) = target_error(&s, "b1", accepted, |v| {
+        v["link"] == "up"
+            && v["plan"]["seq"].as_u64().is_some_and(|k| k > seq)
+            && v["estimate"]["t"].as_f64().is_some_and(|t| t < old_t)
+    })
+    .await;
+    println!("target placement error: {before:.3} m before, {after:.3} m after the bridge restart");
+    assert!(
+        after < TARGET_TOLERANCE,
+        "after the bridge restart: {after} m off; {view}"
+    );
+    task.abort();
+    let _ = task.await;
+    session.close().await.unwrap();
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_moving_target_is_where_it_should_be_after_a_service_restart() {
+    use reqwest::Method;
+    let mut s = Serve::start().await;
+    let (status, _) = s
+        .send(Method::PUT, "/v1/vehicles/s1", Some(&vehicle(1.0)))
+        .await;
+    assert_eq!(status, 201);
+    let accepted = unix_now();
+    let (status, _) = s
+        .send(
+            Method::PUT,
+            "/v1/vehicles/s1/mission",
+            Some(&target_mission()),
+        )
+        .await;
+    assert_eq!(status, 200);
+    let (session, task) = start_vehicle(&s, "s1").await;
+    let (before, view) = target_error(&s, "s1", accepted, |v| v["plan"]["seq"].is_u64()).await;
+    assert!(
+        before < TARGET_TOLERANCE,
+        "before the restart: {before} m off; {view}"
+    );
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    // The service restarts on its database; the vehicle (its clock) runs on.
+    s.restart().await;
+    let (after, view) = target_error(&s, "s1", accepted, |v| {
+        v["link"] == "up" && v["plan"]["seq"].is_u64()
+    })
+    .await;
+    println!(
+        "target placement error: {before:.3} m before, {after:.3} m after the service restart"
+    );
+    assert!(
+        after < TARGET_TOLERANCE,
+        "after the service restart: {after} m off; {view}"
+    );
+    assert!(view["mission"]["t_unix"].is_number(), "{view}");
+    task.abort();
+    let _ = task.await;
+    session.close().await.unwrap();
     s.stop().await;
 }

@@ -42,21 +42,38 @@ pub const OBSERVATION_QUEUE: usize = 32;
 pub const MAX_PLAN_WAITERS: usize = 64;
 const COMMAND_QUEUE: usize = 16;
 
-/// The service's monotonic clock, in seconds since the service started.
+/// The service's monotonic clock, in seconds since the service started, and the Unix
+/// time of that start (read once: absolute times are mapped through it, so a wall-clock
+/// step while running does not move them).
 #[derive(Debug, Clone, Copy)]
 pub struct Clock {
     start: tokio::time::Instant,
+    unix_start: f64,
 }
 
 impl Default for Clock {
     fn default() -> Self {
+        let unix_start = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64());
         Self {
             start: tokio::time::Instant::now(),
+            unix_start,
         }
     }
 }
 
 impl Clock {
+    /// Unix time (s) of the service's start (service time 0).
+    pub fn unix_start(&self) -> f64 {
+        self.unix_start
+    }
+
+    /// Unix time (s) now, on the service's monotonic clock.
+    pub fn unix(&self) -> f64 {
+        self.unix_start + self.now()
+    }
+
     /// Seconds since start.
     pub fn now(&self) -> f64 {
         self.start.elapsed().as_secs_f64()
@@ -96,6 +113,14 @@ pub struct VehicleView {
     /// Why the last replan failed, if it did.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub last_failure: Option<String>,
+    /// Unix time (s) of the vehicle clock's 0, as measured at the first observation of
+    /// its current session (how `t_unix` maps to the vehicle's `t`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub clock_epoch: Option<f64>,
+    /// The mission's target where the service places it at the estimate's `t` (what
+    /// the next replan aims at).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub target: Option<crate::wire::Target>,
     /// Replans answered since the vehicle was registered.
     pub replans: u64,
     /// Of them, those the vehicle's replanner warm-started from its previous plan.
@@ -113,6 +138,8 @@ fn view_of(s: &VehicleState) -> VehicleView {
         estimate: s.estimate().cloned(),
         plan: (s.plan().seq > 0).then(|| s.plan().clone()),
         last_failure: s.last_failure().map(str::to_string),
+        clock_epoch: s.clock_epoch(),
+        target: s.mission_target(),
         replans: s.replan_counts().0,
         warm_replans: s.replan_counts().1,
     }
@@ -376,6 +403,11 @@ impl Fleet {
         self.vehicles.lock().unwrap_or_else(|e| e.into_inner())
     }
 
+    /// The service's clock.
+    pub fn clock(&self) -> Clock {
+        self.ctx.clock
+    }
+
     /// The handle of vehicle `id`.
     pub fn get(&self, id: &str) -> Option<VehicleHandle> {
         self.lock().get(id).map(|(h, _)| h.clone())
@@ -410,7 +442,8 @@ impl Fleet {
     /// Starts the actor of a new vehicle (replacing nothing: the caller checked). The
     /// actor runs under a supervisor: should it panic, the vehicle keeps being served by
     /// a fresh actor on the same handle (see [`supervise`]).
-    pub fn spawn(&self, state: VehicleState) -> VehicleHandle {
+    pub fn spawn(&self, mut state: VehicleState) -> VehicleHandle {
+        state.set_time_base(self.ctx.clock.unix_start());
         let id = state.id().to_string();
         let (cmd_tx, cmd_rx) = mpsc::channel(COMMAND_QUEUE);
         let (view_tx, view_rx) = watch::channel(view_of(&state));
@@ -627,6 +660,7 @@ async fn supervise(
             tracing::warn!("vehicle not restarted: no longer in the store");
             return;
         };
+        fresh.set_time_base(ctx.clock.unix_start());
         if let Some(plan) = last.plan {
             fresh.resume_plan(plan);
         }

@@ -503,12 +503,19 @@ impl Service {
     /// # Errors
     /// 400 / 422 (`target`, `obstacles`, `obstacles[i].radius`, …), 404, 503.
     pub async fn put_mission(&self, id: &str, body: &[u8]) -> Result<Value, Problem> {
-        let mission: Mission = wire::parse_json(body)?;
+        let mut mission: Mission = wire::parse_json(body)?;
         mission
             .validate(&self.inner.config.limits)
             .map_err(validation)?;
         let _guard = self.inner.registry.lock().await;
         let h = self.handle(id)?;
+        // The absolute time base, stored with the mission (see `Mission::t_unix`).
+        if mission.t_unix.is_none() {
+            mission.t_unix = match mission.t {
+                None => Some(self.inner.fleet.clock().unix()),
+                Some(t) => h.view().clock_epoch.map(|epoch| epoch + t),
+            };
+        }
         let (sid, sm) = (id.to_string(), mission.clone());
         self.with_store(move |s| s.put_mission(&sid, &sm)).await?;
         h.set_mission(mission.clone()).await?;

@@ -174,6 +174,14 @@ pub struct Mission {
     /// absent: the time of the vehicle's latest observation when the mission arrives.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub t: Option<f64>,
+    /// Unix time (s, UTC) at which the target's and obstacles' positions hold: the
+    /// mission's absolute time base, which survives a restart of the vehicle's clock
+    /// (a bridge restart) and of the service. Takes precedence over `t`. The service
+    /// sets it when a mission arrives without it: from `t` and the vehicle clock's
+    /// epoch when it knows that epoch, else the time of acceptance.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0, maximum = 1e11)]
+    pub t_unix: Option<f64>,
 }
 
 impl Mission {
@@ -205,6 +213,9 @@ impl Mission {
         validate_obstacles(&self.obstacles, limits.max_obstacles, "obstacles")?;
         if let Some(t) = self.t {
             finite("t", t)?;
+        }
+        if let Some(t) = self.t_unix {
+            in_range("t_unix", t, 0.0, 1e11)?;
         }
         Ok(())
     }
@@ -345,7 +356,20 @@ pub struct VehicleState {
     /// Most trajectory points of one replan (`RequestLimits::max_points`).
     max_points: usize,
     last_failure: Option<String>,
+    /// Unix time (s) of service time 0 ([`Self::set_time_base`]).
+    time_base: f64,
+    /// Unix time (s) of the vehicle clock's 0, measured at the first observation after
+    /// the link came up (or after the vehicle clock went back: a restarted bridge).
+    clock_epoch: Option<f64>,
+    /// The epoch must be measured again at the next observation.
+    resync: bool,
+    /// Vehicle time of the latest accepted observation.
+    last_obs_t: Option<f64>,
 }
+
+/// A vehicle clock that goes back by more than this (s) between two observations has
+/// restarted: its epoch is measured again.
+pub const CLOCK_RESTART: f64 = 0.5;
 
 impl VehicleState {
     /// A vehicle with `config` and an optional `mission`, link unknown, plan `stopped`
@@ -362,7 +386,12 @@ impl VehicleState {
     ) -> Result<Self, ValidationError> {
         let observer =
             VehicleObserver::try_new(config.observer).map_err(|e| e.within("observer"))?;
-        let mission_t = mission.as_ref().and_then(|m| m.t);
+        // With an absolute reference, the vehicle time is known once the vehicle
+        // clock's epoch is (at the first observation).
+        let mission_t = mission
+            .as_ref()
+            .filter(|m| m.t_unix.is_none())
+            .and_then(|m| m.t);
         Ok(Self {
             id: id.to_string(),
             config,
@@ -395,6 +424,10 @@ impl VehicleState {
             max_obstacles: limits.max_obstacles,
             max_points: limits.max_points,
             last_failure: None,
+            time_base: 0.0,
+            clock_epoch: None,
+            resync: true,
+            last_obs_t: None,
         })
     }
 
@@ -462,6 +495,36 @@ impl VehicleState {
         }
     }
 
+    /// Sets the Unix time (s) of service time 0 (the `now` of [`Self::observe`]): the
+    /// vehicle clock's epoch, and so a mission's `t_unix`, are mapped through it.
+    pub fn set_time_base(&mut self, unix_at_service_zero: f64) {
+        self.time_base = unix_at_service_zero;
+    }
+
+    /// Unix time (s) of the vehicle clock's 0, once measured.
+    pub fn clock_epoch(&self) -> Option<f64> {
+        self.clock_epoch
+    }
+
+    /// The mission's target where the service places it at the latest estimate's time
+    /// (what the next replan aims at), if there is a mission target and an estimate.
+    pub fn mission_target(&self) -> Option<Target> {
+        let tg = self.mission.as_ref()?.target?;
+        let t = self.estimate.as_ref()?.t;
+        Some(tg.shifted(t - self.mission_t.unwrap_or(t)))
+    }
+
+    /// The mission's vehicle time from its `t_unix` and the clock epoch, when both are
+    /// known.
+    fn anchor_mission(&mut self) {
+        if let (Some(tu), Some(epoch)) = (
+            self.mission.as_ref().and_then(|m| m.t_unix),
+            self.clock_epoch,
+        ) {
+            self.mission_t = Some(tu - epoch);
+        }
+    }
+
     /// Drops the warm start and any in-flight result: the next plan is a cold start.
     fn cold_start(&mut self) {
         self.warm = false;
@@ -487,9 +550,16 @@ impl VehicleState {
     }
 
     /// Replaces the mission; the next plan is a cold start, due at once.
-    pub fn set_mission(&mut self, mission: Mission) {
-        self.mission_t = mission.t.or(self.estimate.as_ref().map(|e| e.t));
+    pub fn set_mission(&mut self, mut mission: Mission) {
+        if let (None, Some(t), Some(epoch)) = (mission.t_unix, mission.t, self.clock_epoch) {
+            mission.t_unix = Some(epoch + t);
+        }
+        self.mission_t = match mission.t_unix {
+            Some(_) => None,
+            None => mission.t.or(self.estimate.as_ref().map(|e| e.t)),
+        };
         self.mission = Some(mission);
+        self.anchor_mission();
         // A mission changes what the sensed target means only when it carries its own.
         self.sensed_target = None;
         self.cold_start();
@@ -522,6 +592,13 @@ impl VehicleState {
             validate_obstacles(o, self.max_obstacles, "obstacles")?;
         }
         let estimate = self.observer.update(obs)?;
+        let restarted = self.last_obs_t.is_some_and(|p| obs.t < p - CLOCK_RESTART);
+        if self.resync || self.link != Link::Up || restarted {
+            self.clock_epoch = Some(self.time_base + now - obs.t);
+            self.resync = false;
+            self.anchor_mission();
+        }
+        self.last_obs_t = Some(obs.t);
         if let Some(pose) = &obs.pose {
             let tp = pose.t.unwrap_or(obs.t);
             if let Some(prev) = self.last_pose_t {
@@ -555,6 +632,8 @@ impl VehicleState {
     pub fn link_up(&mut self, now: f64) {
         if self.link != Link::Up {
             self.link = Link::Up;
+            // A new session of the vehicle: its clock may have restarted.
+            self.resync = true;
         }
         self.last_heard = Some(now);
     }
@@ -575,6 +654,7 @@ impl VehicleState {
         self.last_pose_t = None;
         self.sensed_target = None;
         self.sensed_obstacles = None;
+        self.resync = true;
         plan
     }
 
@@ -924,6 +1004,7 @@ mod tests {
             goal: None,
             obstacles: vec![Obstacle::circle(2.0, 2.0, 0.3).moving(0.1, 0.0)],
             t: Some(0.0),
+            t_unix: None,
         }
     }
 
@@ -1224,6 +1305,7 @@ mod tests {
             goal: Some(Point { x: 0.01, y: 0.0 }),
             obstacles: Vec::new(),
             t: None,
+            t_unix: None,
         });
         v.observe(&obs(0.3, 0.0), 0.3).unwrap();
         let job = expect_job(&mut v);
@@ -1269,6 +1351,7 @@ mod tests {
             goal: None,
             obstacles: Vec::new(),
             t: None,
+            t_unix: None,
         };
         assert_eq!(m.validate(&l).unwrap_err().field, "target");
         let m = Mission {
