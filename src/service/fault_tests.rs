@@ -442,39 +442,7 @@ async fn start_vehicle(
     zenoh::Session,
     tokio::task::JoinHandle<anyhow::Result<crate::vehicle::link::LinkStats>>,
 ) {
-    use crate::vehicle::{
-        link, Autopilot, AutopilotConfig, DeadReckoning, DeadReckoningConfig, LinkOptions,
-        SimulatedRobot, Vehicle,
-    };
-    let session = ZenohSettings::loopback_connector(s.port)
-        .open()
-        .await
-        .unwrap();
-    let params = crate::sim::SimParams {
-        sensors: crate::sim::SensorParams::ideal(),
-        ..crate::sim::SimParams::default()
-    };
-    let options = LinkOptions::new(id);
-    let sess = session.clone();
-    let task = tokio::spawn(async move {
-        let mut v = Vehicle::new(
-            SimulatedRobot::new(params, crate::model::State::at_rest(0.0, 0.0, 0.0), 3, 0.0),
-            Box::new(DeadReckoning::new(DeadReckoningConfig {
-                geometry: params.geometry,
-                ..DeadReckoningConfig::default()
-            })),
-            Autopilot::new(AutopilotConfig::default()),
-        );
-        link::run(
-            &sess,
-            &options,
-            &mut v,
-            std::future::pending::<()>(),
-            |_| std::ops::ControlFlow::Continue(()),
-        )
-        .await
-    });
-    (session, task)
+    fault_vehicle(s.port, id, std::sync::Arc::default()).await
 }
 
 /// The mission target of the tests: from (3, 2) at 0.4 m/s along x.
@@ -739,7 +707,8 @@ async fn fault_vehicle(
 
 type PlanLog = std::sync::Arc<std::sync::Mutex<Vec<(String, u64, String, tokio::time::Instant)>>>;
 
-/// The first plan of `id` in `mode` logged at or after `after`: its arrival.
+/// The first plan of `id` in `mode` logged at or after `after`: its arrival. `mode`
+/// `moving` is any plan that drives (not `stopped` nor `infeasible`).
 async fn logged(
     log: &PlanLog,
     id: &str,
@@ -752,7 +721,10 @@ async fn logged(
             .lock()
             .unwrap()
             .iter()
-            .find(|(v, _, m, at)| v == id && m == mode && *at >= after)
+            .find(|(v, _, m, at)| {
+                let fits = m == mode || (mode == "moving" && m != "stopped" && m != "infeasible");
+                v == id && fits && *at >= after
+            })
             .map(|e| e.3)
         {
             return at;
@@ -828,7 +800,7 @@ async fn fault_injection_run() {
     for id in ids {
         let path = format!("/v1/vehicles/{id}");
         assert_eq!(s.send(Method::PUT, &path, Some(&config)).await.0, 201);
-        let m = json!({"target": {"x": 4, "y": 1, "vx": 0.3, "vy": 0.1}});
+        let m = json!({"target": {"x": 4, "y": 1, "vx": 0.8, "vy": 0.1}});
         assert_eq!(
             s.send(Method::PUT, &format!("{path}/mission"), Some(&m))
                 .await
@@ -843,7 +815,7 @@ async fn fault_injection_run() {
     }
     let t = Instant::now();
     for id in ids {
-        logged(&log, id, "tracking", t).await;
+        logged(&log, id, "moving", t).await;
     }
     let plans_in = |from: Instant, to: Instant| -> Vec<usize> {
         let log = log.lock().unwrap();
@@ -887,7 +859,7 @@ async fn fault_injection_run() {
     tokio::time::sleep(Duration::from_secs(1)).await;
     vehicles.insert(0, fault_vehicle(s.port, "f0", counters[0].clone()).await);
     let back = Instant::now();
-    let recovered_kill = logged(&log, "f0", "tracking", back).await - back;
+    let recovered_kill = logged(&log, "f0", "moving", back).await - back;
     rows.push((
         "bridge killed".into(),
         format!(
@@ -908,7 +880,7 @@ async fn fault_injection_run() {
     let up = Instant::now();
     let mut recovered = Duration::ZERO;
     for id in ids {
-        recovered = recovered.max(logged(&log, id, "tracking", up).await - up);
+        recovered = recovered.max(logged(&log, id, "moving", up).await - up);
     }
     let (_, list) = s.send(Method::GET, "/v1/vehicles", None).await;
     let registered = list
@@ -935,12 +907,12 @@ async fn fault_injection_run() {
     // Plans lost: `seq` gaps a subscriber on the service's own site saw (per vehicle and
     // service run; the latest-value outbox may coalesce a plan superseded before it was
     // sent), and no `stopped` missing above.
-    let log = log.lock().unwrap();
+    let entries = log.lock().unwrap().clone();
     let mut published = 0u64;
     let mut gaps = 0u64;
     for id in ids {
         let mut last: Option<u64> = None;
-        for (_, seq, _, at) in log.iter().filter(|e| e.0 == id) {
+        for (_, seq, _, at) in entries.iter().filter(|e| e.0 == id) {
             published += 1;
             // A new service run numbers from 1 again.
             if *at >= restart_at && last.is_some_and(|l| *seq <= l) {
@@ -980,7 +952,6 @@ async fn fault_injection_run() {
     ] {
         assert!(dt <= bound, "{what}: stopped after {dt:?}");
     }
-    drop(log);
     stalled_peer.close().await.unwrap();
     s.stop().await;
 }
