@@ -30,7 +30,7 @@ use super::vehicle_state::{
     validate_id, validate_obstacles, Mission, VehicleConfig, VehicleConfigMsg, VehicleState,
 };
 use crate::error::ValidationError;
-use crate::plan::{PlannerKind, Scene};
+use crate::plan::{Budget, PlannerKind, Scene};
 use crate::wire::{self, InterceptRequest, Observation, PlanRequest, Problem};
 use serde_json::Value;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -167,6 +167,7 @@ impl Service {
             telemetry.clone(),
         );
         let events = EventBus::new();
+        let store = Arc::new(store);
         let fleet = Fleet::new(ActorContext {
             outputs: outputs.clone(),
             outbox: outbox.clone(),
@@ -175,6 +176,7 @@ impl Service {
             solve_deadline: config.limits.solve_deadline,
             clock: Clock::default(),
             events: events.clone(),
+            restore: Some(restore_from(&store, &config)),
         });
         let mut restored_count = 0;
         for (id, vc, mission) in restored.vehicles {
@@ -210,7 +212,7 @@ impl Service {
         );
         Ok(Service {
             inner: Arc::new(Inner {
-                store: RwLock::new(Some(Arc::new(store))),
+                store: RwLock::new(Some(store)),
                 fleet,
                 solver,
                 replans,
@@ -328,10 +330,17 @@ impl Service {
         )?;
         let kind: PlannerKind = req.planner.parse().map_err(validation)?;
         let scene = Scene::from_request(&req).map_err(validation)?;
+        let max_points = limits.max_points;
         let answer = self
             .inner
             .solver
-            .solve(kind.as_str(), "request", move || {
+            .solve_cancellable(kind.as_str(), "request", move |cancel| {
+                #[cfg(test)]
+                super::scheduler::test_hooks::planner(scene.limits.v_max);
+                let scene = Scene {
+                    budget: Budget::new(max_points, cancel),
+                    ..scene
+                };
                 crate::plan::plan_scene(kind, &scene)
             })
             .await
@@ -360,11 +369,15 @@ impl Service {
         req.target
             .validate()
             .map_err(|e| validation(e.within("target")))?;
+        let max_points = limits.max_points;
         let answer = self
             .inner
             .solver
-            .solve("intercept-time", "request", move || {
-                crate::plan::intercept::intercept_time(&req)
+            .solve_cancellable("intercept-time", "request", move |cancel| {
+                #[cfg(test)]
+                super::scheduler::test_hooks::planner(req.limits.v_max);
+                let budget = Budget::new(max_points, cancel);
+                crate::plan::intercept::intercept_time_within(&req, &budget)
             })
             .await
             .map_err(|f| solve_problem(&f, limits.solve_deadline))?;
@@ -531,12 +544,19 @@ impl Service {
         body: &[u8],
         if_match: Option<&IfMatch>,
     ) -> Result<Value, Problem> {
-        let mission: Mission = wire::parse_json(body)?;
+        let mut mission: Mission = wire::parse_json(body)?;
         mission
             .validate(&self.inner.config.limits)
             .map_err(validation)?;
         let _guard = self.inner.registry.lock().await;
         let h = self.handle(id)?;
+        // The absolute time base, stored with the mission (see `Mission::t_unix`).
+        if mission.t_unix.is_none() {
+            mission.t_unix = match mission.t {
+                None => Some(self.inner.fleet.clock().unix()),
+                Some(t) => h.view().clock_epoch.map(|epoch| epoch + t),
+            };
+        }
         let (sid, sm, cond) = (id.to_string(), mission.clone(), if_match.cloned());
         let written = self
             .with_store(move |s| {
@@ -757,6 +777,22 @@ impl Service {
             tracing::warn!("database still in use at shutdown");
         }
     }
+}
+
+/// How a panicked vehicle actor gets its state back: the vehicle's configuration and
+/// mission as stored (a weak reference: the store still closes at shutdown).
+fn restore_from(store: &Arc<Store>, config: &ServiceConfig) -> super::fleet::Restore {
+    let store = Arc::downgrade(store);
+    let (defaults, limits) = (config.vehicles.clone(), config.limits.clone());
+    Arc::new(move |id: &str| {
+        let restored = store.upgrade()?.load(&limits).ok()?;
+        let (_, vc, mission) = restored.vehicles.into_iter().find(|(v, _, _)| v == id)?;
+        let revision = mission.as_ref().map_or(0, |m| m.revision);
+        let mission = mission.map(|m| m.mission);
+        VehicleState::new(id, vc, mission, &defaults, &limits)
+            .ok()
+            .map(|s| s.with_mission_revision(revision))
+    })
 }
 
 /// Compares the SHA-256 digests of `a` and `b` in constant time (`subtle`): neither the

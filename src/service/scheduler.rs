@@ -7,6 +7,7 @@
 use super::telemetry::Telemetry;
 use super::vehicle_state::SolveFailure;
 use crate::error::ValidationError;
+use crate::plan::Cancel;
 use crate::wire::Problem;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -43,6 +44,28 @@ impl SolvePool {
         F: FnOnce() -> Result<T, ValidationError> + Send + 'static,
         T: Send + 'static,
     {
+        self.solve_cancellable(planner, source, move |_| f()).await
+    }
+
+    /// [`Self::solve`] of a solve that stops early when its [`Cancel`] flag is raised:
+    /// the pool raises it at the deadline, so the solve does not compute on (holding
+    /// its slot and a core) after its caller was answered `504`.
+    ///
+    /// # Errors
+    /// As [`Self::solve`].
+    pub async fn solve_cancellable<T, F>(
+        &self,
+        planner: &str,
+        source: &str,
+        f: F,
+    ) -> Result<T, SolveFailure>
+    where
+        F: FnOnce(Cancel) -> Result<T, ValidationError> + Send + 'static,
+        T: Send + 'static,
+    {
+        let cancel = Cancel::new();
+        let solve_cancel = cancel.clone();
+        let f = move || f(solve_cancel);
         let tel = &self.telemetry;
         let Ok(permit) = self.permits.clone().try_acquire_owned() else {
             tel.solve(planner, source, "overloaded", None);
@@ -86,6 +109,7 @@ impl SolvePool {
                 Err(SolveFailure::DeadlineExceeded)
             }
             Err(_) => {
+                cancel.cancel();
                 tel.solve(planner, source, "deadline-exceeded", None);
                 Err(SolveFailure::DeadlineExceeded)
             }
@@ -379,7 +403,8 @@ enum Outcome<T> {
     Expired(Duration),
 }
 
-fn panic_message(p: Box<dyn std::any::Any + Send>) -> String {
+/// The message of a caught panic.
+pub(crate) fn panic_message(p: Box<dyn std::any::Any + Send>) -> String {
     p.downcast_ref::<&str>()
         .map(|s| s.to_string())
         .or_else(|| p.downcast_ref::<String>().cloned())
@@ -518,6 +543,32 @@ fn worker(shared: &Arc<ReplanShared>) {
                 spawn_worker_thread(shared);
                 return;
             }
+        }
+    }
+}
+
+/// Fault injection for the service's own tests, compiled only under `cfg(test)` (never
+/// in the product): inputs no real request uses make a planner or a vehicle actor
+/// panic, so the recovery paths are tested with real panics through the real
+/// transports.
+#[cfg(test)]
+pub(crate) mod test_hooks {
+    /// A solve whose `limits.v_max` is exactly this (m/s) panics in the planner.
+    pub const PANIC_V_MAX: f64 = 3.125_098_7;
+    /// An observation with exactly this `t` (s) makes the vehicle's actor panic.
+    pub const PANIC_T: f64 = 31_337.062_5;
+
+    /// Panics for [`PANIC_V_MAX`].
+    pub fn planner(v_max: f64) {
+        if v_max == PANIC_V_MAX {
+            panic!("injected planner panic (test hook)");
+        }
+    }
+
+    /// Panics for [`PANIC_T`].
+    pub fn actor(t: f64) {
+        if t == PANIC_T {
+            panic!("injected actor panic (test hook)");
         }
     }
 }

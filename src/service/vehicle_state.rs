@@ -181,6 +181,14 @@ pub struct Mission {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(minimum = 0.0, maximum = 86400.0)]
     pub track_for: Option<f64>,
+    /// Unix time (s, UTC) at which the target's and obstacles' positions hold: the
+    /// mission's absolute time base, which survives a restart of the vehicle's clock
+    /// (a bridge restart) and of the service. Takes precedence over `t`. The service
+    /// sets it when a mission arrives without it: from `t` and the vehicle clock's
+    /// epoch when it knows that epoch, else the time of acceptance.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0, maximum = 1e11)]
+    pub t_unix: Option<f64>,
 }
 
 impl Mission {
@@ -221,6 +229,9 @@ impl Mission {
                 ));
             }
             in_range("track_for", d, 0.0, 86_400.0)?;
+        }
+        if let Some(t) = self.t_unix {
+            in_range("t_unix", t, 0.0, 1e11)?;
         }
         Ok(())
     }
@@ -390,8 +401,23 @@ pub struct VehicleState {
     camera_period: Option<f64>,
     fallback_period: f64,
     max_obstacles: usize,
+    /// Most trajectory points of one replan (`RequestLimits::max_points`).
+    max_points: usize,
     last_failure: Option<String>,
+    /// Unix time (s) of service time 0 ([`Self::set_time_base`]).
+    time_base: f64,
+    /// Unix time (s) of the vehicle clock's 0, measured at the first observation after
+    /// the link came up (or after the vehicle clock went back: a restarted bridge).
+    clock_epoch: Option<f64>,
+    /// The epoch must be measured again at the next observation.
+    resync: bool,
+    /// Vehicle time of the latest accepted observation.
+    last_obs_t: Option<f64>,
 }
+
+/// A vehicle clock that goes back by more than this (s) between two observations has
+/// restarted: its epoch is measured again.
+pub const CLOCK_RESTART: f64 = 0.5;
 
 impl VehicleState {
     /// A vehicle with `config` and an optional `mission`, link unknown, plan `stopped`
@@ -408,7 +434,12 @@ impl VehicleState {
     ) -> Result<Self, ValidationError> {
         let observer =
             VehicleObserver::try_new(config.observer).map_err(|e| e.within("observer"))?;
-        let mission_t = mission.as_ref().and_then(|m| m.t);
+        // With an absolute reference, the vehicle time is known once the vehicle
+        // clock's epoch is (at the first observation).
+        let mission_t = mission
+            .as_ref()
+            .filter(|m| m.t_unix.is_none())
+            .and_then(|m| m.t);
         Ok(Self {
             id: id.to_string(),
             config,
@@ -440,7 +471,12 @@ impl VehicleState {
             camera_period: None,
             fallback_period: defaults.fallback_update_period,
             max_obstacles: limits.max_obstacles,
+            max_points: limits.max_points,
             last_failure: None,
+            time_base: 0.0,
+            clock_epoch: None,
+            resync: true,
+            last_obs_t: None,
         })
     }
 
@@ -509,6 +545,46 @@ impl VehicleState {
             .unwrap_or(self.fallback_period)
     }
 
+    /// Makes `plan` (this vehicle's last published plan) current again, for a state
+    /// rebuilt after its actor failed: the vehicle goes on executing it, and the next
+    /// plan is numbered after it (the vehicle ignores a `seq` it has seen). Ignored for
+    /// another vehicle's plan or one older than the current one.
+    pub fn resume_plan(&mut self, plan: Plan) {
+        if plan.vehicle == self.id && plan.seq > self.plan.seq {
+            self.plan = plan;
+        }
+    }
+
+    /// Sets the Unix time (s) of service time 0 (the `now` of [`Self::observe`]): the
+    /// vehicle clock's epoch, and so a mission's `t_unix`, are mapped through it.
+    pub fn set_time_base(&mut self, unix_at_service_zero: f64) {
+        self.time_base = unix_at_service_zero;
+    }
+
+    /// Unix time (s) of the vehicle clock's 0, once measured.
+    pub fn clock_epoch(&self) -> Option<f64> {
+        self.clock_epoch
+    }
+
+    /// The mission's target where the service places it at the latest estimate's time
+    /// (what the next replan aims at), if there is a mission target and an estimate.
+    pub fn mission_target(&self) -> Option<Target> {
+        let tg = self.mission.as_ref()?.target?;
+        let t = self.estimate.as_ref()?.t;
+        Some(tg.shifted(t - self.mission_t.unwrap_or(t)))
+    }
+
+    /// The mission's vehicle time from its `t_unix` and the clock epoch, when both are
+    /// known.
+    fn anchor_mission(&mut self) {
+        if let (Some(tu), Some(epoch)) = (
+            self.mission.as_ref().and_then(|m| m.t_unix),
+            self.clock_epoch,
+        ) {
+            self.mission_t = Some(tu - epoch);
+        }
+    }
+
     /// Drops the warm start and any in-flight result: the next plan is a cold start.
     fn cold_start(&mut self) {
         self.warm = false;
@@ -535,11 +611,18 @@ impl VehicleState {
 
     /// Replaces the mission (its store `revision`; status `pending`); the next plan is
     /// a cold start, due at once.
-    pub fn set_mission(&mut self, mission: Mission, revision: u64) {
+    pub fn set_mission(&mut self, mut mission: Mission, revision: u64) {
         let latest = self.estimate.as_ref().map(|e| e.t);
-        self.mission_t = mission.t.or(latest);
+        if let (None, Some(t), Some(epoch)) = (mission.t_unix, mission.t, self.clock_epoch) {
+            mission.t_unix = Some(epoch + t);
+        }
+        self.mission_t = match mission.t_unix {
+            Some(_) => None,
+            None => mission.t.or(latest),
+        };
         self.mission = Some(mission);
         self.progress = MissionProgress::new(revision, latest);
+        self.anchor_mission();
         // A mission changes what the sensed target means only when it carries its own.
         self.sensed_target = None;
         self.cold_start();
@@ -572,6 +655,13 @@ impl VehicleState {
             validate_obstacles(o, self.max_obstacles, "obstacles")?;
         }
         let estimate = self.observer.update(obs)?;
+        let restarted = self.last_obs_t.is_some_and(|p| obs.t < p - CLOCK_RESTART);
+        if self.resync || self.link != Link::Up || restarted {
+            self.clock_epoch = Some(self.time_base + now - obs.t);
+            self.resync = false;
+            self.anchor_mission();
+        }
+        self.last_obs_t = Some(obs.t);
         if let Some(pose) = &obs.pose {
             let tp = pose.t.unwrap_or(obs.t);
             if let Some(prev) = self.last_pose_t {
@@ -605,6 +695,8 @@ impl VehicleState {
     pub fn link_up(&mut self, now: f64) {
         if self.link != Link::Up {
             self.link = Link::Up;
+            // A new session of the vehicle: its clock may have restarted.
+            self.resync = true;
         }
         self.last_heard = Some(now);
     }
@@ -627,6 +719,7 @@ impl VehicleState {
         self.last_pose_t = None;
         self.sensed_target = None;
         self.sensed_obstacles = None;
+        self.resync = true;
         plan
     }
 
@@ -736,7 +829,8 @@ impl VehicleState {
             options: Some(options),
         };
         let kind: PlannerKind = req.planner.parse()?;
-        let scene = Scene::from_request(&req)?;
+        let mut scene = Scene::from_request(&req)?;
+        scene.budget.max_points = self.max_points;
         Ok(PlanJob {
             epoch: self.epoch,
             t0,
@@ -1029,6 +1123,7 @@ mod tests {
             obstacles: vec![Obstacle::circle(2.0, 2.0, 0.3).moving(0.1, 0.0)],
             t: Some(0.0),
             track_for: None,
+            t_unix: None,
         }
     }
 
@@ -1331,6 +1426,7 @@ mod tests {
                 obstacles: Vec::new(),
                 t: None,
                 track_for: None,
+                t_unix: None,
             },
             2,
         );
@@ -1416,6 +1512,7 @@ mod tests {
                 obstacles: Vec::new(),
                 t: Some(0.0),
                 track_for: Some(0.25),
+                t_unix: None,
             },
             4,
         );
@@ -1474,6 +1571,7 @@ mod tests {
             obstacles: Vec::new(),
             t: None,
             track_for: None,
+            t_unix: None,
         };
         assert_eq!(m.validate(&l).unwrap_err().field, "target");
         let m = Mission {
