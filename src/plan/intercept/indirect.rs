@@ -33,6 +33,11 @@ pub type Aug = [f64; 9];
 /// Optimal controls for the state–costate point `z`.
 pub fn controls(sc: &Scaled, z: &[f64]) -> (f64, f64) {
     let (sn, cs) = z[2].sin_cos();
+    controls_at(sc, z, sn, cs)
+}
+
+/// [`controls`] given `(sin θ, cos θ)` of `z`.
+fn controls_at(sc: &Scaled, z: &[f64], sn: f64, cs: f64) -> (f64, f64) {
     let v = if sc.c_v > 0.0 {
         (-(z[3] * cs + z[4] * sn) / (2.0 * sc.c_v)).clamp(0.0, 1.0)
     } else if z[3] * cs + z[4] * sn < 0.0 {
@@ -56,23 +61,22 @@ pub fn controls(sc: &Scaled, z: &[f64]) -> (f64, f64) {
 /// `None`: clamp at every evaluation (steps that meet no switch).
 type Modes = Option<[i8; 2]>;
 
-/// [`controls`] in the saturation modes `mode` (see [`Modes`]).
-fn controls_in(sc: &Scaled, z: &[f64], mode: Modes) -> (f64, f64) {
+/// [`controls`] in the saturation modes `mode` (see [`Modes`]), given `(sin θ, cos θ)`.
+fn controls_in(sc: &Scaled, z: &[f64], mode: Modes, sn: f64, cs: f64) -> (f64, f64) {
     let Some([mv, mw]) = mode else {
-        return controls(sc, z);
+        return controls_at(sc, z, sn, cs);
     };
-    let (sn, cs) = z[2].sin_cos();
     let v = match mv {
         -1 => 0.0,
         1 => 1.0,
         _ if sc.c_v > 0.0 => -(z[3] * cs + z[4] * sn) / (2.0 * sc.c_v),
-        _ => controls(sc, z).0,
+        _ => controls_at(sc, z, sn, cs).0,
     };
     let w = match mw {
         -1 => -sc.w_max,
         1 => sc.w_max,
         _ if sc.c_w > 0.0 => -z[5] / (2.0 * sc.c_w),
-        _ => controls(sc, z).1,
+        _ => controls_at(sc, z, sn, cs).1,
     };
     (
         if v.is_finite() { v } else { 0.0 },
@@ -81,8 +85,8 @@ fn controls_in(sc: &Scaled, z: &[f64], mode: Modes) -> (f64, f64) {
 }
 
 fn rhs(sc: &Scaled, tau: f64, z: &Aug, mode: Modes) -> Aug {
-    let (v, w) = controls_in(sc, z, mode);
     let (sn, cs) = z[2].sin_cos();
+    let (v, w) = controls_in(sc, z, mode, sn, cs);
     let pt = sc.tgt(tau);
     let vt = sc.tgt_vel(tau);
     let ex = z[0] - pt.x;
@@ -102,8 +106,8 @@ fn rhs(sc: &Scaled, tau: f64, z: &Aug, mode: Modes) -> Aug {
 
 /// The Hamiltonian at `(tau, z)`.
 pub fn hamiltonian(sc: &Scaled, tau: f64, z: &[f64]) -> f64 {
-    let (v, w) = controls(sc, z);
     let (sn, cs) = z[2].sin_cos();
+    let (v, w) = controls_at(sc, z, sn, cs);
     let e = Vec2::new(z[0], z[1]) - sc.tgt(tau);
     sc.c_t
         + sc.c_d * e.norm_squared()
@@ -143,8 +147,8 @@ fn sign_changed(a: &[f64; 4], b: &[f64; 4]) -> bool {
 
 /// The state–costate part of [`rhs`] (no accumulators).
 fn rhs6(sc: &Scaled, tau: f64, z: &[f64; 6], mode: Modes) -> [f64; 6] {
-    let (v, w) = controls_in(sc, z, mode);
     let (sn, cs) = z[2].sin_cos();
+    let (v, w) = controls_in(sc, z, mode, sn, cs);
     let pt = sc.tgt(tau);
     [
         v * cs,
@@ -166,8 +170,8 @@ fn rhs_jac(
     z: &[f64; 6],
     mode: Modes,
 ) -> ([f64; 6], [[f64; 6]; 6], [f64; 6]) {
-    let (v, w) = controls_in(sc, z, mode);
     let (sn, cs) = z[2].sin_cos();
+    let (v, w) = controls_in(sc, z, mode, sn, cs);
     let mut dv = [0.0; 6];
     if sc.c_v > 0.0 {
         let raw = -(z[3] * cs + z[4] * sn) / (2.0 * sc.c_v);
@@ -235,21 +239,87 @@ fn var_rhs(sc: &Scaled, tau: f64, y: &Var, inv_t: f64, mode: Modes) -> Var {
     let (f, j, ft) = rhs_jac(sc, tau, &z, mode);
     let mut out = [0.0; 48];
     out[..6].copy_from_slice(&f);
+    // `f_z S` over the pattern of `f_z` ([`rhs_jac`]): rows 0, 1 and 5 depend on
+    // (θ, λx, λy), row 2 on λθ, rows 3 and 4 on x and y; the other entries are
+    // structurally zero, so skipping them changes no bit of the product.
     for c in 0..7 {
         let b = 6 + 6 * c;
         let col = &y[b..b + 6];
-        for r in 0..6 {
-            let mut acc = 0.0;
-            for k in 0..6 {
-                acc += j[r][k] * col[k];
-            }
-            out[b + r] = acc;
-        }
+        let (s2, s3, s4) = (col[2], col[3], col[4]);
+        out[b] = j[0][2] * s2 + j[0][3] * s3 + j[0][4] * s4;
+        out[b + 1] = j[1][2] * s2 + j[1][3] * s3 + j[1][4] * s4;
+        out[b + 2] = j[2][5] * col[5];
+        out[b + 3] = j[3][0] * col[0];
+        out[b + 4] = j[4][1] * col[1];
+        out[b + 5] = j[5][2] * s2 + j[5][3] * s3 + j[5][4] * s4;
     }
     for r in 0..6 {
         out[42 + r] += f[r] * inv_t + ft[r] * tau * inv_t;
     }
     out
+}
+
+/// The far end `hi` of a bracket `[lo, hi]`, `hi − lo ≤ tol`, of the first sign change
+/// of the switching values `s(h)` on `(0, len]` (`s(0) = s0` and `s(len) = s_len`
+/// differ in sign in some component), with `s(hi)`: `lo` lies on the side of `s0`,
+/// `hi` beyond the switch. Illinois-modified
+/// regula falsi on the earliest linear root among the components that differ between
+/// the bracket's ends (the switching values are smooth in `h` between switches), with
+/// bisection after a dozen evaluations; each evaluation only classifies its point, so
+/// the bracket is as safe as plain bisection's and needs far fewer evaluations.
+fn first_switch(
+    s: impl Fn(f64) -> [f64; 4],
+    s0: &[f64; 4],
+    s_len: &[f64; 4],
+    len: f64,
+    tol: f64,
+) -> (f64, [f64; 4]) {
+    let (mut lo, mut hi) = (0.0, len);
+    let mut s_hi = *s_len;
+    let (mut f_lo, mut f_hi) = (*s0, *s_len);
+    // Which end the last two evaluations replaced (Illinois: the other end's values
+    // are halved when the same end moves twice in a row).
+    let mut last_side = 0_i8;
+    for it in 0..60 {
+        if hi - lo <= tol {
+            break;
+        }
+        let width = hi - lo;
+        let mut cand = f64::INFINITY;
+        if it < 12 {
+            for i in 0..4 {
+                if (f_lo[i] > 0.0) != (f_hi[i] > 0.0) {
+                    let d = f_lo[i] - f_hi[i];
+                    if d != 0.0 {
+                        cand = cand.min(lo + f_lo[i] / d * width);
+                    }
+                }
+            }
+        }
+        let mid = if cand > lo && cand < hi {
+            cand
+        } else {
+            0.5 * (lo + hi)
+        };
+        let sm = s(mid);
+        if sign_changed(s0, &sm) {
+            hi = mid;
+            s_hi = sm;
+            f_hi = sm;
+            if last_side == 1 {
+                f_lo.iter_mut().for_each(|x| *x *= 0.5);
+            }
+            last_side = 1;
+        } else {
+            lo = mid;
+            f_lo = sm;
+            if last_side == -1 {
+                f_hi.iter_mut().for_each(|x| *x *= 0.5);
+            }
+            last_side = -1;
+        }
+    }
+    (hi, s_hi)
 }
 
 /// One RK4 step of `dt` from `(tau, y)` that splits at every saturation switch met on
@@ -280,28 +350,26 @@ fn step_across_switches<const N: usize>(
     // At most a few switches per step; the last attempt takes the rest regardless.
     for _ in 0..6 {
         let full = rk4_step(|s, v| f(s, v, mode), t, &cur, left);
-        if !full.iter().all(|x| x.is_finite()) || !sign_changed(&s_ref, &switches(sc, &head(&full)))
-        {
+        if !full.iter().all(|x| x.is_finite()) {
+            return full;
+        }
+        let s_full = switches(sc, &head(&full));
+        if !sign_changed(&s_ref, &s_full) {
             return full;
         }
         let z0 = head(&cur);
-        let (mut lo, mut hi) = (0.0, left);
-        for _ in 0..48 {
-            let mid = 0.5 * (lo + hi);
-            if sign_changed(&s_ref, &switches(sc, &rk4_step(f6, t, &z0, mid))) {
-                hi = mid;
-            } else {
-                lo = mid;
-            }
-            if hi - lo <= 1e-14 * dt.abs().max(1e-300) {
-                break;
-            }
-        }
+        let (hi, s_hi) = first_switch(
+            |h| switches(sc, &rk4_step(f6, t, &z0, h)),
+            &s_ref,
+            &s_full,
+            left,
+            1e-14 * dt.abs().max(1e-300),
+        );
         if hi >= left {
             return full;
         }
         cur = rk4_step(|s, v| f(s, v, mode), t, &cur, hi);
-        s_ref = switches(sc, &rk4_step(f6, t, &z0, hi));
+        s_ref = s_hi;
         t += hi;
         left -= hi;
     }

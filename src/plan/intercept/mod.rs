@@ -446,7 +446,8 @@ fn infeasible(
 pub(crate) struct Extremal {
     /// Terminal time (s).
     pub t: f64,
-    /// Shooting segments it was solved with.
+    /// Shooting segments a warm replan of it uses (those it was solved with, or for a
+    /// geometric seed's extremal those a direct solution's polish would use).
     pub segments: usize,
     /// RK4 steps over the horizon it was solved with.
     pub steps: usize,
@@ -790,6 +791,7 @@ fn solve_inner(
         polished,
         polish_json,
         seed_json,
+        warm_segments,
     } = accepted_level.unwrap_or_else(|| cold_level(&cc, n, !seed_tried));
     let iterations_direct = iterations_before + iterations;
     let feas_tol = 1e-6_f64.max(set.tolerance * 10.0);
@@ -813,7 +815,10 @@ fn solve_inner(
             Value::Null,
             warm_json,
         );
-        *extremal_out = ext;
+        *extremal_out = ext.map(|mut e| {
+            e.segments = warm_segments.unwrap_or(e.segments);
+            e
+        });
         return Ok(sol);
     }
     let Some((mut best, best_label)) = best else {
@@ -929,6 +934,9 @@ struct Level {
     polish_json: Value,
     /// The geometric seed's attempt (`null` when not tried).
     seed_json: Value,
+    /// Shooting segments for warm replans of an accepted seed's extremal (`None`: the
+    /// ones it was solved with).
+    warm_segments: Option<usize>,
 }
 
 /// Runs one mesh level (see [`Level`]): turn-then-run guesses on `n` intervals (the
@@ -1067,25 +1075,25 @@ fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
     let mut seed_json = Value::Null;
     if try_seed && set.seed && !(free && w.wt == 0.0) {
         let mut tried: Vec<Value> = Vec::new();
-        let mut best_seed: Option<(indirect::ShootResult, Value)> = None;
+        let mut best_seed: Option<(indirect::ShootResult, Value, usize)> = None;
         let mut all_ok = true;
         for (i, (g, lw, label, gcost)) in cands.iter().enumerate() {
             let first_of_way = cands[..i].iter().all(|c| c.1 != *lw);
             if !first_of_way || !gcost.is_finite() {
                 continue;
             }
-            if let Some((sr, _)) = &best_seed {
+            if let Some((sr, ..)) = &best_seed {
                 if *gcost >= OTHER_WAY_RATIO * sr.cost {
                     continue;
                 }
             }
             let seed = geometric_seed(&sc, g, !free);
-            let (polished, pj) = polish(c, &seed, &tb, Some(*gcost));
+            let (polished, pj, warm_segments) = polish(c, &seed, &tb, Some(*gcost));
             tried.push(json!({"guess": label, "guess_cost": gcost * sc.j0, "accepted": polished.is_some(), "polish": pj}));
             match polished {
                 Some(sr) => {
-                    if best_seed.as_ref().is_none_or(|(b, _)| sr.cost < b.cost) {
-                        best_seed = Some((sr, pj));
+                    if best_seed.as_ref().is_none_or(|(b, ..)| sr.cost < b.cost) {
+                        best_seed = Some((sr, pj, warm_segments));
                     }
                 }
                 None => {
@@ -1094,7 +1102,7 @@ fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
                 }
             }
         }
-        if let (true, Some((sr, pj))) = (all_ok, best_seed) {
+        if let (true, Some((sr, pj, warm_segments))) = (all_ok, best_seed) {
             return Level {
                 n,
                 tb,
@@ -1105,6 +1113,7 @@ fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
                 polished: Some(sr),
                 polish_json: pj,
                 seed_json: json!({"accepted": true, "tried": tried}),
+                warm_segments: Some(warm_segments),
             };
         }
         seed_json = json!({"accepted": false, "tried": tried});
@@ -1153,6 +1162,7 @@ fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
         polished: None,
         polish_json: json!({"attempted": false}),
         seed_json,
+        warm_segments: None,
     };
     let Some((best, _)) = &level.best else {
         return level;
@@ -1160,7 +1170,7 @@ fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
     if free && w.wt == 0.0 && best.t_at_upper {
         return level;
     }
-    let (polished, polish_json) = polish(c, best, &tb, None);
+    let (polished, polish_json, _) = polish(c, best, &tb, None);
     level.polished = polished;
     level.polish_json = polish_json;
     level
@@ -1224,7 +1234,8 @@ fn geometric_seed(sc: &Scaled, g: &direct::Guess, fixed: bool) -> direct::Direct
 
 /// The indirect polish of `best` (a direct solution, or a geometric seed whose cost is
 /// `seed_cost`): multiple shooting on the Pontryagin conditions from its states and
-/// multipliers. Returns the accepted extremal and the `solver.polish` report. A direct
+/// multipliers. Returns the accepted extremal, the `solver.polish` report and the
+/// shooting segments warm replans of the extremal use. A direct
 /// solution's polish is accepted when it converges within the time bounds and agrees
 /// with it (T within 5 %, cost not worse by more than 2 %) or costs less than it; a
 /// seed's when it converges
@@ -1235,7 +1246,7 @@ fn polish(
     best: &direct::DirectResult,
     tb: &direct::TimeBounds,
     seed_cost: Option<f64>,
-) -> (Option<indirect::ShootResult>, Value) {
+) -> (Option<indirect::ShootResult>, Value, usize) {
     let ColdCtx { problem, sc, w, .. } = *c;
     let set = problem.settings;
     let free = problem.horizon.is_none();
@@ -1258,7 +1269,15 @@ fn polish(
     // Stiff cases: more segments than the mesh has intervals (nodes interpolated
     // along the direct solution), about κT/STIFF_GROWTH of them, and an RK4 grid
     // fine enough for the growth rate κ.
-    let mut segments = shooting_segments(n, kappa_t);
+    // A geometric seed is shot with one segment per mesh interval: its nodes pin the
+    // Newton iterates to the feasible guess, where half as many segments often do
+    // not converge from its rough costates (the replans of its extremal use the count
+    // of a direct solution's polish, `warm_segments`).
+    let mut segments = if seed_cost.is_some() {
+        n
+    } else {
+        shooting_segments(n, kappa_t)
+    };
     let mut steps = set.shooting_steps;
     let interpolated = kappa_t.is_finite() && kappa_t / segments as f64 > 8.0;
     if interpolated {
@@ -1266,6 +1285,16 @@ fn polish(
         steps =
             steps.max(((STIFF_STEPS_PER_KAPPA_T * kappa_t).ceil() as usize).min(MAX_STIFF_STEPS));
     }
+    let warm_segments = if seed_cost.is_some() {
+        let base = shooting_segments(n, kappa_t);
+        if kappa_t.is_finite() && kappa_t / base as f64 > 8.0 {
+            ((kappa_t / STIFF_GROWTH).ceil() as usize).clamp(base, MAX_SEGMENTS)
+        } else {
+            base
+        }
+    } else {
+        segments
+    };
     let stiff = kappa_t / segments as f64 > 10.0;
     if stiff && w.wv > 0.0 && set.polish {
         polish_json = json!({"attempted": false, "why": "ill-conditioned: turning is cheap relative to tracking (stiff singular arc), growth exp(κT/M) too large for shooting", "kappa_t": kappa_t, "segments": segments});
@@ -1367,7 +1396,7 @@ fn polish(
     } else if w.wv == 0.0 {
         polish_json = json!({"attempted": false, "why": "wv = 0: bang-bang / singular controls, the direct solution is returned"});
     }
-    (polished, polish_json)
+    (polished, polish_json, warm_segments)
 }
 
 /// What [`finish`] needs of a solve besides its results.
