@@ -15,7 +15,11 @@
 //! Jacobian of the discrete shooting map: the variational equations (sensitivities
 //! with respect to the segment start and to `T`) are integrated by the same RK4 steps
 //! alongside the trajectory, which differentiates the RK4 map itself (no finite
-//! differences). The Newton systems are solved by LU with partial pivoting. Costates are solved for in control units
+//! differences). The Newton systems are solved by LU with partial pivoting; in Newton's
+//! quadratic region (after a full step that shrank the residual fourfold) the next
+//! step first reuses that factorisation (a chord step, kept only when it shrinks the
+//! residual fourfold too), which saves the variational integration of most of the
+//! last iterations. Costates are solved for in control units
 //! (`−λ_p/(2c_v)` a speed, `−λθ/(2c_w)` a turn rate).
 //!
 //! Along the solution `dH/dτ = ∂H/∂τ = −2c_d(p − p_tgt)·ṗ_tgt`, integrated alongside so
@@ -707,22 +711,42 @@ impl Ms<'_> {
 /// banded LU ([`super::band`]) rather than dense LU / QR.
 const BAND_MIN_UNKNOWNS: usize = 48;
 
-/// The Newton step `J d = −r`: dense LU, or banded LU with bandwidths `band`.
-fn newton_step(
-    jac: &nalgebra::DMatrix<f64>,
-    band: Option<(usize, usize)>,
-    rv: &nalgebra::DVector<f64>,
-) -> Option<nalgebra::DVector<f64>> {
-    match band {
-        None => jac.clone().lu().solve(&(-rv)),
-        Some((kl, ku)) => {
-            let lu = BandLu::new(jac.clone(), kl, ku)?;
-            let mut d: Vec<f64> = rv.iter().map(|x| -x).collect();
-            lu.solve_mut(&mut d);
-            Some(nalgebra::DVector::from_vec(d))
+/// The LU factorisation of a shooting Jacobian: dense, or banded ([`super::band`]).
+enum Factor {
+    Dense(nalgebra::LU<f64, nalgebra::Dyn, nalgebra::Dyn>),
+    Band(BandLu),
+}
+
+impl Factor {
+    /// Factorises `jac` (banded LU with bandwidths `band` when given); `None` when the
+    /// banded elimination meets a zero pivot.
+    fn new(jac: &nalgebra::DMatrix<f64>, band: Option<(usize, usize)>) -> Option<Self> {
+        match band {
+            None => Some(Self::Dense(jac.clone().lu())),
+            Some((kl, ku)) => BandLu::new(jac.clone(), kl, ku).map(Self::Band),
         }
     }
+
+    /// The Newton step `J d = −r`; `None` when singular or not finite.
+    fn step(&self, rv: &nalgebra::DVector<f64>) -> Option<nalgebra::DVector<f64>> {
+        let d = match self {
+            Self::Dense(lu) => lu.solve(&(-rv))?,
+            Self::Band(lu) => {
+                let mut d: Vec<f64> = rv.iter().map(|x| -x).collect();
+                lu.solve_mut(&mut d);
+                nalgebra::DVector::from_vec(d)
+            }
+        };
+        d.iter().all(|x| x.is_finite()).then_some(d)
+    }
 }
+
+/// A chord step (the previous iteration's factorised Jacobian at the new residual) is
+/// tried after a full Newton step that shrank the residual at least this much (the
+/// iterate is then in Newton's quadratic region, where the old Jacobian still
+/// contracts); it is kept when it shrinks the residual by [`CHORD_CONTRACTION`].
+const CHORD_AFTER: f64 = 0.25;
+const CHORD_CONTRACTION: f64 = 0.25;
 
 /// A Levenberg–Marquardt step `min ‖J d + r‖² + μ‖D d‖²` (`D = diag(dcol)`): by QR of
 /// the stacked `[J; √μ D]` for small systems; for banded ones by banded LU of the
@@ -863,51 +887,79 @@ pub fn solve(
     let mut iterations = 0;
     // Stagnation guard: give up when 6 iterations gain less than a factor 2.
     let mut history: Vec<f64> = Vec::new();
+    // The factorisation of `jac`, and whether `jac` belongs to the current iterate.
+    let mut factor: Option<Factor> = None;
+    let mut fresh = true;
+    // Whether the last accepted step was a full Newton step contracting by CHORD_AFTER.
+    let mut chord_ok = false;
     while iterations < set.max_iterations && rn > set.tolerance {
         history.push(rn);
         if history.len() > 6 && rn > 0.5 * history[history.len() - 7] {
             break;
         }
         iterations += 1;
-        // After an accepted step `jac` belongs to the previous iterate.
-        if iterations > 1 {
-            ms.residual_and_jacobian(&q, &mut r, &mut jac);
-            rn = norm(&r);
-        }
-        let rv = nalgebra::DVector::from_column_slice(&r);
         let mut accepted: Option<(Vec<f64>, Vec<f64>, f64)> = None;
-        // Newton step (LU), backtracking on ‖r‖ (Armijo).
-        if let Some(d) = newton_step(&jac, band, &rv).filter(|d| d.iter().all(|x| x.is_finite())) {
-            let mut alpha = 1.0;
-            for _ in 0..12 {
-                let mut qn: Vec<f64> = q.iter().zip(d.iter()).map(|(a, b)| a + alpha * b).collect();
-                floor_t(&q, &mut qn);
-                let rnew = ms.residual(&qn);
-                let nn = norm(&rnew);
-                if nn < (1.0 - 1e-4 * alpha) * rn {
-                    accepted = Some((qn, rnew, nn));
-                    break;
-                }
-                alpha *= 0.5;
-            }
-        }
-        // Fallback: Levenberg–Marquardt steps, min ‖J d + r‖² + μ‖D d‖² by QR of the
-        // stacked [J; √μ D] (D the column norms), with growing μ.
-        if accepted.is_none() {
-            let dcol: Vec<f64> = (0..nu).map(|c| jac.column(c).norm().max(1e-12)).collect();
-            for mu in [1e-6_f64, 1e-4, 1e-2, 1.0, 1e2, 1e4] {
-                let Some(d) = lm_step(&jac, band, &rv, &dcol, mu) else {
-                    continue;
-                };
+        let mut full_newton = false;
+        // Chord step: the previous Jacobian's factorisation at the new residual.
+        if chord_ok && !fresh {
+            let rv = nalgebra::DVector::from_column_slice(&r);
+            if let Some(d) = factor.as_ref().and_then(|f| f.step(&rv)) {
                 let mut qn: Vec<f64> = q.iter().zip(d.iter()).map(|(a, b)| a + b).collect();
                 floor_t(&q, &mut qn);
                 let rnew = ms.residual(&qn);
                 let nn = norm(&rnew);
-                if nn < rn {
+                if nn < CHORD_CONTRACTION * rn {
                     accepted = Some((qn, rnew, nn));
-                    break;
                 }
             }
+        }
+        if accepted.is_none() {
+            // After an accepted step `jac` belongs to the previous iterate.
+            if !fresh {
+                ms.residual_and_jacobian(&q, &mut r, &mut jac);
+                rn = norm(&r);
+                factor = None;
+            }
+            if factor.is_none() {
+                factor = Factor::new(&jac, band);
+            }
+            let rv = nalgebra::DVector::from_column_slice(&r);
+            // Newton step (LU), backtracking on ‖r‖ (Armijo).
+            if let Some(d) = factor.as_ref().and_then(|f| f.step(&rv)) {
+                let mut alpha = 1.0;
+                for _ in 0..12 {
+                    let mut qn: Vec<f64> =
+                        q.iter().zip(d.iter()).map(|(a, b)| a + alpha * b).collect();
+                    floor_t(&q, &mut qn);
+                    let rnew = ms.residual(&qn);
+                    let nn = norm(&rnew);
+                    if nn < (1.0 - 1e-4 * alpha) * rn {
+                        full_newton = alpha == 1.0 && nn <= CHORD_AFTER * rn;
+                        accepted = Some((qn, rnew, nn));
+                        break;
+                    }
+                    alpha *= 0.5;
+                }
+            }
+            // Fallback: Levenberg–Marquardt steps, min ‖J d + r‖² + μ‖D d‖² by QR of
+            // the stacked [J; √μ D] (D the column norms), with growing μ.
+            if accepted.is_none() {
+                let dcol: Vec<f64> = (0..nu).map(|c| jac.column(c).norm().max(1e-12)).collect();
+                for mu in [1e-6_f64, 1e-4, 1e-2, 1.0, 1e2, 1e4] {
+                    let Some(d) = lm_step(&jac, band, &rv, &dcol, mu) else {
+                        continue;
+                    };
+                    let mut qn: Vec<f64> = q.iter().zip(d.iter()).map(|(a, b)| a + b).collect();
+                    floor_t(&q, &mut qn);
+                    let rnew = ms.residual(&qn);
+                    let nn = norm(&rnew);
+                    if nn < rn {
+                        accepted = Some((qn, rnew, nn));
+                        break;
+                    }
+                }
+            }
+            chord_ok = full_newton;
         }
         let Some((qn, rnew, nn)) = accepted else {
             break;
@@ -915,6 +967,7 @@ pub fn solve(
         q = qn;
         r = rnew;
         rn = nn;
+        fresh = false;
     }
     // Conditioning from the Jacobian of the last Newton linearisation (one step, of
     // the converged size, from the solution): re-integrating the variational system
