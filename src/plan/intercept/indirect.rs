@@ -15,7 +15,11 @@
 //! Jacobian of the discrete shooting map: the variational equations (sensitivities
 //! with respect to the segment start and to `T`) are integrated by the same RK4 steps
 //! alongside the trajectory, which differentiates the RK4 map itself (no finite
-//! differences). The Newton systems are solved by LU with partial pivoting. Costates are solved for in control units
+//! differences). The Newton systems are solved by LU with partial pivoting; in Newton's
+//! quadratic region (after a full step that shrank the residual fourfold) the next
+//! step first reuses that factorisation (a chord step, kept only when it shrinks the
+//! residual fourfold too), which saves the variational integration of most of the
+//! last iterations. Costates are solved for in control units
 //! (`−λ_p/(2c_v)` a speed, `−λθ/(2c_w)` a turn rate).
 //!
 //! Along the solution `dH/dτ = ∂H/∂τ = −2c_d(p − p_tgt)·ṗ_tgt`, integrated alongside so
@@ -33,6 +37,11 @@ pub type Aug = [f64; 9];
 /// Optimal controls for the state–costate point `z`.
 pub fn controls(sc: &Scaled, z: &[f64]) -> (f64, f64) {
     let (sn, cs) = z[2].sin_cos();
+    controls_at(sc, z, sn, cs)
+}
+
+/// [`controls`] given `(sin θ, cos θ)` of `z`.
+fn controls_at(sc: &Scaled, z: &[f64], sn: f64, cs: f64) -> (f64, f64) {
     let v = if sc.c_v > 0.0 {
         (-(z[3] * cs + z[4] * sn) / (2.0 * sc.c_v)).clamp(0.0, 1.0)
     } else if z[3] * cs + z[4] * sn < 0.0 {
@@ -56,23 +65,22 @@ pub fn controls(sc: &Scaled, z: &[f64]) -> (f64, f64) {
 /// `None`: clamp at every evaluation (steps that meet no switch).
 type Modes = Option<[i8; 2]>;
 
-/// [`controls`] in the saturation modes `mode` (see [`Modes`]).
-fn controls_in(sc: &Scaled, z: &[f64], mode: Modes) -> (f64, f64) {
+/// [`controls`] in the saturation modes `mode` (see [`Modes`]), given `(sin θ, cos θ)`.
+fn controls_in(sc: &Scaled, z: &[f64], mode: Modes, sn: f64, cs: f64) -> (f64, f64) {
     let Some([mv, mw]) = mode else {
-        return controls(sc, z);
+        return controls_at(sc, z, sn, cs);
     };
-    let (sn, cs) = z[2].sin_cos();
     let v = match mv {
         -1 => 0.0,
         1 => 1.0,
         _ if sc.c_v > 0.0 => -(z[3] * cs + z[4] * sn) / (2.0 * sc.c_v),
-        _ => controls(sc, z).0,
+        _ => controls_at(sc, z, sn, cs).0,
     };
     let w = match mw {
         -1 => -sc.w_max,
         1 => sc.w_max,
         _ if sc.c_w > 0.0 => -z[5] / (2.0 * sc.c_w),
-        _ => controls(sc, z).1,
+        _ => controls_at(sc, z, sn, cs).1,
     };
     (
         if v.is_finite() { v } else { 0.0 },
@@ -81,8 +89,8 @@ fn controls_in(sc: &Scaled, z: &[f64], mode: Modes) -> (f64, f64) {
 }
 
 fn rhs(sc: &Scaled, tau: f64, z: &Aug, mode: Modes) -> Aug {
-    let (v, w) = controls_in(sc, z, mode);
     let (sn, cs) = z[2].sin_cos();
+    let (v, w) = controls_in(sc, z, mode, sn, cs);
     let pt = sc.tgt(tau);
     let vt = sc.tgt_vel(tau);
     let ex = z[0] - pt.x;
@@ -102,8 +110,8 @@ fn rhs(sc: &Scaled, tau: f64, z: &Aug, mode: Modes) -> Aug {
 
 /// The Hamiltonian at `(tau, z)`.
 pub fn hamiltonian(sc: &Scaled, tau: f64, z: &[f64]) -> f64 {
-    let (v, w) = controls(sc, z);
     let (sn, cs) = z[2].sin_cos();
+    let (v, w) = controls_at(sc, z, sn, cs);
     let e = Vec2::new(z[0], z[1]) - sc.tgt(tau);
     sc.c_t
         + sc.c_d * e.norm_squared()
@@ -143,8 +151,8 @@ fn sign_changed(a: &[f64; 4], b: &[f64; 4]) -> bool {
 
 /// The state–costate part of [`rhs`] (no accumulators).
 fn rhs6(sc: &Scaled, tau: f64, z: &[f64; 6], mode: Modes) -> [f64; 6] {
-    let (v, w) = controls_in(sc, z, mode);
     let (sn, cs) = z[2].sin_cos();
+    let (v, w) = controls_in(sc, z, mode, sn, cs);
     let pt = sc.tgt(tau);
     [
         v * cs,
@@ -166,8 +174,8 @@ fn rhs_jac(
     z: &[f64; 6],
     mode: Modes,
 ) -> ([f64; 6], [[f64; 6]; 6], [f64; 6]) {
-    let (v, w) = controls_in(sc, z, mode);
     let (sn, cs) = z[2].sin_cos();
+    let (v, w) = controls_in(sc, z, mode, sn, cs);
     let mut dv = [0.0; 6];
     if sc.c_v > 0.0 {
         let raw = -(z[3] * cs + z[4] * sn) / (2.0 * sc.c_v);
@@ -235,21 +243,87 @@ fn var_rhs(sc: &Scaled, tau: f64, y: &Var, inv_t: f64, mode: Modes) -> Var {
     let (f, j, ft) = rhs_jac(sc, tau, &z, mode);
     let mut out = [0.0; 48];
     out[..6].copy_from_slice(&f);
+    // `f_z S` over the pattern of `f_z` ([`rhs_jac`]): rows 0, 1 and 5 depend on
+    // (θ, λx, λy), row 2 on λθ, rows 3 and 4 on x and y; the other entries are
+    // structurally zero, so skipping them changes no bit of the product.
     for c in 0..7 {
         let b = 6 + 6 * c;
         let col = &y[b..b + 6];
-        for r in 0..6 {
-            let mut acc = 0.0;
-            for k in 0..6 {
-                acc += j[r][k] * col[k];
-            }
-            out[b + r] = acc;
-        }
+        let (s2, s3, s4) = (col[2], col[3], col[4]);
+        out[b] = j[0][2] * s2 + j[0][3] * s3 + j[0][4] * s4;
+        out[b + 1] = j[1][2] * s2 + j[1][3] * s3 + j[1][4] * s4;
+        out[b + 2] = j[2][5] * col[5];
+        out[b + 3] = j[3][0] * col[0];
+        out[b + 4] = j[4][1] * col[1];
+        out[b + 5] = j[5][2] * s2 + j[5][3] * s3 + j[5][4] * s4;
     }
     for r in 0..6 {
         out[42 + r] += f[r] * inv_t + ft[r] * tau * inv_t;
     }
     out
+}
+
+/// The far end `hi` of a bracket `[lo, hi]`, `hi − lo ≤ tol`, of the first sign change
+/// of the switching values `s(h)` on `(0, len]` (`s(0) = s0` and `s(len) = s_len`
+/// differ in sign in some component), with `s(hi)`: `lo` lies on the side of `s0`,
+/// `hi` beyond the switch. Illinois-modified
+/// regula falsi on the earliest linear root among the components that differ between
+/// the bracket's ends (the switching values are smooth in `h` between switches), with
+/// bisection after a dozen evaluations; each evaluation only classifies its point, so
+/// the bracket is as safe as plain bisection's and needs far fewer evaluations.
+fn first_switch(
+    s: impl Fn(f64) -> [f64; 4],
+    s0: &[f64; 4],
+    s_len: &[f64; 4],
+    len: f64,
+    tol: f64,
+) -> (f64, [f64; 4]) {
+    let (mut lo, mut hi) = (0.0, len);
+    let mut s_hi = *s_len;
+    let (mut f_lo, mut f_hi) = (*s0, *s_len);
+    // Which end the last two evaluations replaced (Illinois: the other end's values
+    // are halved when the same end moves twice in a row).
+    let mut last_side = 0_i8;
+    for it in 0..60 {
+        if hi - lo <= tol {
+            break;
+        }
+        let width = hi - lo;
+        let mut cand = f64::INFINITY;
+        if it < 12 {
+            for i in 0..4 {
+                if (f_lo[i] > 0.0) != (f_hi[i] > 0.0) {
+                    let d = f_lo[i] - f_hi[i];
+                    if d != 0.0 {
+                        cand = cand.min(lo + f_lo[i] / d * width);
+                    }
+                }
+            }
+        }
+        let mid = if cand > lo && cand < hi {
+            cand
+        } else {
+            0.5 * (lo + hi)
+        };
+        let sm = s(mid);
+        if sign_changed(s0, &sm) {
+            hi = mid;
+            s_hi = sm;
+            f_hi = sm;
+            if last_side == 1 {
+                f_lo.iter_mut().for_each(|x| *x *= 0.5);
+            }
+            last_side = 1;
+        } else {
+            lo = mid;
+            f_lo = sm;
+            if last_side == -1 {
+                f_hi.iter_mut().for_each(|x| *x *= 0.5);
+            }
+            last_side = -1;
+        }
+    }
+    (hi, s_hi)
 }
 
 /// One RK4 step of `dt` from `(tau, y)` that splits at every saturation switch met on
@@ -280,28 +354,26 @@ fn step_across_switches<const N: usize>(
     // At most a few switches per step; the last attempt takes the rest regardless.
     for _ in 0..6 {
         let full = rk4_step(|s, v| f(s, v, mode), t, &cur, left);
-        if !full.iter().all(|x| x.is_finite()) || !sign_changed(&s_ref, &switches(sc, &head(&full)))
-        {
+        if !full.iter().all(|x| x.is_finite()) {
+            return full;
+        }
+        let s_full = switches(sc, &head(&full));
+        if !sign_changed(&s_ref, &s_full) {
             return full;
         }
         let z0 = head(&cur);
-        let (mut lo, mut hi) = (0.0, left);
-        for _ in 0..48 {
-            let mid = 0.5 * (lo + hi);
-            if sign_changed(&s_ref, &switches(sc, &rk4_step(f6, t, &z0, mid))) {
-                hi = mid;
-            } else {
-                lo = mid;
-            }
-            if hi - lo <= 1e-14 * dt.abs().max(1e-300) {
-                break;
-            }
-        }
+        let (hi, s_hi) = first_switch(
+            |h| switches(sc, &rk4_step(f6, t, &z0, h)),
+            &s_ref,
+            &s_full,
+            left,
+            1e-14 * dt.abs().max(1e-300),
+        );
         if hi >= left {
             return full;
         }
         cur = rk4_step(|s, v| f(s, v, mode), t, &cur, hi);
-        s_ref = switches(sc, &rk4_step(f6, t, &z0, hi));
+        s_ref = s_hi;
         t += hi;
         left -= hi;
     }
@@ -641,22 +713,42 @@ impl Ms<'_> {
 /// banded LU ([`super::band`]) rather than dense LU / QR.
 const BAND_MIN_UNKNOWNS: usize = 48;
 
-/// The Newton step `J d = −r`: dense LU, or banded LU with bandwidths `band`.
-fn newton_step(
-    jac: &nalgebra::DMatrix<f64>,
-    band: Option<(usize, usize)>,
-    rv: &nalgebra::DVector<f64>,
-) -> Option<nalgebra::DVector<f64>> {
-    match band {
-        None => jac.clone().lu().solve(&(-rv)),
-        Some((kl, ku)) => {
-            let lu = BandLu::new(jac.clone(), kl, ku)?;
-            let mut d: Vec<f64> = rv.iter().map(|x| -x).collect();
-            lu.solve_mut(&mut d);
-            Some(nalgebra::DVector::from_vec(d))
+/// The LU factorisation of a shooting Jacobian: dense, or banded ([`super::band`]).
+enum Factor {
+    Dense(nalgebra::LU<f64, nalgebra::Dyn, nalgebra::Dyn>),
+    Band(BandLu),
+}
+
+impl Factor {
+    /// Factorises `jac` (banded LU with bandwidths `band` when given); `None` when the
+    /// banded elimination meets a zero pivot.
+    fn new(jac: &nalgebra::DMatrix<f64>, band: Option<(usize, usize)>) -> Option<Self> {
+        match band {
+            None => Some(Self::Dense(jac.clone().lu())),
+            Some((kl, ku)) => BandLu::new(jac.clone(), kl, ku).map(Self::Band),
         }
     }
+
+    /// The Newton step `J d = −r`; `None` when singular or not finite.
+    fn step(&self, rv: &nalgebra::DVector<f64>) -> Option<nalgebra::DVector<f64>> {
+        let d = match self {
+            Self::Dense(lu) => lu.solve(&(-rv))?,
+            Self::Band(lu) => {
+                let mut d: Vec<f64> = rv.iter().map(|x| -x).collect();
+                lu.solve_mut(&mut d);
+                nalgebra::DVector::from_vec(d)
+            }
+        };
+        d.iter().all(|x| x.is_finite()).then_some(d)
+    }
 }
+
+/// A chord step (the previous iteration's factorised Jacobian at the new residual) is
+/// tried after a full Newton step that shrank the residual at least this much (the
+/// iterate is then in Newton's quadratic region, where the old Jacobian still
+/// contracts); it is kept when it shrinks the residual by [`CHORD_CONTRACTION`].
+const CHORD_AFTER: f64 = 0.25;
+const CHORD_CONTRACTION: f64 = 0.25;
 
 /// A Levenberg–Marquardt step `min ‖J d + r‖² + μ‖D d‖²` (`D = diag(dcol)`): by QR of
 /// the stacked `[J; √μ D]` for small systems; for banded ones by banded LU of the
@@ -797,51 +889,79 @@ pub fn solve(
     let mut iterations = 0;
     // Stagnation guard: give up when 6 iterations gain less than a factor 2.
     let mut history: Vec<f64> = Vec::new();
+    // The factorisation of `jac`, and whether `jac` belongs to the current iterate.
+    let mut factor: Option<Factor> = None;
+    let mut fresh = true;
+    // Whether the last accepted step was a full Newton step contracting by CHORD_AFTER.
+    let mut chord_ok = false;
     while iterations < set.max_iterations && rn > set.tolerance && !set.cancel.is_cancelled() {
         history.push(rn);
         if history.len() > 6 && rn > 0.5 * history[history.len() - 7] {
             break;
         }
         iterations += 1;
-        // After an accepted step `jac` belongs to the previous iterate.
-        if iterations > 1 {
-            ms.residual_and_jacobian(&q, &mut r, &mut jac);
-            rn = norm(&r);
-        }
-        let rv = nalgebra::DVector::from_column_slice(&r);
         let mut accepted: Option<(Vec<f64>, Vec<f64>, f64)> = None;
-        // Newton step (LU), backtracking on ‖r‖ (Armijo).
-        if let Some(d) = newton_step(&jac, band, &rv).filter(|d| d.iter().all(|x| x.is_finite())) {
-            let mut alpha = 1.0;
-            for _ in 0..12 {
-                let mut qn: Vec<f64> = q.iter().zip(d.iter()).map(|(a, b)| a + alpha * b).collect();
-                floor_t(&q, &mut qn);
-                let rnew = ms.residual(&qn);
-                let nn = norm(&rnew);
-                if nn < (1.0 - 1e-4 * alpha) * rn {
-                    accepted = Some((qn, rnew, nn));
-                    break;
-                }
-                alpha *= 0.5;
-            }
-        }
-        // Fallback: Levenberg–Marquardt steps, min ‖J d + r‖² + μ‖D d‖² by QR of the
-        // stacked [J; √μ D] (D the column norms), with growing μ.
-        if accepted.is_none() {
-            let dcol: Vec<f64> = (0..nu).map(|c| jac.column(c).norm().max(1e-12)).collect();
-            for mu in [1e-6_f64, 1e-4, 1e-2, 1.0, 1e2, 1e4] {
-                let Some(d) = lm_step(&jac, band, &rv, &dcol, mu) else {
-                    continue;
-                };
+        let mut full_newton = false;
+        // Chord step: the previous Jacobian's factorisation at the new residual.
+        if chord_ok && !fresh {
+            let rv = nalgebra::DVector::from_column_slice(&r);
+            if let Some(d) = factor.as_ref().and_then(|f| f.step(&rv)) {
                 let mut qn: Vec<f64> = q.iter().zip(d.iter()).map(|(a, b)| a + b).collect();
                 floor_t(&q, &mut qn);
                 let rnew = ms.residual(&qn);
                 let nn = norm(&rnew);
-                if nn < rn {
+                if nn < CHORD_CONTRACTION * rn {
                     accepted = Some((qn, rnew, nn));
-                    break;
                 }
             }
+        }
+        if accepted.is_none() {
+            // After an accepted step `jac` belongs to the previous iterate.
+            if !fresh {
+                ms.residual_and_jacobian(&q, &mut r, &mut jac);
+                rn = norm(&r);
+                factor = None;
+            }
+            if factor.is_none() {
+                factor = Factor::new(&jac, band);
+            }
+            let rv = nalgebra::DVector::from_column_slice(&r);
+            // Newton step (LU), backtracking on ‖r‖ (Armijo).
+            if let Some(d) = factor.as_ref().and_then(|f| f.step(&rv)) {
+                let mut alpha = 1.0;
+                for _ in 0..12 {
+                    let mut qn: Vec<f64> =
+                        q.iter().zip(d.iter()).map(|(a, b)| a + alpha * b).collect();
+                    floor_t(&q, &mut qn);
+                    let rnew = ms.residual(&qn);
+                    let nn = norm(&rnew);
+                    if nn < (1.0 - 1e-4 * alpha) * rn {
+                        full_newton = alpha == 1.0 && nn <= CHORD_AFTER * rn;
+                        accepted = Some((qn, rnew, nn));
+                        break;
+                    }
+                    alpha *= 0.5;
+                }
+            }
+            // Fallback: Levenberg–Marquardt steps, min ‖J d + r‖² + μ‖D d‖² by QR of
+            // the stacked [J; √μ D] (D the column norms), with growing μ.
+            if accepted.is_none() {
+                let dcol: Vec<f64> = (0..nu).map(|c| jac.column(c).norm().max(1e-12)).collect();
+                for mu in [1e-6_f64, 1e-4, 1e-2, 1.0, 1e2, 1e4] {
+                    let Some(d) = lm_step(&jac, band, &rv, &dcol, mu) else {
+                        continue;
+                    };
+                    let mut qn: Vec<f64> = q.iter().zip(d.iter()).map(|(a, b)| a + b).collect();
+                    floor_t(&q, &mut qn);
+                    let rnew = ms.residual(&qn);
+                    let nn = norm(&rnew);
+                    if nn < rn {
+                        accepted = Some((qn, rnew, nn));
+                        break;
+                    }
+                }
+            }
+            chord_ok = full_newton;
         }
         let Some((qn, rnew, nn)) = accepted else {
             break;
@@ -849,6 +969,7 @@ pub fn solve(
         q = qn;
         r = rnew;
         rn = nn;
+        fresh = false;
     }
     // Conditioning from the Jacobian of the last Newton linearisation (one step, of
     // the converged size, from the solution): re-integrating the variational system
