@@ -44,7 +44,7 @@ use optimization_engine::{Problem, SolverError};
 use pursuit::model::unicycle::exact_step;
 use pursuit::model::{Limits, Obstacle, State, TargetMotion, Vec2};
 use pursuit::plan::barrier::mpc::arc_terms;
-use pursuit::plan::barrier::{BarrierMpc, MpcConfig, QpSettings};
+use pursuit::plan::barrier::{BarrierMpc, MpcConfig, QpSettings, QpSolver};
 use pursuit::plan::{plan, Weights};
 use pursuit::wire::PlanRequest;
 
@@ -453,47 +453,44 @@ fn side_by_side(
 /// capture time), each variant one closed loop over the same scenes.
 fn qp_sweep(cases: &[Case]) {
     let d = QpSettings::default();
+    let c = QpSettings {
+        solver: QpSolver::Clarabel,
+        ..d
+    };
     let variants = [
-        ("default", d),
+        ("riccati (default)", d),
         (
-            "tolerance 1e-4",
+            "riccati, tolerance 1e-4",
             QpSettings {
                 tolerance: 1e-4,
                 ..d
             },
         ),
         (
-            "tolerance 1e-8",
+            "riccati, tolerance 1e-8",
             QpSettings {
                 tolerance: 1e-8,
                 ..d
             },
         ),
+        ("clarabel (the previous default: no refinement)", c),
         (
-            "refinement 10 passes (clarabel's default, the previous default)",
+            "clarabel, refinement 10 passes",
             QpSettings {
                 refinement_passes: 10,
-                ..d
+                ..c
             },
         ),
         (
-            "refinement 1 pass",
+            "clarabel, tolerance 1e-4",
             QpSettings {
-                refinement_passes: 1,
-                ..d
+                tolerance: 1e-4,
+                ..c
             },
         ),
-        (
-            "equilibration on",
-            QpSettings {
-                equilibrate: true,
-                ..d
-            },
-        ),
-        ("max_iter 15", QpSettings { max_iter: 15, ..d }),
-        ("default, again (order effects)", d),
+        ("riccati (default), again (order effects)", d),
     ];
-    println!("\n# QP settings (pursuit alone, N = 24, same scenes)\n");
+    println!("\n# QP solvers and settings (pursuit alone, N = 24, same scenes)\n");
     println!("| variant | steps | QP iterations / step | p50 ms | p99 ms | CPU p50 ms | CPU p99 ms | captured | mean capture time s | braking steps | knots inside |");
     println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for (name, qp) in variants {
@@ -556,8 +553,16 @@ fn profile(cases: &[Case]) {
     );
 }
 
+/// The machine's load averages (`/proc/loadavg`), reported beside the timings.
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "unknown".into())
+}
+
 fn main() {
     let scenes = scenes(20, 0x5eed_2026);
+    println!("load (1 / 5 / 15 min) before: {}", load_average());
     if std::env::args().any(|a| a == "profile") {
         let cases: Vec<Case> = scenes.iter().map(|s| s.0.clone()).collect();
         profile(&cases);
@@ -573,10 +578,19 @@ fn main() {
     println!("| N | solver | solves | p50 ms | p90 ms | p99 ms | max ms | CPU p50 ms | CPU p99 ms | plans with knots inside | knots inside | deepest m |");
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     let mut ratios = Vec::new();
+    let clarabel = QpSettings {
+        solver: QpSolver::Clarabel,
+        ..QpSettings::default()
+    };
     for n in [24, 50] {
         let (mut ours, mut open, stats) = side_by_side(&cases, n, QpSettings::default(), true);
+        let (mut cl, _, cl_stats) = side_by_side(&cases, n, clarabel, false);
         let mut q = Vec::new();
-        for (name, t) in [("pursuit", &mut ours), ("OpEn PANOC", &mut open)] {
+        for (name, t) in [
+            ("pursuit (riccati)", &mut ours),
+            ("OpEn PANOC", &mut open),
+            ("pursuit (clarabel)", &mut cl),
+        ] {
             let (p50, p90, p99, max) = (
                 quantile(&mut t.ms, 0.5),
                 quantile(&mut t.ms, 0.9),
@@ -590,15 +604,35 @@ fn main() {
             );
             q.push((p50, p99, c50, c99));
         }
-        ratios.push((n, q[1].0 / q[0].0, q[1].1 / q[0].1, q[1].3 / q[0].3, stats));
+        ratios.push((
+            n,
+            q[1].0 / q[0].0,
+            q[1].1 / q[0].1,
+            q[1].3 / q[0].3,
+            q[2].2 / q[0].2,
+            q[2].3 / q[0].3,
+            stats,
+            cl_stats,
+        ));
     }
+    println!(
+        "\nload (1 / 5 / 15 min) after the step tables: {}",
+        load_average()
+    );
     println!();
-    for (n, r50, r99, c99, stats) in ratios {
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    for (n, r50, r99, c99, k50, k99, stats, cl) in ratios {
         println!(
-            "N = {n}: OpEn/pursuit p50 {r50:.2}, p99 {r99:.2}, CPU p99 {c99:.2}; pursuit braking steps {}, scenes captured {}/{}",
+            "N = {n}: OpEn/pursuit p50 {r50:.2}, p99 {r99:.2}, CPU p99 {c99:.2}; clarabel/riccati CPU p50 {k50:.2}, CPU p99 {k99:.2}; \
+             riccati loop: braking steps {}, captured {}/{}, mean capture {:.3} s; clarabel loop: braking steps {}, captured {}/{}, mean capture {:.3} s",
             stats.braking,
             stats.captured,
-            cases.len()
+            cases.len(),
+            mean(&stats.t_capture),
+            cl.braking,
+            cl.captured,
+            cases.len(),
+            mean(&cl.t_capture),
         );
     }
     qp_sweep(&cases);

@@ -363,57 +363,67 @@ fn clarabel_resolve_allocations() -> usize {
     allocations() - before
 }
 
-/// The real-time step allocates nothing of its own after the first (which builds the
-/// clarabel solver): closed loops of `BarrierMpc::step` on random scenes (warm, guided
-/// and braking steps alike), counting this thread's heap allocations around
-/// `set_world` + `step`; a step may make only the allocations of its clarabel solves
-/// (measured: one per solve, in clarabel's timers).
+/// The real-time step allocates nothing after the first: closed loops of
+/// `BarrierMpc::step` on random scenes (warm, guided and braking steps alike),
+/// counting this thread's heap allocations around `set_world` + `step`. With the
+/// default structured QP solver a step allocates nothing at all; with clarabel it may
+/// make only the allocations of its clarabel solves (measured: one per solve, in
+/// clarabel's timers).
 #[test]
-fn steps_after_the_first_allocate_only_inside_clarabel() {
+fn steps_after_the_first_allocate_nothing_but_clarabel_timers() {
     use pursuit::model::unicycle::exact_step;
-    use pursuit::plan::barrier::{BarrierMpc, MpcConfig};
+    use pursuit::plan::barrier::{BarrierMpc, MpcConfig, QpSettings, QpSolver};
     let per_solve = clarabel_resolve_allocations();
     assert!(per_solve <= 1, "clarabel re-solve: {per_solve} allocations");
     let reqs = barrier_scenes::random_scenes(4, 0x000a_110c, "");
-    let (mut steps, mut over) = (0, 0);
-    for req in &reqs {
-        let target = req.target.unwrap();
-        let mut mpc = BarrierMpc::new(
-            MpcConfig::default(),
-            req.limits,
-            Weights::default(),
-            target,
-            req.obstacles.clone(),
-        );
-        let mut s = req.pursuer;
-        let mut obstacles = req.obstacles.clone();
-        for i in 0..120 {
-            let t0 = 0.1 * i as f64;
-            let tgt = target.shifted(t0);
-            for (o, o0) in obstacles.iter_mut().zip(&req.obstacles) {
-                *o = o0.shifted(t0);
-            }
-            let before = allocations();
-            mpc.set_world(&tgt, &obstacles);
-            let rep = mpc.step(&s, t0, (s.v, s.omega), 0.1, 8.0);
-            let made = allocations() - before;
-            if i > 0 {
-                steps += 1;
-                over += usize::from(made > rep.iterations * per_solve);
-            }
-            let (v, w) = if rep.feasible {
-                mpc.controls()[0]
-            } else {
-                (0.0, 0.0)
+    for (solver, allowed) in [(QpSolver::Riccati, 0), (QpSolver::Clarabel, per_solve)] {
+        let (mut steps, mut over) = (0, 0);
+        for req in &reqs {
+            let target = req.target.unwrap();
+            let cfg = MpcConfig {
+                qp: QpSettings {
+                    solver,
+                    ..QpSettings::default()
+                },
+                ..MpcConfig::default()
             };
-            s = exact_step(&s, v, w, 0.1);
-            s.v = v;
-            s.omega = w;
+            let mut mpc = BarrierMpc::new(
+                cfg,
+                req.limits,
+                Weights::default(),
+                target,
+                req.obstacles.clone(),
+            );
+            let mut s = req.pursuer;
+            let mut obstacles = req.obstacles.clone();
+            for i in 0..120 {
+                let t0 = 0.1 * i as f64;
+                let tgt = target.shifted(t0);
+                for (o, o0) in obstacles.iter_mut().zip(&req.obstacles) {
+                    *o = o0.shifted(t0);
+                }
+                let before = allocations();
+                mpc.set_world(&tgt, &obstacles);
+                let rep = mpc.step(&s, t0, (s.v, s.omega), 0.1, 8.0);
+                let made = allocations() - before;
+                if i > 0 {
+                    steps += 1;
+                    over += usize::from(made > rep.iterations * allowed);
+                }
+                let (v, w) = if rep.feasible {
+                    mpc.controls()[0]
+                } else {
+                    (0.0, 0.0)
+                };
+                s = exact_step(&s, v, w, 0.1);
+                s.v = v;
+                s.omega = w;
+            }
         }
+        assert!(steps >= 400);
+        assert_eq!(
+            over, 0,
+            "{solver:?}: {over} of {steps} steps allocated more than {allowed} per QP solve"
+        );
     }
-    assert!(steps >= 400);
-    assert_eq!(
-        over, 0,
-        "{over} of {steps} steps allocated outside clarabel"
-    );
 }

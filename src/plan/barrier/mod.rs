@@ -41,11 +41,12 @@
 //! `capture_radius`.
 
 pub mod mpc;
+pub mod ocp_qp;
 pub mod predict;
 mod qp;
 pub mod replan;
 
-pub use mpc::{BarrierMpc, MpcConfig, Objective, QpSettings, StepReport};
+pub use mpc::{BarrierMpc, MpcConfig, Objective, QpSettings, QpSolver, StepReport};
 pub use predict::earliest_meeting;
 pub use replan::BarrierReplanner;
 

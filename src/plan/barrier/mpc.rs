@@ -66,12 +66,14 @@
 //! only heap allocation of a later step is clarabel's own, one small block per QP solve
 //! (its `solve` rebuilds a timer map); `tests/barrier.rs` counts them.
 
+use super::ocp_qp::{IpmSettings, IpmStatus, OcpIpm, Row};
 use super::predict::earliest_meeting;
-pub use super::qp::QpSettings;
-use super::qp::{status_name, Pattern, QpWorkspace};
+use super::qp::{status_name, Pattern, QpOutcome, QpWorkspace};
+pub use super::qp::{QpSettings, QpSolver};
 use crate::model::unicycle::exact_step;
 use crate::model::{wrap_angle, Limits, Obstacle, State, TargetMotion, Vec2};
 use crate::plan::Weights;
+use clarabel::solver::SolverStatus;
 
 /// Margin below which the relaxed obstacle barrier switches to its quadratic extension.
 const RELAX_DELTA: f64 = 1e-3;
@@ -464,6 +466,180 @@ pub struct BarrierMpc {
     trust: f64,
     layout: Layout,
     ws: QpWorkspace,
+    /// The structured solver (when `cfg.qp.solver` is [`QpSolver::Riccati`]).
+    ipm: Option<Structured>,
+}
+
+/// The structured interior point on the MPC's QP: states `(x, y, θ)`, and the previous
+/// controls `(v, ω)` as two more states when slew limits are rows (a slew row then
+/// bounds `u_k` minus a state of node `k`).
+enum Structured {
+    Plain(OcpIpm<3, 2>),
+    Rates(OcpIpm<5, 2>),
+}
+
+/// Rows per stage of the structured QP: stage `k < N` the 4 box rows of `u_k` and
+/// 2 per slew limit, stages `k ≥ 1` the obstacle slots of node `k`.
+fn structured_rows(n: usize, k_slots: usize, rate_rows: usize) -> Vec<usize> {
+    (0..=n)
+        .map(|k| {
+            let controls = if k < n { 4 + rate_rows } else { 0 };
+            let obstacles = if k >= 1 { k_slots } else { 0 };
+            controls + obstacles
+        })
+        .collect()
+}
+
+/// Copies the QP of `ws` (entry ids of `l`) into the structured form (module doc of
+/// [`super::ocp_qp`]): `u_k = (δv_k, δω_k)`, `x_{k+1}` = the clarabel columns of node
+/// `k+1` (and `δu_k` as the slew states), `p = δσ`.
+fn fill_structured<const NX: usize>(ipm: &mut OcpIpm<NX, 2>, l: &Layout, ws: &QpWorkspace) {
+    let n = l.n;
+    let (pv, av, q, b) = (&ws.p_vals, &ws.a_vals, &ws.q, &ws.b);
+    let at = |id: usize| if id == NONE { 0.0 } else { av[id] };
+    let qp = &mut ipm.qp;
+    qp.x0 = nalgebra::SVector::zeros();
+    for k in 0..n {
+        qp.r[k] = nalgebra::Matrix2::new(pv[l.p_v[k]], 0.0, 0.0, pv[l.p_w[k]]);
+        qp.ru[k] = nalgebra::Vector2::new(q[col_v(k)], q[col_w(k)]);
+        let node = k + 1;
+        let mut qk = nalgebra::SMatrix::<f64, NX, NX>::zeros();
+        qk[(0, 0)] = pv[l.p_xx[k]];
+        qk[(0, 1)] = pv[l.p_xy[k]];
+        qk[(1, 0)] = pv[l.p_xy[k]];
+        qk[(1, 1)] = pv[l.p_yy[k]];
+        qk[(2, 2)] = pv[l.p_tt[k]];
+        qp.q[node] = qk;
+        let mut qx = nalgebra::SVector::<f64, NX>::zeros();
+        let mut mk = nalgebra::SVector::<f64, NX>::zeros();
+        for i in 0..3 {
+            qx[i] = q[col_x(n, k, i)];
+        }
+        mk[0] = pv[l.p_xs[k]];
+        mk[1] = pv[l.p_ys[k]];
+        qp.qx[node] = qx;
+        qp.m[node] = mk;
+        // dynamics row r: x_{k+1,r} + Σ coeff·(others) = b_r
+        let ids = l.dyn_ids[k];
+        let mut a = nalgebra::SMatrix::<f64, NX, NX>::zeros();
+        let mut bm = nalgebra::SMatrix::<f64, NX, 2>::zeros();
+        a[(0, 0)] = -at(ids[1]);
+        a[(0, 2)] = -at(ids[2]);
+        bm[(0, 0)] = -at(ids[3]);
+        bm[(0, 1)] = -at(ids[4]);
+        a[(1, 1)] = -at(ids[6]);
+        a[(1, 2)] = -at(ids[7]);
+        bm[(1, 0)] = -at(ids[8]);
+        bm[(1, 1)] = -at(ids[9]);
+        a[(2, 2)] = -at(ids[11]);
+        bm[(2, 1)] = -at(ids[12]);
+        if NX == 5 {
+            bm[(3, 0)] = 1.0;
+            bm[(4, 1)] = 1.0;
+        }
+        qp.a[k] = a;
+        qp.b[k] = bm;
+        let mut g = nalgebra::SVector::<f64, NX>::zeros();
+        let mut c = nalgebra::SVector::<f64, NX>::zeros();
+        for i in 0..3 {
+            g[i] = -at(ids[13 + i]);
+            c[i] = b[3 * k + i];
+        }
+        qp.g[k] = g;
+        qp.c[k] = c;
+    }
+    qp.p_hess = pv[l.p_ss];
+    qp.p_lin = q[col_s(n)];
+    let (hi, lo) = (b[l.sigma_row], -b[l.sigma_row + 1]);
+    qp.p_lo = lo;
+    qp.p_hi = hi;
+    qp.p_fixed = (hi - lo <= 1e-12).then_some(0.0);
+    let e2 = |i: usize, v: f64| {
+        let mut d = nalgebra::Vector2::zeros();
+        d[i] = v;
+        d
+    };
+    for k in 0..=n {
+        let mut i = qp.rows_of(k).start;
+        let mut put = |rows: &mut Vec<Row<NX, 2>>, cx: nalgebra::SVector<f64, NX>, du, bound| {
+            rows[i] = Row { cx, du, bound };
+            i += 1;
+        };
+        let zx = nalgebra::SVector::<f64, NX>::zeros();
+        if k < n {
+            let bi = l.box_ids[k];
+            let row = l.box_row + 4 * k;
+            for j in 0..4 {
+                put(&mut qp.rows, zx, e2(j / 2, av[bi[j]]), b[row + j]);
+            }
+            for (c, rl) in [(0, &l.rate_v), (1, &l.rate_w)] {
+                if let Some((base, rids)) = rl {
+                    let id = rids[k];
+                    for j in 0..2 {
+                        let mut cx = zx;
+                        if k > 0 && NX == 5 {
+                            cx[3 + c] = av[id[1 + 2 * j]];
+                        }
+                        put(&mut qp.rows, cx, e2(c, av[id[2 * j]]), b[base + 2 * k + j]);
+                    }
+                }
+            }
+        }
+        if k >= 1 {
+            for slot in 0..l.k_slots {
+                let idx = (k - 1) * l.k_slots + slot;
+                let ids = l.obs_ids[idx];
+                let mut cx = zx;
+                cx[0] = av[ids[0]];
+                cx[1] = av[ids[1]];
+                put(
+                    &mut qp.rows,
+                    cx,
+                    nalgebra::Vector2::zeros(),
+                    b[l.obs_row + idx],
+                );
+            }
+        }
+    }
+}
+
+/// Writes the structured solution into `x` (clarabel's columns).
+fn read_structured<const NX: usize>(ipm: &OcpIpm<NX, 2>, l: &Layout, x: &mut [f64]) {
+    let n = l.n;
+    for k in 0..n {
+        let u = ipm.inputs()[k];
+        x[col_v(k)] = u[0];
+        x[col_w(k)] = u[1];
+        let s = ipm.states()[k + 1];
+        for i in 0..3 {
+            x[col_x(n, k, i)] = s[i];
+        }
+    }
+    x[col_s(n)] = ipm.parameter();
+}
+
+/// Solves the QP of `ws` with the structured solver; the solution in `ws.x`.
+fn solve_structured<const NX: usize>(
+    ipm: &mut OcpIpm<NX, 2>,
+    l: &Layout,
+    ws: &mut QpWorkspace,
+) -> QpOutcome {
+    fill_structured(ipm, l, ws);
+    let st = ipm.solve();
+    let status = match st {
+        IpmStatus::Solved => SolverStatus::Solved,
+        IpmStatus::AlmostSolved => SolverStatus::AlmostSolved,
+        IpmStatus::PrimalInfeasible => SolverStatus::PrimalInfeasible,
+        IpmStatus::MaxIterations => SolverStatus::MaxIterations,
+        IpmStatus::NumericalError => SolverStatus::NumericalError,
+    };
+    if matches!(st, IpmStatus::Solved | IpmStatus::AlmostSolved) {
+        read_structured(ipm, l, &mut ws.x);
+    }
+    QpOutcome {
+        status,
+        iterations: ipm.iterations,
+    }
 }
 
 impl BarrierMpc {
@@ -493,6 +669,20 @@ impl BarrierMpc {
             cfg.reuse_workspace,
             cfg.qp,
         );
+        let ipm = (cfg.qp.solver == QpSolver::Riccati).then(|| {
+            let settings = IpmSettings {
+                tolerance: cfg.qp.tolerance,
+                max_iter: cfg.qp.max_iter,
+            };
+            let rate_rows =
+                2 * (layout.rate_v.is_some() as usize + layout.rate_w.is_some() as usize);
+            let rows = structured_rows(n, k_slots, rate_rows);
+            if rate_rows > 0 {
+                Structured::Rates(OcpIpm::new(n, &rows, settings))
+            } else {
+                Structured::Plain(OcpIpm::new(n, &rows, settings))
+            }
+        });
         let mut mpc = Self {
             cfg: MpcConfig {
                 horizon_steps: n,
@@ -523,6 +713,7 @@ impl BarrierMpc {
             trust: 0.5,
             layout,
             ws,
+            ipm,
         };
         mpc.set_world(&target, &obstacles);
         mpc
@@ -569,9 +760,19 @@ impl BarrierMpc {
         self.trust = 0.5;
     }
 
-    /// Clarabel solvers built so far (1 when the workspace is reused).
+    /// QP solvers built so far (1 when the workspace is reused: the structured
+    /// solver is built once by [`Self::new`], clarabel's on the first solve).
     pub fn workspace_builds(&self) -> usize {
-        self.ws.builds
+        self.ws.builds + usize::from(self.ipm.is_some())
+    }
+
+    /// Solves the assembled QP with the configured solver.
+    fn solve_qp(&mut self) -> QpOutcome {
+        match self.ipm.as_mut() {
+            Some(Structured::Plain(ipm)) => solve_structured(ipm, &self.layout, &mut self.ws),
+            Some(Structured::Rates(ipm)) => solve_structured(ipm, &self.layout, &mut self.ws),
+            None => self.ws.solve(),
+        }
     }
 
     /// Controls of the last solution, one per stage (m/s, rad/s).
@@ -1057,7 +1258,7 @@ impl BarrierMpc {
                 break;
             }
             self.assemble(merit);
-            let out = self.ws.solve();
+            let out = self.solve_qp();
             iterations += 1;
             qp_iterations += out.iterations as usize;
             last_status = status_name(out.status);

@@ -93,7 +93,20 @@ pub(crate) struct QpWorkspace {
     pub builds: usize,
 }
 
+/// Which interior-point solver runs the MPC's QPs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum QpSolver {
+    /// The structured primal-dual interior point of [`super::ocp_qp`] (Riccati
+    /// recursion, `O(N)` per iteration): the default.
+    Riccati,
+    /// clarabel on the sparse QP (general sparse LDLᵀ of the KKT system).
+    Clarabel,
+}
+
 /// Interior-point settings of the MPC's QPs.
+///
+/// `solver` picks the structured interior point (default) or clarabel; `tolerance`
+/// and `max_iter` apply to both, the other fields to clarabel only.
 ///
 /// The defaults are tuned for the real-time step (the QP-settings table of
 /// `benches/barrier_mpc.rs` measures each):
@@ -110,6 +123,8 @@ pub(crate) struct QpWorkspace {
 ///   obstacle rows of that QP may be empty placeholders (on, it took 11.3 iterations).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct QpSettings {
+    /// The QP solver.
+    pub solver: QpSolver,
     /// Gap and feasibility tolerance (absolute and relative).
     pub tolerance: f64,
     /// Most interior-point iterations.
@@ -124,6 +139,7 @@ pub struct QpSettings {
 impl Default for QpSettings {
     fn default() -> Self {
         Self {
+            solver: QpSolver::Riccati,
             tolerance: 1e-6,
             max_iter: 50,
             equilibrate: false,
