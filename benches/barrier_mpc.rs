@@ -640,12 +640,18 @@ fn main() {
         return;
     }
     println!("\n# closed loop (plan, default options) vs open-loop reference (100 stages)\n");
-    println!("| scene | discs | moving | turning | status | T closed loop | T reference | ratio | min clearance |");
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("| scene | discs | moving | turning | status | T closed loop | T reference | ratio | min clearance | T closed loop, clarabel QPs |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     let mut rs = Vec::new();
     let mut ok = 0;
     for (i, (c, req)) in scenes.iter().enumerate() {
         let resp = plan(req).expect("bench plan");
+        let mut req_c = req.clone();
+        req_c
+            .options
+            .get_or_insert_with(Default::default)
+            .insert("qp_solver".into(), serde_json::json!("clarabel"));
+        let tc_clarabel = plan(&req_c).expect("bench plan").metrics.t_intercept;
         let tc = resp.metrics.t_intercept;
         let tr = reference_time(c);
         let ratio = tc.zip(tr).map(|(a, b)| a / b);
@@ -656,7 +662,7 @@ fn main() {
             ok += 1;
         }
         println!(
-            "| {i} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {i} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             c.obstacles.len(),
             c.obstacles
                 .iter()
@@ -670,6 +676,7 @@ fn main() {
             resp.metrics
                 .min_clearance
                 .map_or("—".into(), |m| format!("{m:.3}")),
+            tc_clarabel.map_or("—".into(), |t| format!("{t:.3}")),
         );
     }
     let worst = rs.iter().copied().fold(f64::NAN, f64::max);

@@ -38,7 +38,8 @@
 //! default `2·v_max/ω_max` clamped to [0.3, 3]), `terminal_weight` (20),
 //! `obstacle_slots` (3: linearised obstacle constraints on the nearest obstacles of each
 //! node), `warm_start` (true), `cruise_speed_fraction` (0.8), `time_limit` (s, 60),
-//! `capture_radius`.
+//! `capture_radius`, `qp_solver` (`"riccati"`: the structured interior point of
+//! [`ocp_qp`]; `"clarabel"`: clarabel on the sparse QP, for comparison).
 
 pub mod mpc;
 pub mod ocp_qp;
@@ -114,7 +115,13 @@ impl BarrierSettings {
             obstacle_slots: o.usize_in("obstacle_slots", 3, 0, 16)?,
             warm_start: o.bool_or("warm_start", true)?,
             reuse_workspace: true,
-            qp: QpSettings::default(),
+            qp: QpSettings {
+                solver: match o.choice("qp_solver", "riccati", &["riccati", "clarabel"])? {
+                    "clarabel" => QpSolver::Clarabel,
+                    _ => QpSolver::Riccati,
+                },
+                ..QpSettings::default()
+            },
             objective,
         };
         // The work of a run: closed-loop steps × horizon stages × SQP iterations.
