@@ -576,7 +576,7 @@ impl<const NX: usize, const NU: usize> OcpIpm<NX, NU> {
             }
             self.f.col = col;
             self.f.schur = schur;
-            if !ok || !(schur > 0.0) || !schur.is_finite() {
+            if !ok || schur.is_nan() || schur <= 0.0 || !schur.is_finite() {
                 return false;
             }
         }
@@ -731,7 +731,7 @@ impl<const NX: usize, const NU: usize> OcpIpm<NX, NU> {
                 t += self.p_row(j).1 * it.lam[nr + j];
             }
         }
-        if !(t < 0.0) {
+        if t.is_nan() || t >= 0.0 {
             return false;
         }
         // Eᵀy + Gᵀλ
