@@ -46,6 +46,8 @@ pub struct EventQuery {
 /// exactly one of these).
 #[derive(Debug, ToSchema)]
 #[allow(dead_code)]
+// A schema only (never constructed): the variants' sizes do not matter.
+#[allow(clippy::large_enum_variant)]
 pub enum EventData {
     /// `event: plan`.
     #[schema(rename = "plan")]
