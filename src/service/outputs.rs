@@ -250,7 +250,8 @@ impl Outbox {
     pub fn done(&self, vehicle: &str) {
         let mut s = self.lock();
         s.in_flight.remove(vehicle);
-        let waiting = s.order.iter().any(|v| v == vehicle);
+        // A vehicle is in `order` exactly while it has pending outputs.
+        let waiting = s.pending.contains_key(vehicle);
         let idle = s.order.is_empty() && s.in_flight.is_empty();
         drop(s);
         if waiting {
