@@ -247,7 +247,7 @@ impl Drop for ServiceProcess {
 }
 
 /// `GET path` on `addr` over HTTP/1.0: (status, body).
-fn http_get(addr: &str, path: &str) -> anyhow::Result<(u16, String)> {
+pub(crate) fn http_get(addr: &str, path: &str) -> anyhow::Result<(u16, String)> {
     let mut s =
         std::net::TcpStream::connect(addr).with_context(|| format!("connecting to {addr}"))?;
     s.set_read_timeout(Some(Duration::from_secs(5)))?;

@@ -14,6 +14,7 @@
 //!   publishing observations over Zenoh, watchdog stop.
 //! - [`demo`]: the end-to-end demo behind `pursuit demo`.
 //! - [`fleet_bench`]: `pursuit bench fleet`, N simulated vehicles against a real service.
+//! - [`fault_bench`]: `pursuit bench faults`, a fleet tracking while faults are injected.
 //! - [`wire`]: JSON types of the wire contract.
 //! - [`service`]: request handling, per-vehicle actors, HTTP and Zenoh transports.
 //! - [`error`]: validation errors that name the offending field.
@@ -23,6 +24,7 @@ pub mod demo;
 pub mod error;
 pub mod estimate;
 pub mod evaluate;
+pub mod fault_bench;
 pub mod fleet_bench;
 pub mod model;
 pub mod plan;

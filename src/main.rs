@@ -1,5 +1,5 @@
 //! The `pursuit` command line: `plan`, `intercept`, `study`, `serve`, `demo`,
-//! `bench fleet`, `healthcheck`.
+//! `bench fleet`, `bench faults`, `healthcheck`.
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
@@ -72,6 +72,14 @@ enum BenchCommand {
     /// its own process; prints plans per vehicle per second, latencies, CPU, memory and
     /// where the replan time goes.
     Fleet(pursuit::fleet_bench::FleetBenchArgs),
+    /// N simulated vehicles tracking over real Zenoh against the service (in this
+    /// process, on a database) while faults are injected in turn: a subscriber stalls,
+    /// a bridge is killed and restarted, the service restarts, a vehicle's link drops
+    /// silently, a link is reset. Prints per fault: plans lost, seq gaps, stale plans
+    /// executed (must be 0), registrations lost (must be 0), time to `stopped` (at most
+    /// the link timeout + 0.1 s), to braking and to driving again; exits 1 on a
+    /// violation.
+    Faults(pursuit::fault_bench::FaultBenchArgs),
 }
 
 fn read_request(path: &Path) -> anyhow::Result<Vec<u8>> {
@@ -186,6 +194,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Serve(args) => pursuit::service::server::run(*args)?,
         Command::Demo(args) => pursuit::demo::run(args)?,
         Command::Bench(BenchCommand::Fleet(args)) => pursuit::fleet_bench::run(args)?,
+        Command::Bench(BenchCommand::Faults(args)) => {
+            if !pursuit::fault_bench::run(args)? {
+                return Ok(ExitCode::FAILURE);
+            }
+        }
         Command::Healthcheck { http, timeout } => {
             let timeout = Duration::try_from_secs_f64(timeout)
                 .ok()

@@ -4,13 +4,14 @@
 //! that panics is restarted from the store with its plan numbering continued. The
 //! panics come from the `cfg(test)`-only hooks of [`super::scheduler::test_hooks`].
 //! And one time base: a mission's moving target is where it should be after the
-//! vehicle's bridge (its clock) restarts and after the service restarts.
+//! vehicle's bridge (its clock) restarts and after the service restarts. And the short
+//! fault-injection run of [`crate::fault_bench`] (`pursuit bench faults`).
 
 use super::config::Settings;
 use super::scheduler::test_hooks::{PANIC_T, PANIC_V_MAX};
-use super::server::serve_on;
-use super::zenoh::{free_loopback_port, Keys, ZenohSettings};
+use super::zenoh::{Keys, ZenohSettings};
 use super::ServiceConfig;
+use crate::fault_bench::{open_site, Bridge, FaultBenchArgs, InProcessService};
 use crate::wire::Plan;
 use serde_json::{json, Value};
 use std::time::Duration;
@@ -22,90 +23,38 @@ struct Serve {
     client: reqwest::Client,
     site: zenoh::Session,
     port: u16,
-    settings: Settings,
-    stop: Option<tokio::sync::oneshot::Sender<()>>,
-    task: tokio::task::JoinHandle<anyhow::Result<()>>,
+    service: InProcessService,
     _dir: tempfile::TempDir,
 }
 
 impl Serve {
-    /// `pursuit serve` on a fresh database, connected to a Zenoh session of the test
-    /// (listening on a free loopback port).
+    /// `pursuit serve` on a fresh database, connected to a Zenoh router of the test
+    /// (the site: it routes between clients that see only it, as the fault bench's
+    /// vehicles), once its queryables answer.
     async fn start() -> Self {
         let dir = tempfile::tempdir().unwrap();
-        let port = free_loopback_port().unwrap();
-        // A router: it routes between peers that see only it (the fault run's vehicles).
-        let site = ZenohSettings {
-            mode: Some(super::config::zenoh_settings::ZenohMode::Router),
-            ..ZenohSettings::loopback_listener(port)
-        }
-        .open()
-        .await
-        .unwrap();
+        let (site, port) = open_site().await.unwrap();
         let settings = Settings {
             http: "127.0.0.1:0".parse().unwrap(),
             service: ServiceConfig::with_db(dir.path().join("faults.redb")),
             zenoh: ZenohSettings::loopback_connector(port),
         };
-        let (base, stop, task) = Self::spawn(settings.clone()).await;
-        let serve = Self {
-            base,
+        let service = InProcessService::start(settings, &site).await.unwrap();
+        Self {
+            base: format!("http://{}", service.http().unwrap()),
             client: reqwest::Client::new(),
             site,
             port,
-            settings,
-            stop: Some(stop),
-            task,
+            service,
             _dir: dir,
-        };
-        serve.until_queryable().await;
-        serve
-    }
-
-    async fn spawn(
-        settings: Settings,
-    ) -> (
-        String,
-        tokio::sync::oneshot::Sender<()>,
-        tokio::task::JoinHandle<anyhow::Result<()>>,
-    ) {
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let base = format!("http://{}", listener.local_addr().unwrap());
-        let (stop, rx) = tokio::sync::oneshot::channel::<()>();
-        let task = tokio::spawn(serve_on(listener, settings, async move {
-            let _ = rx.await;
-        }));
-        (base, stop, task)
-    }
-
-    /// Until the service's queryables are reachable over the site session.
-    async fn until_queryable(&self) {
-        let key = Keys::new("pursuit").plan_query();
-        let started = tokio::time::Instant::now();
-        loop {
-            let replies = self.site.get(&key).payload("{}").await.unwrap();
-            if tokio::time::timeout(WAIT, replies.recv_async())
-                .await
-                .is_ok_and(|r| r.is_ok())
-            {
-                break;
-            }
-            assert!(
-                started.elapsed() < WAIT,
-                "the service's queryables never came up"
-            );
-            tokio::time::sleep(Duration::from_millis(50)).await;
         }
     }
 
     /// Stops the service (gracefully, as on SIGTERM) and starts it again on the same
     /// database and site.
     async fn restart(&mut self) {
-        let _ = self.stop.take().unwrap().send(());
-        (&mut self.task).await.unwrap().expect("serve ends cleanly");
-        let (base, stop, task) = Self::spawn(self.settings.clone()).await;
-        (self.base, self.stop, self.task) = (base, Some(stop), task);
-        self.until_queryable().await;
+        self.service.restart(&self.site).await.unwrap();
+        self.base = format!("http://{}", self.service.http().unwrap());
     }
 
     async fn send(
@@ -143,8 +92,7 @@ impl Serve {
     }
 
     async fn stop(mut self) {
-        let _ = self.stop.take().unwrap().send(());
-        self.task.await.unwrap().expect("serve ends cleanly");
+        self.service.shutdown().await.expect("serve ends cleanly");
         self.site.close().await.unwrap();
     }
 }
@@ -432,17 +380,18 @@ fn unix_now() -> f64 {
         .as_secs_f64()
 }
 
-/// A real-time simulated vehicle (its clock from 0, as a freshly started bridge) on a
-/// session of its own connected to the site; stop it by aborting the task and closing
-/// the session (its liveliness token goes).
-async fn start_vehicle(
-    s: &Serve,
-    id: &str,
-) -> (
-    zenoh::Session,
-    tokio::task::JoinHandle<anyhow::Result<crate::vehicle::link::LinkStats>>,
-) {
-    fault_vehicle(s.port, id, std::sync::Arc::default()).await
+/// A real-time simulated vehicle with ideal sensors (its clock from 0, as a freshly
+/// started bridge) on a session of its own connected to the site; stop it with
+/// [`Bridge::kill`] (its session closes: its liveliness token goes).
+async fn start_vehicle(s: &Serve, id: &str) -> Bridge {
+    let params = crate::sim::SimParams {
+        sensors: crate::sim::SensorParams::ideal(),
+        ..crate::sim::SimParams::default()
+    };
+    let start = crate::model::State::at_rest(0.0, 0.0, 0.0);
+    Bridge::start(s.port, 0, id, params, start, 5, std::sync::Arc::default())
+        .await
+        .unwrap()
 }
 
 /// The mission target of the tests: from (3, 2) at 0.4 m/s along x.
@@ -509,7 +458,7 @@ async fn a_moving_target_is_where_it_should_be_after_a_bridge_restart() {
     assert_eq!(status, 200);
     let t_unix = stored["t_unix"].as_f64().expect("stamped at acceptance");
     assert!((t_unix - accepted).abs() < 0.5, "{stored}");
-    let (session, task) = start_vehicle(&s, "b1").await;
+    let bridge = start_vehicle(&s, "b1").await;
     let (before, view) = target_error(&s, "b1", accepted, |v| v["plan"]["seq"].is_u64()).await;
     assert!(
         before < TARGET_TOLERANCE,
@@ -522,11 +471,9 @@ async fn a_moving_target_is_where_it_should_be_after_a_bridge_restart() {
     let old_t = view["estimate"]["t"].as_f64().unwrap();
     assert!(old_t > 1.5, "{view}");
     // The bridge dies; a new one starts 1.5 s later with its clock at 0 again.
-    task.abort();
-    let _ = task.await;
-    session.close().await.unwrap();
+    bridge.kill().await;
     tokio::time::sleep(Duration::from_millis(1500)).await;
-    let (session, task) = start_vehicle(&s, "b1").await;
+    let bridge = start_vehicle(&s, "b1").await;
     let (after, view) = target_error(&s, "b1", accepted, |v| {
         v["link"] == "up"
             && v["plan"]["seq"].as_u64().is_some_and(|k| k > seq)
@@ -538,9 +485,7 @@ async fn a_moving_target_is_where_it_should_be_after_a_bridge_restart() {
         after < TARGET_TOLERANCE,
         "after the bridge restart: {after} m off; {view}"
     );
-    task.abort();
-    let _ = task.await;
-    session.close().await.unwrap();
+    bridge.kill().await;
     s.stop().await;
 }
 
@@ -561,7 +506,7 @@ async fn a_moving_target_is_where_it_should_be_after_a_service_restart() {
         )
         .await;
     assert_eq!(status, 200);
-    let (session, task) = start_vehicle(&s, "s1").await;
+    let bridge = start_vehicle(&s, "s1").await;
     let (before, view) = target_error(&s, "s1", accepted, |v| v["plan"]["seq"].is_u64()).await;
     assert!(
         before < TARGET_TOLERANCE,
@@ -582,376 +527,49 @@ async fn a_moving_target_is_where_it_should_be_after_a_service_restart() {
         "after the service restart: {after} m off; {view}"
     );
     assert!(view["mission"]["t_unix"].is_number(), "{view}");
-    task.abort();
-    let _ = task.await;
-    session.close().await.unwrap();
+    bridge.kill().await;
     s.stop().await;
 }
 
-/// A TCP relay for one Zenoh link that can stop reading what goes to its client (a
-/// subscriber that stops reading). Returns its port and the switch.
-async fn relay(upstream: u16) -> (u16, std::sync::Arc<std::sync::atomic::AtomicBool>) {
-    use std::sync::atomic::{AtomicBool, Ordering};
-    use std::sync::Arc;
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let port = listener.local_addr().unwrap().port();
-    let stall = Arc::new(AtomicBool::new(false));
-    let stall2 = stall.clone();
-    tokio::spawn(async move {
-        while let Ok((client, _)) = listener.accept().await {
-            let Ok(server) = tokio::net::TcpStream::connect(("127.0.0.1", upstream)).await else {
-                return;
-            };
-            let (cr, cw) = client.into_split();
-            let (sr, sw) = server.into_split();
-            let pump = |mut r: tokio::net::tcp::OwnedReadHalf,
-                        mut w: tokio::net::tcp::OwnedWriteHalf,
-                        stall: Option<Arc<AtomicBool>>| async move {
-                let mut buf = vec![0u8; 16 * 1024];
-                loop {
-                    if stall.as_ref().is_some_and(|s| s.load(Ordering::Relaxed)) {
-                        tokio::time::sleep(Duration::from_millis(20)).await;
-                        continue;
-                    }
-                    match tokio::time::timeout(Duration::from_millis(20), r.read(&mut buf)).await {
-                        Ok(Ok(0)) | Ok(Err(_)) => return,
-                        Ok(Ok(n)) => {
-                            if w.write_all(&buf[..n]).await.is_err() {
-                                return;
-                            }
-                        }
-                        Err(_) => {}
-                    }
-                }
-            };
-            tokio::spawn(pump(cr, sw, None));
-            tokio::spawn(pump(sr, cw, Some(stall2.clone())));
-        }
-    });
-    (port, stall)
-}
-
-/// A client of the router at `tcp/127.0.0.1:{port}`: its only path, so a relay there
-/// really is its link.
-async fn isolated_peer(port: u16) -> zenoh::Session {
-    let config = zenoh::Config::from_json5(&format!(
-        r#"{{mode: "client", connect: {{endpoints: ["tcp/127.0.0.1:{port}"]}},
-            scouting: {{multicast: {{enabled: false}}}}}}"#
-    ))
-    .unwrap();
-    zenoh::open(config).await.unwrap()
-}
-
-/// What one vehicle of the fault run counts at each control tick.
-#[derive(Default)]
-struct TickCounters {
-    ticks: std::sync::atomic::AtomicU64,
-    /// Ticks that tracked (no brake) a plan past its `valid_until` plus the watchdog's
-    /// grace: a stale plan executed.
-    stale_executed: std::sync::atomic::AtomicU64,
-}
-
-/// A real-time simulated vehicle of the fault run, connected to `port` (the site or a
-/// relay), counting into `counters`.
-async fn fault_vehicle(
-    port: u16,
-    id: &str,
-    counters: std::sync::Arc<TickCounters>,
-) -> (
-    zenoh::Session,
-    tokio::task::JoinHandle<anyhow::Result<crate::vehicle::link::LinkStats>>,
-) {
-    use crate::vehicle::{
-        link, Autopilot, AutopilotConfig, DeadReckoning, DeadReckoningConfig, LinkOptions,
-        SimulatedRobot, Vehicle,
-    };
-    use std::sync::atomic::Ordering;
-    let session = isolated_peer(port).await;
-    let params = crate::sim::SimParams {
-        sensors: crate::sim::SensorParams::ideal(),
-        ..crate::sim::SimParams::default()
-    };
-    let options = LinkOptions::new(id);
-    let sess = session.clone();
-    let grace = AutopilotConfig::default().watchdog.grace;
-    let task = tokio::spawn(async move {
-        let mut v = Vehicle::new(
-            SimulatedRobot::new(params, crate::model::State::at_rest(0.0, 0.0, 0.0), 5, 0.0),
-            Box::new(DeadReckoning::new(DeadReckoningConfig {
-                geometry: params.geometry,
-                ..DeadReckoningConfig::default()
-            })),
-            Autopilot::new(AutopilotConfig::default()),
-        );
-        link::run(
-            &sess,
-            &options,
-            &mut v,
-            std::future::pending::<()>(),
-            move |tick| {
-                counters.ticks.fetch_add(1, Ordering::Relaxed);
-                let stale = tick
-                    .plan
-                    .is_some_and(|p| tick.t > p.valid_until + grace + 1e-9);
-                if tick.command.brake.is_none() && stale {
-                    counters.stale_executed.fetch_add(1, Ordering::Relaxed);
-                }
-                std::ops::ControlFlow::Continue(())
-            },
-        )
-        .await
-    });
-    (session, task)
-}
-
-type PlanLog = std::sync::Arc<std::sync::Mutex<Vec<(String, u64, String, tokio::time::Instant)>>>;
-
-/// The first plan of `id` in `mode` logged at or after `after`: its arrival. `mode`
-/// `moving` is any plan that drives (not `stopped` nor `infeasible`).
-async fn logged(
-    log: &PlanLog,
-    id: &str,
-    mode: &str,
-    after: tokio::time::Instant,
-) -> tokio::time::Instant {
-    let started = tokio::time::Instant::now();
-    loop {
-        if let Some(at) = log
-            .lock()
-            .unwrap()
-            .iter()
-            .find(|(v, _, m, at)| {
-                let fits = m == mode || (mode == "moving" && m != "stopped" && m != "infeasible");
-                v == id && fits && *at >= after
-            })
-            .map(|e| e.3)
-        {
-            return at;
-        }
-        if started.elapsed() >= WAIT {
-            let log = log.lock().unwrap();
-            let tail: Vec<_> = log
-                .iter()
-                .filter(|e| e.0 == id)
-                .rev()
-                .take(8)
-                .map(|(_, seq, m, at)| (*seq, m.clone(), at.saturating_duration_since(after)))
-                .collect();
-            panic!("no `{mode}` plan of {id}; its last plans: {tail:?}");
-        }
-        tokio::time::sleep(Duration::from_millis(5)).await;
-    }
-}
-
-/// Issue 13 item 7, in part: a fleet tracking in real time (the system runs on real
-/// clocks, so simulated time runs at wall-clock rate: `PURSUIT_FAULT_PHASE` seconds per
-/// phase, default 4, about 30 s in all, not minutes) while a subscriber stalls, a
-/// bridge is killed and restarted and the service restarts on its database. A dropped
-/// link is not in it: cutting a TCP relay under a vehicle's session did not stop its
-/// observations reaching the service (cause not found). Prints the table of plans, stale plans
-/// executed, registrations and time to `stopped` per fault (`--nocapture`).
+/// Issue 13 item 7 as a short test: `pursuit bench faults` ([`crate::fault_bench`]) with
+/// 3 vehicles, one phase per fault (`PURSUIT_FAULT_PHASE` seconds each, default 4; the
+/// system runs on real clocks): a subscriber stalls, a bridge is killed and restarted,
+/// the service restarts on its database, a vehicle's link drops silently (only the link
+/// timeout can tell) and a link is reset. No stale plan executed, no registration
+/// lost, `stopped` within the link timeout (+ 0.1 s) of each fault, no observation
+/// through a cut, every vehicle braking and driving again. Prints the tables
+/// (`--nocapture`).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn fault_injection_run() {
-    use reqwest::Method;
-    use std::sync::atomic::Ordering;
-    use std::sync::{Arc, Mutex};
-    use tokio::time::Instant;
-    let phase = Duration::from_secs_f64(
-        std::env::var("PURSUIT_FAULT_PHASE")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(4.0),
-    );
-    let link_timeout = 1.0;
-    let run_start = Instant::now();
-    let mut s = Serve::start().await;
-    let keys = Keys::new("pursuit");
-    let log: PlanLog = Arc::new(Mutex::new(Vec::new()));
-    let _plans = {
-        let (log, keys2) = (log.clone(), keys.clone());
-        s.site
-            .declare_subscriber(keys.all_vehicles("plan"))
-            .callback(move |sample| {
-                let Some(id) = keys2.vehicle_id(sample.key_expr().as_str()) else {
-                    return;
-                };
-                if let Ok(p) = serde_json::from_slice::<Plan>(&sample.payload().to_bytes()) {
-                    log.lock()
-                        .unwrap()
-                        .push((id.to_string(), p.seq, p.mode, Instant::now()));
-                }
-            })
-            .await
-            .unwrap()
+    let phase = std::env::var("PURSUIT_FAULT_PHASE")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(4.0);
+    let args = FaultBenchArgs {
+        vehicles: 3,
+        minutes: 0.0,
+        phase,
+        outage: 1.5,
+        link_timeout: 1.0,
+        update_period: 0.1,
+        planner: "pure-pursuit".into(),
+        json: false,
     };
-    // A peer subscribed to everything through a relay that can stop reading.
-    let (stall_port, stall) = relay(s.port).await;
-    let stalled_peer = isolated_peer(stall_port).await;
-    let _stalled_sub = stalled_peer
-        .declare_subscriber("pursuit/**")
-        .callback(|_| {})
-        .await
-        .unwrap();
-    // f0: killed and restarted; f1, f2: run on.
-    let ids = ["f0", "f1", "f2"];
-    let mut config = vehicle(1.0);
-    config["link_timeout"] = json!(link_timeout);
-    for id in ids {
-        let path = format!("/v1/vehicles/{id}");
-        assert_eq!(s.send(Method::PUT, &path, Some(&config)).await.0, 201);
-        let m = json!({"target": {"x": 4, "y": 1, "vx": 0.8, "vy": 0.1}});
-        assert_eq!(
-            s.send(Method::PUT, &format!("{path}/mission"), Some(&m))
-                .await
-                .0,
-            200
-        );
-    }
-    let counters: Vec<Arc<TickCounters>> = ids.iter().map(|_| Arc::default()).collect();
-    let mut vehicles = Vec::new();
-    for (k, id) in ids.iter().enumerate() {
-        vehicles.push(fault_vehicle(s.port, id, counters[k].clone()).await);
-    }
-    let t = Instant::now();
-    for id in ids {
-        logged(&log, id, "moving", t).await;
-    }
-    let plans_in = |from: Instant, to: Instant| -> Vec<usize> {
-        let log = log.lock().unwrap();
-        ids.iter()
-            .map(|id| {
-                log.iter()
-                    .filter(|(v, _, _, at)| v == id && *at >= from && *at < to)
-                    .count()
-            })
-            .collect()
-    };
-    let mut rows: Vec<(String, String)> = Vec::new();
-
-    // 1. A subscriber stops reading: the others' plan rate holds.
-    let before = Instant::now();
-    tokio::time::sleep(phase).await;
-    let stall_at = Instant::now();
-    stall.store(true, Ordering::Relaxed);
-    tokio::time::sleep(phase).await;
-    let stall_end = Instant::now();
-    stall.store(false, Ordering::Relaxed);
-    let (a, b) = (plans_in(before, stall_at), plans_in(stall_at, stall_end));
-    rows.push((
-        "subscriber stalled".into(),
-        format!("plans per vehicle before / during: {a:?} / {b:?}"),
-    ));
-    for k in 0..ids.len() {
-        assert!(
-            b[k] * 10 >= a[k] * 7,
-            "plans slowed while a subscriber stalled: {a:?} {b:?}"
-        );
-    }
-
-    // 2. The bridge of f0 is killed, and restarted 1 s later.
-    let (session, task) = vehicles.remove(0);
-    let kill = Instant::now();
-    task.abort();
-    let _ = task.await;
-    session.close().await.unwrap();
-    let stopped_kill = logged(&log, "f0", "stopped", kill).await - kill;
-    tokio::time::sleep(Duration::from_secs(1)).await;
-    vehicles.insert(0, fault_vehicle(s.port, "f0", counters[0].clone()).await);
-    let back = Instant::now();
-    let recovered_kill = logged(&log, "f0", "moving", back).await - back;
-    rows.push((
-        "bridge killed".into(),
-        format!(
-            "stopped after {:.3} s; tracking again {:.3} s after the restart",
-            stopped_kill.as_secs_f64(),
-            recovered_kill.as_secs_f64()
-        ),
-    ));
-
-    // 4. The service restarts on its database.
-    tokio::time::sleep(phase / 2).await;
-    let restart_at = Instant::now();
-    s.restart().await;
-    let mut farewell = Duration::ZERO;
-    for id in ids {
-        farewell = farewell.max(logged(&log, id, "stopped", restart_at).await - restart_at);
-    }
-    let up = Instant::now();
-    let mut recovered = Duration::ZERO;
-    for id in ids {
-        recovered = recovered.max(logged(&log, id, "moving", up).await - up);
-    }
-    let (_, list) = s.send(Method::GET, "/v1/vehicles", None).await;
-    let registered = list
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|v| v["mission"]["target"].is_object() && ids.contains(&v["id"].as_str().unwrap()))
-        .count();
-    rows.push((
-        "service restarted".into(),
-        format!(
-            "every vehicle stopped within {:.3} s (farewell plans); all tracking again {:.3} s after it was back",
-            farewell.as_secs_f64(),
-            recovered.as_secs_f64()
-        ),
-    ));
-    tokio::time::sleep(phase).await;
-    for (session, task) in vehicles {
-        task.abort();
-        let _ = task.await;
-        session.close().await.unwrap();
-    }
-
-    // Plans lost: `seq` gaps a subscriber on the service's own site saw (per vehicle and
-    // service run; the latest-value outbox may coalesce a plan superseded before it was
-    // sent), and no `stopped` missing above.
-    let entries = log.lock().unwrap().clone();
-    let mut published = 0u64;
-    let mut gaps = 0u64;
-    for id in ids {
-        let mut last: Option<u64> = None;
-        for (_, seq, _, at) in entries.iter().filter(|e| e.0 == id) {
-            published += 1;
-            // A new service run numbers from 1 again.
-            if *at >= restart_at && last.is_some_and(|l| *seq <= l) {
-                last = None;
-            }
-            if let Some(l) = last {
-                gaps += seq.saturating_sub(l + 1);
-            }
-            last = Some(last.map_or(*seq, |l| l.max(*seq)));
-        }
-    }
-    let stale: u64 = counters
-        .iter()
-        .map(|c| c.stale_executed.load(Ordering::Relaxed))
-        .sum();
-    let ticks: u64 = counters
-        .iter()
-        .map(|c| c.ticks.load(Ordering::Relaxed))
-        .sum();
-    println!(
-        "| fault injection ({:.0} s, 3 vehicles, link timeout {link_timeout} s) | |",
-        run_start.elapsed().as_secs_f64()
+    let report = crate::fault_bench::run_bench(&args).await.unwrap();
+    println!("{}", report.summary().render());
+    println!("{}", report.detail().render());
+    assert_eq!(report.occurrences.len(), 5);
+    assert!(report.ticks > 0 && report.plans_seen > 0, "{report:?}");
+    let violations = report.violations();
+    assert!(violations.is_empty(), "{violations:#?}");
+    // The dropped link really was cut, and only the link timeout noticed it.
+    let dropped = &report.occurrences[3];
+    assert_eq!(dropped.observations_through_cut, Some(0));
+    let stopped = dropped.stopped_after.unwrap();
+    assert!(stopped > 0.5 * args.link_timeout, "{dropped:?}");
+    assert_eq!(
+        dropped.brake_reason.as_deref(),
+        Some("stale"),
+        "{dropped:?}"
     );
-    println!("|---|---|");
-    for (what, outcome) in &rows {
-        println!("| {what} | {outcome} |");
-    }
-    println!("| plans seen | {published}, seq gaps {gaps} |");
-    println!("| stale plans executed | {stale} of {ticks} ticks |");
-    println!("| registrations lost | {} |", ids.len() - registered);
-    assert_eq!(stale, 0, "stale plans executed");
-    assert_eq!(registered, ids.len(), "registrations lost: {list}");
-    let bound = Duration::from_secs_f64(link_timeout);
-    for (what, dt) in [
-        ("bridge killed", stopped_kill),
-        ("service restarted", farewell),
-    ] {
-        assert!(dt <= bound, "{what}: stopped after {dt:?}");
-    }
-    stalled_peer.close().await.unwrap();
-    s.stop().await;
 }
