@@ -500,12 +500,20 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// `(epoch, plan)` of a plan sample for `vehicle`, when it is one.
-fn read_plan(vehicle: &str, sample: &zenoh::sample::Sample) -> Option<(u64, Plan)> {
+/// A plan sample of vehicle `k` (id `vehicle`) as a record arriving now, when it is one.
+fn read_plan(k: usize, vehicle: &str, sample: &zenoh::sample::Sample) -> Option<PlanRecord> {
+    let at = Instant::now();
     let bytes = sample.payload().to_bytes();
     let seal = sample.attachment().map(|a| a.to_bytes());
     let epoch = signing::check(None, vehicle, &bytes, seal.as_deref()).ok()?;
-    Some((epoch, serde_json::from_slice(&bytes).ok()?))
+    let plan: Plan = serde_json::from_slice(&bytes).ok()?;
+    Some(PlanRecord {
+        vehicle: k,
+        epoch,
+        seq: plan.seq,
+        mode: plan.mode,
+        at,
+    })
 }
 
 /// A running bridge: a vehicle on a Zenoh client session of its own.
@@ -537,15 +545,8 @@ impl Bridge {
             session
                 .declare_subscriber(keys.plan(&id))
                 .callback(move |sample| {
-                    let at = Instant::now();
-                    if let Some((epoch, plan)) = read_plan(&id, &sample) {
-                        lock(&log.received).push(PlanRecord {
-                            vehicle: k,
-                            epoch,
-                            seq: plan.seq,
-                            mode: plan.mode,
-                            at,
-                        });
+                    if let Some(p) = read_plan(k, &id, &sample) {
+                        lock(&log.received).push(p);
                     }
                 })
                 .await
@@ -978,23 +979,16 @@ pub async fn run_bench(args: &FaultBenchArgs) -> anyhow::Result<FaultReport> {
         let (log, keys2, index, ids) = (site_log.clone(), keys.clone(), index.clone(), ids.clone());
         site.declare_subscriber(keys.all_vehicles("plan"))
             .callback(move |sample| {
-                let at = Instant::now();
                 let Some(k) = index(sample.key_expr().as_str(), &keys2) else {
                     return;
                 };
-                let Some((epoch, plan)) = read_plan(&ids[k], &sample) else {
+                let Some(p) = read_plan(k, &ids[k], &sample) else {
                     return;
                 };
                 if !log.registered[k].swap(true, Ordering::SeqCst) {
                     let _ = mission_tx.send(k);
                 }
-                lock(&log.plans).push(PlanRecord {
-                    vehicle: k,
-                    epoch,
-                    seq: plan.seq,
-                    mode: plan.mode,
-                    at,
-                });
+                lock(&log.plans).push(p);
             })
             .await
             .map_err(|e| anyhow::anyhow!("subscribing to plans: {e}"))?
