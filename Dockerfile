@@ -18,12 +18,14 @@ ARG RUNTIME_IMAGE=debian:bookworm-slim
 FROM ${RUST_IMAGE} AS builder
 WORKDIR /src
 # 1. The dependencies alone, in their own layer: manifests, the lock file (--locked: it
-#    pins every crate) and stub sources (a stub for the bridge's declared bench too). A
-#    source change leaves this layer cached.
+#    pins every crate) and stub sources. A source change leaves this layer cached.
+#    The benches are not built here but the manifest declares them: a stub per
+#    `[[bench]]` name, so editing a bench leaves this layer cached too.
 COPY Cargo.toml Cargo.lock ./
 COPY clients/vehicle-bridge/Cargo.toml ./clients/vehicle-bridge/
-COPY benches ./benches
-RUN mkdir -p src clients/vehicle-bridge/src clients/vehicle-bridge/benches \
+RUN mkdir -p src benches clients/vehicle-bridge/src clients/vehicle-bridge/benches \
+    && for b in $(awk '/^\[\[bench\]\]/ { b = 1; next } b && $1 == "name" { gsub(/"/, "", $3); print $3; b = 0 }' Cargo.toml); do \
+        echo 'fn main() {}' >"benches/$b.rs"; done \
     && echo 'fn main() {}' >src/main.rs && touch src/lib.rs \
     && echo 'fn main() {}' >clients/vehicle-bridge/src/main.rs \
     && touch clients/vehicle-bridge/src/lib.rs \
