@@ -271,7 +271,7 @@ async fn estimates_through_http_hold_the_in_process_bounds() {
 }
 
 /// Position RMSE through the service against re-anchored odometry on the same messages.
-const BOUND_VS_REANCHORED: f64 = 0.8;
+const BOUND_VS_REANCHORED: f64 = 0.75;
 
 /// Publishes `messages` over Zenoh (loopback sessions) paced by their arrival times;
 /// the estimates published back, keyed by their time, and the service's final estimate.

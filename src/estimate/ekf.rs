@@ -1,10 +1,21 @@
 //! The extended Kalman filter on the slip-augmented state.
 //!
-//! State `q = [x, y, θ, v, ω, s, β, a, b_g, e, ṡ]`: pose (m, rad), wheel-referenced
-//! speed and turn rate (m/s, rad/s), slip ratio and slip angle, wheel acceleration
-//! `a = v̇` (m/s²), the gyro bias `b_g` (rad/s), the yaw slip `e` (the yaw rate's own
-//! slip ratio, `Adaptive` only: there `θ̇ = ω(1 − e)`) and the slip ratio's rate `ṡ`
-//! (1/s).
+//! State `q = [x, y, θ, v, ω, s, β, a, b_g, e, ṡ, k_s, k_β]`: pose (m, rad),
+//! wheel-referenced speed and turn rate (m/s, rad/s), slip ratio and slip angle, wheel
+//! acceleration `a = v̇` (m/s²), the gyro bias `b_g` (rad/s), the yaw slip `e` (the yaw
+//! rate's own slip ratio, `Adaptive` only: there `θ̇ = ω(1 − e)`), the slip ratio's rate
+//! `ṡ` (1/s) and the traction and cornering compliances `k_s` (s²/m), `k_β`
+//! (rad·s²/m).
+//!
+//! **Compliances** (`Adaptive` only, each on when its process noise is positive). A
+//! tyre's slip grows with the force it transmits: the drive slip with the traction
+//! (`∝` the acceleration), the side slip with the side force (`∝` the lateral
+//! acceleration `a_y`). The kinematics then use the *effective* slip
+//! `s_eff = s + k_s·a` and `β_eff = β + k_β·a_y`, `a_y = v(1 − s_eff)·ω(1 − e)`
+//! ([`ProcessModel::effective_slip`]; that is what the estimate reports), with `k_s`,
+//! `k_β` random walks: learnt once, they carry over from one turn (or one speed change)
+//! to the next, where a random-walk `β` has to be learnt again at every change of turn
+//! direction (and wanders while driving straight).
 //! Process model (continuous time, see [`crate::estimate::slip`]):
 //!
 //! ```text
@@ -45,7 +56,7 @@ use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
 /// Dimension of the filter state.
-pub const N: usize = 11;
+pub const N: usize = 13;
 /// The filter state vector.
 pub type StateVec = SVector<f64, N>;
 /// Its covariance.
@@ -64,6 +75,10 @@ pub mod idx {
     pub const GYRO_BIAS: usize = 8;
     pub const YAW_SLIP: usize = 9;
     pub const SLIP_RATE: usize = 10;
+    /// Traction compliance `k_s` (slip ratio per m/s² of wheel acceleration).
+    pub const TRACTION: usize = 11;
+    /// Cornering compliance `k_β` (slip angle per m/s² of lateral acceleration, rad).
+    pub const CORNERING: usize = 12;
 }
 use idx::*;
 
@@ -160,11 +175,25 @@ pub struct ProcessModel {
 }
 
 impl ProcessModel {
+    /// The slip ratio and slip angle the kinematics use at `q`: the states `s`, `β`
+    /// themselves, or in `Adaptive` with the compliances `s + k_s·a` and
+    /// `β + k_β·a_y`, `a_y = v(1 − s_eff)·ω(1 − e)` the lateral acceleration.
+    pub fn effective_slip(&self, q: &StateVec) -> (f64, f64) {
+        let (s, b) = (q[SLIP_RATIO], q[SLIP_ANGLE]);
+        if self.mode != SlipEstimation::Adaptive {
+            return (s, b);
+        }
+        let s_eff = s + q[TRACTION] * q[ACCEL];
+        let lateral = q[V] * (1.0 - s_eff) * q[OMEGA] * (1.0 - q[YAW_SLIP]);
+        (s_eff, b + q[CORNERING] * lateral)
+    }
+
     /// `q̇` at `q`.
     pub fn rhs(&self, q: &StateVec) -> StateVec {
         let (th, v, w) = (q[THETA], q[V], q[OMEGA]);
         let (s, b, a) = (q[SLIP_RATIO], q[SLIP_ANGLE], q[ACCEL]);
-        let pr = pose_rate(th, v, w, s, b);
+        let (s_eff, b_eff) = self.effective_slip(q);
+        let pr = pose_rate(th, v, w, s_eff, b_eff);
         let (ds, db) = match self.mode {
             SlipEstimation::Model => self.slip.slip_rate(v, a, w, s, b),
             SlipEstimation::Adaptive => (q[SLIP_RATE], 0.0),
@@ -178,7 +207,9 @@ impl ProcessModel {
             pr[2]
         };
         let rate_decay = -q[SLIP_RATE] / self.noise.slip_rate_correlation_s.max(1e-3);
-        StateVec::from([pr[0], pr[1], yaw, a, 0.0, ds, db, 0.0, 0.0, 0.0, rate_decay])
+        StateVec::from([
+            pr[0], pr[1], yaw, a, 0.0, ds, db, 0.0, 0.0, 0.0, rate_decay, 0.0, 0.0,
+        ])
     }
 
     /// The state after `dt` seconds (RK4 sub-steps).
@@ -244,6 +275,13 @@ impl ProcessModel {
         } else {
             0.0
         };
+        let compliance = |v: f64| {
+            if self.mode == SlipEstimation::Adaptive {
+                v * k
+            } else {
+                0.0
+            }
+        };
         Cov::from_diagonal(&StateVec::from([
             n.position,
             n.position,
@@ -256,24 +294,33 @@ impl ProcessModel {
             n.gyro_bias,
             e,
             rate,
+            compliance(n.traction_compliance),
+            compliance(n.cornering_compliance),
         ])) * dt
     }
 
-    /// Predicted wheel angular speeds `(ω_L, ω_R)`.
-    pub fn h_wheels(&self, q: &StateVec) -> SVector<f64, 2> {
-        let (l, r) = self.geometry.wheels_from_body(q[V], q[OMEGA]);
+    /// Predicted wheel angular speeds `(ω_L, ω_R)` of a reading that is the mean over
+    /// the `interval` seconds ending now (encoder ticks over the sample period: the
+    /// speed `lag = interval/2` ago, `v − a·lag`; `interval` 0 for an instantaneous
+    /// reading).
+    pub fn h_wheels(&self, q: &StateVec, interval: f64) -> SVector<f64, 2> {
+        let (l, r) = self
+            .geometry
+            .wheels_from_body(q[V] - 0.5 * interval * q[ACCEL], q[OMEGA]);
         SVector::<f64, 2>::new(l, r)
     }
 
-    /// Predicted odometry `(v, ω)`.
-    pub fn h_odometry(&self, q: &StateVec) -> SVector<f64, 2> {
-        SVector::<f64, 2>::new(q[V], q[OMEGA])
+    /// Predicted odometry `(v, ω)`, a mean over `interval` seconds as for
+    /// [`ProcessModel::h_wheels`].
+    pub fn h_odometry(&self, q: &StateVec, interval: f64) -> SVector<f64, 2> {
+        SVector::<f64, 2>::new(q[V] - 0.5 * interval * q[ACCEL], q[OMEGA])
     }
 
     /// Predicted IMU reading `(a_x, a_y, w_z)`.
     pub fn h_imu(&self, q: &StateVec) -> SVector<f64, 3> {
         let d = self.rhs(q);
-        let (v, s, b, a) = (q[V], q[SLIP_RATIO], q[SLIP_ANGLE], q[ACCEL]);
+        let (v, a) = (q[V], q[ACCEL]);
+        let (s, b) = self.effective_slip(q);
         // the turn rate whose `ω(1 − s)` is the model's yaw rate
         let w_eff = d[THETA] / (1.0 - s).max(0.05);
         let (ax, ay) = body_acceleration(v, a, w_eff, s, b, d[SLIP_RATIO], d[SLIP_ANGLE]);
@@ -315,6 +362,12 @@ pub struct Adaptation {
     pub nis_average: f64,
     /// Consecutive gated readings of wheels, odometry, IMU.
     pub consecutive_rejects: [u32; 3],
+    /// Time of the last wheel and odometry readings, s (their sample intervals).
+    pub last_speed_reading_t: [Option<f64>; 2],
+    /// CUSUMs of the change detector: along the heading (+, −), across it (+, −).
+    pub cusum: [f64; 4],
+    /// Slip changes detected so far.
+    pub changes_detected: u64,
 }
 
 impl Default for Adaptation {
@@ -323,6 +376,9 @@ impl Default for Adaptation {
             slip_noise_scale: 1.0,
             nis_average: 1.0,
             consecutive_rejects: [0; 3],
+            last_speed_reading_t: [None; 2],
+            cusum: [0.0; 4],
+            changes_detected: 0,
         }
     }
 }
@@ -520,7 +576,9 @@ mod tests {
     #[test]
     fn transition_matrix_matches_the_discrete_jacobian() {
         let m = model(SlipEstimation::Model);
-        let q = StateVec::from([0.3, -0.2, 0.7, 0.8, 1.1, 0.05, -0.03, 0.4, 0.01, 0.0, 0.0]);
+        let q = StateVec::from([
+            0.3, -0.2, 0.7, 0.8, 1.1, 0.05, -0.03, 0.4, 0.01, 0.0, 0.0, 0.0, 0.0,
+        ]);
         for dt in [0.01, 0.05] {
             let (y, phi) = m.step_with_jacobian(&q, dt);
             assert!((y - m.step(&q, dt)).norm() < 1e-14);

@@ -26,7 +26,7 @@ pub mod slip;
 pub use luenberger::{LuenbergerConfig, LuenbergerObserver, ObserverPoles};
 pub use observer::{
     AdaptationConfig, NoiseConfig, ObservationLimits, ObserverConfig, ObserverDiagnostics,
-    ProcessNoise, SlipEstimation, VehicleObserver,
+    ProcessNoise, SlipEstimation, SpeedReadings, VehicleObserver,
 };
 pub use slip::SlipModel;
 

@@ -142,6 +142,15 @@ pub struct ProcessNoise {
     pub slip_ratio_rate: f64,
     /// Correlation time `τ_ṡ` of the slip ratio rate, s (default 0.3).
     pub slip_rate_correlation_s: f64,
+    /// Traction compliance `k_s` (only `adaptive`: the slip ratio is `s + k_s·a`, `a`
+    /// the wheel acceleration; the default 0 pins `k_s` at zero: on the dynamic robot it
+    /// did not lower the position error), (s²/m)²/s.
+    pub traction_compliance: f64,
+    /// Cornering compliance `k_β` (only `adaptive`: the slip angle is `β + k_β·a_y`,
+    /// `a_y` the lateral acceleration; the default 0 pins `k_β` at zero: 1e-4 lowered the position error on the dynamic
+    /// robot by 3–4 %, but with the slip feed-forward in the loop at `a = 4` the
+    /// tracking diverged, see the README's observer diagnosis), (rad·s²/m)²/s.
+    pub cornering_compliance: f64,
 }
 
 impl Default for ProcessNoise {
@@ -158,6 +167,8 @@ impl Default for ProcessNoise {
             yaw_slip: 4e-3,
             slip_ratio_rate: 0.0,
             slip_rate_correlation_s: 0.3,
+            traction_compliance: 0.0,
+            cornering_compliance: 0.0,
         }
     }
 }
@@ -179,6 +190,8 @@ impl ProcessNoise {
         non_negative("gyro_bias", self.gyro_bias)?;
         non_negative("yaw_slip", self.yaw_slip)?;
         non_negative("slip_ratio_rate", self.slip_ratio_rate)?;
+        non_negative("traction_compliance", self.traction_compliance)?;
+        non_negative("cornering_compliance", self.cornering_compliance)?;
         crate::error::in_range(
             "slip_rate_correlation_s",
             self.slip_rate_correlation_s,
@@ -204,6 +217,10 @@ pub struct InitialUncertainty {
     pub yaw_slip: f64,
     /// Slip ratio rate, 1/s.
     pub slip_rate: f64,
+    /// Traction compliance, s²/m.
+    pub traction_compliance: f64,
+    /// Cornering compliance, rad·s²/m.
+    pub cornering_compliance: f64,
 }
 
 impl Default for InitialUncertainty {
@@ -219,6 +236,8 @@ impl Default for InitialUncertainty {
             gyro_bias: 0.05,
             yaw_slip: 0.05,
             slip_rate: 0.1,
+            traction_compliance: 0.02,
+            cornering_compliance: 0.03,
         }
     }
 }
@@ -272,6 +291,14 @@ pub struct AdaptationConfig {
     pub exponent: f64,
     /// Largest factor on the slip process noise (default 400).
     pub max_scale: f64,
+    /// CUSUM threshold of the change detector on the camera innovations, in
+    /// innovation standard deviations (the default 0 turns it off: on the dynamic robot
+    /// thresholds 2–5 did not lower the error or the slip-following time).
+    pub change_threshold: f64,
+    /// CUSUM drift (allowance per fix), in innovation standard deviations.
+    pub change_drift: f64,
+    /// Standard deviation added to the slip state of a detected change.
+    pub change_slip_std: f64,
 }
 
 impl Default for AdaptationConfig {
@@ -280,6 +307,9 @@ impl Default for AdaptationConfig {
             forgetting: 0.3,
             exponent: 2.0,
             max_scale: 400.0,
+            change_threshold: 0.0,
+            change_drift: 0.5,
+            change_slip_std: 0.03,
         }
     }
 }
@@ -293,6 +323,9 @@ impl AdaptationConfig {
         in_range("forgetting", self.forgetting, 1e-3, 1.0)?;
         in_range("exponent", self.exponent, 0.0, 4.0)?;
         in_range("max_scale", self.max_scale, 1.0, 1e6)?;
+        in_range("change_threshold", self.change_threshold, 0.0, 1e3)?;
+        in_range("change_drift", self.change_drift, 0.0, 1e3)?;
+        in_range("change_slip_std", self.change_slip_std, 0.0, 1.0)?;
         Ok(())
     }
 
@@ -326,6 +359,10 @@ pub struct ObserverConfig {
     pub sensor_gate_probability: f64,
     /// Innovation-based adaptation of the slip process noise (`adaptive` mode).
     pub adaptation: AdaptationConfig,
+    /// What wheel and odometry readings are (`instantaneous`, the default, or
+    /// `interval-mean`: modelling the encoders' averaging raised the position error on
+    /// the dynamic robot, see the README's observer diagnosis).
+    pub speed_readings: SpeedReadings,
     /// Length of the history kept for delayed fixes, s (default 0.5).
     pub history_s: f64,
     /// Longest gap between observations before the track is considered lost, s
@@ -349,6 +386,7 @@ impl Default for ObserverConfig {
             gate_reset_after: 5,
             sensor_gate_probability: 0.9999,
             adaptation: AdaptationConfig::default(),
+            speed_readings: SpeedReadings::Instantaneous,
             history_s: 0.5,
             max_gap_s: 2.0,
             max_substep: 0.02,
@@ -380,6 +418,8 @@ impl ObserverConfig {
             ("initial.gyro_bias", i.gyro_bias),
             ("initial.yaw_slip", i.yaw_slip),
             ("initial.slip_rate", i.slip_rate),
+            ("initial.traction_compliance", i.traction_compliance),
+            ("initial.cornering_compliance", i.cornering_compliance),
         ] {
             positive(f, v)?;
         }
@@ -464,6 +504,8 @@ pub struct ObserverDiagnostics {
     pub slip_noise_scale: f64,
     /// Estimated yaw slip `e` (`adaptive` mode; 0 otherwise).
     pub yaw_slip: f64,
+    /// Slip changes the innovation change detector has flagged (`adaptive` mode).
+    pub slip_changes_detected: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -487,6 +529,20 @@ const SLIP_OBSERVABLE_SPEED: f64 = 0.05;
 const UNLOCALISED_POSITION_STD: f64 = 1000.0;
 /// Largest number of history entries kept.
 const MAX_HISTORY: usize = 2048;
+/// Longest sample interval taken for a speed reading, s.
+const MAX_READING_INTERVAL_S: f64 = 0.1;
+
+/// What a wheel or odometry speed reading is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SpeedReadings {
+    /// The mean over the interval since the previous reading (encoder ticks counted
+    /// over the sample period).
+    IntervalMean,
+    /// The speed at the reading's time (the default).
+    #[default]
+    Instantaneous,
+}
 
 /// The EKF on the slip-augmented state behind the contract's observer-update API (see
 /// the module docs).
@@ -513,6 +569,8 @@ const SLIP_RATIO_RANGE: f64 = 0.95;
 const SLIP_ANGLE_RANGE: f64 = 1.5;
 /// Range kept for the slip ratio's rate, 1/s.
 const SLIP_RATE_RANGE: f64 = 20.0;
+/// Range kept for the traction and cornering compliances, s²/m (rad·s²/m).
+const COMPLIANCE_RANGE: f64 = 0.5;
 
 impl VehicleObserver {
     /// An unlocalised observer (see the module docs). An invalid `config` is replaced by
@@ -578,6 +636,8 @@ impl VehicleObserver {
             i.gyro_bias,
             i.yaw_slip,
             i.slip_rate,
+            i.traction_compliance,
+            i.cornering_compliance,
         ]);
         let mut p = Cov::from_diagonal(&diag.component_mul(&diag));
         o.pin_slip(&mut x, &mut p);
@@ -620,7 +680,7 @@ impl VehicleObserver {
 
     /// The current estimate; `None` before any observation.
     pub fn estimate(&self) -> Option<Estimate> {
-        self.ekf.as_ref().map(to_estimate)
+        self.ekf.as_ref().map(|f| to_estimate(&self.model, f))
     }
 
     /// The estimate predicted to time `t` without changing the observer: forward from
@@ -637,13 +697,13 @@ impl VehicleObserver {
         } else {
             match self.history.iter().rev().find(|e| e.t <= t) {
                 Some(e) => e.post,
-                None => return Some(to_estimate(f)),
+                None => return Some(to_estimate(&self.model, f)),
             }
         };
         if t - g.t <= self.config.max_gap_s {
             g.predict_to(&self.model, t);
         }
-        Some(to_estimate(&g))
+        Some(to_estimate(&self.model, &g))
     }
 
     /// Validates `obs`, then fuses it and returns the new estimate (at the newest
@@ -702,6 +762,13 @@ impl VehicleObserver {
         if !mode.slip_rate() || self.config.process.slip_ratio_rate <= 0.0 {
             pinned.push(idx::SLIP_RATE);
         }
+        let adaptive = mode == SlipEstimation::Adaptive;
+        if !adaptive || self.config.process.traction_compliance <= 0.0 {
+            pinned.push(idx::TRACTION);
+        }
+        if !adaptive || self.config.process.cornering_compliance <= 0.0 {
+            pinned.push(idx::CORNERING);
+        }
         for i in pinned {
             x[i] = 0.0;
             for j in 0..ekf::N {
@@ -729,6 +796,8 @@ impl VehicleObserver {
             i.gyro_bias,
             i.yaw_slip,
             i.slip_rate,
+            i.traction_compliance,
+            i.cornering_compliance,
         ]);
         let mut x = StateVec::zeros();
         let mut p = Cov::from_diagonal(&diag.component_mul(&diag));
@@ -772,6 +841,19 @@ impl VehicleObserver {
             .then_some(self.sensor_gates[k])
     }
 
+    /// The sample interval of a speed reading (`k` 0 wheels, 1 odometry) at `f.t`: the
+    /// time since the previous one (at most [`MAX_READING_INTERVAL_S`]), 0 for the first
+    /// or with `speed_readings: instantaneous`; books `f.t` as the newest.
+    fn reading_interval(&self, f: &mut Ekf, k: usize) -> f64 {
+        let last = f.adapt.last_speed_reading_t[k].replace(f.t);
+        match (self.config.speed_readings, last) {
+            (SpeedReadings::IntervalMean, Some(t0)) => {
+                (f.t - t0).clamp(0.0, MAX_READING_INTERVAL_S)
+            }
+            _ => 0.0,
+        }
+    }
+
     /// Books the outcome of a gated motion-sensor update.
     fn count_sensor(&mut self, f: &mut Ekf, k: usize, o: UpdateOutcome) {
         if o.accepted {
@@ -800,6 +882,52 @@ impl VehicleObserver {
         f.adapt.slip_noise_scale = a.scale(*avg);
     }
 
+    /// Change detection on the camera innovations (`adaptive` only): two-sided CUSUMs
+    /// of the prior position innovation, normalised by its predicted standard
+    /// deviation, along the heading (a slip-ratio change drags the robot short of or
+    /// past its prediction) and across it (a slip-angle change). A CUSUM past
+    /// [`AdaptationConfig::change_threshold`] opens the covariance of that direction's
+    /// slip state (`s`, or `β` and `k_β`) by [`AdaptationConfig::change_slip_std`]²
+    /// and restarts.
+    fn detect_change(&self, f: &mut Ekf, prior: &Ekf, x: f64, y: f64, pose_std: f64) {
+        let a = self.config.adaptation;
+        if self.config.slip_estimation != SlipEstimation::Adaptive || a.change_threshold <= 0.0 {
+            return;
+        }
+        let (sn, cs) = prior.x[idx::THETA].sin_cos();
+        let (ex, ey) = (x - prior.x[idx::X], y - prior.x[idx::Y]);
+        let p = &prior.p;
+        let r2 = pose_std * pose_std;
+        let dirs = [(cs, sn), (-sn, cs)];
+        for (k, (ux, uy)) in dirs.into_iter().enumerate() {
+            let var = ux * ux * p[(idx::X, idx::X)]
+                + 2.0 * ux * uy * p[(idx::X, idx::Y)]
+                + uy * uy * p[(idx::Y, idx::Y)]
+                + r2;
+            let z = (ux * ex + uy * ey) / var.max(1e-12).sqrt();
+            if !z.is_finite() {
+                continue;
+            }
+            let c = &mut f.adapt.cusum[2 * k..2 * k + 2];
+            c[0] = (c[0] + z - a.change_drift).max(0.0);
+            c[1] = (c[1] - z - a.change_drift).max(0.0);
+            if c[0].max(c[1]) > a.change_threshold {
+                c[0] = 0.0;
+                c[1] = 0.0;
+                let add = a.change_slip_std * a.change_slip_std;
+                let states: &[usize] = if k == 0 {
+                    &[idx::SLIP_RATIO]
+                } else {
+                    &[idx::SLIP_ANGLE]
+                };
+                for &i in states {
+                    f.p[(i, i)] += add;
+                }
+                f.adapt.changes_detected += 1;
+            }
+        }
+    }
+
     /// Applies one measurement to `f`.
     fn apply(&mut self, f: &mut Ekf, m: &Meas) {
         let n = self.config.noise;
@@ -809,7 +937,8 @@ impl VehicleObserver {
                 let z = SVector::<f64, 2>::new(l, r);
                 let rm = SMatrix::<f64, 2, 2>::identity() * (n.wheel_speed * n.wheel_speed);
                 let gate = self.sensor_gate(f, 0);
-                let o = f.update(&z, |q| model.h_wheels(q), &rm, &[], gate);
+                let dt = self.reading_interval(f, 0);
+                let o = f.update(&z, |q| model.h_wheels(q, dt), &rm, &[], gate);
                 self.count_sensor(f, 0, o);
             }
             Meas::Odometry(v, w) => {
@@ -819,7 +948,8 @@ impl VehicleObserver {
                     n.odometry_omega * n.odometry_omega,
                 ));
                 let gate = self.sensor_gate(f, 1);
-                let o = f.update(&z, |q| model.h_odometry(q), &rm, &[], gate);
+                let dt = self.reading_interval(f, 1);
+                let o = f.update(&z, |q| model.h_odometry(q, dt), &rm, &[], gate);
                 self.count_sensor(f, 1, o);
             }
             Meas::Imu(ax, ay, wz) => {
@@ -846,9 +976,11 @@ impl VehicleObserver {
                     n.pose_position * n.pose_position,
                     n.pose_heading * n.pose_heading,
                 ));
+                let prior = *f;
                 let o = f.update(&z, |q| model.h_pose(q), &rm, &[2], Some(self.gate));
                 if o.accepted {
                     self.adapt(f, o.nis);
+                    self.detect_change(f, &prior, x, y, n.pose_position);
                 }
                 if self.replaying {
                     return;
@@ -893,6 +1025,8 @@ impl VehicleObserver {
                 keep.p[(idx::GYRO_BIAS, idx::GYRO_BIAS)].sqrt() + i.gyro_bias,
                 i.yaw_slip,
                 i.slip_rate,
+                i.traction_compliance,
+                i.cornering_compliance,
             ]);
             let mut p = Cov::from_diagonal(&diag.component_mul(&diag));
             self.pin_slip(&mut x, &mut p);
@@ -986,12 +1120,15 @@ impl VehicleObserver {
         self.diag.since_last_fix_s = self.diag.last_fix_t.map(|tf| (f.t - tf).max(0.0));
         self.diag.position_std = (p[(idx::X, idx::X)] + p[(idx::Y, idx::Y)]).max(0.0).sqrt();
         self.diag.heading_std = p[(idx::THETA, idx::THETA)].max(0.0).sqrt();
-        self.diag.slip_ratio_std = p[(idx::SLIP_RATIO, idx::SLIP_RATIO)].max(0.0).sqrt();
-        self.diag.slip_angle_std = p[(idx::SLIP_ANGLE, idx::SLIP_ANGLE)].max(0.0).sqrt();
+        let t = reported_map(&self.model, &f.x);
+        let p7 = t * p * t.transpose();
+        self.diag.slip_ratio_std = p7[(5, 5)].max(0.0).sqrt();
+        self.diag.slip_angle_std = p7[(6, 6)].max(0.0).sqrt();
         self.diag.gyro_bias = f.x[idx::GYRO_BIAS];
         self.diag.slip_observable = f.x[idx::V].abs() > SLIP_OBSERVABLE_SPEED;
         self.diag.slip_noise_scale = f.adapt.slip_noise_scale;
         self.diag.yaw_slip = f.x[idx::YAW_SLIP];
+        self.diag.slip_changes_detected = f.adapt.changes_detected;
         self.diag.mean_pose_nis =
             (self.diag.fixes_accepted > 0).then(|| self.nis_sum / self.diag.fixes_accepted as f64);
     }
@@ -1065,14 +1202,36 @@ fn clamp_slip(f: &mut Ekf) {
     f.x[idx::YAW_SLIP] = f.x[idx::YAW_SLIP].clamp(-SLIP_RATIO_RANGE, SLIP_RATIO_RANGE);
     f.x[idx::SLIP_ANGLE] = f.x[idx::SLIP_ANGLE].clamp(-SLIP_ANGLE_RANGE, SLIP_ANGLE_RANGE);
     f.x[idx::SLIP_RATE] = f.x[idx::SLIP_RATE].clamp(-SLIP_RATE_RANGE, SLIP_RATE_RANGE);
+    f.x[idx::TRACTION] = f.x[idx::TRACTION].clamp(-COMPLIANCE_RANGE, COMPLIANCE_RANGE);
+    f.x[idx::CORNERING] = f.x[idx::CORNERING].clamp(-COMPLIANCE_RANGE, COMPLIANCE_RANGE);
+}
+
+/// The map from the filter state to the contract's `[x, y, θ, v, ω, s, β]` (the
+/// effective slip of [`ProcessModel::effective_slip`], linearised).
+fn reported_map(model: &ProcessModel, q: &StateVec) -> SMatrix<f64, 7, { ekf::N }> {
+    let mut t = SMatrix::<f64, 7, { ekf::N }>::zeros();
+    for i in 0..7 {
+        t[(i, i)] = 1.0;
+    }
+    if model.mode == SlipEstimation::Adaptive {
+        let (s_eff, _) = model.effective_slip(q);
+        t[(5, idx::ACCEL)] = q[idx::TRACTION];
+        t[(5, idx::TRACTION)] = q[idx::ACCEL];
+        t[(6, idx::CORNERING)] =
+            q[idx::V] * (1.0 - s_eff) * q[idx::OMEGA] * (1.0 - q[idx::YAW_SLIP]);
+    }
+    t
 }
 
 /// The contract's estimate of a filter state.
-fn to_estimate(f: &Ekf) -> Estimate {
+fn to_estimate(model: &ProcessModel, f: &Ekf) -> Estimate {
+    let t = reported_map(model, &f.x);
+    let p7 = t * f.p * t.transpose();
+    let (slip_ratio, slip_angle) = model.effective_slip(&f.x);
     let mut covariance = Vec::with_capacity(49);
     for i in 0..7 {
         for j in 0..7 {
-            covariance.push(f.p[(i, j)]);
+            covariance.push(p7[(i, j)]);
         }
     }
     Estimate {
@@ -1082,8 +1241,8 @@ fn to_estimate(f: &Ekf) -> Estimate {
         theta: wrap_angle(f.x[idx::THETA]),
         v: f.x[idx::V],
         omega: f.x[idx::OMEGA],
-        slip_ratio: f.x[idx::SLIP_RATIO],
-        slip_angle: f.x[idx::SLIP_ANGLE],
+        slip_ratio,
+        slip_angle,
         covariance,
     }
 }

@@ -42,10 +42,15 @@ use serde_json::json;
 pub(crate) const SIM_DT: f64 = 0.01;
 /// RMSE is computed after this time, s (the initial transient is in `converged_s`).
 pub const RMSE_SKIP_S: f64 = 1.0;
-/// Position error below which an observer counts as converged, m.
-pub const CONVERGED_M: f64 = 0.01;
-/// Heading error below which an observer counts as converged, rad.
-pub const CONVERGED_RAD: f64 = 0.01;
+/// RMS position error (over the trailing [`CONVERGED_WINDOW_S`]) below which an
+/// observer counts as converged, m.
+pub const CONVERGED_M: f64 = 0.02;
+/// RMS heading error (over the trailing [`CONVERGED_WINDOW_S`]) below which an observer
+/// counts as converged, rad.
+pub const CONVERGED_RAD: f64 = 0.02;
+/// Window of the trailing RMS errors of the convergence test, s (the camera's noise
+/// averages out over it; single noisy samples do not reset convergence).
+pub const CONVERGED_WINDOW_S: f64 = 0.5;
 /// Slip-ratio error within which the slip counts as followed.
 pub const SLIP_FOLLOW: f64 = 0.03;
 /// A change of the true slip ratio by more than [`SLIP_FOLLOW`] within this time is an
@@ -150,8 +155,9 @@ pub struct ErrorStats {
     pub rmse_heading: f64,
     pub rmse_slip_ratio: f64,
     pub rmse_slip_angle: f64,
-    /// First time after which the position error stays below [`CONVERGED_M`] and the
-    /// heading error below [`CONVERGED_RAD`] to the end of the run (`None`: never).
+    /// First time after which the position error's RMS over the trailing
+    /// [`CONVERGED_WINDOW_S`] stays below [`CONVERGED_M`] and the heading error's below
+    /// [`CONVERGED_RAD`] to the end of the run (`None`: never).
     pub converged_s: Option<f64>,
     /// Number of abrupt changes of the true slip ratio (by more than [`SLIP_FOLLOW`]
     /// within [`SLIP_CHANGE_WINDOW_S`]), each starting at least that long after the
@@ -172,15 +178,10 @@ pub fn error_stats(truth: &[TruthState], est: &[Estimate]) -> ErrorStats {
     let mut n = 0usize;
     let (mut p, mut h, mut s, mut b) = (0.0, 0.0, 0.0, 0.0);
     let (mut nees, mut nees_n) = (0.0, 0usize);
-    let mut converged: Option<f64> = None;
+    let converged = converged_time(truth, est);
     for (tr, e) in truth.iter().zip(est) {
         let dp = (tr.x - e.x).hypot(tr.y - e.y);
         let dh = wrap_angle(tr.theta - e.theta);
-        if dp < CONVERGED_M && dh.abs() < CONVERGED_RAD {
-            converged.get_or_insert(tr.t);
-        } else {
-            converged = None;
-        }
         if tr.t < RMSE_SKIP_S {
             continue;
         }
@@ -206,6 +207,39 @@ pub fn error_stats(truth: &[TruthState], est: &[Estimate]) -> ErrorStats {
         slip_follow_s,
         nees_pose: (nees_n > 0).then(|| nees / nees_n as f64),
     }
+}
+
+/// See [`ErrorStats::converged_s`].
+fn converged_time(truth: &[TruthState], est: &[Estimate]) -> Option<f64> {
+    let window = ((CONVERGED_WINDOW_S / SIM_DT).round() as usize).max(1);
+    let sq: Vec<(f64, f64)> = truth
+        .iter()
+        .zip(est)
+        .map(|(tr, e)| {
+            let dp = (tr.x - e.x).hypot(tr.y - e.y);
+            (dp * dp, wrap_angle(tr.theta - e.theta).powi(2))
+        })
+        .collect();
+    let (mut sp, mut sh) = (0.0, 0.0);
+    let mut converged: Option<f64> = None;
+    for (k, &(p, h)) in sq.iter().enumerate() {
+        sp += p;
+        sh += h;
+        if k >= window {
+            sp -= sq[k - window].0;
+            sh -= sq[k - window].1;
+        }
+        let n = (k + 1).min(window) as f64;
+        let ok = k + 1 >= window
+            && (sp.max(0.0) / n).sqrt() < CONVERGED_M
+            && (sh.max(0.0) / n).sqrt() < CONVERGED_RAD;
+        if ok {
+            converged.get_or_insert(truth[k].t);
+        } else {
+            converged = None;
+        }
+    }
+    converged
 }
 
 /// `eᵀ P⁻¹ e` of the pose error `e = (x, y, θ)` with the estimate's 3×3 block.
@@ -461,7 +495,7 @@ fn baselines() -> [Contender; 2] {
             ))),
         },
         Contender {
-            label: "hold-last-fix".into(),
+            label: HOLD_FIX.into(),
             observer: AnyObserver::HoldFix(HoldLastFix::new()),
         },
     ]
@@ -469,6 +503,8 @@ fn baselines() -> [Contender; 2] {
 
 /// Label of the re-anchored odometry baseline.
 const REANCHORED: &str = "odometry-reanchored";
+/// Label of the hold-last-fix baseline.
+const HOLD_FIX: &str = "hold-last-fix";
 
 /// The robot a case runs on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -563,12 +599,15 @@ fn gain_contenders(surface: SlipModel, start: &State) -> Vec<Contender> {
 const SEED: u64 = 6;
 
 /// The columns of the study table.
-pub const COLUMNS: [&str; 12] = [
+pub const COLUMNS: [&str; 15] = [
     "case",
     "robot",
     "observer",
     "rmse_position",
+    "reanchored_position",
+    "hold_fix_position",
     "vs_reanchored",
+    "vs_hold_fix",
     "rmse_heading",
     "rmse_slip_ratio",
     "rmse_slip_angle",
@@ -587,14 +626,23 @@ pub struct Scored {
     pub nis_pose: Option<f64>,
 }
 
-fn row(case: &str, robot: RobotKind, s: &Scored, reanchored: f64) -> serde_json::Value {
+fn row(
+    case: &str,
+    robot: RobotKind,
+    s: &Scored,
+    reanchored: f64,
+    hold_fix: f64,
+) -> serde_json::Value {
     let st = &s.stats;
     json!({
         "case": case,
         "robot": robot.name(),
         "observer": s.label,
         "rmse_position": st.rmse_position,
+        "reanchored_position": reanchored,
+        "hold_fix_position": hold_fix,
         "vs_reanchored": st.rmse_position / reanchored.max(1e-12),
+        "vs_hold_fix": st.rmse_position / hold_fix.max(1e-12),
         "rmse_heading": st.rmse_heading,
         "rmse_slip_ratio": st.rmse_slip_ratio,
         "rmse_slip_angle": st.rmse_slip_angle,
@@ -830,12 +878,15 @@ pub fn run() -> anyhow::Result<StudyOutput> {
             let Some((scored, run)) = score_case(name, robot) else {
                 continue;
             };
-            let reanchored = scored
-                .iter()
-                .find(|s| s.label == REANCHORED)
-                .map_or(f64::NAN, |s| s.stats.rmse_position);
+            let baseline = |label: &str| {
+                scored
+                    .iter()
+                    .find(|s| s.label == label)
+                    .map_or(f64::NAN, |s| s.stats.rmse_position)
+            };
+            let (reanchored, hold_fix) = (baseline(REANCHORED), baseline(HOLD_FIX));
             for s in &scored {
-                table.push(row(name, robot, s, reanchored));
+                table.push(row(name, robot, s, reanchored, hold_fix));
             }
             if let Some(a) = scored.iter().find(|s| s.label == "ekf-adaptive") {
                 let st = &a.stats;
@@ -862,11 +913,16 @@ pub fn run() -> anyhow::Result<StudyOutput> {
             );
         }
     }
+    let start_offset = {
+        let o = offset_start(&State::default());
+        (o.x.hypot(o.y), o.theta)
+    };
+    let poles = ObserverPoles::default();
     table.notes = vec![
-        format!("RMSE after t = {RMSE_SKIP_S} s; vs_reanchored: rmse_position / that of odometry-reanchored in the same run; converged_s: first time after which the position error stays below {CONVERGED_M} m and the heading error below {CONVERGED_RAD} rad to the end (— never); slip_follow_s: worst time, over the abrupt changes of the true slip ratio (> {SLIP_FOLLOW} within {SLIP_CHANGE_WINDOW_S} s), until the slip-ratio error stays within {SLIP_FOLLOW} for {SLIP_SCORE_WINDOW_S} s or to the next change (— some change never followed, or none); nees_pose: mean (x, y, θ) NEES (3 = consistent); nis_pose: mean camera-fix NIS (3 = consistent). Every observer starts 0.25 m / 0.15 rad off."),
-        "ekf-adaptive: EKF on [x,y,θ,v,ω,s,β,a,b_g,e,ṡ] with s, β and the yaw rate's own slip e (θ̇ = ω(1 − e)) as random walks, their process noise scaled by the camera innovations (innovation-based adaptation), gates on every sensor, the slip-rate state ṡ off (its default); ekf-slip-model: the slip propagation model (kinematic robot's own surface parameters); -dry-params: same filter with the dry-floor slip parameters; random-walk-slip: s, β without the propagation model, fixed noise; no-slip: plain unicycle EKF; -inflated-q: no-slip with 100× position/heading process noise.".into(),
+        format!("RMSE after t = {RMSE_SKIP_S} s; reanchored_position, hold_fix_position: the two baselines' rmse_position in the same run, vs_reanchored, vs_hold_fix: rmse_position / those; converged_s: first time after which the RMS position error over the trailing {CONVERGED_WINDOW_S} s stays below {CONVERGED_M} m and the RMS heading error below {CONVERGED_RAD} rad to the end (— never); slip_follow_s: worst time, over the abrupt changes of the true slip ratio (> {SLIP_FOLLOW} within {SLIP_CHANGE_WINDOW_S} s), until the slip-ratio error stays within {SLIP_FOLLOW} for {SLIP_SCORE_WINDOW_S} s or to the next change (— some change never followed, or none); nees_pose: mean (x, y, θ) NEES (3 = consistent); nis_pose: mean camera-fix NIS (3 = consistent). Every observer starts {:.2} m / {:.2} rad off.", start_offset.0, start_offset.1),
+        "ekf-adaptive: EKF on [x,y,θ,v,ω,s,β,a,b_g,e,ṡ,k_s,k_β] (the slip-rate state ṡ and the traction and cornering compliances k_s, k_β off, their defaults) with s, β and the yaw rate's own slip e (θ̇ = ω(1 − e)) as random walks, their process noise scaled by the camera innovations (innovation-based adaptation), gates on every sensor; ekf-slip-model: the slip propagation model (kinematic robot's own surface parameters); -dry-params: same filter with the dry-floor slip parameters; random-walk-slip: s, β without the propagation model, fixed noise; no-slip: plain unicycle EKF; -inflated-q: no-slip with 100× position/heading process noise.".into(),
         "odometry-reanchored: the camera fix at its capture time, then wheel odometry (no filter, no slip model); hold-last-fix: the last fix as it is.".into(),
-        "luenberger-kK: observer poles s_i = −K·ω_c(1 + 0.3 i), ω_c = 2 rad/s (the controller's), z_i = e^{s_i T}, T = 0.1 s; encoders as inputs, camera as output, no IMU.".into(),
+        format!("luenberger-kK: observer poles s_i = −K·ω_c(1 + {} i), ω_c = {} rad/s (the controller's), z_i = e^{{s_i T}}, T = {} s; encoders as inputs, camera as output, no IMU.", poles.spread, poles.base_rate, LuenbergerConfig::default().period_s),
         "ekf-R×c: measurement noise levels scaled by c (smaller R = larger Kalman gain).".into(),
         format!("ekf-adaptive: {}.", summary.join("; ")),
         sign_note,
