@@ -8,6 +8,7 @@ use pursuit::sim::SensorParams;
 use pursuit::study::observer::{score_variant, score_variant_on, RobotKind, Variant};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use serde_json::Value;
 
 fn variants() -> Vec<Variant> {
     let base = SensorParams::default();
@@ -172,5 +173,98 @@ fn print_studies() {
         for t in &out.tables {
             println!("{}", t.render());
         }
+    }
+}
+
+/// Deep-merges `over` into `base` (objects key by key, anything else replaced).
+fn merge(base: &mut Value, over: &Value) {
+    match (base, over) {
+        (Value::Object(b), Value::Object(o)) => {
+            for (k, v) in o {
+                merge(b.entry(k.clone()).or_insert(Value::Null), v);
+            }
+        }
+        (b, o) => *b = o.clone(),
+    }
+}
+
+#[test]
+#[ignore = "exploration, prints numbers"]
+/// Variants as JSON from `EXPLORE_VARIANTS` (a list of `{"name": ..., "config": <partial
+/// ObserverConfig over the adaptive default>}`), robot `EXPLORE_ROBOT`, drives
+/// `EXPLORE_SEEDS` (default 101,102,103), study cases unless `EXPLORE_CASES=0`.
+fn explore() {
+    let spec: Value =
+        serde_json::from_str(&std::env::var("EXPLORE_VARIANTS").unwrap_or("[{}]".into())).unwrap();
+    let robot = match std::env::var("EXPLORE_ROBOT").as_deref() {
+        Ok("kinematic") => RobotKind::Kinematic,
+        _ => RobotKind::Dynamic,
+    };
+    let seeds: Vec<u64> = std::env::var("EXPLORE_SEEDS")
+        .unwrap_or("101,102,103".into())
+        .split(',')
+        .filter_map(|s| s.trim().parse().ok())
+        .collect();
+    for v in spec.as_array().unwrap() {
+        let base = ObserverConfig {
+            slip: SlipModel::slippery(),
+            slip_estimation: SlipEstimation::Adaptive,
+            ..ObserverConfig::default()
+        };
+        let mut j = serde_json::to_value(base).unwrap();
+        merge(&mut j, v.get("config").unwrap_or(&Value::Null));
+        let config: ObserverConfig = serde_json::from_value(j).unwrap();
+        config.validate().unwrap();
+        let variant = Variant {
+            name: "x",
+            sensors: SensorParams::default(),
+            config,
+            without_imu: v
+                .get("without_imu")
+                .and_then(Value::as_bool)
+                .unwrap_or(false),
+        };
+        let name = v.get("name").and_then(Value::as_str).unwrap_or("default");
+        let mut line = format!("{name:>14}");
+        let (mut rs, mut rh, mut worst_f) = (Vec::new(), 0.0f64, 0.0f64);
+        let mut push = |scene: &str,
+                        f: pursuit::study::observer::ErrorStats,
+                        r: pursuit::study::observer::ErrorStats| {
+            let ratio = f.rmse_position / r.rmse_position;
+            rs.push(ratio);
+            rh = rh.max(f.rmse_heading);
+            let fol = f.slip_follow_s.unwrap_or(99.0);
+            worst_f = worst_f.max(fol);
+            line += &format!(
+                " | {scene} {:.2}/{:.2}mm {ratio:.2} h{:.4} s{:.3} f{fol:.2} n{:.1}",
+                1e3 * f.rmse_position,
+                1e3 * r.rmse_position,
+                f.rmse_heading,
+                f.rmse_slip_ratio,
+                f.nees_pose.unwrap_or(f64::NAN)
+            );
+        };
+        if std::env::var("EXPLORE_CASES").as_deref() != Ok("0") {
+            for case in ["linear-velocity", "turning", "slip-model"] {
+                let [f, r, _] = score_variant(case, robot, &variant, 6).unwrap();
+                push(&case[..4], f, r);
+            }
+        }
+        for &seed in &seeds {
+            let (start, command) = unseen_drive(seed);
+            let [f, r, _] = score_variant_on(
+                robot,
+                SlipModel::slippery(),
+                start,
+                16.0,
+                &command,
+                &variant,
+                seed,
+            );
+            push(&format!("u{seed}"), f, r);
+        }
+        let mean = rs.iter().sum::<f64>() / rs.len() as f64;
+        let max = rs.iter().cloned().fold(0.0, f64::max);
+        println!("{line}\n== {name}: mean {mean:.3} max {max:.3} heading max {rh:.4} follow worst {worst_f:.2}");
     }
 }
