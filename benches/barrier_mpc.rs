@@ -126,6 +126,9 @@ struct OpenData<'a> {
     centers: Vec<Vec2>,
     radii: Vec<f64>,
     w: Weights,
+    /// pursuit's acceleration term `wa Σ (v_k − v_{k−1})²/Δt_k`, `v_{−1}` held `held` s.
+    wa: f64,
+    held: f64,
 }
 
 impl OpenData<'_> {
@@ -146,6 +149,23 @@ impl OpenData<'_> {
         let w_term = 20.0 * wd;
         let delta = CAPTURE;
         let mut j = 0.0;
+        // ∂J/∂v_k of the acceleration term
+        let mut gv = vec![0.0; n];
+        let floor = 0.01 * DT;
+        for k in 0..n {
+            let (prev, dt) = if k == 0 {
+                (self.x0.v, self.held)
+            } else {
+                (u[2 * (k - 1)], self.h[k - 1])
+            };
+            let c = self.wa / dt.max(floor);
+            let dv = u[2 * k] - prev;
+            j += c * dv * dv;
+            gv[k] += 2.0 * c * dv;
+            if k > 0 {
+                gv[k - 1] -= 2.0 * c * dv;
+            }
+        }
         // node gradients ∂J/∂p_k
         let mut gp = vec![Vec2::zeros(); n + 1];
         for k in 0..n {
@@ -175,7 +195,7 @@ impl OpenData<'_> {
                 ly += gp[k + 1].y;
                 let (v, w) = (u[2 * k], u[2 * k + 1]);
                 let (gx, gy, dgx, dgy) = arc_terms(xs[k].theta, w, self.h[k]);
-                g[2 * k] = 2.0 * self.h[k] * wv * v + lx * gx + ly * gy;
+                g[2 * k] = 2.0 * self.h[k] * wv * v + lx * gx + ly * gy + gv[k];
                 g[2 * k + 1] =
                     2.0 * self.h[k] * wv * w + lx * v * dgx + ly * v * dgy + lt * self.h[k];
                 lt += lx * (-v * gy) + ly * (v * gx);
@@ -213,6 +233,7 @@ impl OpenMpc {
         target: &TargetMotion,
         obstacles: &[Obstacle],
         shift: f64,
+        held: f64,
     ) -> Result<(), SolverError> {
         let n = self.n;
         self.h.copy_from_slice(h);
@@ -258,6 +279,8 @@ impl OpenMpc {
             centers,
             radii: obstacles.iter().map(|o| o.body_radius()).collect(),
             w: Weights::default(),
+            wa: MpcConfig::default().acceleration_weight,
+            held,
         };
         let cost = |u: &[f64], c: &mut f64| -> Result<(), SolverError> {
             *c = data.eval(u, None);
@@ -419,7 +442,8 @@ fn side_by_side(
             }
             if with_open {
                 let h = mpc.stages().to_vec();
-                let (ok, ms, cpu) = timed(|| om.solve(s, &h, &target, &obstacles, DT).is_ok());
+                let (ok, ms, cpu) =
+                    timed(|| om.solve(s, &h, &target, &obstacles, DT, held).is_ok());
                 if ok {
                     open.add((ms, cpu), knots_inside(&om.xs, &h, &obstacles));
                 }
@@ -639,11 +663,25 @@ fn main() {
     if std::env::args().any(|a| a == "steps") {
         return;
     }
-    println!("\n# closed loop (plan, default options) vs open-loop reference (100 stages)\n");
+    optimality(&scenes, "the 20 scenes above");
+    if std::env::args().any(|a| a == "more") {
+        optimality(
+            &scenes(40, 0x5eed_2027),
+            "40 more scenes (seed 0x5eed_2027)",
+        );
+    }
+}
+
+/// The closed-loop table: `plan` (default options, Riccati QPs) and the same with
+/// clarabel's QPs against the open-loop reference, with the summary line.
+fn optimality(scenes: &[(Case, PlanRequest)], label: &str) {
+    println!(
+        "\n# closed loop (plan, default options) vs open-loop reference (100 stages): {label}\n"
+    );
     println!("| scene | discs | moving | turning | status | T closed loop | T reference | ratio | min clearance | T closed loop, clarabel QPs |");
     println!("|---|---|---|---|---|---|---|---|---|---|");
-    let mut rs = Vec::new();
-    let mut ok = 0;
+    let (mut rs, mut rs_c) = (Vec::new(), Vec::new());
+    let (mut ok, mut collisions, mut solver_diff) = (0, 0, 0.0f64);
     for (i, (c, req)) in scenes.iter().enumerate() {
         let resp = plan(req).expect("bench plan");
         let mut req_c = req.clone();
@@ -651,12 +689,20 @@ fn main() {
             .options
             .get_or_insert_with(Default::default)
             .insert("qp_solver".into(), serde_json::json!("clarabel"));
-        let tc_clarabel = plan(&req_c).expect("bench plan").metrics.t_intercept;
+        let resp_c = plan(&req_c).expect("bench plan");
+        let tc_clarabel = resp_c.metrics.t_intercept;
+        collisions += resp.metrics.collisions + resp_c.metrics.collisions;
         let tc = resp.metrics.t_intercept;
+        if let Some((a, b)) = tc.zip(tc_clarabel) {
+            solver_diff = solver_diff.max((a - b).abs() / b);
+        }
         let tr = reference_time(c);
         let ratio = tc.zip(tr).map(|(a, b)| a / b);
         if let Some(r) = ratio {
             rs.push(r);
+        }
+        if let Some(r) = tc_clarabel.zip(tr).map(|(a, b)| a / b) {
+            rs_c.push(r);
         }
         if resp.status == "intercepted" {
             ok += 1;
@@ -680,11 +726,15 @@ fn main() {
         );
     }
     let worst = rs.iter().copied().fold(f64::NAN, f64::max);
+    let worst_c = rs_c.iter().copied().fold(f64::NAN, f64::max);
     println!(
-        "\nintercepted {ok}/{}; ratio closed loop / reference: median {:.3}, worst {:.3} ({} scenes with both)",
-        cases.len(),
+        "\nintercepted {ok}/{}; collisions (both loops) {collisions}; ratio closed loop / reference: median {:.3}, worst {:.3} ({} scenes with both); \
+         clarabel loop: median {:.3}, worst {:.3}; largest |T riccati − T clarabel| / T clarabel {solver_diff:.4}",
+        scenes.len(),
         quantile(&mut rs, 0.5),
         worst,
-        rs.len()
+        rs.len(),
+        quantile(&mut rs_c, 0.5),
+        worst_c,
     );
 }

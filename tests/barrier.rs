@@ -205,6 +205,10 @@ fn bad_options_are_rejected_with_the_field_named() {
         (r#""warm_start": 3"#, "options.warm_start"),
         (r#""speed_barrier": "quadratic""#, "options.speed_barrier"),
         (
+            r#""acceleration_weight": -1"#,
+            "options.acceleration_weight",
+        ),
+        (
             r#""update_period": 0.01, "time_limit": 3000"#,
             "options.time_limit",
         ),
@@ -426,4 +430,107 @@ fn steps_after_the_first_allocate_nothing_but_clarabel_timers() {
             "{solver:?}: {over} of {steps} steps allocated more than {allowed} per QP solve"
         );
     }
+}
+
+/// The barrier plan of `req` with the QP solver `solver` (`"riccati"` or `"clarabel"`).
+fn plan_with_solver(req: &PlanRequest, solver: &str) -> pursuit::wire::PlanResponse {
+    let mut r = req.clone();
+    r.options
+        .get_or_insert_with(Default::default)
+        .insert("qp_solver".into(), serde_json::json!(solver));
+    plan(&r).unwrap()
+}
+
+/// Dev diagnostic (run with `--ignored --nocapture`; `BARRIER_SCENE=i` picks scene `i`
+/// of the bench's scenes): the closed loops of the two QP solvers side by side, step
+/// by step — the flown positions' distance and each step's seed, horizon, cost and
+/// feasibility — from the first step where they part.
+#[test]
+#[ignore]
+fn dev_riccati_and_clarabel_loops_step_by_step() {
+    let i: usize = std::env::var("BARRIER_SCENE")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(14);
+    let req = barrier_scenes::random_scenes(i + 1, 0x5eed_2026, "").remove(i);
+    let (a, b) = (
+        plan_with_solver(&req, "riccati"),
+        plan_with_solver(&req, "clarabel"),
+    );
+    eprintln!(
+        "scene {i}: riccati {} T {:?}, clarabel {} T {:?}",
+        a.status, a.metrics.t_intercept, b.status, b.metrics.t_intercept
+    );
+    let (sa, sb) = (
+        a.solver["per_step"].as_array().unwrap(),
+        b.solver["per_step"].as_array().unwrap(),
+    );
+    let mut parted = false;
+    for k in 0..sa.len().max(sb.len()) {
+        let (pa, pb) = (a.trajectory.get(k), b.trajectory.get(k));
+        let d = match (pa, pb) {
+            (Some(p), Some(q)) => ((p.x - q.x).powi(2) + (p.y - q.y).powi(2)).sqrt(),
+            _ => f64::NAN,
+        };
+        parted |= !(d < 1e-6);
+        if parted {
+            let f = |s: Option<&serde_json::Value>| {
+                s.map_or("—".to_string(), |s| {
+                    format!(
+                        "{} T {:.4} J {} it {} qp {} {} {}",
+                        s["seed"],
+                        s["horizon"].as_f64().unwrap_or(f64::NAN),
+                        s["cost"],
+                        s["iterations"],
+                        s["qp_iterations"],
+                        s["status"],
+                        s["feasible"]
+                    )
+                })
+            };
+            let v = |p: Option<&TrajectoryPoint>| {
+                p.map_or("—".into(), |p| {
+                    format!("({:.3},{:.3}) v {:.3} w {:.3}", p.x, p.y, p.v, p.omega)
+                })
+            };
+            eprintln!(
+                "step {k}: |Δp| {d:.2e}\n  riccati  {} | {}\n  clarabel {} | {}",
+                v(pa),
+                f(sa.get(k)),
+                v(pb),
+                f(sb.get(k))
+            );
+        }
+    }
+}
+
+/// `options.acceleration_weight` (the plan's `wa ∫ a² dt`) smooths the speed: on the
+/// `crossing` scenario (no `a_max`; without the term the pursuer drops from 1.0 to
+/// 0.5 m/s within one 0.04 s piece to let a disc pass) the closed loop with the term
+/// has less than half the rms acceleration, still intercepts within 3 % of the time
+/// and without collision.
+#[test]
+fn acceleration_weight_smooths_the_speed() {
+    let base = request(include_str!("../scenarios/obstacles-crossing.json"));
+    let run = |wa: f64| {
+        let mut req = base.clone();
+        req.options
+            .get_or_insert_with(Default::default)
+            .insert("acceleration_weight".into(), serde_json::json!(wa));
+        let r = plan(&req).unwrap();
+        assert_eq!(r.status, "intercepted", "wa {wa}: {:?}", r.metrics);
+        assert_eq!(r.metrics.collisions, 0, "wa {wa}");
+        limits_hold(&r.trajectory, &req.limits).unwrap();
+        (
+            r.metrics.t_intercept.unwrap(),
+            r.metrics.rms_acceleration,
+            r.solver["workspace_builds"].as_u64(),
+        )
+    };
+    let (t0, a0, _) = run(0.0);
+    let (t1, a1, builds) = run(10.0);
+    eprintln!("wa 0: T {t0:.3} rms a {a0:.3}; wa 10: T {t1:.3} rms a {a1:.3}");
+    assert!(a1 < 0.5 * a0, "rms acceleration {a1} vs {a0}");
+    assert!((t1 - t0).abs() <= 0.03 * t0, "T {t1} vs {t0}");
+    assert_eq!(builds, Some(1));
 }

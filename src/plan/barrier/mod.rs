@@ -39,7 +39,9 @@
 //! `obstacle_slots` (3: linearised obstacle constraints on the nearest obstacles of each
 //! node), `warm_start` (true), `cruise_speed_fraction` (0.8), `time_limit` (s, 60),
 //! `capture_radius`, `qp_solver` (`"riccati"`: the structured interior point of
-//! [`ocp_qp`]; `"clarabel"`: clarabel on the sparse QP, for comparison).
+//! [`ocp_qp`]; `"clarabel"`: clarabel on the sparse QP, for comparison),
+//! `acceleration_weight` (0: the weight `wa` of a `wa ∫ a² dt` term in the step's cost,
+//! see [`MpcConfig::acceleration_weight`]).
 
 pub mod mpc;
 pub mod ocp_qp;
@@ -123,6 +125,12 @@ impl BarrierSettings {
                 ..QpSettings::default()
             },
             objective,
+            acceleration_weight: o.f64_in(
+                "acceleration_weight",
+                mpc::DEFAULT_ACCELERATION_WEIGHT,
+                0.0,
+                1e6,
+            )?,
         };
         // The work of a run: closed-loop steps × horizon stages × SQP iterations.
         let work = steps * mpc.horizon_steps * mpc.sqp_iterations;

@@ -91,6 +91,10 @@ const KAPPA_SHARE: f64 = 0.125;
 /// Line-search step lengths.
 const ALPHAS: [f64; 5] = [1.0, 0.5, 0.25, 0.1, 0.03];
 
+/// Default weight of the acceleration term ([`MpcConfig::acceleration_weight`],
+/// `options.acceleration_weight`).
+pub const DEFAULT_ACCELERATION_WEIGHT: f64 = 0.0;
+
 /// Which objective the MPC minimises (module doc).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Objective {
@@ -130,6 +134,13 @@ pub struct MpcConfig {
     pub qp: QpSettings,
     /// The objective.
     pub objective: Objective,
+    /// Weight `wa` (s³/m² per unit cost) of the acceleration term
+    /// `wa Σ_k (v_k − v_{k−1})² / Δt_k`: the discrete `wa ∫ a² dt` of the plan as the
+    /// trajectory metrics measure it (`v_{−1}` the speed in force, `Δt_k` the time
+    /// `v_{k−1}` is held, i.e. the slew budget of stage `k`, floored at the shortest
+    /// stage; a start from rest counts too). 0 leaves the term out (and
+    /// the structured QP keeps 3 states instead of 5).
+    pub acceleration_weight: f64,
 }
 
 impl Default for MpcConfig {
@@ -148,6 +159,7 @@ impl Default for MpcConfig {
             reuse_workspace: true,
             qp: QpSettings::default(),
             objective: Objective::Intercept,
+            acceleration_weight: DEFAULT_ACCELERATION_WEIGHT,
         }
     }
 }
@@ -263,6 +275,9 @@ struct Layout {
     p_xs: Vec<usize>,
     p_ys: Vec<usize>,
     p_ss: usize,
+    /// Cross terms `(v_{k−1}, v_k)` of the acceleration term (`NONE` at `k = 0` or
+    /// without it).
+    p_dv: Vec<usize>,
     /// Dynamics entries per stage: [x1, x0, th0→x, v→x, w→x, y1, y0, th0→y, v→y, w→y,
     /// t1, t0, w→t, σ→x, σ→y, σ→t]; `usize::MAX` where absent (stage 0 has no previous
     /// state and a fixed length).
@@ -298,6 +313,7 @@ impl Layout {
         k_slots: usize,
         rate_v: bool,
         rate_w: bool,
+        accel: bool,
     ) -> (Self, Pattern, Pattern, usize, usize) {
         let mut pp = Pattern::default();
         let mut ap = Pattern::default();
@@ -313,6 +329,7 @@ impl Layout {
             p_xs: vec![],
             p_ys: vec![],
             p_ss: 0,
+            p_dv: vec![NONE; n],
             dyn_ids: vec![],
             box_ids: vec![],
             box_row: 3 * n,
@@ -335,6 +352,11 @@ impl Layout {
             l.p_ys.push(pp.add(cy, col_s(n)));
         }
         l.p_ss = pp.add(col_s(n), col_s(n));
+        if accel {
+            for k in 1..n {
+                l.p_dv[k] = pp.add(col_v(k - 1), col_v(k));
+            }
+        }
         for k in 0..n {
             let r = 3 * k;
             let mut ids = [NONE; 16];
@@ -502,6 +524,12 @@ fn fill_structured<const NX: usize>(ipm: &mut OcpIpm<NX, 2>, l: &Layout, ws: &Qp
     for k in 0..n {
         qp.r[k] = nalgebra::Matrix2::new(pv[l.p_v[k]], 0.0, 0.0, pv[l.p_w[k]]);
         qp.ru[k] = nalgebra::Vector2::new(q[col_v(k)], q[col_w(k)]);
+        // the acceleration term's (v_{k−1}, v_k) entry: v_{k−1} is slew state 3 of node k
+        let mut sk = nalgebra::SMatrix::<f64, 2, NX>::zeros();
+        if NX == 5 && l.p_dv[k] != NONE {
+            sk[(0, 3)] = pv[l.p_dv[k]];
+        }
+        qp.s[k] = sk;
         let node = k + 1;
         let mut qk = nalgebra::SMatrix::<f64, NX, NX>::zeros();
         qk[(0, 0)] = pv[l.p_xx[k]];
@@ -654,11 +682,13 @@ impl BarrierMpc {
     ) -> Self {
         let n = cfg.horizon_steps.max(2);
         let k_slots = cfg.obstacle_slots.min(obstacles.len());
+        let accel = cfg.acceleration_weight > 0.0;
         let (layout, pp, ap, m_eq, m_ineq) = Layout::build(
             n,
             k_slots,
             limits.a_max.is_some(),
             limits.alpha_max.is_some(),
+            accel,
         );
         let ws = QpWorkspace::new(
             5 * n + 1,
@@ -677,7 +707,7 @@ impl BarrierMpc {
             let rate_rows =
                 2 * (layout.rate_v.is_some() as usize + layout.rate_w.is_some() as usize);
             let rows = structured_rows(n, k_slots, rate_rows);
-            if rate_rows > 0 {
+            if rate_rows > 0 || accel {
                 Structured::Rates(OcpIpm::new(n, &rows, settings))
             } else {
                 Structured::Plain(OcpIpm::new(n, &rows, settings))
@@ -931,10 +961,35 @@ impl BarrierMpc {
                 return f64::INFINITY;
             }
         }
+        j += self.acceleration_cost(u, h);
         if merit == Merit::Strict && !self.discs.is_empty() && !self.applied_clear(u, h) {
             return f64::INFINITY;
         }
         j
+    }
+
+    /// The acceleration term `wa Σ_k (v_k − v_{k−1})² / Δt_k` of the controls `u` on the
+    /// stages `h` ([`MpcConfig::acceleration_weight`]).
+    fn acceleration_cost(&self, u: &[(f64, f64)], h: &[f64]) -> f64 {
+        let wa = self.cfg.acceleration_weight;
+        if wa <= 0.0 {
+            return 0.0;
+        }
+        let mut prev = self.u_prev.0;
+        let mut j = 0.0;
+        for (k, c) in u.iter().enumerate() {
+            let dv = c.0 - prev;
+            j += wa * dv * dv / self.accel_dt(h, k);
+            prev = c.0;
+        }
+        j
+    }
+
+    /// How long `v_{k−1}` is held before stage `k` (s): the slew budget, floored at the
+    /// shortest stage (a control that has just changed).
+    fn accel_dt(&self, h: &[f64], k: usize) -> f64 {
+        let floor = self.cfg.min_stage.min(self.cfg.update_period);
+        Self::rate_dt(h, k, self.rate0).max(floor)
     }
 
     /// Whether the first update period of the plan (`u`, `h`) stays outside every
@@ -1347,6 +1402,9 @@ impl BarrierMpc {
             s += 0.5 * (p[l.p_xx[k]] * zx * zx + p[l.p_yy[k]] * zy * zy + p[l.p_tt[k]] * zt * zt);
             s += p[l.p_xy[k]] * zx * zy;
             s += (p[l.p_xs[k]] * zx + p[l.p_ys[k]] * zy) * z[col_s(n)];
+            if l.p_dv[k] != NONE {
+                s += p[l.p_dv[k]] * z[col_v(k - 1)] * zv;
+            }
         }
         let zs = z[col_s(n)];
         s + 0.5 * p[l.p_ss] * zs * zs
@@ -1580,6 +1638,39 @@ impl BarrierMpc {
         }
         if let (Some(rl), Some(a)) = (l.rate_w.as_ref(), self.limits.alpha_max) {
             fill_rate(ws, rl, a, &|k| u[k].1, self.u_prev.1);
+        }
+        self.assemble_acceleration();
+    }
+
+    /// Adds the acceleration term `wa Σ (v_k − v_{k−1})²/Δt_k` to the assembled QP:
+    /// exact in the controls; in `σ` (which scales `Δt_k = h_{k−1}` for `k ≥ 2`) its
+    /// gradient and a Gauss–Newton curvature.
+    fn assemble_acceleration(&mut self) {
+        let wa = self.cfg.acceleration_weight;
+        if wa <= 0.0 {
+            return;
+        }
+        let n = self.cfg.horizon_steps;
+        let free = self.free_time();
+        let l = &self.layout;
+        let mut prev = self.u_prev.0;
+        for k in 0..n {
+            let w = wa / self.accel_dt(&self.h, k);
+            let v = self.u[k].0;
+            let dv = v - prev;
+            let ws = &mut self.ws;
+            ws.p_vals[l.p_v[k]] += 2.0 * w;
+            ws.q[col_v(k)] += 2.0 * w * dv;
+            if k >= 1 {
+                ws.p_vals[l.p_v[k - 1]] += 2.0 * w;
+                ws.p_vals[l.p_dv[k]] = -2.0 * w;
+                ws.q[col_v(k - 1)] -= 2.0 * w * dv;
+            }
+            if free && k >= 2 {
+                ws.q[col_s(n)] -= w * dv * dv;
+                ws.p_vals[l.p_ss] += 2.0 * w * dv * dv;
+            }
+            prev = v;
         }
     }
 }
