@@ -666,7 +666,7 @@ fn main() {
     optimality(&scenes, "the 20 scenes above");
     if std::env::args().any(|a| a == "more") {
         optimality(
-            &scenes(40, 0x5eed_2027),
+            &crate::scenes(40, 0x5eed_2027),
             "40 more scenes (seed 0x5eed_2027)",
         );
     }
