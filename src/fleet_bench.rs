@@ -23,7 +23,7 @@
 //! - where a replan's time goes, from the service's `pursuit_replan_stage_seconds`
 //!   histograms (`GET /metrics`): queue (scheduling), solve, serialize, publish (Zenoh),
 //!   total (observation received → plan put), as means over the window, and the replan
-//!   outcomes (`ok`, `expired` in the queue, `deadline-exceeded`, `overloaded`).
+//!   outcomes (`ok`, `deadline-exceeded`, `overloaded`).
 
 use crate::demo::tempfile_dir;
 use crate::model::{Obstacle, State, TargetMotion};

@@ -218,9 +218,7 @@ type Task = Box<dyn FnOnce(Duration) + Send>;
 
 struct QueuedTask {
     enqueued: Instant,
-    deadline: Instant,
     run: Task,
-    expire: Box<dyn FnOnce(Duration) + Send>,
 }
 
 #[derive(Default)]
@@ -251,12 +249,15 @@ impl ReplanShared {
 /// one-shot solves, so a replan never waits behind `POST /v1/plan`), at nice
 /// [`REPLAN_NICE`], serving one queue **oldest estimate first** (FIFO: each vehicle has
 /// at most one replan queued or running, so under overload every vehicle is served once
-/// per round — fair share). Every replan carries a deadline (the remaining validity of
-/// the vehicle's current plan): one still queued at its deadline is dropped without
-/// running; one still running at its deadline is answered `DeadlineExceeded` at once,
-/// demoted to nice [`OVERDUE_NICE`], and its worker slot handed to a spare thread, so
-/// the others are not held up by it. The queue holds at most `capacity` replans (the
-/// vehicle limit): more are refused `Overloaded`.
+/// per round — fair share). Every replan carries a budget (the remaining validity of
+/// the vehicle's current plan) that counts from the moment a worker starts it: a queued
+/// replan always runs in its turn, so under overload every vehicle's replan rate drops
+/// alike (a plan from an estimate one round old beats braking on none; dropping the
+/// queued replans at a deadline starved every vehicle at once). One still running past
+/// its budget is answered `DeadlineExceeded` at once, demoted to nice [`OVERDUE_NICE`],
+/// and its worker slot handed to a spare thread, so the others are not held up by it.
+/// The queue holds at most `capacity` replans (the vehicle limit): more are refused
+/// `Overloaded`.
 #[derive(Clone)]
 pub struct ReplanPool {
     shared: Arc<ReplanShared>,
@@ -300,11 +301,12 @@ impl ReplanPool {
         self.shared.lock().tasks.len()
     }
 
-    /// Runs `f` on a replan worker, answering by `deadline`.
+    /// Runs `f` on a replan worker in its turn, answering within `deadline - now` of
+    /// its start (the budget counts from when a worker takes it, not from the queue).
     ///
     /// # Errors
-    /// [`SolveFailure::DeadlineExceeded`] (still queued, or still running, at the
-    /// deadline), [`SolveFailure::Overloaded`] (queue full or pool closed), the
+    /// [`SolveFailure::DeadlineExceeded`] (still running when its budget is spent),
+    /// [`SolveFailure::Overloaded`] (queue full or pool closed), the
     /// planner's [`SolveFailure::Invalid`], [`SolveFailure::Internal`] on a panic.
     pub async fn solve<T, F>(
         &self,
@@ -317,12 +319,14 @@ impl ReplanPool {
         T: Send + 'static,
     {
         let tel = &self.telemetry;
+        let budget = deadline.saturating_duration_since(Instant::now());
         let (tx, rx) = tokio::sync::oneshot::channel();
-        let tx = Arc::new(std::sync::Mutex::new(Some(tx)));
+        let (started_tx, started_rx) = tokio::sync::oneshot::channel::<()>();
         let overdue = Arc::new(OverdueFlag::default());
-        let (run_tx, run_overdue) = (tx.clone(), overdue.clone());
+        let run_overdue = overdue.clone();
         let run: Task = Box::new(move |queued| {
             run_overdue.started();
+            let _ = started_tx.send(());
             let start = Instant::now();
             let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
             let times = SolveTimes {
@@ -330,14 +334,7 @@ impl ReplanPool {
                 solve: start.elapsed(),
             };
             run_overdue.finished();
-            if let Some(tx) = run_tx.lock().unwrap_or_else(|e| e.into_inner()).take() {
-                let _ = tx.send(Outcome::Ran(r.map_err(panic_message), times));
-            }
-        });
-        let expire = Box::new(move |queued| {
-            if let Some(tx) = tx.lock().unwrap_or_else(|e| e.into_inner()).take() {
-                let _ = tx.send(Outcome::Expired(queued));
-            }
+            let _ = tx.send(Outcome::Ran(r.map_err(panic_message), times));
         });
         {
             let mut q = self.shared.lock();
@@ -348,14 +345,17 @@ impl ReplanPool {
             }
             q.tasks.push_back(QueuedTask {
                 enqueued: Instant::now(),
-                deadline,
                 run,
-                expire,
             });
         }
         self.shared.ready.notify_one();
-        let deadline_at = tokio::time::Instant::from_std(deadline);
-        match tokio::time::timeout_at(deadline_at, rx).await {
+        // Its turn comes within one round of the fleet (FIFO, one replan per vehicle);
+        // a task dropped unrun means the pool shut down.
+        if started_rx.await.is_err() {
+            tel.solve(planner, "replan", "overloaded", None);
+            return Err(SolveFailure::Overloaded);
+        }
+        match tokio::time::timeout(budget, rx).await {
             Ok(Ok(Outcome::Ran(Ok(Ok(v)), times))) => {
                 tel.solve(planner, "replan", "ok", Some(times.solve));
                 tel.stage("queue", times.queued);
@@ -371,18 +371,13 @@ impl ReplanPool {
                 tracing::error!(planner, "replan panicked: {panic}");
                 Err(SolveFailure::Internal(format!("solver failed: {panic}")))
             }
-            Ok(Ok(Outcome::Expired(queued))) => {
-                tel.solve(planner, "replan", "expired", None);
-                tel.stage("queue", queued);
-                Err(SolveFailure::DeadlineExceeded)
-            }
             Ok(Err(_)) => {
                 tel.solve(planner, "replan", "internal", None);
                 Err(SolveFailure::Internal("the replan worker went away".into()))
             }
             Err(_) => {
                 tel.solve(planner, "replan", "deadline-exceeded", None);
-                // Still queued: it will expire when popped. Running: hand its slot on.
+                // Running past its budget: hand its slot on.
                 if overdue.mark_overdue(&self.shared) {
                     spawn_worker_thread(&self.shared);
                 }
@@ -400,7 +395,6 @@ impl ReplanPool {
 
 enum Outcome<T> {
     Ran(Result<Result<T, ValidationError>, String>, SolveTimes),
-    Expired(Duration),
 }
 
 /// The message of a caught panic.
@@ -524,13 +518,7 @@ fn worker(shared: &Arc<ReplanShared>) {
                 q = shared.ready.wait(q).unwrap_or_else(|e| e.into_inner());
             }
         };
-        let now = Instant::now();
-        let queued = now.saturating_duration_since(task.enqueued);
-        if now >= task.deadline {
-            (task.expire)(queued);
-        } else {
-            (task.run)(queued);
-        }
+        (task.run)(task.enqueued.elapsed());
         match RETIRE.with(|r| r.replace(Retire::No)) {
             Retire::No => {}
             Retire::Spared => {
@@ -611,32 +599,33 @@ mod tests {
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-    async fn a_replan_still_queued_at_its_deadline_never_runs() {
+    async fn a_replan_queued_past_its_budget_still_runs_in_its_turn() {
         let p = pool(1, 16);
         let (release, busy) = hold(&p, after(10_000)).await;
         let ran = Arc::new(AtomicBool::new(false));
         let r = ran.clone();
-        let t = Instant::now();
-        let out = p
-            .solve("late", after(50), move || {
+        let p2 = p.clone();
+        let late = tokio::spawn(async move {
+            p2.solve("late", after(50), move || {
                 r.store(true, Ordering::SeqCst);
-                Ok(())
+                Ok(7)
             })
-            .await;
-        assert!(
-            matches!(out, Err(SolveFailure::DeadlineExceeded)),
-            "{out:?}"
-        );
-        assert!(
-            t.elapsed() < Duration::from_secs(2),
-            "answered at its deadline"
-        );
+            .await
+        });
+        while p.queued() < 1 {
+            tokio::task::yield_now().await;
+        }
+        // Held in the queue four times its 50 ms budget: still waiting, not dropped.
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        assert!(!late.is_finished());
+        assert!(!ran.load(Ordering::SeqCst));
         release.send(()).unwrap();
         busy.await.unwrap().unwrap();
-        // The worker pops it after its deadline: dropped, not run.
-        let ok = p.solve("next", after(5_000), || Ok(7)).await.unwrap();
-        assert_eq!(ok.0, 7);
-        assert!(!ran.load(Ordering::SeqCst));
+        // Its budget counts from its start: it runs and answers.
+        let (v, times) = late.await.unwrap().unwrap();
+        assert_eq!(v, 7);
+        assert!(ran.load(Ordering::SeqCst));
+        assert!(times.queued >= Duration::from_millis(200), "{times:?}");
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
