@@ -23,7 +23,9 @@
 //! - where a replan's time goes, from the service's `pursuit_replan_stage_seconds`
 //!   histograms (`GET /metrics`): queue (scheduling), solve, serialize, publish (Zenoh),
 //!   total (observation received → plan put), as means over the window, and the replan
-//!   outcomes (`ok`, `deadline-exceeded`, `overloaded`).
+//!   outcomes (`ok`, `deadline-exceeded`, `overloaded`); replans the service stopped
+//!   at their deadline (`pursuit_deadline_misses_total{source="replan"}`);
+//! - the host's load average at the end of the window (the machine may be shared).
 
 use crate::demo::tempfile_dir;
 use crate::model::{Obstacle, State, TargetMotion};
@@ -86,6 +88,8 @@ pub struct Stages {
     pub observations_dropped: u64,
     /// Link losses declared (timeout, liveliness).
     pub link_losses: u64,
+    /// Replans past their deadline.
+    pub deadline_misses: u64,
 }
 
 /// The result of one run.
@@ -122,6 +126,12 @@ pub struct FleetReport {
     pub memory_per_vehicle_kib: f64,
     /// Service RSS at the end, MiB.
     pub service_rss_mib: f64,
+    /// Replans the service stopped at their deadline (cooperative cancel; the vehicle
+    /// kept its plan), from `pursuit_deadline_misses_total{source="replan"}`.
+    pub replans_past_deadline: u64,
+    /// The host's 1-minute load average at the end of the window (`/proc/loadavg`;
+    /// the machine may be shared).
+    pub load_average: Option<f64>,
     /// The service's replan stages.
     pub stages: Stages,
 }
@@ -156,6 +166,14 @@ impl FleetReport {
                 format!("{} of {}", self.stale_braking_ticks, self.ticks),
             ],
             vec!["stopped plans".into(), self.stopped_plans.to_string()],
+            vec![
+                "replans stopped at their deadline (service)".into(),
+                self.replans_past_deadline.to_string(),
+            ],
+            vec![
+                "host load average (1 min)".into(),
+                self.load_average.map_or("—".into(), |l| format!("{l:.2}")),
+            ],
             vec![
                 "service CPU / fleet sim CPU (cores)".into(),
                 format!("{:.2} / {:.2}", self.service_cpu, self.fleet_cpu),
@@ -310,6 +328,7 @@ fn scrape(addr: &str) -> BTreeMap<String, f64> {
                 || l.starts_with("pursuit_solves_total")
                 || l.starts_with("pursuit_observations_total")
                 || l.starts_with("pursuit_link_losses_total")
+                || l.starts_with("pursuit_deadline_misses_total")
         })
         .filter_map(|l| {
             let (k, v) = l.rsplit_once(' ')?;
@@ -351,6 +370,10 @@ fn stages(before: &BTreeMap<String, f64>, after: &BTreeMap<String, f64>) -> Stag
             out.observations_dropped += delta(k).max(0.0) as u64;
         } else if k.starts_with("pursuit_link_losses_total") {
             out.link_losses += delta(k).max(0.0) as u64;
+        } else if k.starts_with("pursuit_deadline_misses_total")
+            && label(k, "source") == Some("replan")
+        {
+            out.deadline_misses += delta(k).max(0.0) as u64;
         }
     }
     out
@@ -561,6 +584,9 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
     let cpu_after = (cpu_ticks(&pid), cpu_ticks("self"), Instant::now());
     let metrics_after = scrape(&http);
     let rss_after = rss_kib(&pid).unwrap_or(0.0);
+    let load_average = std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|l| l.split_whitespace().next()?.parse().ok());
     let _ = stop_tx.send(true);
     for t in tasks {
         match t.await {
@@ -617,7 +643,9 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
     }
     rates.sort_by(f64::total_cmp);
     latencies.sort_by(f64::total_cmp);
+    let stages = stages(&metrics_before, &metrics_after);
     Ok(FleetReport {
+        replans_past_deadline: stages.deadline_misses,
         planner: args.planner.clone(),
         vehicles: n,
         seconds: args.seconds,
@@ -637,7 +665,8 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
         fleet_cpu: cores(cpu_before.1, cpu_after.1),
         memory_per_vehicle_kib: (rss_after - rss_before).max(0.0) / n as f64,
         service_rss_mib: rss_after / 1024.0,
-        stages: stages(&metrics_before, &metrics_after),
+        stages,
+        load_average,
     })
 }
 
@@ -695,7 +724,9 @@ mod tests {
              pursuit_replan_stage_seconds_count{stage=\"solve\"} 30\n\
              pursuit_solves_total{planner=\"intercept\",source=\"replan\",outcome=\"ok\"} 30\n\
              pursuit_solves_total{planner=\"intercept\",source=\"request\",outcome=\"ok\"} 5\n\
-             pursuit_observations_total{outcome=\"dropped\"} 4",
+             pursuit_observations_total{outcome=\"dropped\"} 4\n\
+             pursuit_deadline_misses_total{source=\"replan\"} 3\n\
+             pursuit_deadline_misses_total{source=\"request\"} 9",
         );
         let s = stages(&before, &after);
         let (n, mean) = s.stages["solve"];
@@ -703,6 +734,7 @@ mod tests {
         assert!((mean - 0.1).abs() < 1e-12);
         assert_eq!(s.outcomes.get("ok"), Some(&20));
         assert_eq!(s.observations_dropped, 4);
+        assert_eq!(s.deadline_misses, 3);
         assert_eq!(percentile(&[1.0, 2.0, 3.0], 0.5), Some(2.0));
         assert_eq!(percentile(&[], 0.5), None);
     }

@@ -32,7 +32,7 @@ use super::vehicle_state::{
 };
 use crate::error::ValidationError;
 use crate::plan::replan::{replanner, Replan, ReplanInput, Replanner};
-use crate::plan::PlannerKind;
+use crate::plan::{Cancel, PlannerKind};
 use crate::wire::{Estimate, Observation, Plan, Problem};
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap, VecDeque};
@@ -604,6 +604,7 @@ struct WarmReplanner {
 fn replan_job(
     warm: &Mutex<Option<WarmReplanner>>,
     job: &PlanJob,
+    cancel: &Cancel,
 ) -> Result<Option<Replan>, ValidationError> {
     // A solve that panicked leaves its replanner behind: start cold.
     let mut guard = match warm.try_lock() {
@@ -628,17 +629,22 @@ fn replan_job(
     let w = guard.as_mut().expect("just set");
     #[cfg(test)]
     super::scheduler::test_hooks::planner(job.scene.limits.v_max);
+    #[cfg(test)]
+    super::scheduler::test_hooks::slow_replan(job.scene.limits.v_max, cancel);
     if job.cold {
         w.replanner.reset();
     }
     let scene = &job.scene;
     w.replanner
-        .replan(&ReplanInput {
-            t0: job.t0,
-            state: scene.pursuer,
-            aim: scene.aim,
-            obstacles: &scene.obstacles,
-        })
+        .replan_cancellable(
+            &ReplanInput {
+                t0: job.t0,
+                state: scene.pursuer,
+                aim: scene.aim,
+                obstacles: &scene.obstacles,
+            },
+            cancel,
+        )
         .map(Some)
 }
 
@@ -923,8 +929,8 @@ impl Actor {
                             let kind = job.kind;
                             let solve_job = job.clone();
                             let result = pool
-                                .solve(kind.as_str(), deadline, move || {
-                                    replan_job(&warm, &solve_job)
+                                .solve(kind.as_str(), deadline, move |cancel| {
+                                    replan_job(&warm, &solve_job, &cancel)
                                 })
                                 .await
                                 .and_then(|(r, _)| r.ok_or(SolveFailure::Overloaded));
@@ -1043,6 +1049,67 @@ mod tests {
             },
             rx,
         )
+    }
+
+    /// A replan that runs into its deadline is stopped there (the test hook's solve
+    /// iterates until its cancellation flag is raised, so it ends only if the pool
+    /// raises it), counted as late, and the vehicle keeps its plan; its next
+    /// observation brings the next replan. Each observation is answered once its
+    /// replan ended (`wait_for_plan`), so the test awaits events, never sleeps.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_replan_past_its_deadline_stops_and_the_next_observation_replans() {
+        use super::super::handler::Service;
+        use super::super::scheduler::test_hooks::SLOW_V_MAX;
+        let mut config = super::super::ServiceConfig::default();
+        config.limits.solve_deadline = Duration::from_millis(150);
+        config.limits.replan_workers = 1;
+        let s = Service::open(config).await.unwrap();
+        let vehicle = serde_json::json!({
+            "limits": {"v_max": SLOW_V_MAX, "omega_max": 2}, "planner": "intercept",
+            "update_period": 0.1, "link_timeout": 600.0});
+        s.put_vehicle("slow", vehicle.to_string().as_bytes())
+            .await
+            .unwrap();
+        let mission = serde_json::json!({"target": {"x": 6, "y": 1, "vx": 0.8, "vy": 0}});
+        s.put_mission("slow", mission.to_string().as_bytes())
+            .await
+            .unwrap();
+        let misses = |s: &Service| {
+            s.metrics_text()
+                .lines()
+                .find(|l| l.starts_with("pursuit_deadline_misses_total{source=\"replan\"}"))
+                .and_then(|l| l.rsplit_once(' ')?.1.parse::<f64>().ok())
+                .unwrap_or(0.0)
+        };
+        let mut plans = Vec::new();
+        for k in 0..3 {
+            let obs = serde_json::json!({"t": 0.1 * k as f64, "odometry": {"v": 0, "omega": 0},
+                "pose": {"x": 0, "y": 0, "theta": 0}});
+            let started = Instant::now();
+            let reply = s
+                .observe("slow", obs.to_string().as_bytes(), false)
+                .await
+                .unwrap();
+            // Answered once its replan was stopped at its deadline (not at once; the
+            // timer has millisecond granularity).
+            let took = started.elapsed();
+            assert!(took >= Duration::from_millis(140), "{took:?}");
+            assert_eq!(misses(&s), (k + 1) as f64);
+            plans.push(reply["plan"]["seq"].clone());
+        }
+        // The plan it had stays (none came of the stopped replans).
+        assert!(plans.iter().all(|p| *p == plans[0]), "{plans:?}");
+        let view = s.vehicle("slow").unwrap();
+        assert_eq!(view.last_failure.as_deref(), Some("deadline exceeded"));
+        let text = s.metrics_text();
+        assert!(
+            text.lines().any(|l| l.starts_with("pursuit_solves_total")
+                && l.contains("source=\"replan\"")
+                && l.contains("outcome=\"deadline-exceeded\"")
+                && l.ends_with(" 3")),
+            "{text}"
+        );
+        s.shutdown().await;
     }
 
     #[test]

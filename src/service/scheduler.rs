@@ -161,6 +161,10 @@ pub const REPLAN_NICE: i32 = 5;
 /// Nice increment of one-shot solves (`POST /v1/plan`, `intercept-time`): below
 /// replans.
 pub const ONE_SHOT_NICE: i32 = 10;
+/// How long a replan past its budget may take to stop after its [`Cancel`] flag was
+/// raised (the planners check it once per iteration or step) before its worker slot is
+/// handed to a spare thread.
+pub const CANCEL_GRACE: Duration = Duration::from_millis(20);
 /// Nice increment a replan solve is demoted to once past its deadline (its slot has
 /// gone to a fresh worker; it runs on only until the planner returns).
 pub const OVERDUE_NICE: i32 = 19;
@@ -254,9 +258,11 @@ impl ReplanShared {
 /// replan always runs in its turn, so under overload every vehicle's replan rate drops
 /// alike (a plan from an estimate one round old beats braking on none; dropping the
 /// queued replans at a deadline starved every vehicle at once). One still running past
-/// its budget is answered `DeadlineExceeded` at once, demoted to nice [`OVERDUE_NICE`],
-/// and its worker slot handed to a spare thread, so the others are not held up by it.
-/// The queue holds at most `capacity` replans (the vehicle limit): more are refused
+/// its budget has its [`Cancel`] flag raised (a cooperative deadline: the planners
+/// stop at their next iteration or step) and is answered `DeadlineExceeded`, its worker
+/// free for the next replan; one that does not stop within [`CANCEL_GRACE`] is demoted
+/// to nice [`OVERDUE_NICE`] and its worker slot handed to a spare thread, so the others
+/// are not held up by it. The queue holds at most `capacity` replans (the vehicle limit): more are refused
 /// `Overloaded`.
 #[derive(Clone)]
 pub struct ReplanPool {
@@ -304,6 +310,12 @@ impl ReplanPool {
     /// Runs `f` on a replan worker in its turn, answering within `deadline - now` of
     /// its start (the budget counts from when a worker takes it, not from the queue).
     ///
+    /// `f` gets the solve's [`Cancel`] flag: once the budget is spent the pool raises
+    /// it, and a planner that checks it stops and returns; its answer is then
+    /// discarded (`DeadlineExceeded`, counted as `deadline-exceeded`), and the worker
+    /// goes on with the next replan. A solve that has not returned [`CANCEL_GRACE`]
+    /// after the flag went up is demoted and its slot handed to a spare worker.
+    ///
     /// # Errors
     /// [`SolveFailure::DeadlineExceeded`] (still running when its budget is spent),
     /// [`SolveFailure::Overloaded`] (queue full or pool closed), the
@@ -315,12 +327,15 @@ impl ReplanPool {
         f: F,
     ) -> Result<(T, SolveTimes), SolveFailure>
     where
-        F: FnOnce() -> Result<T, ValidationError> + Send + 'static,
+        F: FnOnce(Cancel) -> Result<T, ValidationError> + Send + 'static,
         T: Send + 'static,
     {
         let tel = &self.telemetry;
         let budget = deadline.saturating_duration_since(Instant::now());
-        let (tx, rx) = tokio::sync::oneshot::channel();
+        let cancel = Cancel::new();
+        let solve_cancel = cancel.clone();
+        let f = move || f(solve_cancel);
+        let (tx, mut rx) = tokio::sync::oneshot::channel();
         let (started_tx, started_rx) = tokio::sync::oneshot::channel::<()>();
         let overdue = Arc::new(OverdueFlag::default());
         let run_overdue = overdue.clone();
@@ -355,33 +370,46 @@ impl ReplanPool {
             tel.solve(planner, "replan", "overloaded", None);
             return Err(SolveFailure::Overloaded);
         }
-        match tokio::time::timeout(budget, rx).await {
-            Ok(Ok(Outcome::Ran(Ok(Ok(v)), times))) => {
+        let answer = match tokio::time::timeout(budget, &mut rx).await {
+            Ok(answer) => answer,
+            Err(_) => {
+                // Past its budget: stop it and wait a moment for it to return.
+                cancel.cancel();
+                tel.solve(planner, "replan", "deadline-exceeded", None);
+                match tokio::time::timeout(CANCEL_GRACE, rx).await {
+                    Ok(Ok(Outcome::Ran(_, times))) => {
+                        tel.stage("queue", times.queued);
+                        tel.stage("solve", times.solve);
+                    }
+                    // It does not heed the flag: hand its slot on.
+                    Ok(Err(_)) | Err(_) => {
+                        if overdue.mark_overdue(&self.shared) {
+                            spawn_worker_thread(&self.shared);
+                        }
+                    }
+                }
+                return Err(SolveFailure::DeadlineExceeded);
+            }
+        };
+        match answer {
+            Ok(Outcome::Ran(Ok(Ok(v)), times)) => {
                 tel.solve(planner, "replan", "ok", Some(times.solve));
                 tel.stage("queue", times.queued);
                 tel.stage("solve", times.solve);
                 Ok((v, times))
             }
-            Ok(Ok(Outcome::Ran(Ok(Err(e)), times))) => {
+            Ok(Outcome::Ran(Ok(Err(e)), times)) => {
                 tel.solve(planner, "replan", "invalid", Some(times.solve));
                 Err(SolveFailure::Invalid(e))
             }
-            Ok(Ok(Outcome::Ran(Err(panic), _))) => {
+            Ok(Outcome::Ran(Err(panic), _)) => {
                 tel.solve(planner, "replan", "internal", None);
                 tracing::error!(planner, "replan panicked: {panic}");
                 Err(SolveFailure::Internal(format!("solver failed: {panic}")))
             }
-            Ok(Err(_)) => {
+            Err(_) => {
                 tel.solve(planner, "replan", "internal", None);
                 Err(SolveFailure::Internal("the replan worker went away".into()))
-            }
-            Err(_) => {
-                tel.solve(planner, "replan", "deadline-exceeded", None);
-                // Running past its budget: hand its slot on.
-                if overdue.mark_overdue(&self.shared) {
-                    spawn_worker_thread(&self.shared);
-                }
-                Err(SolveFailure::DeadlineExceeded)
             }
         }
     }
@@ -546,6 +574,19 @@ pub(crate) mod test_hooks {
     /// An observation with exactly this `t` (s) makes the vehicle's actor panic.
     pub const PANIC_T: f64 = 31_337.062_5;
 
+    /// A replan whose `limits.v_max` is exactly this (m/s) runs until its cancellation
+    /// flag is raised (a deterministic slow solve: it ends exactly at its deadline).
+    pub const SLOW_V_MAX: f64 = 2.718_281_8;
+
+    /// For [`SLOW_V_MAX`]: iterates, as a planner does, until `cancel` is raised.
+    pub fn slow_replan(v_max: f64, cancel: &crate::plan::Cancel) {
+        if v_max == SLOW_V_MAX {
+            while !cancel.is_cancelled() {
+                std::thread::yield_now();
+            }
+        }
+    }
+
     /// Panics for [`PANIC_V_MAX`].
     pub fn planner(v_max: f64) {
         if v_max == PANIC_V_MAX {
@@ -587,7 +628,7 @@ mod tests {
         let (started_tx, started) = tokio::sync::oneshot::channel();
         let pool = p.clone();
         let task = tokio::spawn(async move {
-            pool.solve("busy", deadline, move || {
+            pool.solve("busy", deadline, move |_| {
                 let _ = started_tx.send(());
                 let _ = rx.recv();
                 Ok(())
@@ -606,7 +647,7 @@ mod tests {
         let r = ran.clone();
         let p2 = p.clone();
         let late = tokio::spawn(async move {
-            p2.solve("late", after(50), move || {
+            p2.solve("late", after(50), move |_| {
                 r.store(true, Ordering::SeqCst);
                 Ok(7)
             })
@@ -629,6 +670,51 @@ mod tests {
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_replan_past_its_budget_is_cancelled_and_its_worker_goes_on() {
+        let p = pool(1, 16);
+        let (stopped_tx, stopped) = tokio::sync::oneshot::channel();
+        // A planner that iterates until its flag is raised: it ends at its deadline.
+        let out = p
+            .solve("slow", after(50), move |cancel| {
+                while !cancel.is_cancelled() {
+                    std::thread::yield_now();
+                }
+                let _ = stopped_tx.send(());
+                Ok(0)
+            })
+            .await;
+        assert!(
+            matches!(out, Err(SolveFailure::DeadlineExceeded)),
+            "{out:?}"
+        );
+        // The pool raised the flag and the solve stopped (without it, it would spin
+        // on forever).
+        tokio::time::timeout(Duration::from_secs(30), stopped)
+            .await
+            .expect("the solve saw its flag")
+            .unwrap();
+        // Its worker takes the next replan; counted as late in the metrics.
+        let (v, _) = p.solve("next", after(5_000), |_| Ok(2)).await.unwrap();
+        assert_eq!(v, 2);
+        let text = p.telemetry.render(&Default::default());
+        assert!(
+            text.lines()
+                .any(|l| l.contains("outcome=\"deadline-exceeded\"")
+                    && l.contains("planner=\"slow\"")
+                    && l.ends_with(" 1")),
+            "{text}"
+        );
+        // No thread is left over (a spare, had it not stopped within the grace, has
+        // retired once it did).
+        let t = Instant::now();
+        while p.shared.lock().live != 1 && t.elapsed() < Duration::from_secs(30) {
+            tokio::task::yield_now().await;
+        }
+        let q = p.shared.lock();
+        assert_eq!((q.live, q.overdue), (1, 0));
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_solve_past_its_deadline_hands_its_slot_on() {
         let p = pool(1, 16);
         let t = Instant::now();
@@ -639,7 +725,7 @@ mod tests {
             "{out:?}"
         );
         // The stuck solve still runs, yet the next replan gets a worker at once.
-        let (v, times) = p.solve("next", after(5_000), || Ok(1)).await.unwrap();
+        let (v, times) = p.solve("next", after(5_000), |_| Ok(1)).await.unwrap();
         assert_eq!(v, 1);
         assert!(times.queued < Duration::from_secs(1), "{times:?}");
         assert!(t.elapsed() < Duration::from_secs(3));
@@ -665,7 +751,7 @@ mod tests {
         for k in 0..8 {
             let (p2, order) = (p.clone(), order.clone());
             waiting.push(tokio::spawn(async move {
-                p2.solve("v", after(10_000), move || {
+                p2.solve("v", after(10_000), move |_| {
                     order.lock().unwrap().push(k);
                     Ok(())
                 })
@@ -677,7 +763,7 @@ mod tests {
             }
         }
         // A ninth is refused: the queue holds at most `capacity`.
-        let full = p.solve("v", after(10_000), || Ok(())).await;
+        let full = p.solve("v", after(10_000), |_| Ok(())).await;
         assert!(matches!(full, Err(SolveFailure::Overloaded)), "{full:?}");
         release.send(()).unwrap();
         busy.await.unwrap().unwrap();

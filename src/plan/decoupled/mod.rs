@@ -68,7 +68,7 @@ use super::barrier::{earliest_meeting, p50_max};
 use super::intercept::{InterceptReplanner, InterceptSettings};
 use super::replan::closed_loop::{self, LoopSettings};
 use super::replan::ReplanInput;
-use super::{PlanOutcome, Scene};
+use super::{Cancel, PlanOutcome, Scene};
 use crate::error::ValidationError;
 use crate::evaluate::{evaluate, truncate_at_capture, Aim, SUBSAMPLE_STEP};
 use crate::model::unicycle::exact_step;
@@ -183,6 +183,8 @@ struct Ctx {
     max_solves: Option<usize>,
     /// The caller's wall clock (s), to time solves and switch plans; `None`: untimed.
     clock: Option<fn() -> f64>,
+    /// Raised when the solve's deadline has passed (the scene's, or a replan's).
+    cancel: Cancel,
     solves: usize,
     switch_plans: usize,
     fallbacks: usize,
@@ -207,6 +209,7 @@ impl Ctx {
             .insert("output_dt".into(), Value::from(set.dt));
         let intercept = InterceptReplanner::new(&tracking)?;
         Ok(Self {
+            cancel: scene.budget.cancel.clone(),
             scene: Arc::new(scene),
             target,
             set,
@@ -243,7 +246,7 @@ impl Ctx {
             obstacles: &[],
         };
         let started = self.clock.map(|c| c());
-        let sol = self.intercept.solve(&input);
+        let sol = self.intercept.solve_cancellable(&input, &self.cancel);
         if let Some(ms) = self.lap(started) {
             self.solve_ms.push(ms);
         }

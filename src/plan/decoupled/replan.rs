@@ -43,7 +43,7 @@ use crate::evaluate::truncate_at_capture;
 use crate::model::unicycle::exact_step;
 use crate::model::{wrap_angle, Obstacle, Shape, TargetMotion, TrajectoryPoint};
 use crate::plan::replan::{rebased_scene, Replan, ReplanInput, Replanner};
-use crate::plan::{PlannerKind, Scene};
+use crate::plan::{Cancel, PlannerKind, Scene};
 use serde_json::json;
 use std::sync::Arc;
 
@@ -153,9 +153,10 @@ impl DecoupledReplanner {
         self.warm.map(|w| (w.ctx, w.end.events))
     }
 
-    fn cold(&self, input: &ReplanInput) -> Result<Warm, ValidationError> {
+    fn cold(&self, input: &ReplanInput, cancel: &Cancel) -> Result<Warm, ValidationError> {
         let mut ctx = Ctx::new(rebased_scene(&self.problem, input), self.clock)?;
         ctx.max_solves = self.max_solves;
+        ctx.cancel = cancel.clone();
         let end = Machine::start(&mut ctx, &input.state, 0.0);
         Ok(Warm {
             ctx,
@@ -281,7 +282,10 @@ impl Warm {
         let mut steps = 0;
         let made = |ctx: &Ctx| ctx.solves + ctx.switch_plans;
         let before = made(&self.ctx);
-        while !self.end.done(&self.ctx.set) && self.end.t(dt) < until - 1e-9 {
+        while !self.end.done(&self.ctx.set)
+            && self.end.t(dt) < until - 1e-9
+            && !self.ctx.cancel.is_cancelled()
+        {
             let spent = decisions.is_some_and(|d| made(&self.ctx) - before >= d);
             if spent && self.end.t(dt) >= cover - 1e-9 {
                 break;
@@ -329,11 +333,22 @@ impl Replanner for DecoupledReplanner {
     }
 
     fn replan(&mut self, input: &ReplanInput) -> Result<Replan, ValidationError> {
+        // The problem's own flag (a one-shot run's deadline).
+        let cancel = self.problem.budget.cancel.clone();
+        self.replan_cancellable(input, &cancel)
+    }
+
+    fn replan_cancellable(
+        &mut self,
+        input: &ReplanInput,
+        cancel: &Cancel,
+    ) -> Result<Replan, ValidationError> {
         let target = input_target(input)?;
         // (solves, switch plans) before this replan, to count its own
         let mut before = (0, 0);
         let (mut w, warm, event) = match self.warm.take() {
             Some(mut w) if input.t0 >= w.origin + w.last_tau - 1e-9 => {
+                w.ctx.cancel = cancel.clone();
                 before = (w.ctx.solves, w.ctx.switch_plans);
                 let tau = input.t0 - w.origin;
                 if w.same_world(tau, &target, input.obstacles) {
@@ -344,7 +359,7 @@ impl Replanner for DecoupledReplanner {
                     (w, true, Some("world"))
                 }
             }
-            _ => (self.cold(input)?, false, Some("cold")),
+            _ => (self.cold(input, cancel)?, false, Some("cold")),
         };
         let tau = input.t0 - w.origin;
         let (solves0, plans0) = before;

@@ -557,16 +557,17 @@ pub fn solve_within(
 /// time seeds the indirect shooting directly (no direct transcription); when that
 /// Newton solve does not converge to an admissible extremal near the predicted `T`,
 /// the cold solve runs. Returns the extremal of a polished answer (the next warm
-/// state).
+/// state). Within `budget`, as [`solve_within`].
 ///
 /// # Errors
 /// As [`solve`].
 pub(crate) fn solve_warm(
     problem: &InterceptProblem,
     warm: Option<WarmStart<'_>>,
+    budget: &Budget,
 ) -> Result<(InterceptSolution, Option<Extremal>), ValidationError> {
     let mut extremal = None;
-    let s = solve_inner(problem, warm, &mut extremal, &Budget::default())?;
+    let s = solve_inner(problem, warm, &mut extremal, budget)?;
     Ok((s, extremal))
 }
 

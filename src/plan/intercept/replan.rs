@@ -21,7 +21,7 @@ use crate::error::ValidationError;
 use crate::evaluate::{truncate_at_capture, Aim};
 use crate::model::Limits;
 use crate::plan::replan::{Replan, ReplanInput, Replanner};
-use crate::plan::{PlannerKind, Scene, Weights};
+use crate::plan::{Budget, Cancel, PlannerKind, Scene, Weights};
 use serde_json::json;
 
 /// Warm state carried from one replan to the next.
@@ -98,6 +98,18 @@ impl InterceptReplanner {
     /// # Errors
     /// [`ValidationError`] when `input` has no aim or is out of range.
     pub fn solve(&mut self, input: &ReplanInput) -> Result<InterceptSolution, ValidationError> {
+        self.solve_cancellable(input, &Cancel::default())
+    }
+
+    /// [`Self::solve`], stopping early (answering what it has) once `cancel` is raised.
+    ///
+    /// # Errors
+    /// As [`Self::solve`].
+    pub fn solve_cancellable(
+        &mut self,
+        input: &ReplanInput,
+        cancel: &Cancel,
+    ) -> Result<InterceptSolution, ValidationError> {
         let target = match input.aim {
             Aim::Target(t) => t,
             Aim::Goal(g) => crate::model::TargetMotion::stationary(g.x, g.y),
@@ -131,7 +143,11 @@ impl InterceptReplanner {
                 shift: input.t0 - p.t0,
             })
         });
-        let (sol, extremal) = super::solve_warm(&problem, warm)?;
+        let budget = Budget {
+            cancel: cancel.clone(),
+            ..Budget::default()
+        };
+        let (sol, extremal) = super::solve_warm(&problem, warm, &budget)?;
         self.previous = Some(Previous {
             t0: input.t0,
             solution: sol.clone(),
@@ -147,7 +163,15 @@ impl Replanner for InterceptReplanner {
     }
 
     fn replan(&mut self, input: &ReplanInput) -> Result<Replan, ValidationError> {
-        let sol = self.solve(input)?;
+        self.replan_cancellable(input, &Cancel::default())
+    }
+
+    fn replan_cancellable(
+        &mut self,
+        input: &ReplanInput,
+        cancel: &Cancel,
+    ) -> Result<Replan, ValidationError> {
+        let sol = self.solve_cancellable(input, cancel)?;
         let warm = sol.solver["warm"]["accepted"] == true;
         let mut trajectory = sol.trajectory.clone();
         let captured = truncate_at_capture(&mut trajectory, &input.aim, self.capture_radius);

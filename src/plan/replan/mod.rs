@@ -20,7 +20,7 @@
 pub mod bounded;
 pub mod closed_loop;
 
-use super::{decoupled, intercept, plan_scene, PlanOutcome, PlannerKind, Scene};
+use super::{decoupled, intercept, plan_scene, Cancel, PlanOutcome, PlannerKind, Scene};
 use crate::error::ValidationError;
 use crate::evaluate::Aim;
 use crate::model::{Obstacle, State, TrajectoryPoint};
@@ -70,6 +70,22 @@ pub trait Replanner: Send {
     /// solver outcomes (infeasible, iteration limits) are reported in
     /// [`Replan::status`], never as errors.
     fn replan(&mut self, input: &ReplanInput) -> Result<Replan, ValidationError>;
+
+    /// [`Self::replan`] under a cooperative deadline: the solve stops early (at its
+    /// next iteration or step) once `cancel` is raised, answering what it has, which
+    /// the caller then discards. The default ignores the flag (planners whose replans
+    /// are one short solve).
+    ///
+    /// # Errors
+    /// As [`Self::replan`].
+    fn replan_cancellable(
+        &mut self,
+        input: &ReplanInput,
+        cancel: &Cancel,
+    ) -> Result<Replan, ValidationError> {
+        let _ = cancel;
+        self.replan(input)
+    }
 
     /// Drops the warm state: the next replan is a cold start (link loss, new mission).
     fn reset(&mut self);
