@@ -35,7 +35,6 @@ use crate::vehicle::{
     link, Autopilot, AutopilotConfig, BrakeReason, DeadReckoning, DeadReckoningConfig, LinkOptions,
     Pacing, SimulatedRobot, Vehicle,
 };
-use crate::wire::Plan;
 use anyhow::Context;
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
@@ -220,6 +219,14 @@ impl FleetReport {
         }
         table
     }
+}
+
+/// The fields of a [`crate::wire::Plan`] the bench records (its trajectory is left unparsed).
+#[derive(serde::Deserialize)]
+struct PlanHeader {
+    seq: u64,
+    t0: f64,
+    mode: String,
 }
 
 /// Per-vehicle records, written by its control loop and the plan subscriber.
@@ -495,7 +502,10 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
                     return;
                 };
                 let Some(&k) = index.get(id) else { return };
-                let Ok(plan) = serde_json::from_slice::<Plan>(&sample.payload().to_bytes()) else {
+                // The header only (the trajectory is skipped, not built): this process
+                // shares the cores with the service.
+                let Ok(plan) = serde_json::from_slice::<PlanHeader>(&sample.payload().to_bytes())
+                else {
                     return;
                 };
                 let mut r = records[k].lock().unwrap_or_else(|e| e.into_inner());
