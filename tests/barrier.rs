@@ -472,7 +472,7 @@ fn dev_riccati_and_clarabel_loops_step_by_step() {
             (Some(p), Some(q)) => ((p.x - q.x).powi(2) + (p.y - q.y).powi(2)).sqrt(),
             _ => f64::NAN,
         };
-        parted |= !(d < 1e-6);
+        parted |= d.is_nan() || d >= 1e-6;
         if parted {
             let f = |s: Option<&serde_json::Value>| {
                 s.map_or("—".to_string(), |s| {

@@ -576,7 +576,7 @@ pub(crate) mod test_hooks {
 
     /// A replan whose `limits.v_max` is exactly this (m/s) runs until its cancellation
     /// flag is raised (a deterministic slow solve: it ends exactly at its deadline).
-    pub const SLOW_V_MAX: f64 = 2.718_281_8;
+    pub const SLOW_V_MAX: f64 = 2.719_377_3;
 
     /// For [`SLOW_V_MAX`]: iterates, as a planner does, until `cancel` is raised.
     pub fn slow_replan(v_max: f64, cancel: &crate::plan::Cancel) {
