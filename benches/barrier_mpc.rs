@@ -386,13 +386,14 @@ struct LoopStats {
     qp_iterations: usize,
 }
 
-/// Closed loop of pursuit's MPC (QP settings `qp`) with OpEn solved beside it at every
-/// step when `with_open`.
+/// Closed loop of pursuit's MPC (QP settings `qp`, `MpcConfig::reseed` = `reseed`) with
+/// OpEn solved beside it at every step when `with_open`.
 fn side_by_side(
     cases: &[Case],
     n: usize,
     qp: QpSettings,
     with_open: bool,
+    reseed: bool,
 ) -> (Tally, Tally, LoopStats) {
     let (mut ours, mut open) = (Tally::default(), Tally::default());
     let mut stats = LoopStats::default();
@@ -403,6 +404,7 @@ fn side_by_side(
         max_horizon: 60.0,
         terminal_width: CAPTURE,
         qp,
+        reseed,
         ..MpcConfig::default()
     };
     for c in cases {
@@ -518,7 +520,7 @@ fn qp_sweep(cases: &[Case]) {
     println!("| variant | steps | QP iterations / step | p50 ms | p99 ms | CPU p50 ms | CPU p99 ms | captured | mean capture time s | braking steps | knots inside |");
     println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for (name, qp) in variants {
-        let (mut t, _, st) = side_by_side(cases, 24, qp, false);
+        let (mut t, _, st) = side_by_side(cases, 24, qp, false, true);
         let mean_t = st.t_capture.iter().sum::<f64>() / st.t_capture.len().max(1) as f64;
         println!(
             "| {name} | {} | {:.2} | {:.3} | {:.3} | {:.3} | {:.3} | {}/{} | {mean_t:.3} | {} | {} |",
@@ -570,6 +572,7 @@ fn profile(cases: &[Case]) {
         24,
         QpSettings::default(),
         false,
+        true,
     );
     println!(
         "profile: {} steps, {} QP iterations",
@@ -607,13 +610,17 @@ fn main() {
         ..QpSettings::default()
     };
     for n in [24, 50] {
-        let (mut ours, mut open, stats) = side_by_side(&cases, n, QpSettings::default(), true);
-        let (mut cl, _, cl_stats) = side_by_side(&cases, n, clarabel, false);
+        let (mut ours, mut open, stats) =
+            side_by_side(&cases, n, QpSettings::default(), true, true);
+        let (mut cl, _, cl_stats) = side_by_side(&cases, n, clarabel, false, true);
+        let (mut plain, _, plain_stats) =
+            side_by_side(&cases, n, QpSettings::default(), false, false);
         let mut q = Vec::new();
         for (name, t) in [
             ("pursuit (riccati)", &mut ours),
             ("OpEn PANOC", &mut open),
             ("pursuit (clarabel)", &mut cl),
+            ("pursuit (riccati, reseed off)", &mut plain),
         ] {
             let (p50, p90, p99, max) = (
                 quantile(&mut t.ms, 0.5),
@@ -637,6 +644,7 @@ fn main() {
             q[2].3 / q[0].3,
             stats,
             cl_stats,
+            (q[0].2 / q[3].2, q[0].3 / q[3].3, plain_stats),
         ));
     }
     println!(
@@ -645,7 +653,7 @@ fn main() {
     );
     println!();
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-    for (n, r50, r99, c99, k50, k99, stats, cl) in ratios {
+    for (n, r50, r99, c99, k50, k99, stats, cl, (s50, s99, plain)) in ratios {
         println!(
             "N = {n}: OpEn/pursuit p50 {r50:.2}, p99 {r99:.2}, CPU p99 {c99:.2}; clarabel/riccati CPU p50 {k50:.2}, CPU p99 {k99:.2}; \
              riccati loop: braking steps {}, captured {}/{}, mean capture {:.3} s; clarabel loop: braking steps {}, captured {}/{}, mean capture {:.3} s",
@@ -657,6 +665,13 @@ fn main() {
             cl.captured,
             cases.len(),
             mean(&cl.t_capture),
+        );
+        println!(
+            "N = {n}: reseed on/off CPU p50 {s50:.2}, CPU p99 {s99:.2}; reseed off loop: braking steps {}, captured {}/{}, mean capture {:.3} s",
+            plain.braking,
+            plain.captured,
+            cases.len(),
+            mean(&plain.t_capture),
         );
     }
     qp_sweep(&cases);
@@ -672,16 +687,17 @@ fn main() {
     }
 }
 
-/// The closed-loop table: `plan` (default options, Riccati QPs) and the same with
-/// clarabel's QPs against the open-loop reference, with the summary line.
+/// The closed-loop table: `plan` (default options, Riccati QPs), the same with
+/// clarabel's QPs and with `options.reseed: false` against the open-loop reference,
+/// with the summary line.
 fn optimality(scenes: &[(Case, PlanRequest)], label: &str) {
     println!(
         "\n# closed loop (plan, default options) vs open-loop reference (100 stages): {label}\n"
     );
-    println!("| scene | discs | moving | turning | status | T closed loop | T reference | ratio | min clearance | T closed loop, clarabel QPs |");
-    println!("|---|---|---|---|---|---|---|---|---|---|");
-    let (mut rs, mut rs_c) = (Vec::new(), Vec::new());
-    let (mut ok, mut collisions, mut solver_diff) = (0, 0, 0.0f64);
+    println!("| scene | discs | moving | turning | status | T closed loop | T reference | ratio | min clearance | T closed loop, clarabel QPs | T closed loop, reseed off |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    let (mut rs, mut rs_c, mut rs_o) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut ok, mut ok_off, mut collisions, mut solver_diff) = (0, 0, 0, 0.0f64);
     for (i, (c, req)) in scenes.iter().enumerate() {
         let resp = plan(req).expect("bench plan");
         let mut req_c = req.clone();
@@ -691,7 +707,16 @@ fn optimality(scenes: &[(Case, PlanRequest)], label: &str) {
             .insert("qp_solver".into(), serde_json::json!("clarabel"));
         let resp_c = plan(&req_c).expect("bench plan");
         let tc_clarabel = resp_c.metrics.t_intercept;
-        collisions += resp.metrics.collisions + resp_c.metrics.collisions;
+        let mut req_o = req.clone();
+        req_o
+            .options
+            .get_or_insert_with(Default::default)
+            .insert("reseed".into(), serde_json::json!(false));
+        let resp_o = plan(&req_o).expect("bench plan");
+        let tc_off = resp_o.metrics.t_intercept;
+        ok_off += usize::from(resp_o.status == "intercepted");
+        collisions +=
+            resp.metrics.collisions + resp_c.metrics.collisions + resp_o.metrics.collisions;
         let tc = resp.metrics.t_intercept;
         if let Some((a, b)) = tc.zip(tc_clarabel) {
             solver_diff = solver_diff.max((a - b).abs() / b);
@@ -704,11 +729,14 @@ fn optimality(scenes: &[(Case, PlanRequest)], label: &str) {
         if let Some(r) = tc_clarabel.zip(tr).map(|(a, b)| a / b) {
             rs_c.push(r);
         }
+        if let Some(r) = tc_off.zip(tr).map(|(a, b)| a / b) {
+            rs_o.push(r);
+        }
         if resp.status == "intercepted" {
             ok += 1;
         }
         println!(
-            "| {i} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {i} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             c.obstacles.len(),
             c.obstacles
                 .iter()
@@ -723,18 +751,25 @@ fn optimality(scenes: &[(Case, PlanRequest)], label: &str) {
                 .min_clearance
                 .map_or("—".into(), |m| format!("{m:.3}")),
             tc_clarabel.map_or("—".into(), |t| format!("{t:.3}")),
+            tc_off.map_or("—".into(), |t| format!("{t:.3}")),
         );
     }
     let worst = rs.iter().copied().fold(f64::NAN, f64::max);
     let worst_c = rs_c.iter().copied().fold(f64::NAN, f64::max);
+    let worst_o = rs_o.iter().copied().fold(f64::NAN, f64::max);
     println!(
-        "\nintercepted {ok}/{}; collisions (both loops) {collisions}; ratio closed loop / reference: median {:.3}, worst {:.3} ({} scenes with both); \
-         clarabel loop: median {:.3}, worst {:.3}; largest |T riccati − T clarabel| / T clarabel {solver_diff:.4}",
+        "\nintercepted {ok}/{}; collisions (all three loops) {collisions}; ratio closed loop / reference: median {:.3}, worst {:.3} ({} scenes with both); \
+         clarabel loop: median {:.3}, worst {:.3}; largest |T riccati − T clarabel| / T clarabel {solver_diff:.4}; \
+         reseed off: intercepted {ok_off}/{}, median {:.3}, worst {:.3} ({} scenes with both)",
         scenes.len(),
         quantile(&mut rs, 0.5),
         worst,
         rs.len(),
         quantile(&mut rs_c, 0.5),
         worst_c,
+        scenes.len(),
+        quantile(&mut rs_o, 0.5),
+        worst_o,
+        rs_o.len(),
     );
 }

@@ -251,8 +251,10 @@ fn random_scenes_are_intercepted_without_collision() {
         }
     }
     assert_eq!(collided_runs, 0, "runs with a collision");
+    // All 12 since `options.reseed` (on by default); without it scene 8 (a target
+    // behind a cluster of seven discs) times out at rest.
     assert!(
-        ok >= 11,
+        ok >= 12,
         "{ok} of {} intercepted collision-free",
         reqs.len()
     );
@@ -533,4 +535,49 @@ fn acceleration_weight_smooths_the_speed() {
     assert!(a1 < 0.5 * a0, "rms acceleration {a1} vs {a0}");
     assert!((t1 - t0).abs() <= 0.03 * t0, "T {t1} vs {t0}");
     assert_eq!(builds, Some(1));
+}
+
+/// Dev diagnostic (run with `--ignored --nocapture`; `BARRIER_SCENES=n`, default 20,
+/// `BARRIER_SEED`, default the bench's `0x5eed_2026`; its `-- more` set is 40 of
+/// `0x5eed_2027`): the closed-loop intercept time of the bench's random scenes with and
+/// without `options.reseed`, with the steps that did not start from the warm seed.
+#[test]
+#[ignore]
+fn dev_reseed_on_and_off() {
+    let n: usize = std::env::var("BARRIER_SCENES")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(20);
+    let seed: u64 = std::env::var("BARRIER_SEED")
+        .ok()
+        .and_then(|s| u64::from_str_radix(s.trim_start_matches("0x"), 16).ok())
+        .unwrap_or(0x5eed_2026);
+    for (i, req) in barrier_scenes::random_scenes(n, seed, "")
+        .into_iter()
+        .enumerate()
+    {
+        let run = |reseed: bool| {
+            let mut r = req.clone();
+            r.options
+                .get_or_insert_with(Default::default)
+                .insert("reseed".into(), serde_json::json!(reseed));
+            let a = plan(&r).unwrap();
+            let seeds = &a.solver["seed_counts"];
+            let warm = seeds["warm"].as_u64().unwrap_or(0);
+            let all: u64 = seeds
+                .as_object()
+                .map_or(0, |m| m.values().filter_map(|v| v.as_u64()).sum());
+            (
+                a.status,
+                a.metrics.t_intercept.unwrap_or(f64::NAN),
+                a.metrics.collisions,
+                all - warm,
+            )
+        };
+        let (off, on) = (run(false), run(true));
+        eprintln!(
+            "scene {i:2}: off {} T {:.3} coll {} non-warm {} | on {} T {:.3} coll {} non-warm {} | on/off {:.3}",
+            off.0, off.1, off.2, off.3, on.0, on.1, on.2, on.3, on.1 / off.1
+        );
+    }
 }

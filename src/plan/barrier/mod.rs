@@ -37,7 +37,9 @@
 //! `horizon_steps` (24), `sqp_iterations` (1 per warm step), `influence_distance` (m,
 //! default `2·v_max/ω_max` clamped to [0.3, 3]), `terminal_weight` (20),
 //! `obstacle_slots` (3: linearised obstacle constraints on the nearest obstacles of each
-//! node), `warm_start` (true), `cruise_speed_fraction` (0.8), `time_limit` (s, 60),
+//! node), `warm_start` (true), `reseed` (true: a warm step also scores the cold seeds on
+//! the re-predicted horizon and starts from the best when it is clearly cheaper, see
+//! [`MpcConfig::reseed`]), `cruise_speed_fraction` (0.8), `time_limit` (s, 60),
 //! `capture_radius`, `qp_solver` (`"riccati"`: the structured interior point of
 //! [`ocp_qp`]; `"clarabel"`: clarabel on the sparse QP, for comparison),
 //! `acceleration_weight` (0: the weight `wa` of a `wa ∫ a² dt` term in the step's cost,
@@ -116,6 +118,7 @@ impl BarrierSettings {
             sqp_iterations: o.usize_in("sqp_iterations", 1, 1, 50)?,
             obstacle_slots: o.usize_in("obstacle_slots", 3, 0, 16)?,
             warm_start: o.bool_or("warm_start", true)?,
+            reseed: o.bool_or("reseed", true)?,
             reuse_workspace: true,
             qp: QpSettings {
                 solver: match o.choice("qp_solver", "riccati", &["riccati", "clarabel"])? {

@@ -67,7 +67,7 @@
 //! (its `solve` rebuilds a timer map); `tests/barrier.rs` counts them.
 
 use super::ocp_qp::{IpmSettings, IpmStatus, OcpIpm, Row};
-use super::predict::earliest_meeting;
+use super::predict::{earliest_meeting, predict_intercept};
 use super::qp::{status_name, Pattern, QpOutcome, QpWorkspace};
 pub use super::qp::{QpSettings, QpSolver};
 use crate::model::unicycle::exact_step;
@@ -90,6 +90,10 @@ const SIGMA_STEP: f64 = 0.5;
 const KAPPA_SHARE: f64 = 0.125;
 /// Line-search step lengths.
 const ALPHAS: [f64; 5] = [1.0, 0.5, 0.25, 0.1, 0.03];
+
+/// A re-scored cold seed replaces the warm one when its cost is below this multiple
+/// of the warm seed's (hysteresis: near-ties keep the warm iterate).
+pub const RESEED_RATIO: f64 = 0.97;
 
 /// Default weight of the acceleration term ([`MpcConfig::acceleration_weight`],
 /// `options.acceleration_weight`).
@@ -128,6 +132,13 @@ pub struct MpcConfig {
     pub obstacle_slots: usize,
     /// Seed with the shifted previous solution.
     pub warm_start: bool,
+    /// On a warm step of the intercept objective, also score the cold seeds on the
+    /// horizon re-predicted from the estimate (and the warm controls re-timed to it),
+    /// and start from the best of them instead when it costs less than
+    /// [`RESEED_RATIO`] times the warm seed: one SQP iteration per step cannot leave a
+    /// basin whose horizon is far from the re-predicted one (a detour kept after the
+    /// way opened), and the cold seeds are a few rollouts.
+    pub reseed: bool,
     /// Reuse the clarabel workspace between solves.
     pub reuse_workspace: bool,
     /// Interior-point settings of the QPs.
@@ -156,6 +167,7 @@ impl Default for MpcConfig {
             sqp_iterations: 1,
             obstacle_slots: 3,
             warm_start: true,
+            reseed: true,
             reuse_workspace: true,
             qp: QpSettings::default(),
             objective: Objective::Intercept,
@@ -470,6 +482,11 @@ pub struct BarrierMpc {
     u_try: Vec<(f64, f64)>,
     xs_try: Vec<State>,
     u_seed: Vec<(f64, f64)>,
+    /// The warm iterate kept while cold seeds are re-scored (see [`MpcConfig::reseed`]).
+    u_keep: Vec<(f64, f64)>,
+    h_keep: Vec<f64>,
+    /// Warm steps that started from a re-scored cold seed.
+    reseeds: usize,
     z: Vec<f64>,
     near: Vec<(f64, Vec2)>,
     // previous solution: controls, stage lengths, caller time of its start
@@ -732,6 +749,9 @@ impl BarrierMpc {
             u_try: vec![(0.0, 0.0); n],
             xs_try: vec![State::default(); n + 1],
             u_seed: vec![(0.0, 0.0); n],
+            u_keep: vec![(0.0, 0.0); n],
+            h_keep: vec![0.0; n],
+            reseeds: 0,
             z: vec![0.0; 5 * n + 1],
             near: Vec::with_capacity(obstacles.len()),
             prev_u: vec![(0.0, 0.0); n],
@@ -1145,6 +1165,86 @@ impl BarrierMpc {
         }
     }
 
+    /// Scores the cold-start seeds on the current stages: guidance toward the meeting
+    /// point at the cruise speed (with lateral offsets, straight away or turning
+    /// first) and stopping (see [`Self::try_seed`]).
+    fn cold_seeds(&mut self, state: &State, best: &mut Option<(Merit, f64, &'static str)>) {
+        let vm = self.limits.v_max;
+        let meet = earliest_meeting(state.position(), 0.8 * vm, &self.target, 0.0, 1e4);
+        let t_n: f64 = self.h.iter().sum();
+        let aim = match meet {
+            Some(tm) => self.target.position(tm),
+            None => self.target.position(t_n),
+        };
+        const OFFSETS: [(f64, &str, &str); 5] = [
+            (0.0, "guide+0.0", "turn+0.0"),
+            (0.5, "guide+0.5", "turn+0.5"),
+            (-0.5, "guide-0.5", "turn-0.5"),
+            (1.0, "guide+1.0", "turn+1.0"),
+            (-1.0, "guide-1.0", "turn-1.0"),
+        ];
+        for (off, name, turn_name) in OFFSETS {
+            self.guidance_seed(off, aim, 0.8 * vm, false);
+            self.try_seed(name, best);
+            self.guidance_seed(off, aim, 0.8 * vm, true);
+            self.try_seed(turn_name, best);
+        }
+        self.u_seed.iter_mut().for_each(|c| *c = (0.0, 0.0));
+        self.try_seed("stop", best);
+    }
+
+    /// [`MpcConfig::reseed`]: with a strictly feasible warm seed in `best` (and in
+    /// `u`, on the shifted stages `h`), scores the warm controls re-timed to the
+    /// horizon re-predicted from `state` (the cold start's prediction: meeting at
+    /// `v_max` plus half the turn) and the cold seeds on that horizon, under the same
+    /// merit. The best of them replaces the warm seed (its controls in `u`, its stages
+    /// in `h`) when strictly feasible and cheaper than [`RESEED_RATIO`] times the warm
+    /// cost; otherwise `u` and `h` are restored. Returns whether it replaced it.
+    fn reseed(&mut self, state: &State, best: &mut Option<(Merit, f64, &'static str)>) -> bool {
+        let Some((Merit::Strict, warm_cost, _)) = *best else {
+            return false;
+        };
+        let t_warm: f64 = self.h.iter().sum();
+        let t_alt = predict_intercept(
+            state,
+            self.limits.v_max,
+            self.limits.omega_max,
+            &self.target,
+            0.5,
+        );
+        if !(t_alt.is_finite() && t_alt < self.cfg.max_horizon) {
+            return false;
+        }
+        self.u_keep.copy_from_slice(&self.u);
+        self.h_keep.copy_from_slice(&self.h);
+        self.set_horizon(t_alt);
+        let mut alt: Option<(Merit, f64, &'static str)> = None;
+        // the warm controls on the re-predicted stages (when they differ)
+        if (t_alt - t_warm).abs() > 1e-9 * t_warm.max(1.0) {
+            self.u_seed.copy_from_slice(&self.u_keep);
+            self.try_seed("retimed", &mut alt);
+        }
+        self.cold_seeds(state, &mut alt);
+        match alt {
+            Some((Merit::Strict, c, name)) if c < RESEED_RATIO * warm_cost => {
+                *best = Some((Merit::Strict, c, name));
+                self.reseeds += 1;
+                true
+            }
+            _ => {
+                self.u.copy_from_slice(&self.u_keep);
+                self.h.copy_from_slice(&self.h_keep);
+                false
+            }
+        }
+    }
+
+    /// Warm steps so far that started from a re-scored cold seed
+    /// ([`MpcConfig::reseed`]).
+    pub fn reseeds(&self) -> usize {
+        self.reseeds
+    }
+
     /// Scores `u_seed` (projected); keeps it in `u` when it beats `best` under the
     /// strict merit, or under the relaxed one while no strict seed is known.
     fn try_seed(&mut self, name: &'static str, best: &mut Option<(Merit, f64, &'static str)>) {
@@ -1226,31 +1326,13 @@ impl BarrierMpc {
             self.try_seed("warm", &mut best);
         }
         let warm_ok = matches!(best, Some((Merit::Strict, _, _)));
+        let mut reseeded = false;
         if !warm_ok {
-            let vm = self.limits.v_max;
-            let meet = earliest_meeting(state.position(), 0.8 * vm, &self.target, 0.0, 1e4);
-            let t_n: f64 = self.h.iter().sum();
-            let aim = match meet {
-                Some(tm) => self.target.position(tm),
-                None => self.target.position(t_n),
-            };
-            const OFFSETS: [(f64, &str, &str); 5] = [
-                (0.0, "guide+0.0", "turn+0.0"),
-                (0.5, "guide+0.5", "turn+0.5"),
-                (-0.5, "guide-0.5", "turn-0.5"),
-                (1.0, "guide+1.0", "turn+1.0"),
-                (-1.0, "guide-1.0", "turn-1.0"),
-            ];
-            for (off, name, turn_name) in OFFSETS {
-                self.guidance_seed(off, aim, 0.8 * vm, false);
-                self.try_seed(name, &mut best);
-                self.guidance_seed(off, aim, 0.8 * vm, true);
-                self.try_seed(turn_name, &mut best);
-            }
-            self.u_seed.iter_mut().for_each(|c| *c = (0.0, 0.0));
-            self.try_seed("stop", &mut best);
+            self.cold_seeds(state, &mut best);
+        } else if self.cfg.reseed && self.free_time() {
+            reseeded = self.reseed(state, &mut best);
         }
-        let iters = if warm_ok {
+        let iters = if warm_ok && !reseeded {
             self.cfg.sqp_iterations
         } else if warm {
             2 * self.cfg.sqp_iterations

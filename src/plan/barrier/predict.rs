@@ -5,7 +5,7 @@
 //! from any start time and for any speed (the MPC predicts at a cruise speed below
 //! `v_max`), with a guaranteed-safe root search for manoeuvring targets.
 
-use crate::model::{TargetMotion, Vec2};
+use crate::model::{wrap_angle, State, TargetMotion, Vec2};
 
 /// Most root-search steps of [`earliest_meeting`].
 const MAX_STEPS: usize = 20_000;
@@ -81,6 +81,29 @@ pub fn earliest_meeting(
         ft = f(t);
     }
     None
+}
+
+/// Predicted time (s from now) for a point leaving `s` at `speed` to meet `target`, plus
+/// `turn_share` times the time to turn onto that line of sight at `omega_max` (`1e4`
+/// when it cannot meet it). The free-time objective starts from `speed = v_max`,
+/// `turn_share = 0.5` (rather short than long: a short horizon grows fast under the
+/// terminal pull); the thesis objective's detour rule uses the cruise speed and the
+/// whole turn.
+pub fn predict_intercept(
+    s: &State,
+    speed: f64,
+    omega_max: f64,
+    target: &TargetMotion,
+    turn_share: f64,
+) -> f64 {
+    match earliest_meeting(s.position(), speed, target, 0.0, 1e4) {
+        Some(tm) => {
+            let aim = target.position(tm) - s.position();
+            let turn = wrap_angle(aim.y.atan2(aim.x) - s.theta).abs() / omega_max;
+            tm + turn_share * turn
+        }
+        None => 1e4,
+    }
 }
 
 #[cfg(test)]

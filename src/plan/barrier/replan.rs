@@ -14,39 +14,16 @@
 //! its time is in the replan's `solve_ms`).
 
 use super::mpc::{BarrierMpc, Objective, StepReport};
-use super::predict::earliest_meeting;
+use super::predict::predict_intercept;
 use super::BarrierSettings;
 use crate::error::ValidationError;
 use crate::evaluate::Aim;
 use crate::model::unicycle::exact_step;
-use crate::model::{wrap_angle, Limits, State, TargetMotion, TrajectoryPoint};
+use crate::model::{Limits, State, TargetMotion, TrajectoryPoint};
 use crate::plan::intercept::{self, InterceptProblem, InterceptSettings};
 use crate::plan::replan::{Replan, ReplanInput, Replanner};
 use crate::plan::{PlannerKind, Scene, Weights};
 use serde_json::json;
-
-/// Predicted time (s from now) for a point leaving `s` at `speed` to meet `target`, plus
-/// `turn_share` times the time to turn onto that line of sight at `omega_max` (`1e4`
-/// when it cannot meet it). The free-time objective starts from `speed = v_max`,
-/// `turn_share = 0.5` (rather short than long: a short horizon grows fast under the
-/// terminal pull); the thesis objective's detour rule uses the cruise speed and the
-/// whole turn.
-fn predict_intercept(
-    s: &State,
-    speed: f64,
-    omega_max: f64,
-    target: &TargetMotion,
-    turn_share: f64,
-) -> f64 {
-    match earliest_meeting(s.position(), speed, target, 0.0, 1e4) {
-        Some(tm) => {
-            let aim = target.position(tm) - s.position();
-            let turn = wrap_angle(aim.y.atan2(aim.x) - s.theta).abs() / omega_max;
-            tm + turn_share * turn
-        }
-        None => 1e4,
-    }
-}
 
 /// Whether every knot of a plan (states at the stage ends) is outside the true
 /// obstacle boundaries.

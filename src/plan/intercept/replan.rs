@@ -148,6 +148,13 @@ impl InterceptReplanner {
             ..Budget::default()
         };
         let (sol, extremal) = super::solve_warm(&problem, warm, &budget)?;
+        // A cancelled solve's answer is discarded by its caller (past its deadline):
+        // it must not replace the warm state either. Its partial answer is seldom
+        // polished, so keeping it would make every later replan cold — and a cold
+        // solve on a warm replan's budget is cancelled again, for good.
+        if cancel.is_cancelled() && self.previous.is_some() {
+            return Ok(sol);
+        }
         self.previous = Some(Previous {
             t0: input.t0,
             solution: sol.clone(),
@@ -206,5 +213,42 @@ impl Replanner for InterceptReplanner {
     fn reset(&mut self) {
         self.previous = None;
         self.first_t0 = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plan::intercept::cases::{named, warm_case};
+
+    /// A replan stopped by its deadline leaves the warm state as it was: the next
+    /// replan still warm-starts (`solver.warm.accepted`) from the last finished one.
+    #[test]
+    fn a_cancelled_replan_keeps_the_warm_state() {
+        let (name, problem) = named().into_iter().next().expect("named cases");
+        let case = warm_case(&problem, 0.1, 0.01, 7)
+            .expect("first replan")
+            .expect("a plan to follow");
+        let mut replanner = case.replanner.clone();
+        let before = replanner.previous.clone();
+        assert!(
+            before.as_ref().is_some_and(|p| p.extremal.is_some()),
+            "{name}: the first replan is polished"
+        );
+        let cancel = Cancel::new();
+        cancel.cancel();
+        replanner
+            .solve_cancellable(&case.input(), &cancel)
+            .expect("a cancelled solve still answers");
+        assert_eq!(replanner.previous, before, "{name}: warm state replaced");
+        // Uncancelled, the same replan is warm and replaces it.
+        let sol = replanner.solve(&case.input()).expect("warm replan");
+        assert_eq!(
+            sol.solver["warm"]["accepted"],
+            json!(true),
+            "{name}: {}",
+            sol.solver["warm"]
+        );
+        assert!(replanner.previous.as_ref().is_some_and(|p| p.t0 == case.t0));
     }
 }
