@@ -434,13 +434,26 @@ fn steps_after_the_first_allocate_nothing_but_clarabel_timers() {
     }
 }
 
-/// The barrier plan of `req` with the QP solver `solver` (`"riccati"` or `"clarabel"`).
-fn plan_with_solver(req: &PlanRequest, solver: &str) -> pursuit::wire::PlanResponse {
+/// The dev diagnostics' settings: environment variable `name` parsed, or `default`.
+fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
+    std::env::var(name)
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(default)
+}
+
+/// `req` with `options.<key>` set to `value`.
+fn with_option(req: &PlanRequest, key: &str, value: serde_json::Value) -> PlanRequest {
     let mut r = req.clone();
     r.options
         .get_or_insert_with(Default::default)
-        .insert("qp_solver".into(), serde_json::json!(solver));
-    plan(&r).unwrap()
+        .insert(key.into(), value);
+    r
+}
+
+/// The barrier plan of `req` with the QP solver `solver` (`"riccati"` or `"clarabel"`).
+fn plan_with_solver(req: &PlanRequest, solver: &str) -> pursuit::wire::PlanResponse {
+    plan(&with_option(req, "qp_solver", serde_json::json!(solver))).unwrap()
 }
 
 /// Dev diagnostic (run with `--ignored --nocapture`; `BARRIER_SCENE=i` picks scene `i`
@@ -450,10 +463,7 @@ fn plan_with_solver(req: &PlanRequest, solver: &str) -> pursuit::wire::PlanRespo
 #[test]
 #[ignore]
 fn dev_riccati_and_clarabel_loops_step_by_step() {
-    let i: usize = std::env::var("BARRIER_SCENE")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(14);
+    let i: usize = env_or("BARRIER_SCENE", 14);
     let req = barrier_scenes::random_scenes(i + 1, 0x5eed_2026, "").remove(i);
     let (a, b) = (
         plan_with_solver(&req, "riccati"),
@@ -515,10 +525,7 @@ fn dev_riccati_and_clarabel_loops_step_by_step() {
 fn acceleration_weight_smooths_the_speed() {
     let base = request(include_str!("../scenarios/obstacles-crossing.json"));
     let run = |wa: f64| {
-        let mut req = base.clone();
-        req.options
-            .get_or_insert_with(Default::default)
-            .insert("acceleration_weight".into(), serde_json::json!(wa));
+        let req = with_option(&base, "acceleration_weight", serde_json::json!(wa));
         let r = plan(&req).unwrap();
         assert_eq!(r.status, "intercepted", "wa {wa}: {:?}", r.metrics);
         assert_eq!(r.metrics.collisions, 0, "wa {wa}");
@@ -544,10 +551,7 @@ fn acceleration_weight_smooths_the_speed() {
 #[test]
 #[ignore]
 fn dev_reseed_on_and_off() {
-    let n: usize = std::env::var("BARRIER_SCENES")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(20);
+    let n: usize = env_or("BARRIER_SCENES", 20);
     let seed: u64 = std::env::var("BARRIER_SEED")
         .ok()
         .and_then(|s| u64::from_str_radix(s.trim_start_matches("0x"), 16).ok())
@@ -557,11 +561,7 @@ fn dev_reseed_on_and_off() {
         .enumerate()
     {
         let run = |reseed: bool| {
-            let mut r = req.clone();
-            r.options
-                .get_or_insert_with(Default::default)
-                .insert("reseed".into(), serde_json::json!(reseed));
-            let a = plan(&r).unwrap();
+            let a = plan(&with_option(&req, "reseed", serde_json::json!(reseed))).unwrap();
             let seeds = &a.solver["seed_counts"];
             let warm = seeds["warm"].as_u64().unwrap_or(0);
             let all: u64 = seeds
