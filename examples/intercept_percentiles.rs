@@ -69,6 +69,7 @@ fn main() {
         "case", "cold ms", "warm ms", "T (s)", "dT cold", "dJ cold", "dT warm", "dJ warm", "status"
     );
     for (name, p) in &cases {
+        eprintln!("CASE {name} cold");
         let (tc, cold) = timed(3, || solve(p).ok());
         let Some(cold) = cold else { continue };
         if verbose {
@@ -90,10 +91,17 @@ fn main() {
         ) {
             d_tc = rel(t, tr);
             d_jc = rel(cold.cost.total, r.cost.total);
+            if verbose {
+                eprintln!(
+                    "{name}: cold T {t:.6} cost {:.8e}; tight T {tr:.6} cost {:.8e} (polished {})",
+                    cold.cost.total, r.cost.total, r.solver["polished"]
+                );
+            }
             worst_cold = worst_cold.max(d_tc).max(d_jc);
         }
         let (mut tw, mut d_tw, mut d_jw) = (f64::NAN, f64::NAN, f64::NAN);
         let mut warm_flag = false;
+        eprintln!("CASE {name} warm");
         if let Ok(Some(w)) = warm_case(p, 0.1, 0.01, 7) {
             let input = w.input();
             let (t, sol) = timed(5, || w.replanner.clone().solve(&input).ok());

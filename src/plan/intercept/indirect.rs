@@ -488,7 +488,7 @@ pub struct ShootResult {
     /// `c_t T` + tracking + effort (scaled).
     pub cost: f64,
     /// Smallest singular value and condition number of the shooting Jacobian (at the
-    /// last Newton linearisation point).
+    /// last Newton linearisation point); NaN when the solve did not converge.
     pub jacobian_min_singular: f64,
     pub jacobian_condition: f64,
 }
@@ -974,7 +974,13 @@ pub fn solve(
     // Conditioning from the Jacobian of the last Newton linearisation (one step, of
     // the converged size, from the solution): re-integrating the variational system
     // at the solution only for this report would cost a Newton iteration.
-    let (smin, smax) = singular_range(&jac, band);
+    // Only a converged solve's conditioning is reported (a failed one's would cost as
+    // much as a Newton iteration of a stiff polish, for a report nobody reads).
+    let (smin, smax) = if rn <= set.tolerance {
+        singular_range(&jac, band)
+    } else {
+        (f64::NAN, f64::NAN)
+    };
     let t_end = ms.t_of(&q);
     let nodes: Vec<[f64; 6]> = (0..m).map(|j| ms.node(&q, j)).collect();
     // Fine concatenated path with chained accumulators.
@@ -1034,6 +1040,8 @@ pub fn solve(
         jacobian_min_singular: smin,
         jacobian_condition: if smin > 0.0 {
             smax / smin
+        } else if smin.is_nan() {
+            f64::NAN
         } else {
             f64::INFINITY
         },

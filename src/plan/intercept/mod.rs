@@ -22,6 +22,10 @@
 //!    feasible result wins. It runs first on a coarse mesh (`min(nodes, 12)`
 //!    intervals), whose solution only seeds the polish; the full `nodes` mesh (and its
 //!    refinement) runs only when that polish is not accepted (`solver.direct.coarse`).
+//!    On each mesh the starts get a first pass of 30 SQP iterations; when one is cut
+//!    there, the cheapest near-feasible iterate is polished at once and kept when its
+//!    extremal costs no more than it, otherwise the starts resume
+//!    (`solver.direct.first_pass`).
 //! 4. [`indirect`]: polish by multiple shooting on the Pontryagin conditions, started
 //!    from the transcription's multipliers (`λ_k ≈ −y_{k−1}`); accepted only if it
 //!    converges and agrees with the direct solution (T within 5 %, cost not worse by
@@ -29,6 +33,9 @@
 //!    and `solver.polish` says why. Stiff cases (heading stiffness κT large) get about
 //!    κT/4 segments (node guesses interpolated along the direct solution, at most 128)
 //!    and a finer RK4 grid; their Newton systems are solved by banded LU ([`band`]).
+//!    No polish is tried from a mesh too coarse for the stiffness (κT/N > 24: node
+//!    guesses interpolated across a costate growth beyond `e^24` do not converge), so a
+//!    stiff case goes from the coarse SQP straight to the full mesh.
 //! 5. The answer's trajectory is a zero-order-hold rollout (exact arcs, `output_dt`
 //!    steps) from `t = 0` to the intercept at `T`; its final error, the cost split and
 //!    every residual are recomputed from it.
@@ -67,6 +74,19 @@ const MAX_SEGMENTS: usize = 128;
 /// `MAX_STIFF_STEPS` over the horizon.
 const STIFF_STEPS_PER_KAPPA_T: f64 = 3.0;
 const MAX_STIFF_STEPS: usize = 4000;
+
+/// Largest heading stiffness per direct mesh interval, κT/N, a polish is attempted at:
+/// its node guesses between mesh nodes are interpolated, blind to a costate growth of
+/// up to `e^(κT/N)` (seed 11 of the varied set: polishes accepted up to κT/N ≈ 19,
+/// none converged from 32 up).
+const MAX_KAPPA_H: f64 = 24.0;
+
+/// SQP iterations per start of a cold level's first pass (see [`cold_level`]).
+const FIRST_PASS: usize = 30;
+
+/// Largest constraint violation (scaled) of a first-pass iterate that is polished: the
+/// polish needs no feasible seed, and its extremal meets the target exactly.
+const FIRST_PASS_VIOLATION: f64 = 1e-4;
 
 /// A second start (the other turning direction) is run after a converged one only when
 /// its guess's cost is below this multiple of the converged cost.
@@ -797,6 +817,7 @@ fn solve_inner(
             coarse_json = json!({
                 "nodes": coarse_n, "iterations": l.iterations, "accepted": false,
                 "starts": l.starts_json, "polish": l.polish_json, "seed": l.seed_json,
+                "first_pass": l.first_pass,
             });
         }
     }
@@ -811,6 +832,7 @@ fn solve_inner(
         polish_json,
         seed_json,
         warm_segments,
+        first_pass,
     } = accepted_level.unwrap_or_else(|| cold_level(&cc, n, !seed_tried));
     let iterations_direct = iterations_before + iterations;
     let feas_tol = 1e-6_f64.max(set.tolerance * 10.0);
@@ -899,7 +921,7 @@ fn solve_inner(
         "best_start": best_label, "t": best.t * sc.t0, "cost": best.cost * sc.j0,
         "violation": best.violation * sc.l0, "iterations": iterations_direct,
         "converged": best.converged, "starts": starts_json, "skipped_starts": skipped,
-        "nodes": n, "coarse": coarse_json, "seed": seed_json,
+        "nodes": n, "coarse": coarse_json, "seed": seed_json, "first_pass": first_pass,
     });
     let ctx = Ctx {
         problem,
@@ -959,6 +981,9 @@ struct Level {
     /// Shooting segments for warm replans of an accepted seed's extremal (`None`: the
     /// ones it was solved with).
     warm_segments: Option<usize>,
+    /// The SQP's first pass (`null` when every start converged within it or no
+    /// start was truncated): its iteration cap and whether its polish was accepted.
+    first_pass: Value,
 }
 
 /// Runs one mesh level (see [`Level`]): turn-then-run guesses on `n` intervals (the
@@ -1110,7 +1135,7 @@ fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
                 }
             }
             let seed = geometric_seed(&sc, g, !free);
-            let (polished, pj, warm_segments) = polish(c, &seed, &tb, Some(*gcost));
+            let (polished, pj, warm_segments) = polish(c, &seed, &tb, Some(*gcost), false);
             tried.push(json!({"guess": label, "guess_cost": gcost * sc.j0, "accepted": polished.is_some(), "polish": pj}));
             match polished {
                 Some(sr) => {
@@ -1136,10 +1161,29 @@ fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
                 polish_json: pj,
                 seed_json: json!({"accepted": true, "tried": tried}),
                 warm_segments: Some(warm_segments),
+                first_pass: Value::Null,
             };
         }
         seed_json = json!({"accepted": false, "tried": tried});
     }
+    // A first pass of at most FIRST_PASS SQP iterations per start. When some start
+    // did not converge within it, the cheapest first-pass iterate within
+    // FIRST_PASS_VIOLATION of feasibility is polished right away: a converged extremal
+    // no costlier than that iterate is the answer the remaining iterations would only
+    // have seeded more closely (stiff cases crawl through dozens of trust-region steps
+    // that change the direct cost by a few per mille). Otherwise the truncated starts
+    // resume where they stopped (their iterate, multipliers and trust radius) up to
+    // `max_iterations`, as one run, and the level goes on as without a first pass; a
+    // coarse level whose mesh is too coarse for the stiffness ([`mesh_too_coarse`])
+    // stops there instead (its direct solution would only seed a polish).
+    let first_cap = set.max_iterations.min(FIRST_PASS);
+    let dset_first = direct::DirectSettings {
+        max_iterations: first_cap,
+        ..dset.clone()
+    };
+    let truncated = |r: &direct::DirectResult| {
+        first_cap < set.max_iterations && !r.converged && r.iterations >= first_cap
+    };
     let mut runs: Vec<(direct::DirectResult, &'static str)> = Vec::new();
     let mut run_ways: Vec<bool> = Vec::new();
     let mut skipped: Vec<Value> = Vec::new();
@@ -1155,36 +1199,100 @@ fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
             Some((cost, way)) => way != *lw && *gcost < OTHER_WAY_RATIO * cost,
         };
         if run && !c.budget.cancelled() {
-            runs.push((direct::solve(&sc, g, tb, dset, None), label));
+            runs.push((direct::solve(&sc, g, tb, &dset_first, None), label));
             run_ways.push(*lw);
         } else {
             skipped.push(json!({"guess": label, "guess_cost": gcost * sc.j0}));
         }
     }
     let feas_tol = 1e-6_f64.max(set.tolerance * 10.0);
-    let starts_json: Vec<Value> = runs
-        .iter()
-        .map(|(r, label)| {
-            json!({"guess": label, "t": r.t * sc.t0, "cost": r.cost * sc.j0, "violation": r.violation * sc.l0,
-                   "iterations": r.iterations, "converged": r.converged, "qp_failures": r.qp_failures})
-        })
-        .collect();
-    let best = runs
-        .iter()
-        .filter(|(r, _)| r.violation <= feas_tol)
-        .min_by(|a, b| a.0.cost.total_cmp(&b.0.cost));
-    let iterations: usize = runs.iter().map(|r| r.0.iterations).sum();
+    let pick = |runs: &[(direct::DirectResult, &'static str)], tol: f64| {
+        runs.iter()
+            .filter(|(r, _)| r.violation <= tol)
+            .min_by(|a, b| a.0.cost.total_cmp(&b.0.cost))
+            .cloned()
+    };
+    let starts_report = |runs: &[(direct::DirectResult, &'static str)]| -> Vec<Value> {
+        runs.iter()
+            .map(|(r, label)| {
+                json!({"guess": label, "t": r.t * sc.t0, "cost": r.cost * sc.j0, "violation": r.violation * sc.l0,
+                       "iterations": r.iterations, "converged": r.converged, "qp_failures": r.qp_failures})
+            })
+            .collect()
+    };
+    let mut first_pass_json = Value::Null;
+    if runs.iter().any(|(r, _)| truncated(r)) {
+        if let Some((best, label)) = pick(&runs, FIRST_PASS_VIOLATION) {
+            if !(free && w.wt == 0.0 && best.t_at_upper) {
+                let (polished, pj, _) = polish(c, &best, &tb, None, true);
+                if polished.is_some() {
+                    return Level {
+                        n,
+                        tb,
+                        starts_json: starts_report(&runs),
+                        skipped,
+                        iterations: runs.iter().map(|r| r.0.iterations).sum(),
+                        best: Some((best, label)),
+                        polished,
+                        polish_json: pj,
+                        seed_json,
+                        warm_segments: None,
+                        first_pass: json!({"iterations": first_cap, "accepted": true}),
+                    };
+                }
+                // A coarse level's direct solution only seeds its polish: when the
+                // mesh is too coarse for the stiffness to polish at all, the full mesh
+                // takes over without the rest of the iterations.
+                let hopeless = mesh_too_coarse(&sc, &best);
+                first_pass_json = json!({"iterations": first_cap, "accepted": false, "polish": pj});
+                if hopeless && n < set.nodes {
+                    return Level {
+                        n,
+                        tb,
+                        starts_json: starts_report(&runs),
+                        skipped,
+                        iterations: runs.iter().map(|r| r.0.iterations).sum(),
+                        best: pick(&runs, feas_tol),
+                        polished: None,
+                        polish_json: json!({"attempted": false}),
+                        seed_json,
+                        warm_segments: None,
+                        first_pass: first_pass_json,
+                    };
+                }
+            }
+        }
+        for (r, _) in runs.iter_mut() {
+            if truncated(r) && !c.budget.cancelled() {
+                let g = direct::Guess {
+                    states: r.states.clone(),
+                    controls: r.controls.clone(),
+                    t: r.t,
+                };
+                let rest = direct::DirectSettings {
+                    max_iterations: set.max_iterations - r.iterations,
+                    initial_radius: Some(r.final_radius),
+                    ..dset.clone()
+                };
+                let mut more = direct::solve(&sc, &g, tb, &rest, Some(&r.costates));
+                more.iterations += r.iterations;
+                more.qp_failures += r.qp_failures;
+                *r = more;
+            }
+        }
+    }
     let mut level = Level {
         n,
         tb,
-        starts_json,
+        starts_json: starts_report(&runs),
         skipped,
-        best: best.cloned(),
-        iterations,
+        best: pick(&runs, feas_tol),
+        iterations: runs.iter().map(|r| r.0.iterations).sum(),
         polished: None,
         polish_json: json!({"attempted": false}),
         seed_json,
         warm_segments: None,
+        first_pass: first_pass_json,
     };
     let Some((best, _)) = &level.best else {
         return level;
@@ -1192,7 +1300,7 @@ fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
     if free && w.wt == 0.0 && best.t_at_upper {
         return level;
     }
-    let (polished, polish_json, _) = polish(c, best, &tb, None);
+    let (polished, polish_json, _) = polish(c, best, &tb, None, false);
     level.polished = polished;
     level.polish_json = polish_json;
     level
@@ -1254,6 +1362,28 @@ fn geometric_seed(sc: &Scaled, g: &direct::Guess, fixed: bool) -> direct::Direct
     }
 }
 
+/// The heading stiffness κT of a direct solution (or seed): with a small turn-effort
+/// weight `c_w` the linearised λθ–θ dynamics grow like `exp(κτ)`,
+/// `κ = √(‖λ_p‖/(2c_w))` (infinite without a turn weight).
+fn heading_stiffness(sc: &Scaled, best: &direct::DirectResult) -> f64 {
+    let lam_p_max = best
+        .costates
+        .iter()
+        .fold(0.0_f64, |m, z| m.max(z[0].hypot(z[1])));
+    if sc.c_w > 0.0 {
+        (lam_p_max / (2.0 * sc.c_w)).sqrt() * best.t
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// Whether `best`'s mesh is too coarse for its stiffness to be polished (see
+/// [`MAX_KAPPA_H`]).
+fn mesh_too_coarse(sc: &Scaled, best: &direct::DirectResult) -> bool {
+    let kappa_t = heading_stiffness(sc, best);
+    kappa_t.is_finite() && kappa_t / best.controls.len().max(1) as f64 > MAX_KAPPA_H
+}
+
 /// The indirect polish of `best` (a direct solution, or a geometric seed whose cost is
 /// `seed_cost`): multiple shooting on the Pontryagin conditions from its states and
 /// multipliers. Returns the accepted extremal, the `solver.polish` report and the
@@ -1262,12 +1392,15 @@ fn geometric_seed(sc: &Scaled, g: &direct::Guess, fixed: bool) -> direct::Direct
 /// with it (T within 5 %, cost not worse by more than 2 %) or costs less than it; a
 /// seed's when it converges
 /// within the bounds to a cost not above the seed's own (the seed is feasible, so an
-/// extremal costing more is not the optimum).
+/// extremal costing more is not the optimum); a `first_pass` SQP iterate's (not
+/// converged, see [`cold_level`]) only at a cost not above the iterate's. Not attempted
+/// when the mesh is too coarse for the stiffness ([`mesh_too_coarse`]).
 fn polish(
     c: &ColdCtx<'_>,
     best: &direct::DirectResult,
     tb: &direct::TimeBounds,
     seed_cost: Option<f64>,
+    first_pass: bool,
 ) -> (Option<indirect::ShootResult>, Value, usize) {
     let ColdCtx { problem, sc, w, .. } = *c;
     let set = problem.settings;
@@ -1279,15 +1412,7 @@ fn polish(
     // Stiffness of the heading subsystem: with a small turn-effort weight c_w the
     // linearised λθ–θ dynamics grow like exp(κτ), κ = √(‖λ_p‖/(2c_w)); shooting is
     // hopeless when the growth per segment exceeds ~e^25.
-    let lam_p_max = best
-        .costates
-        .iter()
-        .fold(0.0_f64, |m, z| m.max(z[0].hypot(z[1])));
-    let kappa_t = if sc.c_w > 0.0 {
-        (lam_p_max / (2.0 * sc.c_w)).sqrt() * best.t
-    } else {
-        f64::INFINITY
-    };
+    let kappa_t = heading_stiffness(&sc, best);
     // Stiff cases: more segments than the mesh has intervals (nodes interpolated
     // along the direct solution), about κT/STIFF_GROWTH of them, and an RK4 grid
     // fine enough for the growth rate κ.
@@ -1322,10 +1447,17 @@ fn polish(
         segments
     };
     let stiff = kappa_t / segments as f64 > 10.0;
+    // The node guesses between mesh nodes are interpolated along the direct solution,
+    // which says nothing about the costates' growth inside one interval: past
+    // e^MAX_KAPPA_H per interval the Newton iteration does not converge from them (a
+    // coarse mesh of a stiff case), and a polish would only cost its 100+ segments.
+    let hopeless = mesh_too_coarse(&sc, best);
     if stiff && w.wv > 0.0 && set.polish {
         polish_json = json!({"attempted": false, "why": "ill-conditioned: turning is cheap relative to tracking (stiff singular arc), growth exp(κT/M) too large for shooting", "kappa_t": kappa_t, "segments": segments});
+    } else if hopeless && w.wv > 0.0 && set.polish {
+        polish_json = json!({"attempted": false, "why": "mesh too coarse for the stiffness: growth exp(κT/N) over one interval of the direct mesh, beyond what its interpolated node guesses converge from", "kappa_t": kappa_t, "nodes": n, "segments": segments});
     }
-    if set.polish && w.wv > 0.0 && set.max_shooting_iterations > 0 && !stiff {
+    if set.polish && w.wv > 0.0 && set.max_shooting_iterations > 0 && !stiff && !hopeless {
         let sset = indirect::ShootSettings {
             steps,
             segments,
@@ -1393,6 +1525,7 @@ fn polish(
         // controls) cheaper than the direct solution is a better answer even when its
         // T differs (the coarse transcription stalled near another extremal).
         let agree = match seed_cost {
+            None if first_pass => sr.cost <= best.cost,
             None => (dt_rel <= 0.05 && dc_rel <= 0.02) || sr.cost < best.cost,
             Some(cost) => sr.cost <= cost * (1.0 + 1e-9),
         };
@@ -1401,7 +1534,9 @@ fn polish(
         let why = if !sr.converged {
             "shooting did not converge"
         } else if !agree {
-            if seed_cost.is_some() {
+            if first_pass {
+                "shooting converged to an extremal costing more than the first-pass SQP iterate"
+            } else if seed_cost.is_some() {
                 "shooting converged to an extremal costing more than the seed"
             } else {
                 "shooting converged to a different extremal (T or cost disagree with the direct solution)"
