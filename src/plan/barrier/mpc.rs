@@ -485,8 +485,6 @@ pub struct BarrierMpc {
     /// The warm iterate kept while cold seeds are re-scored (see [`MpcConfig::reseed`]).
     u_keep: Vec<(f64, f64)>,
     h_keep: Vec<f64>,
-    /// Warm steps that started from a re-scored cold seed.
-    reseeds: usize,
     z: Vec<f64>,
     near: Vec<(f64, Vec2)>,
     // previous solution: controls, stage lengths, caller time of its start
@@ -751,7 +749,6 @@ impl BarrierMpc {
             u_seed: vec![(0.0, 0.0); n],
             u_keep: vec![(0.0, 0.0); n],
             h_keep: vec![0.0; n],
-            reseeds: 0,
             z: vec![0.0; 5 * n + 1],
             near: Vec::with_capacity(obstacles.len()),
             prev_u: vec![(0.0, 0.0); n],
@@ -1228,7 +1225,6 @@ impl BarrierMpc {
         match alt {
             Some((Merit::Strict, c, name)) if c < RESEED_RATIO * warm_cost => {
                 *best = Some((Merit::Strict, c, name));
-                self.reseeds += 1;
                 true
             }
             _ => {
@@ -1237,12 +1233,6 @@ impl BarrierMpc {
                 false
             }
         }
-    }
-
-    /// Warm steps so far that started from a re-scored cold seed
-    /// ([`MpcConfig::reseed`]).
-    pub fn reseeds(&self) -> usize {
-        self.reseeds
     }
 
     /// Scores `u_seed` (projected); keeps it in `u` when it beats `best` under the
