@@ -1243,7 +1243,7 @@ fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
                 // A coarse level's direct solution only seeds its polish: when the
                 // mesh is too coarse for the stiffness to polish at all, the full mesh
                 // takes over without the rest of the iterations.
-                let hopeless = mesh_too_coarse(&sc, &best);
+                let hopeless = mesh_too_coarse(heading_stiffness(&sc, &best), best.controls.len());
                 first_pass_json = json!({"iterations": first_cap, "accepted": false, "polish": pj});
                 if hopeless && n < set.nodes {
                     return Level {
@@ -1377,11 +1377,10 @@ fn heading_stiffness(sc: &Scaled, best: &direct::DirectResult) -> f64 {
     }
 }
 
-/// Whether `best`'s mesh is too coarse for its stiffness to be polished (see
-/// [`MAX_KAPPA_H`]).
-fn mesh_too_coarse(sc: &Scaled, best: &direct::DirectResult) -> bool {
-    let kappa_t = heading_stiffness(sc, best);
-    kappa_t.is_finite() && kappa_t / best.controls.len().max(1) as f64 > MAX_KAPPA_H
+/// Whether a mesh of `n` intervals is too coarse for the heading stiffness `kappa_t`
+/// ([`heading_stiffness`]) to be polished (see [`MAX_KAPPA_H`]).
+fn mesh_too_coarse(kappa_t: f64, n: usize) -> bool {
+    kappa_t.is_finite() && kappa_t / n.max(1) as f64 > MAX_KAPPA_H
 }
 
 /// The indirect polish of `best` (a direct solution, or a geometric seed whose cost is
@@ -1451,7 +1450,7 @@ fn polish(
     // which says nothing about the costates' growth inside one interval: past
     // e^MAX_KAPPA_H per interval the Newton iteration does not converge from them (a
     // coarse mesh of a stiff case), and a polish would only cost its 100+ segments.
-    let hopeless = mesh_too_coarse(&sc, best);
+    let hopeless = mesh_too_coarse(kappa_t, n);
     if stiff && w.wv > 0.0 && set.polish {
         polish_json = json!({"attempted": false, "why": "ill-conditioned: turning is cheap relative to tracking (stiff singular arc), growth exp(κT/M) too large for shooting", "kappa_t": kappa_t, "segments": segments});
     } else if hopeless && w.wv > 0.0 && set.polish {
