@@ -81,6 +81,8 @@ pub struct FleetBenchArgs {
 pub struct Stages {
     /// Stage → (count, mean seconds).
     pub stages: BTreeMap<String, (u64, f64)>,
+    /// Solves by start (`warm`, `cold`) → (count, mean seconds).
+    pub starts: BTreeMap<String, (u64, f64)>,
     /// Replan outcome → count.
     pub outcomes: BTreeMap<String, u64>,
     /// Observations dropped by the service (per-vehicle queue overflow).
@@ -191,6 +193,14 @@ impl FleetReport {
                 format!("{:.2} ms ({n})", mean * 1e3),
             ]);
         }
+        let starts: Vec<String> = ["warm", "cold"]
+            .iter()
+            .map(|k| match self.stages.starts.get(*k) {
+                Some((n, mean)) => format!("{k} {:.2} ms ({n})", mean * 1e3),
+                None => format!("{k} – (0)"),
+            })
+            .collect();
+        rows.push(vec!["solve mean by start (n)".into(), starts.join(", ")]);
         let outcomes: Vec<String> = self
             .stages
             .outcomes
@@ -332,6 +342,8 @@ fn scrape(addr: &str) -> BTreeMap<String, f64> {
         .filter(|l| {
             l.starts_with("pursuit_replan_stage_seconds_sum")
                 || l.starts_with("pursuit_replan_stage_seconds_count")
+                || l.starts_with("pursuit_replan_solve_seconds_sum")
+                || l.starts_with("pursuit_replan_solve_seconds_count")
                 || l.starts_with("pursuit_solves_total")
                 || l.starts_with("pursuit_observations_total")
                 || l.starts_with("pursuit_link_losses_total")
@@ -363,6 +375,15 @@ fn stages(before: &BTreeMap<String, f64>, after: &BTreeMap<String, f64>) -> Stag
             let sum = delta(&k.replace("_count", "_sum"));
             if n > 0.0 {
                 out.stages.insert(stage.to_string(), (n as u64, sum / n));
+            }
+        } else if k.starts_with("pursuit_replan_solve_seconds_count") {
+            let Some(start) = label(k, "start") else {
+                continue;
+            };
+            let n = delta(k);
+            let sum = delta(&k.replace("_count", "_sum"));
+            if n > 0.0 {
+                out.starts.insert(start.to_string(), (n as u64, sum / n));
             }
         } else if k.starts_with("pursuit_solves_total") && label(k, "source") == Some("replan") {
             if let Some(o) = label(k, "outcome") {
@@ -733,6 +754,8 @@ mod tests {
             "pursuit_replan_stage_seconds_sum{stage=\"solve\"} 3\n\
              pursuit_replan_stage_seconds_count{stage=\"solve\"} 30\n\
              pursuit_solves_total{planner=\"intercept\",source=\"replan\",outcome=\"ok\"} 30\n\
+             pursuit_replan_solve_seconds_sum{start=\"warm\"} 0.5\n\
+             pursuit_replan_solve_seconds_count{start=\"warm\"} 25\n\
              pursuit_solves_total{planner=\"intercept\",source=\"request\",outcome=\"ok\"} 5\n\
              pursuit_observations_total{outcome=\"dropped\"} 4\n\
              pursuit_deadline_misses_total{source=\"replan\"} 3\n\
@@ -743,6 +766,9 @@ mod tests {
         assert_eq!(n, 20);
         assert!((mean - 0.1).abs() < 1e-12);
         assert_eq!(s.outcomes.get("ok"), Some(&20));
+        assert_eq!(s.starts["warm"].0, 25);
+        assert!((s.starts["warm"].1 - 0.02).abs() < 1e-12);
+        assert!(!s.starts.contains_key("cold"));
         assert_eq!(s.observations_dropped, 4);
         assert_eq!(s.deadline_misses, 3);
         assert_eq!(percentile(&[1.0, 2.0, 3.0], 0.5), Some(2.0));

@@ -480,6 +480,16 @@ async fn pursuit_serve_http_and_zenoh_shutdown_and_restart() {
         metrics.contains("pursuit_vehicles{mode=\"tracking\"} 1"),
         "{metrics}"
     );
+    // Every replan's solve is counted by its start: the first one cold, two or more in all.
+    let solves = |start: &str| -> f64 {
+        let key = format!("pursuit_replan_solve_seconds_count{{start=\"{start}\"}} ");
+        metrics
+            .lines()
+            .find_map(|l| l.strip_prefix(key.as_str()))
+            .map_or(0.0, |v| v.trim().parse().unwrap_or(0.0))
+    };
+    assert!(solves("cold") >= 1.0, "{metrics}");
+    assert!(solves("cold") + solves("warm") >= 2.0, "{metrics}");
 
     // Shutdown while the vehicle's link is up: its plan is terminated over Zenoh.
     let last = h_seq(&plans);

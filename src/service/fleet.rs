@@ -919,6 +919,7 @@ impl Actor {
                     let pool = self.ctx.replans.clone();
                     let tx = solved_tx.clone();
                     let warm = self.replanner.clone();
+                    let tel = self.ctx.telemetry.clone();
                     let deadline = Instant::now() + self.replan_budget(&job);
                     self.solve_observed = self.observed;
                     let span = tracing::info_span!("replan",
@@ -933,7 +934,11 @@ impl Actor {
                                     replan_job(&warm, &solve_job, &cancel)
                                 })
                                 .await
-                                .and_then(|(r, _)| r.ok_or(SolveFailure::Overloaded));
+                                .and_then(|(r, times)| {
+                                    let r = r.ok_or(SolveFailure::Overloaded)?;
+                                    tel.replan_solve(r.warm, times.solve);
+                                    Ok(r)
+                                });
                             match &result {
                                 Ok(r) => tracing::debug!(status = %r.status, "replan solved"),
                                 Err(f) => tracing::warn!(failure = ?f, "replan failed"),

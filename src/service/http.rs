@@ -536,7 +536,7 @@ async fn readyz(State(s): State<Service>) -> Response {
 
 #[utoipa::path(get, path = "/metrics", tag = "operations", operation_id = "metrics",
     summary = "Prometheus metrics",
-    description = "`pursuit_http_requests_total{route,method,status}`, `pursuit_http_request_duration_seconds{route,method}` (histogram), `pursuit_solve_duration_seconds{planner,source}` (histogram; `source` is `request` or `replan`, `planner` is `intercept-time` for that endpoint), `pursuit_solves_total{planner,source,outcome}`, `pursuit_vehicles{mode}`, `pursuit_replans_total{mode}`, `pursuit_deadline_misses_total{source}`, `pursuit_link_losses_total{cause}` (`liveliness`, `timeout`), `pursuit_observations_total{outcome}` (`accepted`, `rejected`, `dropped`), `pursuit_store_skipped_entries`.",
+    description = "`pursuit_http_requests_total{route,method,status}`, `pursuit_http_request_duration_seconds{route,method}` (histogram), `pursuit_solve_duration_seconds{planner,source}` (histogram; `source` is `request` or `replan`, `planner` is `intercept-time` for that endpoint), `pursuit_solves_total{planner,source,outcome}`, `pursuit_vehicles{mode}`, `pursuit_replans_total{mode}`, `pursuit_deadline_misses_total{source}`, `pursuit_link_losses_total{cause}` (`liveliness`, `timeout`), `pursuit_observations_total{outcome}` (`accepted`, `rejected`, `dropped`), `pursuit_store_skipped_entries`, `pursuit_replan_stage_seconds{stage}` (histogram; `queue`, `solve`, `serialize`, `publish`, `total`), `pursuit_replan_solve_seconds{start}` (histogram; `warm` or `cold`).",
     security(()),
     responses((status = 200, description = "Prometheus text exposition format 0.0.4.", body = String, content_type = "text/plain")))]
 async fn metrics(State(s): State<Service>) -> Response {

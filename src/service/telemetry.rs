@@ -17,6 +17,7 @@
 //! | `pursuit_observations_total` | counter | `outcome` (`accepted`, `rejected`, `dropped`) |
 //! | `pursuit_store_skipped_entries` | gauge | |
 //! | `pursuit_actor_restarts_total` | counter | none (vehicle actors restarted after a panic) |
+//! | `pursuit_replan_solve_seconds` | histogram | `start`: `warm` (the replanner answered from its warm state) or `cold` (a cold solve: first plan, reset, or a warm start it did not accept) |
 //! | `pursuit_replan_stage_seconds` | histogram | `stage`: where a replan's time goes — `queue` (waiting for a replan worker: scheduling), `solve` (the planner), `serialize` (plan → JSON), `publish` (waiting for and doing the Zenoh put), `total` (observation received → plan put) |
 //!
 //! Label values are bounded: `method` is one of [`HTTP_METHODS`] or `other`, `route`
@@ -88,6 +89,11 @@ impl Telemetry {
                 "pursuit_solve_duration_seconds",
                 metrics::Unit::Seconds,
                 "Solve durations by planner"
+            );
+            metrics::describe_histogram!(
+                "pursuit_replan_solve_seconds",
+                metrics::Unit::Seconds,
+                "Replan solve durations by start (warm or cold)"
             );
             metrics::describe_gauge!("pursuit_vehicles", "Registered vehicles by plan mode");
             metrics::describe_counter!("pursuit_replans_total", "Receding-horizon replans");
@@ -179,6 +185,15 @@ impl Telemetry {
     pub fn stage(&self, stage: &'static str, elapsed: Duration) {
         self.with(|| {
             metrics::histogram!("pursuit_replan_stage_seconds", "stage" => stage)
+                .record(elapsed.as_secs_f64());
+        });
+    }
+
+    /// A replan's solve took `elapsed`, started `warm` or cold.
+    pub fn replan_solve(&self, warm: bool, elapsed: Duration) {
+        let start = if warm { "warm" } else { "cold" };
+        self.with(|| {
+            metrics::histogram!("pursuit_replan_solve_seconds", "start" => start)
                 .record(elapsed.as_secs_f64());
         });
     }

@@ -461,6 +461,9 @@ pub struct ShootSettings {
     pub tolerance: f64,
     /// Raised past the caller's deadline: the Newton iteration stops.
     pub cancel: crate::plan::Cancel,
+    /// Report the shooting Jacobian's conditioning at a converged solution (the local
+    /// uniqueness check; about 15 % of a warm replan's time, so warm replans skip it).
+    pub conditioning: bool,
 }
 
 /// Result of [`solve`].
@@ -976,7 +979,7 @@ pub fn solve(
     // at the solution only for this report would cost a Newton iteration.
     // Only a converged solve's conditioning is reported (a failed one's would cost as
     // much as a Newton iteration of a stiff polish, for a report nobody reads).
-    let (smin, smax) = if rn <= set.tolerance {
+    let (smin, smax) = if rn <= set.tolerance && set.conditioning {
         singular_range(&jac, band)
     } else {
         (f64::NAN, f64::NAN)

@@ -575,8 +575,8 @@ pub fn solve_within(
 
 /// [`solve`], warm-started from `warm` when given: the previous extremal shifted in
 /// time seeds the indirect shooting directly (no direct transcription); when that
-/// Newton solve does not converge to an admissible extremal near the predicted `T`,
-/// the cold solve runs. Returns the extremal of a polished answer (the next warm
+/// Newton solve does not converge to an admissible extremal near the predicted `T`
+/// (within 5 %; farther, one that passes [`far_warm_check`]), the cold solve runs. Returns the extremal of a polished answer (the next warm
 /// state). Within `budget`, as [`solve_within`].
 ///
 /// # Errors
@@ -713,6 +713,17 @@ fn solve_inner(
             }
         }
     }
+    let cc = ColdCtx {
+        problem,
+        sc,
+        start,
+        lbv,
+        lb_s,
+        hi_s,
+        w,
+        dset,
+        budget,
+    };
     // Warm start: straight to the indirect polish from the shifted extremal.
     let mut warm_json = Value::Null;
     if let Some(ws) = warm {
@@ -746,15 +757,24 @@ fn solve_inner(
                 max_iterations: set.max_shooting_iterations,
                 tolerance: 1e-9,
                 cancel: budget.cancel.clone(),
+                conditioning: false,
             };
             let sr = indirect::solve(&sc, &nodes, t_s, !free, lb_s * (1.0 - 1e-9), &sset);
             let in_bounds = sr.t >= lb_s * (1.0 - 1e-9) && (!free || sr.t <= hi_s);
             let near = (sr.t - t_s).abs() <= 0.05 * t_s + 1e-9;
-            let accepted = sr.converged && in_bounds && near;
+            // Far from the prediction (the vehicle braked or was held up, or a new
+            // intercept after a capture): held to a cold geometric seed's standard.
+            let far = (sr.converged && in_bounds && !near && !(free && w.wt == 0.0))
+                .then(|| far_warm_check(&cc, &sr));
+            let accepted = sr.converged && in_bounds && (near || far.as_ref().is_some_and(|f| f.0));
             warm_json = json!({
                 "attempted": true, "accepted": accepted, "shift": ws.shift, "t_predicted": t_pred,
+                "t": sr.t * sc.t0, "cost": sr.cost * sc.j0,
                 "iterations": sr.iterations, "residual_norm_scaled": sr.residual_norm,
             });
+            if let (Some((_, report)), Value::Object(m)) = (far, &mut warm_json) {
+                m.insert("far_from_prediction".into(), report);
+            }
             if accepted {
                 let polish_json = polish_report(
                     &sc,
@@ -788,17 +808,6 @@ fn solve_inner(
                 json!({"attempted": false, "why": "no indirect polish (polish off or wv = 0)"});
         }
     }
-    let cc = ColdCtx {
-        problem,
-        sc,
-        start,
-        lbv,
-        lb_s,
-        hi_s,
-        w,
-        dset,
-        budget,
-    };
     // A coarse mesh first: its direct solution only seeds the polish (the answer is
     // then the continuous extremal); the full mesh runs when that polish is not
     // accepted.
@@ -946,6 +955,70 @@ fn solve_inner(
     Ok(sol)
 }
 
+/// Whether a converged warm extremal whose `T` lies more than 5 % from the predicted
+/// one may stand as the answer, and the report of that check. Such an extremal is
+/// held to the standard of a cold solve's geometric seed ([`cold_level`]): it must
+/// cost no more than the cheapest turn-then-run guess of the coarse level, and when
+/// the other turning direction's cheapest guess is competitive (within
+/// [`OTHER_WAY_RATIO`] of its cost) that direction's seed is shot too; the warm
+/// extremal stands only when that seed converges to a costlier extremal. Otherwise
+/// the cold solve decides.
+fn far_warm_check(c: &ColdCtx<'_>, sr: &indirect::ShootResult) -> (bool, Value) {
+    let sc = c.sc;
+    let free = c.problem.horizon.is_none();
+    let n = COARSE_NODES.min(c.problem.settings.nodes);
+    let Candidates { tb, cands } = seed_candidates(c, n);
+    let Some(cheapest) = cands.iter().map(|x| x.3).reduce(f64::min) else {
+        return (
+            false,
+            json!({"accepted": false, "why": "no turn-then-run guess meets the target"}),
+        );
+    };
+    let within = sr.cost <= cheapest * (1.0 + 1e-9) && sr.t <= tb.hi;
+    if !within {
+        return (
+            false,
+            json!({"accepted": false, "why": "costs more than the cheapest turn-then-run guess (or beyond its T bound)",
+                   "guess_cost": cheapest * sc.j0}),
+        );
+    }
+    // The warm extremal's turning direction: the sign of its first heading change.
+    let th0 = sr.samples.first().map_or(sc.theta0, |(_, z)| z[2]);
+    let dir = sr
+        .samples
+        .iter()
+        .map(|(_, z)| z[2] - th0)
+        .find(|d| d.abs() > 1e-6)
+        .map_or(0.0, f64::signum);
+    let mut shot: Vec<Value> = Vec::new();
+    for (i, (g, lw, label, gcost)) in cands.iter().enumerate() {
+        let first_of_way = cands[..i].iter().all(|x| x.1 != *lw);
+        let g_dir = g.controls.first().map_or(0.0, |u| u[1].signum());
+        // Its own direction (or a guess that does not turn) is the warm extremal's.
+        if !first_of_way || g_dir == 0.0 || g_dir == dir || *gcost >= OTHER_WAY_RATIO * sr.cost {
+            continue;
+        }
+        let seed = geometric_seed(&sc, g, !free);
+        let (other, pj, _) = polish(c, &seed, &tb, Some(*gcost), false);
+        // (The same extremal reached from the other seed is no rival.)
+        let beaten = other
+            .as_ref()
+            .is_some_and(|o| o.cost < sr.cost * (1.0 - 1e-6));
+        shot.push(json!({"guess": label, "guess_cost": gcost * sc.j0, "polish": pj}));
+        if other.is_none() || beaten {
+            return (
+                false,
+                json!({"accepted": false, "guess_cost": cheapest * sc.j0, "other_way": shot,
+                       "why": if beaten { "the other turning direction's extremal is cheaper" } else { "the other turning direction's seed did not converge" }}),
+            );
+        }
+    }
+    (
+        true,
+        json!({"accepted": true, "guess_cost": cheapest * sc.j0, "other_way": shot}),
+    )
+}
+
 /// What every mesh level of a cold solve shares ([`cold_level`]).
 struct ColdCtx<'a> {
     problem: &'a InterceptProblem,
@@ -986,27 +1059,31 @@ struct Level {
     first_pass: Value,
 }
 
-/// Runs one mesh level (see [`Level`]): turn-then-run guesses on `n` intervals (the
-/// cheapest first, the other turning direction only when competitive), the direct
-/// SQP from them, then the polish of the best feasible result. Not polished when no
-/// start is feasible or the free `T` with `wt = 0` ends on its cap (unbounded).
-fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
+/// A mesh level's turn-then-run starts: the guesses on `n` intervals (each turning
+/// direction's guess-cost optimum over `T`, and its earliest meeting when that is far
+/// from it; only the short turn unless the target is more than 90° off the heading),
+/// with their transcribed costs, the cheapest first and at most `starts` of them, and
+/// the time bounds they leave (`T* ≤ J(guess)/wt`).
+struct Candidates {
+    tb: direct::TimeBounds,
+    /// `(guess, long way, label, transcribed cost)`.
+    cands: Vec<(direct::Guess, bool, &'static str, f64)>,
+}
+
+fn seed_candidates(c: &ColdCtx<'_>, n: usize) -> Candidates {
     let ColdCtx {
         problem,
         sc,
         start,
         lbv,
         lb_s,
-        w,
         ..
     } = *c;
-    let dset = &c.dset;
     let mut hi_s = c.hi_s;
     let set = problem.settings;
     let lim = problem.limits;
     let tg = problem.target;
     let p0 = start.position();
-    let free = problem.horizon.is_none();
     let to_s = |t: f64| t / sc.t0;
     let bearing = {
         let d = tg.position(lbv) - p0;
@@ -1115,6 +1192,19 @@ fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
         .collect();
     cands.sort_by(|a, b| a.3.total_cmp(&b.3));
     cands.truncate(set.starts);
+    Candidates { tb, cands }
+}
+
+/// Runs one mesh level (see [`Level`]): turn-then-run guesses on `n` intervals (the
+/// cheapest first, the other turning direction only when competitive), the direct
+/// SQP from them, then the polish of the best feasible result. Not polished when no
+/// start is feasible or the free `T` with `wt = 0` ends on its cap (unbounded).
+fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
+    let ColdCtx { problem, sc, w, .. } = *c;
+    let dset = &c.dset;
+    let set = problem.settings;
+    let free = problem.horizon.is_none();
+    let Candidates { tb, cands } = seed_candidates(c, n);
     // The geometric seed first: shooting from the cheapest guess with its adjoint
     // costates, and from the other turning direction's cheapest guess when that is
     // competitive (as for the SQP starts below); the SQP runs only when a needed seed
@@ -1463,6 +1553,7 @@ fn polish(
             max_iterations: set.max_shooting_iterations,
             tolerance: 1e-9,
             cancel: c.budget.cancel.clone(),
+            conditioning: true,
         };
         let h = best.t / n as f64;
         // Node guesses: the transcription's states and multipliers (λ_k ≈ −y_{k−1}); a
@@ -1703,14 +1794,19 @@ fn finish(
     });
     let mut well = well;
     if let (Some(sr), Value::Object(m)) = (&polished, &mut well) {
+        let computed = sr.jacobian_min_singular.is_finite();
         m.insert(
             "local_uniqueness".into(),
+            if !computed {
+                json!({"computed": false, "why": "not computed (warm replans skip it)"})
+            } else {
             json!({
                 "criterion": "shooting Jacobian nonsingular at the solution (implicit function theorem: the extremal is isolated)",
                 "min_singular_value": sr.jacobian_min_singular,
                 "condition": sr.jacobian_condition,
                 "holds": sr.jacobian_min_singular > 1e-10 && sr.jacobian_condition < 1e12,
-            }),
+            })
+            },
         );
     }
     if final_error > set.capture_radius {

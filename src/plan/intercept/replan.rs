@@ -5,7 +5,9 @@
 //! after the previous one shifts the extremal by `Δt` (nodes at the new segment
 //! starts, `T − Δt`, the costates carried over) and goes straight to the indirect
 //! shooting Newton from there (see [`super::solve_warm`]); when that does not
-//! converge to an admissible extremal near the predicted `T` — or there is no
+//! converge to an admissible extremal near the predicted `T` (or, farther from it, one
+//! that passes a cold geometric seed's checks: no costlier than the cheapest
+//! turn-then-run guess, not beaten by the other turning direction) — or there is no
 //! previous extremal (first replan, `t0` going backwards, after [`Replanner::reset`],
 //! a previous answer that was not polished) — the replan is a cold solve.
 //!
@@ -219,6 +221,7 @@ impl Replanner for InterceptReplanner {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::evaluate::Aim;
     use crate::plan::intercept::cases::{named, warm_case};
 
     /// A replan stopped by its deadline leaves the warm state as it was: the next
@@ -250,5 +253,73 @@ mod tests {
             sol.solver["warm"]
         );
         assert!(replanner.previous.as_ref().is_some_and(|p| p.t0 == case.t0));
+    }
+
+    /// A vehicle held up at its start (no plan followed: it braked, or its plans were
+    /// late) is replanned `hold` seconds later with the target moved on: its `T` lies
+    /// far from the shifted prediction, yet the warm extremal is accepted when it
+    /// meets a cold seed's standard — and then it is the cold solve's optimum (or
+    /// cheaper).
+    #[test]
+    fn a_held_up_vehicle_replans_warm_to_the_cold_optimum() {
+        use crate::plan::intercept::cases::random;
+        let mut cases = named();
+        cases.extend(random(12, 5));
+        let (mut far, mut accepted, mut by_rule) = (0, 0, 0);
+        for (name, problem) in cases {
+            if problem.horizon.is_some() {
+                continue;
+            }
+            let mut rp = InterceptReplanner::for_problem(&problem);
+            let input = |t0: f64, target| ReplanInput {
+                t0,
+                state: problem.pursuer,
+                aim: Aim::Target(target),
+                obstacles: &[],
+            };
+            let first = rp.solve(&input(0.0, problem.target)).expect("first");
+            let (Some(t1), true) = (
+                first.t_intercept,
+                rp.previous.as_ref().is_some_and(|p| p.extremal.is_some()),
+            ) else {
+                continue;
+            };
+            let hold = 0.3 * t1;
+            let target = problem.target.shifted(hold);
+            let warm = rp.solve(&input(hold, target)).expect("warm");
+            let mut cold_rp = InterceptReplanner::for_problem(&problem);
+            let cold = cold_rp.solve(&input(hold, target)).expect("cold");
+            let (Some(tw), Some(tc)) = (warm.t_intercept, cold.t_intercept) else {
+                continue;
+            };
+            let predicted = t1 - hold;
+            if (tc - predicted).abs() <= 0.05 * predicted {
+                continue;
+            }
+            far += 1;
+            if warm.solver["warm"]["accepted"] == json!(true) {
+                accepted += 1;
+                by_rule += usize::from(
+                    warm.solver["warm"]["far_from_prediction"]["accepted"] == json!(true),
+                );
+                assert!(
+                    warm.cost.total <= cold.cost.total * (1.0 + 1e-3),
+                    "{name}: warm J {} vs cold {}",
+                    warm.cost.total,
+                    cold.cost.total
+                );
+                if warm.cost.total >= cold.cost.total * (1.0 - 1e-3) {
+                    assert!(
+                        (tw - tc).abs() <= 1e-3 * tc,
+                        "{name}: warm T {tw} vs cold {tc}"
+                    );
+                }
+            }
+        }
+        assert!(far >= 10, "only {far} cases far from the prediction");
+        assert!(
+            2 * accepted >= far && 3 * by_rule >= far,
+            "{accepted} of {far} far warm replans accepted, {by_rule} by the seed standard"
+        );
     }
 }
