@@ -554,6 +554,11 @@ struct Waiter {
     estimate: Estimate,
 }
 
+/// A finished replan: the job solved (the queued one, or it re-based to the newest
+/// estimate), its result, and when the observation it was built from arrived (`None`:
+/// the one of the job as queued).
+type Solved = (Box<PlanJob>, Result<Replan, SolveFailure>, Option<Instant>);
+
 struct Actor {
     state: VehicleState,
     ctx: Arc<ActorContext>,
@@ -563,6 +568,12 @@ struct Actor {
     /// The vehicle's replanner, its warm state between replans; locked by the (single)
     /// solve in flight, so a solve that missed its deadline still hands it on.
     replanner: Arc<Mutex<Option<WarmReplanner>>>,
+    /// The solve in flight re-based to the newest estimate, taken by the replan worker
+    /// when it starts (see [`VehicleState::refreshed_job`]); with when its observation
+    /// arrived.
+    queued: Arc<Mutex<Option<(Box<PlanJob>, Option<Instant>)>>>,
+    /// The job of the solve in flight as first queued.
+    in_flight: Option<Box<PlanJob>>,
     /// When the latest accepted observation arrived.
     observed: Option<Instant>,
     /// When the observation the solve in flight answers arrived.
@@ -712,6 +723,8 @@ async fn supervise(
             waiters: Vec::new(),
             observations: observations.clone(),
             replanner: Arc::default(),
+            queued: Arc::default(),
+            in_flight: None,
             observed: None,
             solve_observed: None,
             history: std::mem::take(&mut history),
@@ -760,8 +773,7 @@ async fn supervise(
 impl Actor {
     async fn run(mut self, commands: &mut mpsc::Receiver<Command>) {
         let obs = self.observations.clone();
-        let (solved_tx, mut solved_rx) =
-            mpsc::channel::<(Box<PlanJob>, Result<Replan, SolveFailure>)>(2);
+        let (solved_tx, mut solved_rx) = mpsc::channel::<Solved>(2);
         loop {
             let deadline = self
                 .state
@@ -785,7 +797,11 @@ impl Actor {
                         self.observation(p, &solved_tx);
                     }
                 }
-                Some((job, result)) = solved_rx.recv() => {
+                Some((job, result, observed)) = solved_rx.recv() => {
+                    self.in_flight = None;
+                    if observed.is_some() {
+                        self.solve_observed = observed;
+                    }
                     if let Some(plan) = self.state.solved(&job, result) {
                         self.publish(plan);
                     }
@@ -861,11 +877,7 @@ impl Actor {
         }
     }
 
-    fn observation(
-        &mut self,
-        p: PendingObservation,
-        solved_tx: &mpsc::Sender<(Box<PlanJob>, Result<Replan, SolveFailure>)>,
-    ) {
+    fn observation(&mut self, p: PendingObservation, solved_tx: &mpsc::Sender<Solved>) {
         #[cfg(test)]
         super::scheduler::test_hooks::actor(p.obs.t);
         match self.state.observe(&p.obs, self.ctx.clock.now()) {
@@ -885,6 +897,12 @@ impl Actor {
                     estimate: estimate.clone(),
                 });
                 let seq_before = self.state.plan().seq;
+                if let Some(job) = &self.in_flight {
+                    if let Some(fresh) = self.state.refreshed_job(job) {
+                        let mut slot = self.queued.lock().unwrap_or_else(|e| e.into_inner());
+                        *slot = Some((Box::new(fresh), self.observed));
+                    }
+                }
                 self.drive(solved_tx);
                 let Some(reply) = p.reply else { return };
                 let fresh = self.state.plan().seq != seq_before;
@@ -909,7 +927,7 @@ impl Actor {
     }
 
     /// Runs what the state machine asks for until it asks for nothing.
-    fn drive(&mut self, solved_tx: &mpsc::Sender<(Box<PlanJob>, Result<Replan, SolveFailure>)>) {
+    fn drive(&mut self, solved_tx: &mpsc::Sender<Solved>) {
         // Each poll either starts the (single) solve or publishes; bounded anyway.
         for _ in 0..4 {
             match self.state.poll() {
@@ -920,6 +938,9 @@ impl Actor {
                     let tx = solved_tx.clone();
                     let warm = self.replanner.clone();
                     let tel = self.ctx.telemetry.clone();
+                    let queued = self.queued.clone();
+                    *queued.lock().unwrap_or_else(|e| e.into_inner()) = None;
+                    self.in_flight = Some(job.clone());
                     let deadline = Instant::now() + self.replan_budget(&job);
                     self.solve_observed = self.observed;
                     let span = tracing::info_span!("replan",
@@ -929,21 +950,33 @@ impl Actor {
                         async move {
                             let kind = job.kind;
                             let solve_job = job.clone();
-                            let result = pool
+                            // Solved when a worker starts it: the job re-based to the
+                            // newest estimate if one came meanwhile.
+                            let answer = pool
                                 .solve(kind.as_str(), deadline, move |cancel| {
-                                    replan_job(&warm, &solve_job, &cancel)
+                                    let fresh =
+                                        queued.lock().unwrap_or_else(|e| e.into_inner()).take();
+                                    let (job, observed) = match fresh {
+                                        Some((j, o)) => (j, o),
+                                        None => (solve_job, None),
+                                    };
+                                    replan_job(&warm, &job, &cancel)
+                                        .map(|r| r.map(|r| (r, job, observed)))
                                 })
-                                .await
-                                .and_then(|(r, times)| {
-                                    let r = r.ok_or(SolveFailure::Overloaded)?;
+                                .await;
+                            let (job, result, observed) = match answer {
+                                Ok((Some((r, used, observed)), times)) => {
                                     tel.replan_solve(r.warm, times.solve);
-                                    Ok(r)
-                                });
+                                    (used, Ok(r), observed)
+                                }
+                                Ok((None, _)) => (job, Err(SolveFailure::Overloaded), None),
+                                Err(f) => (job, Err(f), None),
+                            };
                             match &result {
                                 Ok(r) => tracing::debug!(status = %r.status, "replan solved"),
                                 Err(f) => tracing::warn!(failure = ?f, "replan failed"),
                             }
-                            let _ = tx.send((job, result)).await;
+                            let _ = tx.send((job, result, observed)).await;
                         }
                         .instrument(span),
                     );

@@ -793,6 +793,20 @@ impl VehicleState {
         }
     }
 
+    /// The solve in flight's `job` re-based to the newest estimate, for a job still
+    /// waiting for a replan worker: under overload a queued job's estimate ages while
+    /// it waits, and a plan dated from it would reach the vehicle already expired.
+    /// `None` when no newer estimate exists or the vehicle was cold-started since.
+    pub fn refreshed_job(&self, job: &PlanJob) -> Option<PlanJob> {
+        let t = self.estimate.as_ref()?.t;
+        if !self.solving || job.epoch != self.epoch || t <= job.t0 || self.mission.is_none() {
+            return None;
+        }
+        let mut fresh = self.job(t).ok()?;
+        fresh.cold = job.cold;
+        Some(fresh)
+    }
+
     /// Builds the plan request of a replan at vehicle time `t0` from the current
     /// estimate and the mission re-based to `t0`.
     fn job(&self, t0: f64) -> Result<PlanJob, ValidationError> {
