@@ -559,6 +559,9 @@ struct Waiter {
 /// the one of the job as queued).
 type Solved = (Box<PlanJob>, Result<Replan, SolveFailure>, Option<Instant>);
 
+/// A waiting replan re-based to the newest estimate, and when that observation arrived.
+type Requeued = (Box<PlanJob>, Option<Instant>);
+
 struct Actor {
     state: VehicleState,
     ctx: Arc<ActorContext>,
@@ -571,7 +574,7 @@ struct Actor {
     /// The solve in flight re-based to the newest estimate, taken by the replan worker
     /// when it starts (see [`VehicleState::refreshed_job`]); with when its observation
     /// arrived.
-    queued: Arc<Mutex<Option<(Box<PlanJob>, Option<Instant>)>>>,
+    queued: Arc<Mutex<Option<Requeued>>>,
     /// The job of the solve in flight as first queued.
     in_flight: Option<Box<PlanJob>>,
     /// When the latest accepted observation arrived.

@@ -1257,6 +1257,26 @@ mod tests {
         assert!((expect_job(&mut v).t0 - 0.8).abs() < 1e-12);
     }
 
+    /// A job still queued is re-based to the newest estimate; the plan of the
+    /// re-based job starts at that estimate's time.
+    #[test]
+    fn a_queued_job_is_refreshed_from_the_newest_estimate() {
+        let mut v = vehicle(Some(0.1), true);
+        v.observe(&obs(0.0, 0.0), 0.0).unwrap();
+        let job = expect_job(&mut v);
+        assert!(v.refreshed_job(&job).is_none(), "no newer estimate yet");
+        v.observe(&obs(0.02, 0.01), 0.02).unwrap();
+        let fresh = v.refreshed_job(&job).expect("a newer estimate");
+        assert!((fresh.t0 - 0.02).abs() < 1e-12);
+        assert_eq!((fresh.epoch, fresh.cold), (job.epoch, job.cold));
+        assert!(fresh.scene.pursuer.x > job.scene.pursuer.x);
+        let p = v
+            .solved(&fresh, Ok(answer(straight(30), "converged", Some(2.0))))
+            .unwrap();
+        assert!((p.t0 - 0.02).abs() < 1e-12);
+        assert!(v.refreshed_job(&fresh).is_none(), "nothing in flight");
+    }
+
     #[test]
     fn camera_period_sets_the_update_horizon() {
         let mut v = vehicle(None, true);
