@@ -11,6 +11,10 @@
 //! previous extremal (first replan, `t0` going backwards, after [`Replanner::reset`],
 //! a previous answer that was not polished) — the replan is a cold solve.
 //!
+//! A pursuer already within the capture radius of its aim is answered `intercepted` at
+//! once (the one point of the estimate, which is what a solve's plan cut at the capture
+//! comes to), without a solve and keeping the warm state.
+//!
 //! **Horizon.** `options.horizon` is an absolute terminal time counted from the first
 //! replan (after a reset): replanning at `t0` solves with the fixed, shrinking
 //! `T = horizon − (t0 − t0_first)`; a horizon that has passed is answered infeasible.
@@ -94,6 +98,42 @@ impl InterceptReplanner {
         self.previous.as_ref().map(|p| &p.solution)
     }
 
+    /// Starts a new pursuit (cold) when time runs backwards, notes the first replan's
+    /// `t0`, and returns the fixed horizon left at `t0` (s; ≤ 0 once it has passed),
+    /// if the scene has one.
+    fn remaining_horizon(&mut self, t0: f64) -> Option<f64> {
+        if self.previous.as_ref().is_some_and(|p| t0 < p.t0)
+            || self.first_t0.is_some_and(|t| t0 < t)
+        {
+            self.reset();
+        }
+        let first = *self.first_t0.get_or_insert(t0);
+        self.horizon.map(|h| h - (t0 - first))
+    }
+
+    /// The answer when the pursuer is already within the capture radius of the aim at
+    /// `t0` (and a fixed horizon has not passed): `intercepted` at once, the plan the
+    /// one point of the estimate — which is what a solve's plan, cut at the capture,
+    /// comes to. No solve is run and the warm state stays as it was (the service
+    /// tracks the target after a capture; the next replan outside the radius starts
+    /// from the last solved extremal).
+    fn already_captured(&mut self, input: &ReplanInput) -> Option<Replan> {
+        let aim = input.aim.position(0.0)?;
+        let gap = (input.state.position() - aim).norm();
+        let inside = gap <= self.capture_radius;
+        if !inside || self.remaining_horizon(input.t0).is_some_and(|h| h <= 0.0) {
+            return None;
+        }
+        Some(Replan {
+            status: "intercepted".to_string(),
+            trajectory: vec![crate::model::TrajectoryPoint::from_state(0.0, &input.state)],
+            t_intercept: Some(0.0),
+            iterations: 0,
+            warm: self.previous.is_some(),
+            solver: json!({ "skipped": "within the capture radius", "gap": gap }),
+        })
+    }
+
     /// Solves the intercept problem from `input` (the scene's target; a goal is a
     /// stationary target) and keeps the solution as warm state.
     ///
@@ -122,15 +162,8 @@ impl InterceptReplanner {
                 ))
             }
         };
-        // Time running backwards: a new pursuit, cold.
-        if self.previous.as_ref().is_some_and(|p| input.t0 < p.t0)
-            || self.first_t0.is_some_and(|t| input.t0 < t)
-        {
-            self.reset();
-        }
-        let first = *self.first_t0.get_or_insert(input.t0);
         // A passed horizon: the smallest admissible one, answered infeasible.
-        let horizon = self.horizon.map(|h| (h - (input.t0 - first)).max(1e-6));
+        let horizon = self.remaining_horizon(input.t0).map(|h| h.max(1e-6));
         let problem = InterceptProblem {
             pursuer: input.state,
             limits: self.limits,
@@ -180,6 +213,9 @@ impl Replanner for InterceptReplanner {
         input: &ReplanInput,
         cancel: &Cancel,
     ) -> Result<Replan, ValidationError> {
+        if let Some(replan) = self.already_captured(input) {
+            return Ok(replan);
+        }
         let sol = self.solve_cancellable(input, cancel)?;
         let warm = sol.solver["warm"]["accepted"] == true;
         let mut trajectory = sol.trajectory.clone();
@@ -253,6 +289,73 @@ mod tests {
             sol.solver["warm"]
         );
         assert!(replanner.previous.as_ref().is_some_and(|p| p.t0 == case.t0));
+    }
+
+    /// A pursuer already within the capture radius is answered `intercepted` at once —
+    /// as a solve's plan cut at the capture would be — and the warm state stays; just
+    /// outside the radius the replan is solved.
+    #[test]
+    fn a_pursuer_within_the_capture_radius_is_intercepted_without_a_solve() {
+        let mut checked = 0;
+        for (name, problem) in named() {
+            if problem.horizon.is_some() || problem.settings.capture_radius <= 0.0 {
+                continue;
+            }
+            let mut rp = InterceptReplanner::for_problem(&problem);
+            let radius = rp.capture_radius;
+            let first = rp
+                .replan(&ReplanInput {
+                    t0: 0.0,
+                    state: problem.pursuer,
+                    aim: Aim::Target(problem.target),
+                    obstacles: &[],
+                })
+                .expect("first replan");
+            assert!(
+                first.solver.get("skipped").is_none(),
+                "{name}: first replan"
+            );
+            let before = rp.previous.clone();
+            // 0.5 s on, the pursuer `offset` capture radii behind the target.
+            let target = problem.target.shifted(0.5);
+            let at = |offset: f64| {
+                let p = target.position(0.0);
+                let mut state = problem.pursuer;
+                state.x = p.x - offset * radius;
+                state.y = p.y;
+                state
+            };
+            let inside = ReplanInput {
+                t0: 0.5,
+                state: at(0.5),
+                aim: Aim::Target(target),
+                obstacles: &[],
+            };
+            let answer = rp.replan(&inside).expect("inside");
+            assert_eq!(answer.status, "intercepted", "{name}");
+            assert_eq!(answer.t_intercept, Some(0.0), "{name}");
+            assert_eq!(answer.trajectory.len(), 1, "{name}");
+            assert_eq!(answer.trajectory[0].position(), inside.state.position());
+            assert_eq!(rp.previous, before, "{name}: warm state replaced");
+            // A solve from there, cut at the capture, comes to the same plan.
+            let solved = InterceptReplanner::for_problem(&problem)
+                .solve(&inside)
+                .expect("solve inside");
+            let mut cut = solved.trajectory.clone();
+            let tc = truncate_at_capture(&mut cut, &inside.aim, radius);
+            assert_eq!(tc, Some(0.0), "{name}");
+            assert_eq!(cut.len(), 1, "{name}");
+            assert!((cut[0].position() - inside.state.position()).norm() < 1e-9);
+            // Outside the radius the replan is solved.
+            let outside = ReplanInput {
+                state: at(3.0),
+                ..inside
+            };
+            let answer = rp.replan(&outside).expect("outside");
+            assert!(answer.solver.get("skipped").is_none(), "{name}: outside");
+            checked += 1;
+        }
+        assert!(checked >= 3, "only {checked} named cases checked");
     }
 
     /// A vehicle held up at its start (no plan followed: it braked, or its plans were
