@@ -48,8 +48,10 @@ pub struct Event {
     pub kind: &'static str,
     /// The vehicle it concerns (empty for `gap`).
     pub vehicle: String,
-    /// The JSON `data`.
-    pub data: Value,
+    /// The JSON `data`, serialized once when published: the replay buffer holds
+    /// [`REPLAY_BUFFER`] events — most of them plans — and a plan kept as text takes a
+    /// fraction of its `Value` tree's memory; every client sends the same text.
+    pub data: Arc<str>,
 }
 
 /// `mode` event data.
@@ -167,7 +169,7 @@ impl EventBus {
             id: ring.next_id,
             kind,
             vehicle: vehicle.to_string(),
-            data,
+            data: data.to_string().into(),
         });
         ring.next_id += 1;
         if ring.events.len() >= REPLAY_BUFFER {
@@ -192,7 +194,9 @@ impl EventBus {
                     id: oldest - 1,
                     kind: "gap",
                     vehicle: String::new(),
-                    data: serde_json::json!({"requested": last, "oldest": oldest}),
+                    data: serde_json::json!({"requested": last, "oldest": oldest})
+                        .to_string()
+                        .into(),
                 }));
             }
             backlog.extend(ring.events.iter().filter(|e| e.id > last).cloned());
@@ -356,7 +360,8 @@ mod tests {
         let gap = old.next().await.unwrap();
         assert_eq!(gap.kind, "gap");
         let first = old.next().await.unwrap();
-        assert_eq!(gap.data["oldest"].as_u64(), Some(first.id));
+        let data: Value = serde_json::from_str(&gap.data).expect("gap data is JSON");
+        assert_eq!(data["oldest"].as_u64(), Some(first.id));
         assert_eq!(first.id, bus.last_id() - REPLAY_BUFFER as u64 + 1);
     }
 

@@ -133,7 +133,7 @@ fn stream(
                     let msg = SseEvent::default()
                         .id(e.id.to_string())
                         .event(e.kind)
-                        .data(e.data.to_string());
+                        .data(&*e.data);
                     return Some((Ok::<_, Infallible>(msg), sub));
                 }
             }
