@@ -10,7 +10,8 @@
 //! configuration, planner `--planner`) and gets a mission over Zenoh (a crossing target
 //! and one obstacle). After `--warmup` seconds it measures for `--seconds`:
 //!
-//! - plans per vehicle per second (median, worst) — distinct `seq`s arriving;
+//! - plans per vehicle per second (median, worst) — distinct `seq`s arriving — and the
+//!   fair share: the worst vehicle's rate over the best one's;
 //! - observation → plan latency p50 / p99: a plan's arrival (wall clock, on a plan
 //!   subscriber of the fleet's session) minus the wall-clock time of the observation it
 //!   was made from (its `t0` on the vehicle's clock);
@@ -100,9 +101,11 @@ pub struct FleetReport {
     pub vehicles: usize,
     pub seconds: f64,
     pub update_period: f64,
-    /// Plans per vehicle per second: median over vehicles, and the worst vehicle's.
+    /// Plans per vehicle per second: median over vehicles, the worst vehicle's and
+    /// the best vehicle's (fair share: worst / best near 1).
     pub plans_per_s_median: f64,
     pub plans_per_s_worst: f64,
+    pub plans_per_s_best: f64,
     /// Observation → plan latency over every plan of every vehicle (s).
     pub latency_p50: Option<f64>,
     pub latency_p99: Option<f64>,
@@ -148,6 +151,14 @@ impl FleetReport {
                     "{:.1}, {:.1}",
                     self.plans_per_s_median, self.plans_per_s_worst
                 ),
+            ],
+            vec![
+                "fair share (worst / best vehicle's plans)".into(),
+                if self.plans_per_s_best > 0.0 {
+                    format!("{:.2}", self.plans_per_s_worst / self.plans_per_s_best)
+                } else {
+                    "—".into()
+                },
             ],
             vec![
                 "observation → plan p50 / p99 / max".into(),
@@ -683,6 +694,7 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
         update_period: args.update_period,
         plans_per_s_median: percentile(&rates, 0.5).unwrap_or(0.0),
         plans_per_s_worst: rates.first().copied().unwrap_or(0.0),
+        plans_per_s_best: rates.last().copied().unwrap_or(0.0),
         latency_p50: percentile(&latencies, 0.5),
         latency_p99: percentile(&latencies, 0.99),
         latency_max: latencies.last().copied(),

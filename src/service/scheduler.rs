@@ -639,6 +639,68 @@ mod tests {
         (tx, task)
     }
 
+    /// Fair share under overload: 12 vehicles, each resubmitting its replan as soon as
+    /// the last one is answered (as a vehicle's actor does while observations keep
+    /// arriving), against one worker whose solves take 2 ms — the other 11 are queued.
+    /// Served oldest first, each vehicle gets its turn once per round: its solves
+    /// within 20 % of every other's, and never more than two rounds between two of
+    /// them (a resubmission delayed by the host's scheduler may miss one round; a
+    /// newest-first or unordered queue lets some vehicles wait indefinitely).
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn under_overload_every_vehicle_is_served_once_per_round() {
+        const VEHICLES: usize = 12;
+        const SOLVES: usize = 600;
+        let p = pool(1, VEHICLES);
+        let order = Arc::new(Mutex::new(Vec::<usize>::new()));
+        let mut tasks = Vec::new();
+        for k in 0..VEHICLES {
+            let (p, order) = (p.clone(), order.clone());
+            tasks.push(tokio::spawn(async move {
+                loop {
+                    let order = order.clone();
+                    let done = p
+                        .solve("fair", after(10_000), move |_| {
+                            let t = Instant::now();
+                            while t.elapsed() < Duration::from_millis(2) {
+                                std::hint::spin_loop();
+                            }
+                            let mut o = order.lock().unwrap();
+                            o.push(k);
+                            Ok(o.len() >= SOLVES)
+                        })
+                        .await
+                        .expect("solved")
+                        .0;
+                    if done {
+                        return;
+                    }
+                }
+            }));
+        }
+        for t in tasks {
+            t.await.unwrap();
+        }
+        let order = order.lock().unwrap();
+        let mut counts = [0usize; VEHICLES];
+        for &k in order.iter() {
+            counts[k] += 1;
+        }
+        let (lo, hi) = (counts.iter().min().unwrap(), counts.iter().max().unwrap());
+        assert!(5 * lo >= 4 * hi, "solves per vehicle {counts:?}");
+        let mut last = [None::<usize>; VEHICLES];
+        for (i, &k) in order.iter().enumerate() {
+            if let Some(j) = last[k] {
+                assert!(
+                    i - j <= 2 * VEHICLES,
+                    "vehicle {k} waited {} solves (at {i}): {:?}",
+                    i - j,
+                    &order[j..=i]
+                );
+            }
+            last[k] = Some(i);
+        }
+    }
+
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_replan_queued_past_its_budget_still_runs_in_its_turn() {
         let p = pool(1, 16);
