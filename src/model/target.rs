@@ -90,6 +90,11 @@ impl TargetMotion {
 
     /// Velocity at time `t` (s).
     pub fn velocity(&self, t: f64) -> Vec2 {
+        if self.turn_rate == 0.0 {
+            // A straight target (the rotation below by 0 gives the same, at the cost of
+            // a `sin_cos` on every evaluation of the shooting's right-hand sides).
+            return Vec2::new(self.vx, self.vy);
+        }
         let (s, c) = (self.turn_rate * t).sin_cos();
         Vec2::new(c * self.vx - s * self.vy, s * self.vx + c * self.vy)
     }

@@ -88,8 +88,11 @@ fn controls_in(sc: &Scaled, z: &[f64], mode: Modes, sn: f64, cs: f64) -> (f64, f
     )
 }
 
-fn rhs(sc: &Scaled, tau: f64, z: &Aug, mode: Modes) -> Aug {
-    let (sn, cs) = z[2].sin_cos();
+/// `(sin θ, cos θ)` of a point's heading `θ = z[2]`: the right-hand sides take it
+/// from their caller, which computes it once per point ([`rk4_trig`], [`Point`]).
+type Trig = (f64, f64);
+
+fn rhs(sc: &Scaled, tau: f64, z: &Aug, mode: Modes, (sn, cs): Trig) -> Aug {
     let (v, w) = controls_in(sc, z, mode, sn, cs);
     let pt = sc.tgt(tau);
     let vt = sc.tgt_vel(tau);
@@ -126,7 +129,11 @@ pub fn hamiltonian(sc: &Scaled, tau: f64, z: &[f64]) -> f64 {
 /// where one of `v*`, `ω*` enters or leaves a bound (or, with a zero weight, where the
 /// bang-bang control flips), i.e. where the right-hand side loses smoothness.
 fn switches(sc: &Scaled, z: &[f64]) -> [f64; 4] {
-    let (sn, cs) = z[2].sin_cos();
+    switches_at(sc, z, z[2].sin_cos())
+}
+
+/// [`switches`] given the heading's [`Trig`].
+fn switches_at(sc: &Scaled, z: &[f64], (sn, cs): Trig) -> [f64; 4] {
     let dir = z[3] * cs + z[4] * sn;
     let [s0, s1] = if sc.c_v > 0.0 {
         let a = -dir / (2.0 * sc.c_v);
@@ -150,8 +157,7 @@ fn sign_changed(a: &[f64; 4], b: &[f64; 4]) -> bool {
 }
 
 /// The state–costate part of [`rhs`] (no accumulators).
-fn rhs6(sc: &Scaled, tau: f64, z: &[f64; 6], mode: Modes) -> [f64; 6] {
-    let (sn, cs) = z[2].sin_cos();
+fn rhs6(sc: &Scaled, tau: f64, z: &[f64; 6], mode: Modes, (sn, cs): Trig) -> [f64; 6] {
     let (v, w) = controls_in(sc, z, mode, sn, cs);
     let pt = sc.tgt(tau);
     [
@@ -173,8 +179,8 @@ fn rhs_jac(
     tau: f64,
     z: &[f64; 6],
     mode: Modes,
+    (sn, cs): Trig,
 ) -> ([f64; 6], [[f64; 6]; 6], [f64; 6]) {
-    let (sn, cs) = z[2].sin_cos();
     let (v, w) = controls_in(sc, z, mode, sn, cs);
     let mut dv = [0.0; 6];
     if sc.c_v > 0.0 {
@@ -238,9 +244,9 @@ type Var = [f64; 48];
 /// terminal time (every segment time is proportional to `T`, `τ = T·σ`),
 /// `Ṡ_T = f/T + f_z S_T + f_τ·τ/T`. RK4 on this system is the exact derivative of RK4
 /// on the trajectory (RK methods commute with differentiation for fixed steps).
-fn var_rhs(sc: &Scaled, tau: f64, y: &Var, inv_t: f64, mode: Modes) -> Var {
+fn var_rhs(sc: &Scaled, tau: f64, y: &Var, inv_t: f64, mode: Modes, trig: Trig) -> Var {
     let z = [y[0], y[1], y[2], y[3], y[4], y[5]];
-    let (f, j, ft) = rhs_jac(sc, tau, &z, mode);
+    let (f, j, ft) = rhs_jac(sc, tau, &z, mode, trig);
     let mut out = [0.0; 48];
     out[..6].copy_from_slice(&f);
     // `f_z S` over the pattern of `f_z` ([`rhs_jac`]): rows 0, 1 and 5 depend on
@@ -326,73 +332,138 @@ fn first_switch(
     (hi, s_hi)
 }
 
-/// One RK4 step of `dt` from `(tau, y)` that splits at every saturation switch met on
+/// A point of an integration with its heading's [`Trig`] and its switching values
+/// ([`switches`]): the next RK4 step starts from it with both known, so each is
+/// computed once per point (the same values, one `sin_cos` and one [`switches`] fewer
+/// per step than recomputing them at the start of each step).
+#[derive(Clone, Copy)]
+struct Point<const N: usize> {
+    y: [f64; N],
+    trig: Trig,
+    sw: [f64; 4],
+}
+
+impl<const N: usize> Point<N> {
+    fn new(sc: &Scaled, y: [f64; N]) -> Self {
+        let trig = y[2].sin_cos();
+        Self {
+            y,
+            trig,
+            sw: switches_at(sc, &y, trig),
+        }
+    }
+
+    fn is_finite(&self) -> bool {
+        self.y.iter().all(|x| x.is_finite())
+    }
+}
+
+/// [`rk4_step`] for a right-hand side that takes the heading's [`Trig`], with the
+/// start point's given (`trig0`): the same arithmetic, so the same result to the bit.
+fn rk4_trig<const N: usize>(
+    f: impl Fn(f64, &[f64; N], Trig) -> [f64; N],
+    t: f64,
+    y: &[f64; N],
+    dt: f64,
+    trig0: Trig,
+) -> [f64; N] {
+    let add = |a: &[f64; N], b: &[f64; N], h: f64| {
+        let mut r = *a;
+        for i in 0..N {
+            r[i] += h * b[i];
+        }
+        r
+    };
+    let k1 = f(t, y, trig0);
+    let y2 = add(y, &k1, 0.5 * dt);
+    let k2 = f(t + 0.5 * dt, &y2, y2[2].sin_cos());
+    let y3 = add(y, &k2, 0.5 * dt);
+    let k3 = f(t + 0.5 * dt, &y3, y3[2].sin_cos());
+    let y4 = add(y, &k3, dt);
+    let k4 = f(t + dt, &y4, y4[2].sin_cos());
+    let mut r = *y;
+    for i in 0..N {
+        r[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    }
+    r
+}
+
+/// One RK4 step of `dt` from `(tau, p)` that splits at every saturation switch met on
 /// the way (located by bisection on the step length), so that each RK4 sub-step sees
 /// a smooth right-hand side and keeps its fourth order (the sub-step ending on a
 /// switch evaluates its last stage on the far side: for the sensitivities that is an
 /// `O(h)` error local to the switch, harmless to Newton). Without the split a step across a switch is only
 /// first/second order and `H` visibly drifts. `y` starts with the state–costate (its
 /// first six components, integrated by [`rhs6`] for the bisection); `f` is the
-/// right-hand side of all of `y` in given modes.
+/// right-hand side of all of `y` in given modes. A non-finite step is returned as it
+/// is (its caller stops there).
 fn step_across_switches<const N: usize>(
     sc: &Scaled,
-    f: &impl Fn(f64, &[f64; N], Modes) -> [f64; N],
+    f: &impl Fn(f64, &[f64; N], Modes, Trig) -> [f64; N],
     tau: f64,
-    y: &[f64; N],
+    p: &Point<N>,
     dt: f64,
-) -> [f64; N] {
+) -> Point<N> {
     let head = |y: &[f64; N]| -> [f64; 6] { [y[0], y[1], y[2], y[3], y[4], y[5]] };
-    let f6 = |s: f64, v: &[f64; 6]| rhs6(sc, s, v, None);
+    let f6 = |s: f64, v: &[f64; 6]| rhs6(sc, s, v, None, v[2].sin_cos());
     let mut t = tau;
-    let mut cur = *y;
+    let mut cur = *p;
     let mut left = dt;
     // Clamped evaluation throughout (forced modes, [`Modes`], were tried: they make
     // the sensitivities exact across a switch but cost Hamiltonian accuracy there).
     let mode: Modes = None;
-    // Switching values of a point known to lie on the current side.
-    let mut s_ref = switches(sc, &head(y));
+    let g = |s: f64, v: &[f64; N], tr: Trig| f(s, v, mode, tr);
     // At most a few switches per step; the last attempt takes the rest regardless.
+    // (`cur.sw`: switching values of a point known to lie on the current side.)
     for _ in 0..6 {
-        let full = rk4_step(|s, v| f(s, v, mode), t, &cur, left);
-        if !full.iter().all(|x| x.is_finite()) {
+        let full_y = rk4_trig(g, t, &cur.y, left, cur.trig);
+        if !full_y.iter().all(|x| x.is_finite()) {
+            return Point {
+                y: full_y,
+                trig: (f64::NAN, f64::NAN),
+                sw: [f64::NAN; 4],
+            };
+        }
+        let full = Point::new(sc, full_y);
+        if !sign_changed(&cur.sw, &full.sw) {
             return full;
         }
-        let s_full = switches(sc, &head(&full));
-        if !sign_changed(&s_ref, &s_full) {
-            return full;
-        }
-        let z0 = head(&cur);
+        let z0 = head(&cur.y);
         let (hi, s_hi) = first_switch(
             |h| switches(sc, &rk4_step(f6, t, &z0, h)),
-            &s_ref,
-            &s_full,
+            &cur.sw,
+            &full.sw,
             left,
             1e-14 * dt.abs().max(1e-300),
         );
         if hi >= left {
             return full;
         }
-        cur = rk4_step(|s, v| f(s, v, mode), t, &cur, hi);
-        s_ref = s_hi;
+        let y = rk4_trig(g, t, &cur.y, hi, cur.trig);
+        cur = Point {
+            y,
+            trig: y[2].sin_cos(),
+            sw: s_hi,
+        };
         t += hi;
         left -= hi;
     }
-    rk4_step(|s, v| f(s, v, mode), t, &cur, left)
+    Point::new(sc, rk4_trig(g, t, &cur.y, left, cur.trig))
 }
 
 /// Integrates the state–costate alone over `[ta, tb]` with `steps` RK4 steps.
 fn integrate_z(sc: &Scaled, z: &[f64; 6], ta: f64, tb: f64, steps: usize) -> [f64; 6] {
-    let f = |s: f64, v: &[f64; 6], m: Modes| rhs6(sc, s, v, m);
+    let f = |s: f64, v: &[f64; 6], m: Modes, tr: Trig| rhs6(sc, s, v, m, tr);
     let steps = steps.max(1);
     let dt = (tb - ta) / steps as f64;
-    let mut y = *z;
+    let mut p = Point::new(sc, *z);
     for k in 0..steps {
-        y = step_across_switches(sc, &f, ta + k as f64 * dt, &y, dt);
-        if !y.iter().all(|x| x.is_finite()) {
+        p = step_across_switches(sc, &f, ta + k as f64 * dt, &p, dt);
+        if !p.is_finite() {
             return [f64::NAN; 6];
         }
     }
-    y
+    p.y
 }
 
 /// Integrates the state–costate with its sensitivities ([`Var`]) over
@@ -400,7 +471,7 @@ fn integrate_z(sc: &Scaled, z: &[f64; 6], ta: f64, tb: f64, steps: usize) -> [f6
 /// the identity, to `T` zero).
 fn integrate_var(sc: &Scaled, z: &[f64; 6], ta: f64, tb: f64, t: f64, steps: usize) -> Var {
     let inv_t = if t > 0.0 { 1.0 / t } else { 0.0 };
-    let f = |s: f64, v: &Var, m: Modes| var_rhs(sc, s, v, inv_t, m);
+    let f = |s: f64, v: &Var, m: Modes, tr: Trig| var_rhs(sc, s, v, inv_t, m, tr);
     let steps = steps.max(1);
     let dt = (tb - ta) / steps as f64;
     let mut y = [0.0; 48];
@@ -408,13 +479,14 @@ fn integrate_var(sc: &Scaled, z: &[f64; 6], ta: f64, tb: f64, t: f64, steps: usi
     for c in 0..6 {
         y[6 + 6 * c + c] = 1.0;
     }
+    let mut p = Point::new(sc, y);
     for k in 0..steps {
-        y = step_across_switches(sc, &f, ta + k as f64 * dt, &y, dt);
-        if !y.iter().all(|x| x.is_finite()) {
+        p = step_across_switches(sc, &f, ta + k as f64 * dt, &p, dt);
+        if !p.is_finite() {
             return [f64::NAN; 48];
         }
     }
-    y
+    p.y
 }
 
 /// Integrates one segment from `z` (state–costate) over `[ta, tb]` with `steps` RK4
@@ -429,24 +501,25 @@ pub fn integrate_segment(
     steps: usize,
     mut rec: Option<&mut Vec<(f64, Aug)>>,
 ) -> Aug {
-    let mut y: Aug = [z[0], z[1], z[2], z[3], z[4], z[5], acc[0], acc[1], acc[2]];
+    let y: Aug = [z[0], z[1], z[2], z[3], z[4], z[5], acc[0], acc[1], acc[2]];
     let steps = steps.max(1);
     let dt = (tb - ta) / steps as f64;
     if let Some(r) = rec.as_deref_mut() {
         r.push((ta, y));
     }
-    let f = |s: f64, v: &Aug, m: Modes| rhs(sc, s, v, m);
+    let f = |s: f64, v: &Aug, m: Modes, tr: Trig| rhs(sc, s, v, m, tr);
+    let mut p = Point::new(sc, y);
     for k in 0..steps {
         let tau = ta + k as f64 * dt;
-        y = step_across_switches(sc, &f, tau, &y, dt);
-        if !y.iter().all(|x| x.is_finite()) {
+        p = step_across_switches(sc, &f, tau, &p, dt);
+        if !p.is_finite() {
             return [f64::NAN; 9];
         }
         if let Some(r) = rec.as_deref_mut() {
-            r.push((ta + (k + 1) as f64 * dt, y));
+            r.push((ta + (k + 1) as f64 * dt, p.y));
         }
     }
-    y
+    p.y
 }
 
 /// Settings of the shooting solver.
