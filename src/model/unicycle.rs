@@ -44,6 +44,19 @@ pub fn rk4_step<const N: usize>(
     y: &[f64; N],
     dt: f64,
 ) -> [f64; N] {
+    let k1 = f(t, y);
+    rk4_step_from(f, t, y, dt, &k1)
+}
+
+/// [`rk4_step`] with its first stage `k1 = f(t, y)` given (a caller that evaluates it
+/// with what it already knows of `y`): the same arithmetic, so the same result.
+pub fn rk4_step_from<const N: usize>(
+    f: impl Fn(f64, &[f64; N]) -> [f64; N],
+    t: f64,
+    y: &[f64; N],
+    dt: f64,
+    k1: &[f64; N],
+) -> [f64; N] {
     let add = |a: &[f64; N], b: &[f64; N], h: f64| {
         let mut r = *a;
         for i in 0..N {
@@ -51,8 +64,7 @@ pub fn rk4_step<const N: usize>(
         }
         r
     };
-    let k1 = f(t, y);
-    let k2 = f(t + 0.5 * dt, &add(y, &k1, 0.5 * dt));
+    let k2 = f(t + 0.5 * dt, &add(y, k1, 0.5 * dt));
     let k3 = f(t + 0.5 * dt, &add(y, &k2, 0.5 * dt));
     let k4 = f(t + dt, &add(y, &k3, dt));
     let mut r = *y;

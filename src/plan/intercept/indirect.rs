@@ -28,7 +28,7 @@
 
 use super::band::{self, BandLu};
 use super::scaling::Scaled;
-use crate::model::unicycle::rk4_step;
+use crate::model::unicycle::{rk4_step, rk4_step_from};
 use crate::model::Vec2;
 
 /// Augmented state: x, y, θ, λx, λy, λθ, ∫∂H/∂τ, tracking cost, effort cost.
@@ -367,25 +367,8 @@ fn rk4_trig<const N: usize>(
     dt: f64,
     trig0: Trig,
 ) -> [f64; N] {
-    let add = |a: &[f64; N], b: &[f64; N], h: f64| {
-        let mut r = *a;
-        for i in 0..N {
-            r[i] += h * b[i];
-        }
-        r
-    };
     let k1 = f(t, y, trig0);
-    let y2 = add(y, &k1, 0.5 * dt);
-    let k2 = f(t + 0.5 * dt, &y2, y2[2].sin_cos());
-    let y3 = add(y, &k2, 0.5 * dt);
-    let k3 = f(t + 0.5 * dt, &y3, y3[2].sin_cos());
-    let y4 = add(y, &k3, dt);
-    let k4 = f(t + dt, &y4, y4[2].sin_cos());
-    let mut r = *y;
-    for i in 0..N {
-        r[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-    }
-    r
+    rk4_step_from(|s, v| f(s, v, v[2].sin_cos()), t, y, dt, &k1)
 }
 
 /// One RK4 step of `dt` from `(tau, p)` that splits at every saturation switch met on
