@@ -90,6 +90,9 @@ pub struct Stages {
     pub observations_dropped: u64,
     /// Link losses declared (timeout, liveliness).
     pub link_losses: u64,
+    /// The same by cause (`liveliness`: the vehicle's token went away; `timeout`: no
+    /// observation for the link timeout).
+    pub link_losses_by_cause: BTreeMap<String, u64>,
     /// Replans past their deadline.
     pub deadline_misses: u64,
 }
@@ -219,13 +222,28 @@ impl FleetReport {
             .map(|(k, v)| format!("{k} {v}"))
             .collect();
         rows.push(vec!["replan outcomes".into(), outcomes.join(", ")]);
-        rows.push(vec![
-            "observations dropped / link losses".into(),
-            format!(
-                "{} / {}",
-                self.stages.observations_dropped, self.stages.link_losses
-            ),
-        ]);
+        rows.push(vec!["observations dropped / link losses".into(), {
+            let causes: Vec<String> = self
+                .stages
+                .link_losses_by_cause
+                .iter()
+                .filter(|(_, n)| **n > 0)
+                .map(|(k, n)| format!("{k} {n}"))
+                .collect();
+            if causes.is_empty() {
+                format!(
+                    "{} / {}",
+                    self.stages.observations_dropped, self.stages.link_losses
+                )
+            } else {
+                format!(
+                    "{} / {} ({})",
+                    self.stages.observations_dropped,
+                    self.stages.link_losses,
+                    causes.join(", ")
+                )
+            }
+        }]);
         let modes: Vec<String> = self.modes.iter().map(|(k, v)| format!("{k} {v}")).collect();
         rows.push(vec!["plans by mode".into(), modes.join(", ")]);
         let mut table = crate::study::Table::new(
@@ -408,7 +426,13 @@ fn stages(before: &BTreeMap<String, f64>, after: &BTreeMap<String, f64>) -> Stag
         {
             out.observations_dropped += delta(k).max(0.0) as u64;
         } else if k.starts_with("pursuit_link_losses_total") {
-            out.link_losses += delta(k).max(0.0) as u64;
+            let n = delta(k).max(0.0) as u64;
+            out.link_losses += n;
+            if let Some(cause) = label(k, "cause") {
+                *out.link_losses_by_cause
+                    .entry(cause.to_string())
+                    .or_default() += n;
+            }
         } else if k.starts_with("pursuit_deadline_misses_total")
             && label(k, "source") == Some("replan")
         {
@@ -771,7 +795,9 @@ mod tests {
              pursuit_solves_total{planner=\"intercept\",source=\"request\",outcome=\"ok\"} 5\n\
              pursuit_observations_total{outcome=\"dropped\"} 4\n\
              pursuit_deadline_misses_total{source=\"replan\"} 3\n\
-             pursuit_deadline_misses_total{source=\"request\"} 9",
+             pursuit_deadline_misses_total{source=\"request\"} 9\n\
+             pursuit_link_losses_total{cause=\"timeout\"} 7\n\
+             pursuit_link_losses_total{cause=\"liveliness\"} 0",
         );
         let s = stages(&before, &after);
         let (n, mean) = s.stages["solve"];
@@ -783,6 +809,9 @@ mod tests {
         assert!(!s.starts.contains_key("cold"));
         assert_eq!(s.observations_dropped, 4);
         assert_eq!(s.deadline_misses, 3);
+        assert_eq!(s.link_losses, 7);
+        assert_eq!(s.link_losses_by_cause.get("timeout"), Some(&7));
+        assert_eq!(s.link_losses_by_cause.get("liveliness"), Some(&0));
         assert_eq!(percentile(&[1.0, 2.0, 3.0], 0.5), Some(2.0));
         assert_eq!(percentile(&[], 0.5), None);
     }
