@@ -394,26 +394,19 @@ fn label<'a>(key: &'a str, name: &str) -> Option<&'a str> {
 fn stages(before: &BTreeMap<String, f64>, after: &BTreeMap<String, f64>) -> Stages {
     let delta =
         |k: &str| after.get(k).copied().unwrap_or(0.0) - before.get(k).copied().unwrap_or(0.0);
+    // A histogram's `_count` key: its label `name` and (count, mean) over the window.
+    let histogram_mean = |k: &str, name: &str| -> Option<(String, (u64, f64))> {
+        let value = label(k, name)?;
+        let n = delta(k);
+        let sum = delta(&k.replace("_count", "_sum"));
+        (n > 0.0).then(|| (value.to_string(), (n as u64, sum / n)))
+    };
     let mut out = Stages::default();
     for k in after.keys() {
         if k.starts_with("pursuit_replan_stage_seconds_count") {
-            let Some(stage) = label(k, "stage") else {
-                continue;
-            };
-            let n = delta(k);
-            let sum = delta(&k.replace("_count", "_sum"));
-            if n > 0.0 {
-                out.stages.insert(stage.to_string(), (n as u64, sum / n));
-            }
+            out.stages.extend(histogram_mean(k, "stage"));
         } else if k.starts_with("pursuit_replan_solve_seconds_count") {
-            let Some(start) = label(k, "start") else {
-                continue;
-            };
-            let n = delta(k);
-            let sum = delta(&k.replace("_count", "_sum"));
-            if n > 0.0 {
-                out.starts.insert(start.to_string(), (n as u64, sum / n));
-            }
+            out.starts.extend(histogram_mean(k, "start"));
         } else if k.starts_with("pursuit_solves_total") && label(k, "source") == Some("replan") {
             if let Some(o) = label(k, "outcome") {
                 let n = delta(k);
