@@ -222,28 +222,25 @@ impl FleetReport {
             .map(|(k, v)| format!("{k} {v}"))
             .collect();
         rows.push(vec!["replan outcomes".into(), outcomes.join(", ")]);
-        rows.push(vec!["observations dropped / link losses".into(), {
-            let causes: Vec<String> = self
-                .stages
-                .link_losses_by_cause
-                .iter()
-                .filter(|(_, n)| **n > 0)
-                .map(|(k, n)| format!("{k} {n}"))
-                .collect();
-            if causes.is_empty() {
-                format!(
-                    "{} / {}",
-                    self.stages.observations_dropped, self.stages.link_losses
-                )
-            } else {
-                format!(
-                    "{} / {} ({})",
-                    self.stages.observations_dropped,
-                    self.stages.link_losses,
-                    causes.join(", ")
-                )
-            }
-        }]);
+        let causes: Vec<String> = self
+            .stages
+            .link_losses_by_cause
+            .iter()
+            .filter(|(_, n)| **n > 0)
+            .map(|(k, n)| format!("{k} {n}"))
+            .collect();
+        let causes = if causes.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", causes.join(", "))
+        };
+        rows.push(vec![
+            "observations dropped / link losses".into(),
+            format!(
+                "{} / {}{causes}",
+                self.stages.observations_dropped, self.stages.link_losses
+            ),
+        ]);
         let modes: Vec<String> = self.modes.iter().map(|(k, v)| format!("{k} {v}")).collect();
         rows.push(vec!["plans by mode".into(), modes.join(", ")]);
         let mut table = crate::study::Table::new(
