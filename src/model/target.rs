@@ -99,6 +99,26 @@ impl TargetMotion {
         Vec2::new(c * self.vx - s * self.vy, s * self.vx + c * self.vy)
     }
 
+    /// [`position`](Self::position) and [`velocity`](Self::velocity) at time `t` (s)
+    /// together, with one `sin_cos` of the turn angle for both (the same values, to
+    /// the bit, as the two calls).
+    pub fn position_velocity(&self, t: f64) -> (Vec2, Vec2) {
+        let w = self.turn_rate;
+        if w.abs() < TURN_EPS {
+            return (self.position(t), self.velocity(t));
+        }
+        let (s, c) = (w * t).sin_cos();
+        let a = s / w;
+        let b = (1.0 - c) / w;
+        (
+            Vec2::new(
+                self.x + a * self.vx - b * self.vy,
+                self.y + b * self.vx + a * self.vy,
+            ),
+            Vec2::new(c * self.vx - s * self.vy, s * self.vx + c * self.vy),
+        )
+    }
+
     /// Acceleration at time `t` (s): `turn_rate × velocity`.
     pub fn acceleration(&self, t: f64) -> Vec2 {
         let v = self.velocity(t);
@@ -141,6 +161,26 @@ mod tests {
         }
         assert!((p - m.position(3.0)).norm() < 1e-6);
         assert!((m.velocity(2.0).norm() - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn position_velocity_is_both_calls_to_the_bit() {
+        for turn_rate in [0.0, 1e-12, -0.4, 2.5] {
+            let m = TargetMotion {
+                x: 1.0,
+                y: -2.0,
+                vx: 0.3,
+                vy: 0.4,
+                turn_rate,
+            };
+            for t in [0.0, 0.37, 5.0, 123.4] {
+                let (p, v) = m.position_velocity(t);
+                let (p1, v1) = (m.position(t), m.velocity(t));
+                for (a, b) in [(p.x, p1.x), (p.y, p1.y), (v.x, v1.x), (v.y, v1.y)] {
+                    assert_eq!(a.to_bits(), b.to_bits(), "turn rate {turn_rate}, t {t}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -242,6 +242,60 @@ pub fn refine_guess(res: &DirectResult, factor: usize) -> Guess {
     }
 }
 
+/// The solution `res` resampled on `n` equal intervals over `t` (scaled; `res.t`
+/// clamped into new time bounds): each interval holds the time average of `res`'s
+/// controls over the same fraction of the horizon (admissible, the control box is
+/// convex), its states are the exact arcs of those controls from `res`'s initial
+/// state, and the node costates are `res`'s interpolated linearly in time: a warm
+/// start of a finer transcription from a coarser one's solution.
+pub fn resample(res: &DirectResult, n: usize, t: f64) -> (Guess, Vec<[f64; 3]>) {
+    let n = n.max(1);
+    let nc = res.controls.len().max(1);
+    let h = t / n as f64;
+    let mut states = Vec::with_capacity(n + 1);
+    let mut controls = Vec::with_capacity(n);
+    let mut x = res.states[0];
+    states.push(x);
+    for j in 0..n {
+        // The fraction [a, b] of the horizon, in coarse intervals.
+        let (a, b) = (
+            j as f64 * nc as f64 / n as f64,
+            (j + 1) as f64 * nc as f64 / n as f64,
+        );
+        let mut avg = [0.0; 2];
+        let mut k = a.floor() as usize;
+        while k < nc && (k as f64) < b {
+            let overlap = (b.min(k as f64 + 1.0) - a.max(k as f64)).max(0.0);
+            let c = res.controls[k];
+            avg[0] += overlap * c[0];
+            avg[1] += overlap * c[1];
+            k += 1;
+        }
+        let span = b - a;
+        let u = [avg[0] / span, avg[1] / span];
+        controls.push(u);
+        x = arc(&x, u[0], u[1], h).next;
+        states.push(x);
+    }
+    let costates = (0..=n)
+        .map(|j| {
+            let s = j as f64 * nc as f64 / n as f64;
+            let k = (s.floor() as usize).min(nc - 1);
+            let al = (s - k as f64).clamp(0.0, 1.0);
+            let (c0, c1) = (res.costates[k], res.costates[(k + 1).min(nc)]);
+            [0, 1, 2].map(|i| c0[i] * (1.0 - al) + c1[i] * al)
+        })
+        .collect();
+    (
+        Guess {
+            states,
+            controls,
+            t,
+        },
+        costates,
+    )
+}
+
 /// The transcribed cost of a guess (scaled), ignoring its constraint violation.
 pub fn guess_cost(sc: &Scaled, g: &Guess) -> f64 {
     let n = g.controls.len();
@@ -1128,6 +1182,80 @@ mod tests {
         };
         let ok = solve(&sc, &g, tb, &normal, None);
         assert!(ok.converged && ok.cost < r.cost);
+    }
+
+    #[test]
+    fn resampled_coarse_solution_starts_a_finer_mesh_near_its_optimum() {
+        use crate::model::TargetMotion;
+        use crate::plan::Weights;
+        let tg = TargetMotion {
+            x: 2.0,
+            y: 2.5,
+            vx: 0.3,
+            vy: -0.2,
+            turn_rate: 0.3,
+        };
+        let w = Weights {
+            wt: 1.0,
+            wd: 0.5,
+            wv: 0.3,
+            wb: 0.0,
+        };
+        let sc = Scaled::new(Vec2::zeros(), 0.0, 1.0, 1.5, &tg, &w, 3.0);
+        let tb = TimeBounds {
+            lo: 0.5,
+            hi: 20.0,
+            fixed: None,
+        };
+        let set = DirectSettings {
+            max_iterations: 80,
+            tolerance: 1e-8,
+            initial_radius: None,
+            cancel: Default::default(),
+        };
+        let coarse = solve(
+            &sc,
+            &turn_then_run_guess(&sc, 12, 3.0, false),
+            tb,
+            &set,
+            None,
+        );
+        assert!(coarse.converged);
+        // An integer ratio: the coarse arcs split, the same trajectory (up to the
+        // converged transcription's defects, which the exact arcs do not carry).
+        let (g, lam) = resample(&coarse, 24, coarse.t);
+        assert_eq!((g.controls.len(), g.states.len(), lam.len()), (24, 25, 25));
+        for k in 0..=12 {
+            let (x, l) = (g.states[2 * k], lam[2 * k]);
+            let (xc, lc) = (coarse.states[k], coarse.costates[k]);
+            assert!((0..3).all(|i| (x[i] - xc[i]).abs() < 1e-6 && (l[i] - lc[i]).abs() < 1e-12));
+        }
+        // 12 → 40: admissible averaged controls, a start the SQP finishes from in
+        // fewer iterations than from the guess, at the same optimum.
+        let (g, lam) = resample(&coarse, 40, coarse.t);
+        for c in &g.controls {
+            assert!((0.0..=1.0).contains(&c[0]) && c[1].abs() <= sc.w_max);
+        }
+        let end = g.states[40];
+        let tgt = sc.tgt(coarse.t);
+        assert!((end[0] - tgt.x).hypot(end[1] - tgt.y) < 0.05);
+        let from_coarse = solve(&sc, &g, tb, &set, Some(&lam));
+        let from_guess = solve(
+            &sc,
+            &turn_then_run_guess(&sc, 40, 3.0, false),
+            tb,
+            &set,
+            None,
+        );
+        assert!(from_coarse.converged && from_guess.converged);
+        assert!(
+            from_coarse.iterations < from_guess.iterations,
+            "{} vs {} iterations",
+            from_coarse.iterations,
+            from_guess.iterations
+        );
+        assert!((from_coarse.cost - from_guess.cost).abs() < 1e-6 * from_guess.cost);
+        assert!((from_coarse.t - from_guess.t).abs() < 1e-5 * from_guess.t);
     }
 
     #[test]

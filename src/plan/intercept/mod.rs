@@ -21,7 +21,9 @@
 //!    earliest such time and at the time minimising the guess's own cost); the best
 //!    feasible result wins. It runs first on a coarse mesh (`min(nodes, 12)`
 //!    intervals), whose solution only seeds the polish; the full `nodes` mesh (and its
-//!    refinement) runs only when that polish is not accepted (`solver.direct.coarse`).
+//!    refinement) runs only when that polish is not accepted (`solver.direct.coarse`),
+//!    each of its starts from the coarse result of the same guess resampled onto it
+//!    ([`direct::resample`]; the guess itself when the coarse level did not run it).
 //!    On each mesh the starts get a first pass of 30 SQP iterations; when one is cut
 //!    there, the cheapest near-feasible iterate is polished at once and kept when its
 //!    extremal costs no more than it, otherwise the starts resume
@@ -816,12 +818,14 @@ fn solve_inner(
     let mut iterations_before = 0;
     let mut accepted_level = None;
     let mut seed_tried = false;
+    let mut coarse_runs = Vec::new();
     if coarse_n < n && set.polish && w.wv > 0.0 && set.max_shooting_iterations > 0 {
-        let l = cold_level(&cc, coarse_n, true);
+        let mut l = cold_level(&cc, coarse_n, true, &[]);
         seed_tried = true;
         if l.polished.is_some() {
             accepted_level = Some(l);
         } else {
+            coarse_runs = std::mem::take(&mut l.runs);
             iterations_before = l.iterations;
             coarse_json = json!({
                 "nodes": coarse_n, "iterations": l.iterations, "accepted": false,
@@ -842,7 +846,8 @@ fn solve_inner(
         seed_json,
         warm_segments,
         first_pass,
-    } = accepted_level.unwrap_or_else(|| cold_level(&cc, n, !seed_tried));
+        ..
+    } = accepted_level.unwrap_or_else(|| cold_level(&cc, n, !seed_tried, &coarse_runs));
     let iterations_direct = iterations_before + iterations;
     let feas_tol = 1e-6_f64.max(set.tolerance * 10.0);
     if best.is_none() && polished.is_some() {
@@ -1057,6 +1062,9 @@ struct Level {
     /// The SQP's first pass (`null` when every start converged within it or no
     /// start was truncated): its iteration cap and whether its polish was accepted.
     first_pass: Value,
+    /// Every start's direct result (converged or not) with its guess' label: the
+    /// next, finer level starts from them ([`direct::resample`]).
+    runs: Vec<(direct::DirectResult, &'static str)>,
 }
 
 /// A mesh level's turn-then-run starts: the guesses on `n` intervals (each turning
@@ -1199,7 +1207,15 @@ fn seed_candidates(c: &ColdCtx<'_>, n: usize) -> Candidates {
 /// cheapest first, the other turning direction only when competitive), the direct
 /// SQP from them, then the polish of the best feasible result. Not polished when no
 /// start is feasible or the free `T` with `wt = 0` ends on its cap (unbounded).
-fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
+/// `prior`: a coarser level's runs ([`Level::runs`]); a start whose guess is among
+/// them begins from that result resampled onto this mesh, with its costates as the
+/// first multipliers.
+fn cold_level(
+    c: &ColdCtx<'_>,
+    n: usize,
+    try_seed: bool,
+    prior: &[(direct::DirectResult, &'static str)],
+) -> Level {
     let ColdCtx { problem, sc, w, .. } = *c;
     let dset = &c.dset;
     let set = problem.settings;
@@ -1252,6 +1268,7 @@ fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
                 seed_json: json!({"accepted": true, "tried": tried}),
                 warm_segments: Some(warm_segments),
                 first_pass: Value::Null,
+                runs: Vec::new(),
             };
         }
         seed_json = json!({"accepted": false, "tried": tried});
@@ -1289,7 +1306,17 @@ fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
             Some((cost, way)) => way != *lw && *gcost < OTHER_WAY_RATIO * cost,
         };
         if run && !c.budget.cancelled() {
-            runs.push((direct::solve(&sc, g, tb, &dset_first, None), label));
+            // A coarser level's result from the same guess, resampled on this mesh,
+            // starts closer than the guess itself.
+            let r = match prior.iter().find(|(_, l)| l == label) {
+                Some((pr, _)) => {
+                    let t = tb.fixed.unwrap_or(pr.t.clamp(tb.lo, tb.hi));
+                    let (g, lam) = direct::resample(pr, n, t);
+                    direct::solve(&sc, &g, tb, &dset_first, Some(&lam))
+                }
+                None => direct::solve(&sc, g, tb, &dset_first, None),
+            };
+            runs.push((r, label));
             run_ways.push(*lw);
         } else {
             skipped.push(json!({"guess": label, "guess_cost": gcost * sc.j0}));
@@ -1328,6 +1355,7 @@ fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
                         seed_json,
                         warm_segments: None,
                         first_pass: json!({"iterations": first_cap, "accepted": true}),
+                        runs: Vec::new(),
                     };
                 }
                 // A coarse level's direct solution only seeds its polish: when the
@@ -1348,6 +1376,7 @@ fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
                         seed_json,
                         warm_segments: None,
                         first_pass: first_pass_json,
+                        runs,
                     };
                 }
             }
@@ -1383,6 +1412,7 @@ fn cold_level(c: &ColdCtx<'_>, n: usize, try_seed: bool) -> Level {
         seed_json,
         warm_segments: None,
         first_pass: first_pass_json,
+        runs,
     };
     let Some((best, _)) = &level.best else {
         return level;

@@ -86,6 +86,13 @@ impl Scaled {
         self.target.velocity(tau)
     }
 
+    /// Scaled target position and velocity at scaled time `tau` (one `sin_cos` for a
+    /// turning target; the values of [`tgt`](Self::tgt) and
+    /// [`tgt_vel`](Self::tgt_vel)).
+    pub fn tgt_pos_vel(&self, tau: f64) -> (Vec2, Vec2) {
+        self.target.position_velocity(tau)
+    }
+
     /// Physical position of a scaled point (m).
     pub fn to_world(self, p: Vec2) -> Vec2 {
         self.origin + p * self.l0
