@@ -432,18 +432,18 @@ fn step_across_switches<const N: usize>(
     Point::new(sc, rk4_trig(g, t, &cur.y, left, cur.trig))
 }
 
-/// [`rk4_trig`] of two independent points at once (each with its own time, step and
+/// [`rk4_trig`] of `K` independent points at once (each with its own time, step and
 /// start [`Trig`]): the same arithmetic for each, so the same results to the bit, with
-/// the two stage chains interleaved. One point's chain is a run of dependent
+/// their stage chains interleaved. One point's chain is a run of dependent
 /// `sin_cos` → control law → right-hand side evaluations whose latency, not their
-/// arithmetic, bounds it; the other's, independent, fills that latency.
-fn rk4_trig_pair<const N: usize>(
+/// arithmetic, bounds it; the others', independent, fill that latency.
+fn rk4_trig_lanes<const N: usize, const K: usize>(
     f: impl Fn(f64, &[f64; N], Trig) -> [f64; N],
-    t: [f64; 2],
-    y: [&[f64; N]; 2],
-    dt: [f64; 2],
-    trig0: [Trig; 2],
-) -> [[f64; N]; 2] {
+    t: [f64; K],
+    y: [&[f64; N]; K],
+    dt: [f64; K],
+    trig0: [Trig; K],
+) -> [[f64; N]; K] {
     let add = |a: &[f64; N], b: &[f64; N], h: f64| {
         let mut r = *a;
         for i in 0..N {
@@ -452,85 +452,73 @@ fn rk4_trig_pair<const N: usize>(
         r
     };
     let ev = |t: f64, v: &[f64; N]| f(t, v, v[2].sin_cos());
-    let k1 = [f(t[0], y[0], trig0[0]), f(t[1], y[1], trig0[1])];
-    let y2 = [
-        add(y[0], &k1[0], 0.5 * dt[0]),
-        add(y[1], &k1[1], 0.5 * dt[1]),
-    ];
-    let k2 = [
-        ev(t[0] + 0.5 * dt[0], &y2[0]),
-        ev(t[1] + 0.5 * dt[1], &y2[1]),
-    ];
-    let y3 = [
-        add(y[0], &k2[0], 0.5 * dt[0]),
-        add(y[1], &k2[1], 0.5 * dt[1]),
-    ];
-    let k3 = [
-        ev(t[0] + 0.5 * dt[0], &y3[0]),
-        ev(t[1] + 0.5 * dt[1], &y3[1]),
-    ];
-    let y4 = [add(y[0], &k3[0], dt[0]), add(y[1], &k3[1], dt[1])];
-    let k4 = [ev(t[0] + dt[0], &y4[0]), ev(t[1] + dt[1], &y4[1])];
-    let mut r = [*y[0], *y[1]];
-    for (s, r) in r.iter_mut().enumerate() {
+    let k1: [[f64; N]; K] = std::array::from_fn(|s| f(t[s], y[s], trig0[s]));
+    let y2: [[f64; N]; K] = std::array::from_fn(|s| add(y[s], &k1[s], 0.5 * dt[s]));
+    let k2: [[f64; N]; K] = std::array::from_fn(|s| ev(t[s] + 0.5 * dt[s], &y2[s]));
+    let y3: [[f64; N]; K] = std::array::from_fn(|s| add(y[s], &k2[s], 0.5 * dt[s]));
+    let k3: [[f64; N]; K] = std::array::from_fn(|s| ev(t[s] + 0.5 * dt[s], &y3[s]));
+    let y4: [[f64; N]; K] = std::array::from_fn(|s| add(y[s], &k3[s], dt[s]));
+    let k4: [[f64; N]; K] = std::array::from_fn(|s| ev(t[s] + dt[s], &y4[s]));
+    std::array::from_fn(|s| {
+        let mut r = *y[s];
         for i in 0..N {
             r[i] += dt[s] / 6.0 * (k1[s][i] + 2.0 * k2[s][i] + 2.0 * k3[s][i] + k4[s][i]);
         }
-    }
-    r
+        r
+    })
 }
 
-/// Two independent integrations of `steps` RK4 steps each ([`step_across_switches`]
-/// with the right-hand side `f`), segment `s` from `y0[s]` at `ta[s]` with steps of
-/// `dt[s]`, advanced in lockstep ([`rk4_trig_pair`]); a step that meets a switch is
-/// taken again alone. The same results, to the bit, as two runs of the single loop
-/// (`None` for a segment whose integration left the finite numbers).
-fn integrate_pair<const N: usize>(
+/// `K` independent integrations of `steps` RK4 steps each ([`step_across_switches`]
+/// with the right-hand side `f`), lane `s` from `y0[s]` at `ta[s]` with steps of
+/// `dt[s]`, advanced in lockstep ([`rk4_trig_lanes`]); a step that meets a switch is
+/// taken again alone. The same results, to the bit, as `K` runs of the single loop
+/// (`None` for a lane whose integration left the finite numbers).
+fn integrate_lanes<const N: usize, const K: usize>(
     sc: &Scaled,
     f: &impl Fn(f64, &[f64; N], Modes, Trig) -> [f64; N],
-    y0: [[f64; N]; 2],
-    ta: [f64; 2],
-    dt: [f64; 2],
+    y0: [[f64; N]; K],
+    ta: [f64; K],
+    dt: [f64; K],
     steps: usize,
-) -> [Option<[f64; N]>; 2] {
+) -> [Option<[f64; N]>; K] {
     let g = |s: f64, v: &[f64; N], tr: Trig| f(s, v, None, tr);
     let mut p = y0.map(|y| Point::new(sc, y));
     for k in 0..steps {
-        let t = [ta[0] + k as f64 * dt[0], ta[1] + k as f64 * dt[1]];
-        let full = rk4_trig_pair(g, t, [&p[0].y, &p[1].y], dt, [p[0].trig, p[1].trig]);
-        let mut next = [p[0], p[1]];
-        for s in 0..2 {
+        let t: [f64; K] = std::array::from_fn(|s| ta[s] + k as f64 * dt[s]);
+        let full = rk4_trig_lanes(
+            g,
+            t,
+            std::array::from_fn(|s| &p[s].y),
+            dt,
+            std::array::from_fn(|s| p[s].trig),
+        );
+        for s in 0..K {
             // The first attempt of `step_across_switches`, shared; its other cases
             // (a switch met, a non-finite step) go through it alone.
             let fine = full[s]
                 .iter()
                 .all(|x| x.is_finite())
                 .then(|| Point::new(sc, full[s]));
-            next[s] = match fine {
+            p[s] = match fine {
                 Some(q) if !sign_changed(&p[s].sw, &q.sw) => q,
                 _ => step_across_switches(sc, f, t[s], &p[s], dt[s]),
             };
         }
-        p = next;
-        if !p[0].is_finite() || !p[1].is_finite() {
-            // Finish the finite one alone.
-            let mut out = [None, None];
-            for s in 0..2 {
-                if p[s].is_finite() {
-                    let mut q = p[s];
-                    for k2 in k + 1..steps {
-                        q = step_across_switches(sc, f, ta[s] + k2 as f64 * dt[s], &q, dt[s]);
-                        if !q.is_finite() {
-                            break;
-                        }
+        if p.iter().any(|q| !q.is_finite()) {
+            // Finish the finite ones alone.
+            return std::array::from_fn(|s| {
+                let mut q = p[s];
+                for k2 in k + 1..steps {
+                    if !q.is_finite() {
+                        break;
                     }
-                    out[s] = q.is_finite().then_some(q.y);
+                    q = step_across_switches(sc, f, ta[s] + k2 as f64 * dt[s], &q, dt[s]);
                 }
-            }
-            return out;
+                q.is_finite().then_some(q.y)
+            });
         }
     }
-    [Some(p[0].y), Some(p[1].y)]
+    p.map(|q| Some(q.y))
 }
 
 /// Integrates the state–costate alone over `[ta, tb]` with `steps` RK4 steps.
@@ -571,35 +559,47 @@ fn integrate_var(sc: &Scaled, z: &[f64; 6], ta: f64, tb: f64, t: f64, steps: usi
     p.y
 }
 
-/// [`integrate_z`] of two segments, `[ta[s], tb[s]]` from `z[s]`, at once
-/// ([`integrate_pair`]): the same results to the bit.
-fn integrate_z_pair(
-    sc: &Scaled,
-    z: [[f64; 6]; 2],
-    ta: [f64; 2],
-    tb: [f64; 2],
-    steps: usize,
-) -> [[f64; 6]; 2] {
-    let f = |s: f64, v: &[f64; 6], m: Modes, tr: Trig| rhs6(sc, s, v, m, tr);
-    let steps = steps.max(1);
-    let dt = [0, 1].map(|s| (tb[s] - ta[s]) / steps as f64);
-    integrate_pair(sc, &f, z, ta, dt, steps).map(|y| y.unwrap_or([f64::NAN; 6]))
+/// Segments integrated at once by [`Ms::seg_ends`] and [`Ms::seg_vars`].
+const LANES: usize = 4;
+
+/// The spans `[j·h, (j+1)·h]` of segments `j .. j + K` (the bounds [`Ms::seg_end`]
+/// computes).
+fn lane_spans<const K: usize>(j: usize, h: f64) -> ([f64; K], [f64; K]) {
+    (
+        std::array::from_fn(|s| (j + s) as f64 * h),
+        std::array::from_fn(|s| (j + s + 1) as f64 * h),
+    )
 }
 
-/// [`integrate_var`] of two segments, `[ta[s], tb[s]]` from `z[s]`, at once
-/// ([`integrate_pair`]): the same results to the bit.
-fn integrate_var_pair(
+/// [`integrate_z`] of `K` segments, `[ta[s], tb[s]]` from `z[s]`, at once
+/// ([`integrate_lanes`]): the same results to the bit.
+fn integrate_z_lanes<const K: usize>(
     sc: &Scaled,
-    z: [[f64; 6]; 2],
-    ta: [f64; 2],
-    tb: [f64; 2],
+    z: [[f64; 6]; K],
+    ta: [f64; K],
+    tb: [f64; K],
+    steps: usize,
+) -> [[f64; 6]; K] {
+    let f = |s: f64, v: &[f64; 6], m: Modes, tr: Trig| rhs6(sc, s, v, m, tr);
+    let steps = steps.max(1);
+    let dt = std::array::from_fn(|s| (tb[s] - ta[s]) / steps as f64);
+    integrate_lanes(sc, &f, z, ta, dt, steps).map(|y| y.unwrap_or([f64::NAN; 6]))
+}
+
+/// [`integrate_var`] of `K` segments, `[ta[s], tb[s]]` from `z[s]`, at once
+/// ([`integrate_lanes`]): the same results to the bit.
+fn integrate_var_lanes<const K: usize>(
+    sc: &Scaled,
+    z: [[f64; 6]; K],
+    ta: [f64; K],
+    tb: [f64; K],
     t: f64,
     steps: usize,
-) -> [Var; 2] {
+) -> [Var; K] {
     let inv_t = if t > 0.0 { 1.0 / t } else { 0.0 };
     let f = |s: f64, v: &Var, m: Modes, tr: Trig| var_rhs(sc, s, v, inv_t, m, tr);
     let steps = steps.max(1);
-    let dt = [0, 1].map(|s| (tb[s] - ta[s]) / steps as f64);
+    let dt = std::array::from_fn(|s| (tb[s] - ta[s]) / steps as f64);
     let y0 = z.map(|z| {
         let mut y = [0.0; 48];
         y[..6].copy_from_slice(&z);
@@ -608,7 +608,7 @@ fn integrate_var_pair(
         }
         y
     });
-    integrate_pair(sc, &f, y0, ta, dt, steps).map(|y| y.unwrap_or([f64::NAN; 48]))
+    integrate_lanes(sc, &f, y0, ta, dt, steps).map(|y| y.unwrap_or([f64::NAN; 48]))
 }
 
 /// Integrates one segment from `z` (state–costate) over `[ta, tb]` with `steps` RK4
@@ -744,6 +744,93 @@ impl Ms<'_> {
         integrate_z(self.sc, z, j as f64 * h, (j + 1) as f64 * h, self.sps)
     }
 
+    /// Every segment's end point (state–costate), [`LANES`] segments at a time
+    /// ([`integrate_z_lanes`]), then two, then one: the values of [`Self::seg_end`].
+    fn seg_ends(&self, q: &[f64], t: f64) -> Vec<[f64; 6]> {
+        let h = t / self.m as f64;
+        let mut out = Vec::with_capacity(self.m);
+        let mut j = 0;
+        while j < self.m {
+            let left = self.m - j;
+            if left >= LANES {
+                let (ta, tb) = lane_spans::<LANES>(j, h);
+                out.extend(integrate_z_lanes(
+                    self.sc,
+                    self.lane_nodes(q, j),
+                    ta,
+                    tb,
+                    self.sps,
+                ));
+                j += LANES;
+            } else if left >= 2 {
+                let (ta, tb) = lane_spans::<2>(j, h);
+                out.extend(integrate_z_lanes(
+                    self.sc,
+                    self.lane_nodes(q, j),
+                    ta,
+                    tb,
+                    self.sps,
+                ));
+                j += 2;
+            } else {
+                out.push(self.seg_end(&self.node(q, j), j, t));
+                j += 1;
+            }
+        }
+        out
+    }
+
+    /// Every segment's [`integrate_var`] integration, [`LANES`] segments at a time
+    /// ([`integrate_var_lanes`]), then two, then one.
+    fn seg_vars(&self, q: &[f64], t: f64) -> Vec<Var> {
+        let h = t / self.m as f64;
+        let mut out = Vec::with_capacity(self.m);
+        let mut j = 0;
+        while j < self.m {
+            let left = self.m - j;
+            if left >= LANES {
+                let (ta, tb) = lane_spans::<LANES>(j, h);
+                out.extend(integrate_var_lanes(
+                    self.sc,
+                    self.lane_nodes(q, j),
+                    ta,
+                    tb,
+                    t,
+                    self.sps,
+                ));
+                j += LANES;
+            } else if left >= 2 {
+                let (ta, tb) = lane_spans::<2>(j, h);
+                out.extend(integrate_var_lanes(
+                    self.sc,
+                    self.lane_nodes(q, j),
+                    ta,
+                    tb,
+                    t,
+                    self.sps,
+                ));
+                j += 2;
+            } else {
+                let z = self.node(q, j);
+                out.push(integrate_var(
+                    self.sc,
+                    &z,
+                    j as f64 * h,
+                    (j + 1) as f64 * h,
+                    t,
+                    self.sps,
+                ));
+                j += 1;
+            }
+        }
+        out
+    }
+
+    /// The start points of segments `j .. j + K`.
+    fn lane_nodes<const K: usize>(&self, q: &[f64], j: usize) -> [[f64; 6]; K] {
+        std::array::from_fn(|s| self.node(q, j + s))
+    }
+
     /// Residual rows of segment `j` given its end point (state–costate).
     fn seg_rows(&self, q: &[f64], j: usize, end: &[f64; 6], t: f64, out: &mut [f64]) {
         if j + 1 < self.m {
@@ -774,27 +861,9 @@ impl Ms<'_> {
     fn residual(&self, q: &[f64]) -> Vec<f64> {
         let t = self.t_of(q);
         let mut r = vec![0.0; self.nu()];
-        let h = t / self.m as f64;
-        // Segments two at a time ([`integrate_z_pair`]), the odd last one alone.
-        for j in (0..self.m).step_by(2) {
-            if j + 1 < self.m {
-                let ends = integrate_z_pair(
-                    self.sc,
-                    [self.node(q, j), self.node(q, j + 1)],
-                    [j as f64 * h, (j + 1) as f64 * h],
-                    [(j + 1) as f64 * h, (j + 2) as f64 * h],
-                    self.sps,
-                );
-                for (s, end) in ends.iter().enumerate() {
-                    let rows = self.rows_of(j + s);
-                    self.seg_rows(q, j + s, end, t, &mut r[rows]);
-                }
-            } else {
-                let z = self.node(q, j);
-                let end = self.seg_end(&z, j, t);
-                let rows = self.rows_of(j);
-                self.seg_rows(q, j, &end, t, &mut r[rows]);
-            }
+        for (j, end) in self.seg_ends(q, t).iter().enumerate() {
+            let rows = self.rows_of(j);
+            self.seg_rows(q, j, end, t, &mut r[rows]);
         }
         if !r.iter().all(|x| x.is_finite()) {
             r.iter_mut().for_each(|x| *x = 1e6);
@@ -852,32 +921,8 @@ impl Ms<'_> {
         let nu = self.nu();
         let t = self.t_of(q);
         let free_t = self.fixed_t.is_none();
-        let h = t / self.m as f64;
         let cs = self.cs;
-        // Segments two at a time ([`integrate_var_pair`]), the odd last one alone.
-        let mut ys: Vec<Var> = Vec::with_capacity(self.m);
-        for j in (0..self.m).step_by(2) {
-            if j + 1 < self.m {
-                ys.extend(integrate_var_pair(
-                    self.sc,
-                    [self.node(q, j), self.node(q, j + 1)],
-                    [j as f64 * h, (j + 1) as f64 * h],
-                    [(j + 1) as f64 * h, (j + 2) as f64 * h],
-                    t,
-                    self.sps,
-                ));
-            } else {
-                let z = self.node(q, j);
-                ys.push(integrate_var(
-                    self.sc,
-                    &z,
-                    j as f64 * h,
-                    (j + 1) as f64 * h,
-                    t,
-                    self.sps,
-                ));
-            }
-        }
+        let ys = self.seg_vars(q, t);
         for (j, y) in ys.iter().enumerate() {
             let end = [y[0], y[1], y[2], y[3], y[4], y[5]];
             let rows = self.rows_of(j);
@@ -1414,8 +1459,8 @@ mod tests {
         let (ta, tb) = ([0.0, 0.7], [0.7, 1.4]);
         let mut switched = 0;
         for steps in [7, 40, 300] {
-            let pair = integrate_z_pair(&sc, [za, zb], ta, tb, steps);
-            let var = integrate_var_pair(&sc, [za, zb], ta, tb, 1.4, steps);
+            let pair = integrate_z_lanes(&sc, [za, zb], ta, tb, steps);
+            let var = integrate_var_lanes(&sc, [za, zb], ta, tb, 1.4, steps);
             for s in 0..2 {
                 let z = [za, zb][s];
                 let single = integrate_z(&sc, &z, ta[s], tb[s], steps);
@@ -1432,7 +1477,7 @@ mod tests {
             "the first segment meets no switch: the test misses them"
         );
         let bad = [0.0, 0.0, f64::NAN, -0.6, -0.2, 0.05];
-        let pair = integrate_z_pair(&sc, [bad, zb], ta, tb, 40);
+        let pair = integrate_z_lanes(&sc, [bad, zb], ta, tb, 40);
         assert!(pair[0].iter().all(|x| x.is_nan()));
         let single = integrate_z(&sc, &zb, ta[1], tb[1], 40);
         assert_eq!(pair[1].map(f64::to_bits), single.map(f64::to_bits));
