@@ -729,7 +729,16 @@ fn solve_inner(
     // Warm start: straight to the indirect polish from the shifted extremal.
     let mut warm_json = Value::Null;
     if let Some(ws) = warm {
-        if set.polish && w.wv > 0.0 && set.max_shooting_iterations > 0 {
+        // Free time: a replan at or past the previous extremal's end has nothing left
+        // of it to start from (its shifted nodes would be extrapolated past its end):
+        // in a fleet run (`pursuit bench fleet`, 100 vehicles) such warm starts
+        // converged in 53 of 590 replans, the other 537 paid a failed Newton before
+        // their cold solve.
+        let ended = problem.horizon.is_none() && ws.extremal.t - ws.shift <= 0.0;
+        if ended {
+            warm_json = json!({"attempted": false, "why": "the previous extremal ended before this replan (predicted T ≤ 0)",
+                               "shift": ws.shift, "t_predicted": ws.extremal.t - ws.shift});
+        } else if set.polish && w.wv > 0.0 && set.max_shooting_iterations > 0 {
             let ex = ws.extremal;
             let t_pred = problem.horizon.unwrap_or(ex.t - ws.shift);
             let t_s = to_s(t_pred).max(lb_s);

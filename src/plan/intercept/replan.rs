@@ -9,7 +9,8 @@
 //! that passes a cold geometric seed's checks: no costlier than the cheapest
 //! turn-then-run guess, not beaten by the other turning direction) — or there is no
 //! previous extremal (first replan, `t0` going backwards, after [`Replanner::reset`],
-//! a previous answer that was not polished) — the replan is a cold solve.
+//! a previous answer that was not polished), or nothing left of it (free time, a
+//! replan at or past its end: `T − Δt ≤ 0`) — the replan is a cold solve.
 //!
 //! A pursuer already within the capture radius of its aim is answered `intercepted` at
 //! once (the one point of the estimate, which is what a solve's plan cut at the capture
@@ -363,6 +364,52 @@ mod tests {
     /// far from the shifted prediction, yet the warm extremal is accepted when it
     /// meets a cold seed's standard — and then it is the cold solve's optimum (or
     /// cheaper).
+    #[test]
+    fn a_replan_past_the_previous_extremal_skips_the_warm_start() {
+        // The vehicle held at its start past the whole previous plan: nothing of the
+        // extremal is left, the replan is the cold solve (the same answer, to the bit).
+        let mut checked = 0;
+        for (name, problem) in named() {
+            if problem.horizon.is_some() {
+                continue;
+            }
+            let mut rp = InterceptReplanner::for_problem(&problem);
+            let input = |t0: f64, target| ReplanInput {
+                t0,
+                state: problem.pursuer,
+                aim: Aim::Target(target),
+                obstacles: &[],
+            };
+            let first = rp.solve(&input(0.0, problem.target)).expect("first");
+            let Some(t1) = first.t_intercept else {
+                continue;
+            };
+            let late = 1.1 * t1;
+            let target = problem.target.shifted(late);
+            let again = rp.solve(&input(late, target)).expect("late");
+            let cold = InterceptReplanner::for_problem(&problem)
+                .solve(&input(late, target))
+                .expect("cold");
+            if cold.status != InterceptStatus::Solved {
+                // E.g. a fast target that has passed by: infeasible before any solve.
+                continue;
+            }
+            checked += 1;
+            assert_eq!(again.solver["warm"]["attempted"], json!(false), "{name}");
+            assert_eq!(again.t_intercept, cold.t_intercept, "{name}");
+            assert_eq!(again.cost.total, cold.cost.total, "{name}");
+            // Just before the end the warm start is still tried.
+            let mut rp = InterceptReplanner::for_problem(&problem);
+            rp.solve(&input(0.0, problem.target)).expect("first");
+            let soon = 0.9 * t1;
+            let near_end = rp
+                .solve(&input(soon, problem.target.shifted(soon)))
+                .expect("near the end");
+            assert_eq!(near_end.solver["warm"]["attempted"], json!(true), "{name}");
+        }
+        assert!(checked >= 5, "only {checked} named cases checked");
+    }
+
     #[test]
     fn a_held_up_vehicle_replans_warm_to_the_cold_optimum() {
         use crate::plan::intercept::cases::random;
