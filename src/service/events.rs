@@ -23,7 +23,6 @@
 use super::outputs::Output;
 use crate::wire::{Estimate, Plan};
 use serde::Serialize;
-use serde_json::Value;
 use std::collections::{HashMap, VecDeque};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -162,14 +161,24 @@ impl EventBus {
         self.ring.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// Numbers, buffers and broadcasts an event; never waits. Returns its id.
-    pub fn publish(&self, kind: &'static str, vehicle: &str, data: Value) -> u64 {
+    /// Numbers, buffers and broadcasts an event, its `data` serialized to JSON text
+    /// once; never waits. Returns its id.
+    pub fn publish<T: Serialize + ?Sized>(
+        &self,
+        kind: &'static str,
+        vehicle: &str,
+        data: &T,
+    ) -> u64 {
+        // Written as text straight from `data`, not through a `Value` tree first (a
+        // tree of maps per plan, built and dropped at every replan of every vehicle);
+        // `null` if it cannot be serialized.
+        let text = serde_json::to_string(data).unwrap_or_else(|_| "null".into());
         let mut ring = self.lock();
         let event = Arc::new(Event {
             id: ring.next_id,
             kind,
             vehicle: vehicle.to_string(),
-            data: data.to_string().into(),
+            data: text.into(),
         });
         ring.next_id += 1;
         if ring.events.len() >= REPLAY_BUFFER {
@@ -289,7 +298,7 @@ pub async fn bridge(
                     link: link.clone(),
                     previous: s.link.replace(link),
                 };
-                bus.publish("link", &vehicle, to_value(&e));
+                bus.publish("link", &vehicle, &e);
             }
         }
         match out {
@@ -304,7 +313,7 @@ pub async fn bridge(
                         vehicle: vehicle.clone(),
                         estimate,
                     };
-                    bus.publish("estimate", &vehicle, to_value(&e));
+                    bus.publish("estimate", &vehicle, &e);
                 }
             }
         }
@@ -322,39 +331,35 @@ fn publish_plan(bus: &EventBus, s: &mut Seen, plan: Plan) {
             previous: s.mode.replace(plan.mode.clone()),
             seq: plan.seq,
         };
-        bus.publish("mode", &plan.vehicle, to_value(&e));
+        bus.publish("mode", &plan.vehicle, &e);
     }
-    let vehicle = plan.vehicle.clone();
-    bus.publish("plan", &vehicle, to_value(&plan));
-}
-
-fn to_value<T: Serialize>(v: &T) -> Value {
-    serde_json::to_value(v).unwrap_or(Value::Null)
+    bus.publish("plan", &plan.vehicle, &plan);
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use serde_json::Value;
 
     #[tokio::test]
     async fn resume_replays_after_the_id_and_reports_a_gap() {
         let bus = EventBus::new();
         for k in 0..5 {
-            bus.publish("plan", "a", serde_json::json!({ "k": k }));
+            bus.publish("plan", "a", &serde_json::json!({ "k": k }));
         }
         let mut s = bus.subscribe(Some(3));
         assert_eq!(s.next().await.unwrap().id, 4);
         assert_eq!(s.next().await.unwrap().id, 5);
-        bus.publish("plan", "a", Value::Null);
+        bus.publish("plan", "a", &Value::Null);
         assert_eq!(s.next().await.unwrap().id, 6);
         // A fresh subscription without Last-Event-ID sees only new events.
         let mut fresh = bus.subscribe(None);
-        bus.publish("mode", "b", Value::Null);
+        bus.publish("mode", "b", &Value::Null);
         let e = fresh.next().await.unwrap();
         assert_eq!((e.id, e.kind), (7, "mode"));
         // Resuming from before the buffer: a gap event first.
         for _ in 0..REPLAY_BUFFER {
-            bus.publish("plan", "a", Value::Null);
+            bus.publish("plan", "a", &Value::Null);
         }
         let mut old = bus.subscribe(Some(2));
         let gap = old.next().await.unwrap();
@@ -370,7 +375,7 @@ mod tests {
         let bus = EventBus::new();
         let mut slow = bus.subscribe(None);
         for _ in 0..CLIENT_QUEUE + 10 {
-            bus.publish("plan", "a", Value::Null);
+            bus.publish("plan", "a", &Value::Null);
         }
         assert!(slow.next().await.is_none(), "lagged client is disconnected");
         // And it can resume from the buffer.

@@ -1043,11 +1043,7 @@ impl Actor {
             etag: Some(m.etag.clone()),
             mission: Some(m.clone()),
         };
-        self.ctx.events.publish(
-            "mission",
-            self.state.id(),
-            serde_json::to_value(&e).unwrap_or(serde_json::Value::Null),
-        );
+        self.ctx.events.publish("mission", self.state.id(), &e);
     }
 
     fn answer_waiters(&mut self) {
