@@ -77,14 +77,7 @@ impl TargetMotion {
         if w.abs() < TURN_EPS {
             Vec2::new(self.x + self.vx * t, self.y + self.vy * t)
         } else {
-            // ∫₀ᵗ R(ws) v0 ds = (1/w) [[sin wt, −(1−cos wt)], [1−cos wt, sin wt]] v0
-            let (s, c) = (w * t).sin_cos();
-            let a = s / w;
-            let b = (1.0 - c) / w;
-            Vec2::new(
-                self.x + a * self.vx - b * self.vy,
-                self.y + b * self.vx + a * self.vy,
-            )
+            self.turned_position((w * t).sin_cos())
         }
     }
 
@@ -95,8 +88,7 @@ impl TargetMotion {
             // a `sin_cos` on every evaluation of the shooting's right-hand sides).
             return Vec2::new(self.vx, self.vy);
         }
-        let (s, c) = (self.turn_rate * t).sin_cos();
-        Vec2::new(c * self.vx - s * self.vy, s * self.vx + c * self.vy)
+        self.turned_velocity((self.turn_rate * t).sin_cos())
     }
 
     /// [`position`](Self::position) and [`velocity`](Self::velocity) at time `t` (s)
@@ -107,16 +99,25 @@ impl TargetMotion {
         if w.abs() < TURN_EPS {
             return (self.position(t), self.velocity(t));
         }
-        let (s, c) = (w * t).sin_cos();
+        let sc = (w * t).sin_cos();
+        (self.turned_position(sc), self.turned_velocity(sc))
+    }
+
+    /// Position of a turning target whose turn angle `ω·t` has sine and cosine `(s, c)`:
+    /// `∫₀ᵗ R(ωτ) v0 dτ = (1/ω) [[s, −(1−c)], [1−c, s]] v0`.
+    fn turned_position(&self, (s, c): (f64, f64)) -> Vec2 {
+        let w = self.turn_rate;
         let a = s / w;
         let b = (1.0 - c) / w;
-        (
-            Vec2::new(
-                self.x + a * self.vx - b * self.vy,
-                self.y + b * self.vx + a * self.vy,
-            ),
-            Vec2::new(c * self.vx - s * self.vy, s * self.vx + c * self.vy),
+        Vec2::new(
+            self.x + a * self.vx - b * self.vy,
+            self.y + b * self.vx + a * self.vy,
         )
+    }
+
+    /// Velocity `R(ωt) v0` of a turning target, given `(sin ωt, cos ωt)`.
+    fn turned_velocity(&self, (s, c): (f64, f64)) -> Vec2 {
+        Vec2::new(c * self.vx - s * self.vy, s * self.vx + c * self.vy)
     }
 
     /// Acceleration at time `t` (s): `turn_rate × velocity`.

@@ -1139,6 +1139,16 @@ pub fn solve(
 mod tests {
     use super::*;
 
+    /// SQP settings of the tests (tolerance 1e-8).
+    fn settings(max_iterations: usize, initial_radius: Option<f64>) -> DirectSettings {
+        DirectSettings {
+            max_iterations,
+            tolerance: 1e-8,
+            initial_radius,
+            cancel: Default::default(),
+        }
+    }
+
     #[test]
     fn stopping_rule_rejects_a_collapsed_radius() {
         // Tiny step cut by a collapsed radius at a non-stationary point: not converged.
@@ -1165,21 +1175,11 @@ mod tests {
         };
         // A trust radius that cannot move the guess within the budget: every step is
         // tiny and on the region's boundary, the guess is feasible but not optimal.
-        let stalled = DirectSettings {
-            max_iterations: 4,
-            tolerance: 1e-8,
-            initial_radius: Some(1e-13),
-            cancel: Default::default(),
-        };
+        let stalled = settings(4, Some(1e-13));
         let r = solve(&sc, &g, tb, &stalled, None);
         assert!(!r.converged, "stalled iterate reported converged");
         // The same start with a normal radius converges, to a lower cost.
-        let normal = DirectSettings {
-            max_iterations: 80,
-            tolerance: 1e-8,
-            initial_radius: None,
-            cancel: Default::default(),
-        };
+        let normal = settings(80, None);
         let ok = solve(&sc, &g, tb, &normal, None);
         assert!(ok.converged && ok.cost < r.cost);
     }
@@ -1207,12 +1207,7 @@ mod tests {
             hi: 20.0,
             fixed: None,
         };
-        let set = DirectSettings {
-            max_iterations: 80,
-            tolerance: 1e-8,
-            initial_radius: None,
-            cancel: Default::default(),
-        };
+        let set = settings(80, None);
         let coarse = solve(
             &sc,
             &turn_then_run_guess(&sc, 12, 3.0, false),

@@ -521,7 +521,9 @@ fn integrate_lanes<const N: usize, const K: usize>(
     p.map(|q| Some(q.y))
 }
 
-/// Integrates the state–costate alone over `[ta, tb]` with `steps` RK4 steps.
+/// Integrates the state–costate alone over `[ta, tb]` with `steps` RK4 steps (one
+/// segment alone: the reference [`Ms::integrate_segments`] is tested against).
+#[cfg(test)]
 fn integrate_z(sc: &Scaled, z: &[f64; 6], ta: f64, tb: f64, steps: usize) -> [f64; 6] {
     let f = |s: f64, v: &[f64; 6], m: Modes, tr: Trig| rhs6(sc, s, v, m, tr);
     let steps = steps.max(1);
@@ -538,18 +540,15 @@ fn integrate_z(sc: &Scaled, z: &[f64; 6], ta: f64, tb: f64, steps: usize) -> [f6
 
 /// Integrates the state–costate with its sensitivities ([`Var`]) over
 /// `[ta, tb] = [σa·T, σb·T]` with `steps` RK4 steps, from `z` (sensitivity to the start
-/// the identity, to `T` zero).
+/// the identity, to `T` zero); one segment alone, the reference
+/// [`Ms::integrate_segments`] is tested against.
+#[cfg(test)]
 fn integrate_var(sc: &Scaled, z: &[f64; 6], ta: f64, tb: f64, t: f64, steps: usize) -> Var {
     let inv_t = if t > 0.0 { 1.0 / t } else { 0.0 };
     let f = |s: f64, v: &Var, m: Modes, tr: Trig| var_rhs(sc, s, v, inv_t, m, tr);
     let steps = steps.max(1);
     let dt = (tb - ta) / steps as f64;
-    let mut y = [0.0; 48];
-    y[..6].copy_from_slice(z);
-    for c in 0..6 {
-        y[6 + 6 * c + c] = 1.0;
-    }
-    let mut p = Point::new(sc, y);
+    let mut p = Point::new(sc, var_start(z));
     for k in 0..steps {
         p = step_across_switches(sc, &f, ta + k as f64 * dt, &p, dt);
         if !p.is_finite() {
@@ -559,7 +558,18 @@ fn integrate_var(sc: &Scaled, z: &[f64; 6], ta: f64, tb: f64, t: f64, steps: usi
     p.y
 }
 
-/// Segments integrated at once by [`Ms::seg_ends`] and [`Ms::seg_vars`].
+/// The start of a variational integration from `z`: sensitivities to the start the
+/// identity, to `T` zero.
+fn var_start(z: &[f64; 6]) -> Var {
+    let mut y = [0.0; 48];
+    y[..6].copy_from_slice(z);
+    for c in 0..6 {
+        y[6 + 6 * c + c] = 1.0;
+    }
+    y
+}
+
+/// Segments integrated at once by [`Ms::integrate_segments`].
 const LANES: usize = 4;
 
 /// The spans `[j·h, (j+1)·h]` of segments `j .. j + K` (the bounds [`Ms::seg_end`]
@@ -569,46 +579,6 @@ fn lane_spans<const K: usize>(j: usize, h: f64) -> ([f64; K], [f64; K]) {
         std::array::from_fn(|s| (j + s) as f64 * h),
         std::array::from_fn(|s| (j + s + 1) as f64 * h),
     )
-}
-
-/// [`integrate_z`] of `K` segments, `[ta[s], tb[s]]` from `z[s]`, at once
-/// ([`integrate_lanes`]): the same results to the bit.
-fn integrate_z_lanes<const K: usize>(
-    sc: &Scaled,
-    z: [[f64; 6]; K],
-    ta: [f64; K],
-    tb: [f64; K],
-    steps: usize,
-) -> [[f64; 6]; K] {
-    let f = |s: f64, v: &[f64; 6], m: Modes, tr: Trig| rhs6(sc, s, v, m, tr);
-    let steps = steps.max(1);
-    let dt = std::array::from_fn(|s| (tb[s] - ta[s]) / steps as f64);
-    integrate_lanes(sc, &f, z, ta, dt, steps).map(|y| y.unwrap_or([f64::NAN; 6]))
-}
-
-/// [`integrate_var`] of `K` segments, `[ta[s], tb[s]]` from `z[s]`, at once
-/// ([`integrate_lanes`]): the same results to the bit.
-fn integrate_var_lanes<const K: usize>(
-    sc: &Scaled,
-    z: [[f64; 6]; K],
-    ta: [f64; K],
-    tb: [f64; K],
-    t: f64,
-    steps: usize,
-) -> [Var; K] {
-    let inv_t = if t > 0.0 { 1.0 / t } else { 0.0 };
-    let f = |s: f64, v: &Var, m: Modes, tr: Trig| var_rhs(sc, s, v, inv_t, m, tr);
-    let steps = steps.max(1);
-    let dt = std::array::from_fn(|s| (tb[s] - ta[s]) / steps as f64);
-    let y0 = z.map(|z| {
-        let mut y = [0.0; 48];
-        y[..6].copy_from_slice(&z);
-        for c in 0..6 {
-            y[6 + 6 * c + c] = 1.0;
-        }
-        y
-    });
-    integrate_lanes(sc, &f, y0, ta, dt, steps).map(|y| y.unwrap_or([f64::NAN; 48]))
 }
 
 /// Integrates one segment from `z` (state–costate) over `[ta, tb]` with `steps` RK4
@@ -739,96 +709,71 @@ impl Ms<'_> {
         }
     }
 
+    /// Segment `j`'s end point from `z`, integrated alone (the reference of
+    /// [`Self::seg_ends`]).
+    #[cfg(test)]
     fn seg_end(&self, z: &[f64; 6], j: usize, t: f64) -> [f64; 6] {
         let h = t / self.m as f64;
         integrate_z(self.sc, z, j as f64 * h, (j + 1) as f64 * h, self.sps)
     }
 
-    /// Every segment's end point (state–costate), [`LANES`] segments at a time
-    /// ([`integrate_z_lanes`]), then two, then one: the values of [`Self::seg_end`].
+    /// Every segment's end point (state–costate): the values of [`Self::seg_end`].
     fn seg_ends(&self, q: &[f64], t: f64) -> Vec<[f64; 6]> {
-        let h = t / self.m as f64;
-        let mut out = Vec::with_capacity(self.m);
-        let mut j = 0;
-        while j < self.m {
-            let left = self.m - j;
-            if left >= LANES {
-                let (ta, tb) = lane_spans::<LANES>(j, h);
-                out.extend(integrate_z_lanes(
-                    self.sc,
-                    self.lane_nodes(q, j),
-                    ta,
-                    tb,
-                    self.sps,
-                ));
-                j += LANES;
-            } else if left >= 2 {
-                let (ta, tb) = lane_spans::<2>(j, h);
-                out.extend(integrate_z_lanes(
-                    self.sc,
-                    self.lane_nodes(q, j),
-                    ta,
-                    tb,
-                    self.sps,
-                ));
-                j += 2;
-            } else {
-                out.push(self.seg_end(&self.node(q, j), j, t));
-                j += 1;
-            }
-        }
-        out
+        let sc = self.sc;
+        let f = |s: f64, v: &[f64; 6], m: Modes, tr: Trig| rhs6(sc, s, v, m, tr);
+        self.integrate_segments(t, |j| self.node(q, j), &f)
     }
 
-    /// Every segment's [`integrate_var`] integration, [`LANES`] segments at a time
-    /// ([`integrate_var_lanes`]), then two, then one.
+    /// Every segment's variational integration: the values of [`integrate_var`].
     fn seg_vars(&self, q: &[f64], t: f64) -> Vec<Var> {
+        let sc = self.sc;
+        let inv_t = if t > 0.0 { 1.0 / t } else { 0.0 };
+        let f = |s: f64, v: &Var, m: Modes, tr: Trig| var_rhs(sc, s, v, inv_t, m, tr);
+        self.integrate_segments(t, |j| var_start(&self.node(q, j)), &f)
+    }
+
+    /// Every segment's integration over `[j·h, (j+1)·h]` (`h = T/M`, [`Self::sps`] RK4
+    /// steps) from `start(j)` with the right-hand side `f`, [`LANES`] segments at a
+    /// time, then two, then one ([`integrate_lanes`]): for each segment the values of
+    /// its own integration, all-NaN where that left the finite numbers.
+    fn integrate_segments<const N: usize>(
+        &self,
+        t: f64,
+        start: impl Fn(usize) -> [f64; N],
+        f: &impl Fn(f64, &[f64; N], Modes, Trig) -> [f64; N],
+    ) -> Vec<[f64; N]> {
         let h = t / self.m as f64;
         let mut out = Vec::with_capacity(self.m);
         let mut j = 0;
         while j < self.m {
             let left = self.m - j;
             if left >= LANES {
-                let (ta, tb) = lane_spans::<LANES>(j, h);
-                out.extend(integrate_var_lanes(
-                    self.sc,
-                    self.lane_nodes(q, j),
-                    ta,
-                    tb,
-                    t,
-                    self.sps,
-                ));
+                out.extend(self.lanes::<N, LANES>(j, h, &start, f));
                 j += LANES;
             } else if left >= 2 {
-                let (ta, tb) = lane_spans::<2>(j, h);
-                out.extend(integrate_var_lanes(
-                    self.sc,
-                    self.lane_nodes(q, j),
-                    ta,
-                    tb,
-                    t,
-                    self.sps,
-                ));
+                out.extend(self.lanes::<N, 2>(j, h, &start, f));
                 j += 2;
             } else {
-                let z = self.node(q, j);
-                out.push(integrate_var(
-                    self.sc,
-                    &z,
-                    j as f64 * h,
-                    (j + 1) as f64 * h,
-                    t,
-                    self.sps,
-                ));
+                out.extend(self.lanes::<N, 1>(j, h, &start, f));
                 j += 1;
             }
         }
         out
     }
 
-    /// The start points of segments `j .. j + K`.
-    fn lane_nodes<const K: usize>(&self, q: &[f64], j: usize) -> [[f64; 6]; K] {
-        std::array::from_fn(|s| self.node(q, j + s))
+    /// Segments `j .. j + K` of [`Self::integrate_segments`].
+    fn lanes<const N: usize, const K: usize>(
+        &self,
+        j: usize,
+        h: f64,
+        start: &impl Fn(usize) -> [f64; N],
+        f: &impl Fn(f64, &[f64; N], Modes, Trig) -> [f64; N],
+    ) -> [[f64; N]; K] {
+        let steps = self.sps.max(1);
+        let (ta, tb) = lane_spans::<K>(j, h);
+        let dt = std::array::from_fn(|s| (tb[s] - ta[s]) / steps as f64);
+        let y0 = std::array::from_fn(|s| start(j + s));
+        integrate_lanes(self.sc, f, y0, ta, dt, steps).map(|y| y.unwrap_or([f64::NAN; N]))
     }
 
     /// Residual rows of segment `j` given its end point (state–costate).
@@ -1335,6 +1280,17 @@ mod tests {
     use crate::model::{TargetMotion, Vec2};
     use crate::plan::Weights;
 
+    /// A target turning at 0.5 rad/s.
+    fn turning_target() -> TargetMotion {
+        TargetMotion {
+            x: 2.0,
+            y: 1.0,
+            vx: -0.3,
+            vy: 0.2,
+            turn_rate: 0.5,
+        }
+    }
+
     fn scaled(target: TargetMotion) -> Scaled {
         Scaled::new(
             Vec2::new(0.5, -0.5),
@@ -1370,13 +1326,7 @@ mod tests {
 
     #[test]
     fn hamiltonian_rate_matches_its_explicit_time_derivative() {
-        let sc = scaled(TargetMotion {
-            x: 2.0,
-            y: 1.0,
-            vx: -0.3,
-            vy: 0.2,
-            turn_rate: 0.5,
-        });
+        let sc = scaled(turning_target());
         let z0 = [0.0, 0.0, sc.theta0, -0.8, -0.3, 0.02];
         let mut rec = Vec::new();
         integrate_segment(&sc, &z0, [0.0; 3], 0.0, 1.0, 2000, Some(&mut rec));
@@ -1388,13 +1338,7 @@ mod tests {
 
     #[test]
     fn exact_shooting_jacobian_matches_finite_differences() {
-        let sc = scaled(TargetMotion {
-            x: 2.0,
-            y: 1.0,
-            vx: -0.3,
-            vy: 0.2,
-            turn_rate: 0.5,
-        });
+        let sc = scaled(turning_target());
         for fixed in [false, true] {
             let ms = Ms {
                 sc: &sc,
@@ -1443,44 +1387,64 @@ mod tests {
     }
 
     #[test]
-    fn paired_integration_is_the_single_one_to_the_bit() {
-        // Two segments through saturation switches (the first starts with `v` at its
-        // bound and `ω` saturated, the second unsaturated), a turning target, and a
-        // pair whose first segment leaves the finite numbers.
-        let sc = scaled(TargetMotion {
-            x: 2.0,
-            y: 1.0,
-            vx: -0.3,
-            vy: 0.2,
-            turn_rate: 0.5,
-        });
-        let za = [0.0, 0.0, sc.theta0, -3.0, -2.0, 1.0];
-        let zb = [0.2, 0.1, 0.4, -0.6, -0.2, 0.05];
-        let (ta, tb) = ([0.0, 0.7], [0.7, 1.4]);
+    fn segments_in_lanes_are_each_integrated_alone_to_the_bit() {
+        // 1 to 7 segments (lanes of four, two and one), node 0 with `v` at its bound
+        // and `ω` saturated so that steps meet saturation switches, a turning target.
+        let sc = scaled(turning_target());
         let mut switched = 0;
-        for steps in [7, 40, 300] {
-            let pair = integrate_z_lanes(&sc, [za, zb], ta, tb, steps);
-            let var = integrate_var_lanes(&sc, [za, zb], ta, tb, 1.4, steps);
-            for s in 0..2 {
-                let z = [za, zb][s];
-                let single = integrate_z(&sc, &z, ta[s], tb[s], steps);
-                assert_eq!(pair[s].map(f64::to_bits), single.map(f64::to_bits));
-                let single = integrate_var(&sc, &z, ta[s], tb[s], 1.4, steps);
-                assert_eq!(var[s].map(f64::to_bits), single.map(f64::to_bits));
+        for m in 1..=7 {
+            for sps in [2, 40] {
+                let ms = Ms {
+                    sc: &sc,
+                    m,
+                    sps,
+                    fixed_t: None,
+                    cs: comp_scales(&sc),
+                };
+                let mut q = vec![-3.0, -2.0, 1.0];
+                for j in 1..m {
+                    let z = [0.2 * j as f64, 0.1, 0.4, -0.6, -0.2 * j as f64, 0.05];
+                    q.extend(z.iter().zip(&ms.cs).map(|(zi, ci)| zi / ci));
+                }
+                let t = 1.4;
+                q.push(t);
+                let (ends, vars) = (ms.seg_ends(&q, t), ms.seg_vars(&q, t));
+                assert_eq!((ends.len(), vars.len()), (m, m));
+                let h = t / m as f64;
+                for j in 0..m {
+                    let z = ms.node(&q, j);
+                    let alone = ms.seg_end(&z, j, t);
+                    assert_eq!(
+                        ends[j].map(f64::to_bits),
+                        alone.map(f64::to_bits),
+                        "m {m}, j {j}"
+                    );
+                    let alone = integrate_var(&sc, &z, j as f64 * h, (j + 1) as f64 * h, t, sps);
+                    assert_eq!(
+                        vars[j].map(f64::to_bits),
+                        alone.map(f64::to_bits),
+                        "m {m}, j {j}"
+                    );
+                    switched +=
+                        usize::from(sign_changed(&switches(&sc, &z), &switches(&sc, &alone)));
+                }
             }
-            let sw0 = switches(&sc, &za);
-            let sw1 = switches(&sc, &pair[0]);
-            switched += usize::from(sign_changed(&sw0, &sw1));
         }
         assert!(
             switched > 0,
-            "the first segment meets no switch: the test misses them"
+            "no segment meets a switch: the test misses them"
         );
+        // A lane that leaves the finite numbers is all NaN; the others are unchanged.
+        let f = |s: f64, v: &[f64; 6], m: Modes, tr: Trig| rhs6(&sc, s, v, m, tr);
         let bad = [0.0, 0.0, f64::NAN, -0.6, -0.2, 0.05];
-        let pair = integrate_z_lanes(&sc, [bad, zb], ta, tb, 40);
-        assert!(pair[0].iter().all(|x| x.is_nan()));
-        let single = integrate_z(&sc, &zb, ta[1], tb[1], 40);
-        assert_eq!(pair[1].map(f64::to_bits), single.map(f64::to_bits));
+        let good = [0.2, 0.1, 0.4, -0.6, -0.2, 0.05];
+        let out = integrate_lanes(&sc, &f, [good, bad], [0.0, 0.7], [0.7 / 40.0; 2], 40);
+        assert!(out[1].is_none());
+        let alone = integrate_z(&sc, &good, 0.0, 0.7, 40);
+        assert_eq!(
+            out[0].map(|y| y.map(f64::to_bits)),
+            Some(alone.map(f64::to_bits))
+        );
     }
 
     #[test]

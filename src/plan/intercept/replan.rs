@@ -364,6 +364,20 @@ mod tests {
     /// far from the shifted prediction, yet the warm extremal is accepted when it
     /// meets a cold seed's standard — and then it is the cold solve's optimum (or
     /// cheaper).
+    /// The replan input of a vehicle still at `problem`'s start at `t0`.
+    fn held_at_start(
+        problem: &InterceptProblem,
+        t0: f64,
+        target: crate::model::TargetMotion,
+    ) -> ReplanInput<'static> {
+        ReplanInput {
+            t0,
+            state: problem.pursuer,
+            aim: Aim::Target(target),
+            obstacles: &[],
+        }
+    }
+
     #[test]
     fn a_replan_past_the_previous_extremal_skips_the_warm_start() {
         // The vehicle held at its start past the whole previous plan: nothing of the
@@ -374,12 +388,7 @@ mod tests {
                 continue;
             }
             let mut rp = InterceptReplanner::for_problem(&problem);
-            let input = |t0: f64, target| ReplanInput {
-                t0,
-                state: problem.pursuer,
-                aim: Aim::Target(target),
-                obstacles: &[],
-            };
+            let input = |t0: f64, target| held_at_start(&problem, t0, target);
             let first = rp.solve(&input(0.0, problem.target)).expect("first");
             let Some(t1) = first.t_intercept else {
                 continue;
@@ -421,12 +430,7 @@ mod tests {
                 continue;
             }
             let mut rp = InterceptReplanner::for_problem(&problem);
-            let input = |t0: f64, target| ReplanInput {
-                t0,
-                state: problem.pursuer,
-                aim: Aim::Target(target),
-                obstacles: &[],
-            };
+            let input = |t0: f64, target| held_at_start(&problem, t0, target);
             let first = rp.solve(&input(0.0, problem.target)).expect("first");
             let (Some(t1), true) = (
                 first.t_intercept,
