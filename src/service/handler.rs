@@ -670,14 +670,27 @@ impl Service {
         body: &[u8],
         register_unknown: bool,
     ) -> Result<Value, Problem> {
+        to_json(&self.observe_reply(id, body, register_unknown).await?)
+    }
+
+    /// [`Self::observe`]'s answer before it is turned into JSON: a caller that sends
+    /// no reply (a Zenoh observation is a publication) does not pay for building it.
+    ///
+    /// # Errors
+    /// As [`Self::observe`].
+    pub async fn observe_reply(
+        &self,
+        id: &str,
+        body: &[u8],
+        register_unknown: bool,
+    ) -> Result<super::fleet::ObserveReply, Problem> {
         let obs: Observation = wire::parse_json(body)?;
         let h = match self.inner.fleet.get(id) {
             Some(h) => h,
             None if register_unknown => self.register_default(id).await?,
             None => return Err(not_found(id)),
         };
-        let reply = h.observe(obs, !register_unknown).await?;
-        to_json(&reply)
+        h.observe(obs, !register_unknown).await
     }
 
     async fn register_default(&self, id: &str) -> Result<VehicleHandle, Problem> {

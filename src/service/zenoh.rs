@@ -10,7 +10,7 @@
 //!   [`serve`] does the same on a session the caller opened (tests, the demo).
 //!
 //! What [`serve`] does on prefix `P` (default `pursuit`, see `api/zenoh.md`):
-//! - `P/vehicles/*/observations` → [`Service::observe`]`(id, payload, true)`, in order
+//! - `P/vehicles/*/observations` → [`Service::observe_reply`]`(id, payload, true)`, in order
 //!   per vehicle (one bounded queue per vehicle; when a vehicle floods faster than the
 //!   service keeps up, the oldest queued observation is dropped — latest wins — and
 //!   counted, never queued without bound);
@@ -475,7 +475,8 @@ fn spawn_vehicle_worker(
         while let Some(event) = rx.pop().await {
             match event {
                 VehicleEvent::Observation(body) => {
-                    if let Err(p) = service.observe(&id, &body, true).await {
+                    // No reply goes back: the answer is not turned into JSON.
+                    if let Err(p) = service.observe_reply(&id, &body, true).await {
                         tracing::debug!(vehicle = %id, code = %p.code, "rejected observation: {}", p.detail);
                         publish_problem(&session, &keys, &id, &p).await;
                     }
