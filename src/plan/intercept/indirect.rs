@@ -522,7 +522,7 @@ fn integrate_lanes<const N: usize, const K: usize>(
 }
 
 /// Integrates the state–costate alone over `[ta, tb]` with `steps` RK4 steps (one
-/// segment alone: the reference [`Ms::integrate_segments`] is tested against).
+/// segment alone: the reference `Ms::integrate_segments` is tested against).
 #[cfg(test)]
 fn integrate_z(sc: &Scaled, z: &[f64; 6], ta: f64, tb: f64, steps: usize) -> [f64; 6] {
     let f = |s: f64, v: &[f64; 6], m: Modes, tr: Trig| rhs6(sc, s, v, m, tr);
@@ -541,7 +541,7 @@ fn integrate_z(sc: &Scaled, z: &[f64; 6], ta: f64, tb: f64, steps: usize) -> [f6
 /// Integrates the state–costate with its sensitivities ([`Var`]) over
 /// `[ta, tb] = [σa·T, σb·T]` with `steps` RK4 steps, from `z` (sensitivity to the start
 /// the identity, to `T` zero); one segment alone, the reference
-/// [`Ms::integrate_segments`] is tested against.
+/// `Ms::integrate_segments` is tested against.
 #[cfg(test)]
 fn integrate_var(sc: &Scaled, z: &[f64; 6], ta: f64, tb: f64, t: f64, steps: usize) -> Var {
     let inv_t = if t > 0.0 { 1.0 / t } else { 0.0 };
@@ -572,8 +572,8 @@ fn var_start(z: &[f64; 6]) -> Var {
 /// Segments integrated at once by [`Ms::integrate_segments`].
 const LANES: usize = 4;
 
-/// The spans `[j·h, (j+1)·h]` of segments `j .. j + K` (the bounds [`Ms::seg_end`]
-/// computes).
+/// The spans `[j·h, (j+1)·h]` of segments `j .. j + K` (each segment's bounds when it
+/// is integrated alone).
 fn lane_spans<const K: usize>(j: usize, h: f64) -> ([f64; K], [f64; K]) {
     (
         std::array::from_fn(|s| (j + s) as f64 * h),
@@ -717,14 +717,14 @@ impl Ms<'_> {
         integrate_z(self.sc, z, j as f64 * h, (j + 1) as f64 * h, self.sps)
     }
 
-    /// Every segment's end point (state–costate): the values of [`Self::seg_end`].
+    /// Every segment's end point (state–costate), as integrated alone.
     fn seg_ends(&self, q: &[f64], t: f64) -> Vec<[f64; 6]> {
         let sc = self.sc;
         let f = |s: f64, v: &[f64; 6], m: Modes, tr: Trig| rhs6(sc, s, v, m, tr);
         self.integrate_segments(t, |j| self.node(q, j), &f)
     }
 
-    /// Every segment's variational integration: the values of [`integrate_var`].
+    /// Every segment's variational integration ([`var_rhs`]), as integrated alone.
     fn seg_vars(&self, q: &[f64], t: f64) -> Vec<Var> {
         let sc = self.sc;
         let inv_t = if t > 0.0 { 1.0 / t } else { 0.0 };
