@@ -359,11 +359,6 @@ mod tests {
         assert!(checked >= 3, "only {checked} named cases checked");
     }
 
-    /// A vehicle held up at its start (no plan followed: it braked, or its plans were
-    /// late) is replanned `hold` seconds later with the target moved on: its `T` lies
-    /// far from the shifted prediction, yet the warm extremal is accepted when it
-    /// meets a cold seed's standard — and then it is the cold solve's optimum (or
-    /// cheaper).
     /// The replan input of a vehicle still at `problem`'s start at `t0`.
     fn held_at_start(
         problem: &InterceptProblem,
@@ -419,6 +414,11 @@ mod tests {
         assert!(checked >= 5, "only {checked} named cases checked");
     }
 
+    /// A vehicle held up at its start (no plan followed: it braked, or its plans were
+    /// late) is replanned `hold` seconds later with the target moved on: its `T` lies
+    /// far from the shifted prediction, yet the warm extremal is accepted when it
+    /// meets a cold seed's standard — and then it is the cold solve's optimum (or
+    /// cheaper).
     #[test]
     fn a_held_up_vehicle_replans_warm_to_the_cold_optimum() {
         use crate::plan::intercept::cases::random;
