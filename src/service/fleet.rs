@@ -3,7 +3,7 @@
 //! solves off the async reactor (on the shared [`ReplanPool`], each replan bounded by
 //! the remaining validity of the vehicle's current plan) and publishing plans and
 //! estimates to the service's [`Outbox`] (latest value per vehicle) and output channel. Each actor keeps one
-//! [`Replanner`] for its vehicle (built by [`replanner`] for the configured planner):
+//! [`Replanner`] for its vehicle (built by [`tracking_replanner`] for the configured planner):
 //! every replan is answered by it from its warm state; a cold start of the state machine
 //! (link loss, new mission, new configuration) resets it or, for another planner or
 //! epoch, replaces it.
@@ -31,7 +31,7 @@ use super::vehicle_state::{
     Action, LinkLossCause, Mission, PlanJob, SolveFailure, VehicleConfig, VehicleState,
 };
 use crate::error::ValidationError;
-use crate::plan::replan::{replanner, Replan, ReplanInput, Replanner};
+use crate::plan::replan::{tracking_replanner, Replan, ReplanInput, Replanner};
 use crate::plan::{Cancel, PlannerKind};
 use crate::wire::{Estimate, Observation, Plan, Problem};
 use serde::Serialize;
@@ -637,7 +637,7 @@ fn replan_job(
         *guard = Some(WarmReplanner {
             epoch: job.epoch,
             kind: job.kind,
-            replanner: replanner(job.kind, &job.scene)?,
+            replanner: tracking_replanner(job.kind, &job.scene)?,
         });
     }
     let w = guard.as_mut().expect("just set");

@@ -25,6 +25,7 @@ use super::mission::MissionStatus;
 use crate::error::{finite, in_range, ValidationError};
 use crate::estimate::{ObserverConfig, VehicleObserver};
 use crate::model::{Limits, Obstacle, SegmentMode, State, TrajectoryPoint};
+use crate::plan::replan::track::extend_tracking;
 use crate::plan::replan::Replan;
 use crate::plan::{PlannerKind, Scene};
 use crate::wire::{Estimate, Observation, Plan, PlanRequest, Point, Target, WeightsMsg};
@@ -138,19 +139,20 @@ impl VehicleConfig {
     ///
     /// # Errors
     /// [`ValidationError`] naming the field (`limits.v_max`, `planner`,
-    /// `weights.wd`, `options.capture_radius`, `options.horizon`, `observer…`,
-    /// `update_period`, `link_timeout`).
+    /// `weights.wd`, `options.capture_radius`, `options.track_radius`, `options.horizon`,
+    /// `observer…`, `update_period`, `link_timeout`).
     pub fn validate(&self, limits: &RequestLimits) -> Result<(), ValidationError> {
         self.limits.validate().map_err(|e| e.within("limits"))?;
         self.planner.parse::<PlannerKind>()?;
         crate::plan::Weights::from_msg(self.weights.as_ref())?;
         let options = crate::plan::Options::new(self.options.clone());
-        options.f64_in(
+        let capture_radius = options.f64_in(
             "capture_radius",
             crate::plan::DEFAULT_CAPTURE_RADIUS,
             1e-6,
             100.0,
         )?;
+        crate::plan::replan::track::track_radius(&options, capture_radius)?;
         options.opt_f64_in("horizon", 1e-3, limits.max_horizon)?;
         VehicleObserver::try_new(self.observer).map_err(|e| e.within("observer"))?;
         if let Some(p) = self.update_period {
@@ -1046,43 +1048,6 @@ pub fn braking_trajectory(s: &State, limits: &Limits) -> Vec<TrajectoryPoint> {
     out
 }
 
-/// Time constant of the tracking law appended after an intercept (s).
-const TRACKING_TIME_CONSTANT: f64 = 0.5;
-
-/// Extends `traj` (times from the plan start, the target's motion from the same
-/// origin) by `duration` seconds of closed-loop tracking of `target`: a
-/// line-of-sight law that steers onto the target (`ω = heading error / τ`) and
-/// matches its speed plus the gap over τ, within the limits and rate limits. Used
-/// after an intercept, so the vehicle keeps tracking until the next replan.
-pub fn extend_tracking(
-    traj: &mut Vec<TrajectoryPoint>,
-    target: &Target,
-    limits: &Limits,
-    duration: f64,
-) {
-    let Some(last) = traj.last() else { return };
-    let steps = (duration / BRAKING_DT - 1e-9).ceil().clamp(0.0, 10_000.0) as usize;
-    let (mut v_prev, mut w_prev) = (last.v, last.omega);
-    for _ in 0..steps {
-        let p = *traj.last().expect("non-empty");
-        let aim = target.position(p.t + BRAKING_DT);
-        let (dx, dy) = (aim.x - p.x, aim.y - p.y);
-        let gap = dx.hypot(dy);
-        let err = crate::model::wrap_angle(dy.atan2(dx) - p.theta);
-        let tv = target.velocity(p.t);
-        let along = tv.x * p.theta.cos() + tv.y * p.theta.sin();
-        let v_cmd = along + gap / TRACKING_TIME_CONSTANT * err.cos().max(0.0);
-        let w_cmd = if gap > 1e-6 {
-            err / TRACKING_TIME_CONSTANT
-        } else {
-            0.0
-        };
-        let (v, w) = limits.clamp_with_rates(v_cmd, w_cmd, v_prev, w_prev, BRAKING_DT);
-        crate::model::trajectory::extend(traj, v, w, BRAKING_DT);
-        (v_prev, w_prev) = (v, w);
-    }
-}
-
 /// Obstacles re-based by `dt` seconds (moving ones advance along their velocity).
 pub fn shift_obstacles(obstacles: &[Obstacle], dt: f64) -> Vec<Obstacle> {
     obstacles.iter().map(|o| o.shifted(dt)).collect()
@@ -1389,26 +1354,6 @@ mod tests {
         }
         let end = tr.last().unwrap();
         assert_eq!((end.v, end.omega), (0.0, 0.0));
-    }
-
-    #[test]
-    fn tracking_after_intercept_follows_the_target() {
-        let target = Target::constant_velocity(0.0, 0.0, 0.3, 0.1);
-        let limits = Limits {
-            a_max: Some(2.0),
-            ..Limits::default()
-        };
-        let mut tr = vec![TrajectoryPoint::from_state(
-            0.0,
-            &State::at_rest(0.0, 0.0, 0.0),
-        )];
-        extend_tracking(&mut tr, &target, &limits, 3.0);
-        let (err, ok) = crate::model::trajectory::check_consistency(&tr, &limits, 1e-9);
-        assert!(err < 1e-9 && ok);
-        let end = tr.last().unwrap();
-        assert!((end.t - 3.0).abs() < 1e-9);
-        let gap = (end.position() - target.position(end.t)).norm();
-        assert!(gap < 0.1, "gap {gap}");
     }
 
     #[test]

@@ -19,6 +19,7 @@
 
 pub mod bounded;
 pub mod closed_loop;
+pub mod track;
 
 use super::{decoupled, intercept, plan_scene, Cancel, PlanOutcome, PlannerKind, Scene};
 use crate::error::ValidationError;
@@ -116,6 +117,24 @@ pub fn replanner(kind: PlannerKind, scene: &Scene) -> Result<Box<dyn Replanner>,
         Some(b) => Box::new(bounded::Bounded::new(inner, b)?),
         None => inner,
     })
+}
+
+/// The replanner of a vehicle that intercepts its target and then tracks it:
+/// [`replanner`] of `kind` wrapped in [`track::TrackAfterCapture`] (after a capture,
+/// replans within `options.track_radius` fly the tracking law instead of solving a new
+/// intercept). What the service's vehicles run; closed loops that end at the capture
+/// use [`replanner`].
+///
+/// # Errors
+/// As [`replanner`], and `options.track_radius` out of range.
+pub fn tracking_replanner(
+    kind: PlannerKind,
+    scene: &Scene,
+) -> Result<Box<dyn Replanner>, ValidationError> {
+    Ok(Box::new(track::TrackAfterCapture::new(
+        replanner(kind, scene)?,
+        scene,
+    )?))
 }
 
 /// `scene` with the pursuer, aim and obstacles of `input` (the problem "from `t0`").
