@@ -8,7 +8,9 @@
 //! robot with noisy sensors, dead reckoning, the tracking controller and the watchdog).
 //! Each vehicle registers itself with its first observation (the service's default
 //! configuration, planner `--planner`) and gets a mission over Zenoh (a crossing target
-//! and one obstacle). After `--warmup` seconds it measures for `--seconds`:
+//! and one obstacle; with `--retask S` a new one every S seconds, so that the fleet keeps
+//! pursuing rather than tracking caught targets). After `--warmup` seconds it measures
+//! for `--seconds`:
 //!
 //! - plans per vehicle per second (median, worst) — distinct `seq`s arriving — and the
 //!   fair share: the worst vehicle's rate over the best one's;
@@ -72,6 +74,14 @@ pub struct FleetBenchArgs {
     /// Extra argument for `pursuit serve` (repeatable), e.g. `--serve-arg=--replan-workers=2`.
     #[arg(long, value_name = "ARG", allow_hyphen_values = true)]
     pub serve_arg: Vec<String>,
+    /// Give every vehicle a new mission this often (s; vehicle k's first one
+    /// `(1 + k / N)` periods after its first mission, so the fleet's new missions are
+    /// spread over the period): a target 6 m from where the last one is by then,
+    /// crossing, one obstacle between. Keeps the fleet pursuing (first plans, warm
+    /// replans of a pursuit) instead of tracking once every target is caught.
+    /// Default: one mission each.
+    #[arg(long, value_name = "SECONDS")]
+    pub retask: Option<f64>,
     /// Print the result as JSON.
     #[arg(long)]
     pub json: bool,
@@ -104,6 +114,10 @@ pub struct FleetReport {
     pub vehicles: usize,
     pub seconds: f64,
     pub update_period: f64,
+    /// `--retask` (s), if given.
+    pub retask: Option<f64>,
+    /// New missions sent by `--retask` (after each vehicle's first), over the run.
+    pub retasks: u64,
     /// Plans per vehicle per second: median over vehicles, the worst vehicle's and
     /// the best vehicle's (fair share: worst / best near 1).
     pub plans_per_s_median: f64,
@@ -243,9 +257,12 @@ impl FleetReport {
         ]);
         let modes: Vec<String> = self.modes.iter().map(|(k, v)| format!("{k} {v}")).collect();
         rows.push(vec!["plans by mode".into(), modes.join(", ")]);
+        let retask = self.retask.map_or(String::new(), |r| {
+            format!(", a new mission every {r:.0} s: {} sent", self.retasks)
+        });
         let mut table = crate::study::Table::new(
             &format!(
-                "fleet bench: {} × {} for {:.0} s (update period {:.2} s)",
+                "fleet bench: {} × {} for {:.0} s (update period {:.2} s{retask})",
                 self.vehicles, self.planner, self.seconds, self.update_period
             ),
             &["figure", "value"],
@@ -440,14 +457,37 @@ fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
     sorted.get(i.min(sorted.len() - 1)).copied()
 }
 
-/// The mission of every vehicle: a target crossing ahead and one obstacle between.
+/// The first mission of vehicle `k`: a target crossing ahead and one obstacle between.
 fn mission(k: usize) -> serde_json::Value {
+    let (target, obstacle) = first_task(k);
+    serde_json::json!({ "target": target, "obstacles": [obstacle] })
+}
+
+/// The target and obstacle of vehicle `k`'s first mission (positions at the mission's
+/// time).
+fn first_task(k: usize) -> (TargetMotion, Obstacle) {
     // Slightly different scenes per vehicle, so no two solves are the same.
     let dy = (k % 10) as f64 * 0.05;
-    serde_json::json!({
-        "target": TargetMotion::constant_velocity(10.0, 4.0 + dy, 0.0, -0.35),
-        "obstacles": [Obstacle::circle(4.0, 1.2 + dy, 0.4)],
-    })
+    (
+        TargetMotion::constant_velocity(10.0, 4.0 + dy, 0.0, -0.35),
+        Obstacle::circle(4.0, 1.2 + dy, 0.4),
+    )
+}
+
+/// Round `round` (≥ 1) of vehicle `k`'s missions with `--retask`, from `from`: the
+/// previous target where it is by then (where the vehicle is, once it caught it). A
+/// target 6 m away in a direction turned by the golden angle each round (and per
+/// vehicle), crossing the line of sight at 0.35 m/s, an obstacle of radius 0.4 m
+/// beside the midpoint.
+fn next_task(from: crate::model::Vec2, k: usize, round: u32) -> (TargetMotion, Obstacle) {
+    let phi = 2.399_963 * f64::from(round) + 0.618 * k as f64;
+    let (s, c) = phi.sin_cos();
+    let p = from + crate::model::Vec2::new(6.0 * c, 6.0 * s);
+    let mid = from + crate::model::Vec2::new(3.0 * c - 0.3 * s, 3.0 * s + 0.3 * c);
+    (
+        TargetMotion::constant_velocity(p.x, p.y, -0.35 * s, 0.35 * c),
+        Obstacle::circle(mid.x, mid.y, 0.4),
+    )
 }
 
 fn free_port() -> anyhow::Result<u16> {
@@ -515,6 +555,7 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
         ("--warmup", args.warmup, 0.0, 600.0),
         ("--update-period", args.update_period, 0.01, 5.0),
         ("--control-period", args.control_period, 0.005, 0.2),
+        ("--retask", args.retask.unwrap_or(10.0), 1.0, 3600.0),
     ] {
         if !(v.is_finite() && (lo..=hi).contains(&v)) {
             anyhow::bail!("{name} must lie in [{lo}, {hi}], got {v}");
@@ -569,14 +610,56 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
             .map_err(|e| anyhow::anyhow!("subscribing to plans: {e}"))?
     };
     // Missions go out once a vehicle is registered (its first plan, `stopped`, came).
+    let retasks = Arc::new(std::sync::atomic::AtomicU64::new(0));
     let missions = {
-        let (session, keys) = (session.clone(), keys.clone());
+        let (session, keys, records) = (session.clone(), keys.clone(), records.clone());
+        let (retask, retasks) = (args.retask, retasks.clone());
         tokio::spawn(async move {
+            let mut rounds = tokio::task::JoinSet::new();
             while let Some(k) = mission_rx.recv().await {
-                let body = mission(k).to_string();
-                if let Err(e) = session.put(keys.mission(&vehicle_id(k)), body).await {
-                    tracing::warn!("putting a mission: {e}");
-                }
+                let Some(period) = retask else {
+                    let body = mission(k).to_string();
+                    if let Err(e) = session.put(keys.mission(&vehicle_id(k)), body).await {
+                        tracing::warn!("putting a mission: {e}");
+                    }
+                    continue;
+                };
+                let (session, keys, records) = (session.clone(), keys.clone(), records.clone());
+                let retasks = retasks.clone();
+                rounds.spawn(async move {
+                    let clock = || {
+                        let r = records[k].lock().unwrap_or_else(|e| e.into_inner());
+                        r.epoch.map(|e| e.elapsed().as_secs_f64())
+                    };
+                    let (mut target, mut obstacle) = first_task(k);
+                    for round in 0u32.. {
+                        let Some(t) = clock() else { return };
+                        if round > 0 {
+                            // `target` is where the last one is now.
+                            (target, obstacle) = next_task(target.position(0.0), k, round);
+                            retasks.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        }
+                        let body = serde_json::json!({
+                            "target": target, "obstacles": [obstacle], "t": t,
+                        });
+                        if let Err(e) = session
+                            .put(keys.mission(&vehicle_id(k)), body.to_string())
+                            .await
+                        {
+                            tracing::warn!("putting a mission: {e}");
+                        }
+                        // The fleet's new missions spread over the period (vehicle k
+                        // a fraction k / N into it), not all at once.
+                        let wait = if round == 0 {
+                            period * (1.0 + k as f64 / n as f64)
+                        } else {
+                            period
+                        };
+                        tokio::time::sleep(Duration::from_secs_f64(wait)).await;
+                        let Some(now) = clock() else { return };
+                        target = target.shifted(now - t);
+                    }
+                });
             }
         })
     };
@@ -706,6 +789,8 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
         vehicles: n,
         seconds: args.seconds,
         update_period: args.update_period,
+        retask: args.retask,
+        retasks: retasks.load(std::sync::atomic::Ordering::Relaxed),
         plans_per_s_median: percentile(&rates, 0.5).unwrap_or(0.0),
         plans_per_s_worst: rates.first().copied().unwrap_or(0.0),
         plans_per_s_best: rates.last().copied().unwrap_or(0.0),
@@ -804,5 +889,30 @@ mod tests {
         assert_eq!(s.link_losses_by_cause.get("liveliness"), Some(&0));
         assert_eq!(percentile(&[1.0, 2.0, 3.0], 0.5), Some(2.0));
         assert_eq!(percentile(&[], 0.5), None);
+    }
+
+    /// Each `--retask` mission puts a crossing target 6 m from the last one, in a new
+    /// direction each round, with its obstacle beside the midpoint (off the line, so
+    /// the start is never inside it).
+    #[test]
+    fn retask_targets_cross_six_metres_away_in_turning_directions() {
+        let from = crate::model::Vec2::new(2.0, -1.0);
+        let mut directions = Vec::new();
+        for round in 1..=5 {
+            let (target, obstacle) = next_task(from, 3, round);
+            let r = target.position(0.0) - from;
+            assert!((r.norm() - 6.0).abs() < 1e-9, "round {round}: {}", r.norm());
+            assert!(target.velocity(0.0).dot(&r).abs() < 1e-9, "crossing");
+            assert!((target.speed() - 0.35).abs() < 1e-9);
+            let mid = from + r * 0.5;
+            let d = (obstacle.center(0.0) - mid).norm();
+            assert!((d - 0.3).abs() < 1e-9, "obstacle {d} m from the midpoint");
+            assert!(obstacle.boundary_distance(from, 0.0) > 2.0);
+            directions.push(r.y.atan2(r.x));
+        }
+        for w in directions.windows(2) {
+            let turn = crate::model::wrap_angle(w[1] - w[0]).abs();
+            assert!(turn > 0.5, "directions {directions:?}");
+        }
     }
 }
