@@ -599,6 +599,61 @@ struct Publishers {
     threads: Vec<std::thread::JoinHandle<()>>,
 }
 
+/// Most vehicles whose output keys [`DeclaredKeys`] keeps declared; past it the cache
+/// starts again (vehicles come and go: the keys of deleted ones would pile up).
+pub const MAX_DECLARED_VEHICLES: usize = 8192;
+
+/// The plan and estimate keys of each vehicle, declared to the session once
+/// (`Session::declare_keyexpr`). A put on an undeclared key makes Zenoh's router
+/// match it against every subscription and resource of the session, each time (at
+/// 200 vehicles that matching was a tenth of the service's CPU); a declared key's
+/// route is computed once and cached.
+struct DeclaredKeys {
+    by_vehicle: Mutex<HashMap<String, Arc<VehicleKeys>>>,
+    /// Most vehicles kept ([`MAX_DECLARED_VEHICLES`]).
+    limit: usize,
+}
+
+/// One vehicle's declared output keys.
+struct VehicleKeys {
+    plan: ::zenoh::key_expr::KeyExpr<'static>,
+    estimate: ::zenoh::key_expr::KeyExpr<'static>,
+}
+
+impl DeclaredKeys {
+    fn new(limit: usize) -> Self {
+        Self {
+            by_vehicle: Mutex::new(HashMap::new()),
+            limit: limit.max(1),
+        }
+    }
+
+    /// `vehicle`'s keys, declared on first use; `None` when Zenoh refuses to declare
+    /// them (then the caller puts on the plain keys).
+    fn get(&self, session: &Session, keys: &Keys, vehicle: &str) -> Option<Arc<VehicleKeys>> {
+        use ::zenoh::Wait as _;
+        let mut map = self.by_vehicle.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(k) = map.get(vehicle) {
+            return Some(k.clone());
+        }
+        if map.len() >= self.limit {
+            for (_, k) in map.drain() {
+                if let Ok(k) = Arc::try_unwrap(k) {
+                    let _ = session.undeclare(k.plan).wait();
+                    let _ = session.undeclare(k.estimate).wait();
+                }
+            }
+        }
+        let declare = |key: String| session.declare_keyexpr(key).wait().ok();
+        let k = Arc::new(VehicleKeys {
+            plan: declare(keys.plan(vehicle))?,
+            estimate: declare(keys.estimate(vehicle))?,
+        });
+        map.insert(vehicle.to_string(), k.clone());
+        Some(k)
+    }
+}
+
 impl Publishers {
     fn start(
         session: &Session,
@@ -609,9 +664,11 @@ impl Publishers {
     ) -> Self {
         let outbox = service.outbox().clone();
         outbox.reopen();
+        let declared = Arc::new(DeclaredKeys::new(MAX_DECLARED_VEHICLES));
         let threads = (0..n.max(1))
             .filter_map(|k| {
                 let (session, keys, outbox) = (session.clone(), keys.clone(), outbox.clone());
+                let declared = declared.clone();
                 let (service, signer) = (service.clone(), signer.clone());
                 std::thread::Builder::new()
                     .name(format!("pursuit-zenoh-pub-{k}"))
@@ -621,8 +678,15 @@ impl Publishers {
                         // publishers.
                         match outbox.take(PUBLISHER_IDLE_WAIT) {
                             Some((vehicle, pending)) => {
+                                let out_keys = declared.get(&session, &keys, &vehicle);
                                 publish_pending(
-                                    &session, &keys, &service, &signer, &vehicle, pending,
+                                    &session,
+                                    &keys,
+                                    out_keys.as_deref(),
+                                    &service,
+                                    &signer,
+                                    &vehicle,
+                                    pending,
                                 );
                                 outbox.done(&vehicle);
                             }
@@ -668,6 +732,7 @@ pub fn encode_plan(plan: &crate::wire::Plan) -> serde_json::Result<Vec<u8>> {
 fn publish_pending(
     session: &Session,
     keys: &Keys,
+    declared: Option<&VehicleKeys>,
     service: &Service,
     signer: &PlanSigner,
     vehicle: &str,
@@ -683,8 +748,11 @@ fn publish_pending(
                 // the attachment.
                 let seal = signer.seal(vehicle, &body);
                 let encoded = std::time::Instant::now();
-                let r = session
-                    .put(keys.plan(vehicle), body)
+                let put = match declared {
+                    Some(k) => session.put(k.plan.clone(), body),
+                    None => session.put(keys.plan(vehicle), body),
+                };
+                let r = put
                     .attachment(seal)
                     .encoding(json_encoding())
                     .congestion_control(CongestionControl::Drop)
@@ -711,8 +779,11 @@ fn publish_pending(
     }
     if let Some(estimate) = pending.estimate {
         if let Ok(body) = serde_json::to_vec(&estimate) {
-            let r = session
-                .put(keys.estimate(vehicle), body)
+            let put = match declared {
+                Some(k) => session.put(k.estimate.clone(), body),
+                None => session.put(keys.estimate(vehicle), body),
+            };
+            let r = put
                 .encoding(json_encoding())
                 .congestion_control(CongestionControl::Drop)
                 .priority(Priority::Data)
@@ -965,6 +1036,46 @@ mod tests {
         assert_eq!(s.mode, Some(ZenohMode::Router));
         assert!(s.enabled);
         assert_eq!(s.prefix, "pursuit");
+    }
+
+    /// Each vehicle's output keys are declared once and reused; past the limit the
+    /// cache starts again; a put on a declared key reaches a wildcard subscriber.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn output_keys_are_declared_once_per_vehicle_within_the_limit() {
+        use ::zenoh::Wait as _;
+        let port = free_loopback_port().unwrap();
+        let session = ZenohSettings::loopback_listener(port).open().await.unwrap();
+        let keys = Keys::new("t");
+        let declared = DeclaredKeys::new(2);
+        let a = declared.get(&session, &keys, "a").expect("declared");
+        assert_eq!(a.plan.as_str(), keys.plan("a"));
+        assert_eq!(a.estimate.as_str(), keys.estimate("a"));
+        let again = declared.get(&session, &keys, "a").unwrap();
+        assert!(Arc::ptr_eq(&a, &again), "declared again");
+        declared.get(&session, &keys, "b").unwrap();
+        assert_eq!(declared.by_vehicle.lock().unwrap().len(), 2);
+        // A third vehicle: the cache starts again with it.
+        declared.get(&session, &keys, "c").unwrap();
+        let held: Vec<String> = declared
+            .by_vehicle
+            .lock()
+            .unwrap()
+            .keys()
+            .cloned()
+            .collect();
+        assert_eq!(held, vec!["c".to_string()]);
+        let sub = session
+            .declare_subscriber(keys.all_vehicles("plan"))
+            .await
+            .unwrap();
+        let c = declared.get(&session, &keys, "c").unwrap();
+        session.put(c.plan.clone(), "p").wait().unwrap();
+        let got = tokio::time::timeout(std::time::Duration::from_secs(10), sub.recv_async())
+            .await
+            .unwrap()
+            .unwrap();
+        assert_eq!(got.key_expr().as_str(), keys.plan("c"));
+        session.close().await.unwrap();
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
