@@ -115,6 +115,11 @@ pub fn evaluate(
             acc_sq += acc * acc * dt;
         }
         let rel = (a.v.abs() + obstacle_speed.max(target_speed)) * dt;
+        if obstacles.is_empty() && !capture_possible(a, aim, capture_radius, &m, rel) {
+            // Nothing to check on this segment: no obstacle, and the aim cannot come
+            // within the capture radius (or the capture was found already).
+            continue;
+        }
         let n = ((rel / step).ceil() as usize).clamp(1, 10_000);
         for j in 1..=n {
             let tau = dt * j as f64 / n as f64;
@@ -143,6 +148,26 @@ pub fn evaluate(
         Some(min_clear)
     };
     m
+}
+
+/// Whether the first capture can lie on the segment held from `a` over which the
+/// pursuer and the aim together move at most `rel` metres: not yet captured, and the
+/// gap at `a` minus `rel` within the capture radius (the gap shrinks no faster than the
+/// two move: `|p(t) − g(t)| ≥ |p(a) − g(a)| − rel`).
+fn capture_possible(
+    a: &TrajectoryPoint,
+    aim: &Aim,
+    capture_radius: f64,
+    m: &Metrics,
+    rel: f64,
+) -> bool {
+    if m.t_intercept.is_some() {
+        return false;
+    }
+    aim.position(a.t).is_some_and(|g| {
+        let gap = (g - a.position()).norm();
+        gap - rel <= capture_radius + 1e-9 * (1.0 + gap)
+    })
 }
 
 /// Locates the capture instant found on the sub-sample grid to within 1e-9 s: bisection
@@ -209,6 +234,54 @@ mod tests {
     use super::*;
     use crate::model::trajectory::rollout;
     use crate::model::State;
+
+    /// Without obstacles the segments on which no capture can happen are not
+    /// sub-sampled; the capture found is the one of the full sub-sampling (an obstacle
+    /// far away keeps every segment sub-sampled on the same grid), to the bit.
+    #[test]
+    fn skipping_segments_without_a_possible_capture_finds_the_same_capture() {
+        let mut seed = 99_u64;
+        let mut unit = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let far = [Obstacle::circle(1e4, 1e4, 0.1)];
+        let (mut captured, cases) = (0, 200);
+        for _ in 0..cases {
+            let s = State::at_rest(0.0, 0.0, unit() * 6.0);
+            let controls: Vec<(f64, f64)> = (0..60).map(|_| (unit(), 2.0 * unit() - 1.0)).collect();
+            let tr = rollout(&s, 0.0, &controls, 0.05);
+            // A target crossing near the path (some turning), or a goal on it.
+            let p = tr[10 + (unit() * 40.0) as usize].position();
+            let aim = if unit() < 0.2 {
+                Aim::Goal(p)
+            } else {
+                let mut t = TargetMotion::constant_velocity(
+                    p.x + 0.3 * unit(),
+                    p.y + 0.3 * unit(),
+                    0.4 * unit() - 0.2,
+                    0.4 * unit() - 0.2,
+                );
+                if unit() < 0.3 {
+                    t.turn_rate = unit() - 0.5;
+                }
+                Aim::Target(t)
+            };
+            let radius = 0.02 + 0.2 * unit();
+            let pruned = evaluate(&tr, &aim, &[], radius);
+            let full = evaluate(&tr, &aim, &far, radius);
+            assert_eq!(pruned.t_intercept, full.t_intercept);
+            assert_eq!(pruned.final_error, full.final_error);
+            assert_eq!(pruned.control_effort, full.control_effort);
+            captured += usize::from(pruned.t_intercept.is_some());
+        }
+        assert!(
+            captured >= cases / 4 && captured < cases,
+            "{captured} of {cases} captured"
+        );
+    }
 
     #[test]
     fn straight_line_metrics() {
