@@ -801,6 +801,7 @@ fn solve_inner(
                     all_zero,
                     notes,
                     max_points: budget.max_points,
+                    well_posed: false,
                 };
                 let (sol, ext) = finish(
                     ctx,
@@ -870,6 +871,7 @@ fn solve_inner(
             all_zero,
             notes,
             max_points: budget.max_points,
+            well_posed: true,
         };
         let (sol, ext) = finish(
             ctx,
@@ -955,6 +957,7 @@ fn solve_inner(
         all_zero,
         notes,
         max_points: budget.max_points,
+        well_posed: true,
     };
     let (sol, ext) = finish(
         ctx,
@@ -1702,6 +1705,9 @@ struct Ctx<'a> {
     notes: Vec<String>,
     /// Most trajectory points of the answer.
     max_points: usize,
+    /// Whether to compute the well-posedness report (warm replans skip it: their
+    /// caller, the replanner, does not return it).
+    well_posed: bool,
 }
 
 /// The answer from the direct solution `best` (absent for a warm start that went
@@ -1726,6 +1732,7 @@ fn finish(
         all_zero,
         max_points,
         mut notes,
+        well_posed: report_well_posed,
     } = ctx;
     let set = problem.settings;
     let lim = problem.limits;
@@ -1822,17 +1829,20 @@ fn finish(
             })
         }),
     };
-    let well = well_posed(&WellPosedInput {
-        wd: w.wd,
-        wv: w.wv,
-        v_max: lim.v_max,
-        omega_max: lim.omega_max,
-        horizon: t_end,
-        lambda_p: 1.25 * lp * sc.j0 / sc.l0,
-        lambda_theta: 1.25 * lt * sc.j0,
-    });
-    let mut well = well;
-    if let (Some(sr), Value::Object(m)) = (&polished, &mut well) {
+    let mut well = if report_well_posed {
+        well_posed(&WellPosedInput {
+            wd: w.wd,
+            wv: w.wv,
+            v_max: lim.v_max,
+            omega_max: lim.omega_max,
+            horizon: t_end,
+            lambda_p: 1.25 * lp * sc.j0 / sc.l0,
+            lambda_theta: 1.25 * lt * sc.j0,
+        })
+    } else {
+        json!({"computed": false, "why": "not computed (warm replans skip it)"})
+    };
+    if let (true, Some(sr), Value::Object(m)) = (report_well_posed, &polished, &mut well) {
         let computed = sr.jacobian_min_singular.is_finite();
         m.insert(
             "local_uniqueness".into(),
