@@ -151,7 +151,7 @@ async fn next_plan(
     tokio::time::timeout(EVENT_TIMEOUT, async {
         loop {
             match rx.recv().await {
-                Ok(Output::Plan(p)) if pred(&p) => return p,
+                Ok(Output::Plan(p)) if pred(&p) => return p.plan.clone(),
                 Ok(_) => {}
                 Err(broadcast::error::RecvError::Lagged(_)) => {}
                 Err(e) => panic!("outputs closed: {e}"),

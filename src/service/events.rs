@@ -20,8 +20,8 @@
 //!
 //! Heartbeats are SSE comments every [`HEARTBEAT`].
 
-use super::outputs::Output;
-use crate::wire::{Estimate, Plan};
+use super::outputs::{EncodedPlan, Output};
+use crate::wire::Estimate;
 use serde::Serialize;
 use std::collections::{HashMap, VecDeque};
 use std::sync::{Arc, Mutex};
@@ -173,12 +173,18 @@ impl EventBus {
         // tree of maps per plan, built and dropped at every replan of every vehicle);
         // `null` if it cannot be serialized.
         let text = serde_json::to_string(data).unwrap_or_else(|_| "null".into());
+        self.publish_text(kind, vehicle, text.into())
+    }
+
+    /// [`Self::publish`] of data already serialized as JSON text (a plan's, encoded
+    /// once for every output).
+    pub fn publish_text(&self, kind: &'static str, vehicle: &str, text: Arc<str>) -> u64 {
         let mut ring = self.lock();
         let event = Arc::new(Event {
             id: ring.next_id,
             kind,
             vehicle: vehicle.to_string(),
-            data: text.into(),
+            data: text,
         });
         ring.next_id += 1;
         if ring.events.len() >= REPLAY_BUFFER {
@@ -302,7 +308,7 @@ pub async fn bridge(
             }
         }
         match out {
-            Output::Plan(plan) => publish_plan(&bus, s, plan),
+            Output::Plan(plan) => publish_plan(&bus, s, &plan),
             Output::Estimate { vehicle, estimate } => {
                 let now = tokio::time::Instant::now();
                 if s.last_estimate
@@ -323,7 +329,7 @@ pub async fn bridge(
     }
 }
 
-fn publish_plan(bus: &EventBus, s: &mut Seen, plan: Plan) {
+fn publish_plan(bus: &EventBus, s: &mut Seen, plan: &EncodedPlan) {
     if s.mode.as_deref() != Some(plan.mode.as_str()) {
         let e = ModeEvent {
             vehicle: plan.vehicle.clone(),
@@ -333,7 +339,7 @@ fn publish_plan(bus: &EventBus, s: &mut Seen, plan: Plan) {
         };
         bus.publish("mode", &plan.vehicle, &e);
     }
-    bus.publish("plan", &plan.vehicle, &plan);
+    bus.publish_text("plan", &plan.vehicle, plan.json.clone());
 }
 
 #[cfg(test)]

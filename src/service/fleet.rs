@@ -24,7 +24,7 @@
 
 use super::events::{EventBus, MissionEvent};
 use super::mission::{etag_of, MissionHistory, MissionStatus, MissionTransition, MissionView};
-use super::outputs::{Outbox, Output};
+use super::outputs::{EncodedPlan, Outbox, Output};
 use super::scheduler::ReplanPool;
 use super::telemetry::Telemetry;
 use super::vehicle_state::{
@@ -1014,6 +1014,10 @@ impl Actor {
         tracing::debug!(seq = plan.seq, mode = %plan.mode, "plan");
         // Whoever sees the output sees the vehicle in the same state.
         self.refresh_view();
+        // Encoded once: the Zenoh payload and the `plan` event share the text.
+        let start = Instant::now();
+        let plan = Arc::new(EncodedPlan::new(plan));
+        self.ctx.telemetry.stage("serialize", start.elapsed());
         self.ctx
             .outbox
             .plan(plan.clone(), self.solve_observed.take());

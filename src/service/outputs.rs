@@ -13,10 +13,13 @@
 //!   made good (the vehicle ignores a repeated `seq`).
 //! - a broadcast channel of every [`Output`] ([`OUTPUT_CHANNEL`] deep) for in-process
 //!   observers (the live event bus, tests): lossy, a slow receiver skips.
+//!
+//! A plan is encoded once, when it is made ([`EncodedPlan`]): its JSON text is the
+//! Zenoh payload and the `plan` event's data alike.
 
 use crate::wire;
 use std::collections::{HashMap, VecDeque};
-use std::sync::{Condvar, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 /// Capacity of the output broadcast channel (slow subscribers lag and skip).
@@ -27,11 +30,44 @@ pub const OUTPUT_CHANNEL: usize = 1024;
 pub const TERMINAL_RESENDS: [Duration; 2] =
     [Duration::from_millis(100), Duration::from_millis(500)];
 
+/// A plan with its JSON text (`serde_json` of the [`wire::Plan`]), encoded once for
+/// every output that carries it. Dereferences to the plan.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EncodedPlan {
+    /// The plan.
+    pub plan: wire::Plan,
+    /// Its JSON text.
+    pub json: Arc<str>,
+}
+
+impl EncodedPlan {
+    /// Encodes `plan` (`null` if it cannot be serialized, not expected: a plan is plain
+    /// data with finite numbers).
+    pub fn new(plan: wire::Plan) -> Self {
+        let json = serde_json::to_string(&plan).unwrap_or_else(|e| {
+            tracing::error!(vehicle = %plan.vehicle, "encoding a plan: {e}");
+            "null".into()
+        });
+        Self {
+            plan,
+            json: json.into(),
+        }
+    }
+}
+
+impl std::ops::Deref for EncodedPlan {
+    type Target = wire::Plan;
+
+    fn deref(&self) -> &wire::Plan {
+        &self.plan
+    }
+}
+
 /// Something the service publishes: a vehicle's new plan or estimate.
 #[derive(Debug, Clone)]
 pub enum Output {
     /// A new plan (`pursuit/vehicles/{id}/plan`).
-    Plan(wire::Plan),
+    Plan(Arc<EncodedPlan>),
     /// A new estimate (`pursuit/vehicles/{id}/estimate`).
     Estimate {
         vehicle: String,
@@ -43,7 +79,7 @@ pub enum Output {
 #[derive(Debug, Clone)]
 pub struct OutgoingPlan {
     /// The plan.
-    pub plan: wire::Plan,
+    pub plan: Arc<EncodedPlan>,
     /// When the observation that led to it was received (for the latency metrics).
     pub observed: Option<Instant>,
     /// When it entered the outbox.
@@ -67,7 +103,7 @@ struct OutboxState {
     /// Vehicles with something pending, each once, in the order it became pending.
     order: VecDeque<String>,
     /// Terminal plans to hand out again: (due, index into TERMINAL_RESENDS, plan).
-    resends: VecDeque<(Instant, usize, wire::Plan)>,
+    resends: VecDeque<(Instant, usize, Arc<EncodedPlan>)>,
     /// Latest plan `seq` per vehicle (a resend only while still current).
     latest_seq: HashMap<String, u64>,
     /// Vehicles whose outputs a publisher holds now (taken, not yet [`Outbox::done`]):
@@ -114,7 +150,7 @@ impl Outbox {
     }
 
     /// A vehicle's new plan (replacing its pending one).
-    pub fn plan(&self, plan: wire::Plan, observed: Option<Instant>) {
+    pub fn plan(&self, plan: Arc<EncodedPlan>, observed: Option<Instant>) {
         let mut s = self.lock();
         s.latest_seq.insert(plan.vehicle.clone(), plan.seq);
         let vehicle = plan.vehicle.clone();
@@ -272,15 +308,24 @@ impl Outbox {
 mod tests {
     use super::*;
 
-    fn plan(id: &str, seq: u64, mode: &str) -> wire::Plan {
-        wire::Plan {
+    fn plan(id: &str, seq: u64, mode: &str) -> Arc<EncodedPlan> {
+        Arc::new(EncodedPlan::new(wire::Plan {
             vehicle: id.into(),
             seq,
             t0: seq as f64,
             valid_until: seq as f64 + 1.0,
             mode: mode.into(),
             trajectory: Vec::new(),
-        }
+        }))
+    }
+
+    #[test]
+    fn a_plan_is_encoded_once_as_its_json() {
+        let p = plan("a", 7, "tracking");
+        let back: wire::Plan = serde_json::from_str(&p.json).unwrap();
+        assert_eq!(back, p.plan);
+        assert_eq!(&*p.json, serde_json::to_string(&p.plan).unwrap());
+        assert_eq!(p.seq, 7);
     }
 
     #[test]

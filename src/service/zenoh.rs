@@ -721,14 +721,6 @@ impl Publishers {
     }
 }
 
-/// The one place a plan is encoded for publication over Zenoh.
-///
-/// # Errors
-/// When the plan cannot be serialised (not expected).
-pub fn encode_plan(plan: &crate::wire::Plan) -> serde_json::Result<Vec<u8>> {
-    serde_json::to_vec(plan)
-}
-
 fn publish_pending(
     session: &Session,
     keys: &Keys,
@@ -741,40 +733,30 @@ fn publish_pending(
     use ::zenoh::Wait as _;
     let tel = service.telemetry();
     if let Some(out) = pending.plan {
-        let start = std::time::Instant::now();
-        match encode_plan(&out.plan) {
-            Ok(body) => {
-                // The plan's seal (epoch, signature over the exact bytes) rides as
-                // the attachment.
-                let seal = signer.seal(vehicle, &body);
-                let encoded = std::time::Instant::now();
-                let put = match declared {
-                    Some(k) => session.put(k.plan.clone(), body),
-                    None => session.put(keys.plan(vehicle), body),
-                };
-                let r = put
-                    .attachment(seal)
-                    .encoding(json_encoding())
-                    .congestion_control(CongestionControl::Drop)
-                    .priority(Priority::DataHigh)
-                    .express(true)
-                    .wait();
-                if let Err(e) = r {
-                    tracing::warn!(vehicle, "publishing a plan: {e}");
-                }
-                if !out.resend {
-                    let done = std::time::Instant::now();
-                    tel.stage("serialize", encoded - start);
-                    tel.stage(
-                        "publish",
-                        done.saturating_duration_since(out.queued) - (encoded - start),
-                    );
-                    if let Some(obs) = out.observed {
-                        tel.stage("total", done.saturating_duration_since(obs));
-                    }
-                }
+        // Encoded once when it was made (`EncodedPlan`, the `serialize` stage); the
+        // plan's seal (epoch, signature over the exact bytes) rides as the attachment.
+        let body = out.plan.json.as_bytes().to_vec();
+        let seal = signer.seal(vehicle, &body);
+        let put = match declared {
+            Some(k) => session.put(k.plan.clone(), body),
+            None => session.put(keys.plan(vehicle), body),
+        };
+        let r = put
+            .attachment(seal)
+            .encoding(json_encoding())
+            .congestion_control(CongestionControl::Drop)
+            .priority(Priority::DataHigh)
+            .express(true)
+            .wait();
+        if let Err(e) = r {
+            tracing::warn!(vehicle, "publishing a plan: {e}");
+        }
+        if !out.resend {
+            let done = std::time::Instant::now();
+            tel.stage("publish", done.saturating_duration_since(out.queued));
+            if let Some(obs) = out.observed {
+                tel.stage("total", done.saturating_duration_since(obs));
             }
-            Err(e) => tracing::error!(vehicle, "encoding a plan: {e}"),
         }
     }
     if let Some(estimate) = pending.estimate {
