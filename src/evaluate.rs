@@ -39,6 +39,15 @@ impl Aim {
             Aim::None => None,
         }
     }
+
+    /// The aim as a target motion (a goal is a stationary target), if any.
+    pub fn motion(&self) -> Option<TargetMotion> {
+        match self {
+            Aim::Target(m) => Some(*m),
+            Aim::Goal(g) => Some(TargetMotion::stationary(g.x, g.y)),
+            Aim::None => None,
+        }
+    }
 }
 
 /// Computes the contract's metrics for `traj` (times relative to the scene's `t = 0`).

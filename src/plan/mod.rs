@@ -215,14 +215,9 @@ impl Scene {
     /// # Errors
     /// When the scene has a goal or nothing instead.
     pub fn require_target(&self) -> Result<TargetMotion, ValidationError> {
-        match self.aim {
-            Aim::Target(t) => Ok(t),
-            Aim::Goal(g) => Ok(TargetMotion::stationary(g.x, g.y)),
-            Aim::None => Err(ValidationError::new(
-                "target",
-                "this planner needs a `target` (or a `goal`)",
-            )),
-        }
+        self.aim.motion().ok_or_else(|| {
+            ValidationError::new("target", "this planner needs a `target` (or a `goal`)")
+        })
     }
 }
 

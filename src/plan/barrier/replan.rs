@@ -17,7 +17,6 @@ use super::mpc::{BarrierMpc, Objective, StepReport};
 use super::predict::predict_intercept;
 use super::BarrierSettings;
 use crate::error::ValidationError;
-use crate::evaluate::Aim;
 use crate::model::unicycle::exact_step;
 use crate::model::{Limits, State, TargetMotion, TrajectoryPoint};
 use crate::plan::intercept::{self, InterceptProblem, InterceptSettings};
@@ -245,16 +244,12 @@ impl Replanner for BarrierReplanner {
     }
 
     fn replan(&mut self, input: &ReplanInput) -> Result<Replan, ValidationError> {
-        let target = match input.aim {
-            Aim::Target(t) => t,
-            Aim::Goal(g) => TargetMotion::stationary(g.x, g.y),
-            Aim::None => {
-                return Err(ValidationError::new(
-                    "target",
-                    "the barrier planner needs a `target` (or a `goal`)",
-                ))
-            }
-        };
+        let target = input.aim.motion().ok_or_else(|| {
+            ValidationError::new(
+                "target",
+                "the barrier planner needs a `target` (or a `goal`)",
+            )
+        })?;
         let mut cold = self.prev_t0.is_none_or(|p| input.t0 < p);
         if self
             .mpc

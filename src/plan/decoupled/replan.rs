@@ -170,14 +170,12 @@ impl DecoupledReplanner {
 
 /// The aim of `input` as a target motion (a goal is a stationary target).
 fn input_target(input: &ReplanInput) -> Result<TargetMotion, ValidationError> {
-    match input.aim {
-        crate::evaluate::Aim::Target(t) => Ok(t),
-        crate::evaluate::Aim::Goal(g) => Ok(TargetMotion::stationary(g.x, g.y)),
-        crate::evaluate::Aim::None => Err(ValidationError::new(
+    input.aim.motion().ok_or_else(|| {
+        ValidationError::new(
             "target",
             "the decoupled planner needs a `target` (or a `goal`)",
-        )),
-    }
+        )
+    })
 }
 
 /// Whether `a` (planned against) and `b` (observed) are the same obstacle within

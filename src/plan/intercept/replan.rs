@@ -25,7 +25,7 @@ use super::{
     Extremal, InterceptProblem, InterceptSettings, InterceptSolution, InterceptStatus, WarmStart,
 };
 use crate::error::ValidationError;
-use crate::evaluate::{truncate_at_capture, Aim};
+use crate::evaluate::truncate_at_capture;
 use crate::model::Limits;
 use crate::plan::replan::{Replan, ReplanInput, Replanner};
 use crate::plan::{Budget, Cancel, PlannerKind, Scene, Weights};
@@ -153,16 +153,12 @@ impl InterceptReplanner {
         input: &ReplanInput,
         cancel: &Cancel,
     ) -> Result<InterceptSolution, ValidationError> {
-        let target = match input.aim {
-            Aim::Target(t) => t,
-            Aim::Goal(g) => crate::model::TargetMotion::stationary(g.x, g.y),
-            Aim::None => {
-                return Err(ValidationError::new(
-                    "target",
-                    "the intercept planner needs a `target` (or a `goal`)",
-                ))
-            }
-        };
+        let target = input.aim.motion().ok_or_else(|| {
+            ValidationError::new(
+                "target",
+                "the intercept planner needs a `target` (or a `goal`)",
+            )
+        })?;
         // A passed horizon: the smallest admissible one, answered infeasible.
         let horizon = self.remaining_horizon(input.t0).map(|h| h.max(1e-6));
         let problem = InterceptProblem {

@@ -26,7 +26,6 @@
 
 use super::{Replan, ReplanInput, Replanner};
 use crate::error::ValidationError;
-use crate::evaluate::Aim;
 use crate::model::{trajectory, wrap_angle, Limits, Obstacle, TargetMotion, TrajectoryPoint};
 use crate::plan::{Cancel, Options, PlannerKind, Scene};
 use serde_json::json;
@@ -203,12 +202,7 @@ impl Replanner for TrackAfterCapture {
             self.predicted_capture = None;
         }
         self.last_t0 = Some(input.t0);
-        let target = match input.aim {
-            Aim::Target(t) => Some(t),
-            Aim::Goal(g) => Some(TargetMotion::stationary(g.x, g.y)),
-            Aim::None => None,
-        };
-        if let Some(target) = target {
+        if let Some(target) = input.aim.motion() {
             let gap = (input.state.position() - target.position(0.0)).norm();
             let past_capture = self
                 .predicted_capture
@@ -241,6 +235,7 @@ impl Replanner for TrackAfterCapture {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::evaluate::Aim;
     use crate::model::trajectory::{check_consistency, sample};
     use crate::model::State;
     use crate::plan::replan::{replanner, tracking_replanner};
