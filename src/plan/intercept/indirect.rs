@@ -59,41 +59,43 @@ fn controls_at(sc: &Scaled, z: &[f64], sn: f64, cs: f64) -> (f64, f64) {
     (v, w)
 }
 
-/// Saturation modes of the two controls on a sub-step between switches: `−1` at the
-/// lower bound, `1` at the upper bound, `0` free (the unclamped law, so that a
-/// sub-step ending on a switch integrates one smooth vector field throughout).
-/// `None`: clamp at every evaluation (steps that meet no switch).
+/// Saturation modes of the two controls that the *sensitivities* take on a sub-step
+/// next to a switch: `−1` at the lower bound, `1` at the upper bound, `0` free, so
+/// that a sub-step ending on a switch differentiates one smooth vector field throughout
+/// (the one on its own side), and the sub-step after it the other side's. The
+/// trajectory itself is always integrated with the clamped law (its right-hand side is
+/// continuous across a switch, only its derivative jumps). `None`: the derivative of
+/// the clamp at each evaluation (steps that meet no switch).
 type Modes = Option<[i8; 2]>;
 
-/// [`controls`] in the saturation modes `mode` (see [`Modes`]), given `(sin θ, cos θ)`.
-fn controls_in(sc: &Scaled, z: &[f64], mode: Modes, sn: f64, cs: f64) -> (f64, f64) {
-    let Some([mv, mw]) = mode else {
-        return controls_at(sc, z, sn, cs);
+/// The saturation modes ([`Modes`]) on the side of a switch where the switching values
+/// ([`switches`]) are `sw`.
+fn modes_of(sw: &[f64; 4]) -> Modes {
+    // The sides as [`sign_changed`] tells them (NaN on the non-positive side).
+    let positive = |x: f64| x > 0.0;
+    let mv = if !positive(sw[0]) {
+        -1
+    } else if sw[1] > 0.0 {
+        1
+    } else {
+        0
     };
-    let v = match mv {
-        -1 => 0.0,
-        1 => 1.0,
-        _ if sc.c_v > 0.0 => -(z[3] * cs + z[4] * sn) / (2.0 * sc.c_v),
-        _ => controls_at(sc, z, sn, cs).0,
+    let mw = if sw[2] > 0.0 {
+        1
+    } else if !positive(sw[3]) {
+        -1
+    } else {
+        0
     };
-    let w = match mw {
-        -1 => -sc.w_max,
-        1 => sc.w_max,
-        _ if sc.c_w > 0.0 => -z[5] / (2.0 * sc.c_w),
-        _ => controls_at(sc, z, sn, cs).1,
-    };
-    (
-        if v.is_finite() { v } else { 0.0 },
-        if w.is_finite() { w } else { 0.0 },
-    )
+    Some([mv, mw])
 }
 
 /// `(sin θ, cos θ)` of a point's heading `θ = z[2]`: the right-hand sides take it
 /// from their caller, which computes it once per point ([`rk4_trig`], [`Point`]).
 type Trig = (f64, f64);
 
-fn rhs(sc: &Scaled, tau: f64, z: &Aug, mode: Modes, (sn, cs): Trig) -> Aug {
-    let (v, w) = controls_in(sc, z, mode, sn, cs);
+fn rhs(sc: &Scaled, tau: f64, z: &Aug, _sensitivity_modes: Modes, (sn, cs): Trig) -> Aug {
+    let (v, w) = controls_at(sc, z, sn, cs);
     let (pt, vt) = sc.tgt_pos_vel(tau);
     let ex = z[0] - pt.x;
     let ey = z[1] - pt.y;
@@ -156,8 +158,14 @@ fn sign_changed(a: &[f64; 4], b: &[f64; 4]) -> bool {
 }
 
 /// The state–costate part of [`rhs`] (no accumulators).
-fn rhs6(sc: &Scaled, tau: f64, z: &[f64; 6], mode: Modes, (sn, cs): Trig) -> [f64; 6] {
-    let (v, w) = controls_in(sc, z, mode, sn, cs);
+fn rhs6(
+    sc: &Scaled,
+    tau: f64,
+    z: &[f64; 6],
+    _sensitivity_modes: Modes,
+    (sn, cs): Trig,
+) -> [f64; 6] {
+    let (v, w) = controls_at(sc, z, sn, cs);
     let pt = sc.tgt(tau);
     [
         v * cs,
@@ -171,8 +179,9 @@ fn rhs6(sc: &Scaled, tau: f64, z: &[f64; 6], mode: Modes, (sn, cs): Trig) -> [f6
 
 /// [`rhs6`] with its Jacobian `∂f/∂z` (row-major) and its explicit time derivative
 /// `∂f/∂τ`. The control laws are clamps, so the Jacobian is piecewise (the saturated
-/// control's derivative is zero); the flow stays C¹ because the right-hand side is
-/// continuous across a switch.
+/// control's derivative is zero): taken in the saturation modes `mode` when given
+/// (next to a switch, see [`Modes`]), else the clamp's at `z`; the flow stays C¹
+/// because the right-hand side is continuous across a switch.
 fn rhs_jac(
     sc: &Scaled,
     tau: f64,
@@ -180,7 +189,7 @@ fn rhs_jac(
     mode: Modes,
     (sn, cs): Trig,
 ) -> ([f64; 6], [[f64; 6]; 6], [f64; 6]) {
-    let (v, w) = controls_in(sc, z, mode, sn, cs);
+    let (v, w) = controls_at(sc, z, sn, cs);
     let mut dv = [0.0; 6];
     if sc.c_v > 0.0 {
         let raw = -(z[3] * cs + z[4] * sn) / (2.0 * sc.c_v);
@@ -371,10 +380,13 @@ fn rk4_trig<const N: usize>(
 
 /// One RK4 step of `dt` from `(tau, p)` that splits at every saturation switch met on
 /// the way (located by bisection on the step length), so that each RK4 sub-step sees
-/// a smooth right-hand side and keeps its fourth order (the sub-step ending on a
-/// switch evaluates its last stage on the far side: for the sensitivities that is an
-/// `O(h)` error local to the switch, harmless to Newton). Without the split a step across a switch is only
-/// first/second order and `H` visibly drifts. `y` starts with the state–costate (its
+/// a smooth right-hand side and keeps its fourth order. Without the split a step
+/// across a switch is only first/second order and `H` visibly drifts. The sub-steps of
+/// a split step take their sensitivities in the saturation modes of their own start
+/// ([`Modes`]): the sub-step ending on a switch evaluates its last stages at (or a
+/// rounding error beyond) the switch, where the clamp's derivative may already be the
+/// far side's, an `O(h/c_w)` error of the sensitivities per switch that stalls Newton
+/// on stiff extremals; the trajectory is the same either way. `y` starts with the state–costate (its
 /// first six components, integrated by [`rhs6`] for the bisection); `f` is the
 /// right-hand side of all of `y` in given modes. A non-finite step is returned as it
 /// is (its caller stops there).
@@ -390,13 +402,13 @@ fn step_across_switches<const N: usize>(
     let mut t = tau;
     let mut cur = *p;
     let mut left = dt;
-    // Clamped evaluation throughout (forced modes, [`Modes`], were tried: they make
-    // the sensitivities exact across a switch but cost Hamiltonian accuracy there).
-    let mode: Modes = None;
-    let g = |s: f64, v: &[f64; N], tr: Trig| f(s, v, mode, tr);
+    // The whole step first with the clamp's derivative (as the lanes' shared attempt,
+    // [`integrate_lanes`]); once split, every sub-step in its start's modes.
     // At most a few switches per step; the last attempt takes the rest regardless.
     // (`cur.sw`: switching values of a point known to lie on the current side.)
+    let mut mode: Modes = None;
     for _ in 0..6 {
+        let g = |s: f64, v: &[f64; N], tr: Trig| f(s, v, mode, tr);
         let full_y = rk4_trig(g, t, &cur.y, left, cur.trig);
         if !full_y.iter().all(|x| x.is_finite()) {
             return Point {
@@ -420,16 +432,21 @@ fn step_across_switches<const N: usize>(
         if hi >= left {
             return full;
         }
-        let y = rk4_trig(g, t, &cur.y, hi, cur.trig);
+        let near = modes_of(&cur.sw);
+        let y = rk4_trig(|s, v, tr| f(s, v, near, tr), t, &cur.y, hi, cur.trig);
         cur = Point {
             y,
             trig: y[2].sin_cos(),
             sw: s_hi,
         };
+        mode = modes_of(&cur.sw);
         t += hi;
         left -= hi;
     }
-    Point::new(sc, rk4_trig(g, t, &cur.y, left, cur.trig))
+    Point::new(
+        sc,
+        rk4_trig(|s, v, tr| f(s, v, mode, tr), t, &cur.y, left, cur.trig),
+    )
 }
 
 /// [`rk4_trig`] of `K` independent points at once (each with its own time, step and
@@ -1334,6 +1351,90 @@ mod tests {
         for (t, z) in &rec {
             assert!((hamiltonian(&sc, *t, z) - h0 - z[6]).abs() < 1e-7);
         }
+    }
+
+    /// Across saturation switches too: with cheap turning (a stiff heading) and coarse
+    /// steps, segments whose turn rate leaves and re-enters its bound and whose speed
+    /// reaches its bound. The sensitivities of a sub-step ending on a switch used to
+    /// take the far side's derivative in their last stages: an error of a few per cent
+    /// of the Jacobian per switch (up to half of the `T` column's entries on stiff
+    /// extremals), which stalled Newton near the solution.
+    #[test]
+    fn shooting_jacobian_matches_finite_differences_across_switches() {
+        let sc = Scaled::new(
+            Vec2::new(0.0, 0.0),
+            2.4,
+            1.0,
+            1.0,
+            &turning_target(),
+            &Weights {
+                wt: 1.0,
+                wd: 6.0,
+                wv: 0.05,
+                wb: 0.0,
+            },
+            2.5,
+        );
+        let mut switched = 0;
+        for (lam, t) in [([-2.0, 1.5, 0.35], 2.0), ([-1.2, -2.5, -0.4], 2.6)] {
+            let ms = Ms {
+                sc: &sc,
+                m: 3,
+                sps: 25,
+                fixed_t: None,
+                cs: comp_scales(&sc),
+            };
+            let nu = ms.nu();
+            // Nodes on the trajectory from the first one (continuity holds), so the
+            // check is at a point Newton would pass through.
+            let h = t / 3.0;
+            let mut z = [0.0, 0.0, sc.theta0, lam[0], lam[1], lam[2]];
+            let mut q: Vec<f64> = (0..3).map(|i| z[3 + i] / ms.cs[3 + i]).collect();
+            for j in 1..3 {
+                let mut rec = Vec::new();
+                let end = integrate_segment(
+                    &sc,
+                    &z,
+                    [0.0; 3],
+                    (j - 1) as f64 * h,
+                    j as f64 * h,
+                    25,
+                    Some(&mut rec),
+                );
+                switched += rec
+                    .windows(2)
+                    .filter(|w| sign_changed(&switches(&sc, &w[0].1), &switches(&sc, &w[1].1)))
+                    .count();
+                z = [end[0], end[1], end[2], end[3], end[4], end[5]];
+                q.extend((0..6).map(|i| z[i] / ms.cs[i]));
+            }
+            q.push(t);
+            assert_eq!(q.len(), nu);
+            let mut r = vec![0.0; nu];
+            let mut jac = nalgebra::DMatrix::<f64>::zeros(nu, nu);
+            ms.residual_and_jacobian(&q, &mut r, &mut jac);
+            let scale = jac.iter().fold(0.0_f64, |m, x| m.max(x.abs()));
+            for col in 0..nu {
+                let eps = 1e-6;
+                let (mut qp, mut qm) = (q.clone(), q.clone());
+                qp[col] += eps;
+                qm[col] -= eps;
+                let (rp, rm) = (ms.residual(&qp), ms.residual(&qm));
+                for row in 0..nu {
+                    let fd = (rp[row] - rm[row]) / (2.0 * eps);
+                    let ex = jac[(row, col)];
+                    // Before: entries off by up to the largest entry itself.
+                    assert!(
+                        (fd - ex).abs() < 2e-3 * scale,
+                        "({row}, {col}): exact {ex} vs central difference {fd} (largest entry {scale})"
+                    );
+                }
+            }
+        }
+        assert!(
+            switched >= 2,
+            "the segments must cross switches ({switched})"
+        );
     }
 
     #[test]
