@@ -109,6 +109,9 @@ fn main() {
             warm_t.push(t);
             n_warm += 1;
             if let Some(s) = sol {
+                if verbose {
+                    eprintln!("{name}: warm {}", s.solver["warm"]);
+                }
                 if s.solver["warm"]["accepted"] == true {
                     warm_ok += 1;
                     warm_flag = true;
@@ -118,6 +121,12 @@ fn main() {
                     if let Some(tr) = r.t_intercept {
                         d_tw = rel(ts, tr);
                         d_jw = rel(s.cost.total, r.cost.total);
+                        if verbose {
+                            eprintln!(
+                                "{name}: warm T {ts:.6} cost {:.8e}; tight T {tr:.6} cost {:.8e}",
+                                s.cost.total, r.cost.total
+                            );
+                        }
                         worst_warm = worst_warm.max(d_tw).max(d_jw);
                     }
                 }

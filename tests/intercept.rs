@@ -147,14 +147,17 @@ fn crossing_and_behind_targets_converge_with_small_residuals() {
         assert_eq!(s.status, InterceptStatus::Solved);
         assert!(rel(seeded.t_intercept.unwrap(), s.t_intercept.unwrap()) < 1e-6);
         assert!(rel(seeded.cost.total, s.cost.total) < 1e-6);
-        // The direct transcription converges on its own from the cold-start guesses;
-        // the indirect polish then refines it.
-        assert!(
-            s.solver["direct"]["converged"] == true,
-            "{}",
-            s.solver["direct"]
-        );
         assert!(s.solver["polished"] == true, "{}", s.solver["polish"]);
+        // The direct transcription converges on its own from the cold-start guesses
+        // (with the polish, a first-pass iterate may already seed the extremal).
+        let mut direct_only = p.clone();
+        direct_only.settings.polish = false;
+        let d = solve(&direct_only).unwrap();
+        assert!(
+            d.solver["direct"]["converged"] == true,
+            "{}",
+            d.solver["direct"]
+        );
         let r = s.residuals;
         let t = s.t_intercept.unwrap();
         assert!(r.boundary < 1e-6, "{r:?}");

@@ -83,8 +83,13 @@ const MAX_STIFF_STEPS: usize = 4000;
 /// none converged from 32 up).
 const MAX_KAPPA_H: f64 = 24.0;
 
-/// SQP iterations per start of a cold level's first pass (see [`cold_level`]).
-const FIRST_PASS: usize = 30;
+/// SQP iterations per start of a cold level's first pass (see [`cold_level`]). With
+/// exact sensitivities across saturation switches the polish converges from iterates
+/// this early (`examples/intercept_percentiles`, seeds 11–13, the sum of the 102
+/// cold times: 30 -> 15 iterations 9446 -> 7737 ms, alternated in one sitting; 10 /
+/// 15 / 20 iterations 8876 / 7713 / 9011 ms in another; no polish or warm start lost
+/// at 15, two more of each on seed 13).
+const FIRST_PASS: usize = 15;
 
 /// Largest constraint violation (scaled) of a first-pass iterate that is polished: the
 /// polish needs no feasible seed, and its extremal meets the target exactly.
