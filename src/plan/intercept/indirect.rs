@@ -1353,6 +1353,30 @@ mod tests {
         }
     }
 
+    /// The residual and exact Jacobian at `q`, and the Jacobian's central differences
+    /// (step 1e-6).
+    fn jacobians(
+        ms: &Ms<'_>,
+        q: &[f64],
+    ) -> (Vec<f64>, nalgebra::DMatrix<f64>, nalgebra::DMatrix<f64>) {
+        let nu = ms.nu();
+        let mut r = vec![0.0; nu];
+        let mut jac = nalgebra::DMatrix::<f64>::zeros(nu, nu);
+        ms.residual_and_jacobian(q, &mut r, &mut jac);
+        let eps = 1e-6;
+        let mut fd = nalgebra::DMatrix::<f64>::zeros(nu, nu);
+        for col in 0..nu {
+            let (mut qp, mut qm) = (q.to_vec(), q.to_vec());
+            qp[col] += eps;
+            qm[col] -= eps;
+            let (rp, rm) = (ms.residual(&qp), ms.residual(&qm));
+            for row in 0..nu {
+                fd[(row, col)] = (rp[row] - rm[row]) / (2.0 * eps);
+            }
+        }
+        (r, jac, fd)
+    }
+
     /// Across saturation switches too: with cheap turning (a stiff heading) and coarse
     /// steps, segments whose turn rate leaves and re-enters its bound and whose speed
     /// reaches its bound. The sensitivities of a sub-step ending on a switch used to
@@ -1410,19 +1434,11 @@ mod tests {
             }
             q.push(t);
             assert_eq!(q.len(), nu);
-            let mut r = vec![0.0; nu];
-            let mut jac = nalgebra::DMatrix::<f64>::zeros(nu, nu);
-            ms.residual_and_jacobian(&q, &mut r, &mut jac);
+            let (_, jac, fds) = jacobians(&ms, &q);
             let scale = jac.iter().fold(0.0_f64, |m, x| m.max(x.abs()));
             for col in 0..nu {
-                let eps = 1e-6;
-                let (mut qp, mut qm) = (q.clone(), q.clone());
-                qp[col] += eps;
-                qm[col] -= eps;
-                let (rp, rm) = (ms.residual(&qp), ms.residual(&qm));
                 for row in 0..nu {
-                    let fd = (rp[row] - rm[row]) / (2.0 * eps);
-                    let ex = jac[(row, col)];
+                    let (fd, ex) = (fds[(row, col)], jac[(row, col)]);
                     // Before: entries off by up to the largest entry itself.
                     assert!(
                         (fd - ex).abs() < 2e-3 * scale,
@@ -1462,22 +1478,14 @@ mod tests {
                 q.push(0.3);
             }
             assert_eq!(q.len(), nu);
-            let mut r = vec![0.0; nu];
-            let mut jac = nalgebra::DMatrix::<f64>::zeros(nu, nu);
-            ms.residual_and_jacobian(&q, &mut r, &mut jac);
+            let (r, jac, fds) = jacobians(&ms, &q);
             let r0 = ms.residual(&q);
             for (a, b) in r.iter().zip(&r0) {
                 assert!((a - b).abs() < 1e-12, "{a} vs {b}");
             }
             for col in 0..nu {
-                let eps = 1e-6;
-                let (mut qp, mut qm) = (q.clone(), q.clone());
-                qp[col] += eps;
-                qm[col] -= eps;
-                let (rp, rm) = (ms.residual(&qp), ms.residual(&qm));
                 for row in 0..nu {
-                    let fd = (rp[row] - rm[row]) / (2.0 * eps);
-                    let ex = jac[(row, col)];
+                    let (fd, ex) = (fds[(row, col)], jac[(row, col)]);
                     assert!(
                         (fd - ex).abs() < 1e-6 * (1.0 + ex.abs()),
                         "fixed {fixed}, ({row}, {col}): exact {ex} vs central difference {fd}"
