@@ -75,12 +75,12 @@ fn modes_of(sw: &[f64; 4]) -> Modes {
     let positive = |x: f64| x > 0.0;
     let mv = if !positive(sw[0]) {
         -1
-    } else if sw[1] > 0.0 {
+    } else if positive(sw[1]) {
         1
     } else {
         0
     };
-    let mw = if sw[2] > 0.0 {
+    let mw = if positive(sw[2]) {
         1
     } else if !positive(sw[3]) {
         -1
@@ -386,10 +386,10 @@ fn rk4_trig<const N: usize>(
 /// ([`Modes`]): the sub-step ending on a switch evaluates its last stages at (or a
 /// rounding error beyond) the switch, where the clamp's derivative may already be the
 /// far side's, an `O(h/c_w)` error of the sensitivities per switch that stalls Newton
-/// on stiff extremals; the trajectory is the same either way. `y` starts with the state–costate (its
-/// first six components, integrated by [`rhs6`] for the bisection); `f` is the
-/// right-hand side of all of `y` in given modes. A non-finite step is returned as it
-/// is (its caller stops there).
+/// on stiff extremals; the trajectory is the same either way. `y` starts with the
+/// state–costate (its first six components, integrated by [`rhs6`] for the
+/// bisection); `f` is the right-hand side of all of `y` in given modes. A non-finite
+/// step is returned as it is (its caller stops there).
 fn step_across_switches<const N: usize>(
     sc: &Scaled,
     f: &impl Fn(f64, &[f64; N], Modes, Trig) -> [f64; N],
