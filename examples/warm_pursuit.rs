@@ -9,6 +9,7 @@
 
 use pursuit::evaluate::Aim;
 use pursuit::model::trajectory::sample;
+use pursuit::plan::intercept::cases::uniform_sequence;
 use pursuit::plan::intercept::InterceptReplanner;
 use pursuit::plan::replan::{ReplanInput, Replanner};
 use std::time::Instant;
@@ -42,13 +43,8 @@ fn main() {
             obstacles: &[],
         })
         .expect("first plan");
-    let mut seed = 7_u64;
-    let mut unit = || {
-        seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-    };
+    let mut u = uniform_sequence(7);
+    let mut unit = || u() * 2.0 - 1.0;
     let (mut n, mut total, mut iterations) = (0usize, 0.0, 0usize);
     for _ in 0..reps {
         let mut rp = base.clone();

@@ -249,13 +249,7 @@ mod tests {
     /// far away keeps every segment sub-sampled on the same grid), to the bit.
     #[test]
     fn skipping_segments_without_a_possible_capture_finds_the_same_capture() {
-        let mut seed = 99_u64;
-        let mut unit = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut unit = crate::plan::intercept::cases::uniform_sequence(99);
         let far = [Obstacle::circle(1e4, 1e4, 0.1)];
         let (mut captured, cases) = (0, 200);
         for _ in 0..cases {

@@ -238,13 +238,7 @@ fn lower_bound_formula_and_every_intercept_respects_it() {
     );
     assert!((lb.unwrap() - 3.75).abs() < 1e-12);
     // Deterministic spread of geometries: T ≥ lower bound every time.
-    let mut seed: u64 = 7;
-    let mut rnd = || {
-        seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (seed >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut rnd = pursuit::plan::intercept::cases::uniform_sequence(7);
     for _ in 0..4 {
         let tg = TargetMotion {
             x: 6.0 * rnd() - 3.0,

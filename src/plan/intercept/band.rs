@@ -206,13 +206,8 @@ mod tests {
 
     /// A random block-bidiagonal matrix with a dense last column.
     fn shooting_like(n: usize, seed: u64) -> DMatrix<f64> {
-        let mut s = seed;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((s >> 11) as f64 / (1u64 << 53) as f64) - 0.5
-        };
+        let mut u = crate::plan::intercept::cases::uniform_sequence(seed);
+        let mut rnd = || u() - 0.5;
         let mut a = DMatrix::zeros(n, n);
         for r in 0..n {
             for c in r.saturating_sub(5)..(r + 4).min(n) {

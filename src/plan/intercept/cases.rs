@@ -140,19 +140,26 @@ pub fn named() -> Vec<(String, InterceptProblem)> {
     v.into_iter().map(|(n, p)| (n.to_string(), p)).collect()
 }
 
+/// A reproducible pseudo-random sequence in `[0, 1)` from `seed` (a 64-bit LCG, the
+/// top 53 bits of each state): the generator of [`random`] and of the crate's seeded
+/// test and example sequences.
+pub fn uniform_sequence(seed: u64) -> impl FnMut() -> f64 {
+    let mut state = seed;
+    move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
 /// `count` random problems from `seed` (default settings): pursuer heading uniform,
 /// range 1.5–25 m in any direction, `v_max` 0.5–3 m/s, `ω_max` 0.5–3 rad/s, target
 /// speed up to 0.8 `v_max`, a third of them turning (|rate| ≤ 0.5 rad/s), weights
 /// `wt` 0.2–2, `wd` 0–8, `wv` 0.1–8, one in five with a fixed horizon 1.1–1.6 times
 /// the turn-then-run meeting time.
 pub fn random(count: usize, seed: u64) -> Vec<(String, InterceptProblem)> {
-    let mut state = seed ^ 0x9e37_79b9_7f4a_7c15;
-    let mut u = move || {
-        state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (state >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut u = uniform_sequence(seed ^ 0x9e37_79b9_7f4a_7c15);
     let tau = std::f64::consts::TAU;
     (0..count)
         .map(|i| {

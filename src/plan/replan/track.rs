@@ -272,13 +272,8 @@ mod tests {
             panic!("a target scene")
         };
         let mut state = scene.pursuer;
-        let mut seed = 12345_u64;
-        let mut unit = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        let mut u = crate::plan::intercept::cases::uniform_sequence(12345);
+        let mut unit = || u() * 2.0 - 1.0;
         let mut out = Vec::new();
         let mut t = 0.0;
         while t < seconds {
