@@ -31,8 +31,9 @@ use super::scaling::Scaled;
 use crate::model::unicycle::{rk4_step, rk4_step_from};
 use crate::model::Vec2;
 
-/// Augmented state: x, y, θ, λx, λy, λθ, ∫∂H/∂τ, tracking cost, effort cost.
-pub type Aug = [f64; 9];
+/// Augmented state: x, y, θ, λx, λy, λθ, ∫∂H/∂τ, tracking cost, effort cost and the
+/// path length `∫v` (scaled; the answer's zero-order hold reads it at its knots).
+pub type Aug = [f64; 10];
 
 /// Optimal controls for the state–costate point `z`.
 pub fn controls(sc: &Scaled, z: &[f64]) -> (f64, f64) {
@@ -109,6 +110,7 @@ fn rhs(sc: &Scaled, tau: f64, z: &Aug, _sensitivity_modes: Modes, (sn, cs): Trig
         -2.0 * sc.c_d * (ex * vt.x + ey * vt.y),
         sc.c_d * (ex * ex + ey * ey),
         sc.c_v * v * v + sc.c_w * w * w,
+        v,
     ]
 }
 
@@ -397,6 +399,19 @@ fn step_across_switches<const N: usize>(
     p: &Point<N>,
     dt: f64,
 ) -> Point<N> {
+    step_recording_switches(sc, f, tau, p, dt, None)
+}
+
+/// [`step_across_switches`], pushing each switch point met inside the step (time and
+/// value, in order) onto `rec` when given.
+fn step_recording_switches<const N: usize>(
+    sc: &Scaled,
+    f: &impl Fn(f64, &[f64; N], Modes, Trig) -> [f64; N],
+    tau: f64,
+    p: &Point<N>,
+    dt: f64,
+    mut rec: Option<&mut Vec<(f64, [f64; N])>>,
+) -> Point<N> {
     let head = |y: &[f64; N]| -> [f64; 6] { [y[0], y[1], y[2], y[3], y[4], y[5]] };
     let f6 = |s: f64, v: &[f64; 6]| rhs6(sc, s, v, None, v[2].sin_cos());
     let mut t = tau;
@@ -442,6 +457,9 @@ fn step_across_switches<const N: usize>(
         mode = modes_of(&cur.sw);
         t += hi;
         left -= hi;
+        if let Some(r) = rec.as_deref_mut() {
+            r.push((t, cur.y));
+        }
     }
     Point::new(
         sc,
@@ -599,18 +617,21 @@ fn lane_spans<const K: usize>(j: usize, h: f64) -> ([f64; K], [f64; K]) {
 }
 
 /// Integrates one segment from `z` (state–costate) over `[ta, tb]` with `steps` RK4
-/// steps, accumulators starting at `acc` (∫∂H/∂τ, tracking, effort); records the grid
-/// points into `rec` when given.
+/// steps, accumulators starting at `acc` (∫∂H/∂τ, tracking, effort, path length);
+/// records the grid points and the saturation switches between them (times
+/// increasing, not uniformly spaced) into `rec` when given.
 pub fn integrate_segment(
     sc: &Scaled,
     z: &[f64; 6],
-    acc: [f64; 3],
+    acc: [f64; 4],
     ta: f64,
     tb: f64,
     steps: usize,
     mut rec: Option<&mut Vec<(f64, Aug)>>,
 ) -> Aug {
-    let y: Aug = [z[0], z[1], z[2], z[3], z[4], z[5], acc[0], acc[1], acc[2]];
+    let y: Aug = [
+        z[0], z[1], z[2], z[3], z[4], z[5], acc[0], acc[1], acc[2], acc[3],
+    ];
     let steps = steps.max(1);
     let dt = (tb - ta) / steps as f64;
     if let Some(r) = rec.as_deref_mut() {
@@ -620,9 +641,9 @@ pub fn integrate_segment(
     let mut p = Point::new(sc, y);
     for k in 0..steps {
         let tau = ta + k as f64 * dt;
-        p = step_across_switches(sc, &f, tau, &p, dt);
+        p = step_recording_switches(sc, &f, tau, &p, dt, rec.as_deref_mut());
         if !p.is_finite() {
-            return [f64::NAN; 9];
+            return [f64::NAN; 10];
         }
         if let Some(r) = rec.as_deref_mut() {
             r.push((ta + (k + 1) as f64 * dt, p.y));
@@ -666,7 +687,8 @@ pub struct ShootResult {
     pub nodes: Vec<[f64; 6]>,
     /// RK4 steps over the horizon (all segments).
     pub steps: usize,
-    /// The concatenated path on a fine uniform grid (accumulators chained).
+    /// The concatenated path on the integration grid and at the saturation switches
+    /// between its points (times increasing; accumulators chained).
     pub samples: Vec<(f64, Aug)>,
     /// Largest `|H(τ) − H(0) − ∫₀^τ ∂H/∂s ds|` along the samples.
     pub h_variation: f64,
@@ -1229,9 +1251,9 @@ pub fn solve(
     // Fine concatenated path with chained accumulators.
     let h = t_end / m as f64;
     let mut samples = Vec::with_capacity(m * ms.sps + 1);
-    let mut acc = [0.0; 3];
+    let mut acc = [0.0; 4];
     let mut continuity: f64 = 0.0;
-    let mut last = [0.0; 9];
+    let mut last = [0.0; 10];
     for (j, z) in nodes.iter().enumerate() {
         if j > 0 {
             continuity = continuity
@@ -1248,7 +1270,7 @@ pub fn solve(
             ms.sps,
             Some(&mut samples),
         );
-        acc = [last[6], last[7], last[8]];
+        acc = [last[6], last[7], last[8], last[9]];
     }
     let h0 = samples
         .first()
@@ -1333,7 +1355,7 @@ mod tests {
         for lam in [[-0.9, 0.2, 0.05], [0.4, -1.3, -0.6], [-3.0, -2.0, 1.0]] {
             let z0 = [0.0, 0.0, sc.theta0, lam[0], lam[1], lam[2]];
             let mut rec = Vec::new();
-            integrate_segment(&sc, &z0, [0.0; 3], 0.0, 1.5, 3000, Some(&mut rec));
+            integrate_segment(&sc, &z0, [0.0; 4], 0.0, 1.5, 3000, Some(&mut rec));
             let h0 = hamiltonian(&sc, 0.0, &rec[0].1);
             for (t, z) in &rec {
                 assert!((hamiltonian(&sc, *t, z) - h0).abs() < 1e-7);
@@ -1346,7 +1368,7 @@ mod tests {
         let sc = scaled(turning_target());
         let z0 = [0.0, 0.0, sc.theta0, -0.8, -0.3, 0.02];
         let mut rec = Vec::new();
-        integrate_segment(&sc, &z0, [0.0; 3], 0.0, 1.0, 2000, Some(&mut rec));
+        integrate_segment(&sc, &z0, [0.0; 4], 0.0, 1.0, 2000, Some(&mut rec));
         let h0 = hamiltonian(&sc, 0.0, &rec[0].1);
         for (t, z) in &rec {
             assert!((hamiltonian(&sc, *t, z) - h0 - z[6]).abs() < 1e-7);
@@ -1419,7 +1441,7 @@ mod tests {
                 let end = integrate_segment(
                     &sc,
                     &z,
-                    [0.0; 3],
+                    [0.0; 4],
                     (j - 1) as f64 * h,
                     j as f64 * h,
                     25,

@@ -122,7 +122,9 @@ pub struct InterceptSettings {
     /// Most Newton iterations of the indirect polish, in `[0, 500]` (default 40).
     pub max_shooting_iterations: usize,
     /// RK4 steps of the indirect integration over the horizon, in `[100, 100000]`
-    /// (default 300; the saturation switches are located exactly within a step).
+    /// (default 150; the saturation switches are located exactly within a step, stiff
+    /// extremals get at least `3κT`, and the answer's controls are read from the grid
+    /// by cubic Hermite interpolation, see `zoh_from_samples`).
     pub shooting_steps: usize,
     /// Tolerance on the transcription's constraint violation, scaled by the initial
     /// range (default 1e-8).
@@ -152,7 +154,7 @@ impl Default for InterceptSettings {
             nodes: 40,
             max_iterations: 80,
             max_shooting_iterations: 40,
-            shooting_steps: 300,
+            shooting_steps: 150,
             tolerance: 1e-8,
             t_max: 600.0,
             output_dt: 0.02,
@@ -400,10 +402,16 @@ fn shooting_segments(n: usize, kappa_t: f64) -> usize {
         .unwrap_or(n)
 }
 
-/// Zero-order-hold controls (physical units) for `n_out` equal intervals from a fine
-/// uniform sampling of the continuous optimum: the heading change and the arc length
-/// over each interval are matched (θ and path length interpolated linearly on the fine
-/// grid), so neither heading nor along-track position drifts.
+/// Zero-order-hold controls (physical units) for `n_out` equal intervals from the
+/// shooting's samples of the continuous optimum (its integration grid and the
+/// saturation switches between grid points): the heading change and the arc length
+/// over each interval are matched, so neither heading nor along-track position drifts.
+/// Both are read at the intervals' knots by cubic Hermite interpolation between
+/// samples, from their values there (the integrated heading and path length `∫v`,
+/// [`indirect::Aug`]) and their rates (the optimal `ω*`, `v*`): fourth order in the
+/// grid step, the controls being smooth between consecutive samples, where linear
+/// interpolation and a trapezoidal path length were second order and dominated the
+/// answer's cost error on coarse grids.
 fn zoh_from_samples(
     sc: &Scaled,
     samples: &[(f64, indirect::Aug)],
@@ -414,23 +422,33 @@ fn zoh_from_samples(
     if k < 2 {
         return vec![(0.0, 0.0); n_out];
     }
-    let mut path = Vec::with_capacity(k);
-    path.push(0.0);
-    for i in 1..k {
-        let (ta, za) = &samples[i - 1];
-        let (tb, zb) = &samples[i];
-        let (va, _) = indirect::controls(sc, za);
-        let (vb, _) = indirect::controls(sc, zb);
-        path.push(path[i - 1] + 0.5 * (va + vb) * (tb - ta));
-    }
+    // (ω*, v*) at each sample: the rates of θ and of the path length.
+    let rates: Vec<(f64, f64)> = samples
+        .iter()
+        .map(|(_, z)| {
+            let (v, w) = indirect::controls(sc, z);
+            (w, v)
+        })
+        .collect();
     let t_end = samples[k - 1].0;
     let at = |t: f64| -> (f64, f64) {
-        let f = (t / t_end * (k - 1) as f64).clamp(0.0, (k - 1) as f64);
-        let i = (f.floor() as usize).min(k - 2);
-        let a = f - i as f64;
-        let th = samples[i].1[2] * (1.0 - a) + samples[i + 1].1[2] * a;
-        let s = path[i] * (1.0 - a) + path[i + 1] * a;
-        (th, s)
+        let t = t.clamp(samples[0].0, t_end);
+        let i = samples.partition_point(|(ts, _)| *ts <= t).clamp(1, k - 1) - 1;
+        let (ta, za) = &samples[i];
+        let (tb, zb) = &samples[i + 1];
+        let h = tb - ta;
+        let a = if h > 0.0 { (t - ta) / h } else { 0.0 };
+        let (a2, a3) = (a * a, a * a * a);
+        let (h00, h10, h01, h11) = (
+            2.0 * a3 - 3.0 * a2 + 1.0,
+            a3 - 2.0 * a2 + a,
+            3.0 * a2 - 2.0 * a3,
+            a3 - a2,
+        );
+        let hermite =
+            |y0: f64, d0: f64, y1: f64, d1: f64| h00 * y0 + h10 * h * d0 + h01 * y1 + h11 * h * d1;
+        let ((wa, va), (wb, vb)) = (rates[i], rates[i + 1]);
+        (hermite(za[2], wa, zb[2], wb), hermite(za[9], va, zb[9], vb))
     };
     let dt = t_end / n_out as f64;
     (0..n_out)
@@ -478,7 +496,7 @@ pub(crate) struct Extremal {
     pub segments: usize,
     /// RK4 steps over the horizon it was solved with.
     pub steps: usize,
-    /// `(t, [x, y, θ, λx, λy, λθ])` on the integration grid: position (m), heading
+    /// `(t, [x, y, θ, λx, λy, λθ])` on the integration grid and at its saturation switches: position (m), heading
     /// (rad), `λ_p` (cost per metre), `λθ` (cost per radian).
     pub samples: Vec<(f64, [f64; 6])>,
 }
