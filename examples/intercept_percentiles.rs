@@ -93,8 +93,9 @@ fn main() {
             d_jc = rel(cold.cost.total, r.cost.total);
             if verbose {
                 eprintln!(
-                    "{name}: cold T {t:.6} cost {:.8e}; tight T {tr:.6} cost {:.8e} (polished {})",
-                    cold.cost.total, r.cost.total, r.solver["polished"]
+                    "{name}: cold T {t:.6} cost {:.8e}; tight T {tr:.6} cost {:.8e} (polished {}, best start {}, starts {})",
+                    cold.cost.total, r.cost.total, r.solver["polished"],
+                    r.solver["direct"]["best_start"], r.solver["direct"]["starts"]
                 );
             }
             worst_cold = worst_cold.max(d_tc).max(d_jc);

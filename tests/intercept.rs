@@ -603,3 +603,27 @@ fn the_default_integration_grid_gives_the_answer_of_a_fine_one() {
     eprintln!("compared {compared}, worst relative cost difference {worst:.2e}");
     assert!(compared >= 8, "compared {compared}");
 }
+
+#[test]
+fn every_polish_takes_three_steps_per_unit_of_heading_stiffness() {
+    // The costates grow like e^{κτ}; a polish on the default grid (150 steps) of an
+    // extremal with κT ≈ 317 took 160 steps (κ·step ≈ 2, at RK4's stability edge):
+    // its first polish failed and the case took 3.5 times as long. Every polish now
+    // integrates with κ·step ≤ 1/3, whether or not its segments are interpolated.
+    use pursuit::plan::intercept::cases::random;
+    let (name, p) = random(24, 13)
+        .into_iter()
+        .find(|(n, _)| n == "random_03")
+        .unwrap();
+    let s = solve(&p).unwrap();
+    let polish = &s.solver["polish"];
+    assert_eq!(polish["accepted"], true, "{name}: {polish}");
+    let steps = polish["steps"].as_f64().unwrap();
+    let kappa_t = polish["kappa_t"].as_f64().unwrap();
+    assert!(kappa_t > 100.0, "{name}: κT {kappa_t}");
+    // (κT of the polished extremal; the steps were set from the direct solution's.)
+    assert!(
+        steps >= 2.9 * kappa_t,
+        "{name}: {steps} steps for κT {kappa_t}"
+    );
+}

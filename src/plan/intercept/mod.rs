@@ -72,8 +72,9 @@ const STIFF_GROWTH: f64 = 4.0;
 /// Most shooting segments of a stiff polish.
 const MAX_SEGMENTS: usize = 128;
 
-/// RK4 steps per unit of κT in a stiff polish (κ·step ≤ 1/3), at most
-/// `MAX_STIFF_STEPS` over the horizon.
+/// RK4 steps per unit of κT of any polish (κ·step ≤ 1/3: the costates grow like
+/// `e^{κτ}`, and RK4 follows that growth to 3e-5 per step there), at most
+/// `MAX_STIFF_STEPS` over the horizon; `shooting_steps` when that is more.
 const STIFF_STEPS_PER_KAPPA_T: f64 = 3.0;
 const MAX_STIFF_STEPS: usize = 4000;
 
@@ -1580,6 +1581,10 @@ fn polish(
         shooting_segments(n, kappa_t)
     };
     let mut steps = set.shooting_steps;
+    if kappa_t.is_finite() {
+        steps =
+            steps.max(((STIFF_STEPS_PER_KAPPA_T * kappa_t).ceil() as usize).min(MAX_STIFF_STEPS));
+    }
     let interpolated = kappa_t.is_finite() && kappa_t / segments as f64 > 8.0;
     if interpolated {
         // Never fewer than the mesh gives (which may already exceed MAX_SEGMENTS at
@@ -1587,8 +1592,6 @@ fn polish(
         segments = ((kappa_t / STIFF_GROWTH).ceil() as usize)
             .min(MAX_SEGMENTS)
             .max(segments);
-        steps =
-            steps.max(((STIFF_STEPS_PER_KAPPA_T * kappa_t).ceil() as usize).min(MAX_STIFF_STEPS));
     }
     let warm_segments = if seed_cost.is_some() {
         let base = shooting_segments(n, kappa_t);
