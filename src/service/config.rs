@@ -137,6 +137,8 @@ pub struct ServeArgs {
 /// multicast_scouting = true
 /// prefix = "pursuit"
 /// publishers = 2
+/// scale_out = false            # share the prefix with other instances
+/// instance_id = "site-a-1"     # with scale_out; default: the Zenoh session id
 /// ```
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -19,6 +19,7 @@
 #![allow(clippy::result_large_err)]
 
 use super::outputs::{Outbox, Output};
+use super::ownership::Ownership;
 use super::scheduler::ReplanPool;
 use super::telemetry::Telemetry;
 use super::vehicle_state::{
@@ -233,6 +234,8 @@ enum Command {
     CancelMission(oneshot::Sender<bool>),
     LinkUp,
     LinkLost,
+    /// A plan another instance published for this vehicle (scale-out).
+    Follow(Box<Plan>),
     /// Stop the actor; with `farewell`, publish a `stopped` plan first.
     Stop {
         farewell: bool,
@@ -251,6 +254,8 @@ pub struct ActorContext {
     /// Longest deadline of one replan (the configured solve deadline).
     pub solve_deadline: Duration,
     pub clock: Clock,
+    /// Which vehicles this instance replans (all, without scale-out).
+    pub ownership: Arc<Ownership>,
 }
 
 /// A handle on one vehicle's actor.
@@ -338,6 +343,13 @@ impl VehicleHandle {
     pub async fn link_lost(&self) {
         let _ = self.commands.send(Command::LinkLost).await;
     }
+
+    /// A plan another instance published for this vehicle (scale-out). Never waits:
+    /// when the actor's command queue is full the plan is skipped (the next one
+    /// follows; the `seq` floor is also kept by [`Ownership`]).
+    pub fn follow(&self, plan: Plan) {
+        let _ = self.commands.try_send(Command::Follow(Box::new(plan)));
+    }
 }
 
 /// Every vehicle's actor.
@@ -414,6 +426,7 @@ impl Fleet {
                 replanner: Arc::default(),
                 observed: None,
                 solve_observed: None,
+                owner_generation: None,
             }
             .run(cmd_rx)
             .instrument(span),
@@ -466,6 +479,8 @@ struct Actor {
     observed: Option<Instant>,
     /// When the observation the solve in flight answers arrived.
     solve_observed: Option<Instant>,
+    /// The [`Ownership`] generation the state's ownership was last synced at.
+    owner_generation: Option<u64>,
 }
 
 /// A replanner and the cold-start epoch and planner it serves.
@@ -538,24 +553,29 @@ impl Actor {
                 .next_deadline()
                 .map(|t| self.ctx.clock.instant(t));
             tokio::select! {
-                cmd = commands.recv() => match cmd {
-                    None => break,
-                    Some(Command::Stop { farewell }) => {
-                        if farewell {
-                            if let Some(p) = self.state.link_lost() {
-                                self.publish(p);
+                cmd = commands.recv() => {
+                    self.sync_owner();
+                    match cmd {
+                        None => break,
+                        Some(Command::Stop { farewell }) => {
+                            if farewell {
+                                if let Some(p) = self.state.link_lost() {
+                                    self.publish(p);
+                                }
                             }
+                            break;
                         }
-                        break;
+                        Some(c) => self.command(c),
                     }
-                    Some(c) => self.command(c),
                 },
                 () = obs.notify.notified() => {
+                    self.sync_owner();
                     for p in obs.drain() {
                         self.observation(p, &solved_tx);
                     }
                 }
                 Some((job, result)) = solved_rx.recv() => {
+                    self.sync_owner();
                     if let Some(plan) = self.state.solved(&job, result) {
                         self.publish(plan);
                     }
@@ -567,6 +587,7 @@ impl Actor {
                     }
                 }
                 () = sleep_until(deadline) => {
+                    self.sync_owner();
                     let now = self.ctx.clock.now();
                     if !self.waiters.is_empty() {
                         // The vehicle is waiting for our answer over HTTP: its link is
@@ -584,6 +605,21 @@ impl Actor {
         self.answer_waiters();
     }
 
+    /// Brings the state's ownership up to date when the owners changed (scale-out).
+    fn sync_owner(&mut self) {
+        let own = &self.ctx.ownership;
+        let g = own.generation();
+        if self.owner_generation != Some(g) {
+            self.owner_generation = Some(g);
+            let id = self.state.id().to_string();
+            let owned = own.owns(&id);
+            if owned != self.state.owned() {
+                tracing::info!(owned, "ownership changed");
+            }
+            self.state.set_owned(owned, own.seq_floor(&id));
+        }
+    }
+
     fn command(&mut self, c: Command) {
         match c {
             Command::SetConfig(config, reply) => {
@@ -594,8 +630,8 @@ impl Actor {
                 let _ = reply.send(());
             }
             Command::CancelMission(reply) => {
+                let had = self.state.mission().is_some();
                 let plan = self.state.cancel_mission();
-                let had = plan.is_some();
                 if let Some(p) = plan {
                     self.publish(p);
                 }
@@ -611,6 +647,7 @@ impl Actor {
                     self.publish(p);
                 }
             }
+            Command::Follow(plan) => self.state.follow(*plan),
             Command::Stop { .. } => {}
         }
     }
@@ -631,7 +668,10 @@ impl Actor {
                 self.ctx.telemetry.observation("accepted");
                 self.observed = Some(Instant::now());
                 self.refresh_view();
-                self.ctx.outbox.estimate(self.state.id(), estimate.clone());
+                if self.state.owned() {
+                    // The owner publishes the estimate; every instance keeps it.
+                    self.ctx.outbox.estimate(self.state.id(), estimate.clone());
+                }
                 let _ = self.ctx.outputs.send(Output::Estimate {
                     vehicle: self.state.id().to_string(),
                     estimate: estimate.clone(),

@@ -23,6 +23,8 @@
 use super::config::ServiceConfig;
 use super::events::EventBus;
 use super::fleet::{ActorContext, Clock, Fleet, VehicleHandle, VehicleView};
+use super::ownership::{now_micros, Ownership};
+use super::replica::{Change, ConfigRecord, Field, MissionRecord, Version, Versions};
 use super::store::{Store, StoreError};
 use super::telemetry::Telemetry;
 use super::vehicle_state::{
@@ -109,7 +111,28 @@ struct Inner {
     registry: tokio::sync::Mutex<()>,
     shutting_down: AtomicBool,
     skipped_entries: usize,
+    ownership: Arc<Ownership>,
+    /// Scale-out: the replication of registrations and missions (set once by the
+    /// Zenoh transport).
+    replica: std::sync::OnceLock<Replica>,
 }
+
+/// This instance's side of the replication ([`super::replica`]).
+struct Replica {
+    instance: String,
+    versions: std::sync::Mutex<Versions>,
+    changes: broadcast::Sender<Change>,
+}
+
+impl Replica {
+    fn versions(&self) -> std::sync::MutexGuard<'_, Versions> {
+        self.versions.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+/// Capacity of the channel of local changes to replicate (a transport that lags
+/// republishes every record).
+pub const CHANGE_CHANNEL: usize = 1024;
 
 impl Drop for Inner {
     /// The replan workers end with the last handle on the service.
@@ -165,7 +188,9 @@ impl Service {
             config.limits.max_vehicles,
             telemetry.clone(),
         );
+        let ownership = Arc::new(Ownership::single(config.limits.max_vehicles));
         let fleet = Fleet::new(ActorContext {
+            ownership: ownership.clone(),
             outputs: outputs.clone(),
             outbox: outbox.clone(),
             telemetry: telemetry.clone(),
@@ -216,6 +241,8 @@ impl Service {
                 registry: tokio::sync::Mutex::new(()),
                 shutting_down: AtomicBool::new(false),
                 skipped_entries: restored.skipped.len(),
+                ownership,
+                replica: std::sync::OnceLock::new(),
                 config,
             }),
         })
@@ -420,14 +447,14 @@ impl Service {
         self.with_store(move |s| s.put_vehicle(&sid, &sc)).await?;
         let created = match self.inner.fleet.get(id) {
             Some(h) => {
-                h.set_config(config).await?;
+                h.set_config(config.clone()).await?;
                 false
             }
             None => {
                 self.check_vehicle_limit()?;
                 let state = VehicleState::new(
                     id,
-                    config,
+                    config.clone(),
                     None,
                     &self.inner.config.vehicles,
                     &self.inner.config.limits,
@@ -437,6 +464,15 @@ impl Service {
                 true
             }
         };
+        self.replicate(|v| {
+            Change::Config(
+                id.to_string(),
+                ConfigRecord {
+                    version: v,
+                    config: Some(config),
+                },
+            )
+        });
         let view = self.handle(id)?.view();
         Ok((created, to_json(&view)?))
     }
@@ -481,6 +517,15 @@ impl Service {
             .remove(id)
             .await
             .ok_or_else(|| not_found(id))?;
+        self.replicate(|v| {
+            Change::Config(
+                id.to_string(),
+                ConfigRecord {
+                    version: v,
+                    config: None,
+                },
+            )
+        });
         to_json(&view)
     }
 
@@ -500,6 +545,15 @@ impl Service {
         self.with_store(move |s| s.put_mission(&sid, &sm)).await?;
         h.set_mission(mission.clone()).await?;
         self.publish_mission(id, "pending", Some(&mission));
+        self.replicate(|v| {
+            Change::Mission(
+                id.to_string(),
+                MissionRecord {
+                    version: v,
+                    mission: Some(mission.clone()),
+                },
+            )
+        });
         to_json(&mission)
     }
 
@@ -520,6 +574,15 @@ impl Service {
         self.with_store(move |s| s.delete_mission(&sid)).await?;
         h.cancel_mission().await?;
         self.publish_mission(id, "cancelled", None);
+        self.replicate(|v| {
+            Change::Mission(
+                id.to_string(),
+                MissionRecord {
+                    version: v,
+                    mission: None,
+                },
+            )
+        });
         to_json(&mission)
     }
 
@@ -604,14 +667,28 @@ impl Service {
         self.with_store(move |s| s.put_vehicle(&sid, &sc)).await?;
         let state = VehicleState::new(
             id,
-            config,
+            config.clone(),
             None,
             &self.inner.config.vehicles,
             &self.inner.config.limits,
         )
         .map_err(validation)?;
         tracing::info!(id, "vehicle registered with the default configuration");
-        Ok(self.inner.fleet.spawn(state))
+        let handle = self.inner.fleet.spawn(state);
+        // Scale-out: every instance that hears the vehicle registers it; its owner
+        // replicates the registration (the others' stay unversioned, so it wins).
+        if self.inner.ownership.owns(id) {
+            self.replicate(|v| {
+                Change::Config(
+                    id.to_string(),
+                    ConfigRecord {
+                        version: v,
+                        config: Some(config),
+                    },
+                )
+            });
+        }
+        Ok(handle)
     }
 
     /// The vehicle's liveliness token appeared (unknown vehicles are ignored: they
@@ -658,6 +735,204 @@ impl Service {
         self.inner.telemetry.render(&self.inner.fleet.modes())
     }
 
+    /// Which vehicles this instance replans (scale-out; all of them otherwise).
+    pub fn ownership(&self) -> &Arc<Ownership> {
+        &self.inner.ownership
+    }
+
+    /// A plan another instance published for vehicle `id` (scale-out): its `seq` is
+    /// a floor for this instance's next plan; unknown vehicles are ignored.
+    pub fn follow_plan(&self, id: &str, plan: wire::Plan) {
+        if let Some(h) = self.inner.fleet.get(id) {
+            h.follow(plan);
+        }
+    }
+
+    /// Turns scale-out on as instance `instance` (once; the Zenoh transport does it):
+    /// ownership by rendezvous hashing ([`Self::ownership`], owning nothing until the
+    /// transport declares it ready) and replication of every registration and mission
+    /// change, answered as the receiver of the changes to publish. The vehicles and
+    /// missions already held get the version [`Version::restored`].
+    ///
+    /// # Errors
+    /// When scale-out is already on.
+    pub fn enable_scale_out(&self, instance: &str) -> anyhow::Result<broadcast::Receiver<Change>> {
+        let (changes, rx) = broadcast::channel(CHANGE_CHANNEL);
+        let mut versions = Versions::default();
+        for v in self.inner.fleet.views() {
+            versions.hold(&v.id, Field::Config, Version::restored());
+            if v.mission.is_some() {
+                versions.hold(&v.id, Field::Mission, Version::restored());
+            }
+        }
+        let replica = Replica {
+            instance: instance.to_string(),
+            versions: std::sync::Mutex::new(versions),
+            changes,
+        };
+        self.inner
+            .replica
+            .set(replica)
+            .map_err(|_| anyhow::anyhow!("scale-out is already on for this service"))?;
+        self.inner.ownership.enable(instance);
+        Ok(rx)
+    }
+
+    /// Stamps a local change (the registry lock held) and hands it to the transport.
+    fn replicate(&self, change: impl FnOnce(Version) -> Change) {
+        let Some(r) = self.inner.replica.get() else {
+            return;
+        };
+        let c = {
+            let mut versions = r.versions();
+            let v = versions.stamp(&r.instance, now_micros());
+            let c = change(v.clone());
+            let field = match &c {
+                Change::Config(..) => Field::Config,
+                Change::Mission(..) => Field::Mission,
+            };
+            versions.hold(c.vehicle(), field, v);
+            c
+        };
+        let _ = r.changes.send(c);
+    }
+
+    /// Every record this instance holds (what a starting instance catches up with, and
+    /// what a lagging transport republishes): each vehicle's configuration and mission
+    /// (when it has one or had one) and the deletions it remembers. Empty without
+    /// scale-out.
+    pub fn replica_snapshot(&self) -> Vec<Change> {
+        let Some(r) = self.inner.replica.get() else {
+            return Vec::new();
+        };
+        let versions = r.versions();
+        let mut out = Vec::new();
+        let held = |id: &str, f: Field| {
+            versions
+                .held(id, f)
+                .cloned()
+                .unwrap_or_else(Version::restored)
+        };
+        let views = self.inner.fleet.views();
+        for v in &views {
+            out.push(Change::Config(
+                v.id.clone(),
+                ConfigRecord {
+                    version: held(&v.id, Field::Config),
+                    config: Some(v.config.clone()),
+                },
+            ));
+            if v.mission.is_some() || versions.held(&v.id, Field::Mission).is_some() {
+                out.push(Change::Mission(
+                    v.id.clone(),
+                    MissionRecord {
+                        version: held(&v.id, Field::Mission),
+                        mission: v.mission.clone(),
+                    },
+                ));
+            }
+        }
+        for id in versions.vehicles(Field::Config) {
+            if views.binary_search_by(|v| v.id.as_str().cmp(&id)).is_err() {
+                out.push(Change::Config(
+                    id.clone(),
+                    ConfigRecord {
+                        version: held(&id, Field::Config),
+                        config: None,
+                    },
+                ));
+            }
+        }
+        out
+    }
+
+    /// Applies a change replicated from another instance when it is newer than what
+    /// this instance holds (last writer wins, [`super::replica`]): registers, replaces
+    /// or deletes the vehicle, or replaces or cancels its mission, in the database first
+    /// as for a local change, but not replicated again. `Ok(false)`: older (ignored),
+    /// a mission of an unknown vehicle, or scale-out off.
+    ///
+    /// # Errors
+    /// An invalid record (422, the field named), the vehicle limit (503
+    /// `vehicle-limit`), storage (503).
+    pub async fn apply_change(&self, change: Change) -> Result<bool, Problem> {
+        let Some(r) = self.inner.replica.get() else {
+            return Ok(false);
+        };
+        let _guard = self.inner.registry.lock().await;
+        let (id, field, version) = match &change {
+            Change::Config(id, c) => (id.clone(), Field::Config, c.version.clone()),
+            Change::Mission(id, m) => (id.clone(), Field::Mission, m.version.clone()),
+        };
+        validate_id(&id).map_err(validation)?;
+        if !r.versions().is_newer(&id, field, &version) {
+            return Ok(false);
+        }
+        match change {
+            Change::Config(
+                _,
+                ConfigRecord {
+                    config: Some(config),
+                    ..
+                },
+            ) => {
+                config
+                    .validate(&self.inner.config.limits)
+                    .map_err(validation)?;
+                let existing = self.inner.fleet.get(&id);
+                if existing.is_none() {
+                    self.check_vehicle_limit()?;
+                }
+                let (sid, sc) = (id.clone(), config.clone());
+                self.with_store(move |s| s.put_vehicle(&sid, &sc)).await?;
+                match existing {
+                    Some(h) => h.set_config(config).await?,
+                    None => {
+                        let state = VehicleState::new(
+                            &id,
+                            config,
+                            None,
+                            &self.inner.config.vehicles,
+                            &self.inner.config.limits,
+                        )
+                        .map_err(validation)?;
+                        self.inner.fleet.spawn(state);
+                    }
+                }
+            }
+            Change::Config(_, ConfigRecord { config: None, .. }) => {
+                if self.inner.fleet.get(&id).is_some() {
+                    let sid = id.clone();
+                    self.with_store(move |s| s.delete_vehicle(&sid)).await?;
+                    self.inner.fleet.remove(&id).await;
+                }
+            }
+            Change::Mission(_, MissionRecord { mission, .. }) => {
+                let Some(h) = self.inner.fleet.get(&id) else {
+                    return Ok(false);
+                };
+                match mission {
+                    Some(m) => {
+                        m.validate(&self.inner.config.limits).map_err(validation)?;
+                        let (sid, sm) = (id.clone(), m.clone());
+                        self.with_store(move |s| s.put_mission(&sid, &sm)).await?;
+                        h.set_mission(m.clone()).await?;
+                        self.publish_mission(&id, "pending", Some(&m));
+                    }
+                    None => {
+                        let sid = id.clone();
+                        self.with_store(move |s| s.delete_mission(&sid)).await?;
+                        if h.cancel_mission().await? {
+                            self.publish_mission(&id, "cancelled", None);
+                        }
+                    }
+                }
+            }
+        }
+        r.versions().hold(&id, field, version);
+        Ok(true)
+    }
+
     /// Stops the vehicle actors and closes the database (waiting up to 5 s for
     /// in-flight writes). Every vehicle whose link is up is sent a last `stopped` plan
     /// on [`Self::outputs`] first: a transport must keep publishing the outputs until
@@ -669,7 +944,10 @@ impl Service {
             return;
         }
         self.inner.events.close();
-        self.inner.fleet.stop_all(true).await;
+        // Scale-out: with another instance live, it takes the vehicles over (when this
+        // instance's token disappears); they are not stopped.
+        let farewell = !self.inner.ownership.others_live();
+        self.inner.fleet.stop_all(farewell).await;
         self.inner.replans.close();
         let store = self.inner.store.write().ok().and_then(|mut s| s.take());
         if let Some(mut store) = store {

@@ -10,11 +10,17 @@
 //!   publishing [`outputs`];
 //! - [`vehicle_state`]: the pure per-vehicle state machine.
 //!
+//! Scale-out (several instances on one Zenoh prefix): [`ownership`] (which instance
+//! replans which vehicle, rendezvous hashing over the live instances) and [`replica`]
+//! (last-writer-wins replication of registrations and missions), both driven by the
+//! Zenoh transport ([`cluster`]).
+//!
 //! Also here: [`ui`], the live map page served at `GET /ui`.
 //!
 //! Beside the flow: [`config`] (flags, file and defaults; plain data, no transport) and
 //! [`telemetry`] (metrics).
 
+pub mod cluster;
 pub mod config;
 pub mod events;
 pub mod fleet;
@@ -22,6 +28,8 @@ pub mod handler;
 pub mod http;
 pub mod openapi;
 pub mod outputs;
+pub mod ownership;
+pub mod replica;
 pub mod scheduler;
 pub mod server;
 pub mod sse;

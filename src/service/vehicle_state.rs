@@ -343,6 +343,13 @@ pub struct VehicleState {
     fallback_period: f64,
     max_obstacles: usize,
     last_failure: Option<String>,
+    /// This instance replans the vehicle (scale-out: it is the vehicle's owner; always
+    /// with one instance). Without it the state follows observations and the owner's
+    /// plans but neither solves nor publishes.
+    owned: bool,
+    /// The largest `seq` another instance published for this vehicle: this instance's
+    /// next plan is numbered above it.
+    seq_floor: u64,
 }
 
 impl VehicleState {
@@ -392,6 +399,8 @@ impl VehicleState {
             fallback_period: defaults.fallback_update_period,
             max_obstacles: limits.max_obstacles,
             last_failure: None,
+            owned: true,
+            seq_floor: 0,
         })
     }
 
@@ -435,6 +444,10 @@ impl VehicleState {
     pub fn replan_counts(&self) -> (u64, u64) {
         (self.replans, self.warm_replans)
     }
+    /// Whether this instance replans the vehicle (see [`Self::set_owned`]).
+    pub fn owned(&self) -> bool {
+        self.owned
+    }
     /// The measured camera period (s), once two pose fixes have been seen.
     pub fn camera_period(&self) -> Option<f64> {
         self.camera_period
@@ -455,6 +468,33 @@ impl VehicleState {
         self.last_replan_t = None;
         self.retry_after = None;
         self.epoch += 1;
+    }
+
+    /// Scale-out: whether this instance is the vehicle's owner now. Losing it drops the
+    /// warm start and any solve in flight (its result is stale); gaining it starts
+    /// cold, due at the next observation, numbered above `seq_floor` (the largest `seq`
+    /// another instance published). Without ownership the state keeps its estimate
+    /// but [`Self::poll`] solves nothing and link loss publishes nothing.
+    pub fn set_owned(&mut self, owned: bool, seq_floor: u64) {
+        self.seq_floor = self.seq_floor.max(seq_floor);
+        if owned != self.owned {
+            self.owned = owned;
+            self.cold_start();
+        }
+    }
+
+    /// A plan another instance published for this vehicle: its `seq` is a floor for
+    /// this instance's next plan, and without ownership it becomes the current plan
+    /// (what `GET /v1/vehicles/{id}/plan` shows on every instance). Plans of another
+    /// vehicle or not newer than the current one are ignored.
+    pub fn follow(&mut self, plan: Plan) {
+        if plan.vehicle != self.id {
+            return;
+        }
+        self.seq_floor = self.seq_floor.max(plan.seq);
+        if !self.owned && plan.seq > self.plan.seq {
+            self.plan = plan;
+        }
     }
 
     /// Replaces the configuration; a new observer when its configuration changed; the
@@ -483,7 +523,8 @@ impl VehicleState {
     }
 
     /// Cancels the mission (the vehicle stays registered): a `stopped` plan to publish
-    /// at once (braking from the latest estimate), or `None` without a mission. Until a
+    /// at once (braking from the latest estimate), or `None` without a mission (or without
+    /// ownership: the owner publishes it). Until a
     /// new mission arrives every replan is this `stopped` plan; targets sensed in later
     /// observations do not bring the mission back.
     pub fn cancel_mission(&mut self) -> Option<Plan> {
@@ -494,7 +535,8 @@ impl VehicleState {
         self.cold_start();
         // Counted as the replan of this instant: the next one is a period away.
         self.last_replan_t = self.estimate.as_ref().map(|e| e.t);
-        Some(self.stopped_plan("stopped"))
+        // Without ownership the owner publishes it.
+        self.owned.then(|| self.stopped_plan("stopped"))
     }
 
     /// Feeds one observation (received at service time `now`). The link comes up.
@@ -556,7 +598,7 @@ impl VehicleState {
         let was_up = self.link == Link::Up;
         self.link = Link::Lost;
         self.cold_start();
-        let plan = was_up.then(|| self.stopped_plan("stopped"));
+        let plan = (was_up && self.owned).then(|| self.stopped_plan("stopped"));
         self.observer.reset();
         self.estimate = None;
         self.last_pose_t = None;
@@ -606,7 +648,7 @@ impl VehicleState {
     /// What to do now: a solve to run, a plan to publish, or nothing (not due, a solve
     /// already in flight, no estimate, or the link not up).
     pub fn poll(&mut self) -> Option<Action> {
-        if self.link != Link::Up || self.solving || !self.observer.is_localised() {
+        if !self.owned || self.link != Link::Up || self.solving || !self.observer.is_localised() {
             return None;
         }
         let t = self.estimate.as_ref()?.t;
@@ -686,7 +728,7 @@ impl VehicleState {
     /// overload: the current plan stays; the next observation retries).
     pub fn solved(&mut self, job: &PlanJob, result: Result<Replan, SolveFailure>) -> Option<Plan> {
         self.solving = false;
-        if job.epoch != self.epoch || self.link != Link::Up {
+        if job.epoch != self.epoch || self.link != Link::Up || !self.owned {
             return None;
         }
         match result {
@@ -750,7 +792,7 @@ impl VehicleState {
     ) -> Plan {
         self.plan = Plan {
             vehicle: self.id.clone(),
-            seq: self.plan.seq + 1,
+            seq: self.plan.seq.max(self.seq_floor) + 1,
             t0,
             valid_until,
             mode: mode.to_string(),
@@ -1000,6 +1042,52 @@ mod tests {
             .unwrap();
         assert_eq!(p2.seq, 2);
         assert_eq!(v.plan().seq, 2);
+    }
+
+    #[test]
+    fn without_ownership_nothing_is_solved_or_published_and_seq_continues_on_take_over() {
+        let mut v = vehicle(Some(0.2), true);
+        v.set_owned(false, 0);
+        v.observe(&obs(0.0, 0.0), 100.0).unwrap();
+        assert!(v.poll().is_none(), "not the owner: no solve");
+        assert!(v.estimate().is_some(), "the estimate still follows");
+        // The owner's plans are followed: the current plan and the seq floor.
+        let theirs = Plan {
+            vehicle: "r1".into(),
+            seq: 41,
+            t0: 0.0,
+            valid_until: 0.7,
+            mode: "tracking".into(),
+            trajectory: straight(5),
+        };
+        v.follow(Plan {
+            vehicle: "r2".into(),
+            seq: 99,
+            ..theirs.clone()
+        });
+        v.follow(theirs.clone());
+        assert_eq!(v.plan().seq, 41);
+        // Link loss and cancellation publish nothing without ownership.
+        assert!(v.cancel_mission().is_none());
+        assert!(v.mission().is_none());
+        v.set_mission(mission());
+        assert!(v.link_lost().is_none());
+        // Taken over: a cold start numbered above everything the owner published.
+        v.observe(&obs(0.1, 0.0), 100.1).unwrap();
+        v.set_owned(true, 45);
+        let job = expect_job(&mut v);
+        assert!(job.cold);
+        let p = v
+            .solved(&job, Ok(answer(straight(40), "converged", Some(3.0))))
+            .unwrap();
+        assert_eq!(p.seq, 46);
+        // Lost again while solving: the result is stale and not published.
+        v.observe(&obs(0.3, 0.0), 100.3).unwrap();
+        let job = expect_job(&mut v);
+        v.set_owned(false, 0);
+        assert!(v
+            .solved(&job, Ok(answer(straight(40), "converged", Some(3.0))))
+            .is_none());
     }
 
     #[test]

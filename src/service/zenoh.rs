@@ -26,6 +26,12 @@
 //! - a problem caused by something a vehicle or fleet manager *put* (bad observation,
 //!   bad mission) is published on `P/vehicles/{id}/problem` (there is no reply channel
 //!   for a put).
+//!
+//! With scale-out ([`ServeOptions::scale_out`], `--scale-out`) several instances share
+//! the prefix ([`super::cluster`]): registrations and missions are replicated, and
+//! only a vehicle's owner (rendezvous hashing over the live instances'
+//! `P/services/{instance}` tokens, [`super::ownership`]) replans it and publishes its
+//! plans (with an `"instance"` field naming the publisher), estimates and problems.
 
 use super::config::zenoh_settings::validate_prefix;
 pub use super::config::zenoh_settings::{ZenohArgs, ZenohMode, ZenohSettings, DEFAULT_PREFIX};
@@ -116,6 +122,57 @@ impl Keys {
         format!("{}/intercept-time", self.prefix)
     }
 
+    /// `P/services/{instance}`: a service instance's liveliness token (scale-out).
+    pub fn service(&self, instance: &str) -> String {
+        format!("{}/services/{instance}", self.prefix)
+    }
+
+    /// `P/services/*`: every instance's token.
+    pub fn all_services(&self) -> String {
+        format!("{}/services/*", self.prefix)
+    }
+
+    /// The instance id in `P/services/{instance}`.
+    pub fn service_id<'k>(&self, key: &'k str) -> Option<&'k str> {
+        let id = key
+            .strip_prefix(self.prefix.as_str())?
+            .strip_prefix("/services/")?;
+        (!id.is_empty() && !id.contains('/')).then_some(id)
+    }
+
+    /// `P/fleet/vehicles/{id}/config` or `…/mission`: a replicated record.
+    pub fn fleet_record(&self, id: &str, field: super::replica::Field) -> String {
+        let leaf = match field {
+            super::replica::Field::Config => "config",
+            super::replica::Field::Mission => "mission",
+        };
+        format!("{}/fleet/vehicles/{id}/{leaf}", self.prefix)
+    }
+
+    /// `P/fleet/sync`: a starting instance asks the others to put their records again.
+    pub fn fleet_sync(&self) -> String {
+        format!("{}/fleet/sync", self.prefix)
+    }
+
+    /// `P/fleet/vehicles/**`: every replicated record.
+    pub fn fleet_all(&self) -> String {
+        format!("{}/fleet/vehicles/**", self.prefix)
+    }
+
+    /// The vehicle id and field of `P/fleet/vehicles/{id}/{config|mission}`.
+    pub fn fleet_key<'k>(&self, key: &'k str) -> Option<(&'k str, super::replica::Field)> {
+        let rest = key
+            .strip_prefix(self.prefix.as_str())?
+            .strip_prefix("/fleet/vehicles/")?;
+        let (id, leaf) = rest.split_once('/')?;
+        let field = match leaf {
+            "config" => super::replica::Field::Config,
+            "mission" => super::replica::Field::Mission,
+            _ => return None,
+        };
+        (!id.is_empty()).then_some((id, field))
+    }
+
     /// The vehicle id in `P/vehicles/{id}/...`, if `key` has that shape.
     pub fn vehicle_id<'k>(&self, key: &'k str) -> Option<&'k str> {
         let rest = key.strip_prefix(self.prefix.as_str())?;
@@ -152,16 +209,14 @@ where
     let signer = PlanSigner::new(settings.read_plan_signing_key()?);
     let session = settings.open().await?;
     tracing::info!(zid = %session.zid(), prefix = %settings.prefix, epoch = signer.epoch(), signed = signer.signs(), "Zenoh session open");
-    let publishers = settings.publishers.unwrap_or(DEFAULT_PUBLISHERS);
-    let result = serve_with(
-        &session,
-        &settings.prefix,
-        service,
+    let options = ServeOptions {
         signer,
-        shutdown,
-        publishers,
-    )
-    .await;
+        publishers: settings.publishers.unwrap_or(DEFAULT_PUBLISHERS),
+        scale_out: settings.scale_out.then(|| ScaleOut {
+            instance: settings.instance_id.clone(),
+        }),
+    };
+    let result = serve_options(&session, &settings.prefix, service, options, shutdown).await;
     if let Err(e) = session.close().await {
         tracing::warn!("closing the Zenoh session: {e}");
     }
@@ -230,8 +285,65 @@ pub async fn serve_with<F>(
 where
     F: Future<Output = ()> + Send,
 {
+    let options = ServeOptions {
+        signer,
+        publishers: publisher_threads,
+        scale_out: None,
+    };
+    serve_options(session, prefix, service, options, shutdown).await
+}
+
+/// Scale-out on one prefix with other instances (`api/zenoh.md`, "Scale-out").
+#[derive(Debug, Clone, Default)]
+pub struct ScaleOut {
+    /// This instance's id; `None`: the session's Zenoh id.
+    pub instance: Option<String>,
+}
+
+/// How [`serve_options`] serves.
+#[derive(Debug, Clone)]
+pub struct ServeOptions {
+    /// Seals (and signs) every published plan.
+    pub signer: PlanSigner,
+    /// Zenoh publisher threads.
+    pub publishers: usize,
+    /// Share the prefix with other instances; `None`: this instance serves every
+    /// vehicle it hears.
+    pub scale_out: Option<ScaleOut>,
+}
+
+impl Default for ServeOptions {
+    fn default() -> Self {
+        Self {
+            signer: PlanSigner::new(None),
+            publishers: DEFAULT_PUBLISHERS,
+            scale_out: None,
+        }
+    }
+}
+
+/// [`serve`] with every option: signing, publisher threads, scale-out.
+///
+/// # Errors
+/// As [`serve`]; with scale-out, an invalid instance id or a service on which
+/// scale-out is already on.
+pub async fn serve_options<F>(
+    session: &Session,
+    prefix: &str,
+    service: Service,
+    options: ServeOptions,
+    shutdown: F,
+) -> anyhow::Result<()>
+where
+    F: Future<Output = ()> + Send,
+{
     validate_prefix(prefix)?;
     let keys = Keys::new(prefix);
+    let ServeOptions {
+        signer,
+        publishers: publisher_threads,
+        scale_out,
+    } = options;
     let zerr = |what: &str, e: ::zenoh::Error| anyhow::anyhow!("declaring {what}: {e}");
 
     let observations = session
@@ -256,6 +368,16 @@ where
         .declare_queryable(keys.intercept_query())
         .await
         .map_err(|e| zerr("the intercept-time queryable", e))?;
+    let cluster = match scale_out {
+        Some(so) => {
+            let instance = so.instance.unwrap_or_else(|| session.zid().to_string());
+            super::config::zenoh_settings::validate_instance_id(&instance)?;
+            let c = super::cluster::Cluster::start(session, &keys, &service, &instance, &signer)
+                .await?;
+            Some(c)
+        }
+        None => None,
+    };
     let publishers = Publishers::start(session, &keys, &service, &signer, publisher_threads);
 
     let mut workers: HashMap<String, Arc<EventQueue>> = HashMap::new();
@@ -371,6 +493,10 @@ where
     // Whatever the service sent before `shutdown` completed (above all the farewell
     // `stopped` plans of `Service::shutdown`) still goes out on this session.
     publishers.stop(FLUSH_TIMEOUT).await;
+    // Scale-out: the token goes last, after the last plans (the others take over).
+    if let Some(c) = cluster {
+        c.stop().await;
+    }
     let undeclare = |what: &str, r: ::zenoh::Result<()>| {
         if let Err(e) = r {
             tracing::debug!("undeclaring {what}: {e}");
@@ -477,7 +603,10 @@ fn spawn_vehicle_worker(
                 VehicleEvent::Observation(body) => {
                     if let Err(p) = service.observe(&id, &body, true).await {
                         tracing::debug!(vehicle = %id, code = %p.code, "rejected observation: {}", p.detail);
-                        publish_problem(&session, &keys, &id, &p).await;
+                        // Scale-out: the vehicle's owner answers, once.
+                        if service.ownership().owns(&id) {
+                            publish_problem(&session, &keys, &id, &p).await;
+                        }
                     }
                 }
                 VehicleEvent::Mission(body) => {
@@ -648,7 +777,28 @@ impl Publishers {
 /// # Errors
 /// When the plan cannot be serialised (not expected).
 pub fn encode_plan(plan: &crate::wire::Plan) -> serde_json::Result<Vec<u8>> {
-    serde_json::to_vec(plan)
+    encode_plan_from(plan, None)
+}
+
+/// A plan as published by scale-out instance `instance`: the plan's JSON with one more
+/// field, `"instance"` (who planned it; vehicles ignore it). `None`: the plan alone.
+///
+/// # Errors
+/// When the plan cannot be serialised (not expected).
+pub fn encode_plan_from(
+    plan: &crate::wire::Plan,
+    instance: Option<&str>,
+) -> serde_json::Result<Vec<u8>> {
+    #[derive(serde::Serialize)]
+    struct Published<'a> {
+        #[serde(flatten)]
+        plan: &'a crate::wire::Plan,
+        instance: &'a str,
+    }
+    match instance {
+        None => serde_json::to_vec(plan),
+        Some(instance) => serde_json::to_vec(&Published { plan, instance }),
+    }
 }
 
 fn publish_pending(
@@ -661,13 +811,20 @@ fn publish_pending(
 ) {
     use ::zenoh::Wait as _;
     let tel = service.telemetry();
+    let ownership = service.ownership();
+    // Scale-out: only the vehicle's owner publishes, sealing with the epoch it took
+    // the vehicle at (a hand-over between the plan and this put drops it).
+    let Some(epoch) = ownership.epoch(vehicle, signer.epoch()) else {
+        return;
+    };
+    let instance = ownership.me();
     if let Some(out) = pending.plan {
         let start = std::time::Instant::now();
-        match encode_plan(&out.plan) {
+        match encode_plan_from(&out.plan, instance.as_deref()) {
             Ok(body) => {
                 // The plan's seal (epoch, signature over the exact bytes) rides as
                 // the attachment.
-                let seal = signer.seal(vehicle, &body);
+                let seal = signer.seal_at(vehicle, epoch, &body);
                 let encoded = std::time::Instant::now();
                 let r = session
                     .put(keys.plan(vehicle), body)
@@ -745,8 +902,20 @@ impl PlanSigner {
 
     /// The seal bytes of `payload`, a plan of `vehicle`.
     pub fn seal(&self, vehicle: &str, payload: &[u8]) -> Vec<u8> {
-        let key = self.master.as_ref().map(|m| m.for_vehicle(vehicle));
-        Seal::new(key.as_ref(), vehicle, self.epoch, payload).encode()
+        self.seal_at(vehicle, self.epoch, payload)
+    }
+
+    /// The seal bytes of `payload`, a plan of `vehicle`, with `epoch` (scale-out: the
+    /// epoch this instance took the vehicle at) instead of the service's.
+    pub fn seal_at(&self, vehicle: &str, epoch: u64, payload: &[u8]) -> Vec<u8> {
+        let key = self.vehicle_key(vehicle);
+        Seal::new(key.as_ref(), vehicle, epoch, payload).encode()
+    }
+
+    /// The key of `vehicle`'s plans (derived from the master key), when plans are
+    /// signed.
+    pub fn vehicle_key(&self, vehicle: &str) -> Option<PlanKey> {
+        self.master.as_ref().map(|m| m.for_vehicle(vehicle))
     }
 }
 
@@ -833,6 +1002,58 @@ mod tests {
         assert_eq!(k.vehicle_id("site/a/vehicles//plan"), None);
         assert_eq!(k.vehicle_id("other/vehicles/r1/plan"), None);
         assert_eq!(k.plan_query(), "site/a/plan");
+        // Scale-out keys.
+        use crate::service::replica::Field;
+        assert_eq!(k.service("i-1"), "site/a/services/i-1");
+        assert_eq!(k.service_id("site/a/services/i-1"), Some("i-1"));
+        assert_eq!(k.service_id("site/a/services/"), None);
+        assert_eq!(k.service_id("site/a/services/x/y"), None);
+        let rec = k.fleet_record("r1", Field::Mission);
+        assert_eq!(rec, "site/a/fleet/vehicles/r1/mission");
+        assert_eq!(k.fleet_key(&rec), Some(("r1", Field::Mission)));
+        assert_eq!(
+            k.fleet_key("site/a/fleet/vehicles/r1/config"),
+            Some(("r1", Field::Config))
+        );
+        assert_eq!(k.fleet_key("site/a/fleet/vehicles/r1/other"), None);
+        assert_eq!(k.fleet_key("site/a/fleet/vehicles/r1"), None);
+    }
+
+    #[test]
+    fn a_published_plan_names_its_instance_only_with_scale_out() {
+        let plan = crate::wire::Plan {
+            vehicle: "r1".into(),
+            seq: 3,
+            t0: 1.0,
+            valid_until: 2.0,
+            mode: "tracking".into(),
+            trajectory: Vec::new(),
+        };
+        let plain = encode_plan(&plan).unwrap();
+        assert_eq!(plain, serde_json::to_vec(&plan).unwrap());
+        let named = encode_plan_from(&plan, Some("a")).unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&named).unwrap();
+        assert_eq!(v["instance"], "a");
+        // Vehicles read it as the same plan.
+        let back: crate::wire::Plan = serde_json::from_slice(&named).unwrap();
+        assert_eq!(back, plan);
+    }
+
+    #[test]
+    fn instance_ids_are_checked() {
+        use crate::service::config::zenoh_settings::validate_instance_id;
+        assert!(validate_instance_id("site-a.1_x").is_ok());
+        for bad in ["", "a/b", "a*", &"x".repeat(65)] {
+            let e = validate_instance_id(bad).unwrap_err().to_string();
+            assert!(e.contains("--instance-id"), "{e}");
+        }
+        let cli = Cli::parse_from(["x", "--instance-id", "a"]);
+        let e = cli.z.to_settings().validate().unwrap_err().to_string();
+        assert!(e.contains("needs --scale-out"), "{e}");
+        let cli = Cli::parse_from(["x", "--scale-out", "--instance-id", "a"]);
+        let s = cli.z.to_settings();
+        assert!(s.validate().is_ok() && s.scale_out);
+        assert_eq!(s.instance_id.as_deref(), Some("a"));
     }
 
     #[test]

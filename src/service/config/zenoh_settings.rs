@@ -77,6 +77,12 @@ pub struct ZenohSettings {
     /// every published plan is signed with the vehicle's key derived from it. `None`:
     /// plans carry the epoch only (open development profile).
     pub plan_signing_key: Option<PathBuf>,
+    /// Scale-out: share the prefix with other instances (replicated registrations and
+    /// missions, each vehicle replanned by one live instance; `api/zenoh.md`).
+    pub scale_out: bool,
+    /// This instance's id under scale-out (1–64 characters of `A–Z a–z 0–9 _ - .`);
+    /// `None`: the Zenoh session id.
+    pub instance_id: Option<String>,
 }
 
 impl Default for ZenohSettings {
@@ -91,6 +97,8 @@ impl Default for ZenohSettings {
             prefix: default_prefix(),
             publishers: None,
             plan_signing_key: None,
+            scale_out: false,
+            instance_id: None,
         }
     }
 }
@@ -127,6 +135,14 @@ impl ZenohSettings {
             if !(1..=64).contains(&n) {
                 anyhow::bail!("zenoh publishers must lie in [1, 64], got {n}");
             }
+        }
+        if let Some(id) = &self.instance_id {
+            if !self.scale_out {
+                anyhow::bail!(
+                    "--instance-id (`instance_id`) needs --scale-out (`scale_out = true`)"
+                );
+            }
+            validate_instance_id(id)?;
         }
         validate_prefix(&self.prefix)
     }
@@ -209,6 +225,24 @@ pub fn validate_prefix(prefix: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Checks a scale-out instance id: 1–64 characters of `A–Z a–z 0–9 _ - .` (one key
+/// chunk of `P/services/{id}`).
+///
+/// # Errors
+/// Naming the offending id.
+pub fn validate_instance_id(id: &str) -> anyhow::Result<()> {
+    let ok = (1..=64).contains(&id.len())
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'));
+    if !ok {
+        anyhow::bail!(
+            "instance id `{id}` (--instance-id): 1-64 characters of A-Z a-z 0-9 _ - . expected"
+        );
+    }
+    Ok(())
+}
+
 /// The Zenoh flags of `pursuit serve` (and of `vehicle-bridge`): flatten into a clap
 /// command and [`apply`](Self::apply) them over the config file's [`ZenohSettings`].
 #[derive(Debug, Clone, Default, PartialEq, clap::Args)]
@@ -263,6 +297,15 @@ pub struct ZenohArgs {
         value_name = "FILE"
     )]
     pub plan_signing_key: Option<PathBuf>,
+    /// Service only: share the key prefix with other `pursuit serve` instances
+    /// (replicated registrations and missions; each vehicle replanned by one live
+    /// instance, taken over when it goes).
+    #[arg(long = "scale-out", env = "PURSUIT_ZENOH_SCALE_OUT")]
+    pub scale_out: bool,
+    /// Service only, with --scale-out: this instance's id (default: its Zenoh session
+    /// id); a restarted instance with the same id gets the same vehicles back.
+    #[arg(long = "instance-id", env = "PURSUIT_INSTANCE_ID", value_name = "ID")]
+    pub instance_id: Option<String>,
 }
 
 impl ZenohArgs {
@@ -292,6 +335,12 @@ impl ZenohArgs {
         }
         if let Some(k) = &self.plan_signing_key {
             settings.plan_signing_key = Some(k.clone());
+        }
+        if self.scale_out {
+            settings.scale_out = true;
+        }
+        if let Some(id) = &self.instance_id {
+            settings.instance_id = Some(id.clone());
         }
     }
 
