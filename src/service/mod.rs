@@ -11,11 +11,17 @@
 //! - [`vehicle_state`]: the pure per-vehicle state machine, with [`mission`] (mission
 //!   status, history and revisions: `ETag` / `If-Match`).
 //!
+//! Scale-out (several instances on one Zenoh prefix): [`ownership`] (which instance
+//! replans which vehicle, rendezvous hashing over the live instances) and [`replica`]
+//! (last-writer-wins replication of registrations and missions), both driven by the
+//! Zenoh transport ([`cluster`]).
+//!
 //! Also here: [`ui`], the live map page served at `GET /ui`.
 //!
 //! Beside the flow: [`config`] (flags, file and defaults; plain data, no transport) and
 //! [`telemetry`] (metrics).
 
+pub mod cluster;
 pub mod config;
 pub mod events;
 #[cfg(test)]
@@ -26,6 +32,8 @@ pub mod http;
 pub mod mission;
 pub mod openapi;
 pub mod outputs;
+pub mod ownership;
+pub mod replica;
 pub mod scheduler;
 pub mod server;
 pub mod sse;
