@@ -25,6 +25,7 @@
 use super::events::{EventBus, MissionEvent};
 use super::mission::{etag_of, MissionHistory, MissionStatus, MissionTransition, MissionView};
 use super::outputs::{EncodedPlan, Outbox, Output};
+use super::ownership::Ownership;
 use super::scheduler::ReplanPool;
 use super::telemetry::Telemetry;
 use super::vehicle_state::{
@@ -286,6 +287,8 @@ enum Command {
     CancelMission(u64, oneshot::Sender<Option<MissionView>>),
     LinkUp,
     LinkLost,
+    /// A plan another instance published for this vehicle (scale-out).
+    Follow(Box<Plan>),
     /// Stop the actor; with `farewell`, publish a `stopped` plan first.
     Stop {
         farewell: bool,
@@ -310,6 +313,8 @@ pub struct ActorContext {
     /// longer registered, or the store is closed; the actor then ends). Without it a
     /// panicked actor ends.
     pub restore: Option<Restore>,
+    /// Which vehicles this instance replans (all, without scale-out).
+    pub ownership: Arc<Ownership>,
 }
 
 /// Rebuilds vehicle `id`'s state from the store (a blocking read: called on the
@@ -414,6 +419,13 @@ impl VehicleHandle {
     /// The liveliness token disappeared.
     pub async fn link_lost(&self) {
         let _ = self.commands.send(Command::LinkLost).await;
+    }
+
+    /// A plan another instance published for this vehicle (scale-out). Never waits:
+    /// when the actor's command queue is full the plan is skipped (the next one
+    /// follows; the `seq` floor is also kept by [`Ownership`]).
+    pub fn follow(&self, plan: Plan) {
+        let _ = self.commands.try_send(Command::Follow(Box::new(plan)));
     }
 }
 
@@ -583,6 +595,8 @@ struct Actor {
     solve_observed: Option<Instant>,
     /// The current mission's status transitions.
     history: MissionHistory,
+    /// The [`Ownership`] generation the state's ownership was last synced at.
+    owner_generation: Option<u64>,
 }
 
 /// Service wall-clock time, UNIX seconds.
@@ -731,6 +745,7 @@ async fn supervise(
             observed: None,
             solve_observed: None,
             history: std::mem::take(&mut history),
+            owner_generation: None,
         };
         let panic = match CatchUnwind(Some(Box::pin(actor.run(&mut commands)))).await {
             Ok(()) => return,
@@ -783,25 +798,30 @@ impl Actor {
                 .next_deadline()
                 .map(|t| self.ctx.clock.instant(t));
             tokio::select! {
-                cmd = commands.recv() => match cmd {
-                    None => break,
-                    Some(Command::Stop { farewell }) => {
-                        if farewell {
-                            if let Some(p) = self.state.link_lost() {
-                                self.publish(p);
+                cmd = commands.recv() => {
+                    self.sync_owner();
+                    match cmd {
+                        None => break,
+                        Some(Command::Stop { farewell }) => {
+                            if farewell {
+                                if let Some(p) = self.state.link_lost() {
+                                    self.publish(p);
+                                }
                             }
+                            break;
                         }
-                        break;
+                        Some(c) => self.command(c),
                     }
-                    Some(c) => self.command(c),
                 },
                 () = obs.notify.notified() => {
+                    self.sync_owner();
                     for p in obs.drain() {
                         self.observation(p, &solved_tx);
                     }
                 }
                 Some((job, result, observed)) = solved_rx.recv() => {
                     self.in_flight = None;
+                    self.sync_owner();
                     if observed.is_some() {
                         self.solve_observed = observed;
                     }
@@ -816,6 +836,7 @@ impl Actor {
                     }
                 }
                 () = sleep_until(deadline) => {
+                    self.sync_owner();
                     let now = self.ctx.clock.now();
                     if !self.waiters.is_empty() {
                         // The vehicle is waiting for our answer over HTTP: its link is
@@ -831,6 +852,21 @@ impl Actor {
             self.refresh_view();
         }
         self.answer_waiters();
+    }
+
+    /// Brings the state's ownership up to date when the owners changed (scale-out).
+    fn sync_owner(&mut self) {
+        let own = &self.ctx.ownership;
+        let g = own.generation();
+        if self.owner_generation != Some(g) {
+            self.owner_generation = Some(g);
+            let id = self.state.id().to_string();
+            let owned = own.owns(&id);
+            if owned != self.state.owned() {
+                tracing::info!(owned, "ownership changed");
+            }
+            self.state.set_owned(owned, own.seq_floor(&id));
+        }
     }
 
     fn command(&mut self, c: Command) {
@@ -876,6 +912,7 @@ impl Actor {
                     self.publish(p);
                 }
             }
+            Command::Follow(plan) => self.state.follow(*plan),
             Command::Stop { .. } => {}
         }
     }
@@ -894,7 +931,10 @@ impl Actor {
                 self.ctx.telemetry.observation("accepted");
                 self.observed = Some(Instant::now());
                 self.refresh_view();
-                self.ctx.outbox.estimate(self.state.id(), estimate.clone());
+                if self.state.owned() {
+                    // The owner publishes the estimate; every instance keeps it.
+                    self.ctx.outbox.estimate(self.state.id(), estimate.clone());
+                }
                 let _ = self.ctx.outputs.send(Output::Estimate {
                     vehicle: self.state.id().to_string(),
                     estimate: estimate.clone(),
