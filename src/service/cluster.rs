@@ -155,7 +155,7 @@ impl Cluster {
                             continue;
                         }
                         if let Some(change) = decode_record(&keys, &s) {
-                            if change_instance(&change) != me {
+                            if change.version().instance.as_str() != me {
                                 apply(&service, change).await;
                             }
                         }
@@ -217,13 +217,6 @@ impl Cluster {
     }
 }
 
-fn change_instance(c: &Change) -> &str {
-    match c {
-        Change::Config(_, r) => &r.version.instance,
-        Change::Mission(_, r) => &r.version.instance,
-    }
-}
-
 async fn apply(service: &Service, change: Change) {
     let vehicle = change.vehicle().to_string();
     match service.apply_change(change).await {
@@ -254,7 +247,7 @@ async fn catch_up(session: &Session, keys: &Keys, service: &Service, me: &str) {
     while let Ok(reply) = replies.recv_async().await {
         if let Ok(s) = reply.result() {
             if let Some(c) = decode_record(keys, s) {
-                if change_instance(&c) != me {
+                if c.version().instance.as_str() != me {
                     got.push(c);
                 }
             }

@@ -482,15 +482,7 @@ impl Service {
                 true
             }
         };
-        self.replicate(|v| {
-            Change::Config(
-                id.to_string(),
-                ConfigRecord {
-                    version: v,
-                    config: Some(Box::new(config)),
-                },
-            )
-        });
+        self.replicate_config(id, Some(config));
         let view = self.handle(id)?.view();
         Ok((created, to_json(&view)?))
     }
@@ -554,15 +546,7 @@ impl Service {
             .remove(id)
             .await
             .ok_or_else(|| not_found(id))?;
-        self.replicate(|v| {
-            Change::Config(
-                id.to_string(),
-                ConfigRecord {
-                    version: v,
-                    config: None,
-                },
-            )
-        });
+        self.replicate_config(id, None);
         to_json(&view)
     }
 
@@ -621,15 +605,7 @@ impl Service {
             }
         };
         let view = h.set_mission(mission.clone(), revision).await?;
-        self.replicate(|v| {
-            Change::Mission(
-                id.to_string(),
-                MissionRecord {
-                    version: v,
-                    mission: Some(mission),
-                },
-            )
-        });
+        self.replicate_mission(id, Some(mission));
         to_json(&view)
     }
 
@@ -673,15 +649,7 @@ impl Service {
             _ => return Err(no_mission(id)),
         };
         let cancelled = h.cancel_mission(revision).await?;
-        self.replicate(|v| {
-            Change::Mission(
-                id.to_string(),
-                MissionRecord {
-                    version: v,
-                    mission: None,
-                },
-            )
-        });
+        self.replicate_mission(id, None);
         match cancelled {
             Some(m) => to_json(&m),
             None => Err(no_mission(id)),
@@ -780,15 +748,7 @@ impl Service {
         // Scale-out: every instance that hears the vehicle registers it; its owner
         // replicates the registration (the others' stay unversioned, so it wins).
         if self.inner.ownership.owns(id) {
-            self.replicate(|v| {
-                Change::Config(
-                    id.to_string(),
-                    ConfigRecord {
-                        version: v,
-                        config: Some(Box::new(config)),
-                    },
-                )
-            });
+            self.replicate_config(id, Some(config));
         }
         Ok(handle)
     }
@@ -889,14 +849,30 @@ impl Service {
             let mut versions = r.versions();
             let v = versions.stamp(&r.instance, now_micros());
             let c = change(v.clone());
-            let field = match &c {
-                Change::Config(..) => Field::Config,
-                Change::Mission(..) => Field::Mission,
-            };
-            versions.hold(c.vehicle(), field, v);
+            versions.hold(c.vehicle(), c.field(), v);
             c
         };
         let _ = r.changes.send(c);
+    }
+
+    /// [`Self::replicate`] of vehicle `id`'s configuration (`None`: its deletion).
+    fn replicate_config(&self, id: &str, config: Option<VehicleConfig>) {
+        self.replicate(|version| {
+            Change::Config(
+                id.to_string(),
+                ConfigRecord {
+                    version,
+                    config: config.map(Box::new),
+                },
+            )
+        });
+    }
+
+    /// [`Self::replicate`] of vehicle `id`'s mission (`None`: its cancellation).
+    fn replicate_mission(&self, id: &str, mission: Option<Mission>) {
+        self.replicate(|version| {
+            Change::Mission(id.to_string(), MissionRecord { version, mission })
+        });
     }
 
     /// Every record this instance holds (what a starting instance catches up with, and
@@ -962,10 +938,11 @@ impl Service {
             return Ok(false);
         };
         let _guard = self.inner.registry.lock().await;
-        let (id, field, version) = match &change {
-            Change::Config(id, c) => (id.clone(), Field::Config, c.version.clone()),
-            Change::Mission(id, m) => (id.clone(), Field::Mission, m.version.clone()),
-        };
+        let (id, field, version) = (
+            change.vehicle().to_string(),
+            change.field(),
+            change.version().clone(),
+        );
         validate_id(&id).map_err(validation)?;
         if !r.versions().is_newer(&id, field, &version) {
             return Ok(false);

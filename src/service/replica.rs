@@ -71,6 +71,22 @@ impl Change {
             Change::Config(v, _) | Change::Mission(v, _) => v,
         }
     }
+
+    /// The version it carries.
+    pub fn version(&self) -> &Version {
+        match self {
+            Change::Config(_, r) => &r.version,
+            Change::Mission(_, r) => &r.version,
+        }
+    }
+
+    /// The record it replaces.
+    pub fn field(&self) -> Field {
+        match self {
+            Change::Config(..) => Field::Config,
+            Change::Mission(..) => Field::Mission,
+        }
+    }
 }
 
 /// Which record of a vehicle.

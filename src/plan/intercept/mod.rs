@@ -497,8 +497,9 @@ pub(crate) struct Extremal {
     pub segments: usize,
     /// RK4 steps over the horizon it was solved with.
     pub steps: usize,
-    /// `(t, [x, y, θ, λx, λy, λθ])` on the integration grid and at its saturation switches: position (m), heading
-    /// (rad), `λ_p` (cost per metre), `λθ` (cost per radian).
+    /// `(t, [x, y, θ, λx, λy, λθ])` on the integration grid and at its saturation
+    /// switches: position (m), heading (rad), `λ_p` (cost per metre), `λθ` (cost per
+    /// radian).
     pub samples: Vec<(f64, [f64; 6])>,
 }
 
