@@ -33,7 +33,11 @@
 //! Run: `cargo bench --bench barrier_mpc` (release). `-- profile` runs only pursuit's
 //! steps at N = 24 on the first 5 scenes (no OpEn, no reference): the workload for
 //! `valgrind --tool=callgrind`; `-- sweep` only the QP-settings table; `-- steps` the
-//! step tables without the closed-loop reference.
+//! step tables without the closed-loop reference; `-- dump [more] K` prints scene K's
+//! request (of the 20, or of the 40 more) as JSON for `pursuit plan --request`
+//! (`-- dump more 34 reference`: the reference's nodes);
+//! `-- optimality [more]` only the closed-loop tables; `-- seed=<hex> [count]` the
+//! closed-loop table on `count` (40) scenes drawn from another seed.
 
 // index loops over stages, states and controls read as the formulas they implement
 #![allow(clippy::needless_range_loop)]
@@ -538,8 +542,19 @@ fn qp_sweep(cases: &[Case]) {
     }
 }
 
-/// Open-loop reference intercept time (s) of `c` among its representative circles.
-fn reference_time(c: &Case) -> Option<f64> {
+/// Open-loop reference intercept time (s) of `c` among its representative circles: the
+/// earliest of three solves started on horizons of 1, 1.5 and 2.5 times the
+/// straight-line guess, each counted only when it ends strictly feasible within the
+/// capture radius (the closed loop's own capture test; 1 mm of tolerance). Also
+/// returns every start's `(T, terminal miss)` for the table.
+fn reference_time(c: &Case) -> (Option<f64>, Vec<(f64, f64)>) {
+    let (best, tried, _) = reference_plan(c);
+    (best, tried)
+}
+
+/// [`reference_time`] with the earliest solve's nodes `(t, x, y)`.
+#[allow(clippy::type_complexity)]
+fn reference_plan(c: &Case) -> (Option<f64>, Vec<(f64, f64)>, Vec<(f64, f64, f64)>) {
     let cfg = MpcConfig {
         horizon_steps: 100,
         update_period: DT,
@@ -554,15 +569,29 @@ fn reference_time(c: &Case) -> Option<f64> {
         wb: 1e-3,
         ..Weights::default()
     };
-    let mut mpc = BarrierMpc::new(cfg, limits(), w, c.target, c.obstacles.clone());
     let guess = (c.target.position(0.0) - c.start.position()).norm() / 0.8;
-    let mut last = None;
-    for _ in 0..150 {
-        let r = mpc.step(&c.start, 0.0, (0.0, 0.0), DT, guess);
-        last = Some(r);
+    let mut best: Option<f64> = None;
+    let mut tried = Vec::new();
+    let mut nodes = Vec::new();
+    for factor in [1.0, 1.5, 2.5] {
+        let mut mpc = BarrierMpc::new(cfg, limits(), w, c.target, c.obstacles.clone());
+        let mut last = None;
+        for _ in 0..150 {
+            last = Some(mpc.step(&c.start, 0.0, (0.0, 0.0), DT, factor * guess));
+        }
+        let Some(r) = last else { continue };
+        tried.push((r.horizon, r.terminal_error));
+        if r.feasible && r.terminal_error <= CAPTURE + 1e-3 && best.is_none_or(|b| r.horizon < b) {
+            best = Some(r.horizon);
+            let mut t = 0.0;
+            nodes.clear();
+            for (k, x) in mpc.states().iter().enumerate() {
+                nodes.push((t, x.x, x.y));
+                t += mpc.stages().get(k).copied().unwrap_or(0.0);
+            }
+        }
     }
-    let r = last?;
-    (r.feasible && r.terminal_error <= 2.0 * CAPTURE).then_some(r.horizon)
+    (best, tried, nodes)
 }
 
 /// Pursuit's steps only (N = 24, first 5 scenes, no OpEn): the callgrind workload.
@@ -589,6 +618,37 @@ fn load_average() -> String {
 
 fn main() {
     let scenes = scenes(20, 0x5eed_2026);
+    let args: Vec<String> = std::env::args().collect();
+    if let Some(i) = args.iter().position(|a| a == "dump") {
+        // `-- dump more 34`: one scene's request, for `pursuit plan --request`
+        let set = if args.get(i + 1).map(String::as_str) == Some("more") {
+            crate::scenes(40, 0x5eed_2027)
+        } else {
+            scenes
+        };
+        let k: usize = args
+            .iter()
+            .skip(i + 1)
+            .find_map(|a| a.parse().ok())
+            .unwrap_or(0);
+        match set.get(k) {
+            Some((c, _)) if args.iter().any(|a| a == "reference") => {
+                // `-- dump more 34 reference`: the reference's nodes as a trajectory
+                let (t, _, nodes) = reference_plan(c);
+                let pts: Vec<_> = nodes
+                    .iter()
+                    .map(|(t, x, y)| serde_json::json!({"t": t, "x": x, "y": y}))
+                    .collect();
+                println!(
+                    "{}",
+                    serde_json::json!({"t_reference": t, "trajectory": pts})
+                );
+            }
+            Some((_, req)) => println!("{}", serde_json::to_string_pretty(req).expect("json")),
+            None => eprintln!("no scene {k} (the set has {})", set.len()),
+        }
+        return;
+    }
     println!("load (1 / 5 / 15 min) before: {}", load_average());
     if std::env::args().any(|a| a == "profile") {
         let cases: Vec<Case> = scenes.iter().map(|s| s.0.clone()).collect();
@@ -598,6 +658,26 @@ fn main() {
     if std::env::args().any(|a| a == "sweep") {
         let cases: Vec<Case> = scenes.iter().map(|s| s.0.clone()).collect();
         qp_sweep(&cases);
+        return;
+    }
+    if let Some(seed) = args.iter().find_map(|a| a.strip_prefix("seed=")) {
+        // `-- seed=0x5eed2028 [count]`: the closed-loop table on scenes never tuned on
+        let seed = u64::from_str_radix(seed.trim_start_matches("0x"), 16).expect("hex seed");
+        let count = args.iter().find_map(|a| a.parse().ok()).unwrap_or(40);
+        optimality(
+            &crate::scenes(count, seed),
+            &format!("{count} scenes of seed {seed:#x}"),
+        );
+        return;
+    }
+    if std::env::args().any(|a| a == "optimality") {
+        optimality(&scenes, "the 20 scenes");
+        if std::env::args().any(|a| a == "more") {
+            optimality(
+                &crate::scenes(40, 0x5eed_2027),
+                "40 more scenes (seed 0x5eed_2027)",
+            );
+        }
         return;
     }
     let cases: Vec<Case> = scenes.iter().map(|s| s.0.clone()).collect();
@@ -694,8 +774,8 @@ fn optimality(scenes: &[(Case, PlanRequest)], label: &str) {
     println!(
         "\n# closed loop (plan, default options) vs open-loop reference (100 stages): {label}\n"
     );
-    println!("| scene | discs | moving | turning | status | T closed loop | T reference | ratio | min clearance | T closed loop, clarabel QPs | T closed loop, reseed off |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("| scene | discs | moving | turning | status | T closed loop | T reference | ratio | min clearance | T closed loop, clarabel QPs | T closed loop, reseed off | reference starts: T s / miss m |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     let (mut rs, mut rs_c, mut rs_o) = (Vec::new(), Vec::new(), Vec::new());
     let (mut ok, mut ok_off, mut collisions, mut solver_diff) = (0, 0, 0, 0.0f64);
     for (i, (c, req)) in scenes.iter().enumerate() {
@@ -721,7 +801,7 @@ fn optimality(scenes: &[(Case, PlanRequest)], label: &str) {
         if let Some((a, b)) = tc.zip(tc_clarabel) {
             solver_diff = solver_diff.max((a - b).abs() / b);
         }
-        let tr = reference_time(c);
+        let (tr, tried) = reference_time(c);
         let ratio = tc.zip(tr).map(|(a, b)| a / b);
         if let Some(r) = ratio {
             rs.push(r);
@@ -735,8 +815,12 @@ fn optimality(scenes: &[(Case, PlanRequest)], label: &str) {
         if resp.status == "intercepted" {
             ok += 1;
         }
+        let starts: Vec<String> = tried
+            .iter()
+            .map(|(t, e)| format!("{t:.2}/{e:.3}"))
+            .collect();
         println!(
-            "| {i} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {i} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             c.obstacles.len(),
             c.obstacles
                 .iter()
@@ -752,6 +836,7 @@ fn optimality(scenes: &[(Case, PlanRequest)], label: &str) {
                 .map_or("—".into(), |m| format!("{m:.3}")),
             tc_clarabel.map_or("—".into(), |t| format!("{t:.3}")),
             tc_off.map_or("—".into(), |t| format!("{t:.3}")),
+            starts.join(", "),
         );
     }
     let worst = rs.iter().copied().fold(f64::NAN, f64::max);

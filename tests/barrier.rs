@@ -1,6 +1,7 @@
 //! Integration tests of the barrier MPC (`"planner":"barrier"`): reduction to the
 //! intercept solution without obstacles (2 % on `T*`), avoidance of a moving obstacle on
-//! a collision course, a success rate on random scenes, randomised scenes checked
+//! a collision course, a wall across the line of sight and a target slipping behind a
+//! disc (the detour seed), a success rate on random scenes, randomised scenes checked
 //! independently, the thesis objective still selectable, bad options rejected with
 //! the field named, and no heap allocation in a real-time step after the first.
 
@@ -260,6 +261,61 @@ fn random_scenes_are_intercepted_without_collision() {
     );
 }
 
+/// A wall of four discs across the line of sight, the target behind it and the
+/// pursuer facing away: every guidance seed crosses the wall, and before the detour
+/// seed the only strictly feasible one was standing still, where one SQP iteration per
+/// step stayed (a timeout at rest). Now the run goes round the wall's end no later than
+/// turning in place and then driving the tangent path at `v_max` would.
+#[test]
+fn a_wall_across_the_line_of_sight_is_gone_round() {
+    let req = request(
+        r#"{"pursuer": {"x": 0, "y": 0, "theta": 3.14159},
+        "limits": {"v_max": 1, "omega_max": 2},
+        "target": {"x": 5, "y": 0, "vx": 0, "vy": 0},
+        "obstacles": [
+          {"shape": "circle", "x": 2.5, "y": -1.05, "radius": 0.35},
+          {"shape": "circle", "x": 2.5, "y": -0.35, "radius": 0.35},
+          {"shape": "circle", "x": 2.5, "y": 0.35, "radius": 0.35},
+          {"shape": "circle", "x": 2.5, "y": 1.05, "radius": 0.35}],
+        "planner": "barrier", "options": {"time_limit": 30}}"#,
+    );
+    let r = plan(&req).unwrap();
+    assert_eq!(r.status, "intercepted", "{:?}", r.metrics);
+    independent_check(&req, &r, false).unwrap();
+    // the wall's buffered end is at y = ±1.5: tangent path 2·√(2.5² + 1.5²), and a
+    // half turn in place at ω_max
+    let bound = 2.0 * (2.5f64.powi(2) + 1.5f64.powi(2)).sqrt() + std::f64::consts::PI / 2.0;
+    let t = r.metrics.t_intercept.unwrap();
+    assert!(t <= bound, "T {t} against {bound}");
+}
+
+/// A random scene of the bench's second set (`-- more`, scene 19) where the pursuer
+/// reaches the target just as it slips into the buffer of the static disc the pursuer
+/// is pressed against, and comes out on the far side: before, the plan's horizon ran
+/// out in that near miss and every later step was a cold start on an expired horizon
+/// (standing still to the time limit). Now it is chased round the disc and caught.
+#[test]
+fn a_target_slipping_behind_a_disc_at_the_capture_is_chased_round_it() {
+    let req = barrier_scenes::random_scenes(20, 0x5eed_2027, "").remove(19);
+    let r = plan(&req).unwrap();
+    assert_eq!(r.status, "intercepted", "{:?}", r.metrics);
+    independent_check(&req, &r, false).unwrap();
+    let t = r.metrics.t_intercept.unwrap();
+    // the disc's far side is about a half circumference (r 0.36 + buffer) away, the
+    // target out of its buffer there after 7.5 s
+    assert!(t < 10.0, "T {t}");
+    // never at rest for a whole second before the capture
+    let mut still_since: Option<f64> = None;
+    for p in &r.trajectory {
+        if p.v.abs() < 1e-6 {
+            let s = *still_since.get_or_insert(p.t);
+            assert!(p.t - s < 1.0, "at rest from {s} s to {} s", p.t);
+        } else {
+            still_since = None;
+        }
+    }
+}
+
 /// The thesis' chapter-5 formulation stays selectable (`speed_barrier: "log"`): it
 /// intercepts the obstacle-free case, reports itself, and keeps `v < v_max`.
 #[test]
@@ -322,8 +378,8 @@ proptest! {
 }
 
 /// The success rate on the randomised scenes of [`case`] (drawn by the same seeded
-/// runner): no run collides and at least 38 of 40 intercept (measured: 39; one
-/// timeout).
+/// runner): no run collides and at least 39 of 40 intercept (measured: 40; 39 before
+/// the detour seed, one timeout).
 #[test]
 fn randomised_scenes_success_rate() {
     use proptest::strategy::ValueTree;
@@ -344,7 +400,7 @@ fn randomised_scenes_success_rate() {
     }
     eprintln!("intercepted {intercepted} of {total}, collided {collided}");
     assert_eq!(collided, 0, "runs with a collision");
-    assert!(intercepted >= 38, "{intercepted} of {total} intercepted");
+    assert!(intercepted >= 39, "{intercepted} of {total} intercepted");
 }
 
 /// Heap allocations of one clarabel re-solve after a data update (clarabel 0.11's

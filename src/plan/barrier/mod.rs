@@ -45,6 +45,7 @@
 //! `acceleration_weight` (0: the weight `wa` of a `wa ∫ a² dt` term in the step's cost,
 //! see [`MpcConfig::acceleration_weight`]).
 
+pub mod detour;
 pub mod mpc;
 pub mod ocp_qp;
 pub mod predict;

@@ -56,7 +56,12 @@
 //! scores guidance rollouts toward the predicted meeting point (driving off at once,
 //! or first turning in place, at five heading offsets) and runs twice the
 //! iterations; a cold start (no previous solution: the one-off initial solve) four
-//! times. When no
+//! times. When every guidance rollout crosses a buffered circle (a cluster on the line
+//! of sight, a target slipping behind a disc) the cold seeds also score a detour: the
+//! earliest way around the moving circles to the target at `v_max`
+//! ([`super::detour`]), followed by a guidance rollout on its own horizon. A cold step
+//! of the free-time objective (also one whose previous plan ended within the shift, a
+//! near miss) starts on a horizon no shorter than the re-predicted intercept. When no
 //! strictly feasible iterate is found (a moving obstacle
 //! has already entered the buffer) the step is solved on a relaxed barrier (quadratic
 //! extension below `s = δ`) and reported as not feasible; callers brake.
@@ -66,6 +71,7 @@
 //! only heap allocation of a later step is clarabel's own, one small block per QP solve
 //! (its `solve` rebuilds a timer map); `tests/barrier.rs` counts them.
 
+use super::detour::{segment_clear, DetourSearch, MovingCircle};
 use super::ocp_qp::{IpmSettings, IpmStatus, OcpIpm, Row};
 use super::predict::{earliest_meeting, predict_intercept};
 use super::qp::{status_name, Pattern, QpOutcome, QpWorkspace};
@@ -90,6 +96,10 @@ const SIGMA_STEP: f64 = 0.5;
 const KAPPA_SHARE: f64 = 0.125;
 /// Line-search step lengths.
 const ALPHAS: [f64; 5] = [1.0, 0.5, 0.25, 0.1, 0.03];
+
+/// Clearance (m) the detour seed's path keeps beyond the buffered circles, the
+/// polygons around them drawn this far out ([`super::detour`]).
+const DETOUR_MARGIN: f64 = 0.15;
 
 /// A re-scored cold seed replaces the warm one when its cost is below this multiple
 /// of the warm seed's (hysteresis: near-ties keep the warm iterate).
@@ -485,6 +495,12 @@ pub struct BarrierMpc {
     /// The warm iterate kept while cold seeds are re-scored (see [`MpcConfig::reseed`]).
     u_keep: Vec<(f64, f64)>,
     h_keep: Vec<f64>,
+    /// The stages in force while the detour seed is scored on its own horizon.
+    h_alt: Vec<f64>,
+    /// The detour seed's search and the circles it went around (centres at the step's
+    /// start, buffered radii).
+    detour: DetourSearch,
+    circles: Vec<MovingCircle>,
     z: Vec<f64>,
     near: Vec<(f64, Vec2)>,
     // previous solution: controls, stage lengths, caller time of its start
@@ -749,6 +765,9 @@ impl BarrierMpc {
             u_seed: vec![(0.0, 0.0); n],
             u_keep: vec![(0.0, 0.0); n],
             h_keep: vec![0.0; n],
+            h_alt: vec![0.0; n],
+            detour: DetourSearch::with_capacity(obstacles.len()),
+            circles: Vec::with_capacity(obstacles.len()),
             z: vec![0.0; 5 * n + 1],
             near: Vec::with_capacity(obstacles.len()),
             prev_u: vec![(0.0, 0.0); n],
@@ -1180,14 +1199,107 @@ impl BarrierMpc {
             (1.0, "guide+1.0", "turn+1.0"),
             (-1.0, "guide-1.0", "turn-1.0"),
         ];
+        let mut guided = false;
         for (off, name, turn_name) in OFFSETS {
             self.guidance_seed(off, aim, 0.8 * vm, false);
-            self.try_seed(name, best);
+            guided |= self.try_seed(name, best) == Some(Merit::Strict);
             self.guidance_seed(off, aim, 0.8 * vm, true);
-            self.try_seed(turn_name, best);
+            guided |= self.try_seed(turn_name, best) == Some(Merit::Strict);
+        }
+        if !guided && !self.discs.is_empty() {
+            self.detour_seed(state, vm, best);
         }
         self.u_seed.iter_mut().for_each(|c| *c = (0.0, 0.0));
         self.try_seed("stop", best);
+    }
+
+    /// The detour seed, scored when every guidance seed crosses a buffered circle: the
+    /// earliest way around the moving circles to the target at `speed`
+    /// ([`super::detour`], kept [`DETOUR_MARGIN`] off), followed by a guidance rollout
+    /// ([`Self::path_seed`]) on its own horizon (the meeting time plus the turn onto
+    /// the way at `ω_max`). The stages in force are restored unless it becomes the
+    /// best seed.
+    fn detour_seed(
+        &mut self,
+        state: &State,
+        speed: f64,
+        best: &mut Option<(Merit, f64, &'static str)>,
+    ) {
+        self.circles.clear();
+        self.circles.extend(self.discs.iter().map(|d| MovingCircle {
+            c0: d.c0,
+            vel: d.vel,
+            r: d.r,
+        }));
+        let p = state.position();
+        let Some(t_meet) = self.detour.search(
+            p,
+            speed,
+            &self.target,
+            &self.circles,
+            DETOUR_MARGIN,
+            self.cfg.max_horizon,
+        ) else {
+            return;
+        };
+        let first = self.detour.waypoints[0] - p;
+        let turn = wrap_angle(first.y.atan2(first.x) - state.theta).abs() / self.limits.omega_max;
+        self.h_alt.copy_from_slice(&self.h);
+        self.set_horizon(t_meet + turn);
+        self.path_seed(speed);
+        self.try_seed("detour", best);
+        if !matches!(*best, Some((_, _, "detour"))) {
+            self.h.copy_from_slice(&self.h_alt);
+        }
+    }
+
+    /// A guidance rollout along `self.detour.waypoints` at `speed` into `u_seed`:
+    /// at each stage it steers for the farthest waypoint in view (a segment clear of
+    /// the buffered circles at that time by a quarter of the detour margin, or the
+    /// current waypoint within half a stage's run), turning in place
+    /// first while the heading error exceeds 0.3 rad; past the last waypoint, for the
+    /// target itself.
+    fn path_seed(&mut self, speed: f64) {
+        let n = self.cfg.horizon_steps;
+        let mut s = self.x0;
+        let mut prev = self.u_prev;
+        let mut tau = 0.0;
+        let mut j = 0;
+        let last = self.detour.waypoints.len() - 1;
+        for k in 0..n {
+            let p = s.position();
+            let in_view = |q: Vec2, discs: &[Disc]| {
+                discs
+                    .iter()
+                    .all(|d| segment_clear(p, q, d.center(tau), d.r + 0.25 * DETOUR_MARGIN))
+            };
+            let reach = (0.5 * speed * self.h[k]).max(0.1);
+            while j < last
+                && ((self.detour.waypoints[j] - p).norm() < reach
+                    || in_view(self.detour.waypoints[j + 1], &self.discs))
+            {
+                j += 1;
+            }
+            let mut aim = self.detour.waypoints[j];
+            if j == last && (aim - p).norm() < 0.1 {
+                aim = self.target.position(tau + self.h[k]);
+            }
+            let d = aim - p;
+            let err = wrap_angle(d.y.atan2(d.x) - s.theta);
+            let w = err / self.h[k].max(0.3);
+            let run = if err.abs() > 0.3 { 0.0 } else { speed };
+            let (v, w) = self.limits.clamp_with_rates(
+                run,
+                w.clamp(-0.95 * self.limits.omega_max, 0.95 * self.limits.omega_max),
+                prev.0,
+                prev.1,
+                Self::rate_dt(&self.h, k, self.rate0),
+            );
+            self.u_seed[k] = (v, w);
+            prev = (v, w);
+            s = exact_step(&s, v, w, self.h[k]);
+            tau += self.h[k];
+        }
     }
 
     /// [`MpcConfig::reseed`]: with a strictly feasible warm seed in `best` (and in
@@ -1236,8 +1348,13 @@ impl BarrierMpc {
     }
 
     /// Scores `u_seed` (projected); keeps it in `u` when it beats `best` under the
-    /// strict merit, or under the relaxed one while no strict seed is known.
-    fn try_seed(&mut self, name: &'static str, best: &mut Option<(Merit, f64, &'static str)>) {
+    /// strict merit, or under the relaxed one while no strict seed is known. Returns
+    /// the merit under which the seed is finite (`None`: infinite under both).
+    fn try_seed(
+        &mut self,
+        name: &'static str,
+        best: &mut Option<(Merit, f64, &'static str)>,
+    ) -> Option<Merit> {
         let mut u = std::mem::take(&mut self.u_seed);
         self.project(&mut u);
         Self::rollout(&self.x0, &self.h, &u, &mut self.xs_try);
@@ -1261,6 +1378,7 @@ impl BarrierMpc {
             }
         }
         self.u_seed = u;
+        cand.map(|c| c.0)
     }
 
     /// Solves one MPC step from `state` at caller time `t0` (s; only differences of
@@ -1289,7 +1407,21 @@ impl BarrierMpc {
         let fixed_end = (!self.free_time()).then_some(t_end);
         let warm = self.cfg.warm_start && self.shift_previous(t0, fixed_end);
         if !warm {
-            self.set_horizon(t_end);
+            // a free-time cold step (also when the previous plan ended within the
+            // shift: a near miss) starts no shorter than the re-predicted intercept,
+            // or it would score its seeds on a horizon already over
+            let t_cold = if self.free_time() {
+                t_end.max(predict_intercept(
+                    state,
+                    self.limits.v_max,
+                    self.limits.omega_max,
+                    &self.target,
+                    0.5,
+                ))
+            } else {
+                t_end
+            };
+            self.set_horizon(t_cold);
         }
         self.t_lb = if self.free_time() {
             let vm = self.limits.v_max;

@@ -1,0 +1,290 @@
+//! Earliest way around moving circles to a moving target: the barrier MPC's detour
+//! seed.
+//!
+//! The MPC's cold seeds are guidance rollouts toward the meeting point at a few heading
+//! offsets; when every one of them crosses a buffered obstacle (a cluster along the
+//! line of sight, or a target passing behind an obstacle the pursuer is pressed
+//! against) the only strictly feasible seed is standing still, and one SQP iteration
+//! per step cannot leave that basin. [`DetourSearch`] finds the earliest arrival of a
+//! point moving at a constant speed along straight segments through the vertices of
+//! polygons around the circles (a visibility graph, Dijkstra on arrival time), each
+//! segment checked against the circles *as they move* while it is driven, and ending
+//! with the earliest meeting of the moving target from a vertex. The MPC then follows
+//! the way with a guidance rollout and scores it like any other seed.
+//!
+//! Pure geometry (m, s): no clock, no allocation once the buffers have grown to the
+//! scene.
+
+use crate::model::{TargetMotion, Vec2};
+use crate::plan::barrier::predict::earliest_meeting;
+
+/// Vertices of the polygon drawn around each circle.
+pub const POLYGON_VERTICES: usize = 8;
+
+/// A circle moving at constant velocity: centre at `t = 0` (m), velocity (m/s), radius
+/// (m).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MovingCircle {
+    pub c0: Vec2,
+    pub vel: Vec2,
+    pub r: f64,
+}
+
+impl MovingCircle {
+    /// Centre at time `t` (s).
+    pub fn center(&self, t: f64) -> Vec2 {
+        self.c0 + self.vel * t
+    }
+}
+
+/// Reused buffers of the search and its result.
+#[derive(Debug, Clone, Default)]
+pub struct DetourSearch {
+    nodes: Vec<Vec2>,
+    arrival: Vec<f64>,
+    prev: Vec<usize>,
+    done: Vec<bool>,
+    /// The way found by the last successful [`Self::search`]: the waypoints after the
+    /// start, the last one the target where it is met.
+    pub waypoints: Vec<Vec2>,
+}
+
+/// Whether the segment `a → b` keeps at least `rho` from `c`, except that a circle
+/// already holding an end point only needs the segment not to come closer than that
+/// end point (a way may leave, or arrive inside, such a circle but not cut across it).
+pub fn segment_clear(a: Vec2, b: Vec2, c: Vec2, rho: f64) -> bool {
+    let da = (a - c).norm();
+    let db = (b - c).norm();
+    let need = rho.min(da).min(db) - 1e-9;
+    let ab = b - a;
+    let l2 = ab.norm_squared();
+    let s = if l2 > 0.0 {
+        ((c - a).dot(&ab) / l2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (a + ab * s - c).norm() >= need
+}
+
+/// Whether a point driven at constant velocity from `a` at time `ta` to `b` at `tb`
+/// keeps `rho` from the moving circle `c` ([`segment_clear`] in the circle's frame:
+/// both motions are linear, so is their difference).
+pub fn drive_clear(a: Vec2, ta: f64, b: Vec2, tb: f64, c: &MovingCircle, rho: f64) -> bool {
+    segment_clear(a - c.center(ta), b - c.center(tb), Vec2::zeros(), rho)
+}
+
+impl DetourSearch {
+    /// Buffers for scenes of up to `circles` circles (a search over more grows them).
+    pub fn with_capacity(circles: usize) -> Self {
+        let v = 1 + POLYGON_VERTICES * circles;
+        Self {
+            nodes: Vec::with_capacity(v),
+            arrival: Vec::with_capacity(v),
+            prev: Vec::with_capacity(v),
+            done: Vec::with_capacity(v),
+            waypoints: Vec::with_capacity(v + 1),
+        }
+    }
+
+    /// Earliest meeting of `target` by a point leaving `from` at time 0 at `speed`
+    /// (m/s) along straight segments through the vertices of the polygons (of
+    /// [`POLYGON_VERTICES`] sides) circumscribing each circle widened by `margin`,
+    /// placed where the circle is when a straight dash from `from` would reach it;
+    /// every segment keeps `r + margin/2` from every circle while it is driven (see
+    /// [`drive_clear`]). Returns the meeting time (s), the way in [`Self::waypoints`];
+    /// `None` when no meeting happens before `t_max` on that graph (walled in, or a
+    /// target too fast).
+    pub fn search(
+        &mut self,
+        from: Vec2,
+        speed: f64,
+        target: &TargetMotion,
+        circles: &[MovingCircle],
+        margin: f64,
+        t_max: f64,
+    ) -> Option<f64> {
+        if !(speed > 0.0 && speed.is_finite()) {
+            return None;
+        }
+        self.nodes.clear();
+        self.nodes.push(from);
+        let stretch = 1.0 / (std::f64::consts::PI / POLYGON_VERTICES as f64).cos();
+        for (i, c) in circles.iter().enumerate() {
+            let t_est = (c.c0 - from).norm() / speed;
+            let centre = c.center(t_est);
+            let big = (c.r + margin) * stretch;
+            for m in 0..POLYGON_VERTICES {
+                let a = std::f64::consts::TAU * m as f64 / POLYGON_VERTICES as f64;
+                let p = centre + Vec2::new(a.cos(), a.sin()) * big;
+                let covered = circles
+                    .iter()
+                    .enumerate()
+                    .any(|(j, cj)| j != i && (p - cj.center(t_est)).norm() < cj.r + 0.5 * margin);
+                if !covered {
+                    self.nodes.push(p);
+                }
+            }
+        }
+        let v = self.nodes.len();
+        self.arrival.clear();
+        self.arrival.resize(v, f64::INFINITY);
+        self.prev.clear();
+        self.prev.resize(v, usize::MAX);
+        self.done.clear();
+        self.done.resize(v, false);
+        self.arrival[0] = 0.0;
+        let clear = |a: Vec2, ta: f64, b: Vec2, tb: f64| {
+            circles
+                .iter()
+                .all(|c| drive_clear(a, ta, b, tb, c, c.r + 0.5 * margin))
+        };
+        let mut goal: Option<(f64, usize, Vec2)> = None;
+        loop {
+            let mut u = usize::MAX;
+            let mut tu = f64::INFINITY;
+            for i in 0..v {
+                if !self.done[i] && self.arrival[i] < tu {
+                    tu = self.arrival[i];
+                    u = i;
+                }
+            }
+            if u == usize::MAX || goal.is_some_and(|g| tu >= g.0) {
+                break;
+            }
+            self.done[u] = true;
+            let pu = self.nodes[u];
+            if let Some(m) = earliest_meeting(pu, speed, target, tu, t_max - tu) {
+                let q = target.position(tu + m);
+                if goal.is_none_or(|g| tu + m < g.0) && clear(pu, tu, q, tu + m) {
+                    goal = Some((tu + m, u, q));
+                }
+            }
+            for w in 0..v {
+                if self.done[w] {
+                    continue;
+                }
+                let pw = self.nodes[w];
+                let tw = tu + (pw - pu).norm() / speed;
+                if tw < self.arrival[w] && tw < t_max && clear(pu, tu, pw, tw) {
+                    self.arrival[w] = tw;
+                    self.prev[w] = u;
+                }
+            }
+        }
+        let (t_meet, last, q) = goal?;
+        self.waypoints.clear();
+        self.waypoints.push(q);
+        let mut i = last;
+        while i != 0 {
+            self.waypoints.push(self.nodes[i]);
+            i = self.prev[i];
+        }
+        self.waypoints.reverse();
+        Some(t_meet)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fixed(x: f64, y: f64, r: f64) -> MovingCircle {
+        MovingCircle {
+            c0: Vec2::new(x, y),
+            vel: Vec2::zeros(),
+            r,
+        }
+    }
+
+    #[test]
+    fn an_open_line_is_the_straight_dash() {
+        let mut s = DetourSearch::default();
+        let tg = TargetMotion::stationary(4.0, 0.0);
+        let t = s
+            .search(Vec2::zeros(), 2.0, &tg, &[fixed(0.0, 2.0, 0.5)], 0.1, 60.0)
+            .expect("way");
+        assert!((t - 2.0).abs() < 1e-9, "{t}");
+        assert_eq!(s.waypoints.len(), 1);
+        assert!((s.waypoints[0] - Vec2::new(4.0, 0.0)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn a_blocking_circle_is_rounded_close_to_the_tangent_path() {
+        // circle of radius 1 at (2, 0) between (0, 0) and (4, 0): the shortest way
+        // keeping 1 + margin/2 is two tangents and an arc of that radius
+        let mut s = DetourSearch::default();
+        let (margin, rho) = (0.1, 1.0);
+        let c = [fixed(2.0, 0.0, rho)];
+        let tg = TargetMotion::stationary(4.0, 0.0);
+        let t = s
+            .search(Vec2::zeros(), 1.0, &tg, &c, margin, 60.0)
+            .expect("way");
+        let r: f64 = rho + 0.5 * margin;
+        let tangent = (4.0 - r * r).sqrt();
+        let arc = r * (std::f64::consts::PI - 2.0 * (tangent / 2.0).atan2(r / 2.0));
+        let exact = 2.0 * tangent + arc;
+        assert!(
+            t > exact - 1e-9,
+            "{t} shorter than the tangent path {exact}"
+        );
+        assert!(t < 1.08 * exact, "{t} against the tangent path {exact}");
+        let mut a = Vec2::zeros();
+        for &b in &s.waypoints {
+            assert!(segment_clear(a, b, c[0].c0, r));
+            a = b;
+        }
+    }
+
+    #[test]
+    fn a_crossing_circle_is_avoided_and_one_gone_by_then_is_not() {
+        // a disc crossing the line of sight at x = 2 reaches it when a straight dash
+        // at 1 m/s would be there (t = 2): the way bends; the same disc two seconds
+        // earlier has passed when the pursuer arrives: the straight dash stands
+        let tg = TargetMotion::stationary(4.0, 0.0);
+        let crossing = |t_cross: f64| MovingCircle {
+            c0: Vec2::new(2.0, -0.5 * t_cross),
+            vel: Vec2::new(0.0, 0.5),
+            r: 0.4,
+        };
+        let mut s = DetourSearch::default();
+        let t = s
+            .search(Vec2::zeros(), 1.0, &tg, &[crossing(2.0)], 0.1, 60.0)
+            .expect("way");
+        assert!(t > 4.0 + 1e-3 && s.waypoints.len() > 1, "{t}");
+        let t = s
+            .search(Vec2::zeros(), 1.0, &tg, &[crossing(0.0)], 0.1, 60.0)
+            .expect("way");
+        assert!((t - 4.0).abs() < 1e-9 && s.waypoints.len() == 1, "{t}");
+    }
+
+    #[test]
+    fn a_start_inside_a_circle_may_leave_it_but_not_cross_it() {
+        let c = Vec2::new(0.0, 0.0);
+        let a = Vec2::new(0.95, 0.0);
+        assert!(segment_clear(a, Vec2::new(3.0, 0.0), c, 1.0));
+        assert!(!segment_clear(a, Vec2::new(-3.0, 0.0), c, 1.0));
+        let mut s = DetourSearch::default();
+        let tg = TargetMotion::stationary(-3.0, 0.0);
+        let t = s
+            .search(a, 1.0, &tg, &[fixed(0.0, 0.0, 1.0)], 0.1, 60.0)
+            .expect("way");
+        assert!(t > 3.95 + 0.5, "went through: {t}");
+    }
+
+    #[test]
+    fn a_walled_in_target_has_no_way() {
+        // the target inside a ring of overlapping circles
+        let ring: Vec<MovingCircle> = (0..12)
+            .map(|k| {
+                let a = std::f64::consts::TAU * k as f64 / 12.0;
+                fixed(3.0 * a.cos(), 3.0 * a.sin(), 1.0)
+            })
+            .collect();
+        let mut s = DetourSearch::default();
+        let tg = TargetMotion::stationary(0.0, 0.0);
+        assert_eq!(
+            s.search(Vec2::new(6.0, 0.0), 1.0, &tg, &ring, 0.1, 60.0),
+            None
+        );
+    }
+}
