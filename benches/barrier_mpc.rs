@@ -621,7 +621,11 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     if let Some(i) = args.iter().position(|a| a == "dump") {
         // `-- dump more 34`: one scene's request, for `pursuit plan --request`
-        let set = if args.get(i + 1).map(String::as_str) == Some("more") {
+        let seeded = args.iter().find_map(|a| a.strip_prefix("seed="));
+        let set = if let Some(seed) = seeded {
+            let seed = u64::from_str_radix(seed.trim_start_matches("0x"), 16).expect("hex seed");
+            crate::scenes(40, seed)
+        } else if args.get(i + 1).map(String::as_str) == Some("more") {
             crate::scenes(40, 0x5eed_2027)
         } else {
             scenes

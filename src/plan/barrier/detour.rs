@@ -15,7 +15,7 @@
 //! Pure geometry (m, s): no clock, no allocation once the buffers have grown to the
 //! scene.
 
-use crate::model::{TargetMotion, Vec2};
+use crate::model::{wrap_angle, TargetMotion, Vec2};
 use crate::plan::barrier::predict::earliest_meeting;
 
 /// Vertices of the polygon drawn around each circle.
@@ -34,6 +34,30 @@ impl MovingCircle {
     /// Centre at time `t` (s).
     pub fn center(&self, t: f64) -> Vec2 {
         self.c0 + self.vel * t
+    }
+}
+
+/// How the first segment of a way is driven off: turning in place from `heading` (rad)
+/// at `turn_rate` (rad/s) until the bearing is within `threshold` (rad).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Departure {
+    pub heading: f64,
+    pub turn_rate: f64,
+    pub threshold: f64,
+}
+
+impl Departure {
+    /// Leaves at once whatever the bearing.
+    pub const AT_ONCE: Self = Self {
+        heading: 0.0,
+        turn_rate: f64::INFINITY,
+        threshold: 0.0,
+    };
+
+    /// Time (s) spent turning in place before driving along `d`.
+    pub fn delay(&self, d: Vec2) -> f64 {
+        let err = wrap_angle(d.y.atan2(d.x) - self.heading).abs();
+        (err - self.threshold).max(0.0) / self.turn_rate
     }
 }
 
@@ -56,6 +80,11 @@ pub fn segment_clear(a: Vec2, b: Vec2, c: Vec2, rho: f64) -> bool {
     let da = (a - c).norm();
     let db = (b - c).norm();
     let need = rho.min(da).min(db) - 1e-9;
+    segment_distance(a, b, c) >= need
+}
+
+/// Distance (m) from `c` to the segment `a → b`.
+pub fn segment_distance(a: Vec2, b: Vec2, c: Vec2) -> f64 {
     let ab = b - a;
     let l2 = ab.norm_squared();
     let s = if l2 > 0.0 {
@@ -63,7 +92,7 @@ pub fn segment_clear(a: Vec2, b: Vec2, c: Vec2, rho: f64) -> bool {
     } else {
         0.0
     };
-    (a + ab * s - c).norm() >= need
+    (a + ab * s - c).norm()
 }
 
 /// Whether a point driven at constant velocity from `a` at time `ta` to `b` at `tb`
@@ -93,10 +122,14 @@ impl DetourSearch {
     /// every segment keeps `r + margin/2` from every circle while it is driven (see
     /// [`drive_clear`]). Returns the meeting time (s), the way in [`Self::waypoints`];
     /// `None` when no meeting happens before `t_max` on that graph (walled in, or a
-    /// target too fast).
+    /// target too fast). The first segment leaves after turning in place from
+    /// `start.heading` until within `start.threshold` of its bearing, at
+    /// `start.turn_rate` (how the MPC's rollout drives off).
+    #[allow(clippy::too_many_arguments)]
     pub fn search(
         &mut self,
         from: Vec2,
+        start: Departure,
         speed: f64,
         target: &TargetMotion,
         circles: &[MovingCircle],
@@ -138,6 +171,8 @@ impl DetourSearch {
                 .iter()
                 .all(|c| drive_clear(a, ta, b, tb, c, c.r + 0.5 * margin))
         };
+        // standing at `p` from `t0` to `t1`
+        let still_clear = |p: Vec2, t0: f64, t1: f64| clear(p, t0, p, t1);
         let mut goal: Option<(f64, usize, Vec2)> = None;
         loop {
             let mut u = usize::MAX;
@@ -153,10 +188,26 @@ impl DetourSearch {
             }
             self.done[u] = true;
             let pu = self.nodes[u];
+            // from the start, the turn in place comes first (the pursuer stands
+            // meanwhile); the meeting is then sought from the departure
+            let depart = |q: Vec2| if u == 0 { start.delay(q - pu) } else { 0.0 };
             if let Some(m) = earliest_meeting(pu, speed, target, tu, t_max - tu) {
                 let q = target.position(tu + m);
-                if goal.is_none_or(|g| tu + m < g.0) && clear(pu, tu, q, tu + m) {
-                    goal = Some((tu + m, u, q));
+                let d = depart(q);
+                let m = if d > 0.0 {
+                    earliest_meeting(pu, speed, target, tu + d, t_max - tu - d).map(|m| m + d)
+                } else {
+                    Some(m)
+                };
+                if let Some(m) = m {
+                    let q = target.position(tu + m);
+                    let d = depart(q);
+                    if goal.is_none_or(|g| tu + m < g.0)
+                        && (d == 0.0 || still_clear(pu, tu, tu + d))
+                        && clear(pu, tu + d, q, tu + m)
+                    {
+                        goal = Some((tu + m, u, q));
+                    }
                 }
             }
             for w in 0..v {
@@ -164,8 +215,13 @@ impl DetourSearch {
                     continue;
                 }
                 let pw = self.nodes[w];
-                let tw = tu + (pw - pu).norm() / speed;
-                if tw < self.arrival[w] && tw < t_max && clear(pu, tu, pw, tw) {
+                let d = depart(pw);
+                let tw = tu + d + (pw - pu).norm() / speed;
+                if tw < self.arrival[w]
+                    && tw < t_max
+                    && (d == 0.0 || still_clear(pu, tu, tu + d))
+                    && clear(pu, tu + d, pw, tw)
+                {
                     self.arrival[w] = tw;
                     self.prev[w] = u;
                 }
@@ -201,11 +257,56 @@ mod tests {
         let mut s = DetourSearch::default();
         let tg = TargetMotion::stationary(4.0, 0.0);
         let t = s
-            .search(Vec2::zeros(), 2.0, &tg, &[fixed(0.0, 2.0, 0.5)], 0.1, 60.0)
+            .search(
+                Vec2::zeros(),
+                Departure::AT_ONCE,
+                2.0,
+                &tg,
+                &[fixed(0.0, 2.0, 0.5)],
+                0.1,
+                60.0,
+            )
             .expect("way");
         assert!((t - 2.0).abs() < 1e-9, "{t}");
         assert_eq!(s.waypoints.len(), 1);
         assert!((s.waypoints[0] - Vec2::new(4.0, 0.0)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn the_first_leg_waits_for_the_turn_in_place() {
+        // facing away from a target 4 m ahead: half a turn at 2 rad/s, then the dash;
+        // a disc crossing the line at 1 s has gone by then, but blocks a dash at once
+        let tg = TargetMotion::stationary(4.0, 0.0);
+        let start = Departure {
+            heading: std::f64::consts::PI,
+            turn_rate: 2.0,
+            threshold: 0.0,
+        };
+        let crossing = MovingCircle {
+            c0: Vec2::new(1.0, -1.0),
+            vel: Vec2::new(0.0, 1.0),
+            r: 0.3,
+        };
+        let mut s = DetourSearch::default();
+        let at_once = s
+            .search(
+                Vec2::zeros(),
+                Departure::AT_ONCE,
+                1.0,
+                &tg,
+                &[crossing],
+                0.1,
+                60.0,
+            )
+            .expect("way");
+        assert!(at_once > 4.0 + 1e-3 && s.waypoints.len() > 1, "{at_once}");
+        let t = s
+            .search(Vec2::zeros(), start, 1.0, &tg, &[crossing], 0.1, 60.0)
+            .expect("way");
+        // the straight dash after the whole turn is admissible (a way through a vertex
+        // at a smaller turn may be earlier); the turn is paid on top of the dash
+        assert!(t <= 4.0 + std::f64::consts::FRAC_PI_2 + 1e-9, "{t}");
+        assert!(t >= at_once + 0.5, "{t} against {at_once} at once");
     }
 
     #[test]
@@ -217,7 +318,15 @@ mod tests {
         let c = [fixed(2.0, 0.0, rho)];
         let tg = TargetMotion::stationary(4.0, 0.0);
         let t = s
-            .search(Vec2::zeros(), 1.0, &tg, &c, margin, 60.0)
+            .search(
+                Vec2::zeros(),
+                Departure::AT_ONCE,
+                1.0,
+                &tg,
+                &c,
+                margin,
+                60.0,
+            )
             .expect("way");
         let r: f64 = rho + 0.5 * margin;
         let tangent = (4.0 - r * r).sqrt();
@@ -248,11 +357,27 @@ mod tests {
         };
         let mut s = DetourSearch::default();
         let t = s
-            .search(Vec2::zeros(), 1.0, &tg, &[crossing(2.0)], 0.1, 60.0)
+            .search(
+                Vec2::zeros(),
+                Departure::AT_ONCE,
+                1.0,
+                &tg,
+                &[crossing(2.0)],
+                0.1,
+                60.0,
+            )
             .expect("way");
         assert!(t > 4.0 + 1e-3 && s.waypoints.len() > 1, "{t}");
         let t = s
-            .search(Vec2::zeros(), 1.0, &tg, &[crossing(0.0)], 0.1, 60.0)
+            .search(
+                Vec2::zeros(),
+                Departure::AT_ONCE,
+                1.0,
+                &tg,
+                &[crossing(0.0)],
+                0.1,
+                60.0,
+            )
             .expect("way");
         assert!((t - 4.0).abs() < 1e-9 && s.waypoints.len() == 1, "{t}");
     }
@@ -266,7 +391,15 @@ mod tests {
         let mut s = DetourSearch::default();
         let tg = TargetMotion::stationary(-3.0, 0.0);
         let t = s
-            .search(a, 1.0, &tg, &[fixed(0.0, 0.0, 1.0)], 0.1, 60.0)
+            .search(
+                a,
+                Departure::AT_ONCE,
+                1.0,
+                &tg,
+                &[fixed(0.0, 0.0, 1.0)],
+                0.1,
+                60.0,
+            )
             .expect("way");
         assert!(t > 3.95 + 0.5, "went through: {t}");
     }
@@ -283,7 +416,15 @@ mod tests {
         let mut s = DetourSearch::default();
         let tg = TargetMotion::stationary(0.0, 0.0);
         assert_eq!(
-            s.search(Vec2::new(6.0, 0.0), 1.0, &tg, &ring, 0.1, 60.0),
+            s.search(
+                Vec2::new(6.0, 0.0),
+                Departure::AT_ONCE,
+                1.0,
+                &tg,
+                &ring,
+                0.1,
+                60.0
+            ),
             None
         );
     }

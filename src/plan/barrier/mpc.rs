@@ -71,7 +71,7 @@
 //! only heap allocation of a later step is clarabel's own, one small block per QP solve
 //! (its `solve` rebuilds a timer map); `tests/barrier.rs` counts them.
 
-use super::detour::{segment_clear, DetourSearch, MovingCircle};
+use super::detour::{segment_clear, segment_distance, Departure, DetourSearch, MovingCircle};
 use super::ocp_qp::{IpmSettings, IpmStatus, OcpIpm, Row};
 use super::predict::{earliest_meeting, predict_intercept};
 use super::qp::{status_name, Pattern, QpOutcome, QpWorkspace};
@@ -99,7 +99,19 @@ const ALPHAS: [f64; 5] = [1.0, 0.5, 0.25, 0.1, 0.03];
 
 /// Clearance (m) the detour seed's path keeps beyond the buffered circles, the
 /// polygons around them drawn this far out ([`super::detour`]).
-const DETOUR_MARGIN: f64 = 0.15;
+const DETOUR_MARGIN: f64 = 0.25;
+
+/// Share of the update period below which a stage piece at the start of a shifted
+/// plan, or between its first stage and the period's end, is absorbed.
+const SLIVER: f64 = 0.1;
+
+/// Most circles the detour goes around (the nearest to the straight dash; the seed is
+/// still scored against every obstacle).
+const DETOUR_CIRCLES: usize = 12;
+
+/// Heading error (rad) above which the detour rollout turns in place (below it, it
+/// drives at `v cos(error)` while turning).
+const DETOUR_TURN_IN_PLACE: f64 = 1.0;
 
 /// A re-scored cold seed replaces the warm one when its cost is below this multiple
 /// of the warm seed's (hysteresis: near-ties keep the warm iterate).
@@ -1121,6 +1133,8 @@ impl BarrierMpc {
             return false;
         }
         // a tiny first stage is merged into the next (same plan up to its control)
+        let period = self.cfg.update_period;
+        let sliver = (SLIVER * period).max(floor);
         if m > 1 && self.h[0] < floor {
             self.h[1] += self.h[0];
             for k in 0..m - 1 {
@@ -1128,6 +1142,16 @@ impl BarrierMpc {
                 self.u_seed[k] = self.u_seed[k + 1];
             }
             m -= 1;
+        }
+        // a first stage ending just short of the update period is stretched to it: the
+        // period flown would otherwise end on a sliver of the next control (a speed
+        // step held for a few milliseconds)
+        if m > 1 && self.h[0] < period && self.h[0] > period - sliver {
+            let d = period - self.h[0];
+            if self.h[1] - d >= sliver {
+                self.h[0] = period;
+                self.h[1] -= d;
+            }
         }
         while m < n {
             // split the longest stage
@@ -1199,25 +1223,25 @@ impl BarrierMpc {
             (1.0, "guide+1.0", "turn+1.0"),
             (-1.0, "guide-1.0", "turn-1.0"),
         ];
-        let mut guided = false;
         for (off, name, turn_name) in OFFSETS {
             self.guidance_seed(off, aim, 0.8 * vm, false);
-            guided |= self.try_seed(name, best) == Some(Merit::Strict);
+            self.try_seed(name, best);
             self.guidance_seed(off, aim, 0.8 * vm, true);
-            guided |= self.try_seed(turn_name, best) == Some(Merit::Strict);
+            self.try_seed(turn_name, best);
         }
-        if !guided && !self.discs.is_empty() {
+        if self.free_time() && !self.discs.is_empty() {
             self.detour_seed(state, vm, best);
         }
         self.u_seed.iter_mut().for_each(|c| *c = (0.0, 0.0));
         self.try_seed("stop", best);
     }
 
-    /// The detour seed, scored when every guidance seed crosses a buffered circle: the
+    /// The detour seed (scored with the cold seeds of the free-time objective whenever
+    /// there are obstacles; the thesis objective's horizon is the caller's): the
     /// earliest way around the moving circles to the target at `speed`
     /// ([`super::detour`], kept [`DETOUR_MARGIN`] off), followed by a guidance rollout
-    /// ([`Self::path_seed`]) on its own horizon (the meeting time plus the turn onto
-    /// the way at `ω_max`). The stages in force are restored unless it becomes the
+    /// ([`Self::path_seed`]) on its own horizon (the meeting time, the turn in place
+    /// onto the way included). The stages in force are restored unless it becomes the
     /// best seed.
     fn detour_seed(
         &mut self,
@@ -1225,15 +1249,42 @@ impl BarrierMpc {
         speed: f64,
         best: &mut Option<(Merit, f64, &'static str)>,
     ) {
-        self.circles.clear();
-        self.circles.extend(self.discs.iter().map(|d| MovingCircle {
-            c0: d.c0,
-            vel: d.vel,
-            r: d.r,
-        }));
+        // the circles near the straight dash to the target (the search is quadratic in
+        // their number): within half the dash's length of it, the nearest
+        // DETOUR_CIRCLES
         let p = state.position();
+        let vm = self.limits.v_max;
+        let dash = earliest_meeting(p, vm, &self.target, 0.0, self.cfg.max_horizon)
+            .map_or(p, |t| self.target.position(t));
+        let reach = 0.5 * (dash - p).norm();
+        self.circles.clear();
+        for d in &self.discs {
+            let c = d.center((d.c0 - p).norm() / vm);
+            let off = segment_distance(p, dash, c) - d.r;
+            if off <= reach {
+                self.circles.push(MovingCircle {
+                    c0: d.c0,
+                    vel: d.vel,
+                    r: d.r,
+                });
+            }
+        }
+        if self.circles.len() > DETOUR_CIRCLES {
+            let key = |c: &MovingCircle| {
+                segment_distance(p, dash, c.center((c.c0 - p).norm() / vm)) - c.r
+            };
+            self.circles
+                .sort_unstable_by(|a, b| key(a).total_cmp(&key(b)));
+            self.circles.truncate(DETOUR_CIRCLES);
+        }
+        let start = Departure {
+            heading: state.theta,
+            turn_rate: 0.95 * self.limits.omega_max,
+            threshold: DETOUR_TURN_IN_PLACE,
+        };
         let Some(t_meet) = self.detour.search(
             p,
+            start,
             speed,
             &self.target,
             &self.circles,
@@ -1242,10 +1293,8 @@ impl BarrierMpc {
         ) else {
             return;
         };
-        let first = self.detour.waypoints[0] - p;
-        let turn = wrap_angle(first.y.atan2(first.x) - state.theta).abs() / self.limits.omega_max;
         self.h_alt.copy_from_slice(&self.h);
-        self.set_horizon(t_meet + turn);
+        self.set_horizon(t_meet);
         self.path_seed(speed);
         self.try_seed("detour", best);
         if !matches!(*best, Some((_, _, "detour"))) {
@@ -1256,9 +1305,9 @@ impl BarrierMpc {
     /// A guidance rollout along `self.detour.waypoints` at `speed` into `u_seed`:
     /// at each stage it steers for the farthest waypoint in view (a segment clear of
     /// the buffered circles at that time by a quarter of the detour margin, or the
-    /// current waypoint within half a stage's run), turning in place
-    /// first while the heading error exceeds 0.3 rad; past the last waypoint, for the
-    /// target itself.
+    /// current waypoint within half a stage's run), turning in place while the
+    /// heading error exceeds [`DETOUR_TURN_IN_PLACE`] and otherwise driving at
+    /// `speed · cos(error)`; past the last waypoint, for the target itself.
     fn path_seed(&mut self, speed: f64) {
         let n = self.cfg.horizon_steps;
         let mut s = self.x0;
@@ -1287,7 +1336,11 @@ impl BarrierMpc {
             let d = aim - p;
             let err = wrap_angle(d.y.atan2(d.x) - s.theta);
             let w = err / self.h[k].max(0.3);
-            let run = if err.abs() > 0.3 { 0.0 } else { speed };
+            let run = if err.abs() > DETOUR_TURN_IN_PLACE {
+                0.0
+            } else {
+                speed * err.cos()
+            };
             let (v, w) = self.limits.clamp_with_rates(
                 run,
                 w.clamp(-0.95 * self.limits.omega_max, 0.95 * self.limits.omega_max),
