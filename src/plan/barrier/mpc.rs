@@ -55,13 +55,15 @@
 //! one, costs `+∞`. When the shifted solution is not strictly feasible the step also
 //! scores guidance rollouts toward the predicted meeting point (driving off at once,
 //! or first turning in place, at five heading offsets) and runs twice the
-//! iterations; a cold start (no previous solution: the one-off initial solve) four
-//! times. When every guidance rollout crosses a buffered circle (a cluster on the line
-//! of sight, a target slipping behind a disc) the cold seeds also score a detour: the
-//! earliest way around the moving circles to the target at `v_max`
-//! ([`super::detour`]), followed by a guidance rollout on its own horizon. A cold step
-//! of the free-time objective (also one whose previous plan ended within the shift, a
-//! near miss) starts on a horizon no shorter than the re-predicted intercept. When no
+//! iterations (also when the previous plan ended within the shift, a near miss); a
+//! cold start (no previous solution: the one-off initial solve) four times. With the
+//! free-time objective and obstacles the cold seeds (re-scored by every warm step, see
+//! [`MpcConfig::reseed`]) include a detour: the earliest way around the moving circles
+//! to the target at `v_max` ([`super::detour`]), followed by a guidance rollout on its
+//! own horizon — the only way out when every guidance rollout crosses a buffered
+//! circle (a cluster on the line of sight, a target slipping behind a disc). A cold
+//! step of the free-time objective (also after a near miss) starts on a horizon no
+//! shorter than the re-predicted intercept. When no
 //! strictly feasible iterate is found (a moving obstacle
 //! has already entered the buffer) the step is solved on a relaxed barrier (quadratic
 //! extension below `s = δ`) and reported as not feasible; callers brake.
@@ -1458,6 +1460,9 @@ impl BarrierMpc {
         };
         let mut best: Option<(Merit, f64, &'static str)> = None;
         let fixed_end = (!self.free_time()).then_some(t_end);
+        // a previous solution that cannot be shifted (its plan ended within the shift)
+        // still makes this a step of a running loop: two SQP iterations, not four
+        let running = self.cfg.warm_start && self.prev_t0.is_some();
         let warm = self.cfg.warm_start && self.shift_previous(t0, fixed_end);
         if !warm {
             // a free-time cold step (also when the previous plan ended within the
@@ -1509,7 +1514,7 @@ impl BarrierMpc {
         }
         let iters = if warm_ok && !reseeded {
             self.cfg.sqp_iterations
-        } else if warm {
+        } else if warm || running {
             2 * self.cfg.sqp_iterations
         } else {
             4 * self.cfg.sqp_iterations
