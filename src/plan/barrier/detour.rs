@@ -244,6 +244,17 @@ impl DetourSearch {
 mod tests {
     use super::*;
 
+    /// [`DetourSearch::search`] at 1 m/s with a 0.1 m margin and 60 s to meet.
+    fn unit_dash(
+        s: &mut DetourSearch,
+        from: Vec2,
+        start: Departure,
+        tg: &TargetMotion,
+        circles: &[MovingCircle],
+    ) -> Option<f64> {
+        s.search(from, start, 1.0, tg, circles, 0.1, 60.0)
+    }
+
     fn fixed(x: f64, y: f64, r: f64) -> MovingCircle {
         MovingCircle {
             c0: Vec2::new(x, y),
@@ -288,21 +299,10 @@ mod tests {
             r: 0.3,
         };
         let mut s = DetourSearch::default();
-        let at_once = s
-            .search(
-                Vec2::zeros(),
-                Departure::AT_ONCE,
-                1.0,
-                &tg,
-                &[crossing],
-                0.1,
-                60.0,
-            )
-            .expect("way");
+        let at_once =
+            unit_dash(&mut s, Vec2::zeros(), Departure::AT_ONCE, &tg, &[crossing]).expect("way");
         assert!(at_once > 4.0 + 1e-3 && s.waypoints.len() > 1, "{at_once}");
-        let t = s
-            .search(Vec2::zeros(), start, 1.0, &tg, &[crossing], 0.1, 60.0)
-            .expect("way");
+        let t = unit_dash(&mut s, Vec2::zeros(), start, &tg, &[crossing]).expect("way");
         // the straight dash after the whole turn is admissible (a way through a vertex
         // at a smaller turn may be earlier); the turn is paid on top of the dash
         assert!(t <= 4.0 + std::f64::consts::FRAC_PI_2 + 1e-9, "{t}");
@@ -356,29 +356,23 @@ mod tests {
             r: 0.4,
         };
         let mut s = DetourSearch::default();
-        let t = s
-            .search(
-                Vec2::zeros(),
-                Departure::AT_ONCE,
-                1.0,
-                &tg,
-                &[crossing(2.0)],
-                0.1,
-                60.0,
-            )
-            .expect("way");
+        let t = unit_dash(
+            &mut s,
+            Vec2::zeros(),
+            Departure::AT_ONCE,
+            &tg,
+            &[crossing(2.0)],
+        )
+        .expect("way");
         assert!(t > 4.0 + 1e-3 && s.waypoints.len() > 1, "{t}");
-        let t = s
-            .search(
-                Vec2::zeros(),
-                Departure::AT_ONCE,
-                1.0,
-                &tg,
-                &[crossing(0.0)],
-                0.1,
-                60.0,
-            )
-            .expect("way");
+        let t = unit_dash(
+            &mut s,
+            Vec2::zeros(),
+            Departure::AT_ONCE,
+            &tg,
+            &[crossing(0.0)],
+        )
+        .expect("way");
         assert!((t - 4.0).abs() < 1e-9 && s.waypoints.len() == 1, "{t}");
     }
 
@@ -390,17 +384,8 @@ mod tests {
         assert!(!segment_clear(a, Vec2::new(-3.0, 0.0), c, 1.0));
         let mut s = DetourSearch::default();
         let tg = TargetMotion::stationary(-3.0, 0.0);
-        let t = s
-            .search(
-                a,
-                Departure::AT_ONCE,
-                1.0,
-                &tg,
-                &[fixed(0.0, 0.0, 1.0)],
-                0.1,
-                60.0,
-            )
-            .expect("way");
+        let t =
+            unit_dash(&mut s, a, Departure::AT_ONCE, &tg, &[fixed(0.0, 0.0, 1.0)]).expect("way");
         assert!(t > 3.95 + 0.5, "went through: {t}");
     }
 
@@ -416,15 +401,7 @@ mod tests {
         let mut s = DetourSearch::default();
         let tg = TargetMotion::stationary(0.0, 0.0);
         assert_eq!(
-            s.search(
-                Vec2::new(6.0, 0.0),
-                Departure::AT_ONCE,
-                1.0,
-                &tg,
-                &ring,
-                0.1,
-                60.0
-            ),
+            unit_dash(&mut s, Vec2::new(6.0, 0.0), Departure::AT_ONCE, &tg, &ring),
             None
         );
     }

@@ -1188,23 +1188,31 @@ impl BarrierMpc {
             let d = aim - s.position();
             let bearing = d.y.atan2(d.x);
             let err = wrap_angle(bearing + off - s.theta);
-            let w = err / self.h[k].max(0.3);
             let run = if turn_first && err.abs() > 0.3 {
                 0.0
             } else {
                 speed
             };
-            let (v, w) = self.limits.clamp_with_rates(
-                run,
-                w.clamp(-0.95 * self.limits.omega_max, 0.95 * self.limits.omega_max),
-                prev.0,
-                prev.1,
-                Self::rate_dt(&self.h, k, self.rate0),
-            );
-            self.u_seed[k] = (v, w);
-            prev = (v, w);
-            s = exact_step(&s, v, w, self.h[k]);
+            self.seed_stage(k, err, run, &mut s, &mut prev);
         }
+    }
+
+    /// One stage `k` of a guidance rollout: steering out the heading error `err` (rad)
+    /// over the stage (at least 0.3 s), at speed `run`, within the limits and the slew
+    /// rates from `prev`; writes `u_seed[k]` and advances `s` and `prev`.
+    fn seed_stage(&mut self, k: usize, err: f64, run: f64, s: &mut State, prev: &mut (f64, f64)) {
+        let wm = 0.95 * self.limits.omega_max;
+        let w = (err / self.h[k].max(0.3)).clamp(-wm, wm);
+        let (v, w) = self.limits.clamp_with_rates(
+            run,
+            w,
+            prev.0,
+            prev.1,
+            Self::rate_dt(&self.h, k, self.rate0),
+        );
+        self.u_seed[k] = (v, w);
+        *prev = (v, w);
+        *s = exact_step(s, v, w, self.h[k]);
     }
 
     /// Scores the cold-start seeds on the current stages: guidance toward the meeting
@@ -1337,22 +1345,12 @@ impl BarrierMpc {
             }
             let d = aim - p;
             let err = wrap_angle(d.y.atan2(d.x) - s.theta);
-            let w = err / self.h[k].max(0.3);
             let run = if err.abs() > DETOUR_TURN_IN_PLACE {
                 0.0
             } else {
                 speed * err.cos()
             };
-            let (v, w) = self.limits.clamp_with_rates(
-                run,
-                w.clamp(-0.95 * self.limits.omega_max, 0.95 * self.limits.omega_max),
-                prev.0,
-                prev.1,
-                Self::rate_dt(&self.h, k, self.rate0),
-            );
-            self.u_seed[k] = (v, w);
-            prev = (v, w);
-            s = exact_step(&s, v, w, self.h[k]);
+            self.seed_stage(k, err, run, &mut s, &mut prev);
             tau += self.h[k];
         }
     }
