@@ -139,6 +139,10 @@ impl DetourSearch {
         if !(speed > 0.0 && speed.is_finite()) {
             return None;
         }
+        // a target that a straight dash in open space cannot meet before `t_max` (too
+        // fast) is not met round the circles either: one meeting search, not one per
+        // vertex (each can take many steps for a turning target)
+        earliest_meeting(from, speed, target, 0.0, t_max)?;
         self.nodes.clear();
         self.nodes.push(from);
         let stretch = 1.0 / (std::f64::consts::PI / POLYGON_VERTICES as f64).cos();
@@ -387,6 +391,23 @@ mod tests {
         let t =
             unit_dash(&mut s, a, Departure::AT_ONCE, &tg, &[fixed(0.0, 0.0, 1.0)]).expect("way");
         assert!(t > 3.95 + 0.5, "went through: {t}");
+    }
+
+    #[test]
+    fn a_target_faster_than_the_pursuer_has_no_way() {
+        let tg = TargetMotion {
+            x: 3.0,
+            y: 0.0,
+            vx: 1.5,
+            vy: 0.0,
+            turn_rate: 0.0,
+        };
+        let mut s = DetourSearch::default();
+        let c = [fixed(1.5, 0.0, 0.3)];
+        assert_eq!(
+            unit_dash(&mut s, Vec2::zeros(), Departure::AT_ONCE, &tg, &c),
+            None
+        );
     }
 
     #[test]
