@@ -103,8 +103,8 @@ const ALPHAS: [f64; 5] = [1.0, 0.5, 0.25, 0.1, 0.03];
 /// polygons around them drawn this far out ([`super::detour`]).
 const DETOUR_MARGIN: f64 = 0.25;
 
-/// Share of the update period below which a stage piece at the start of a shifted
-/// plan, or between its first stage and the period's end, is absorbed.
+/// Share of the update period: a shifted plan's first stage that ends less than this
+/// short of the period is stretched to it (the next stage shortened).
 const SLIVER: f64 = 0.1;
 
 /// Most circles the detour goes around (the nearest to the straight dash; the seed is
@@ -1135,8 +1135,6 @@ impl BarrierMpc {
             return false;
         }
         // a tiny first stage is merged into the next (same plan up to its control)
-        let period = self.cfg.update_period;
-        let sliver = (SLIVER * period).max(floor);
         if m > 1 && self.h[0] < floor {
             self.h[1] += self.h[0];
             for k in 0..m - 1 {
@@ -1148,6 +1146,8 @@ impl BarrierMpc {
         // a first stage ending just short of the update period is stretched to it: the
         // period flown would otherwise end on a sliver of the next control (a speed
         // step held for a few milliseconds)
+        let period = self.cfg.update_period;
+        let sliver = (SLIVER * period).max(floor);
         if m > 1 && self.h[0] < period && self.h[0] > period - sliver {
             let d = period - self.h[0];
             if self.h[1] - d >= sliver {
