@@ -542,19 +542,21 @@ fn qp_sweep(cases: &[Case]) {
     }
 }
 
-/// Open-loop reference intercept time (s) of `c` among its representative circles: the
-/// earliest of three solves started on horizons of 1, 1.5 and 2.5 times the
-/// straight-line guess, each counted only when it ends strictly feasible within the
-/// capture radius (the closed loop's own capture test; 1 mm of tolerance). Also
-/// returns every start's `(T, terminal miss)` for the table.
-fn reference_time(c: &Case) -> (Option<f64>, Vec<(f64, f64)>) {
-    let (best, tried, _) = reference_plan(c);
-    (best, tried)
+/// The open-loop reference of a scene ([`reference_plan`]).
+struct Reference {
+    /// Intercept time (s), when some start captured.
+    t: Option<f64>,
+    /// Every start's `(T, terminal miss)` (s, m), for the table.
+    starts: Vec<(f64, f64)>,
+    /// The earliest capturing solve's nodes `(t, x, y)`.
+    nodes: Vec<(f64, f64, f64)>,
 }
 
-/// [`reference_time`] with the earliest solve's nodes `(t, x, y)`.
-#[allow(clippy::type_complexity)]
-fn reference_plan(c: &Case) -> (Option<f64>, Vec<(f64, f64)>, Vec<(f64, f64, f64)>) {
+/// Open-loop reference of `c` among its representative circles: the earliest of three
+/// solves started on horizons of 1, 1.5 and 2.5 times the straight-line guess, each
+/// counted only when it ends strictly feasible within the capture radius (the closed
+/// loop's own capture test; 1 mm of tolerance).
+fn reference_plan(c: &Case) -> Reference {
     let cfg = MpcConfig {
         horizon_steps: 100,
         update_period: DT,
@@ -591,7 +593,11 @@ fn reference_plan(c: &Case) -> (Option<f64>, Vec<(f64, f64)>, Vec<(f64, f64, f64
             }
         }
     }
-    (best, tried, nodes)
+    Reference {
+        t: best,
+        starts: tried,
+        nodes,
+    }
 }
 
 /// Pursuit's steps only (N = 24, first 5 scenes, no OpEn): the callgrind workload.
@@ -621,12 +627,10 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     if let Some(i) = args.iter().position(|a| a == "dump") {
         // `-- dump more 34`: one scene's request, for `pursuit plan --request`
-        let seeded = args.iter().find_map(|a| a.strip_prefix("seed="));
-        let set = if let Some(seed) = seeded {
-            let seed = u64::from_str_radix(seed.trim_start_matches("0x"), 16).expect("hex seed");
+        let set = if let Some(seed) = seed_arg(&args) {
             crate::scenes(40, seed)
         } else if args.get(i + 1).map(String::as_str) == Some("more") {
-            crate::scenes(40, 0x5eed_2027)
+            crate::scenes(40, MORE_SEED)
         } else {
             scenes
         };
@@ -638,14 +642,15 @@ fn main() {
         match set.get(k) {
             Some((c, _)) if args.iter().any(|a| a == "reference") => {
                 // `-- dump more 34 reference`: the reference's nodes as a trajectory
-                let (t, _, nodes) = reference_plan(c);
-                let pts: Vec<_> = nodes
+                let r = reference_plan(c);
+                let pts: Vec<_> = r
+                    .nodes
                     .iter()
                     .map(|(t, x, y)| serde_json::json!({"t": t, "x": x, "y": y}))
                     .collect();
                 println!(
                     "{}",
-                    serde_json::json!({"t_reference": t, "trajectory": pts})
+                    serde_json::json!({"t_reference": r.t, "trajectory": pts})
                 );
             }
             Some((_, req)) => println!("{}", serde_json::to_string_pretty(req).expect("json")),
@@ -664,9 +669,8 @@ fn main() {
         qp_sweep(&cases);
         return;
     }
-    if let Some(seed) = args.iter().find_map(|a| a.strip_prefix("seed=")) {
+    if let Some(seed) = seed_arg(&args) {
         // `-- seed=0x5eed2028 [count]`: the closed-loop table on scenes never tuned on
-        let seed = u64::from_str_radix(seed.trim_start_matches("0x"), 16).expect("hex seed");
         let count = args.iter().find_map(|a| a.parse().ok()).unwrap_or(40);
         optimality(
             &crate::scenes(count, seed),
@@ -674,14 +678,8 @@ fn main() {
         );
         return;
     }
-    if std::env::args().any(|a| a == "optimality") {
-        optimality(&scenes, "the 20 scenes");
-        if std::env::args().any(|a| a == "more") {
-            optimality(
-                &crate::scenes(40, 0x5eed_2027),
-                "40 more scenes (seed 0x5eed_2027)",
-            );
-        }
+    if args.iter().any(|a| a == "optimality") {
+        closed_loop_tables(&scenes, &args);
         return;
     }
     let cases: Vec<Case> = scenes.iter().map(|s| s.0.clone()).collect();
@@ -762,13 +760,27 @@ fn main() {
     if std::env::args().any(|a| a == "steps") {
         return;
     }
-    optimality(&scenes, "the 20 scenes above");
-    if std::env::args().any(|a| a == "more") {
+    closed_loop_tables(&scenes, &args);
+}
+
+/// Seed of the 40 scenes of `-- more`.
+const MORE_SEED: u64 = 0x5eed_2027;
+
+/// The closed-loop table of the 20 scenes, and with `more` of the 40 of [`MORE_SEED`].
+fn closed_loop_tables(scenes: &[(Case, PlanRequest)], args: &[String]) {
+    optimality(scenes, "the 20 scenes");
+    if args.iter().any(|a| a == "more") {
         optimality(
-            &crate::scenes(40, 0x5eed_2027),
-            "40 more scenes (seed 0x5eed_2027)",
+            &crate::scenes(40, MORE_SEED),
+            &format!("40 more scenes (seed {MORE_SEED:#x})"),
         );
     }
+}
+
+/// The `seed=<hex>` argument (`0x` optional).
+fn seed_arg(args: &[String]) -> Option<u64> {
+    let hex = args.iter().find_map(|a| a.strip_prefix("seed="))?;
+    Some(u64::from_str_radix(hex.trim_start_matches("0x"), 16).expect("seed=<hex>"))
 }
 
 /// The closed-loop table: `plan` (default options, Riccati QPs), the same with
@@ -805,7 +817,11 @@ fn optimality(scenes: &[(Case, PlanRequest)], label: &str) {
         if let Some((a, b)) = tc.zip(tc_clarabel) {
             solver_diff = solver_diff.max((a - b).abs() / b);
         }
-        let (tr, tried) = reference_time(c);
+        let Reference {
+            t: tr,
+            starts: tried,
+            ..
+        } = reference_plan(c);
         let ratio = tc.zip(tr).map(|(a, b)| a / b);
         if let Some(r) = ratio {
             rs.push(r);

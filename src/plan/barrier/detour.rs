@@ -15,11 +15,16 @@
 //! Pure geometry (m, s): no clock, no allocation once the buffers have grown to the
 //! scene.
 
+use crate::model::obstacle::point_segment_distance;
 use crate::model::{wrap_angle, TargetMotion, Vec2};
 use crate::plan::barrier::predict::earliest_meeting;
 
 /// Vertices of the polygon drawn around each circle.
 pub const POLYGON_VERTICES: usize = 8;
+
+/// Most circles a search goes round (the nearest to the straight dash; the search is
+/// quadratic in their vertices).
+pub const MAX_CIRCLES: usize = 12;
 
 /// A circle moving at constant velocity: centre at `t = 0` (m), velocity (m/s), radius
 /// (m).
@@ -68,6 +73,8 @@ pub struct DetourSearch {
     arrival: Vec<f64>,
     prev: Vec<usize>,
     done: Vec<bool>,
+    /// The circles of the last search (see [`Self::search`]).
+    near: Vec<MovingCircle>,
     /// The way found by the last successful [`Self::search`]: the waypoints after the
     /// start, the last one the target where it is met.
     pub waypoints: Vec<Vec2>,
@@ -80,19 +87,7 @@ pub fn segment_clear(a: Vec2, b: Vec2, c: Vec2, rho: f64) -> bool {
     let da = (a - c).norm();
     let db = (b - c).norm();
     let need = rho.min(da).min(db) - 1e-9;
-    segment_distance(a, b, c) >= need
-}
-
-/// Distance (m) from `c` to the segment `a → b`.
-pub fn segment_distance(a: Vec2, b: Vec2, c: Vec2) -> f64 {
-    let ab = b - a;
-    let l2 = ab.norm_squared();
-    let s = if l2 > 0.0 {
-        ((c - a).dot(&ab) / l2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    (a + ab * s - c).norm()
+    point_segment_distance(c, a, b) >= need
 }
 
 /// Whether a point driven at constant velocity from `a` at time `ta` to `b` at `tb`
@@ -111,6 +106,7 @@ impl DetourSearch {
             arrival: Vec::with_capacity(v),
             prev: Vec::with_capacity(v),
             done: Vec::with_capacity(v),
+            near: Vec::with_capacity(circles),
             waypoints: Vec::with_capacity(v + 1),
         }
     }
@@ -120,11 +116,14 @@ impl DetourSearch {
     /// [`POLYGON_VERTICES`] sides) circumscribing each circle widened by `margin`,
     /// placed where the circle is when a straight dash from `from` would reach it;
     /// every segment keeps `r + margin/2` from every circle while it is driven (see
-    /// [`drive_clear`]). Returns the meeting time (s), the way in [`Self::waypoints`];
-    /// `None` when no meeting happens before `t_max` on that graph (walled in, or a
-    /// target too fast). The first segment leaves after turning in place from
-    /// `start.heading` until within `start.threshold` of its bearing, at
-    /// `start.turn_rate` (how the MPC's rollout drives off).
+    /// [`drive_clear`]). The circles gone round are those within half the straight
+    /// dash's length of it (each where it is when the dash would reach it), the
+    /// [`MAX_CIRCLES`] nearest; a caller checks its way against all of them. Returns
+    /// the meeting time (s), the way in [`Self::waypoints`]; `None` when no meeting
+    /// happens before `t_max` on that graph (walled in, or a target too fast). The
+    /// first segment leaves after turning in place from `start.heading` until within
+    /// `start.threshold` of its bearing, at `start.turn_rate` (how the MPC's rollout
+    /// drives off).
     #[allow(clippy::too_many_arguments)]
     pub fn search(
         &mut self,
@@ -142,7 +141,36 @@ impl DetourSearch {
         // a target that a straight dash in open space cannot meet before `t_max` (too
         // fast) is not met round the circles either: one meeting search, not one per
         // vertex (each can take many steps for a turning target)
-        earliest_meeting(from, speed, target, 0.0, t_max)?;
+        let t_dash = earliest_meeting(from, speed, target, 0.0, t_max)?;
+        let dash = target.position(t_dash);
+        let reach = 0.5 * (dash - from).norm();
+        let off_dash = |c: &MovingCircle| {
+            point_segment_distance(c.center((c.c0 - from).norm() / speed), from, dash) - c.r
+        };
+        let mut near = std::mem::take(&mut self.near);
+        near.clear();
+        near.extend(circles.iter().filter(|c| off_dash(c) <= reach));
+        if near.len() > MAX_CIRCLES {
+            near.sort_unstable_by(|a, b| off_dash(a).total_cmp(&off_dash(b)));
+            near.truncate(MAX_CIRCLES);
+        }
+        let found = self.search_among(from, start, speed, target, &near, margin, t_max);
+        self.near = near;
+        found
+    }
+
+    /// [`Self::search`] round exactly `circles`.
+    #[allow(clippy::too_many_arguments)]
+    fn search_among(
+        &mut self,
+        from: Vec2,
+        start: Departure,
+        speed: f64,
+        target: &TargetMotion,
+        circles: &[MovingCircle],
+        margin: f64,
+        t_max: f64,
+    ) -> Option<f64> {
         self.nodes.clear();
         self.nodes.push(from);
         let stretch = 1.0 / (std::f64::consts::PI / POLYGON_VERTICES as f64).cos();

@@ -73,7 +73,7 @@
 //! only heap allocation of a later step is clarabel's own, one small block per QP solve
 //! (its `solve` rebuilds a timer map); `tests/barrier.rs` counts them.
 
-use super::detour::{segment_clear, segment_distance, Departure, DetourSearch, MovingCircle};
+use super::detour::{segment_clear, Departure, DetourSearch, MovingCircle};
 use super::ocp_qp::{IpmSettings, IpmStatus, OcpIpm, Row};
 use super::predict::{earliest_meeting, predict_intercept};
 use super::qp::{status_name, Pattern, QpOutcome, QpWorkspace};
@@ -106,10 +106,6 @@ const DETOUR_MARGIN: f64 = 0.25;
 /// Share of the update period: a shifted plan's first stage that ends less than this
 /// short of the period is stretched to it (the next stage shortened).
 const SLIVER: f64 = 0.1;
-
-/// Most circles the detour goes around (the nearest to the straight dash; the seed is
-/// still scored against every obstacle).
-const DETOUR_CIRCLES: usize = 12;
 
 /// Heading error (rad) above which the detour rollout turns in place (below it, it
 /// drives at `v cos(error)` while turning).
@@ -473,19 +469,8 @@ impl Layout {
 }
 
 /// A representative circle: centre at the step's start (m), velocity (m/s), radius with
-/// buffer (m).
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Disc {
-    c0: Vec2,
-    vel: Vec2,
-    r: f64,
-}
-
-impl Disc {
-    fn center(&self, t: f64) -> Vec2 {
-        self.c0 + self.vel * t
-    }
-}
+/// buffer (m) — the detour search's moving circle, so the discs go to it as they are.
+type Disc = MovingCircle;
 
 /// The MPC of one vehicle: configuration, world, buffers and the QP workspace.
 pub struct BarrierMpc {
@@ -511,10 +496,8 @@ pub struct BarrierMpc {
     h_keep: Vec<f64>,
     /// The stages in force while the detour seed is scored on its own horizon.
     h_alt: Vec<f64>,
-    /// The detour seed's search and the circles it went around (centres at the step's
-    /// start, buffered radii).
+    /// The detour seed's search.
     detour: DetourSearch,
-    circles: Vec<MovingCircle>,
     z: Vec<f64>,
     near: Vec<(f64, Vec2)>,
     // previous solution: controls, stage lengths, caller time of its start
@@ -781,7 +764,6 @@ impl BarrierMpc {
             h_keep: vec![0.0; n],
             h_alt: vec![0.0; n],
             detour: DetourSearch::with_capacity(obstacles.len()),
-            circles: Vec::with_capacity(obstacles.len()),
             z: vec![0.0; 5 * n + 1],
             near: Vec::with_capacity(obstacles.len()),
             prev_u: vec![(0.0, 0.0); n],
@@ -825,7 +807,7 @@ impl BarrierMpc {
         self.target = *target;
         self.discs.clear();
         for o in obstacles {
-            self.discs.push(Disc {
+            self.discs.push(MovingCircle {
                 c0: o.center0(),
                 vel: o.velocity(),
                 r: o.representative_radius(),
@@ -1259,34 +1241,7 @@ impl BarrierMpc {
         speed: f64,
         best: &mut Option<(Merit, f64, &'static str)>,
     ) {
-        // the circles near the straight dash to the target (the search is quadratic in
-        // their number): within half the dash's length of it, the nearest
-        // DETOUR_CIRCLES
         let p = state.position();
-        let vm = self.limits.v_max;
-        let dash = earliest_meeting(p, vm, &self.target, 0.0, self.cfg.max_horizon)
-            .map_or(p, |t| self.target.position(t));
-        let reach = 0.5 * (dash - p).norm();
-        self.circles.clear();
-        for d in &self.discs {
-            let c = d.center((d.c0 - p).norm() / vm);
-            let off = segment_distance(p, dash, c) - d.r;
-            if off <= reach {
-                self.circles.push(MovingCircle {
-                    c0: d.c0,
-                    vel: d.vel,
-                    r: d.r,
-                });
-            }
-        }
-        if self.circles.len() > DETOUR_CIRCLES {
-            let key = |c: &MovingCircle| {
-                segment_distance(p, dash, c.center((c.c0 - p).norm() / vm)) - c.r
-            };
-            self.circles
-                .sort_unstable_by(|a, b| key(a).total_cmp(&key(b)));
-            self.circles.truncate(DETOUR_CIRCLES);
-        }
         let start = Departure {
             heading: state.theta,
             turn_rate: 0.95 * self.limits.omega_max,
@@ -1297,7 +1252,7 @@ impl BarrierMpc {
             start,
             speed,
             &self.target,
-            &self.circles,
+            &self.discs,
             DETOUR_MARGIN,
             self.cfg.max_horizon,
         ) else {
@@ -1401,13 +1356,8 @@ impl BarrierMpc {
     }
 
     /// Scores `u_seed` (projected); keeps it in `u` when it beats `best` under the
-    /// strict merit, or under the relaxed one while no strict seed is known. Returns
-    /// the merit under which the seed is finite (`None`: infinite under both).
-    fn try_seed(
-        &mut self,
-        name: &'static str,
-        best: &mut Option<(Merit, f64, &'static str)>,
-    ) -> Option<Merit> {
+    /// strict merit, or under the relaxed one while no strict seed is known.
+    fn try_seed(&mut self, name: &'static str, best: &mut Option<(Merit, f64, &'static str)>) {
         let mut u = std::mem::take(&mut self.u_seed);
         self.project(&mut u);
         Self::rollout(&self.x0, &self.h, &u, &mut self.xs_try);
@@ -1431,7 +1381,6 @@ impl BarrierMpc {
             }
         }
         self.u_seed = u;
-        cand.map(|c| c.0)
     }
 
     /// Solves one MPC step from `state` at caller time `t0` (s; only differences of
