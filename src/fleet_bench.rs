@@ -82,6 +82,10 @@ pub struct FleetBenchArgs {
     /// Default: one mission each.
     #[arg(long, value_name = "SECONDS")]
     pub retask: Option<f64>,
+    /// The service's `--plan-horizon` (s of trajectory per published plan, at least to
+    /// its `valid_until`); default: the whole trajectory to the intercept.
+    #[arg(long, value_name = "SECONDS")]
+    pub plan_horizon: Option<f64>,
     /// Print the result as JSON.
     #[arg(long)]
     pub json: bool,
@@ -127,6 +131,17 @@ pub struct FleetReport {
     pub latency_p50: Option<f64>,
     pub latency_p99: Option<f64>,
     pub latency_max: Option<f64>,
+    /// The same p99 without the missions' first plans (the warm replans).
+    pub replan_latency_p99: Option<f64>,
+    /// Plans that were the first to arrive after a mission was put (cold starts).
+    pub first_plans: usize,
+    /// Their latency p50 / p99.
+    pub first_plan_latency_p50: Option<f64>,
+    pub first_plan_latency_p99: Option<f64>,
+    /// Mean payload of a plan (bytes, JSON).
+    pub plan_bytes_mean: Option<f64>,
+    /// `--plan-horizon` (s), if given.
+    pub plan_horizon: Option<f64>,
     /// Plans later than one update period after their observation.
     pub late_replans: u64,
     /// Update periods without a plan (summed over vehicles).
@@ -185,6 +200,21 @@ impl FleetReport {
                     ms(self.latency_p99),
                     ms(self.latency_max)
                 ),
+            ],
+            vec![
+                "p99 of warm replans / first plans of a mission (p50, p99, n)".into(),
+                format!(
+                    "{} / {}, {} ({})",
+                    ms(self.replan_latency_p99),
+                    ms(self.first_plan_latency_p50),
+                    ms(self.first_plan_latency_p99),
+                    self.first_plans
+                ),
+            ],
+            vec![
+                "plan payload mean".into(),
+                self.plan_bytes_mean
+                    .map_or("—".into(), |b| format!("{:.1} KB", b / 1e3)),
             ],
             vec![
                 "late / missed replans".into(),
@@ -257,9 +287,12 @@ impl FleetReport {
         ]);
         let modes: Vec<String> = self.modes.iter().map(|(k, v)| format!("{k} {v}")).collect();
         rows.push(vec!["plans by mode".into(), modes.join(", ")]);
-        let retask = self.retask.map_or(String::new(), |r| {
+        let mut retask = self.retask.map_or(String::new(), |r| {
             format!(", a new mission every {r:.0} s: {} sent", self.retasks)
         });
+        if let Some(h) = self.plan_horizon {
+            retask.push_str(&format!(", plan horizon {h} s"));
+        }
         let mut table = crate::study::Table::new(
             &format!(
                 "fleet bench: {} × {} for {:.0} s (update period {:.2} s{retask})",
@@ -282,13 +315,24 @@ struct PlanHeader {
     mode: String,
 }
 
+/// A plan as it arrived.
+struct PlanRecord {
+    arrival: Instant,
+    t0: f64,
+    mode: String,
+    /// Payload size (bytes).
+    bytes: usize,
+}
+
 /// Per-vehicle records, written by its control loop and the plan subscriber.
 #[derive(Default)]
 struct VehicleRecord {
     /// Wall instant of vehicle time 0 (from its first tick).
     epoch: Option<Instant>,
-    /// (seq, arrival, t0, mode) of every distinct plan.
-    plans: Vec<(u64, Instant, f64, String)>,
+    /// Every distinct plan.
+    plans: Vec<PlanRecord>,
+    /// When each of its missions was put.
+    missions: Vec<Instant>,
     last_seq: Option<u64>,
     stale_ticks: u64,
     ticks: u64,
@@ -516,6 +560,12 @@ fn spawn_service(
         .args(["--default-planner", &args.planner])
         .args(["--update-period", &args.update_period.to_string()])
         .args(["--max-vehicles", &args.vehicles.max(1).to_string()])
+        .args(
+            args.plan_horizon
+                .map(|h| ["--plan-horizon".to_string(), h.to_string()])
+                .into_iter()
+                .flatten(),
+        )
         .args(&args.serve_arg)
         .env("RUST_LOG", "warn")
         .stdin(std::process::Stdio::null())
@@ -556,6 +606,12 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
         ("--update-period", args.update_period, 0.01, 5.0),
         ("--control-period", args.control_period, 0.005, 0.2),
         ("--retask", args.retask.unwrap_or(10.0), 1.0, 3600.0),
+        (
+            "--plan-horizon",
+            args.plan_horizon.unwrap_or(1.0),
+            0.01,
+            3600.0,
+        ),
     ] {
         if !(v.is_finite() && (lo..=hi).contains(&v)) {
             anyhow::bail!("{name} must lie in [{lo}, {hi}], got {v}");
@@ -591,8 +647,8 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
                 let Some(&k) = index.get(id) else { return };
                 // The header only (the trajectory is skipped, not built): this process
                 // shares the cores with the service.
-                let Ok(plan) = serde_json::from_slice::<PlanHeader>(&sample.payload().to_bytes())
-                else {
+                let payload = sample.payload().to_bytes();
+                let Ok(plan) = serde_json::from_slice::<PlanHeader>(&payload) else {
                     return;
                 };
                 let mut r = records[k].lock().unwrap_or_else(|e| e.into_inner());
@@ -604,7 +660,12 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
                     r.mission_sent = true;
                     let _ = mission_tx.send(k);
                 }
-                r.plans.push((plan.seq, arrival, plan.t0, plan.mode));
+                r.plans.push(PlanRecord {
+                    arrival,
+                    t0: plan.t0,
+                    mode: plan.mode,
+                    bytes: payload.len(),
+                });
             })
             .await
             .map_err(|e| anyhow::anyhow!("subscribing to plans: {e}"))?
@@ -619,6 +680,7 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
             while let Some(k) = mission_rx.recv().await {
                 let Some(period) = retask else {
                     let body = mission(k).to_string();
+                    note_mission(&records[k]);
                     if let Err(e) = session.put(keys.mission(&vehicle_id(k)), body).await {
                         tracing::warn!("putting a mission: {e}");
                     }
@@ -642,6 +704,7 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
                         let body = serde_json::json!({
                             "target": target, "obstacles": [obstacle], "t": t,
                         });
+                        note_mission(&records[k]);
                         if let Err(e) = session
                             .put(keys.mission(&vehicle_id(k)), body.to_string())
                             .await
@@ -751,17 +814,32 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
     };
     let mut rates = Vec::with_capacity(n);
     let mut latencies = Vec::new();
+    let (mut first_latencies, mut replan_latencies) = (Vec::new(), Vec::new());
+    let mut plan_bytes = 0.0;
     let (mut late, mut missed, mut stale, mut ticks, mut stopped) = (0, 0, 0, 0, 0);
     let mut modes = BTreeMap::new();
     let due = (args.seconds / args.update_period).floor() as u64;
     for r in records.iter() {
         let r = r.lock().unwrap_or_else(|e| e.into_inner());
         let mut count = 0u64;
-        for (_, arrival, t0, mode) in &r.plans {
+        let mut missions = r.missions.iter().peekable();
+        for PlanRecord {
+            arrival,
+            t0,
+            mode,
+            bytes,
+        } in &r.plans
+        {
+            // The first plan after a mission was put: that mission's (cold) first.
+            let mut first = false;
+            while missions.next_if(|m| *m <= arrival).is_some() {
+                first = true;
+            }
             if *arrival < window_start || *arrival >= window_end {
                 continue;
             }
             count += 1;
+            plan_bytes += *bytes as f64;
             *modes.entry(mode.clone()).or_insert(0) += 1;
             if mode == "stopped" {
                 stopped += 1;
@@ -773,6 +851,11 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
                     late += 1;
                 }
                 latencies.push(latency);
+                if first {
+                    first_latencies.push(latency);
+                } else {
+                    replan_latencies.push(latency);
+                }
             }
         }
         missed += due.saturating_sub(count);
@@ -782,6 +865,8 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
     }
     rates.sort_by(f64::total_cmp);
     latencies.sort_by(f64::total_cmp);
+    first_latencies.sort_by(f64::total_cmp);
+    replan_latencies.sort_by(f64::total_cmp);
     let stages = stages(&metrics_before, &metrics_after);
     Ok(FleetReport {
         replans_past_deadline: stages.deadline_misses,
@@ -797,6 +882,12 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
         latency_p50: percentile(&latencies, 0.5),
         latency_p99: percentile(&latencies, 0.99),
         latency_max: latencies.last().copied(),
+        replan_latency_p99: percentile(&replan_latencies, 0.99),
+        first_plans: first_latencies.len(),
+        first_plan_latency_p50: percentile(&first_latencies, 0.5),
+        first_plan_latency_p99: percentile(&first_latencies, 0.99),
+        plan_bytes_mean: (!latencies.is_empty()).then(|| plan_bytes / latencies.len() as f64),
+        plan_horizon: args.plan_horizon,
         late_replans: late,
         missed_replans: missed,
         stale_braking_ticks: stale,
@@ -810,6 +901,12 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
         stages,
         load_average,
     })
+}
+
+/// Notes that a mission is put for the vehicle of `record` now.
+fn note_mission(record: &Mutex<VehicleRecord>) {
+    let mut r = record.lock().unwrap_or_else(|e| e.into_inner());
+    r.missions.push(Instant::now());
 }
 
 fn vehicle_id(k: usize) -> String {

@@ -26,7 +26,7 @@ use super::events::{EventBus, MissionEvent};
 use super::mission::{etag_of, MissionHistory, MissionStatus, MissionTransition, MissionView};
 use super::outputs::{EncodedPlan, Outbox, Output};
 use super::ownership::Ownership;
-use super::scheduler::ReplanPool;
+use super::scheduler::{ReplanPool, Start};
 use super::telemetry::Telemetry;
 use super::vehicle_state::{
     Action, LinkLossCause, Mission, PlanJob, SolveFailure, VehicleConfig, VehicleState,
@@ -995,8 +995,9 @@ impl Actor {
                             let solve_job = job.clone();
                             // Solved when a worker starts it: the job re-based to the
                             // newest estimate if one came meanwhile.
+                            let start = if job.cold { Start::Cold } else { Start::Warm };
                             let answer = pool
-                                .solve(kind.as_str(), deadline, move |cancel| {
+                                .solve_from(kind.as_str(), start, deadline, move |cancel| {
                                     let fresh =
                                         queued.lock().unwrap_or_else(|e| e.into_inner()).take();
                                     let (job, observed) = match fresh {

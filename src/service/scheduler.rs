@@ -222,12 +222,32 @@ type Task = Box<dyn FnOnce(Duration) + Send>;
 
 struct QueuedTask {
     enqueued: Instant,
+    start: Start,
     run: Task,
 }
 
+/// What a replan starts from, which decides its lane in the [`ReplanPool`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Start {
+    /// From the vehicle's previous plan (a warm start: a fraction of a millisecond to
+    /// a few).
+    Warm,
+    /// From nothing (a new mission, a vehicle back after link loss, an expired
+    /// horizon): tens of milliseconds, up to the solve deadline.
+    Cold,
+}
+
+/// How much older than the oldest queued warm replan a queued cold start must be to
+/// go before it (when the cold lane has room): under overload, when warm replans
+/// always wait, cold starts still run in their turn, only this much later.
+pub const COLD_DEFER: Duration = Duration::from_millis(50);
+
 #[derive(Default)]
 struct ReplanQueue {
-    tasks: std::collections::VecDeque<QueuedTask>,
+    warm: std::collections::VecDeque<QueuedTask>,
+    cold: std::collections::VecDeque<QueuedTask>,
+    /// Cold starts running now.
+    cold_running: usize,
     /// Workers alive (the configured number plus the spares standing in for solves
     /// past their deadline).
     live: usize,
@@ -241,19 +261,56 @@ struct ReplanShared {
     ready: std::sync::Condvar,
     workers: usize,
     capacity: usize,
+    /// [`COLD_DEFER`] (shorter or longer in tests).
+    cold_defer: Duration,
 }
 
 impl ReplanShared {
     fn lock(&self) -> std::sync::MutexGuard<'_, ReplanQueue> {
         self.queue.lock().unwrap_or_else(|e| e.into_inner())
     }
+
+    /// Cold starts that may run at once: all workers but one (one when there is one),
+    /// so a warm replan never waits behind cold starts on every worker.
+    fn cold_lanes(&self) -> usize {
+        self.workers.saturating_sub(1).max(1)
+    }
+}
+
+impl ReplanQueue {
+    fn len(&self) -> usize {
+        self.warm.len() + self.cold.len()
+    }
+
+    /// The next task for a free worker: the oldest warm replan, unless the oldest cold
+    /// start is [`COLD_DEFER`] older than it (or no warm replan waits) and a cold lane
+    /// is free.
+    fn next(&mut self, cold_lanes: usize, cold_defer: Duration) -> Option<QueuedTask> {
+        let cold_free = self.cold_running < cold_lanes;
+        let cold_first = match (self.warm.front(), self.cold.front()) {
+            (_, None) => false,
+            (None, Some(_)) => cold_free,
+            (Some(w), Some(c)) => cold_free && c.enqueued + cold_defer <= w.enqueued,
+        };
+        if cold_first {
+            self.cold_running += 1;
+            self.cold.pop_front()
+        } else {
+            self.warm.pop_front()
+        }
+    }
 }
 
 /// The replan scheduler: a fixed set of worker threads of their own (never shared with
 /// one-shot solves, so a replan never waits behind `POST /v1/plan`), at nice
-/// [`REPLAN_NICE`], serving one queue **oldest estimate first** (FIFO: each vehicle has
+/// [`REPLAN_NICE`], serving its queue **oldest estimate first** (FIFO: each vehicle has
 /// at most one replan queued or running, so under overload every vehicle is served once
-/// per round — fair share). Every replan carries a budget (the remaining validity of
+/// per round — fair share). Cold starts ([`Start::Cold`], a hundred times a warm
+/// replan's cost) have a lane of their own: at most all workers but one run them at
+/// once, and a queued one goes before the warm replans only once it is [`COLD_DEFER`]
+/// older than the oldest of them, so a new mission's first plan does not hold up the
+/// replans of the vehicles already pursuing (their latency tail) and is itself served
+/// within one round plus that deferral. Every replan carries a budget (the remaining validity of
 /// the vehicle's current plan) that counts from the moment a worker starts it: a queued
 /// replan always runs in its turn, so under overload every vehicle's replan rate drops
 /// alike (a plan from an estimate one round old beats braking on none; dropping the
@@ -285,11 +342,21 @@ impl ReplanPool {
     /// # Panics
     /// When the OS refuses to start a thread.
     pub fn new(workers: usize, capacity: usize, telemetry: Arc<Telemetry>) -> Self {
+        Self::with_cold_defer(workers, capacity, COLD_DEFER, telemetry)
+    }
+
+    fn with_cold_defer(
+        workers: usize,
+        capacity: usize,
+        cold_defer: Duration,
+        telemetry: Arc<Telemetry>,
+    ) -> Self {
         let shared = Arc::new(ReplanShared {
             queue: std::sync::Mutex::new(ReplanQueue::default()),
             ready: std::sync::Condvar::new(),
             workers: workers.max(1),
             capacity: capacity.max(1),
+            cold_defer,
         });
         for _ in 0..shared.workers {
             spawn_worker(&shared);
@@ -304,10 +371,27 @@ impl ReplanPool {
 
     /// Replans queued now (waiting for a worker).
     pub fn queued(&self) -> usize {
-        self.shared.lock().tasks.len()
+        self.shared.lock().len()
     }
 
-    /// Runs `f` on a replan worker in its turn, answering within `deadline - now` of
+    /// [`Self::solve_from`] of a warm replan ([`Start::Warm`]).
+    ///
+    /// # Errors
+    /// As [`Self::solve_from`].
+    pub async fn solve<T, F>(
+        &self,
+        planner: &str,
+        deadline: Instant,
+        f: F,
+    ) -> Result<(T, SolveTimes), SolveFailure>
+    where
+        F: FnOnce(Cancel) -> Result<T, ValidationError> + Send + 'static,
+        T: Send + 'static,
+    {
+        self.solve_from(planner, Start::Warm, deadline, f).await
+    }
+
+    /// Runs `f` on a replan worker in its turn (its lane by `start`), answering within `deadline - now` of
     /// its start (the budget counts from when a worker takes it, not from the queue).
     ///
     /// `f` gets the solve's [`Cancel`] flag: once the budget is spent the pool raises
@@ -320,9 +404,10 @@ impl ReplanPool {
     /// [`SolveFailure::DeadlineExceeded`] (still running when its budget is spent),
     /// [`SolveFailure::Overloaded`] (queue full or pool closed), the
     /// planner's [`SolveFailure::Invalid`], [`SolveFailure::Internal`] on a panic.
-    pub async fn solve<T, F>(
+    pub async fn solve_from<T, F>(
         &self,
         planner: &str,
+        start: Start,
         deadline: Instant,
         f: F,
     ) -> Result<(T, SolveTimes), SolveFailure>
@@ -353,17 +438,23 @@ impl ReplanPool {
         });
         {
             let mut q = self.shared.lock();
-            if q.closed || q.tasks.len() >= self.shared.capacity {
+            if q.closed || q.len() >= self.shared.capacity {
                 drop(q);
                 tel.solve(planner, "replan", "overloaded", None);
                 return Err(SolveFailure::Overloaded);
             }
-            q.tasks.push_back(QueuedTask {
+            let task = QueuedTask {
                 enqueued: Instant::now(),
+                start,
                 run,
-            });
+            };
+            match start {
+                Start::Warm => q.warm.push_back(task),
+                Start::Cold => q.cold.push_back(task),
+            }
         }
-        self.shared.ready.notify_one();
+        // Every idle worker may look: one may wait for the cold lane, another not.
+        self.shared.ready.notify_all();
         // Its turn comes within one round of the fleet (FIFO, one replan per vehicle);
         // a task dropped unrun means the pool shut down.
         if started_rx.await.is_err() {
@@ -536,10 +627,10 @@ fn worker(shared: &Arc<ReplanShared>) {
         let task = {
             let mut q = shared.lock();
             loop {
-                if let Some(t) = q.tasks.pop_front() {
+                if let Some(t) = q.next(shared.cold_lanes(), shared.cold_defer) {
                     break t;
                 }
-                if q.closed {
+                if q.closed && q.len() == 0 {
                     q.live -= 1;
                     return;
                 }
@@ -547,6 +638,11 @@ fn worker(shared: &Arc<ReplanShared>) {
             }
         };
         (task.run)(task.enqueued.elapsed());
+        if task.start == Start::Cold {
+            shared.lock().cold_running -= 1;
+            // A worker may be waiting for the cold lane.
+            shared.ready.notify_all();
+        }
         match RETIRE.with(|r| r.replace(Retire::No)) {
             Retire::No => {}
             Retire::Spared => {
@@ -616,19 +712,23 @@ mod tests {
         Instant::now() + Duration::from_millis(ms)
     }
 
-    /// Holds the pool's (single) worker until the returned sender is dropped or sent to.
-    async fn hold(
-        p: &ReplanPool,
-        deadline: Instant,
-    ) -> (
+    type Held = (
         std::sync::mpsc::Sender<()>,
         tokio::task::JoinHandle<Result<((), SolveTimes), SolveFailure>>,
-    ) {
+    );
+
+    /// Holds the pool's (single) worker until the returned sender is dropped or sent to.
+    async fn hold(p: &ReplanPool, deadline: Instant) -> Held {
+        hold_as(p, Start::Warm, deadline).await
+    }
+
+    /// [`hold`] with a solve of the given start.
+    async fn hold_as(p: &ReplanPool, start: Start, deadline: Instant) -> Held {
         let (tx, rx) = std::sync::mpsc::channel::<()>();
         let (started_tx, started) = tokio::sync::oneshot::channel();
         let pool = p.clone();
         let task = tokio::spawn(async move {
-            pool.solve("busy", deadline, move |_| {
+            pool.solve_from("busy", start, deadline, move |_| {
                 let _ = started_tx.send(());
                 let _ = rx.recv();
                 Ok(())
@@ -637,6 +737,85 @@ mod tests {
         });
         started.await.unwrap();
         (tx, task)
+    }
+
+    /// Queues one solve per `(name, start)` behind a held worker, in that order, then
+    /// releases the worker: the order they ran in.
+    async fn run_order(p: &ReplanPool, solves: &[(&'static str, Start)]) -> Vec<&'static str> {
+        let (release, busy) = hold(p, after(10_000)).await;
+        let order = Arc::new(Mutex::new(Vec::new()));
+        let mut waiting = Vec::new();
+        for (k, &(name, start)) in solves.iter().enumerate() {
+            let (p2, order) = (p.clone(), order.clone());
+            waiting.push(tokio::spawn(async move {
+                p2.solve_from(name, start, after(10_000), move |_| {
+                    order.lock().unwrap().push(name);
+                    Ok(())
+                })
+                .await
+            }));
+            while p.queued() < k + 1 {
+                tokio::task::yield_now().await;
+            }
+        }
+        release.send(()).unwrap();
+        busy.await.unwrap().unwrap();
+        for w in waiting {
+            w.await.unwrap().unwrap();
+        }
+        let order = order.lock().unwrap().clone();
+        order
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_cold_start_goes_after_the_warm_replans_queued_within_its_deferral() {
+        let solves = [
+            ("w1", Start::Warm),
+            ("cold", Start::Cold),
+            ("w2", Start::Warm),
+        ];
+        // Queued within a deferral of 10 s: both warm replans first.
+        let p = ReplanPool::with_cold_defer(1, 8, Duration::from_secs(10), Telemetry::new().into());
+        assert_eq!(run_order(&p, &solves).await, ["w1", "w2", "cold"]);
+        // No deferral: oldest first, whatever the start (the cold start's turn comes
+        // however many warm replans keep arriving after it).
+        let p = ReplanPool::with_cold_defer(1, 8, Duration::ZERO, Telemetry::new().into());
+        assert_eq!(run_order(&p, &solves).await, ["w1", "cold", "w2"]);
+    }
+
+    /// Two workers: while one runs a cold start, a second cold start waits and warm
+    /// replans still run on the other worker at once.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn cold_starts_leave_a_worker_to_the_warm_replans() {
+        let p = ReplanPool::with_cold_defer(2, 8, Duration::ZERO, Telemetry::new().into());
+        let (release, first) = hold_as(&p, Start::Cold, after(10_000)).await;
+        let second_ran = Arc::new(AtomicBool::new(false));
+        let second = {
+            let (p, ran) = (p.clone(), second_ran.clone());
+            tokio::spawn(async move {
+                p.solve_from("cold2", Start::Cold, after(10_000), move |_| {
+                    ran.store(true, Ordering::SeqCst);
+                    Ok(())
+                })
+                .await
+            })
+        };
+        while p.queued() < 1 {
+            tokio::task::yield_now().await;
+        }
+        // Older than these warm replans and no deferral, yet it stays queued: the cold
+        // lane (one of two workers) is taken.
+        for _ in 0..5 {
+            let (v, _) = p.solve("warm", after(10_000), |_| Ok(7)).await.unwrap();
+            assert_eq!(v, 7);
+        }
+        assert!(!second_ran.load(Ordering::SeqCst));
+        assert_eq!(p.queued(), 1);
+        release.send(()).unwrap();
+        first.await.unwrap().unwrap();
+        second.await.unwrap().unwrap();
+        assert!(second_ran.load(Ordering::SeqCst));
+        assert_eq!(p.shared.lock().cold_running, 0);
     }
 
     /// Fair share under overload: 12 vehicles, each resubmitting its replan as soon as

@@ -69,6 +69,9 @@ pub struct VehicleConfigMsg {
     #[serde(default)]
     #[schema(minimum = 0.01, maximum = 3600.0)]
     pub link_timeout: Option<f64>,
+    #[serde(default)]
+    #[schema(minimum = 0.01, maximum = 3600.0)]
+    pub plan_horizon: Option<f64>,
 }
 
 /// A vehicle's resolved configuration (what is stored and shown as `config`).
@@ -95,6 +98,11 @@ pub struct VehicleConfig {
     pub update_period: Option<f64>,
     /// No observation for this long (s) means link loss.
     pub link_timeout: f64,
+    /// Seconds of trajectory a published plan carries past its `t0`, at least to its
+    /// `valid_until` (the vehicle brakes past that, so a fleet at scale needs no more
+    /// on the wire); absent: the whole trajectory, to the intercept and on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plan_horizon: Option<f64>,
 }
 
 impl VehicleConfigMsg {
@@ -115,6 +123,7 @@ impl VehicleConfigMsg {
             observer: self.observer.unwrap_or_default(),
             update_period: self.update_period.or(defaults.update_period),
             link_timeout: self.link_timeout.unwrap_or(defaults.link_timeout),
+            plan_horizon: self.plan_horizon.or(defaults.plan_horizon),
         };
         c.validate(limits)?;
         Ok(c)
@@ -132,6 +141,7 @@ impl VehicleConfig {
             observer: ObserverConfig::default(),
             update_period: defaults.update_period,
             link_timeout: defaults.link_timeout,
+            plan_horizon: defaults.plan_horizon,
         }
     }
 
@@ -140,7 +150,7 @@ impl VehicleConfig {
     /// # Errors
     /// [`ValidationError`] naming the field (`limits.v_max`, `planner`,
     /// `weights.wd`, `options.capture_radius`, `options.track_radius`, `options.horizon`,
-    /// `observer…`, `update_period`, `link_timeout`).
+    /// `observer…`, `update_period`, `link_timeout`, `plan_horizon`).
     pub fn validate(&self, limits: &RequestLimits) -> Result<(), ValidationError> {
         self.limits.validate().map_err(|e| e.within("limits"))?;
         self.planner.parse::<PlannerKind>()?;
@@ -159,6 +169,9 @@ impl VehicleConfig {
             in_range("update_period", p, 1e-3, 60.0)?;
         }
         in_range("link_timeout", self.link_timeout, 1e-2, 3600.0)?;
+        if let Some(h) = self.plan_horizon {
+            in_range("plan_horizon", h, 1e-2, 3600.0)?;
+        }
         Ok(())
     }
 }
@@ -942,13 +955,11 @@ impl VehicleState {
                         duration = trajectory.last().map_or(0.0, |p| p.t);
                     }
                 }
-                Some(self.make_plan(
-                    mode,
-                    job.t0,
-                    job.t0 + duration.min(validity),
-                    trajectory,
-                    eta,
-                ))
+                let valid_for = duration.min(validity);
+                if let Some(h) = self.config.plan_horizon {
+                    cut_after(&mut trajectory, h.max(valid_for));
+                }
+                Some(self.make_plan(mode, job.t0, job.t0 + valid_for, trajectory, eta))
             }
             Err(SolveFailure::Invalid(e)) => {
                 self.warm = false;
@@ -1053,6 +1064,14 @@ impl VehicleState {
         };
         let end = trajectory.last().map_or(t0, |p| t0 + p.t);
         self.make_plan(mode, t0, end, trajectory, None)
+    }
+}
+
+/// Drops the points of `trajectory` past the first one at or after `horizon` (s from
+/// its start), so that it still covers `[0, horizon]`.
+fn cut_after(trajectory: &mut Vec<TrajectoryPoint>, horizon: f64) {
+    if let Some(i) = trajectory.iter().position(|p| p.t >= horizon - 1e-9) {
+        trajectory.truncate(i + 1);
     }
 }
 
@@ -1239,6 +1258,47 @@ mod tests {
             .unwrap();
         assert_eq!(p2.seq, 2);
         assert_eq!(v.plan().seq, 2);
+    }
+
+    #[test]
+    fn a_plan_horizon_cuts_the_published_trajectory_but_never_inside_its_validity() {
+        // straight(40): 4 s of points 0.1 s apart; validity 0.5 + 0.2 = 0.7 s.
+        let plan_with = |horizon: Option<f64>| {
+            let mut v = VehicleState::new(
+                "r1",
+                VehicleConfig {
+                    plan_horizon: horizon,
+                    ..config(Some(0.2))
+                },
+                Some(mission()),
+                &defaults(),
+                &RequestLimits::default(),
+            )
+            .unwrap();
+            v.observe(&obs(0.0, 0.0), 100.0).unwrap();
+            let job = expect_job(&mut v);
+            v.solved(&job, Ok(answer(straight(40), "converged", Some(3.0))))
+                .unwrap()
+        };
+        let whole = plan_with(None);
+        let cut = plan_with(Some(1.5));
+        let short = plan_with(Some(0.05));
+        let end = |p: &Plan| p.trajectory.last().unwrap().t;
+        assert!((end(&whole) - 4.0).abs() < 1e-9, "{}", end(&whole));
+        assert!((end(&cut) - 1.5).abs() < 1e-9, "{}", end(&cut));
+        // Shorter than the validity: cut at the validity (0.7 s), not before.
+        assert!((end(&short) - 0.7).abs() < 1e-9, "{}", end(&short));
+        for p in [&cut, &short] {
+            assert_eq!(p.valid_until, whole.valid_until);
+            assert_eq!(p.trajectory[..], whole.trajectory[..p.trajectory.len()]);
+        }
+        // Validated like the other periods.
+        let bad = VehicleConfig {
+            plan_horizon: Some(0.0),
+            ..config(None)
+        };
+        let e = bad.validate(&RequestLimits::default()).unwrap_err();
+        assert_eq!(e.field, "plan_horizon");
     }
 
     #[test]
