@@ -82,10 +82,10 @@ pub struct FleetBenchArgs {
     /// Default: one mission each.
     #[arg(long, value_name = "SECONDS")]
     pub retask: Option<f64>,
-    /// The service's `--plan-horizon` (s of trajectory per published plan, at least to
+    /// The service's `--publish-horizon` (s of trajectory per published plan, at least to
     /// its `valid_until`); default: the whole trajectory to the intercept.
     #[arg(long, value_name = "SECONDS")]
-    pub plan_horizon: Option<f64>,
+    pub publish_horizon: Option<f64>,
     /// Print the result as JSON.
     #[arg(long)]
     pub json: bool,
@@ -140,8 +140,8 @@ pub struct FleetReport {
     pub first_plan_latency_p99: Option<f64>,
     /// Mean payload of a plan (bytes, JSON).
     pub plan_bytes_mean: Option<f64>,
-    /// `--plan-horizon` (s), if given.
-    pub plan_horizon: Option<f64>,
+    /// `--publish-horizon` (s), if given.
+    pub publish_horizon: Option<f64>,
     /// Plans later than one update period after their observation.
     pub late_replans: u64,
     /// Update periods without a plan (summed over vehicles).
@@ -290,8 +290,8 @@ impl FleetReport {
         let mut retask = self.retask.map_or(String::new(), |r| {
             format!(", a new mission every {r:.0} s: {} sent", self.retasks)
         });
-        if let Some(h) = self.plan_horizon {
-            retask.push_str(&format!(", plan horizon {h} s"));
+        if let Some(h) = self.publish_horizon {
+            retask.push_str(&format!(", publish horizon {h} s"));
         }
         let mut table = crate::study::Table::new(
             &format!(
@@ -561,8 +561,8 @@ fn spawn_service(
         .args(["--update-period", &args.update_period.to_string()])
         .args(["--max-vehicles", &args.vehicles.max(1).to_string()])
         .args(
-            args.plan_horizon
-                .map(|h| ["--plan-horizon".to_string(), h.to_string()])
+            args.publish_horizon
+                .map(|h| ["--publish-horizon".to_string(), h.to_string()])
                 .into_iter()
                 .flatten(),
         )
@@ -607,8 +607,8 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
         ("--control-period", args.control_period, 0.005, 0.2),
         ("--retask", args.retask.unwrap_or(10.0), 1.0, 3600.0),
         (
-            "--plan-horizon",
-            args.plan_horizon.unwrap_or(1.0),
+            "--publish-horizon",
+            args.publish_horizon.unwrap_or(1.0),
             0.01,
             3600.0,
         ),
@@ -887,7 +887,7 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
         first_plan_latency_p50: percentile(&first_latencies, 0.5),
         first_plan_latency_p99: percentile(&first_latencies, 0.99),
         plan_bytes_mean: (!latencies.is_empty()).then(|| plan_bytes / latencies.len() as f64),
-        plan_horizon: args.plan_horizon,
+        publish_horizon: args.publish_horizon,
         late_replans: late,
         missed_replans: missed,
         stale_braking_ticks: stale,

@@ -518,21 +518,21 @@ async fn vehicles_crud_and_restart_keeps_vehicles_and_missions() {
     assert_eq!(v["config"]["link_timeout"], 0.5);
     assert_eq!(v["link"], "unknown");
     assert_eq!(v["mode"], "stopped");
-    assert!(v["config"].get("plan_horizon").is_none(), "{v}");
-    // A plan horizon is kept; one out of range is refused by name, nothing changed.
+    assert!(v["config"].get("publish_horizon").is_none(), "{v}");
+    // A publish horizon is kept; one out of range is refused by name, nothing changed.
     let mut body = vehicle_body();
-    body["plan_horizon"] = json!(1.5);
+    body["publish_horizon"] = json!(1.5);
     let (st, v) = s.call(Method::PUT, "/v1/vehicles/r1", Some(&body)).await;
     assert_eq!(
-        (st, &v["config"]["plan_horizon"]),
+        (st, &v["config"]["publish_horizon"]),
         (StatusCode::OK, &json!(1.5))
     );
-    body["plan_horizon"] = json!(-1.0);
+    body["publish_horizon"] = json!(-1.0);
     let (st, v) = s.call(Method::PUT, "/v1/vehicles/r1", Some(&body)).await;
     assert_problem(st, &v, 422, "invalid-field");
-    assert_eq!(v["field"], "plan_horizon");
+    assert_eq!(v["field"], "publish_horizon");
     let (_, v) = s.call(Method::GET, "/v1/vehicles/r1", None).await;
-    assert_eq!(v["config"]["plan_horizon"], 1.5);
+    assert_eq!(v["config"]["publish_horizon"], 1.5);
     let (st, _) = s
         .call(Method::PUT, "/v1/vehicles/r1", Some(&vehicle_body()))
         .await;

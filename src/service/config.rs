@@ -115,11 +115,11 @@ pub struct ServeArgs {
     /// Link timeout of vehicles without one, s [default: 0.5].
     #[arg(long, value_name = "SECONDS", env = "PURSUIT_LINK_TIMEOUT")]
     pub link_timeout: Option<f64>,
-    /// Plan horizon of vehicles without one: seconds of trajectory a published plan
+    /// Publish horizon of vehicles without one: seconds of trajectory a published plan
     /// carries past its `t0`, at least to its `valid_until` [default: the whole
     /// trajectory].
-    #[arg(long, value_name = "SECONDS", env = "PURSUIT_PLAN_HORIZON")]
-    pub plan_horizon: Option<f64>,
+    #[arg(long, value_name = "SECONDS", env = "PURSUIT_PUBLISH_HORIZON")]
+    pub publish_horizon: Option<f64>,
 }
 
 /// The TOML configuration file. Every key is optional.
@@ -142,7 +142,7 @@ pub struct ServeArgs {
 /// planner = "decoupled"
 /// update_period = 0.1          # s; absent = measured camera period
 /// link_timeout = 0.5           # s
-/// plan_horizon = 1.0           # s of trajectory per plan; absent = all of it
+/// publish_horizon = 1.0        # s of trajectory per plan; absent = all of it
 /// v_max = 1.0                  # limits of auto-registered vehicles
 /// omega_max = 2.0
 /// [zenoh]
@@ -196,7 +196,7 @@ pub struct FileVehicles {
     pub planner: Option<String>,
     pub update_period: Option<f64>,
     pub link_timeout: Option<f64>,
-    pub plan_horizon: Option<f64>,
+    pub publish_horizon: Option<f64>,
     pub v_max: Option<f64>,
     pub omega_max: Option<f64>,
 }
@@ -256,8 +256,8 @@ pub struct VehicleDefaults {
     pub fallback_update_period: f64,
     /// Link timeout (s).
     pub link_timeout: f64,
-    /// Plan horizon (s); `None`: plans carry their whole trajectory.
-    pub plan_horizon: Option<f64>,
+    /// Publish horizon (s); `None`: plans carry their whole trajectory.
+    pub publish_horizon: Option<f64>,
 }
 
 impl Default for VehicleDefaults {
@@ -268,7 +268,7 @@ impl Default for VehicleDefaults {
             update_period: None,
             fallback_update_period: DEFAULT_FALLBACK_UPDATE_PERIOD,
             link_timeout: DEFAULT_LINK_TIMEOUT,
-            plan_horizon: None,
+            publish_horizon: None,
         }
     }
 }
@@ -448,8 +448,8 @@ impl ServeArgs {
             0.01,
             3600.0,
         )?;
-        let plan_horizon = match self.plan_horizon.or(fv.plan_horizon) {
-            Some(h) => Some(check_seconds("plan_horizon", h, 0.01, 3600.0)?),
+        let publish_horizon = match self.publish_horizon.or(fv.publish_horizon) {
+            Some(h) => Some(check_seconds("publish_horizon", h, 0.01, 3600.0)?),
             None => None,
         };
         let limits_default = Limits {
@@ -467,7 +467,7 @@ impl ServeArgs {
             update_period,
             fallback_update_period: dv.fallback_update_period,
             link_timeout,
-            plan_horizon,
+            publish_horizon,
         };
 
         let mut auth_tokens = self.auth_token.clone();
@@ -548,7 +548,7 @@ mod tests {
             solve_deadline = 2.0
             [vehicles]
             link_timeout = 0.8
-            plan_horizon = 3.0
+            publish_horizon = 3.0
             [zenoh]
             connect = ["tcp/127.0.0.1:7447"]
             multicast_scouting = false
@@ -565,12 +565,12 @@ mod tests {
             "tcp/127.0.0.1:7448",
             "--zenoh-listen",
             "tcp/127.0.0.1:7449",
-            "--plan-horizon",
+            "--publish-horizon",
             "1.5",
         ])
         .unwrap();
         let s = cli.serve.merge(file.clone()).unwrap();
-        assert_eq!(s.service.vehicles.plan_horizon, Some(1.5));
+        assert_eq!(s.service.vehicles.publish_horizon, Some(1.5));
         assert_eq!(s.http.port(), 9100);
         assert_eq!(s.service.limits.max_obstacles, 20);
         assert_eq!(s.service.limits.solve_deadline, Duration::from_secs(2));
@@ -580,23 +580,23 @@ mod tests {
         assert_eq!(s.zenoh.connect, vec!["tcp/127.0.0.1:7447".to_string()]);
         assert_eq!(s.zenoh.multicast_scouting, Some(false));
         assert_eq!(s.service.limits.max_body_bytes, DEFAULT_MAX_BODY_BYTES);
-        // The file's plan horizon without the flag; none without either; out of range
+        // The file's publish horizon without the flag; none without either; out of range
         // refused by name.
         let no_flag = Cli::try_parse_from(["x"]).unwrap();
         let s = no_flag.serve.merge(file).unwrap();
-        assert_eq!(s.service.vehicles.plan_horizon, Some(3.0));
+        assert_eq!(s.service.vehicles.publish_horizon, Some(3.0));
         let s = Cli::try_parse_from(["x"])
             .unwrap()
             .serve
             .merge(FileConfig::default())
             .unwrap();
-        assert_eq!(s.service.vehicles.plan_horizon, None);
-        let e = Cli::try_parse_from(["x", "--plan-horizon", "0"])
+        assert_eq!(s.service.vehicles.publish_horizon, None);
+        let e = Cli::try_parse_from(["x", "--publish-horizon", "0"])
             .unwrap()
             .serve
             .merge(FileConfig::default())
             .unwrap_err();
-        assert!(e.to_string().contains("plan_horizon"), "{e}");
+        assert!(e.to_string().contains("publish_horizon"), "{e}");
     }
 
     #[test]

@@ -71,7 +71,7 @@ pub struct VehicleConfigMsg {
     pub link_timeout: Option<f64>,
     #[serde(default)]
     #[schema(minimum = 0.01, maximum = 3600.0)]
-    pub plan_horizon: Option<f64>,
+    pub publish_horizon: Option<f64>,
 }
 
 /// A vehicle's resolved configuration (what is stored and shown as `config`).
@@ -102,7 +102,7 @@ pub struct VehicleConfig {
     /// `valid_until` (the vehicle brakes past that, so a fleet at scale needs no more
     /// on the wire); absent: the whole trajectory, to the intercept and on.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub plan_horizon: Option<f64>,
+    pub publish_horizon: Option<f64>,
 }
 
 impl VehicleConfigMsg {
@@ -123,7 +123,7 @@ impl VehicleConfigMsg {
             observer: self.observer.unwrap_or_default(),
             update_period: self.update_period.or(defaults.update_period),
             link_timeout: self.link_timeout.unwrap_or(defaults.link_timeout),
-            plan_horizon: self.plan_horizon.or(defaults.plan_horizon),
+            publish_horizon: self.publish_horizon.or(defaults.publish_horizon),
         };
         c.validate(limits)?;
         Ok(c)
@@ -141,7 +141,7 @@ impl VehicleConfig {
             observer: ObserverConfig::default(),
             update_period: defaults.update_period,
             link_timeout: defaults.link_timeout,
-            plan_horizon: defaults.plan_horizon,
+            publish_horizon: defaults.publish_horizon,
         }
     }
 
@@ -150,7 +150,7 @@ impl VehicleConfig {
     /// # Errors
     /// [`ValidationError`] naming the field (`limits.v_max`, `planner`,
     /// `weights.wd`, `options.capture_radius`, `options.track_radius`, `options.horizon`,
-    /// `observer…`, `update_period`, `link_timeout`, `plan_horizon`).
+    /// `observer…`, `update_period`, `link_timeout`, `publish_horizon`).
     pub fn validate(&self, limits: &RequestLimits) -> Result<(), ValidationError> {
         self.limits.validate().map_err(|e| e.within("limits"))?;
         self.planner.parse::<PlannerKind>()?;
@@ -169,8 +169,8 @@ impl VehicleConfig {
             in_range("update_period", p, 1e-3, 60.0)?;
         }
         in_range("link_timeout", self.link_timeout, 1e-2, 3600.0)?;
-        if let Some(h) = self.plan_horizon {
-            in_range("plan_horizon", h, 1e-2, 3600.0)?;
+        if let Some(h) = self.publish_horizon {
+            in_range("publish_horizon", h, 1e-2, 3600.0)?;
         }
         Ok(())
     }
@@ -956,7 +956,7 @@ impl VehicleState {
                     }
                 }
                 let valid_for = duration.min(validity);
-                if let Some(h) = self.config.plan_horizon {
+                if let Some(h) = self.config.publish_horizon {
                     cut_after(&mut trajectory, h.max(valid_for));
                 }
                 Some(self.make_plan(mode, job.t0, job.t0 + valid_for, trajectory, eta))
@@ -1261,13 +1261,13 @@ mod tests {
     }
 
     #[test]
-    fn a_plan_horizon_cuts_the_published_trajectory_but_never_inside_its_validity() {
+    fn a_publish_horizon_cuts_the_published_trajectory_but_never_inside_its_validity() {
         // straight(40): 4 s of points 0.1 s apart; validity 0.5 + 0.2 = 0.7 s.
         let plan_with = |horizon: Option<f64>| {
             let mut v = VehicleState::new(
                 "r1",
                 VehicleConfig {
-                    plan_horizon: horizon,
+                    publish_horizon: horizon,
                     ..config(Some(0.2))
                 },
                 Some(mission()),
@@ -1294,11 +1294,11 @@ mod tests {
         }
         // Validated like the other periods.
         let bad = VehicleConfig {
-            plan_horizon: Some(0.0),
+            publish_horizon: Some(0.0),
             ..config(None)
         };
         let e = bad.validate(&RequestLimits::default()).unwrap_err();
-        assert_eq!(e.field, "plan_horizon");
+        assert_eq!(e.field, "publish_horizon");
     }
 
     #[test]
