@@ -242,12 +242,18 @@ pub enum Start {
 /// always wait, cold starts still run in their turn, only this much later.
 pub const COLD_DEFER: Duration = Duration::from_millis(50);
 
+/// How long after the last warm replan was queued one worker stays kept from cold
+/// starts.
+pub const WARM_QUIET: Duration = Duration::from_secs(1);
+
 #[derive(Default)]
 struct ReplanQueue {
     warm: std::collections::VecDeque<QueuedTask>,
     cold: std::collections::VecDeque<QueuedTask>,
     /// Cold starts running now.
     cold_running: usize,
+    /// When the last warm replan was queued.
+    last_warm: Option<Instant>,
     /// Workers alive (the configured number plus the spares standing in for solves
     /// past their deadline).
     live: usize,
@@ -263,6 +269,8 @@ struct ReplanShared {
     capacity: usize,
     /// [`COLD_DEFER`] (shorter or longer in tests).
     cold_defer: Duration,
+    /// [`WARM_QUIET`] (likewise).
+    warm_quiet: Duration,
 }
 
 impl ReplanShared {
@@ -271,9 +279,18 @@ impl ReplanShared {
     }
 
     /// Cold starts that may run at once: all workers but one (one when there is one),
-    /// so a warm replan never waits behind cold starts on every worker.
-    fn cold_lanes(&self) -> usize {
-        self.workers.saturating_sub(1).max(1)
+    /// so a warm replan never waits behind cold starts on every worker; every worker
+    /// while no warm replan was queued for [`WARM_QUIET`] (a fleet starting up, or
+    /// planners that keep no warm state).
+    fn cold_lanes(&self, q: &ReplanQueue, now: Instant) -> usize {
+        let warm_traffic = q
+            .last_warm
+            .is_some_and(|t| now.saturating_duration_since(t) < self.warm_quiet);
+        if warm_traffic {
+            self.workers.saturating_sub(1).max(1)
+        } else {
+            self.workers
+        }
     }
 }
 
@@ -306,9 +323,9 @@ impl ReplanQueue {
 /// [`REPLAN_NICE`], serving its queue **oldest estimate first** (FIFO: each vehicle has
 /// at most one replan queued or running, so under overload every vehicle is served once
 /// per round — fair share). Cold starts ([`Start::Cold`], a hundred times a warm
-/// replan's cost) have a lane of their own: at most all workers but one run them at
-/// once, and a queued one goes before the warm replans only once it is [`COLD_DEFER`]
-/// older than the oldest of them, so a new mission's first plan does not hold up the
+/// replan's cost) have a lane of their own: while warm replans come (within
+/// [`WARM_QUIET`]) at most all workers but one run them at once, and a queued one goes
+/// before the warm replans only once it is [`COLD_DEFER`] older than the oldest of them, so a new mission's first plan does not hold up the
 /// replans of the vehicles already pursuing (their latency tail) and is itself served
 /// within one round plus that deferral. Every replan carries a budget (the remaining validity of
 /// the vehicle's current plan) that counts from the moment a worker starts it: a queued
@@ -342,13 +359,14 @@ impl ReplanPool {
     /// # Panics
     /// When the OS refuses to start a thread.
     pub fn new(workers: usize, capacity: usize, telemetry: Arc<Telemetry>) -> Self {
-        Self::with_cold_defer(workers, capacity, COLD_DEFER, telemetry)
+        Self::with_lanes(workers, capacity, COLD_DEFER, WARM_QUIET, telemetry)
     }
 
-    fn with_cold_defer(
+    fn with_lanes(
         workers: usize,
         capacity: usize,
         cold_defer: Duration,
+        warm_quiet: Duration,
         telemetry: Arc<Telemetry>,
     ) -> Self {
         let shared = Arc::new(ReplanShared {
@@ -357,6 +375,7 @@ impl ReplanPool {
             workers: workers.max(1),
             capacity: capacity.max(1),
             cold_defer,
+            warm_quiet,
         });
         for _ in 0..shared.workers {
             spawn_worker(&shared);
@@ -449,7 +468,10 @@ impl ReplanPool {
                 run,
             };
             match start {
-                Start::Warm => q.warm.push_back(task),
+                Start::Warm => {
+                    q.last_warm = Some(task.enqueued);
+                    q.warm.push_back(task);
+                }
                 Start::Cold => q.cold.push_back(task),
             }
         }
@@ -627,7 +649,8 @@ fn worker(shared: &Arc<ReplanShared>) {
         let task = {
             let mut q = shared.lock();
             loop {
-                if let Some(t) = q.next(shared.cold_lanes(), shared.cold_defer) {
+                let lanes = shared.cold_lanes(&q, Instant::now());
+                if let Some(t) = q.next(lanes, shared.cold_defer) {
                     break t;
                 }
                 if q.closed && q.len() == 0 {
@@ -708,6 +731,8 @@ mod tests {
         ReplanPool::new(workers, capacity, Arc::new(Telemetry::new()))
     }
 
+    const HOUR: Duration = Duration::from_secs(3600);
+
     fn after(ms: u64) -> Instant {
         Instant::now() + Duration::from_millis(ms)
     }
@@ -775,19 +800,21 @@ mod tests {
             ("w2", Start::Warm),
         ];
         // Queued within a deferral of 10 s: both warm replans first.
-        let p = ReplanPool::with_cold_defer(1, 8, Duration::from_secs(10), Telemetry::new().into());
+        let p =
+            ReplanPool::with_lanes(1, 8, Duration::from_secs(10), HOUR, Telemetry::new().into());
         assert_eq!(run_order(&p, &solves).await, ["w1", "w2", "cold"]);
         // No deferral: oldest first, whatever the start (the cold start's turn comes
         // however many warm replans keep arriving after it).
-        let p = ReplanPool::with_cold_defer(1, 8, Duration::ZERO, Telemetry::new().into());
+        let p = ReplanPool::with_lanes(1, 8, Duration::ZERO, HOUR, Telemetry::new().into());
         assert_eq!(run_order(&p, &solves).await, ["w1", "cold", "w2"]);
     }
 
-    /// Two workers: while one runs a cold start, a second cold start waits and warm
-    /// replans still run on the other worker at once.
+    /// Two workers and warm replans coming: while one worker runs a cold start, a
+    /// second cold start waits and the warm replans still run on the other at once.
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn cold_starts_leave_a_worker_to_the_warm_replans() {
-        let p = ReplanPool::with_cold_defer(2, 8, Duration::ZERO, Telemetry::new().into());
+        let p = ReplanPool::with_lanes(2, 8, Duration::ZERO, HOUR, Telemetry::new().into());
+        p.solve("warm", after(10_000), |_| Ok(())).await.unwrap();
         let (release, first) = hold_as(&p, Start::Cold, after(10_000)).await;
         let second_ran = Arc::new(AtomicBool::new(false));
         let second = {
@@ -816,6 +843,43 @@ mod tests {
         second.await.unwrap().unwrap();
         assert!(second_ran.load(Ordering::SeqCst));
         assert_eq!(p.shared.lock().cold_running, 0);
+    }
+
+    /// Without warm replans (a fleet starting, planners without warm state) cold
+    /// starts take every worker: two run at once on two workers.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn without_warm_replans_cold_starts_take_every_worker() {
+        let p = ReplanPool::with_lanes(2, 8, Duration::ZERO, HOUR, Telemetry::new().into());
+        let (release_a, a) = hold_as(&p, Start::Cold, after(10_000)).await;
+        // Returns once the second has started, while the first still holds its worker
+        // (a reserved worker would leave it queued: the timeout).
+        let second = hold_as(&p, Start::Cold, after(10_000));
+        let (release_b, b) = tokio::time::timeout(Duration::from_secs(30), second)
+            .await
+            .expect("the second cold start ran beside the first");
+        assert_eq!(p.shared.lock().cold_running, 2);
+        release_a.send(()).unwrap();
+        release_b.send(()).unwrap();
+        a.await.unwrap().unwrap();
+        b.await.unwrap().unwrap();
+        // A warm replan long past (quiet time zero) keeps no worker either.
+        let p = ReplanPool::with_lanes(
+            2,
+            8,
+            Duration::ZERO,
+            Duration::ZERO,
+            Telemetry::new().into(),
+        );
+        p.solve("warm", after(10_000), |_| Ok(())).await.unwrap();
+        let (release_a, a) = hold_as(&p, Start::Cold, after(10_000)).await;
+        let second = hold_as(&p, Start::Cold, after(10_000));
+        let (release_b, b) = tokio::time::timeout(Duration::from_secs(30), second)
+            .await
+            .expect("the second cold start ran beside the first");
+        release_a.send(()).unwrap();
+        release_b.send(()).unwrap();
+        a.await.unwrap().unwrap();
+        b.await.unwrap().unwrap();
     }
 
     /// Fair share under overload: 12 vehicles, each resubmitting its replan as soon as
