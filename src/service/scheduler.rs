@@ -410,8 +410,9 @@ impl ReplanPool {
         self.solve_from(planner, Start::Warm, deadline, f).await
     }
 
-    /// Runs `f` on a replan worker in its turn (its lane by `start`), answering within `deadline - now` of
-    /// its start (the budget counts from when a worker takes it, not from the queue).
+    /// Runs `f` on a replan worker in its turn (its lane by `start`), answering within
+    /// `deadline - now` of its start (the budget counts from when a worker takes it,
+    /// not from the queue).
     ///
     /// `f` gets the solve's [`Cancel`] flag: once the budget is spent the pool raises
     /// it, and a planner that checks it stops and returns; its answer is then
