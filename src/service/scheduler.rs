@@ -322,22 +322,27 @@ impl ReplanQueue {
 /// one-shot solves, so a replan never waits behind `POST /v1/plan`), at nice
 /// [`REPLAN_NICE`], serving its queue **oldest estimate first** (FIFO: each vehicle has
 /// at most one replan queued or running, so under overload every vehicle is served once
-/// per round — fair share). Cold starts ([`Start::Cold`], a hundred times a warm
-/// replan's cost) have a lane of their own: while warm replans come (within
-/// [`WARM_QUIET`]) at most all workers but one run them at once, and a queued one goes
-/// before the warm replans only once it is [`COLD_DEFER`] older than the oldest of them, so a new mission's first plan does not hold up the
-/// replans of the vehicles already pursuing (their latency tail) and is itself served
-/// within one round plus that deferral. Every replan carries a budget (the remaining validity of
-/// the vehicle's current plan) that counts from the moment a worker starts it: a queued
-/// replan always runs in its turn, so under overload every vehicle's replan rate drops
-/// alike (a plan from an estimate one round old beats braking on none; dropping the
-/// queued replans at a deadline starved every vehicle at once). One still running past
-/// its budget has its [`Cancel`] flag raised (a cooperative deadline: the planners
-/// stop at their next iteration or step) and is answered `DeadlineExceeded`, its worker
-/// free for the next replan; one that does not stop within [`CANCEL_GRACE`] is demoted
-/// to nice [`OVERDUE_NICE`] and its worker slot handed to a spare thread, so the others
-/// are not held up by it. The queue holds at most `capacity` replans (the vehicle limit): more are refused
-/// `Overloaded`.
+/// per round — fair share).
+///
+/// Cold starts ([`Start::Cold`], a hundred times a warm replan's cost) have a lane of
+/// their own: while warm replans come (within [`WARM_QUIET`]) at most all workers but
+/// one run them at once, and a queued one goes before the warm replans only once it is
+/// [`COLD_DEFER`] older than the oldest of them, so a new mission's first plan does not
+/// hold up the replans of the vehicles already pursuing (their latency tail) and is
+/// itself served within one round plus that deferral. A cold start holds its lane
+/// until it returns (past its deadline too).
+///
+/// Every replan carries a budget (the remaining validity of the vehicle's current
+/// plan) that counts from the moment a worker starts it: a queued replan always runs
+/// in its turn, so under overload every vehicle's replan rate drops alike (a plan from
+/// an estimate one round old beats braking on none; dropping the queued replans at a
+/// deadline starved every vehicle at once). One still running past its budget has its
+/// [`Cancel`] flag raised (a cooperative deadline: the planners stop at their next
+/// iteration or step) and is answered `DeadlineExceeded`, its worker free for the next
+/// replan; one that does not stop within [`CANCEL_GRACE`] is demoted to nice
+/// [`OVERDUE_NICE`] and its worker slot handed to a spare thread, so the others are not
+/// held up by it. The queue holds at most `capacity` replans (the vehicle limit): more
+/// are refused `Overloaded`.
 #[derive(Clone)]
 pub struct ReplanPool {
     shared: Arc<ReplanShared>,
