@@ -16,7 +16,10 @@
 //!   fair share: the worst vehicle's rate over the best one's;
 //! - observation → plan latency p50 / p99: a plan's arrival (wall clock, on a plan
 //!   subscriber of the fleet's session) minus the wall-clock time of the observation it
-//!   was made from (its `t0` on the vehicle's clock);
+//!   was made from (its `t0` on the vehicle's clock); the same p99 of the warm replans
+//!   alone and the p50 / p99 of the missions' first plans (the first plan to arrive
+//!   after each mission was put: a cold start), apart;
+//! - the plans' mean payload (bytes of JSON; `--publish-horizon` cuts it);
 //! - late replans (latency above the update period) and missed ones (update periods
 //!   without a plan), stale-plan braking ticks (the watchdog braking because the plan
 //!   ran out), `stopped` plans received while measuring (a vehicle declared lost);
@@ -822,19 +825,18 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
     for r in records.iter() {
         let r = r.lock().unwrap_or_else(|e| e.into_inner());
         let mut count = 0u64;
-        let mut missions = r.missions.iter().peekable();
-        for PlanRecord {
-            arrival,
-            t0,
-            mode,
-            bytes,
-        } in &r.plans
+        let arrivals: Vec<Instant> = r.plans.iter().map(|p| p.arrival).collect();
+        let firsts = first_after(&arrivals, &r.missions);
+        for (
+            PlanRecord {
+                arrival,
+                t0,
+                mode,
+                bytes,
+            },
+            &first,
+        ) in r.plans.iter().zip(&firsts)
         {
-            // The first plan after a mission was put: that mission's (cold) first.
-            let mut first = false;
-            while missions.next_if(|m| *m <= arrival).is_some() {
-                first = true;
-            }
             if *arrival < window_start || *arrival >= window_end {
                 continue;
             }
@@ -901,6 +903,22 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
         stages,
         load_average,
     })
+}
+
+/// For each arrival (in order), whether it is the first after one of `missions`
+/// (instants in order): that mission's first plan.
+fn first_after(arrivals: &[Instant], missions: &[Instant]) -> Vec<bool> {
+    let mut missions = missions.iter().peekable();
+    arrivals
+        .iter()
+        .map(|a| {
+            let mut first = false;
+            while missions.next_if(|m| *m <= a).is_some() {
+                first = true;
+            }
+            first
+        })
+        .collect()
 }
 
 /// Notes that a mission is put for the vehicle of `record` now.
@@ -991,6 +1009,23 @@ mod tests {
     /// Each `--retask` mission puts a crossing target 6 m from the last one, in a new
     /// direction each round, with its obstacle beside the midpoint (off the line, so
     /// the start is never inside it).
+    #[test]
+    fn a_missions_first_plan_is_the_first_to_arrive_after_it() {
+        let t = Instant::now();
+        let at = |ms: u64| t + Duration::from_millis(ms);
+        let arrivals = [at(0), at(100), at(200), at(300), at(400), at(500)];
+        // Missions at 50 ms, at 250 and 260 ms (two before one plan: one first plan),
+        // and at 600 ms (no plan after it).
+        let missions = [at(50), at(250), at(260), at(600)];
+        assert_eq!(
+            first_after(&arrivals, &missions),
+            [false, true, false, true, false, false]
+        );
+        // A mission put at a plan's arrival instant: that plan is its first.
+        assert_eq!(first_after(&arrivals[..2], &[at(100)]), [false, true]);
+        assert_eq!(first_after(&arrivals, &[]), [false; 6]);
+    }
+
     #[test]
     fn retask_targets_cross_six_metres_away_in_turning_directions() {
         let from = crate::model::Vec2::new(2.0, -1.0);
