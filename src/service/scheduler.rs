@@ -481,8 +481,10 @@ impl ReplanPool {
                 Start::Cold => q.cold.push_back(task),
             }
         }
-        // Every idle worker may look: one may wait for the cold lane, another not.
-        self.shared.ready.notify_all();
+        // Idle workers all see the same queue, so waking one is enough: a cold start
+        // the lane cannot take now is taken when a running one ends (which wakes a
+        // worker again). Once per replan, thousands a second: no herd.
+        self.shared.ready.notify_one();
         // Its turn comes within one round of the fleet (FIFO, one replan per vehicle);
         // a task dropped unrun means the pool shut down.
         if started_rx.await.is_err() {
