@@ -732,21 +732,27 @@ struct Publishers {
 /// starts again (vehicles come and go: the keys of deleted ones would pile up).
 pub const MAX_DECLARED_VEHICLES: usize = 8192;
 
-/// The plan and estimate keys of each vehicle, declared to the session once
-/// (`Session::declare_keyexpr`). A put on an undeclared key makes Zenoh's router
-/// match it against every subscription and resource of the session, each time (at
-/// 200 vehicles that matching was a tenth of the service's CPU); a declared key's
-/// route is computed once and cached.
+/// The plan, estimate and observation keys of each vehicle, declared to the session
+/// once (`Session::declare_keyexpr`). Zenoh's router caches a message's route only on
+/// a resource of its tables: a put on an undeclared key, and an incoming sample whose
+/// key has no resource (the service subscribes to observations by a wildcard), is
+/// matched against every subscription and resource of the session, each time. At 200
+/// vehicles that matching of the outputs was a tenth of the service's CPU; at 1000,
+/// that of the incoming observations a third (on Zenoh's receive thread, which then
+/// fell seconds behind). A declared key's route is computed once and cached; the
+/// observation key is declared only for that (nothing is put on it).
 struct DeclaredKeys {
     by_vehicle: Mutex<HashMap<String, Arc<VehicleKeys>>>,
     /// Most vehicles kept ([`MAX_DECLARED_VEHICLES`]).
     limit: usize,
 }
 
-/// One vehicle's declared output keys.
+/// One vehicle's declared keys.
 struct VehicleKeys {
     plan: ::zenoh::key_expr::KeyExpr<'static>,
     estimate: ::zenoh::key_expr::KeyExpr<'static>,
+    /// Held declared, never put on: the incoming observations' routes are cached on it.
+    observations: ::zenoh::key_expr::KeyExpr<'static>,
 }
 
 impl DeclaredKeys {
@@ -770,6 +776,7 @@ impl DeclaredKeys {
                 if let Ok(k) = Arc::try_unwrap(k) {
                     let _ = session.undeclare(k.plan).wait();
                     let _ = session.undeclare(k.estimate).wait();
+                    let _ = session.undeclare(k.observations).wait();
                 }
             }
         }
@@ -777,6 +784,7 @@ impl DeclaredKeys {
         let k = Arc::new(VehicleKeys {
             plan: declare(keys.plan(vehicle))?,
             estimate: declare(keys.estimate(vehicle))?,
+            observations: declare(keys.observations(vehicle))?,
         });
         map.insert(vehicle.to_string(), k.clone());
         Some(k)
@@ -1254,6 +1262,7 @@ mod tests {
         let a = declared.get(&session, &keys, "a").expect("declared");
         assert_eq!(a.plan.as_str(), keys.plan("a"));
         assert_eq!(a.estimate.as_str(), keys.estimate("a"));
+        assert_eq!(a.observations.as_str(), keys.observations("a"));
         let again = declared.get(&session, &keys, "a").unwrap();
         assert!(Arc::ptr_eq(&a, &again), "declared again");
         declared.get(&session, &keys, "b").unwrap();
