@@ -837,8 +837,16 @@ impl Actor {
                 }
                 () = sleep_until(deadline) => {
                     self.sync_owner();
+                    // An actor polled late (every core solving) finds its timer and an
+                    // observation ready at once, and `select!` picks either: a queued
+                    // observation is the link alive, not lost.
+                    let queued = obs.drain();
                     let now = self.ctx.clock.now();
-                    if !self.waiters.is_empty() {
+                    if !queued.is_empty() {
+                        for p in queued {
+                            self.observation(p, &solved_tx);
+                        }
+                    } else if !self.waiters.is_empty() {
                         // The vehicle is waiting for our answer over HTTP: its link is
                         // up, it is our solve that is slow.
                         self.state.touch(now);
@@ -928,6 +936,8 @@ impl Actor {
                 }
             }
             Ok(estimate) => {
+                #[cfg(test)]
+                super::scheduler::test_hooks::stall_actor(p.obs.t);
                 self.ctx.telemetry.observation("accepted");
                 self.observed = Some(Instant::now());
                 self.refresh_view();
@@ -1191,6 +1201,74 @@ mod tests {
                 && l.ends_with(" 3")),
             "{text}"
         );
+        s.shutdown().await;
+    }
+
+    /// An actor held past its link timeout (as when it is polled late under load)
+    /// while the vehicle's next observation waits in its queue finds the timer and the
+    /// observation ready together: the observation wins, the link is not declared lost.
+    /// Six rounds: `select!` picks among ready branches at random, so a timer that can
+    /// win shows within them (without the drain: lost in each of four runs).
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_queued_observation_keeps_the_link_of_an_actor_polled_late() {
+        use super::super::handler::Service;
+        use super::super::scheduler::test_hooks::{STALL, STALLS, STALL_T};
+        use std::sync::atomic::Ordering;
+        let s = Arc::new(
+            Service::open(super::super::ServiceConfig::default())
+                .await
+                .unwrap(),
+        );
+        // Link timeout half the stall: the timer is due when the actor comes back.
+        let timeout = STALL.as_secs_f64() / 2.0;
+        let vehicle = serde_json::json!({
+            "limits": {"v_max": 1, "omega_max": 2}, "planner": "pure-pursuit",
+            "link_timeout": timeout});
+        let obs = |t: f64| {
+            serde_json::json!({"t": t, "odometry": {"v": 0, "omega": 0},
+                "pose": {"x": 0, "y": 0, "theta": 0}})
+            .to_string()
+        };
+        let losses = |s: &Service| {
+            s.metrics_text()
+                .lines()
+                .filter(|l| l.starts_with("pursuit_link_losses_total"))
+                .filter_map(|l| l.rsplit_once(' ')?.1.parse::<f64>().ok())
+                .sum::<f64>()
+        };
+        // A vehicle per round (the hook's time is exact; a vehicle's times increase).
+        for round in 0..6 {
+            let id = format!("late-{round}");
+            s.put_vehicle(&id, vehicle.to_string().as_bytes())
+                .await
+                .unwrap();
+            // The link up.
+            s.observe(&id, obs(STALL_T - 0.02).as_bytes(), false)
+                .await
+                .unwrap();
+            let before = losses(&s);
+            let stalls = STALLS.load(Ordering::SeqCst);
+            let stalled = {
+                let (s, id, body) = (s.clone(), id.clone(), obs(STALL_T));
+                tokio::spawn(async move { s.observe(&id, body.as_bytes(), false).await })
+            };
+            while STALLS.load(Ordering::SeqCst) == stalls {
+                tokio::task::yield_now().await;
+            }
+            // The runtime's timers run on meanwhile (this task's sleep, on the other
+            // worker), past the held actor's link deadline: its timer is due at once
+            // when the actor comes back, as after a late poll.
+            tokio::time::sleep(STALL * 3 / 4).await;
+            // Queued while the actor is held; answered once it is back.
+            let body = obs(STALL_T + 0.02);
+            let next = s.observe(&id, body.as_bytes(), false);
+            let (a, b) = tokio::join!(stalled, next);
+            a.unwrap().unwrap();
+            b.unwrap();
+            assert_eq!(losses(&s), before, "round {round}: link declared lost");
+            // Gone before its link times out (no later round counts its loss).
+            s.delete_vehicle(&id).await.unwrap();
+        }
         s.shutdown().await;
     }
 

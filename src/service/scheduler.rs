@@ -721,6 +721,23 @@ pub(crate) mod test_hooks {
         }
     }
 
+    /// An observation with exactly this `t` (s) holds its vehicle's actor for
+    /// [`STALL`] once accepted (an actor polled late, as under load).
+    pub const STALL_T: f64 = 27_182.812_5;
+    /// How long [`STALL_T`] holds the actor.
+    pub const STALL: std::time::Duration = std::time::Duration::from_millis(400);
+
+    /// Stalls begun by [`stall_actor`] so far (a test waits for the next one).
+    pub static STALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+    /// Blocks the calling thread for [`STALL`] for [`STALL_T`].
+    pub fn stall_actor(t: f64) {
+        if t == STALL_T {
+            STALLS.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+            std::thread::sleep(STALL);
+        }
+    }
+
     /// Panics for [`PANIC_T`].
     pub fn actor(t: f64) {
         if t == PANIC_T {
