@@ -867,7 +867,13 @@ mod tests {
         first.await.unwrap().unwrap();
         second.await.unwrap().unwrap();
         assert!(second_ran.load(Ordering::SeqCst));
-        assert_eq!(p.shared.lock().cold_running, 0);
+        // The worker frees the lane just after the answer went out.
+        let freed = tokio::time::timeout(Duration::from_secs(30), async {
+            while p.shared.lock().cold_running != 0 {
+                tokio::task::yield_now().await;
+            }
+        });
+        freed.await.expect("both cold lanes freed");
     }
 
     /// Without warm replans (a fleet starting, planners without warm state) cold
