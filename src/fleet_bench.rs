@@ -130,6 +130,15 @@ pub struct FleetReport {
     pub plans_per_s_median: f64,
     pub plans_per_s_worst: f64,
     pub plans_per_s_best: f64,
+    /// Vehicles whose rate is below 80 % of the median (the fair-share bound), and the
+    /// ids of the slowest few with their rates.
+    pub vehicles_below_fair_share: usize,
+    pub slowest: Vec<(String, f64)>,
+    /// When the last vehicle got its first plan (s from the bench's start; `None`
+    /// when one never did): the fleet is all up from then on.
+    pub all_up_after: Option<f64>,
+    /// `--warmup` (s).
+    pub warmup: f64,
     /// Observation → plan latency over every plan of every vehicle (s).
     pub latency_p50: Option<f64>,
     pub latency_p99: Option<f64>,
@@ -194,6 +203,30 @@ impl FleetReport {
                 } else {
                     "—".into()
                 },
+            ],
+            vec![
+                "vehicles below 80 % of the median rate (slowest)".into(),
+                format!(
+                    "{} of {}{}",
+                    self.vehicles_below_fair_share,
+                    self.vehicles,
+                    if self.vehicles_below_fair_share > 0 {
+                        let ids: Vec<String> = self
+                            .slowest
+                            .iter()
+                            .map(|(id, r)| format!("{id} {r:.1}"))
+                            .collect();
+                        format!(" ({})", ids.join(", "))
+                    } else {
+                        String::new()
+                    }
+                ),
+            ],
+            vec![
+                "every vehicle's first plan by (s from the start)".into(),
+                self.all_up_after.map_or("— (not all)".into(), |t| {
+                    format!("{t:.1} s (warm-up {:.0} s)", self.warmup)
+                }),
             ],
             vec![
                 "observation → plan p50 / p99 / max".into(),
@@ -816,6 +849,8 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
         _ => f64::NAN,
     };
     let mut rates = Vec::with_capacity(n);
+    let mut by_vehicle = Vec::with_capacity(n);
+    let mut all_up_after = Some(0.0_f64);
     let mut latencies = Vec::new();
     let (mut first_latencies, mut replan_latencies) = (Vec::new(), Vec::new());
     let mut plan_bytes = 0.0;
@@ -864,8 +899,23 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
         stale += r.stale_ticks;
         ticks += r.ticks;
         rates.push(count as f64 / args.seconds);
+        by_vehicle.push(count as f64 / args.seconds);
+        all_up_after = match (all_up_after, r.plans.first()) {
+            (Some(t), Some(p)) => Some(t.max(p.arrival.duration_since(start).as_secs_f64())),
+            _ => None,
+        };
     }
     rates.sort_by(f64::total_cmp);
+    let median_rate = percentile(&rates, 0.5).unwrap_or(0.0);
+    let mut slowest: Vec<(String, f64)> = by_vehicle
+        .iter()
+        .enumerate()
+        .filter(|(_, &r)| r < 0.8 * median_rate)
+        .map(|(k, &r)| (vehicle_id(k), r))
+        .collect();
+    let vehicles_below_fair_share = slowest.len();
+    slowest.sort_by(|a, b| a.1.total_cmp(&b.1));
+    slowest.truncate(3);
     latencies.sort_by(f64::total_cmp);
     first_latencies.sort_by(f64::total_cmp);
     replan_latencies.sort_by(f64::total_cmp);
@@ -881,6 +931,10 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
         plans_per_s_median: percentile(&rates, 0.5).unwrap_or(0.0),
         plans_per_s_worst: rates.first().copied().unwrap_or(0.0),
         plans_per_s_best: rates.last().copied().unwrap_or(0.0),
+        vehicles_below_fair_share,
+        slowest,
+        all_up_after,
+        warmup: args.warmup,
         latency_p50: percentile(&latencies, 0.5),
         latency_p99: percentile(&latencies, 0.99),
         latency_max: latencies.last().copied(),

@@ -435,17 +435,30 @@ where
                 }
             }
             s = observations.recv_async() => {
-                let Ok(sample) = s else { break };
-                let Some(id) = keys.vehicle_id(sample.key_expr().as_str()) else { continue };
-                let Some(body) = bounded_payload(session, &keys, id, &sample, max_payload).await else { continue };
-                let Some(w) = worker(&mut workers, id) else {
-                    refuse(session, &keys, id, max_workers, refused.load(std::sync::atomic::Ordering::Relaxed)).await;
-                    continue;
-                };
-                if w.push(VehicleEvent::Observation(body)) {
-                    dropped += 1;
-                    if dropped.is_power_of_two() {
-                        tracing::warn!(vehicle = id, dropped, "observation queue full, dropping the oldest");
+                let Ok(first) = s else { break };
+                // With the samples already queued behind it, up to `INTAKE_BATCH` in
+                // this turn: this task shares the runtime with every vehicle's tasks,
+                // and one sample per turn fell behind a thousand vehicles' 10 Hz.
+                let mut next = Some(first);
+                let mut taken = 0;
+                while let Some(sample) = next.take() {
+                    taken += 1;
+                    'one: {
+                        let Some(id) = keys.vehicle_id(sample.key_expr().as_str()) else { break 'one };
+                        let Some(body) = bounded_payload(session, &keys, id, &sample, max_payload).await else { break 'one };
+                        let Some(w) = worker(&mut workers, id) else {
+                            refuse(session, &keys, id, max_workers, refused.load(std::sync::atomic::Ordering::Relaxed)).await;
+                            break 'one;
+                        };
+                        if w.push(VehicleEvent::Observation(body)) {
+                            dropped += 1;
+                            if dropped.is_power_of_two() {
+                                tracing::warn!(vehicle = id, dropped, "observation queue full, dropping the oldest");
+                            }
+                        }
+                    }
+                    if taken < INTAKE_BATCH {
+                        next = observations.try_recv().ok().flatten();
                     }
                 }
             }
@@ -583,6 +596,19 @@ impl EventQueue {
         }
     }
 
+    /// The observations at the front of the queue, up to the first other event and at
+    /// most `max`.
+    fn pop_observations(&self, max: usize) -> Vec<Vec<u8>> {
+        let mut q = self.lock();
+        let mut out = Vec::new();
+        while out.len() < max && matches!(q.items.front(), Some(VehicleEvent::Observation(_))) {
+            if let Some(VehicleEvent::Observation(b)) = q.items.pop_front() {
+                out.push(b);
+            }
+        }
+        out
+    }
+
     fn close(&self) {
         self.lock().closed = true;
         self.notify.notify_one();
@@ -601,12 +627,20 @@ fn spawn_vehicle_worker(
         while let Some(event) = rx.pop().await {
             match event {
                 VehicleEvent::Observation(body) => {
+                    // With those queued right behind it, to the actor together (a
+                    // backlog is not worked off one round trip each); in order with
+                    // the vehicle's other events, every answer awaited before them.
+                    let mut bodies = vec![body];
+                    // As many as the actor's own queue holds (none dropped there).
+                    bodies.extend(rx.pop_observations(super::fleet::OBSERVATION_QUEUE - 1));
                     // No reply goes back: the answer is not turned into JSON.
-                    if let Err(p) = service.observe_reply(&id, &body, true).await {
-                        tracing::debug!(vehicle = %id, code = %p.code, "rejected observation: {}", p.detail);
-                        // Scale-out: the vehicle's owner answers, once.
-                        if service.ownership().owns(&id) {
-                            publish_problem(&session, &keys, &id, &p).await;
+                    for answer in service.observe_all(&id, &bodies, true).await {
+                        if let Err(p) = answer {
+                            tracing::debug!(vehicle = %id, code = %p.code, "rejected observation: {}", p.detail);
+                            // Scale-out: the vehicle's owner answers, once.
+                            if service.ownership().owns(&id) {
+                                publish_problem(&session, &keys, &id, &p).await;
+                            }
                         }
                     }
                 }
@@ -727,6 +761,10 @@ struct Publishers {
     outbox: Arc<super::outputs::Outbox>,
     threads: Vec<std::thread::JoinHandle<()>>,
 }
+
+/// Most observation samples the intake takes in one turn of its task (those already
+/// queued by Zenoh), before it lets the runtime's other tasks run.
+const INTAKE_BATCH: usize = 1024;
 
 /// Most vehicles whose output keys [`DeclaredKeys`] keeps declared; past it the cache
 /// starts again (vehicles come and go: the keys of deleted ones would pile up).
