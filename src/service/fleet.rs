@@ -266,7 +266,7 @@ fn overloaded_problem(detail: &str) -> Problem {
     Problem::new(503, "overloaded", "Overloaded", detail)
 }
 
-fn unavailable() -> Problem {
+pub(crate) fn unavailable() -> Problem {
     Problem::new(
         503,
         "unavailable",
@@ -363,6 +363,32 @@ impl VehicleHandle {
         rx.await.unwrap_or_else(|_| Err(unavailable()))
     }
 
+    /// Queues several observations at once, in order, and waits for each one's
+    /// estimate: the actor takes them in one turn (a backlog of a vehicle's
+    /// observations is not worked off one round trip each). Answers in the same order.
+    pub async fn observe_all(&self, all: Vec<Observation>) -> Vec<ObserveResult> {
+        let replies: Vec<_> = all
+            .into_iter()
+            .map(|obs| {
+                let (tx, rx) = oneshot::channel();
+                self.observations.push(
+                    PendingObservation {
+                        obs,
+                        reply: Some(tx),
+                        wait_for_plan: false,
+                    },
+                    &self.telemetry,
+                );
+                rx
+            })
+            .collect();
+        let mut out = Vec::with_capacity(replies.len());
+        for rx in replies {
+            out.push(rx.await.unwrap_or_else(|_| Err(unavailable())));
+        }
+        out
+    }
+
     /// Replaces the configuration.
     ///
     /// # Errors
@@ -389,12 +415,29 @@ impl VehicleHandle {
         mission: Mission,
         revision: u64,
     ) -> Result<Option<MissionView>, Problem> {
+        self.send_mission(mission, revision)
+            .await?
+            .await
+            .map_err(|_| unavailable())
+    }
+
+    /// [`Self::set_mission`] in two steps: the command queued to the actor (in order
+    /// with the vehicle's other commands), then its answer awaited (a caller holding a
+    /// lock releases it in between: the actor's turn can take long under load).
+    ///
+    /// # Errors
+    /// 503 when the actor stopped.
+    pub async fn send_mission(
+        &self,
+        mission: Mission,
+        revision: u64,
+    ) -> Result<oneshot::Receiver<Option<MissionView>>, Problem> {
         let (tx, rx) = oneshot::channel();
         self.commands
             .send(Command::SetMission(mission, revision, tx))
             .await
             .map_err(|_| unavailable())?;
-        rx.await.map_err(|_| unavailable())
+        Ok(rx)
     }
 
     /// Cancels the mission (publishing a `stopped` plan; `revision` is the cancel's);

@@ -577,7 +577,7 @@ impl Service {
         mission
             .validate(&self.inner.config.limits)
             .map_err(validation)?;
-        let _guard = self.inner.registry.lock().await;
+        let guard = self.inner.registry.lock().await;
         let h = self.handle(id)?;
         // The absolute time base, stored with the mission (see `Mission::t_unix`).
         if mission.t_unix.is_none() {
@@ -604,8 +604,14 @@ impl Service {
                 ))
             }
         };
-        let view = h.set_mission(mission.clone(), revision).await?;
+        // Queued to the actor in the store's order; its answer awaited without the
+        // registry (every vehicle's registrations and missions wait on that lock, and
+        // a thousand vehicles' first missions took tens of seconds through it).
+        let answer = h.send_mission(mission.clone(), revision).await?;
+        // Replicated in the same order (scale-out: last writer wins).
         self.replicate_mission(id, Some(mission));
+        drop(guard);
+        let view = answer.await.map_err(|_| super::fleet::unavailable())?;
         to_json(&view)
     }
 
@@ -723,6 +729,48 @@ impl Service {
             None => return Err(not_found(id)),
         };
         h.observe(obs, !register_unknown).await
+    }
+
+    /// [`Self::observe_reply`] of several observations of one vehicle, in order (a
+    /// Zenoh vehicle's backlog): queued to its actor together, each answered (a body
+    /// that does not parse, or that the actor refuses, its problem; the rest go on).
+    pub async fn observe_all(
+        &self,
+        id: &str,
+        bodies: &[Vec<u8>],
+        register_unknown: bool,
+    ) -> Vec<Result<super::fleet::ObserveReply, Problem>> {
+        // Each body parsed; `None` marks one the actor answers.
+        let mut valid = Vec::with_capacity(bodies.len());
+        let mut refused: Vec<Option<Problem>> = Vec::with_capacity(bodies.len());
+        for b in bodies {
+            match wire::parse_json::<Observation>(b) {
+                Ok(o) => {
+                    valid.push(o);
+                    refused.push(None);
+                }
+                Err(p) => refused.push(Some(p)),
+            }
+        }
+        let h = match self.inner.fleet.get(id) {
+            Some(h) => Ok(h),
+            None if register_unknown => self.register_default(id).await,
+            None => Err(not_found(id)),
+        };
+        let h = match h {
+            Ok(h) => h,
+            Err(p) => return bodies.iter().map(|_| Err(p.clone())).collect(),
+        };
+        let mut answers = h.observe_all(valid).await.into_iter();
+        refused
+            .into_iter()
+            .map(|r| match r {
+                Some(p) => Err(p),
+                None => answers
+                    .next()
+                    .unwrap_or_else(|| Err(super::fleet::unavailable())),
+            })
+            .collect()
     }
 
     async fn register_default(&self, id: &str) -> Result<VehicleHandle, Problem> {

@@ -45,6 +45,7 @@ use ::zenoh::Session;
 use std::collections::HashMap;
 use std::collections::VecDeque;
 use std::future::Future;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use tokio::sync::Notify;
 
@@ -346,10 +347,6 @@ where
     } = options;
     let zerr = |what: &str, e: ::zenoh::Error| anyhow::anyhow!("declaring {what}: {e}");
 
-    let observations = session
-        .declare_subscriber(keys.all_vehicles("observations"))
-        .await
-        .map_err(|e| zerr("the observation subscriber", e))?;
     let missions = session
         .declare_subscriber(keys.all_vehicles("mission"))
         .await
@@ -380,36 +377,29 @@ where
     };
     let publishers = Publishers::start(session, &keys, &service, &signer, publisher_threads);
 
-    let mut workers: HashMap<String, Arc<EventQueue>> = HashMap::new();
-    let mut dropped: u64 = 0;
-    let max_workers = service.config().limits.max_vehicles;
-    let max_payload = service.config().limits.max_body_bytes;
-    let refused = std::sync::atomic::AtomicU64::new(0);
-    // One intake worker per vehicle id seen, at most `max_vehicles` of them: events of
-    // further ids are refused (a `vehicle-limit` problem on their problem key).
-    let worker = |workers: &mut HashMap<String, Arc<EventQueue>>, id: &str| {
-        if let Some(w) = workers.get(id) {
-            return Some(w.clone());
-        }
-        if workers.len() >= max_workers {
-            let n = refused.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-            if n.is_power_of_two() {
-                tracing::warn!(
-                    vehicle = id,
-                    refused = n,
-                    "vehicle limit reached: Zenoh events refused"
-                );
-            }
-            return None;
-        }
-        let w = spawn_vehicle_worker(
-            session.clone(),
-            keys.clone(),
-            service.clone(),
-            id.to_string(),
-        );
-        workers.insert(id.to_string(), w.clone());
-        Some(w)
+    let intake = Arc::new(Intake {
+        workers: Mutex::new(HashMap::new()),
+        max_workers: service.config().limits.max_vehicles,
+        max_payload: service.config().limits.max_body_bytes,
+        refused: AtomicU64::new(0),
+        dropped: AtomicU64::new(0),
+        session: session.clone(),
+        keys: keys.clone(),
+        service: service.clone(),
+        runtime: tokio::runtime::Handle::current(),
+    });
+    let max_payload = intake.max_payload;
+    // Observations are taken on Zenoh's receive thread, straight into each vehicle's
+    // queue: through a task of its own (a channel and one loop) the intake shared the
+    // runtime with every vehicle's tasks and fell seconds behind at a thousand
+    // vehicles' 10 Hz, the channel full and the receive thread blocked on it.
+    let observations = {
+        let intake = intake.clone();
+        session
+            .declare_subscriber(keys.all_vehicles("observations"))
+            .callback(move |sample| intake.observation(&sample))
+            .await
+            .map_err(|e| zerr("the observation subscriber", e))?
     };
     let mut shutdown = std::pin::pin!(shutdown);
     loop {
@@ -430,36 +420,8 @@ where
                 };
                 // Through the vehicle's queue, so it is handled after the observations
                 // that arrived before it. Link events are never dropped.
-                if let Some(w) = worker(&mut workers, id) {
+                if let Some(w) = intake.worker(id) {
                     w.push(event);
-                }
-            }
-            s = observations.recv_async() => {
-                let Ok(first) = s else { break };
-                // With the samples already queued behind it, up to `INTAKE_BATCH` in
-                // this turn: this task shares the runtime with every vehicle's tasks,
-                // and one sample per turn fell behind a thousand vehicles' 10 Hz.
-                let mut next = Some(first);
-                let mut taken = 0;
-                while let Some(sample) = next.take() {
-                    taken += 1;
-                    'one: {
-                        let Some(id) = keys.vehicle_id(sample.key_expr().as_str()) else { break 'one };
-                        let Some(body) = bounded_payload(session, &keys, id, &sample, max_payload).await else { break 'one };
-                        let Some(w) = worker(&mut workers, id) else {
-                            refuse(session, &keys, id, max_workers, refused.load(std::sync::atomic::Ordering::Relaxed)).await;
-                            break 'one;
-                        };
-                        if w.push(VehicleEvent::Observation(body)) {
-                            dropped += 1;
-                            if dropped.is_power_of_two() {
-                                tracing::warn!(vehicle = id, dropped, "observation queue full, dropping the oldest");
-                            }
-                        }
-                    }
-                    if taken < INTAKE_BATCH {
-                        next = observations.try_recv().ok().flatten();
-                    }
                 }
             }
             s = missions.recv_async() => {
@@ -467,11 +429,11 @@ where
                 let Some(id) = keys.vehicle_id(sample.key_expr().as_str()) else { continue };
                 let Some(body) = bounded_payload(session, &keys, id, &sample, max_payload).await else { continue };
                 // In order with the vehicle's observations; latest wins.
-                match worker(&mut workers, id) {
+                match intake.worker(id) {
                     Some(w) => {
                         w.push(VehicleEvent::Mission(body));
                     }
-                    None => refuse(session, &keys, id, max_workers, refused.load(std::sync::atomic::Ordering::Relaxed)).await,
+                    None => refuse(session, &keys, id, intake.max_workers, intake.refused.load(Ordering::Relaxed)).await,
                 }
             }
             q = plan_q.recv_async() => {
@@ -498,11 +460,17 @@ where
             }
         }
     }
+    let undeclare = |what: &str, r: ::zenoh::Result<()>| {
+        if let Err(e) = r {
+            tracing::debug!("undeclaring {what}: {e}");
+        }
+    };
+    // No observation is taken after this.
+    undeclare("observations", observations.undeclare().await);
     // The workers finish what is queued, then end.
-    for q in workers.values() {
+    for q in intake.lock_workers().values() {
         q.close();
     }
-    drop(workers);
     // Whatever the service sent before `shutdown` completed (above all the farewell
     // `stopped` plans of `Service::shutdown`) still goes out on this session.
     publishers.stop(FLUSH_TIMEOUT).await;
@@ -510,17 +478,105 @@ where
     if let Some(c) = cluster {
         c.stop().await;
     }
-    let undeclare = |what: &str, r: ::zenoh::Result<()>| {
-        if let Err(e) = r {
-            tracing::debug!("undeclaring {what}: {e}");
-        }
-    };
-    undeclare("observations", observations.undeclare().await);
     undeclare("missions", missions.undeclare().await);
     undeclare("liveliness", alive.undeclare().await);
     undeclare("plan queryable", plan_q.undeclare().await);
     undeclare("intercept queryable", intercept_q.undeclare().await);
     Ok(())
+}
+
+/// The intake of Zenoh events into each vehicle's [`EventQueue`] (one worker task per
+/// vehicle id seen, at most `max_workers` of them: events of further ids are refused,
+/// a `vehicle-limit` problem on their problem key). Observations come in on Zenoh's
+/// receive thread ([`Intake::observation`]), so nothing in it blocks or awaits.
+struct Intake {
+    workers: Mutex<HashMap<String, Arc<EventQueue>>>,
+    max_workers: usize,
+    max_payload: usize,
+    refused: AtomicU64,
+    /// Observations dropped from full vehicle queues.
+    dropped: AtomicU64,
+    session: Session,
+    keys: Keys,
+    service: Service,
+    /// The service's runtime (the workers and the problems published run there).
+    runtime: tokio::runtime::Handle,
+}
+
+impl Intake {
+    fn lock_workers(&self) -> std::sync::MutexGuard<'_, HashMap<String, Arc<EventQueue>>> {
+        self.workers.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// `id`'s queue, its worker started on first use; `None` past the vehicle limit.
+    fn worker(&self, id: &str) -> Option<Arc<EventQueue>> {
+        let mut workers = self.lock_workers();
+        if let Some(w) = workers.get(id) {
+            return Some(w.clone());
+        }
+        if workers.len() >= self.max_workers {
+            let n = self.refused.fetch_add(1, Ordering::Relaxed) + 1;
+            if n.is_power_of_two() {
+                tracing::warn!(
+                    vehicle = id,
+                    refused = n,
+                    "vehicle limit reached: Zenoh events refused"
+                );
+            }
+            return None;
+        }
+        let _runtime = self.runtime.enter();
+        let w = spawn_vehicle_worker(
+            self.session.clone(),
+            self.keys.clone(),
+            self.service.clone(),
+            id.to_string(),
+        );
+        workers.insert(id.to_string(), w.clone());
+        Some(w)
+    }
+
+    /// One observation sample, on Zenoh's receive thread: into its vehicle's queue
+    /// (the oldest queued one dropped when full), or refused with a problem published
+    /// (too large, beyond the vehicle limit).
+    fn observation(&self, sample: &::zenoh::sample::Sample) {
+        let Some(id) = self.keys.vehicle_id(sample.key_expr().as_str()) else {
+            return;
+        };
+        let len = sample.payload().len();
+        if len > self.max_payload {
+            let p = payload_too_large(len, self.max_payload);
+            self.publish_later(id, p);
+            return;
+        }
+        let Some(w) = self.worker(id) else {
+            let refused = self.refused.load(Ordering::Relaxed);
+            if refused.is_power_of_two() {
+                self.publish_later(id, vehicle_limit(self.max_workers));
+            }
+            return;
+        };
+        if w.push(VehicleEvent::Observation(
+            sample.payload().to_bytes().into_owned(),
+        )) {
+            let dropped = self.dropped.fetch_add(1, Ordering::Relaxed) + 1;
+            if dropped.is_power_of_two() {
+                tracing::warn!(
+                    vehicle = id,
+                    dropped,
+                    "observation queue full, dropping the oldest"
+                );
+            }
+        }
+    }
+
+    /// Publishes `p` on `id`'s problem key from the runtime (not the caller's thread).
+    fn publish_later(&self, id: &str, p: Problem) {
+        let (session, keys, id) = (self.session.clone(), self.keys.clone(), id.to_string());
+        self.runtime.spawn(async move {
+            publish_problem(&session, &keys, &id, &p).await;
+        });
+    }
 }
 
 /// What a vehicle's worker handles, in arrival order.
@@ -623,6 +679,30 @@ fn spawn_vehicle_worker(
 ) -> Arc<EventQueue> {
     let queue = Arc::new(EventQueue::default());
     let rx = queue.clone();
+    // Missions are stored (a database write) and then applied: on a task of their own,
+    // in their order, so the observations behind one do not wait for the store (a
+    // thousand vehicles' first missions at once: seconds, and links timed out). Each
+    // still goes after the observations that came before it.
+    let missions = Arc::new(EventQueue::default());
+    {
+        let (session, keys, service, id, missions) = (
+            session.clone(),
+            keys.clone(),
+            service.clone(),
+            id.clone(),
+            missions.clone(),
+        );
+        tokio::spawn(async move {
+            while let Some(event) = missions.pop().await {
+                if let VehicleEvent::Mission(body) = event {
+                    if let Err(p) = service.put_mission(&id, &body).await {
+                        tracing::warn!(vehicle = %id, code = %p.code, "rejected mission: {}", p.detail);
+                        publish_problem(&session, &keys, &id, &p).await;
+                    }
+                }
+            }
+        });
+    }
     tokio::spawn(async move {
         while let Some(event) = rx.pop().await {
             match event {
@@ -645,15 +725,14 @@ fn spawn_vehicle_worker(
                     }
                 }
                 VehicleEvent::Mission(body) => {
-                    if let Err(p) = service.put_mission(&id, &body).await {
-                        tracing::warn!(vehicle = %id, code = %p.code, "rejected mission: {}", p.detail);
-                        publish_problem(&session, &keys, &id, &p).await;
-                    }
+                    missions.push(VehicleEvent::Mission(body));
                 }
                 VehicleEvent::LinkUp => service.link_up(&id).await,
                 VehicleEvent::LinkLost => service.link_lost(&id).await,
             }
         }
+        // Closed: the missions handed over still go in, then that task ends too.
+        missions.close();
     });
     queue
 }
@@ -699,14 +778,17 @@ async fn bounded_payload(
 /// power of two of refusals, so a flood does not become one).
 async fn refuse(session: &Session, keys: &Keys, id: &str, max: usize, refused: u64) {
     if refused.is_power_of_two() {
-        let p = Problem::new(
-            503,
-            "vehicle-limit",
-            "Vehicle limit reached",
-            format!("this instance serves at most {max} vehicles (--max-vehicles)"),
-        );
-        publish_problem(session, keys, id, &p).await;
+        publish_problem(session, keys, id, &vehicle_limit(max)).await;
     }
+}
+
+fn vehicle_limit(max: usize) -> Problem {
+    Problem::new(
+        503,
+        "vehicle-limit",
+        "Vehicle limit reached",
+        format!("this instance serves at most {max} vehicles (--max-vehicles)"),
+    )
 }
 
 async fn reply(query: &::zenoh::query::Query, answer: Result<serde_json::Value, Problem>) {
@@ -761,10 +843,6 @@ struct Publishers {
     outbox: Arc<super::outputs::Outbox>,
     threads: Vec<std::thread::JoinHandle<()>>,
 }
-
-/// Most observation samples the intake takes in one turn of its task (those already
-/// queued by Zenoh), before it lets the runtime's other tasks run.
-const INTAKE_BATCH: usize = 1024;
 
 /// Most vehicles whose output keys [`DeclaredKeys`] keeps declared; past it the cache
 /// starts again (vehicles come and go: the keys of deleted ones would pile up).
