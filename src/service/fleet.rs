@@ -1315,6 +1315,37 @@ mod tests {
         s.shutdown().await;
     }
 
+    /// Observations handed over together are answered each, in their order: one that
+    /// does not parse gets its problem at its place, the others their estimates.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn observations_handed_over_together_are_answered_in_order() {
+        use super::super::handler::Service;
+        let s = Service::open(super::super::ServiceConfig::default())
+            .await
+            .unwrap();
+        let obs = |t: f64| {
+            serde_json::json!({"t": t, "odometry": {"v": 0.1, "omega": 0},
+                "pose": {"x": 0, "y": 0, "theta": 0}})
+            .to_string()
+            .into_bytes()
+        };
+        let bodies = vec![obs(0.0), b"{not json".to_vec(), obs(0.1), obs(0.2)];
+        // An unknown id: registered with the defaults by the first answer.
+        let answers = s.observe_all("batch", &bodies, true).await;
+        assert_eq!(answers.len(), 4);
+        let ts: Vec<Option<f64>> = answers
+            .iter()
+            .map(|a| a.as_ref().ok().map(|r| r.estimate.t))
+            .collect();
+        assert_eq!(ts, [Some(0.0), None, Some(0.1), Some(0.2)]);
+        assert_eq!(answers[1].as_ref().unwrap_err().status, 400);
+        assert!(s.vehicle("batch").is_ok());
+        // Not registered and not to be: every answer is the 404.
+        let none = s.observe_all("nobody", &bodies[..1], false).await;
+        assert_eq!(none[0].as_ref().unwrap_err().status, 404);
+        s.shutdown().await;
+    }
+
     #[test]
     fn the_observation_queue_is_bounded_and_the_latest_wins() {
         let q = ObservationQueue::new();

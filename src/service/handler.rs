@@ -72,7 +72,8 @@ fn storage_problem(e: &StoreError) -> Problem {
     )
 }
 
-fn vehicle_limit(max: usize) -> Problem {
+/// The problem refusing a vehicle beyond `--max-vehicles` (HTTP and Zenoh alike).
+pub(crate) fn vehicle_limit(max: usize) -> Problem {
     Problem::new(
         503,
         "vehicle-limit",

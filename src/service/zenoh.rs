@@ -35,7 +35,7 @@
 
 use super::config::zenoh_settings::validate_prefix;
 pub use super::config::zenoh_settings::{ZenohArgs, ZenohMode, ZenohSettings, DEFAULT_PREFIX};
-use super::handler::Service;
+use super::handler::{vehicle_limit, Service};
 use crate::wire::signing::{PlanKey, Seal};
 use crate::wire::Problem;
 use ::zenoh::bytes::Encoding;
@@ -782,15 +782,6 @@ async fn refuse(session: &Session, keys: &Keys, id: &str, max: usize, refused: u
     }
 }
 
-fn vehicle_limit(max: usize) -> Problem {
-    Problem::new(
-        503,
-        "vehicle-limit",
-        "Vehicle limit reached",
-        format!("this instance serves at most {max} vehicles (--max-vehicles)"),
-    )
-}
-
 async fn reply(query: &::zenoh::query::Query, answer: Result<serde_json::Value, Problem>) {
     let result = match answer {
         Ok(v) => {
@@ -1180,6 +1171,29 @@ mod tests {
         );
         assert_eq!(seen[OBSERVATION_QUEUE + 1], "m1");
         assert_eq!(seen.last().map(String::as_str), Some("lost"));
+    }
+
+    /// A vehicle's worker takes the observations at the front of its queue together:
+    /// at most the batch size, never past another event (a mission, a link event),
+    /// which stays for after them.
+    #[tokio::test]
+    async fn queued_observations_are_taken_together_up_to_the_next_other_event() {
+        let q = EventQueue::default();
+        for k in 0..5 {
+            q.push(VehicleEvent::Observation(format!("o{k}").into()));
+        }
+        q.push(VehicleEvent::Mission("m".into()));
+        q.push(VehicleEvent::Observation("o5".into()));
+        let text = |v: Vec<Vec<u8>>| -> Vec<String> {
+            v.into_iter()
+                .map(|b| String::from_utf8(b).unwrap())
+                .collect()
+        };
+        assert_eq!(text(q.pop_observations(3)), ["o0", "o1", "o2"]);
+        assert_eq!(text(q.pop_observations(10)), ["o3", "o4"]);
+        assert!(q.pop_observations(10).is_empty(), "not past the mission");
+        assert!(matches!(q.pop().await, Some(VehicleEvent::Mission(_))));
+        assert_eq!(text(q.pop_observations(10)), ["o5"]);
     }
 
     #[test]
