@@ -1289,7 +1289,6 @@ mod tests {
             s.observe(&id, obs(STALL_T - 0.02).as_bytes(), false)
                 .await
                 .unwrap();
-            let before = losses(&s);
             let stalls = STALLS.load(Ordering::SeqCst);
             let stalled = {
                 let (s, id, body) = (s.clone(), id.clone(), obs(STALL_T));
@@ -1298,6 +1297,9 @@ mod tests {
             while STALLS.load(Ordering::SeqCst) == stalls {
                 tokio::task::yield_now().await;
             }
+            // Counted from here: the held observation was accepted (the link fresh),
+            // and no timer runs until the actor is back.
+            let before = losses(&s);
             // The runtime's timers run on meanwhile (this task's sleep, on the other
             // worker), past the held actor's link deadline: its timer is due at once
             // when the actor comes back, as after a late poll.
