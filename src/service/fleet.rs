@@ -333,6 +333,10 @@ const HEALTHY_RUN: Duration = Duration::from_secs(10);
 /// A handle on one vehicle's actor.
 #[derive(Clone)]
 pub struct VehicleHandle {
+    /// Held while the vehicle's mission is written and handed to its actor (and while
+    /// the vehicle is deleted): one vehicle's mission writes in order, every vehicle's
+    /// at once (the store commits them together).
+    missions: Arc<tokio::sync::Mutex<()>>,
     commands: mpsc::Sender<Command>,
     observations: Arc<ObservationQueue>,
     view: watch::Receiver<VehicleView>,
@@ -340,6 +344,18 @@ pub struct VehicleHandle {
 }
 
 impl VehicleHandle {
+    /// The vehicle's mission lock (see the field): taken after the registry's, never
+    /// while holding it the other way round.
+    pub async fn lock_missions(&self) -> tokio::sync::OwnedMutexGuard<()> {
+        self.missions.clone().lock_owned().await
+    }
+
+    /// Whether `other` is a handle on the same actor (not one of a vehicle deleted and
+    /// registered again under the same id).
+    pub fn same(&self, other: &VehicleHandle) -> bool {
+        Arc::ptr_eq(&self.missions, &other.missions)
+    }
+
     /// The vehicle as it is now.
     pub fn view(&self) -> VehicleView {
         self.view.borrow().clone()
@@ -556,6 +572,7 @@ impl Fleet {
         let (view_tx, view_rx) = watch::channel(view_of(&state, &history));
         let observations = Arc::new(ObservationQueue::new());
         let handle = VehicleHandle {
+            missions: Arc::new(tokio::sync::Mutex::new(())),
             commands: cmd_tx,
             observations: observations.clone(),
             view: view_rx,

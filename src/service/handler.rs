@@ -538,7 +538,8 @@ impl Service {
     /// 404 for an unknown vehicle, 503.
     pub async fn delete_vehicle(&self, id: &str) -> Result<Value, Problem> {
         let _guard = self.inner.registry.lock().await;
-        self.handle(id)?;
+        // After a mission write under way for it.
+        let _missions = self.handle(id)?.lock_missions().await;
         let sid = id.to_string();
         self.with_store(move |s| s.delete_vehicle(&sid)).await?;
         let view = self
@@ -578,8 +579,17 @@ impl Service {
         mission
             .validate(&self.inner.config.limits)
             .map_err(validation)?;
-        let guard = self.inner.registry.lock().await;
-        let h = self.handle(id)?;
+        // The registry only to find the vehicle; then its own mission lock, so the
+        // missions of different vehicles are written at once (and committed together).
+        let h = {
+            let _registry = self.inner.registry.lock().await;
+            self.handle(id)?
+        };
+        let guard = h.lock_missions().await;
+        if !self.inner.fleet.get(id).is_some_and(|now| now.same(&h)) {
+            // Deleted (perhaps registered again) while this waited.
+            return Err(not_found(id));
+        }
         // The absolute time base, stored with the mission (see `Mission::t_unix`).
         if mission.t_unix.is_none() {
             mission.t_unix = match mission.t {
@@ -606,8 +616,7 @@ impl Service {
             }
         };
         // Queued to the actor in the store's order; its answer awaited without the
-        // registry (every vehicle's registrations and missions wait on that lock, and
-        // a thousand vehicles' first missions took tens of seconds through it).
+        // lock (the actor's turn can take long under load).
         let answer = h.send_mission(mission.clone(), revision).await?;
         // Replicated in the same order (scale-out: last writer wins).
         self.replicate_mission(id, Some(mission));
@@ -641,6 +650,7 @@ impl Service {
     ) -> Result<Value, Problem> {
         let _guard = self.inner.registry.lock().await;
         let h = self.handle(id)?;
+        let _missions = h.lock_missions().await;
         if h.view().mission.is_none() {
             return Err(no_mission(id));
         }
@@ -1030,7 +1040,8 @@ impl Service {
                 }
             }
             Change::Config(_, ConfigRecord { config: None, .. }) => {
-                if self.inner.fleet.get(&id).is_some() {
+                if let Some(h) = self.inner.fleet.get(&id) {
+                    let _missions = h.lock_missions().await;
                     let sid = id.clone();
                     self.with_store(move |s| s.delete_vehicle(&sid)).await?;
                     self.inner.fleet.remove(&id).await;
@@ -1040,6 +1051,7 @@ impl Service {
                 let Some(h) = self.inner.fleet.get(&id) else {
                     return Ok(false);
                 };
+                let _missions = h.lock_missions().await;
                 // Unconditional writes (the version decided): each takes this
                 // instance's next revision, and the actor publishes the `mission`
                 // event as for a local write.

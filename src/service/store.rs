@@ -2,8 +2,8 @@
 //!
 //! Two tables keyed by vehicle id, values JSON: `vehicles` (the resolved
 //! [`VehicleConfig`]) and `missions` ([`Mission`]), plus `meta` (`schema` = 1). Every
-//! write is a committed (durable) transaction that completes before the request that
-//! caused it is answered. Estimates and plans are not stored: they are rebuilt from new
+//! write is committed (durable) before the request that caused it is answered; writes
+//! that arrive during a commit share the next one (group commit, [`Store::write`]). Estimates and plans are not stored: they are rebuilt from new
 //! observations after a restart.
 //!
 //! Mission revisions (the `ETag`s of [`super::mission`]): `meta` key `mission_revision`
@@ -83,6 +83,47 @@ pub struct Restored {
 /// The redb database of one service.
 pub struct Store {
     db: Database,
+    /// Writes waiting for the next commit ([`Store::write`]).
+    pending: std::sync::Mutex<Vec<Box<dyn PendingWrite>>>,
+    /// Held by the caller that commits the pending writes.
+    committer: std::sync::Mutex<()>,
+    /// Group commits made (each one transaction, one or more writes).
+    commits: std::sync::atomic::AtomicU64,
+}
+
+/// One caller's write, queued for the next group commit.
+trait PendingWrite: Send {
+    /// Its changes, in the batch's transaction.
+    fn run(&mut self, tx: &redb::WriteTransaction) -> Result<(), StoreError>;
+    /// Answers its caller: its value once the batch committed, else the batch's error.
+    fn finish(self: Box<Self>, committed: Result<(), &StoreError>);
+}
+
+struct Write<T, F> {
+    f: Option<F>,
+    value: Option<T>,
+    reply: std::sync::mpsc::SyncSender<Result<T, StoreError>>,
+}
+
+impl<T, F> PendingWrite for Write<T, F>
+where
+    T: Send,
+    F: FnOnce(&redb::WriteTransaction) -> Result<T, StoreError> + Send,
+{
+    fn run(&mut self, tx: &redb::WriteTransaction) -> Result<(), StoreError> {
+        let f = self.f.take().ok_or_else(|| err("a write ran twice"))?;
+        self.value = Some(f(tx)?);
+        Ok(())
+    }
+
+    fn finish(self: Box<Self>, committed: Result<(), &StoreError>) {
+        let answer = match (committed, self.value) {
+            (Ok(()), Some(v)) => Ok(v),
+            (Ok(()), None) => Err(err("a write did not run")),
+            (Err(e), _) => Err(err(e)),
+        };
+        let _ = self.reply.send(answer);
+    }
 }
 
 impl std::fmt::Debug for Store {
@@ -135,21 +176,88 @@ impl Store {
             }
         }
         tx.commit().map_err(err)?;
-        Ok(Self { db })
+        Ok(Self {
+            db,
+            pending: std::sync::Mutex::new(Vec::new()),
+            committer: std::sync::Mutex::new(()),
+            commits: std::sync::atomic::AtomicU64::new(0),
+        })
+    }
+
+    /// Runs `f` in a write transaction and commits it (durably) before returning its
+    /// value. **Group commit**: writes that arrive while a commit is under way wait for
+    /// it and then go into one transaction together, in their order, with one commit
+    /// (a commit is an fsync, milliseconds: one at a time, a thousand vehicles'
+    /// registrations and first missions took tens of seconds). Each write sees the
+    /// ones before it in the batch. When one fails, the whole batch is aborted and every
+    /// write in it answered with that error (nothing of it is stored).
+    ///
+    /// # Errors
+    /// [`StoreError`]: `f`'s, another write's of the same batch, or the commit's.
+    fn write<T, F>(&self, f: F) -> Result<T, StoreError>
+    where
+        T: Send + 'static,
+        F: FnOnce(&redb::WriteTransaction) -> Result<T, StoreError> + Send + 'static,
+    {
+        let (reply, answer) = std::sync::mpsc::sync_channel(1);
+        self.lock_pending().push(Box::new(Write {
+            f: Some(f),
+            value: None,
+            reply,
+        }));
+        {
+            // One committer at a time; the pending writes (this one, unless the last
+            // committer took it) are this caller's to commit.
+            let _committer = self.committer.lock().unwrap_or_else(|e| e.into_inner());
+            let batch = std::mem::take(&mut *self.lock_pending());
+            if !batch.is_empty() {
+                self.commit(batch);
+            }
+        }
+        answer
+            .recv()
+            .unwrap_or_else(|_| Err(err("a write was dropped unanswered")))
+    }
+
+    fn lock_pending(&self) -> std::sync::MutexGuard<'_, Vec<Box<dyn PendingWrite>>> {
+        self.pending.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Group commits made so far (fewer than the writes when they were batched).
+    pub fn commits(&self) -> u64 {
+        self.commits.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    fn commit(&self, mut batch: Vec<Box<dyn PendingWrite>>) {
+        self.commits
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let outcome = (|| {
+            let tx = self.db.begin_write().map_err(err)?;
+            for w in batch.iter_mut() {
+                if let Err(e) = w.run(&tx) {
+                    let _ = tx.abort();
+                    return Err(e);
+                }
+            }
+            tx.commit().map_err(err)
+        })();
+        for w in batch {
+            w.finish(outcome.as_ref().map(|_| ()));
+        }
     }
 
     fn put(
         &self,
-        table: TableDefinition<&str, &[u8]>,
+        table: TableDefinition<'static, &'static str, &'static [u8]>,
         id: &str,
         value: &[u8],
     ) -> Result<(), StoreError> {
-        let tx = self.db.begin_write().map_err(err)?;
-        {
+        let (id, value) = (id.to_string(), value.to_vec());
+        self.write(move |tx| {
             let mut t = tx.open_table(table).map_err(err)?;
-            t.insert(id, value).map_err(err)?;
-        }
-        tx.commit().map_err(err)
+            t.insert(id.as_str(), value.as_slice()).map_err(err)?;
+            Ok(())
+        })
     }
 
     /// Writes (replaces) a vehicle's configuration.
@@ -179,40 +287,33 @@ impl Store {
     fn revise(
         &self,
         id: &str,
-        admits: impl FnOnce(Option<u64>) -> bool,
-        write: impl FnOnce(
-            &mut redb::Table<'_, &'static str, &'static [u8]>,
-        ) -> Result<bool, StoreError>,
+        admits: impl FnOnce(Option<u64>) -> bool + Send + 'static,
+        write: impl FnOnce(&mut redb::Table<'_, &'static str, &'static [u8]>) -> Result<bool, StoreError>
+            + Send
+            + 'static,
     ) -> Result<MissionWrite, StoreError> {
-        let tx = self.db.begin_write().map_err(err)?;
-        let outcome = {
+        let id = id.to_string();
+        // A refused or empty write changes nothing in the batch's transaction.
+        self.write(move |tx| {
             let mut revisions = tx.open_table(MISSION_REVISIONS).map_err(err)?;
-            let current = revisions.get(id).map_err(err)?.map(|v| v.value());
+            let current = revisions.get(id.as_str()).map_err(err)?.map(|v| v.value());
             if !admits(current) {
-                MissionWrite::Refused(current)
-            } else {
-                let mut missions = tx.open_table(MISSIONS).map_err(err)?;
-                if write(&mut missions)? {
-                    let mut meta = tx.open_table(META).map_err(err)?;
-                    let last = meta
-                        .get(REVISION_KEY)
-                        .map_err(err)?
-                        .map_or(0, |v| v.value());
-                    let next = last.max(current.unwrap_or(0)) + 1;
-                    meta.insert(REVISION_KEY, next).map_err(err)?;
-                    revisions.insert(id, next).map_err(err)?;
-                    MissionWrite::Written(next)
-                } else {
-                    MissionWrite::NoMission
-                }
+                return Ok(MissionWrite::Refused(current));
             }
-        };
-        if matches!(outcome, MissionWrite::Written(_)) {
-            tx.commit().map_err(err)?;
-        } else {
-            tx.abort().map_err(err)?;
-        }
-        Ok(outcome)
+            let mut missions = tx.open_table(MISSIONS).map_err(err)?;
+            if !write(&mut missions)? {
+                return Ok(MissionWrite::NoMission);
+            }
+            let mut meta = tx.open_table(META).map_err(err)?;
+            let last = meta
+                .get(REVISION_KEY)
+                .map_err(err)?
+                .map_or(0, |v| v.value());
+            let next = last.max(current.unwrap_or(0)) + 1;
+            meta.insert(REVISION_KEY, next).map_err(err)?;
+            revisions.insert(id.as_str(), next).map_err(err)?;
+            Ok(MissionWrite::Written(next))
+        })
     }
 
     /// Writes (replaces) a vehicle's mission when `admits` accepts its current revision
@@ -224,11 +325,12 @@ impl Store {
         &self,
         id: &str,
         mission: &Mission,
-        admits: impl FnOnce(Option<u64>) -> bool,
+        admits: impl FnOnce(Option<u64>) -> bool + Send + 'static,
     ) -> Result<MissionWrite, StoreError> {
         let bytes = serde_json::to_vec(mission).map_err(err)?;
-        self.revise(id, admits, |m| {
-            m.insert(id, bytes.as_slice()).map_err(err)?;
+        let key = id.to_string();
+        self.revise(id, admits, move |m| {
+            m.insert(key.as_str(), bytes.as_slice()).map_err(err)?;
             Ok(true)
         })
     }
@@ -242,9 +344,12 @@ impl Store {
     pub fn delete_mission_if(
         &self,
         id: &str,
-        admits: impl FnOnce(Option<u64>) -> bool,
+        admits: impl FnOnce(Option<u64>) -> bool + Send + 'static,
     ) -> Result<MissionWrite, StoreError> {
-        self.revise(id, admits, |m| Ok(m.remove(id).map_err(err)?.is_some()))
+        let key = id.to_string();
+        self.revise(id, admits, move |m| {
+            Ok(m.remove(key.as_str()).map_err(err)?.is_some())
+        })
     }
 
     /// The revision of the vehicle's latest mission write (`None`: never one).
@@ -263,18 +368,16 @@ impl Store {
     /// # Errors
     /// [`StoreError`].
     pub fn delete_vehicle(&self, id: &str) -> Result<bool, StoreError> {
-        let tx = self.db.begin_write().map_err(err)?;
-        let existed;
-        {
+        let id = id.to_string();
+        self.write(move |tx| {
             let mut v = tx.open_table(VEHICLES).map_err(err)?;
-            existed = v.remove(id).map_err(err)?.is_some();
+            let existed = v.remove(id.as_str()).map_err(err)?.is_some();
             let mut m = tx.open_table(MISSIONS).map_err(err)?;
-            m.remove(id).map_err(err)?;
+            m.remove(id.as_str()).map_err(err)?;
             let mut r = tx.open_table(MISSION_REVISIONS).map_err(err)?;
-            r.remove(id).map_err(err)?;
-        }
-        tx.commit().map_err(err)?;
-        Ok(existed)
+            r.remove(id.as_str()).map_err(err)?;
+            Ok(existed)
+        })
     }
 
     /// Reads every vehicle and mission back, validating each against `limits`.
@@ -361,6 +464,51 @@ impl Store {
 mod tests {
     use super::*;
     use crate::service::config::VehicleDefaults;
+
+    /// Eight threads writing missions at once on a file (each commit an fsync): every
+    /// write answered `Written` with a revision of its own, each vehicle's stored
+    /// revision its last, and the writes shared commits (group commit).
+    #[test]
+    fn concurrent_writes_share_commits_and_keep_their_revisions() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = std::sync::Arc::new(Store::open(&dir.path().join("g.redb")).unwrap());
+        let config = VehicleConfig::default_for(&VehicleDefaults::default());
+        let mission: Mission =
+            serde_json::from_str(r#"{"target":{"x":1,"y":2,"vx":0,"vy":0.1}}"#).unwrap();
+        let (threads, each) = (8, 25);
+        let before = s.commits();
+        let handles: Vec<_> = (0..threads)
+            .map(|k| {
+                let (s, config, mission) = (s.clone(), config.clone(), mission.clone());
+                std::thread::spawn(move || {
+                    let id = format!("v{k}");
+                    s.put_vehicle(&id, &config).unwrap();
+                    (0..each)
+                        .map(|_| match s.put_mission(&id, &mission) {
+                            Ok(r) => r,
+                            Err(e) => panic!("{e}"),
+                        })
+                        .collect::<Vec<u64>>()
+                })
+            })
+            .collect();
+        let revisions: Vec<Vec<u64>> = handles.into_iter().map(|h| h.join().unwrap()).collect();
+        let writes = (threads * (each + 1)) as u64;
+        let mut all: Vec<u64> = revisions.iter().flatten().copied().collect();
+        all.sort_unstable();
+        assert_eq!(all, (1..=(threads * each) as u64).collect::<Vec<_>>());
+        for (k, r) in revisions.iter().enumerate() {
+            assert!(r.windows(2).all(|w| w[0] < w[1]), "{r:?}");
+            assert_eq!(
+                s.mission_revision(&format!("v{k}")).unwrap(),
+                r.last().copied()
+            );
+        }
+        let commits = s.commits() - before;
+        assert!(commits < writes, "{commits} commits for {writes} writes");
+        let restored = s.load(&RequestLimits::default()).unwrap();
+        assert_eq!(restored.vehicles.len(), threads);
+    }
 
     #[test]
     fn round_trip_and_corrupt_entries() {
