@@ -722,8 +722,7 @@ impl Service {
         to_json(&self.observe_reply(id, body, register_unknown).await?)
     }
 
-    /// [`Self::observe`]'s answer before it is turned into JSON: a caller that sends
-    /// no reply (a Zenoh observation is a publication) does not pay for building it.
+    /// [`Self::observe`]'s answer before it is turned into JSON.
     ///
     /// # Errors
     /// As [`Self::observe`].
@@ -734,12 +733,22 @@ impl Service {
         register_unknown: bool,
     ) -> Result<super::fleet::ObserveReply, Problem> {
         let obs: Observation = wire::parse_json(body)?;
-        let h = match self.inner.fleet.get(id) {
-            Some(h) => h,
-            None if register_unknown => self.register_default(id).await?,
-            None => return Err(not_found(id)),
-        };
+        let h = self.observed_vehicle(id, register_unknown).await?;
         h.observe(obs, !register_unknown).await
+    }
+
+    /// The vehicle an observation is for: registered with the defaults when unknown
+    /// and `register_unknown`, else 404.
+    async fn observed_vehicle(
+        &self,
+        id: &str,
+        register_unknown: bool,
+    ) -> Result<VehicleHandle, Problem> {
+        match self.inner.fleet.get(id) {
+            Some(h) => Ok(h),
+            None if register_unknown => self.register_default(id).await,
+            None => Err(not_found(id)),
+        }
     }
 
     /// [`Self::observe_reply`] of several observations of one vehicle, in order (a
@@ -763,12 +772,7 @@ impl Service {
                 Err(p) => refused.push(Some(p)),
             }
         }
-        let h = match self.inner.fleet.get(id) {
-            Some(h) => Ok(h),
-            None if register_unknown => self.register_default(id).await,
-            None => Err(not_found(id)),
-        };
-        let h = match h {
+        let h = match self.observed_vehicle(id, register_unknown).await {
             Ok(h) => h,
             Err(p) => return bodies.iter().map(|_| Err(p.clone())).collect(),
         };

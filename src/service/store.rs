@@ -3,8 +3,9 @@
 //! Two tables keyed by vehicle id, values JSON: `vehicles` (the resolved
 //! [`VehicleConfig`]) and `missions` ([`Mission`]), plus `meta` (`schema` = 1). Every
 //! write is committed (durable) before the request that caused it is answered; writes
-//! that arrive during a commit share the next one (group commit, [`Store::write`]). Estimates and plans are not stored: they are rebuilt from new
-//! observations after a restart.
+//! that arrive during a commit share the next one (group commit, [`Store::write`]).
+//! Estimates and plans are not stored: they are rebuilt from new observations after a
+//! restart.
 //!
 //! Mission revisions (the `ETag`s of [`super::mission`]): `meta` key `mission_revision`
 //! holds the last revision handed out (one counter for every vehicle, so a revision is

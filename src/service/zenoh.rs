@@ -10,7 +10,7 @@
 //!   [`serve`] does the same on a session the caller opened (tests, the demo).
 //!
 //! What [`serve`] does on prefix `P` (default `pursuit`, see `api/zenoh.md`):
-//! - `P/vehicles/*/observations` → [`Service::observe_reply`]`(id, payload, true)`, in order
+//! - `P/vehicles/*/observations` → [`Service::observe_all`]`(id, payloads, true)`, in order
 //!   per vehicle (one bounded queue per vehicle; when a vehicle floods faster than the
 //!   service keeps up, the oldest queued observation is dropped — latest wins — and
 //!   counted, never queued without bound);
@@ -426,15 +426,7 @@ where
             }
             s = missions.recv_async() => {
                 let Ok(sample) = s else { break };
-                let Some(id) = keys.vehicle_id(sample.key_expr().as_str()) else { continue };
-                let Some(body) = bounded_payload(session, &keys, id, &sample, max_payload).await else { continue };
-                // In order with the vehicle's observations; latest wins.
-                match intake.worker(id) {
-                    Some(w) => {
-                        w.push(VehicleEvent::Mission(body));
-                    }
-                    None => refuse(session, &keys, id, intake.max_workers, intake.refused.load(Ordering::Relaxed)).await,
-                }
+                intake.mission(&sample);
             }
             q = plan_q.recv_async() => {
                 let Ok(query) = q else { break };
@@ -537,28 +529,12 @@ impl Intake {
     }
 
     /// One observation sample, on Zenoh's receive thread: into its vehicle's queue
-    /// (the oldest queued one dropped when full), or refused with a problem published
-    /// (too large, beyond the vehicle limit).
+    /// (the oldest queued one dropped when full), or refused ([`Self::accept`]).
     fn observation(&self, sample: &::zenoh::sample::Sample) {
-        let Some(id) = self.keys.vehicle_id(sample.key_expr().as_str()) else {
+        let Some((id, w, body)) = self.accept(sample) else {
             return;
         };
-        let len = sample.payload().len();
-        if len > self.max_payload {
-            let p = payload_too_large(len, self.max_payload);
-            self.publish_later(id, p);
-            return;
-        }
-        let Some(w) = self.worker(id) else {
-            let refused = self.refused.load(Ordering::Relaxed);
-            if refused.is_power_of_two() {
-                self.publish_later(id, vehicle_limit(self.max_workers));
-            }
-            return;
-        };
-        if w.push(VehicleEvent::Observation(
-            sample.payload().to_bytes().into_owned(),
-        )) {
+        if w.push(VehicleEvent::Observation(body)) {
             let dropped = self.dropped.fetch_add(1, Ordering::Relaxed) + 1;
             if dropped.is_power_of_two() {
                 tracing::warn!(
@@ -568,6 +544,37 @@ impl Intake {
                 );
             }
         }
+    }
+
+    /// One mission sample: into its vehicle's queue, in order with the vehicle's
+    /// observations (latest wins), or refused ([`Self::accept`]).
+    fn mission(&self, sample: &::zenoh::sample::Sample) {
+        if let Some((_, w, body)) = self.accept(sample) {
+            w.push(VehicleEvent::Mission(body));
+        }
+    }
+
+    /// A sample's vehicle id, that vehicle's queue and the payload; `None` when the key
+    /// names no vehicle, or when refused with its problem published: a payload over
+    /// `--max-body-bytes` (413), a new vehicle beyond the vehicle limit (503, at most
+    /// once per power of two of refusals, so a flood does not become one).
+    fn accept<'s>(
+        &self,
+        sample: &'s ::zenoh::sample::Sample,
+    ) -> Option<(&'s str, Arc<EventQueue>, Vec<u8>)> {
+        let id = self.keys.vehicle_id(sample.key_expr().as_str())?;
+        let len = sample.payload().len();
+        if len > self.max_payload {
+            self.publish_later(id, payload_too_large(len, self.max_payload));
+            return None;
+        }
+        let Some(w) = self.worker(id) else {
+            if self.refused.load(Ordering::Relaxed).is_power_of_two() {
+                self.publish_later(id, vehicle_limit(self.max_workers));
+            }
+            return None;
+        };
+        Some((id, w, sample.payload().to_bytes().into_owned()))
     }
 
     /// Publishes `p` on `id`'s problem key from the runtime (not the caller's thread).
@@ -756,30 +763,6 @@ fn payload_too_large(len: usize, max: usize) -> Problem {
         "Payload too large",
         format!("the payload has {len} bytes; at most {max} are accepted (--max-body-bytes)"),
     )
-}
-
-/// A put's payload, or `None` (its problem published) beyond `max` bytes.
-async fn bounded_payload(
-    session: &Session,
-    keys: &Keys,
-    id: &str,
-    sample: &::zenoh::sample::Sample,
-    max: usize,
-) -> Option<Vec<u8>> {
-    let len = sample.payload().len();
-    if len > max {
-        publish_problem(session, keys, id, &payload_too_large(len, max)).await;
-        return None;
-    }
-    Some(sample.payload().to_bytes().into_owned())
-}
-
-/// Tells a vehicle beyond the vehicle limit why it is not served (at most once per
-/// power of two of refusals, so a flood does not become one).
-async fn refuse(session: &Session, keys: &Keys, id: &str, max: usize, refused: u64) {
-    if refused.is_power_of_two() {
-        publish_problem(session, keys, id, &vehicle_limit(max)).await;
-    }
 }
 
 async fn reply(query: &::zenoh::query::Query, answer: Result<serde_json::Value, Problem>) {
