@@ -848,7 +848,7 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
         (Some(a), Some(b)) => b.saturating_sub(a) as f64 / hz / wall,
         _ => f64::NAN,
     };
-    let mut rates = Vec::with_capacity(n);
+    // Plans per second of each vehicle, in vehicle order.
     let mut by_vehicle = Vec::with_capacity(n);
     let mut all_up_after = Some(0.0_f64);
     let mut latencies = Vec::new();
@@ -898,13 +898,13 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
         missed += due.saturating_sub(count);
         stale += r.stale_ticks;
         ticks += r.ticks;
-        rates.push(count as f64 / args.seconds);
         by_vehicle.push(count as f64 / args.seconds);
         all_up_after = match (all_up_after, r.plans.first()) {
             (Some(t), Some(p)) => Some(t.max(p.arrival.duration_since(start).as_secs_f64())),
             _ => None,
         };
     }
+    let mut rates = by_vehicle.clone();
     rates.sort_by(f64::total_cmp);
     let median_rate = percentile(&rates, 0.5).unwrap_or(0.0);
     let mut slowest: Vec<(String, f64)> = by_vehicle
@@ -928,7 +928,7 @@ pub async fn run_bench(args: &FleetBenchArgs) -> anyhow::Result<FleetReport> {
         update_period: args.update_period,
         retask: args.retask,
         retasks: retasks.load(std::sync::atomic::Ordering::Relaxed),
-        plans_per_s_median: percentile(&rates, 0.5).unwrap_or(0.0),
+        plans_per_s_median: median_rate,
         plans_per_s_worst: rates.first().copied().unwrap_or(0.0),
         plans_per_s_best: rates.last().copied().unwrap_or(0.0),
         vehicles_below_fair_share,
