@@ -191,7 +191,8 @@ fn merge(base: &mut Value, over: &Value) {
 #[test]
 #[ignore = "exploration, prints numbers"]
 /// Variants as JSON from `EXPLORE_VARIANTS` (a list of `{"name": ..., "config": <partial
-/// ObserverConfig over the adaptive default>}`), robot `EXPLORE_ROBOT`, drives
+/// ObserverConfig over the adaptive default>, "sensors": <partial SensorParams over the
+/// default>}`), robot `EXPLORE_ROBOT`, drives
 /// `EXPLORE_SEEDS` (default 101,102,103), study cases unless `EXPLORE_CASES=0`.
 fn explore() {
     let spec: Value =
@@ -212,12 +213,15 @@ fn explore() {
             ..ObserverConfig::default()
         };
         let mut j = serde_json::to_value(base).unwrap();
-        merge(&mut j, v.get("config").unwrap_or(&Value::Null));
+        let empty = Value::Object(Default::default());
+        merge(&mut j, v.get("config").unwrap_or(&empty));
         let config: ObserverConfig = serde_json::from_value(j).unwrap();
         config.validate().unwrap();
+        let mut sensors = serde_json::to_value(SensorParams::default()).unwrap();
+        merge(&mut sensors, v.get("sensors").unwrap_or(&empty));
         let variant = Variant {
             name: "x",
-            sensors: SensorParams::default(),
+            sensors: serde_json::from_value(sensors).unwrap(),
             config,
             without_imu: v
                 .get("without_imu")
@@ -266,5 +270,54 @@ fn explore() {
         let mean = rs.iter().sum::<f64>() / rs.len() as f64;
         let max = rs.iter().cloned().fold(0.0, f64::max);
         println!("{line}\n== {name}: mean {mean:.3} max {max:.3} heading max {rh:.4} follow worst {worst_f:.2}");
+    }
+}
+
+#[test]
+#[ignore = "diagnosis, prints a time series"]
+/// The error time series of the first `EXPLORE_VARIANTS` config on study case
+/// `TRACE_CASE` (default `linear-velocity`), dynamic robot: every 0.25 s the position
+/// and heading errors, the true and estimated slip ratio and slip angle.
+fn trace() {
+    use pursuit::estimate::VehicleObserver;
+    let spec: Value =
+        serde_json::from_str(&std::env::var("EXPLORE_VARIANTS").unwrap_or("[{}]".into())).unwrap();
+    let v = &spec.as_array().unwrap()[0];
+    let base = ObserverConfig {
+        slip: SlipModel::slippery(),
+        slip_estimation: SlipEstimation::Adaptive,
+        ..ObserverConfig::default()
+    };
+    let mut j = serde_json::to_value(base).unwrap();
+    let empty = Value::Object(Default::default());
+    merge(&mut j, v.get("config").unwrap_or(&empty));
+    let config: ObserverConfig = serde_json::from_value(j).unwrap();
+    let case = std::env::var("TRACE_CASE").unwrap_or("linear-velocity".into());
+    let (truth, frames) = pursuit::study::observer::case_frames(
+        &case,
+        RobotKind::Dynamic,
+        SensorParams::default(),
+        6,
+    )
+    .unwrap();
+    let start = pursuit::study::observer::offset_start(&State::default());
+    let mut o = VehicleObserver::with_initial(config, &start, 0.0);
+    println!("t | err mm | head mrad | s true est | beta true est | u true");
+    for (k, (tr, f)) in truth.iter().zip(&frames).enumerate() {
+        let e = o.update(&f.to_observation()).unwrap();
+        if k % 25 == 24 {
+            println!(
+                "{:.2} | {:.2} | {:.2} | {:.3} {:.3} | {:.3} {:.3} | {:.3} {:.3}",
+                tr.t,
+                1e3 * (tr.x - e.x).hypot(tr.y - e.y),
+                1e3 * pursuit::model::wrap_angle(tr.theta - e.theta),
+                tr.slip_ratio,
+                e.slip_ratio,
+                tr.slip_angle,
+                e.slip_angle,
+                tr.v,
+                e.v
+            );
+        }
     }
 }

@@ -15,7 +15,7 @@
 //! are scored, and the final estimate must equal the in-process one.
 
 use pursuit::estimate::baseline::ReanchoredOdometry;
-use pursuit::estimate::{ObserverConfig, RobotGeometry, SlipEstimation, VehicleObserver};
+use pursuit::estimate::{ObserverConfig, RobotGeometry, VehicleObserver};
 use pursuit::service::config::ServiceConfig;
 use pursuit::service::http::router;
 use pursuit::service::zenoh::{free_loopback_port, serve, Keys, ZenohSettings};
@@ -117,11 +117,9 @@ fn scene(seed: u64) -> (Vec<TruthState>, Vec<SensorFrame>, Vec<Message>) {
     (truth, frames, messages)
 }
 
+/// The observer the vehicle registers with: `inertial`, the best on the dynamic robot.
 fn observer_config() -> ObserverConfig {
-    ObserverConfig {
-        slip_estimation: SlipEstimation::Adaptive,
-        ..ObserverConfig::default()
-    }
+    ObserverConfig::inertial()
 }
 
 /// The estimate after every wheel/IMU message, as `(step, estimate)`.
@@ -257,7 +255,8 @@ async fn estimates_through_http_hold_the_in_process_bounds() {
         served_stats.slip_follow_s,
     );
     // a fix held up arrives after the estimates that needed it: the reordering costs
-    // accuracy (measured 6.5 → 7.6 mm, seed 21), bounded here by 25 % (+0.3 mm)
+    // accuracy (measured 4.31 → 4.66 mm with `inertial`, 6.5 → 7.6 mm with the adaptive
+    // EKF, seed 21), bounded here by 25 % (+0.3 mm)
     assert!(
         served_stats.rmse_position <= 1.25 * reference.rmse_position + 3e-4,
         "{served_stats:?} vs {reference:?}"
@@ -270,8 +269,10 @@ async fn estimates_through_http_hold_the_in_process_bounds() {
     assert!(served_stats.rmse_slip_ratio < 0.03, "{served_stats:?}");
 }
 
-/// Position RMSE through the service against re-anchored odometry on the same messages.
-const BOUND_VS_REANCHORED: f64 = 0.75;
+/// Position RMSE through the service against re-anchored odometry on the same messages:
+/// issue 16's target (`inertial` measured 0.44× over HTTP, seed 21, and 0.41× over
+/// Zenoh, seed 22; the adaptive EKF was at 0.71× over HTTP).
+const BOUND_VS_REANCHORED: f64 = 0.5;
 
 /// Publishes `messages` over Zenoh (loopback sessions) paced by their arrival times;
 /// the estimates published back, keyed by their time, and the service's final estimate.

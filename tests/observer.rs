@@ -326,11 +326,17 @@ fn without_camera_fixes_the_position_covariance_grows() {
 fn late_fix_equals_in_order_fix() {
     // the same measurements; the camera fix once delivered at its capture time, once
     // 60 ms late (after six later motion readings): re-filtering gives the same answer
+    // (`inertial` too: its IMU input is replayed as it was held)
+    for config in [ObserverConfig::default(), ObserverConfig::inertial()] {
+        late_fix_equals_in_order_fix_with(config);
+    }
+}
+
+fn late_fix_equals_in_order_fix_with(config: ObserverConfig) {
     let mut params = SimParams::default();
     params.sensors.camera.latency_s = 0.0;
     let mut robot = SimRobot::new(params, State::default(), 6);
-    let mut in_order =
-        VehicleObserver::with_initial(ObserverConfig::default(), &State::default(), 0.0);
+    let mut in_order = VehicleObserver::with_initial(config, &State::default(), 0.0);
     let mut late = in_order.clone();
     let mut pending: Vec<Observation> = Vec::new();
     for _ in 0..300 {
@@ -764,6 +770,69 @@ fn adaptive_ekf_holds_on_the_dynamic_robot() {
     assert!(adaptive.rmse_slip_ratio < 0.03, "{adaptive:?}");
     let nees = adaptive.nees_pose.unwrap();
     assert!(nees > 0.3 && nees < 10.0, "NEES {nees}");
+}
+
+/// The inertial EKF on the dynamic robot, every study case: below 0.65× re-anchored
+/// odometry and below the adaptive EKF (measured 0.63 / 0.55 / 0.50 against 0.69 /
+/// 0.69 / 0.65), heading within 0.01 rad, and the slip ratio followed within 0.03 less
+/// than 1 s after each abrupt change (0.39 s on `linear-velocity`, where the adaptive EKF
+/// took 1.02 s, and at once on `turning`, 2.28 s).
+#[test]
+fn inertial_ekf_holds_on_the_dynamic_robot() {
+    for case in ["linear-velocity", "turning", "slip-model"] {
+        let get = dynamic_case(case);
+        let (inertial, adaptive) = (get("ekf-inertial"), get("ekf-adaptive"));
+        let reanchored = get("odometry-reanchored");
+        assert!(
+            inertial.rmse_position < 0.65 * reanchored.rmse_position,
+            "{case}: {inertial:?} vs {reanchored:?}"
+        );
+        assert!(
+            inertial.rmse_position < adaptive.rmse_position,
+            "{case}: {inertial:?} vs {adaptive:?}"
+        );
+        assert!(inertial.rmse_heading < 0.01, "{case}: {inertial:?}");
+        assert!(inertial.rmse_slip_ratio < 0.03, "{case}: {inertial:?}");
+        if inertial.slip_changes > 0 {
+            assert!(
+                inertial.slip_follow_s.is_some_and(|t| t < 1.0),
+                "{case}: {inertial:?}"
+            );
+        }
+        let nees = inertial.nees_pose.unwrap();
+        assert!(nees > 0.3 && nees < 10.0, "{case}: NEES {nees}");
+    }
+}
+
+/// A robot standing still with biased inertial sensors: the zero-velocity updates of
+/// `inertial` (no wheel tick, no motion) learn the gyro bias and keep the integrated
+/// accelerometer from dragging the pose (a 0.03 m/s² bias would move it 15 mm in 1 s).
+#[test]
+fn inertial_ekf_learns_its_biases_standing_still() {
+    let start = State::default();
+    let mut o = VehicleObserver::with_initial(ObserverConfig::inertial(), &start, 0.0);
+    for k in 1..=100 {
+        let t = k as f64 * 0.01;
+        o.update(&Observation {
+            t,
+            wheels: (k % 2 == 0).then_some(Wheels {
+                left: 0.0,
+                right: 0.0,
+            }),
+            imu: Some(Imu {
+                ax: 0.03,
+                ay: -0.02,
+                wz: 0.02,
+            }),
+            ..Observation::default()
+        })
+        .unwrap();
+    }
+    let e = o.estimate().unwrap();
+    let d = o.diagnostics();
+    assert!((d.gyro_bias - 0.02).abs() < 2e-3, "{d:?}");
+    assert!(e.x.hypot(e.y) < 1e-3 && e.theta.abs() < 2e-3, "{e:?}");
+    assert!(e.v.abs() < 1e-3 && e.omega.abs() < 1e-3, "{e:?}");
 }
 
 /// In turns too (the yaw slips unlike the drive on the dynamic robot): the adaptive EKF

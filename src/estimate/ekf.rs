@@ -7,6 +7,26 @@
 //! `ṡ` (1/s) and the traction and cornering compliances `k_s` (s²/m), `k_β`
 //! (rad·s²/m).
 //!
+//! **Inertial navigation** ([`SlipEstimation::Inertial`]) uses no slip model and gives
+//! five slots its own states: the ground velocity of the reference point in the body
+//! frame `(u, w)` (the `v` and `β` slots), the yaw rate `r` (the `ω` slot) and the
+//! accelerometer biases `(b_x, b_y)` (the compliances' slots):
+//!
+//! ```text
+//! ẋ = u cosθ − w sinθ   ẏ = u sinθ + w cosθ   θ̇ = w_z − b_g
+//! u̇ = a_x − b_x + (w_z − b_g) w   ẇ = a_y − b_y − (w_z − b_g) u
+//! ṙ, ṡ, ė, ḃ = 0 (random walks; s relaxes to 0 at a standstill)
+//! ```
+//!
+//! with the IMU reading `(a_x, a_y, w_z)` the *input* ([`ImuInput`]: interpolated from
+//! one reading to the next while the filter advances to it, held otherwise; silent for
+//! [`INPUT_STALE_S`], the velocity follows the wheels and the heading `r`). The gyro also
+//! measures `r + b_g`; the wheels read `u/(1 − s)` and `r/(1 − e)`; both wheels still (no
+//! tick) is a zero-velocity update. Reported: `v = u/(1 − s)`, `ω = r/(1 − e)`, `s` and
+//! `β = atan2(w, max(|u|, 0.05))`. Integrating the measured specific force follows the
+//! body through every slip change and vibration the tyres make, which no slip model
+//! predicts; the camera bounds the drift.
+//!
 //! **Compliances** (`Adaptive` only, each on when its process noise is positive). A
 //! tyre's slip grows with the force it transmits: the drive slip with the traction
 //! (`∝` the acceleration), the side slip with the side force (`∝` the lateral
@@ -62,7 +82,9 @@ pub type StateVec = SVector<f64, N>;
 /// Its covariance.
 pub type Cov = SMatrix<f64, N, N>;
 
-/// Indices into the filter state.
+/// Indices into the filter state. The `inertial` mode ([`SlipEstimation::Inertial`])
+/// gives five slots a meaning of their own (its aliases [`idx::GROUND_U`] ...); every
+/// mode pins the slots it does not use at zero.
 pub mod idx {
     pub const X: usize = 0;
     pub const Y: usize = 1;
@@ -79,6 +101,18 @@ pub mod idx {
     pub const TRACTION: usize = 11;
     /// Cornering compliance `k_β` (slip angle per m/s² of lateral acceleration, rad).
     pub const CORNERING: usize = 12;
+    /// `inertial`: the ground velocity of the reference point along the heading, m/s
+    /// (the slot of the wheel-referenced speed, which that mode derives).
+    pub const GROUND_U: usize = V;
+    /// `inertial`: the ground velocity across the heading (to the left), m/s.
+    pub const GROUND_W: usize = SLIP_ANGLE;
+    /// `inertial`: the yaw rate `r`, rad/s (the gyro reads `r + b_g`; the wheels'
+    /// turn rate is `r/(1 − e)`; the heading integrates the gyro itself while its
+    /// readings come, `r` without them).
+    pub const YAW_RATE: usize = OMEGA;
+    /// `inertial`: the accelerometer biases (forward, left), m/s².
+    pub const ACCEL_BIAS_X: usize = TRACTION;
+    pub const ACCEL_BIAS_Y: usize = CORNERING;
 }
 use idx::*;
 
@@ -148,12 +182,75 @@ pub enum SlipEstimation {
     /// scaled up while the camera innovations are larger than the filter expects
     /// (innovation-based adaptive estimation): for robots the slip model does not fit.
     Adaptive,
+    /// Inertial navigation aided by the wheels and the camera, with no slip model: the
+    /// ground velocity `(u, w)` of the reference point (body frame) is integrated from
+    /// the accelerometer, `u̇ = a_x − b_x + r w`, `ẇ = a_y − b_y − r u` (its readings held
+    /// between samples as the input, the biases estimated), the yaw rate `r` is a state
+    /// the gyro measures; the wheels read `u/(1 − s)` and `r/(1 − e)` with the slip ratio
+    /// `s` and the yaw slip `e` random walks. The slip angle is `atan2(w, |u|)`. The
+    /// kinematics hold for any robot whose IMU sits at the reference point; without
+    /// IMU readings (none for [`INPUT_STALE_S`]) the velocity only follows the wheels.
+    Inertial,
+}
+
+/// Age of the last accelerometer reading beyond which `inertial` stops integrating it
+/// (and lets the ground velocity follow the wheels alone), s.
+pub const INPUT_STALE_S: f64 = 0.25;
+
+/// Process noise density of the ground velocity in `inertial` mode while the
+/// accelerometer is silent ([`INPUT_STALE_S`]): the robot may accelerate at will,
+/// (m/s)²/s.
+const STALE_VELOCITY_NOISE: f64 = 4.0;
+
+/// Ground speed below which `inertial` lets the unobservable slip ratio relax to zero
+/// (fully at a standstill), m/s, and the time constant of that relaxation, s.
+const STILL_SPEED: f64 = 0.05;
+const STILL_SLIP_RELAXATION_S: f64 = 0.3;
+
+/// Ground speed below which `inertial` reports the slip angle against this floor, m/s
+/// (as the dynamic robot's truth does).
+const SLIP_ANGLE_SPEED_FLOOR: f64 = 0.05;
+
+/// The IMU readings the `inertial` mode integrates: the last one (`at`, `t`) and, while
+/// the filter advances to the next one's time, that one too (`next`): the input is
+/// then interpolated linearly between them (first-order hold), otherwise held.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ImuInput {
+    /// The last reading `(a_x, a_y, w_z)` (m/s², m/s², rad/s) and its time (s; `None`:
+    /// no reading yet).
+    pub last: [f64; 3],
+    pub t: Option<f64>,
+    /// The reading the filter is advancing to, with its time.
+    pub next: Option<([f64; 3], f64)>,
+}
+
+impl ImuInput {
+    /// The input `(a_x, a_y, w_z)` at time `now`, `None` when the last reading is older
+    /// than [`INPUT_STALE_S`] (or there is none) and no next one is known.
+    pub fn at(&self, now: f64) -> Option<[f64; 3]> {
+        match (self.t, self.next) {
+            (Some(t0), Some((a1, t1))) if t1 > t0 && t1 - t0 <= INPUT_STALE_S => {
+                let k = ((now - t0) / (t1 - t0)).clamp(0.0, 1.0);
+                Some([0, 1, 2].map(|i| self.last[i] + k * (a1[i] - self.last[i])))
+            }
+            (_, Some((a1, _))) => Some(a1),
+            (Some(t0), None) if now - t0 <= INPUT_STALE_S => Some(self.last),
+            _ => None,
+        }
+    }
+
+    /// Books `reading` at `t` as the last one.
+    pub fn record(&mut self, reading: [f64; 3], t: f64) {
+        self.last = reading;
+        self.t = Some(t);
+        self.next = None;
+    }
 }
 
 impl SlipEstimation {
     /// Whether the yaw slip `e` is estimated (`θ̇ = ω(1 − e)`).
     pub fn yaw_slip(self) -> bool {
-        self == Self::Adaptive
+        matches!(self, Self::Adaptive | Self::Inertial)
     }
 
     /// Whether the slip rate `ṡ` can be estimated (it is when the process noise
@@ -188,8 +285,11 @@ impl ProcessModel {
         (s_eff, b + q[CORNERING] * lateral)
     }
 
-    /// `q̇` at `q`.
-    pub fn rhs(&self, q: &StateVec) -> StateVec {
+    /// `q̇` at `q` at time `t` (only `inertial` reads `input` and `t`).
+    pub fn rhs(&self, q: &StateVec, input: &ImuInput, t: f64) -> StateVec {
+        if self.mode == SlipEstimation::Inertial {
+            return self.inertial_rhs(q, input, t);
+        }
         let (th, v, w) = (q[THETA], q[V], q[OMEGA]);
         let (s, b, a) = (q[SLIP_RATIO], q[SLIP_ANGLE], q[ACCEL]);
         let (s_eff, b_eff) = self.effective_slip(q);
@@ -212,20 +312,85 @@ impl ProcessModel {
         ])
     }
 
-    /// The state after `dt` seconds (RK4 sub-steps).
-    pub fn step(&self, q: &StateVec, dt: f64) -> StateVec {
-        rk4(q, dt, self.max_substep, |y| self.rhs(y))
+    /// `q̇` of the `inertial` mode: the pose moves with the ground velocity `(u, w)`,
+    /// which the accelerometer drives, and turns at the gyro's rate (the yaw-rate state
+    /// while the IMU is silent).
+    fn inertial_rhs(&self, q: &StateVec, input: &ImuInput, t: f64) -> StateVec {
+        let (th, u, w) = (q[THETA], q[GROUND_U], q[GROUND_W]);
+        let (sn, cs) = th.sin_cos();
+        let (fx, fy, r) = match input.at(t) {
+            Some([ax, ay, wz]) => (
+                ax - q[ACCEL_BIAS_X],
+                ay - q[ACCEL_BIAS_Y],
+                wz - q[GYRO_BIAS],
+            ),
+            None => (0.0, 0.0, q[YAW_RATE]),
+        };
+        let mut d = StateVec::zeros();
+        d[X] = u * cs - w * sn;
+        d[Y] = u * sn + w * cs;
+        d[THETA] = r;
+        d[GROUND_U] = fx + r * w;
+        d[GROUND_W] = fy - r * u;
+        // standing (nearly) still the slip ratio is unobservable: it relaxes to zero
+        let still = (1.0 - u.abs() / STILL_SPEED).max(0.0);
+        d[SLIP_RATIO] = -still * q[SLIP_RATIO] / STILL_SLIP_RELAXATION_S;
+        d
+    }
+
+    /// The wheel-referenced `(v, ω)` of the `inertial` state: `u/(1 − s)`, `r/(1 − e)`.
+    fn inertial_wheel_body(q: &StateVec) -> (f64, f64) {
+        (
+            q[GROUND_U] / (1.0 - q[SLIP_RATIO]).max(0.05),
+            q[YAW_RATE] / (1.0 - q[YAW_SLIP]).max(0.05),
+        )
+    }
+
+    /// The contract's `[x, y, θ, v, ω, s, β]` of the filter state `q`.
+    pub fn reported(&self, q: &StateVec) -> SVector<f64, 7> {
+        if self.mode == SlipEstimation::Inertial {
+            let (v, w) = Self::inertial_wheel_body(q);
+            let beta = q[GROUND_W].atan2(q[GROUND_U].abs().max(SLIP_ANGLE_SPEED_FLOOR));
+            return SVector::<f64, 7>::from([q[X], q[Y], q[THETA], v, w, q[SLIP_RATIO], beta]);
+        }
+        let (s, b) = self.effective_slip(q);
+        SVector::<f64, 7>::from([q[X], q[Y], q[THETA], q[V], q[OMEGA], s, b])
+    }
+
+    /// The Jacobian of [`ProcessModel::reported`] at `q` (central differences).
+    pub fn reported_jacobian(&self, q: &StateVec) -> SMatrix<f64, 7, N> {
+        let mut m = SMatrix::<f64, 7, N>::zeros();
+        for j in 0..N {
+            let h = 1e-6 * q[j].abs().max(1.0);
+            let mut qp = *q;
+            let mut qm = *q;
+            qp[j] += h;
+            qm[j] -= h;
+            m.set_column(j, &((self.reported(&qp) - self.reported(&qm)) / (2.0 * h)));
+        }
+        m
+    }
+
+    /// The state after `dt` seconds from time `t` (RK4 sub-steps).
+    pub fn step(&self, q: &StateVec, dt: f64, input: &ImuInput, t: f64) -> StateVec {
+        self.step_with_jacobian(q, dt, input, t).0
     }
 
     /// Jacobian `F = ∂q̇/∂q` of the continuous model, by central differences.
-    pub fn rhs_jacobian(&self, q: &StateVec) -> Cov {
-        central_jacobian(q, |y| self.rhs(y))
+    pub fn rhs_jacobian(&self, q: &StateVec, input: &ImuInput, t: f64) -> Cov {
+        central_jacobian(q, |y| self.rhs(y, input, t))
     }
 
     /// The state after `dt` seconds (RK4 sub-steps) and the transition matrix of the
     /// linearisation along the way: per sub-step `h`, `Φ_h = e^{F h}` to fourth order
     /// with `F` at the sub-step's midpoint (Euler half-step), `Φ = Π Φ_h`.
-    pub fn step_with_jacobian(&self, q: &StateVec, dt: f64) -> (StateVec, Cov) {
+    pub fn step_with_jacobian(
+        &self,
+        q: &StateVec,
+        dt: f64,
+        input: &ImuInput,
+        t: f64,
+    ) -> (StateVec, Cov) {
         let mut phi = Cov::identity();
         if dt <= 0.0 {
             return (*q, phi);
@@ -234,15 +399,17 @@ impl ProcessModel {
         let h = dt / n as f64;
         let eye = Cov::identity();
         let mut y = *q;
-        for _ in 0..n {
-            let k1 = self.rhs(&y);
+        for k in 0..n {
+            let t0 = t + k as f64 * h;
+            let tm = t0 + 0.5 * h;
+            let k1 = self.rhs(&y, input, t0);
             let mid = y + k1 * (0.5 * h);
-            let fh = self.rhs_jacobian(&mid) * h;
+            let fh = self.rhs_jacobian(&mid, input, tm) * h;
             let phi_h = eye + fh * (eye + fh * (eye + fh * (eye + fh * 0.25) * (1.0 / 3.0)) * 0.5);
             phi = phi_h * phi;
-            let k2 = self.rhs(&mid);
-            let k3 = self.rhs(&(y + k2 * (0.5 * h)));
-            let k4 = self.rhs(&(y + k3 * h));
+            let k2 = self.rhs(&mid, input, tm);
+            let k3 = self.rhs(&(y + k2 * (0.5 * h)), input, tm);
+            let k4 = self.rhs(&(y + k3 * h), input, t0 + h);
             y += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
         }
         (y, phi)
@@ -250,14 +417,34 @@ impl ProcessModel {
 
     /// Jacobian `Φ = ∂ step(q, dt)/∂q` of the discrete map by central differences
     /// (reference for [`ProcessModel::step_with_jacobian`]).
-    pub fn jacobian(&self, q: &StateVec, dt: f64) -> Cov {
-        central_jacobian(q, |y| self.step(y, dt))
+    pub fn jacobian(&self, q: &StateVec, dt: f64, input: &ImuInput, t: f64) -> Cov {
+        central_jacobian(q, |y| self.step(y, dt, input, t))
     }
 
     /// Discrete process noise for a step of `dt` seconds (`diag(q_c)·dt`), the slip
     /// states' densities multiplied by `slip_scale`.
-    pub fn process_cov(&self, dt: f64, slip_scale: f64) -> Cov {
+    pub fn process_cov(&self, dt: f64, slip_scale: f64, input: &ImuInput, t: f64) -> Cov {
         let n = &self.noise;
+        if self.mode == SlipEstimation::Inertial {
+            let vel = if input.at(t).is_some() {
+                n.ground_velocity
+            } else {
+                STALE_VELOCITY_NOISE
+            };
+            let mut d = StateVec::zeros();
+            d[X] = n.position;
+            d[Y] = n.position;
+            d[THETA] = n.heading;
+            d[GROUND_U] = vel;
+            d[GROUND_W] = vel;
+            d[YAW_RATE] = n.turn_rate;
+            d[SLIP_RATIO] = n.slip_ratio;
+            d[YAW_SLIP] = n.yaw_slip;
+            d[GYRO_BIAS] = n.gyro_bias;
+            d[ACCEL_BIAS_X] = n.accel_bias;
+            d[ACCEL_BIAS_Y] = n.accel_bias;
+            return Cov::from_diagonal(&d) * dt;
+        }
         let slip = self.mode != SlipEstimation::Off;
         let k = if slip_scale.is_finite() {
             slip_scale.max(0.0)
@@ -304,21 +491,29 @@ impl ProcessModel {
     /// speed `lag = interval/2` ago, `v − a·lag`; `interval` 0 for an instantaneous
     /// reading).
     pub fn h_wheels(&self, q: &StateVec, interval: f64) -> SVector<f64, 2> {
-        let (l, r) = self
-            .geometry
-            .wheels_from_body(q[V] - 0.5 * interval * q[ACCEL], q[OMEGA]);
+        let o = self.h_odometry(q, interval);
+        let (l, r) = self.geometry.wheels_from_body(o[0], o[1]);
         SVector::<f64, 2>::new(l, r)
     }
 
     /// Predicted odometry `(v, ω)`, a mean over `interval` seconds as for
     /// [`ProcessModel::h_wheels`].
     pub fn h_odometry(&self, q: &StateVec, interval: f64) -> SVector<f64, 2> {
+        if self.mode == SlipEstimation::Inertial {
+            let (v, w) = Self::inertial_wheel_body(q);
+            return SVector::<f64, 2>::new(v, w);
+        }
         SVector::<f64, 2>::new(q[V] - 0.5 * interval * q[ACCEL], q[OMEGA])
+    }
+
+    /// Predicted gyro reading `r + b_g` of the `inertial` state.
+    pub fn h_gyro(&self, q: &StateVec) -> SVector<f64, 1> {
+        SVector::<f64, 1>::new(q[YAW_RATE] + q[GYRO_BIAS])
     }
 
     /// Predicted IMU reading `(a_x, a_y, w_z)`.
     pub fn h_imu(&self, q: &StateVec) -> SVector<f64, 3> {
-        let d = self.rhs(q);
+        let d = self.rhs(q, &ImuInput::default(), 0.0);
         let (v, a) = (q[V], q[ACCEL]);
         let (s, b) = self.effective_slip(q);
         // the turn rate whose `ω(1 − s)` is the model's yaw rate
@@ -351,6 +546,8 @@ pub struct Ekf {
     /// The adaptive part of the filter (travels with the posterior, so re-filtering after
     /// a late fix repeats it exactly).
     pub adapt: Adaptation,
+    /// The accelerometer reading `inertial` integrates (travels with the posterior too).
+    pub input: ImuInput,
 }
 
 /// Innovation-based adaptation and per-sensor gate state of an [`Ekf`].
@@ -391,6 +588,7 @@ impl Ekf {
             p,
             t,
             adapt: Adaptation::default(),
+            input: ImuInput::default(),
         }
     }
 
@@ -398,8 +596,8 @@ impl Ekf {
     pub fn predict_to(&mut self, model: &ProcessModel, t: f64) {
         let dt = t - self.t;
         if dt > 0.0 {
-            let (x, phi) = model.step_with_jacobian(&self.x, dt);
-            let q = model.process_cov(dt, self.adapt.slip_noise_scale);
+            let (x, phi) = model.step_with_jacobian(&self.x, dt, &self.input, self.t);
+            let q = model.process_cov(dt, self.adapt.slip_noise_scale, &self.input, self.t);
             let p = phi * self.p * phi.transpose() + q;
             if x.iter().chain(p.iter()).all(|v| v.is_finite()) {
                 self.x = x;
@@ -553,7 +751,7 @@ mod tests {
         let m = model(SlipEstimation::Off);
         let mut q = StateVec::zeros();
         q[V] = 0.5;
-        let q1 = m.step(&q, 2.0);
+        let q1 = m.step(&q, 2.0, &ImuInput::default(), 0.0);
         assert!((q1[X] - 1.0).abs() < 1e-12 && q1[Y].abs() < 1e-12);
     }
 
@@ -564,7 +762,7 @@ mod tests {
         q[THETA] = 0.4;
         q[V] = 0.8;
         let dt = 1e-3;
-        let phi = m.jacobian(&q, dt);
+        let phi = m.jacobian(&q, dt, &ImuInput::default(), 0.0);
         // ∂x/∂θ ≈ −v sinθ dt, ∂x/∂v ≈ cosθ dt, ∂θ/∂ω ≈ dt, ∂x/∂s ≈ −v cosθ dt
         assert!((phi[(X, THETA)] + 0.8 * 0.4f64.sin() * dt).abs() < 1e-6);
         assert!((phi[(X, V)] - 0.4f64.cos() * dt).abs() < 1e-6);
@@ -580,15 +778,98 @@ mod tests {
             0.3, -0.2, 0.7, 0.8, 1.1, 0.05, -0.03, 0.4, 0.01, 0.0, 0.0, 0.0, 0.0,
         ]);
         for dt in [0.01, 0.05] {
-            let (y, phi) = m.step_with_jacobian(&q, dt);
-            assert!((y - m.step(&q, dt)).norm() < 1e-14);
-            let num = m.jacobian(&q, dt);
+            let i = ImuInput::default();
+            let (y, phi) = m.step_with_jacobian(&q, dt, &i, 0.0);
+            assert!((y - m.step(&q, dt, &i, 0.0)).norm() < 1e-14);
+            let num = m.jacobian(&q, dt, &i, 0.0);
             assert!(
                 (phi - num).abs().max() < 1e-5,
                 "{}",
                 (phi - num).abs().max()
             );
         }
+    }
+
+    /// `inertial`: the pose integrates the ground velocity, which integrates the held
+    /// or interpolated accelerometer reading (RK4 is exact on these polynomials).
+    #[test]
+    fn inertial_prediction_integrates_the_accelerometer() {
+        let m = model(SlipEstimation::Inertial);
+        let q = StateVec::zeros();
+        let dt = 0.2;
+        // held: 1 m/s² forward for 0.2 s
+        let mut held = ImuInput::default();
+        held.record([1.0, 0.0, 0.0], 0.0);
+        let y = m.step(&q, dt, &held, 0.0);
+        assert!((y[GROUND_U] - 0.2).abs() < 1e-12 && (y[X] - 0.02).abs() < 1e-12);
+        // first-order hold: from 0 to 1 m/s² over the interval
+        let mut ramp = ImuInput::default();
+        ramp.record([0.0, 0.0, 0.0], 0.0);
+        ramp.next = Some(([1.0, 0.0, 0.0], dt));
+        let y = m.step(&q, dt, &ramp, 0.0);
+        assert!((y[GROUND_U] - 0.1).abs() < 1e-12, "{}", y[GROUND_U]);
+        assert!((y[X] - dt * dt / 6.0).abs() < 1e-12, "{}", y[X]);
+        // a bias is subtracted: reading 1 with bias 1 is no acceleration
+        let mut biased = q;
+        biased[ACCEL_BIAS_X] = 1.0;
+        let y = m.step(&biased, dt, &held, 0.0);
+        assert!(y[GROUND_U].abs() < 1e-12);
+        // a stale reading is not integrated
+        let y = m.step(&q, dt, &held, INPUT_STALE_S + 0.01);
+        assert_eq!(y[GROUND_U], 0.0);
+    }
+
+    /// `inertial` on a circle: the gyro turns the heading, the centripetal specific force
+    /// `a_y = r·u` keeps the velocity along it (radius `u/r`); without it the body slides
+    /// straight on while it turns.
+    #[test]
+    fn inertial_prediction_follows_a_circle_and_a_slide() {
+        let m = model(SlipEstimation::Inertial);
+        let (u, r, dt) = (1.0, 0.5, 0.2);
+        let mut q = StateVec::zeros();
+        q[GROUND_U] = u;
+        let mut circle = ImuInput::default();
+        circle.record([0.0, r * u, r], 0.0);
+        let y = m.step(&q, dt, &circle, 0.0);
+        let (rad, th) = (u / r, r * dt);
+        assert!((y[THETA] - th).abs() < 1e-12);
+        assert!((y[X] - rad * th.sin()).abs() < 1e-9, "{}", y[X]);
+        assert!((y[Y] - rad * (1.0 - th.cos())).abs() < 1e-9, "{}", y[Y]);
+        assert!((y[GROUND_U] - u).abs() < 1e-9 && y[GROUND_W].abs() < 1e-9);
+        let mut slide = ImuInput::default();
+        slide.record([0.0, 0.0, r], 0.0);
+        let y = m.step(&q, dt, &slide, 0.0);
+        assert!((y[X] - u * dt).abs() < 1e-9 && y[Y].abs() < 1e-9, "{y:?}");
+        assert!((y[GROUND_W] + u * th.sin()).abs() < 1e-9);
+    }
+
+    /// `inertial` reports the wheel-referenced speed `u/(1 − s)`, the wheels' turn rate
+    /// `r/(1 − e)` and the slip angle `atan2(w, |u|)`, and its transition matrix is the
+    /// discrete map's Jacobian.
+    #[test]
+    fn inertial_reports_wheel_speeds_and_the_slip_angle() {
+        let m = model(SlipEstimation::Inertial);
+        let mut q = StateVec::zeros();
+        q[GROUND_U] = 0.9;
+        q[GROUND_W] = 0.09;
+        q[YAW_RATE] = 0.8;
+        q[SLIP_RATIO] = 0.1;
+        q[YAW_SLIP] = 0.2;
+        let r = m.reported(&q);
+        assert!((r[3] - 1.0).abs() < 1e-12 && (r[4] - 1.0).abs() < 1e-12);
+        assert!((r[6] - 0.1f64.atan()).abs() < 1e-12);
+        let o = m.h_odometry(&q, 0.0);
+        assert!((o[0] - 1.0).abs() < 1e-12 && (o[1] - 1.0).abs() < 1e-12);
+        let mut i = ImuInput::default();
+        i.record([0.3, 0.5, 0.7], 0.0);
+        let (y, phi) = m.step_with_jacobian(&q, 0.05, &i, 0.0);
+        assert!((y - m.step(&q, 0.05, &i, 0.0)).norm() < 1e-14);
+        let num = m.jacobian(&q, 0.05, &i, 0.0);
+        assert!(
+            (phi - num).abs().max() < 1e-5,
+            "{}",
+            (phi - num).abs().max()
+        );
     }
 
     #[test]

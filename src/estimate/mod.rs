@@ -4,8 +4,9 @@
 //!   shared by the simulator and the observers.
 //! - [`baseline`]: re-anchored wheel odometry and hold-last-fix, the no-filter baselines.
 //! - [`ekf`]: the extended Kalman filter on the slip-augmented state
-//!   `[x, y, θ, v, ω, s, β, a, b_g, e]` (slip by the propagation model, as random walks,
-//!   or as random walks with innovation-adaptive noise).
+//!   `[x, y, θ, v, ω, s, β, a, b_g, e, ṡ, k_s, k_β]` (slip by the propagation model, as
+//!   random walks, as random walks with innovation-adaptive noise, or `inertial`: the
+//!   ground velocity integrated from the accelerometer, no slip model).
 //! - [`observer`]: [`VehicleObserver`], the contract's observer-update API
 //!   (`wire::Observation` in, `wire::Estimate` out) with validation, delayed camera fixes,
 //!   a Mahalanobis gate and observability diagnostics. This is what the service keeps per

@@ -151,6 +151,11 @@ pub struct ProcessNoise {
     /// robot by 3–4 %, but with the slip feed-forward in the loop at `a = 4` the
     /// tracking diverged, see the README's observer diagnosis), (rad·s²/m)²/s.
     pub cornering_compliance: f64,
+    /// Ground velocity `(u, w)` (only `inertial`: what the integrated accelerometer
+    /// misses, its white noise and the body's vibration), (m/s)²/s.
+    pub ground_velocity: f64,
+    /// Accelerometer bias drift (only `inertial`), (m/s²)²/s.
+    pub accel_bias: f64,
 }
 
 impl Default for ProcessNoise {
@@ -169,6 +174,8 @@ impl Default for ProcessNoise {
             slip_rate_correlation_s: 0.3,
             traction_compliance: 0.0,
             cornering_compliance: 0.0,
+            ground_velocity: 1e-4,
+            accel_bias: 4e-6,
         }
     }
 }
@@ -192,6 +199,8 @@ impl ProcessNoise {
         non_negative("slip_ratio_rate", self.slip_ratio_rate)?;
         non_negative("traction_compliance", self.traction_compliance)?;
         non_negative("cornering_compliance", self.cornering_compliance)?;
+        non_negative("ground_velocity", self.ground_velocity)?;
+        non_negative("accel_bias", self.accel_bias)?;
         crate::error::in_range(
             "slip_rate_correlation_s",
             self.slip_rate_correlation_s,
@@ -221,6 +230,8 @@ pub struct InitialUncertainty {
     pub traction_compliance: f64,
     /// Cornering compliance, rad·s²/m.
     pub cornering_compliance: f64,
+    /// Accelerometer bias (`inertial`), m/s².
+    pub accel_bias: f64,
 }
 
 impl Default for InitialUncertainty {
@@ -238,6 +249,7 @@ impl Default for InitialUncertainty {
             slip_rate: 0.1,
             traction_compliance: 0.02,
             cornering_compliance: 0.03,
+            accel_bias: 0.05,
         }
     }
 }
@@ -342,7 +354,8 @@ impl AdaptationConfig {
 #[serde(default)]
 pub struct ObserverConfig {
     pub geometry: RobotGeometry,
-    /// `model` (default), `random-walk` or `off`.
+    /// `model` (default), `random-walk`, `off`, `adaptive` or `inertial` (see
+    /// [`SlipEstimation`]; [`ObserverConfig::inertial`] for that mode's settings).
     pub slip_estimation: SlipEstimation,
     /// The slip propagation model the filter predicts with.
     pub slip: SlipModel,
@@ -396,6 +409,30 @@ impl Default for ObserverConfig {
 }
 
 impl ObserverConfig {
+    /// The `inertial` mode with the settings it was measured with (the observer study
+    /// and `tests/estimation_diagnosis.rs`, dynamic robot, three study cases and nine
+    /// random drives): the wheels' speed noise 0.2 rad/s (they read the slipping wheel,
+    /// not the ground: the accelerometer carries the fast changes), the slip ratio's
+    /// random walk 1e-3 /s (the wheels then pin the ground speed between slip changes)
+    /// and the yaw slip's 1 /s (a skidding turn's wheel turn rate says little about the
+    /// yaw rate, and must not pull the gyro bias). The rest as [`Default`].
+    pub fn inertial() -> Self {
+        let d = Self::default();
+        Self {
+            slip_estimation: SlipEstimation::Inertial,
+            noise: NoiseConfig {
+                wheel_speed: 0.2,
+                ..d.noise
+            },
+            process: ProcessNoise {
+                slip_ratio: 1e-3,
+                yaw_slip: 1.0,
+                ..d.process
+            },
+            ..d
+        }
+    }
+
     /// Checks the configuration.
     ///
     /// # Errors
@@ -418,6 +455,7 @@ impl ObserverConfig {
             ("initial.gyro_bias", i.gyro_bias),
             ("initial.yaw_slip", i.yaw_slip),
             ("initial.slip_rate", i.slip_rate),
+            ("initial.accel_bias", i.accel_bias),
             ("initial.traction_compliance", i.traction_compliance),
             ("initial.cornering_compliance", i.cornering_compliance),
         ] {
@@ -553,6 +591,8 @@ pub struct VehicleObserver {
     gate: f64,
     /// Gates of wheels (2 dof), odometry (2), IMU (3).
     sensor_gates: [f64; 3],
+    /// Gate of the gyro alone (1 dof, `inertial`).
+    gyro_gate: f64,
     nis_sum: f64,
     ekf: Option<Ekf>,
     localised: bool,
@@ -562,6 +602,9 @@ pub struct VehicleObserver {
     /// Re-applying stored measurements after a late fix (counters are not touched).
     replaying: bool,
 }
+
+/// Standard deviation of the zero-velocity update's pseudo-measurement (m/s, rad/s).
+const ZERO_MOTION_STD: f64 = 1e-3;
 
 /// Physical range kept for the slip ratio.
 const SLIP_RATIO_RANGE: f64 = 0.95;
@@ -589,6 +632,7 @@ impl VehicleObserver {
                 chi_square_quantile(config.sensor_gate_probability, 2),
                 chi_square_quantile(config.sensor_gate_probability, 3),
             ],
+            gyro_gate: chi_square_quantile(config.sensor_gate_probability, 1),
             nis_sum: 0.0,
             config,
             ekf: None,
@@ -624,21 +668,7 @@ impl VehicleObserver {
         x[idx::THETA] = state.theta;
         x[idx::V] = state.v;
         x[idx::OMEGA] = state.omega;
-        let diag = StateVec::from([
-            i.position,
-            i.position,
-            i.heading,
-            i.speed,
-            i.turn_rate,
-            i.slip_ratio,
-            i.slip_angle,
-            i.accel,
-            i.gyro_bias,
-            i.yaw_slip,
-            i.slip_rate,
-            i.traction_compliance,
-            i.cornering_compliance,
-        ]);
+        let diag = initial_std(&o.config, i.position, i.heading, i.gyro_bias);
         let mut p = Cov::from_diagonal(&diag.component_mul(&diag));
         o.pin_slip(&mut x, &mut p);
         let f = Ekf::new(x, p, t);
@@ -763,11 +793,17 @@ impl VehicleObserver {
             pinned.push(idx::SLIP_RATE);
         }
         let adaptive = mode == SlipEstimation::Adaptive;
-        if !adaptive || self.config.process.traction_compliance <= 0.0 {
-            pinned.push(idx::TRACTION);
-        }
-        if !adaptive || self.config.process.cornering_compliance <= 0.0 {
-            pinned.push(idx::CORNERING);
+        if mode == SlipEstimation::Inertial {
+            // the wheel acceleration is not used; the compliance slots hold the
+            // accelerometer biases
+            pinned.push(idx::ACCEL);
+        } else {
+            if !adaptive || self.config.process.traction_compliance <= 0.0 {
+                pinned.push(idx::TRACTION);
+            }
+            if !adaptive || self.config.process.cornering_compliance <= 0.0 {
+                pinned.push(idx::CORNERING);
+            }
         }
         for i in pinned {
             x[i] = 0.0;
@@ -784,21 +820,12 @@ impl VehicleObserver {
             Some(tc) if tc < obs.t => tc,
             _ => obs.t,
         };
-        let diag = StateVec::from([
-            UNLOCALISED_POSITION_STD,
+        let diag = initial_std(
+            &self.config,
             UNLOCALISED_POSITION_STD,
             std::f64::consts::PI,
-            i.speed,
-            i.turn_rate,
-            i.slip_ratio,
-            i.slip_angle,
-            i.accel,
             i.gyro_bias,
-            i.yaw_slip,
-            i.slip_rate,
-            i.traction_compliance,
-            i.cornering_compliance,
-        ]);
+        );
         let mut x = StateVec::zeros();
         let mut p = Cov::from_diagonal(&diag.component_mul(&diag));
         self.pin_slip(&mut x, &mut p);
@@ -940,6 +967,9 @@ impl VehicleObserver {
                 let dt = self.reading_interval(f, 0);
                 let o = f.update(&z, |q| model.h_wheels(q, dt), &rm, &[], gate);
                 self.count_sensor(f, 0, o);
+                if model.mode == SlipEstimation::Inertial && l == 0.0 && r == 0.0 {
+                    Self::zero_motion(f);
+                }
             }
             Meas::Odometry(v, w) => {
                 let z = SVector::<f64, 2>::new(v, w);
@@ -951,6 +981,17 @@ impl VehicleObserver {
                 let dt = self.reading_interval(f, 1);
                 let o = f.update(&z, |q| model.h_odometry(q, dt), &rm, &[], gate);
                 self.count_sensor(f, 1, o);
+            }
+            Meas::Imu(ax, ay, wz) if model.mode == SlipEstimation::Inertial => {
+                // the reading is the input from now on (and was the end point of the
+                // interval just predicted); the gyro also measures the yaw-rate state
+                f.input.record([ax, ay, wz], f.t);
+                let z = SVector::<f64, 1>::new(wz);
+                let rm = SMatrix::<f64, 1, 1>::new(n.gyro * n.gyro);
+                let gate = (f.adapt.consecutive_rejects[2] < self.config.gate_reset_after.max(1))
+                    .then_some(self.gyro_gate);
+                let o = f.update(&z, |q| model.h_gyro(q), &rm, &[], gate);
+                self.count_sensor(f, 2, o);
             }
             Meas::Imu(ax, ay, wz) => {
                 let z = SVector::<f64, 3>::new(ax, ay, wz);
@@ -1002,6 +1043,18 @@ impl VehicleObserver {
         }
     }
 
+    /// `inertial`: both wheels stand still (not a tick), so does the robot: its ground
+    /// velocity and yaw rate are zero (a zero-velocity update: the gyro's and the
+    /// accelerometer's biases are what they read).
+    fn zero_motion(f: &mut Ekf) {
+        let z = SVector::<f64, 3>::zeros();
+        let rm = SMatrix::<f64, 3, 3>::identity() * (ZERO_MOTION_STD * ZERO_MOTION_STD);
+        let h = |q: &StateVec| {
+            SVector::<f64, 3>::new(q[idx::GROUND_U], q[idx::GROUND_W], q[idx::YAW_RATE])
+        };
+        f.update(&z, h, &rm, &[], None);
+    }
+
     /// Predicts `f` to `t`; a gap longer than `max_gap_s` un-localises it instead.
     fn advance(&mut self, f: &mut Ekf, t: f64) {
         let dt = t - f.t;
@@ -1013,21 +1066,12 @@ impl VehicleObserver {
             let keep = *f;
             let mut x = keep.x;
             x[idx::ACCEL] = 0.0;
-            let diag = StateVec::from([
-                UNLOCALISED_POSITION_STD,
+            let diag = initial_std(
+                &self.config,
                 UNLOCALISED_POSITION_STD,
                 std::f64::consts::PI,
-                i.speed,
-                i.turn_rate,
-                i.slip_ratio,
-                i.slip_angle,
-                i.accel,
                 keep.p[(idx::GYRO_BIAS, idx::GYRO_BIAS)].sqrt() + i.gyro_bias,
-                i.yaw_slip,
-                i.slip_rate,
-                i.traction_compliance,
-                i.cornering_compliance,
-            ]);
+            );
             let mut p = Cov::from_diagonal(&diag.component_mul(&diag));
             self.pin_slip(&mut x, &mut p);
             *f = Ekf::new(x, p, t);
@@ -1040,11 +1084,12 @@ impl VehicleObserver {
     /// Advances to `t`, applies `meas` and records the entry.
     fn process_at(&mut self, t: f64, meas: [Option<Meas>; 3]) {
         let Some(mut f) = self.ekf else { return };
+        Self::input_ahead(&mut f, t, &meas);
         self.advance(&mut f, t);
         for m in meas.iter().flatten() {
             self.apply(&mut f, m);
         }
-        clamp_slip(&mut f);
+        clamp_slip(&mut f, self.config.slip_estimation);
         self.ekf = Some(f);
         if self.history.len() >= MAX_HISTORY {
             self.history.pop_front();
@@ -1054,6 +1099,16 @@ impl VehicleObserver {
             meas,
             post: f,
         });
+    }
+
+    /// Lets the prediction of `f` to `t` interpolate towards the IMU reading among
+    /// `meas` (taken at `t`): the `inertial` input's next point.
+    fn input_ahead(f: &mut Ekf, t: f64, meas: &[Option<Meas>; 3]) {
+        for m in meas.iter().flatten() {
+            if let Meas::Imu(ax, ay, wz) = *m {
+                f.input.next = Some(([ax, ay, wz], t));
+            }
+        }
     }
 
     fn fuse_pose(&mut self, tc: f64, x: f64, y: f64, theta: f64) {
@@ -1076,12 +1131,14 @@ impl VehicleObserver {
             return;
         };
         self.diag.fixes_late += 1;
+        // (up to the capture time as an in-order fix would have been: the IMU reading
+        // held, not interpolated towards the next one, so lateness changes nothing)
         let mut g = self.history[i].post;
         self.advance(&mut g, tc);
         for m in meas.iter().flatten() {
             self.apply(&mut g, m);
         }
-        clamp_slip(&mut g);
+        clamp_slip(&mut g, self.config.slip_estimation);
         self.history.insert(
             i + 1,
             Entry {
@@ -1093,11 +1150,12 @@ impl VehicleObserver {
         self.replaying = true;
         for j in i + 2..self.history.len() {
             let e = self.history[j];
+            Self::input_ahead(&mut g, e.t, &e.meas);
             self.advance(&mut g, e.t);
             for m in e.meas.iter().flatten() {
                 self.apply(&mut g, m);
             }
-            clamp_slip(&mut g);
+            clamp_slip(&mut g, self.config.slip_estimation);
             self.history[j].post = g;
         }
         self.replaying = false;
@@ -1196,10 +1254,44 @@ pub fn validate_observation(
     Ok(())
 }
 
+/// Initial standard deviations of every state (`position`, `heading`, `gyro_bias` as
+/// given, the others from `config.initial`; the `inertial` slots their own).
+fn initial_std(config: &ObserverConfig, position: f64, heading: f64, gyro_bias: f64) -> StateVec {
+    let i = config.initial;
+    let mut d = StateVec::from([
+        position,
+        position,
+        heading,
+        i.speed,
+        i.turn_rate,
+        i.slip_ratio,
+        i.slip_angle,
+        i.accel,
+        gyro_bias,
+        i.yaw_slip,
+        i.slip_rate,
+        i.traction_compliance,
+        i.cornering_compliance,
+    ]);
+    if config.slip_estimation == SlipEstimation::Inertial {
+        d[idx::GROUND_W] = i.speed;
+        d[idx::ACCEL_BIAS_X] = i.accel_bias;
+        d[idx::ACCEL_BIAS_Y] = i.accel_bias;
+    }
+    d
+}
+
 /// Keeps the slip states in their physical ranges.
-fn clamp_slip(f: &mut Ekf) {
+fn clamp_slip(f: &mut Ekf, mode: SlipEstimation) {
     f.x[idx::SLIP_RATIO] = f.x[idx::SLIP_RATIO].clamp(-SLIP_RATIO_RANGE, SLIP_RATIO_RANGE);
     f.x[idx::YAW_SLIP] = f.x[idx::YAW_SLIP].clamp(-SLIP_RATIO_RANGE, SLIP_RATIO_RANGE);
+    if mode == SlipEstimation::Inertial {
+        // the slip angle's slot holds the lateral ground speed; the compliances' the
+        // accelerometer biases (kept within the same numeric range)
+        f.x[idx::ACCEL_BIAS_X] = f.x[idx::ACCEL_BIAS_X].clamp(-COMPLIANCE_RANGE, COMPLIANCE_RANGE);
+        f.x[idx::ACCEL_BIAS_Y] = f.x[idx::ACCEL_BIAS_Y].clamp(-COMPLIANCE_RANGE, COMPLIANCE_RANGE);
+        return;
+    }
     f.x[idx::SLIP_ANGLE] = f.x[idx::SLIP_ANGLE].clamp(-SLIP_ANGLE_RANGE, SLIP_ANGLE_RANGE);
     f.x[idx::SLIP_RATE] = f.x[idx::SLIP_RATE].clamp(-SLIP_RATE_RANGE, SLIP_RATE_RANGE);
     f.x[idx::TRACTION] = f.x[idx::TRACTION].clamp(-COMPLIANCE_RANGE, COMPLIANCE_RANGE);
@@ -1207,8 +1299,12 @@ fn clamp_slip(f: &mut Ekf) {
 }
 
 /// The map from the filter state to the contract's `[x, y, θ, v, ω, s, β]` (the
-/// effective slip of [`ProcessModel::effective_slip`], linearised).
+/// effective slip of [`ProcessModel::effective_slip`], linearised; `inertial`: the
+/// Jacobian of [`ProcessModel::reported`]).
 fn reported_map(model: &ProcessModel, q: &StateVec) -> SMatrix<f64, 7, { ekf::N }> {
+    if model.mode == SlipEstimation::Inertial {
+        return model.reported_jacobian(q);
+    }
     let mut t = SMatrix::<f64, 7, { ekf::N }>::zeros();
     for i in 0..7 {
         t[(i, i)] = 1.0;
@@ -1227,7 +1323,7 @@ fn reported_map(model: &ProcessModel, q: &StateVec) -> SMatrix<f64, 7, { ekf::N 
 fn to_estimate(model: &ProcessModel, f: &Ekf) -> Estimate {
     let t = reported_map(model, &f.x);
     let p7 = t * f.p * t.transpose();
-    let (slip_ratio, slip_angle) = model.effective_slip(&f.x);
+    let r = model.reported(&f.x);
     let mut covariance = Vec::with_capacity(49);
     for i in 0..7 {
         for j in 0..7 {
@@ -1239,10 +1335,10 @@ fn to_estimate(model: &ProcessModel, f: &Ekf) -> Estimate {
         x: f.x[idx::X],
         y: f.x[idx::Y],
         theta: wrap_angle(f.x[idx::THETA]),
-        v: f.x[idx::V],
-        omega: f.x[idx::OMEGA],
-        slip_ratio,
-        slip_angle,
+        v: r[3],
+        omega: r[4],
+        slip_ratio: r[5],
+        slip_angle: r[6],
         covariance,
     }
 }

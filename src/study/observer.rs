@@ -397,7 +397,7 @@ pub(crate) fn cases() -> [Case; 3] {
 }
 
 /// The observers' common initial-estimate offset from the truth.
-pub(crate) fn offset_start(truth: &State) -> State {
+pub fn offset_start(truth: &State) -> State {
     State {
         x: truth.x + 0.2,
         y: truth.y - 0.15,
@@ -443,6 +443,7 @@ fn contenders_for(case: &Case, start: &State) -> Vec<Contender> {
     let s = case.surface;
     let mut out = match case.name {
         "slip-model" => vec![
+            ekf("ekf-inertial", ObserverConfig::inertial()),
             ekf("ekf-adaptive", ekf_config(s, SlipEstimation::Adaptive)),
             ekf("ekf-slip-model", ekf_config(s, SlipEstimation::Model)),
             ekf(
@@ -475,6 +476,7 @@ fn contenders_for(case: &Case, start: &State) -> Vec<Contender> {
             ),
         ],
         _ => vec![
+            ekf("ekf-inertial", ObserverConfig::inertial()),
             ekf("ekf-adaptive", ekf_config(s, SlipEstimation::Adaptive)),
             ekf("ekf-slip-model", ekf_config(s, SlipEstimation::Model)),
             ekf("ekf-no-slip", ekf_config(s, SlipEstimation::Off)),
@@ -871,7 +873,7 @@ pub fn run() -> anyhow::Result<StudyOutput> {
     );
     let mut plots = Vec::new();
     let mut sign_note = String::new();
-    let mut summary = Vec::new();
+    let (mut summary, mut summary_inertial) = (Vec::new(), Vec::new());
     let names = cases().map(|c| c.name);
     for name in names.iter().copied().chain(std::iter::once("gains")) {
         for robot in RobotKind::BOTH {
@@ -888,18 +890,23 @@ pub fn run() -> anyhow::Result<StudyOutput> {
             for s in &scored {
                 table.push(row(name, robot, s, reanchored, hold_fix));
             }
-            if let Some(a) = scored.iter().find(|s| s.label == "ekf-adaptive") {
-                let st = &a.stats;
-                summary.push(format!(
-                    "{name}/{}: {:.1} mm = {:.2}× re-anchored odometry ({:.1} mm), heading {:.4} rad, slip followed within {SLIP_FOLLOW} after {} of {} abrupt changes",
-                    robot.name(),
-                    1e3 * st.rmse_position,
-                    st.rmse_position / reanchored,
-                    1e3 * reanchored,
-                    st.rmse_heading,
-                    st.slip_follow_s.map_or("— (not every change followed)".to_string(), |t| format!("{t:.2} s at worst")),
-                    st.slip_changes,
-                ));
+            for (label, lines) in [
+                ("ekf-inertial", &mut summary_inertial),
+                ("ekf-adaptive", &mut summary),
+            ] {
+                if let Some(a) = scored.iter().find(|s| s.label == label) {
+                    let st = &a.stats;
+                    lines.push(format!(
+                        "{name}/{}: {:.1} mm = {:.2}× re-anchored odometry ({:.1} mm), heading {:.4} rad, slip followed within {SLIP_FOLLOW} after {} of {} abrupt changes",
+                        robot.name(),
+                        1e3 * st.rmse_position,
+                        st.rmse_position / reanchored,
+                        1e3 * reanchored,
+                        st.rmse_heading,
+                        st.slip_follow_s.map_or("— (not every change followed)".to_string(), |t| format!("{t:.2} s at worst")),
+                        st.slip_changes,
+                    ));
+                }
             }
             if name == "turning" && robot == RobotKind::Kinematic {
                 sign_note = turning_note(&run);
@@ -920,10 +927,12 @@ pub fn run() -> anyhow::Result<StudyOutput> {
     let poles = ObserverPoles::default();
     table.notes = vec![
         format!("RMSE after t = {RMSE_SKIP_S} s; reanchored_position, hold_fix_position: the two baselines' rmse_position in the same run, vs_reanchored, vs_hold_fix: rmse_position / those; converged_s: first time after which the RMS position error over the trailing {CONVERGED_WINDOW_S} s stays below {CONVERGED_M} m and the RMS heading error below {CONVERGED_RAD} rad to the end (— never); slip_follow_s: worst time, over the abrupt changes of the true slip ratio (> {SLIP_FOLLOW} within {SLIP_CHANGE_WINDOW_S} s), until the slip-ratio error stays within {SLIP_FOLLOW} for {SLIP_SCORE_WINDOW_S} s or to the next change (— some change never followed, or none); nees_pose: mean (x, y, θ) NEES (3 = consistent); nis_pose: mean camera-fix NIS (3 = consistent). Every observer starts {:.2} m / {:.2} rad off.", start_offset.0, start_offset.1),
+        "ekf-inertial: inertial navigation (ObserverConfig::inertial): the ground velocity integrated from the accelerometer (biases estimated), the heading from the gyro, the wheels reading u/(1 − s) and r/(1 − e) with the slip ratio s and the yaw slip e random walks, zero-velocity updates at a standstill; no slip model.".into(),
         "ekf-adaptive: EKF on [x,y,θ,v,ω,s,β,a,b_g,e,ṡ,k_s,k_β] (the slip-rate state ṡ and the traction and cornering compliances k_s, k_β off, their defaults) with s, β and the yaw rate's own slip e (θ̇ = ω(1 − e)) as random walks, their process noise scaled by the camera innovations (innovation-based adaptation), gates on every sensor; ekf-slip-model: the slip propagation model (kinematic robot's own surface parameters); -dry-params: same filter with the dry-floor slip parameters; random-walk-slip: s, β without the propagation model, fixed noise; no-slip: plain unicycle EKF; -inflated-q: no-slip with 100× position/heading process noise.".into(),
         "odometry-reanchored: the camera fix at its capture time, then wheel odometry (no filter, no slip model); hold-last-fix: the last fix as it is.".into(),
         format!("luenberger-kK: observer poles s_i = −K·ω_c(1 + {} i), ω_c = {} rad/s (the controller's), z_i = e^{{s_i T}}, T = {} s; encoders as inputs, camera as output, no IMU.", poles.spread, poles.base_rate, LuenbergerConfig::default().period_s),
         "ekf-R×c: measurement noise levels scaled by c (smaller R = larger Kalman gain).".into(),
+        format!("ekf-inertial: {}.", summary_inertial.join("; ")),
         format!("ekf-adaptive: {}.", summary.join("; ")),
         sign_note,
     ];
