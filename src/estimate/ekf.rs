@@ -190,6 +190,10 @@ pub enum SlipEstimation {
     /// `s` and the yaw slip `e` random walks. The slip angle is `atan2(w, |u|)`. The
     /// kinematics hold for any robot whose IMU sits at the reference point; without
     /// IMU readings (none for [`INPUT_STALE_S`]) the velocity only follows the wheels.
+    /// **Not for closed loop on a slippery floor yet**: launched at full command on
+    /// μ 0.25 (the tracking study's slip-aware rows), the spinning wheels (slip ratio
+    /// 0.9) are taken as ground speed before the slip is learnt, the camera fixes are
+    /// then gated and the estimate is off by 1–50 cm, where `adaptive` stays at 4 mm.
     Inertial,
 }
 

@@ -415,7 +415,9 @@ impl ObserverConfig {
     /// not the ground: the accelerometer carries the fast changes), the slip ratio's
     /// random walk 1e-3 /s (the wheels then pin the ground speed between slip changes)
     /// and the yaw slip's 1 /s (a skidding turn's wheel turn rate says little about the
-    /// yaw rate, and must not pull the gyro bias). The rest as [`Default`].
+    /// yaw rate, and must not pull the gyro bias). The rest as [`Default`]. See
+    /// [`SlipEstimation::Inertial`] for where it fails (a closed loop launching at full
+    /// command on a slippery floor).
     pub fn inertial() -> Self {
         let d = Self::default();
         Self {

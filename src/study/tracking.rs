@@ -50,6 +50,11 @@ pub enum Feedback {
     EkfDynamic,
     /// As [`Feedback::EkfDynamic`] with the slip feed-forward.
     EkfDynamicSlipAware,
+    /// Inertial-EKF estimate ([`ObserverConfig::inertial`]), dynamic robot on
+    /// [`slippery_floor`], plain law.
+    InertialDynamic,
+    /// As [`Feedback::InertialDynamic`] with the slip feed-forward.
+    InertialDynamicSlipAware,
 }
 
 impl Feedback {
@@ -60,6 +65,8 @@ impl Feedback {
             Self::Ekf => "ekf",
             Self::EkfDynamic => "ekf-dynamic",
             Self::EkfDynamicSlipAware => "ekf-dynamic-slip-aware",
+            Self::InertialDynamic => "inertial-dynamic",
+            Self::InertialDynamicSlipAware => "inertial-dynamic-slip-aware",
         }
     }
 }
@@ -89,6 +96,9 @@ pub struct TrackingRun {
     /// from [`TRANSIENT_S`] on, m.
     pub mean_lag: f64,
     pub final_error: f64,
+    /// RMS error of the estimate fed back (position, against the truth) from
+    /// [`TRANSIENT_S`] on, m (0 with [`Feedback::Truth`]).
+    pub rmse_estimate_after_s: f64,
 }
 
 /// The reference plan: 0.5 m/s, straight 3 s, left arc 4 s, straight 3 s, right arc 3 s.
@@ -153,7 +163,10 @@ pub fn simulate(gain: f64, feedback: Feedback, seed: u64) -> TrackingRun {
                 ..ObserverConfig::default()
             },
         ),
-        Feedback::EkfDynamic | Feedback::EkfDynamicSlipAware => (
+        Feedback::EkfDynamic
+        | Feedback::EkfDynamicSlipAware
+        | Feedback::InertialDynamic
+        | Feedback::InertialDynamicSlipAware => (
             Box::new(DynamicRobot::new(
                 DynamicParams {
                     floor: slippery_floor(),
@@ -162,9 +175,16 @@ pub fn simulate(gain: f64, feedback: Feedback, seed: u64) -> TrackingRun {
                 start,
                 seed,
             )),
-            ObserverConfig {
-                slip_estimation: SlipEstimation::Adaptive,
-                ..ObserverConfig::default()
+            if matches!(
+                feedback,
+                Feedback::InertialDynamic | Feedback::InertialDynamicSlipAware
+            ) {
+                ObserverConfig::inertial()
+            } else {
+                ObserverConfig {
+                    slip_estimation: SlipEstimation::Adaptive,
+                    ..ObserverConfig::default()
+                }
             },
         ),
     };
@@ -174,6 +194,7 @@ pub fn simulate(gain: f64, feedback: Feedback, seed: u64) -> TrackingRun {
     let mut run = TrackingRun::default();
     let mut sum_sq = 0.0;
     let (mut steady_sq, mut lag, mut steady_n) = (0.0, 0.0, 0usize);
+    let mut estimate_sq = 0.0;
     for _ in 0..steps {
         let t = robot.time();
         let estimate = observer.estimate();
@@ -182,7 +203,7 @@ pub fn simulate(gain: f64, feedback: Feedback, seed: u64) -> TrackingRun {
             _ => estimate.as_ref().map(estimate_state).unwrap_or(start),
         };
         let (v, w) = match (feedback, &estimate) {
-            (Feedback::EkfDynamicSlipAware, Some(e)) => {
+            (Feedback::EkfDynamicSlipAware | Feedback::InertialDynamicSlipAware, Some(e)) => {
                 ctrl.command_with_slip(t, &seen, SlipFeedForward::of(e), &plan)
             }
             _ => ctrl.command(t, &seen, &plan),
@@ -196,6 +217,11 @@ pub fn simulate(gain: f64, feedback: Feedback, seed: u64) -> TrackingRun {
         sum_sq += err * err;
         if truth.t >= TRANSIENT_S {
             steady_sq += err * err;
+            if feedback != Feedback::Truth {
+                if let Some(e) = observer.estimate() {
+                    estimate_sq += (truth.x - e.x).powi(2) + (truth.y - e.y).powi(2);
+                }
+            }
             lag += (r.x - truth.x) * r.theta.cos() + (r.y - truth.y) * r.theta.sin();
             steady_n += 1;
         }
@@ -213,6 +239,7 @@ pub fn simulate(gain: f64, feedback: Feedback, seed: u64) -> TrackingRun {
     run.rmse_tracking = (sum_sq / steps.max(1) as f64).sqrt();
     run.rmse_after_s = (steady_sq / steady_n.max(1) as f64).sqrt();
     run.mean_lag = lag / steady_n.max(1) as f64;
+    run.rmse_estimate_after_s = (estimate_sq / steady_n.max(1) as f64).sqrt();
     run
 }
 
@@ -327,14 +354,20 @@ pub fn run() -> anyhow::Result<StudyOutput> {
         "rmse_tracking",
         "rmse_after_s",
         "mean_lag",
+        "estimate_rmse_after_s",
     ];
     let mut slip_table = Table::new(
-        "Slip-aware control (text only, not in --json): dynamic robot on a uniformly slippery floor (μ 0.25, c_rr 0.06), adaptive-EKF estimate fed back, without and with the slip feed-forward",
+        "Slip-aware control (text only, not in --json): dynamic robot on a uniformly slippery floor (μ 0.25, c_rr 0.06), the adaptive (ekf-) or the inertial (inertial-) EKF's estimate fed back, without and with the slip feed-forward",
         &slip_columns,
     );
     let mut lags = Vec::new();
     for gain in SLIP_GAINS {
-        for feedback in [Feedback::EkfDynamic, Feedback::EkfDynamicSlipAware] {
+        for feedback in [
+            Feedback::EkfDynamic,
+            Feedback::EkfDynamicSlipAware,
+            Feedback::InertialDynamic,
+            Feedback::InertialDynamicSlipAware,
+        ] {
             let r = simulate(gain, feedback, 11);
             lags.push((gain, feedback, r.rmse_after_s, r.mean_lag));
             slip_table.push(json!({
@@ -344,6 +377,7 @@ pub fn run() -> anyhow::Result<StudyOutput> {
                 "rmse_tracking": r.rmse_tracking,
                 "rmse_after_s": r.rmse_after_s,
                 "mean_lag": r.mean_lag,
+                "estimate_rmse_after_s": r.rmse_estimate_after_s,
             }));
         }
     }
@@ -351,7 +385,8 @@ pub fn run() -> anyhow::Result<StudyOutput> {
         .chunks(2)
         .map(|p| {
             format!(
-                "a = {}: rmse_after_s {:.1} → {:.1} mm ({:.2}×), mean lag {:.1} → {:.1} mm",
+                "{} a = {}: rmse_after_s {:.1} → {:.1} mm ({:.2}×), mean lag {:.1} → {:.1} mm",
+                p[0].1.name(),
                 p[0].0,
                 1e3 * p[0].2,
                 1e3 * p[1].2,
@@ -362,7 +397,7 @@ pub fn run() -> anyhow::Result<StudyOutput> {
         })
         .collect();
     slip_table.notes = vec![
-        format!("rmse_after_s, mean_lag: RMS position error and mean along-track lag (reference ahead of the robot) from t = {TRANSIENT_S} s on; the slip-aware law divides the reference's feed-forward speeds by 1 − ŝ (the feedback terms unchanged)."),
+        format!("rmse_after_s, mean_lag: RMS position error and mean along-track lag (reference ahead of the robot) from t = {TRANSIENT_S} s on; estimate_rmse_after_s: RMS position error of the estimate fed back, over the same time; the slip-aware law divides the reference's feed-forward speeds by 1 − ŝ (the feedback terms unchanged)."),
         format!("Without → with the feed-forward: {}.", ratios.join("; ")),
     ];
     table.notes = vec![
