@@ -188,6 +188,22 @@ fn merge(base: &mut Value, over: &Value) {
     }
 }
 
+/// The observer configuration of an `EXPLORE_VARIANTS` entry: its partial `"config"`
+/// over the adaptive default on the slippery surface, validated.
+fn variant_config(v: &Value) -> ObserverConfig {
+    let base = ObserverConfig {
+        slip: SlipModel::slippery(),
+        slip_estimation: SlipEstimation::Adaptive,
+        ..ObserverConfig::default()
+    };
+    let mut j = serde_json::to_value(base).unwrap();
+    let empty = Value::Object(Default::default());
+    merge(&mut j, v.get("config").unwrap_or(&empty));
+    let config: ObserverConfig = serde_json::from_value(j).unwrap();
+    config.validate().unwrap();
+    config
+}
+
 #[test]
 #[ignore = "exploration, prints numbers"]
 /// Variants as JSON from `EXPLORE_VARIANTS` (a list of `{"name": ..., "config": <partial
@@ -207,16 +223,8 @@ fn explore() {
         .filter_map(|s| s.trim().parse().ok())
         .collect();
     for v in spec.as_array().unwrap() {
-        let base = ObserverConfig {
-            slip: SlipModel::slippery(),
-            slip_estimation: SlipEstimation::Adaptive,
-            ..ObserverConfig::default()
-        };
-        let mut j = serde_json::to_value(base).unwrap();
+        let config = variant_config(v);
         let empty = Value::Object(Default::default());
-        merge(&mut j, v.get("config").unwrap_or(&empty));
-        let config: ObserverConfig = serde_json::from_value(j).unwrap();
-        config.validate().unwrap();
         let mut sensors = serde_json::to_value(SensorParams::default()).unwrap();
         merge(&mut sensors, v.get("sensors").unwrap_or(&empty));
         let variant = Variant {
@@ -282,16 +290,7 @@ fn trace() {
     use pursuit::estimate::VehicleObserver;
     let spec: Value =
         serde_json::from_str(&std::env::var("EXPLORE_VARIANTS").unwrap_or("[{}]".into())).unwrap();
-    let v = &spec.as_array().unwrap()[0];
-    let base = ObserverConfig {
-        slip: SlipModel::slippery(),
-        slip_estimation: SlipEstimation::Adaptive,
-        ..ObserverConfig::default()
-    };
-    let mut j = serde_json::to_value(base).unwrap();
-    let empty = Value::Object(Default::default());
-    merge(&mut j, v.get("config").unwrap_or(&empty));
-    let config: ObserverConfig = serde_json::from_value(j).unwrap();
+    let config = variant_config(&spec.as_array().unwrap()[0]);
     let case = std::env::var("TRACE_CASE").unwrap_or("linear-velocity".into());
     let (truth, frames) = pursuit::study::observer::case_frames(
         &case,
