@@ -155,6 +155,24 @@ pub(crate) fn central_column<const D: usize>(
     (f(&qp) - f(&qm)) / (2.0 * h)
 }
 
+/// The Jacobian of an output `f` (a measurement, the reported state) of the filter
+/// state at `q`, by central differences with the step of [`central_column`].
+fn output_jacobian<const M: usize>(
+    q: &StateVec,
+    f: impl Fn(&StateVec) -> SVector<f64, M>,
+) -> SMatrix<f64, M, N> {
+    let mut m = SMatrix::<f64, M, N>::zeros();
+    for j in 0..N {
+        let h = 1e-6 * q[j].abs().max(1.0);
+        let mut qp = *q;
+        let mut qm = *q;
+        qp[j] += h;
+        qm[j] -= h;
+        m.set_column(j, &((f(&qp) - f(&qm)) / (2.0 * h)));
+    }
+    m
+}
+
 /// The Jacobian of `f` at `q` by central differences ([`central_column`] per column).
 fn central_jacobian<const D: usize>(
     q: &SVector<f64, D>,
@@ -363,16 +381,7 @@ impl ProcessModel {
 
     /// The Jacobian of [`ProcessModel::reported`] at `q` (central differences).
     pub fn reported_jacobian(&self, q: &StateVec) -> SMatrix<f64, 7, N> {
-        let mut m = SMatrix::<f64, 7, N>::zeros();
-        for j in 0..N {
-            let h = 1e-6 * q[j].abs().max(1.0);
-            let mut qp = *q;
-            let mut qm = *q;
-            qp[j] += h;
-            qm[j] -= h;
-            m.set_column(j, &((self.reported(&qp) - self.reported(&qm)) / (2.0 * h)));
-        }
-        m
+        output_jacobian(q, |y| self.reported(y))
     }
 
     /// The state after `dt` seconds from time `t` (RK4 sub-steps).
@@ -626,15 +635,7 @@ impl Ekf {
         gate: Option<f64>,
     ) -> UpdateOutcome {
         let zhat = h(&self.x);
-        let mut hm = SMatrix::<f64, M, N>::zeros();
-        for j in 0..N {
-            let d = 1e-6 * self.x[j].abs().max(1.0);
-            let mut qp = self.x;
-            let mut qm = self.x;
-            qp[j] += d;
-            qm[j] -= d;
-            hm.set_column(j, &((h(&qp) - h(&qm)) / (2.0 * d)));
-        }
+        let hm = output_jacobian(&self.x, &h);
         let mut nu = z - zhat;
         for &i in angle_rows {
             nu[i] = crate::model::wrap_angle(nu[i]);

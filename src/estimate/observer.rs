@@ -866,8 +866,13 @@ impl VehicleObserver {
     /// The gate for sensor `k` (0 wheels, 1 odometry, 2 IMU) of `f`: none after
     /// `gate_reset_after` consecutive rejections.
     fn sensor_gate(&self, f: &Ekf, k: usize) -> Option<f64> {
-        (f.adapt.consecutive_rejects[k] < self.config.gate_reset_after.max(1))
-            .then_some(self.sensor_gates[k])
+        self.gate_unless_reset(f, k, self.sensor_gates[k])
+    }
+
+    /// `gate` for sensor `k` of `f`, none after `gate_reset_after` consecutive
+    /// rejections of that sensor.
+    fn gate_unless_reset(&self, f: &Ekf, k: usize, gate: f64) -> Option<f64> {
+        (f.adapt.consecutive_rejects[k] < self.config.gate_reset_after.max(1)).then_some(gate)
     }
 
     /// The sample interval of a speed reading (`k` 0 wheels, 1 odometry) at `f.t`: the
@@ -990,8 +995,7 @@ impl VehicleObserver {
                 f.input.record([ax, ay, wz], f.t);
                 let z = SVector::<f64, 1>::new(wz);
                 let rm = SMatrix::<f64, 1, 1>::new(n.gyro * n.gyro);
-                let gate = (f.adapt.consecutive_rejects[2] < self.config.gate_reset_after.max(1))
-                    .then_some(self.gyro_gate);
+                let gate = self.gate_unless_reset(f, 2, self.gyro_gate);
                 let o = f.update(&z, |q| model.h_gyro(q), &rm, &[], gate);
                 self.count_sensor(f, 2, o);
             }
